@@ -1,0 +1,33 @@
+// Subcommand registry for the palmtree CLI. Each subcommand lives in its own cmd_*.cpp and
+// registers itself with a static Registrar, so adding one touches no other file.
+#pragma once
+
+#include <CLI/CLI.hpp>
+#include <functional>
+#include <string>
+#include <vector>
+
+namespace palmtree::cli {
+
+// setup() adds the subcommand's options to `sub` and returns the function run when it is
+// selected; that function returns the process exit code.
+using Setup = std::function<std::function<int()>(CLI::App& sub)>;
+
+struct CommandSpec {
+  std::string name;
+  std::string help;
+  Setup setup;
+};
+
+std::vector<CommandSpec>& registry();
+
+struct Registrar {
+  Registrar(std::string name, std::string help, Setup setup) {
+    registry().push_back({std::move(name), std::move(help), std::move(setup)});
+  }
+};
+
+// Path of the bundled default model directory (models/ of the source tree or installed).
+std::string models_dir();
+
+}  // namespace palmtree::cli

@@ -1,0 +1,50 @@
+// The palmtree CLI: git-style subcommands, --help on each, errors on stderr, non-zero exit.
+#include <algorithm>
+#include <cstdio>
+#include <cstdlib>
+#include <exception>
+
+#include "command.h"
+
+namespace palmtree::cli {
+
+std::vector<CommandSpec>& registry() {
+  static std::vector<CommandSpec> r;
+  return r;
+}
+
+std::string models_dir() {
+  if (const char* env = std::getenv("PALMTREE_MODELS_DIR")) return env;
+  return PALMTREE_MODELS_DIR;
+}
+
+}  // namespace palmtree::cli
+
+int main(int argc, char** argv) {
+  using namespace palmtree::cli;
+  CLI::App app{"palmtree: hand pose from a single depth image (Direction matters, ECCV 2016)"};
+  app.require_subcommand(1);
+  auto& cmds = registry();
+  std::sort(cmds.begin(), cmds.end(), [](auto& a, auto& b) { return a.name < b.name; });
+  std::vector<std::pair<CLI::App*, std::function<int()>>> subs;
+  for (auto& c : cmds) {
+    CLI::App* sub = app.add_subcommand(c.name, c.help);
+    subs.emplace_back(sub, c.setup(*sub));
+  }
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  for (auto& [sub, run] : subs) {
+    if (sub->parsed()) {
+      try {
+        return run();
+      } catch (const std::exception& e) {
+        std::fprintf(stderr, "palmtree %s: error: %s\n", sub->get_name().c_str(), e.what());
+        return 1;
+      }
+    }
+  }
+  return 2;
+}

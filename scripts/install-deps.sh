@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Installs everything palmtree needs on Debian 12, as root. Idempotent.
+#   scripts/install-deps.sh          build + test dependencies
+#   scripts/install-deps.sh --peers  also the benchmark-only peers (PCL, OpenCV)
+set -euo pipefail
+pkgs=(build-essential cmake ninja-build pkg-config git clang-format
+      libeigen3-dev libflatbuffers-dev flatbuffers-compiler catch2
+      libpng-dev libcli11-dev nlohmann-json3-dev libhwy-dev)
+if [[ "${1:-}" == "--peers" ]]; then
+  pkgs+=(libpcl-dev libopencv-dev libopencv-contrib-dev)
+fi
+missing=()
+for p in "${pkgs[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  SUDO=""
+  [[ $(id -u) -ne 0 ]] && SUDO=sudo
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi

@@ -1,0 +1,22 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+add_library(palmtree_test_main OBJECT main.cpp)
+target_link_libraries(palmtree_test_main PUBLIC Catch2::Catch2)
+
+# One test executable per area: tests/<area>/*.cpp -> test_<area>.
+file(GLOB PALMTREE_TEST_AREAS LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
+foreach(dir ${PALMTREE_TEST_AREAS})
+  if(IS_DIRECTORY ${dir} AND NOT dir MATCHES "/(data|fuzz)$")
+    get_filename_component(area ${dir} NAME)
+    file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*.cpp)
+    if(srcs)
+      add_executable(test_${area} ${srcs} $<TARGET_OBJECTS:palmtree_test_main>)
+      target_link_libraries(test_${area} PRIVATE palmtree_platform Catch2::Catch2)
+      target_compile_definitions(test_${area} PRIVATE
+        PALMTREE_TEST_DATA_DIR="${PALMTREE_TEST_DATA_DIR}" PALMTREE_MODELS_DIR="${PALMTREE_MODELS_DIR}"
+        PALMTREE_CLI="$<TARGET_FILE:palmtree>")
+      add_dependencies(test_${area} palmtree)
+      catch_discover_tests(test_${area} TEST_PREFIX "${area}: " PROPERTIES TIMEOUT 600)
+    endif()
+  endif()
+endforeach()
