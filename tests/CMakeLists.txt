@@ -3,10 +3,13 @@ include(Catch)
 add_library(palmtree_test_main OBJECT main.cpp)
 target_link_libraries(palmtree_test_main PUBLIC Catch2::Catch2)
 
-# One test executable per area: tests/<area>/*.cpp -> test_<area>.
+# One test executable per area: tests/<area>/*.cpp -> test_<area>, unless the area has its
+# own CMakeLists.txt.
 file(GLOB PALMTREE_TEST_AREAS LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
 foreach(dir ${PALMTREE_TEST_AREAS})
-  if(IS_DIRECTORY ${dir} AND NOT dir MATCHES "/(data|fuzz)$")
+  if(IS_DIRECTORY ${dir} AND EXISTS ${dir}/CMakeLists.txt)
+    add_subdirectory(${dir})  # an area with its own rules (test libraries, fuzz targets)
+  elseif(IS_DIRECTORY ${dir} AND NOT dir MATCHES "/data$")
     get_filename_component(area ${dir} NAME)
     file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*.cpp)
     if(srcs)
