@@ -1,0 +1,36 @@
+// Closed-form eigen decomposition of symmetric 3x3 matrices (no iteration, no allocation).
+// Eigenvalues by the trigonometric method (O. K. Smith, "Eigenvalues of a symmetric 3x3
+// matrix", CACM 1961); eigenvectors as the best-conditioned cross product of two rows of
+// (A - lambda I). Used by the PCA normals for the smallest-eigenvalue eigenvector.
+#pragma once
+
+namespace palmtree {
+
+// A symmetric 3x3 matrix given by its upper triangle.
+template <typename T>
+struct Sym3 {
+  T xx, xy, xz, yy, yz, zz;
+};
+
+// Eigenvalues in ascending order: out[0] <= out[1] <= out[2]. Exact for diagonal input;
+// repeated eigenvalues are returned repeated.
+void sym3_eigenvalues(const Sym3<float>& a, float out[3]);
+void sym3_eigenvalues(const Sym3<double>& a, double out[3]);
+
+// Unit eigenvector for eigenvalue `lambda` (one of the eigenvalues of `a`). Returns false when
+// it is not determined, i.e. when `lambda` is (numerically) a repeated eigenvalue: the rows of
+// (A - lambda I) then span less than a plane. `rel_eps` is relative to the largest magnitude
+// of (A - lambda I).
+bool sym3_eigenvector(const Sym3<float>& a, float lambda, float v[3], float rel_eps = 1e-5f);
+bool sym3_eigenvector(const Sym3<double>& a, double lambda, double v[3], double rel_eps = 1e-10);
+
+// Unit eigenvector of the smallest eigenvalue (the surface normal of a covariance matrix),
+// unoriented. Returns false for degenerate input: non-finite entries, the smallest eigenvalue
+// repeated (ambiguous direction: isotropic or line-like point sets) judged by
+// (l1 - l0) <= gap_eps * l2, or a zero matrix. lambdas_out (optional) receives the eigenvalues.
+bool sym3_smallest_eigenvector(const Sym3<float>& a, float v[3], float gap_eps = 1e-4f,
+                               float* lambdas_out = nullptr);
+bool sym3_smallest_eigenvector(const Sym3<double>& a, double v[3], double gap_eps = 1e-8,
+                               double* lambdas_out = nullptr);
+
+}  // namespace palmtree
