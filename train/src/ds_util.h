@@ -1,0 +1,146 @@
+// Internal helpers shared by the dataset readers (not installed).
+#pragma once
+
+#include <palmtree/train/frame.h>
+
+#include <cerrno>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace palmtree::train::ds {
+
+struct FileCloser {
+  void operator()(std::FILE* f) const {
+    if (f) std::fclose(f);
+  }
+};
+using File = std::unique_ptr<std::FILE, FileCloser>;
+
+inline File open_read(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) throw Error(path + ": is a directory, not a file");
+  File f(std::fopen(path.c_str(), "rb"));
+  if (!f) throw Error(path + ": cannot open (" + std::strerror(errno) + ")");
+  return f;
+}
+
+// Size of an open file in bytes.
+inline long long file_size(std::FILE* f, const std::string& path) {
+  if (std::fseek(f, 0, SEEK_END) != 0) throw Error(path + ": cannot seek");
+  const long long n = std::ftell(f);
+  if (n < 0 || std::fseek(f, 0, SEEK_SET) != 0) throw Error(path + ": cannot seek");
+  return n;
+}
+
+inline void read_exact(std::FILE* f, void* dst, std::size_t n, const std::string& path) {
+  if (n != 0 && std::fread(dst, 1, n, f) != n) throw Error(path + ": truncated file");
+}
+
+inline std::int32_t le_i32(const unsigned char* p) {
+  return static_cast<std::int32_t>(
+      static_cast<std::uint32_t>(p[0]) | (static_cast<std::uint32_t>(p[1]) << 8) |
+      (static_cast<std::uint32_t>(p[2]) << 16) | (static_cast<std::uint32_t>(p[3]) << 24));
+}
+inline float le_f32(const unsigned char* p) {
+  const std::uint32_t u = static_cast<std::uint32_t>(le_i32(p));
+  float f;
+  std::memcpy(&f, &u, 4);
+  return f;
+}
+inline void put_le_u32(unsigned char* p, std::uint32_t u) {
+  p[0] = static_cast<unsigned char>(u);
+  p[1] = static_cast<unsigned char>(u >> 8);
+  p[2] = static_cast<unsigned char>(u >> 16);
+  p[3] = static_cast<unsigned char>(u >> 24);
+}
+inline void put_le_f32(unsigned char* p, float f) {
+  std::uint32_t u;
+  std::memcpy(&u, &f, 4);
+  put_le_u32(p, u);
+}
+
+// Writes a whole buffer to a new file (replaced if present).
+inline void write_file(const std::string& path, const void* data, std::size_t n) {
+  File f(std::fopen(path.c_str(), "wb"));
+  if (!f) throw Error(path + ": cannot open for writing (" + std::strerror(errno) + ")");
+  if (n != 0 && std::fwrite(data, 1, n, f.get()) != n) throw Error(path + ": write failed");
+  if (std::fflush(f.get()) != 0) throw Error(path + ": write failed");
+}
+
+// Parses whitespace-separated floats from a line. Returns false (with *what) on a token that is
+// not a number or is not finite.
+inline bool parse_floats(const char* s, std::vector<float>& out, std::string* what) {
+  out.clear();
+  while (true) {
+    while (*s == ' ' || *s == '\t' || *s == '\r' || *s == '\n') ++s;
+    if (*s == '\0') return true;
+    char* end = nullptr;
+    errno = 0;
+    const double v = std::strtod(s, &end);
+    if (end == s) {
+      const char* e = s;
+      while (*e && *e != ' ' && *e != '\t' && *e != '\r' && *e != '\n') ++e;
+      *what = "value " + std::to_string(out.size() + 1) + " ('" + std::string(s, e) +
+              "') is not a number";
+      return false;
+    }
+    if (!std::isfinite(v) || std::fabs(v) > 3.0e38) {
+      *what = "value " + std::to_string(out.size() + 1) + " ('" +
+              std::string(s, static_cast<const char*>(end)) + "') is not finite";
+      return false;
+    }
+    out.push_back(static_cast<float>(v));
+    s = end;
+    if (*s != '\0' && *s != ' ' && *s != '\t' && *s != '\r' && *s != '\n') {
+      *what = "value " + std::to_string(out.size()) + " is followed by garbage";
+      return false;
+    }
+  }
+}
+
+// Reads all lines of a text file (at most max_bytes), without the line terminators.
+inline std::vector<std::string> read_lines(const std::string& path, long long max_bytes) {
+  File f = open_read(path);
+  const long long n = file_size(f.get(), path);
+  if (n > max_bytes)
+    throw Error(path + ": file too large (" + std::to_string(n) + " bytes, limit " +
+                std::to_string(max_bytes) + ")");
+  std::string text(static_cast<std::size_t>(n), '\0');
+  read_exact(f.get(), text.data(), text.size(), path);
+  std::vector<std::string> lines;
+  std::size_t b = 0;
+  for (std::size_t i = 0; i < text.size(); ++i) {
+    if (text[i] == '\n') {
+      lines.push_back(text.substr(b, i - b));
+      b = i + 1;
+    }
+  }
+  if (b < text.size()) lines.push_back(text.substr(b));
+  for (auto& l : lines)
+    if (!l.empty() && l.back() == '\r') l.pop_back();
+  return lines;
+}
+
+inline bool is_blank(const std::string& s) {
+  for (char c : s)
+    if (c != ' ' && c != '\t' && c != '\r') return false;
+  return true;
+}
+
+inline void check_intrinsics(const Intrinsics& K, const std::string& what) {
+  if (!(K.width > 0 && K.height > 0 && K.width <= 4096 && K.height <= 4096))
+    throw Error(what + ": bad image size in intrinsics (" + std::to_string(K.width) + "x" +
+                std::to_string(K.height) + ")");
+  if (!(std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy) &&
+        K.fx > 0 && K.fy > 0))
+    throw Error(what + ": bad focal length / principal point in intrinsics");
+}
+
+}  // namespace palmtree::train::ds
