@@ -1,0 +1,79 @@
+// Hand segmentation: the nearest sizeable depth-continuous blob within a depth band, forearm
+// trimmed along the blob's main axis.
+//
+// Algorithm (all in fixed scratch memory given at init, no heap per frame):
+//  1. Connected components (4-connected) over pixels with depth in [min_depth, max_depth];
+//     neighbours join when their depths differ by less than max_jump. A component is sizeable
+//     when it has at least max(min_pixels, min_area * fx * fy / z_near^2) pixels (its
+//     metric area is at least min_area), z_near being its nearest depth. The sizeable
+//     component with the smallest z_near is the hand's surface.
+//  2. Depth band: its pixels with depth <= z_near + band are labelled again; the component
+//     holding the nearest pixel is kept (or the largest band component if that one is not
+//     sizeable).
+//  3. Forearm trim (if trim_forearm): PCA of the blob's 3D points gives the main axis a;
+//     the ends are the 1st and 99th percentiles of t = (P - centroid) . a. If the extent
+//     exceeds hand_length, the end whose last end_slice mm touch the image border (and the
+//     other end does not) is the arm; otherwise the end whose last end_slice mm are farther
+//     from the camera (larger mean depth) is the arm. Points farther than hand_length along
+//     a from the other (fingertip) end are dropped.
+// Output: mask (1 = hand, 0 = not), centroid of the kept points, their count and bounding box.
+// An empty or all-zero frame, or no sizeable blob, yields an all-zero mask and found = false.
+#pragma once
+
+#include <palmtree/types.h>
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <cstdint>
+
+namespace palmtree {
+
+struct SegmentParams {
+  float min_depth = 100.0f;   // mm, nearer measurements are ignored
+  float max_depth = 2500.0f;  // mm, farther measurements are ignored
+  float max_jump = 20.0f;     // mm, neighbour depth step that still connects
+  float band = 150.0f;        // mm behind the nearest point of the chosen blob
+  float min_area = 2500.0f;   // mm^2 of fronto-parallel surface for a sizeable blob
+  int min_pixels = 40;        // and at least this many pixels
+  bool trim_forearm = true;
+  float hand_length = 200.0f;  // mm kept from the fingertip end along the main axis
+  float end_slice = 40.0f;     // mm at each end examined by the arm-end heuristic
+  int border_margin = 2;       // px: a pixel this close to the image edge touches the border
+};
+
+struct SegmentResult {
+  bool found = false;
+  int pixels = 0;                                      // mask pixels
+  Eigen::Vector3f centroid = Eigen::Vector3f::Zero();  // mm, camera frame, of the mask
+  float near_depth = 0.0f;                             // mm, nearest depth of the blob
+  int u_min = 0, v_min = 0, u_max = -1, v_max = -1;    // mask bounding box (inclusive)
+  bool trimmed = false;                                // forearm points were dropped
+  Eigen::Vector3f axis = Eigen::Vector3f::Zero();      // unit main axis, toward the fingertips
+  int blob_pixels = 0;                                 // band blob size before trimming
+};
+
+class Segmenter {
+ public:
+  // Bytes of scratch memory needed for images up to max_width x max_height.
+  static std::size_t scratch_bytes(int max_width, int max_height);
+  // scratch must stay valid while the segmenter is used; alignment 4 is enough. False if too
+  // small or sizes are not positive.
+  bool init(void* scratch, std::size_t bytes, int max_width, int max_height,
+            const SegmentParams& params = {});
+  const SegmentParams& params() const { return params_; }
+  void set_params(const SegmentParams& p) { params_ = p; }
+
+  // mask_out: width * height bytes of the view. A view larger than max size, a null pointer or
+  // a failed init gives found = false (and a zeroed mask when mask_out is given and fits).
+  SegmentResult run(const DepthView& depth, std::uint8_t* mask_out);
+
+ private:
+  static constexpr int kAxisBins = 400;  // 5 mm bins over [-1000, 1000) mm
+  SegmentParams params_{};
+  std::int32_t* labels_ = nullptr;  // max_w * max_h
+  std::int32_t* queue_ = nullptr;   // max_w * max_h
+  std::int32_t* hist_ = nullptr;    // kAxisBins
+  int max_w_ = 0, max_h_ = 0;
+};
+
+}  // namespace palmtree

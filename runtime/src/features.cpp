@@ -1,0 +1,32 @@
+#include <palmtree/features.h>
+
+namespace palmtree {
+
+FeatureContext FeatureContext::full(const DepthView& d, const float* normals,
+                                    const std::uint8_t* mask) {
+  FeatureContext c;
+  c.K = d.K;
+  c.u0 = 0;
+  c.v0 = 0;
+  c.width = d.K.width;
+  c.height = d.K.height;
+  c.depth = d.depth;
+  c.normals = normals;
+  c.mask = mask;
+  return c;
+}
+
+bool FeatureContext::ok(FeatureKind kind) const {
+  if (width <= 0 || height <= 0) return false;
+  if (width > (1 << 15) || height > (1 << 15)) return false;  // index fits an int
+  if (!(K.fx > 0.0f) || !(K.fy > 0.0f)) return false;
+  switch (kind) {
+    case FeatureKind::kNormalDifference:
+      return normals != nullptr;
+    case FeatureKind::kDepthDifference:
+      return depth != nullptr;
+  }
+  return false;
+}
+
+}  // namespace palmtree

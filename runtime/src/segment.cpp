@@ -1,0 +1,273 @@
+#include <palmtree/segment.h>
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+
+namespace palmtree {
+namespace {
+
+constexpr std::int32_t kIneligible = -2;
+constexpr std::int32_t kEligible = -1;
+
+struct Blob {
+  int size = 0;
+  float near = std::numeric_limits<float>::infinity();
+  int near_index = -1;
+};
+
+// Breadth-first fill from seed over eligible pixels whose depth steps are below jump.
+Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int h, int seed,
+          std::int32_t label, float jump) {
+  Blob b;
+  int head = 0, tail = 0;
+  labels[seed] = label;
+  queue[tail++] = seed;
+  while (head < tail) {
+    const int i = queue[head++];
+    const float di = d[i];
+    ++b.size;
+    if (di < b.near) {
+      b.near = di;
+      b.near_index = i;
+    }
+    const int u = i % w;
+    const int v = i / w;
+    const int nb[4] = {u > 0 ? i - 1 : -1, u + 1 < w ? i + 1 : -1, v > 0 ? i - w : -1,
+                       v + 1 < h ? i + w : -1};
+    for (int j : nb) {
+      if (j < 0 || labels[j] != kEligible) continue;
+      if (std::fabs(d[j] - di) >= jump) continue;
+      labels[j] = label;
+      queue[tail++] = j;  // each pixel enters once: tail <= w * h
+    }
+  }
+  return b;
+}
+
+}  // namespace
+
+std::size_t Segmenter::scratch_bytes(int max_width, int max_height) {
+  if (max_width <= 0 || max_height <= 0) return 0;
+  const std::size_t n = static_cast<std::size_t>(max_width) * max_height;
+  return (2 * n + kAxisBins) * sizeof(std::int32_t);
+}
+
+bool Segmenter::init(void* scratch, std::size_t bytes, int max_width, int max_height,
+                     const SegmentParams& params) {
+  labels_ = queue_ = hist_ = nullptr;
+  max_w_ = max_h_ = 0;
+  if (scratch == nullptr || max_width <= 0 || max_height <= 0) return false;
+  if (max_width > (1 << 14) || max_height > (1 << 14)) return false;
+  if (reinterpret_cast<std::uintptr_t>(scratch) % alignof(std::int32_t) != 0) return false;
+  if (bytes < scratch_bytes(max_width, max_height)) return false;
+  const std::size_t n = static_cast<std::size_t>(max_width) * max_height;
+  auto* base = static_cast<std::int32_t*>(scratch);
+  labels_ = base;
+  queue_ = base + n;
+  hist_ = base + 2 * n;
+  max_w_ = max_width;
+  max_h_ = max_height;
+  params_ = params;
+  return true;
+}
+
+SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
+  SegmentResult res;
+  const int w = view.width();
+  const int h = view.height();
+  if (labels_ == nullptr || w <= 0 || h <= 0 || w > max_w_ || h > max_h_) return res;
+  const std::size_t n = static_cast<std::size_t>(w) * h;
+  if (mask_out != nullptr) std::memset(mask_out, 0, n);
+  if (view.depth == nullptr || mask_out == nullptr) return res;
+  const float* d = view.depth;
+  const SegmentParams& P = params_;
+  const float fxfy = view.K.fx * view.K.fy;
+
+  // --- 1. components over all measured pixels ----------------------------------------------
+  for (std::size_t i = 0; i < n; ++i) {
+    const float z = d[i];
+    labels_[i] = (z >= P.min_depth && z <= P.max_depth) ? kEligible : kIneligible;
+  }
+  std::int32_t next = 0;
+  std::int32_t best = -1;
+  Blob best_blob;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels_[i] != kEligible) continue;
+    const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
+    const float need =
+        std::max(static_cast<float>(P.min_pixels), P.min_area * fxfy / (b.near * b.near));
+    if (static_cast<float>(b.size) >= need && b.near < best_blob.near) {
+      best = next;
+      best_blob = b;
+    }
+    ++next;
+  }
+  if (best < 0) return res;
+  res.near_depth = best_blob.near;
+
+  // --- 2. depth band within that component ------------------------------------------------
+  const float zmax = best_blob.near + P.band;
+  for (std::size_t i = 0; i < n; ++i) {
+    labels_[i] = (labels_[i] == best && d[i] <= zmax) ? kEligible : kIneligible;
+  }
+  next = 0;
+  std::int32_t keep = -1, largest = -1;
+  int largest_size = 0, keep_size = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels_[i] != kEligible) continue;
+    const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
+    if (b.size > largest_size) {
+      largest_size = b.size;
+      largest = next;
+    }
+    if (labels_[best_blob.near_index] == next) {
+      keep = next;
+      keep_size = b.size;
+    }
+    ++next;
+  }
+  const float need = std::max(static_cast<float>(P.min_pixels),
+                              P.min_area * fxfy / (best_blob.near * best_blob.near));
+  if (keep < 0 || static_cast<float>(keep_size) < need) {
+    keep = largest;
+    keep_size = largest_size;
+  }
+  if (keep < 0) return res;
+  res.blob_pixels = keep_size;
+
+  // --- 3. main axis and forearm trim ----------------------------------------------------------
+  const Intrinsics& K = view.K;
+  Eigen::Vector3d s1 = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d s2 = Eigen::Matrix3d::Zero();
+  int cnt = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels_[i] != keep) continue;
+    const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+    const Eigen::Vector3d p =
+        K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]).cast<double>();
+    s1 += p;
+    s2 += p * p.transpose();
+    ++cnt;
+  }
+  const Eigen::Vector3d c = s1 / cnt;
+  const Eigen::Matrix3d cov = s2 / cnt - c * c.transpose();
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
+  eig.computeDirect(cov);
+  Eigen::Vector3f a = eig.eigenvectors().col(2).cast<float>();
+  if (!a.allFinite() || a.squaredNorm() < 0.5f) a = Eigen::Vector3f(0.0f, -1.0f, 0.0f);
+  a.normalize();
+  const Eigen::Vector3f cf = c.cast<float>();
+
+  float t_keep_lo = -std::numeric_limits<float>::infinity();
+  float t_keep_hi = std::numeric_limits<float>::infinity();
+  Eigen::Vector3f tip_axis = a;
+  if (P.trim_forearm && cnt > 0) {
+    constexpr float kBin = 5.0f;
+    constexpr float kT0 = -kBin * kAxisBins / 2;
+    std::fill(hist_, hist_ + kAxisBins, 0);
+    for (std::size_t i = 0; i < n; ++i) {
+      if (labels_[i] != keep) continue;
+      const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+      const float t =
+          (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
+      const int b = std::clamp(static_cast<int>(std::floor((t - kT0) / kBin)), 0, kAxisBins - 1);
+      ++hist_[b];
+    }
+    const int q = std::max(1, cnt / 100);
+    int acc = 0, blo = 0, bhi = kAxisBins - 1;
+    for (int b = 0; b < kAxisBins; ++b) {
+      acc += hist_[b];
+      if (acc >= q) {
+        blo = b;
+        break;
+      }
+    }
+    acc = 0;
+    for (int b = kAxisBins - 1; b >= 0; --b) {
+      acc += hist_[b];
+      if (acc >= q) {
+        bhi = b;
+        break;
+      }
+    }
+    const float t_lo = kT0 + kBin * blo;
+    const float t_hi = kT0 + kBin * (bhi + 1);
+    if (t_hi - t_lo > P.hand_length) {
+      int border_lo = 0, border_hi = 0, n_lo = 0, n_hi = 0;
+      double z_lo = 0.0, z_hi = 0.0;
+      const int m = P.border_margin;
+      for (std::size_t i = 0; i < n; ++i) {
+        if (labels_[i] != keep) continue;
+        const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+        const float t =
+            (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
+        const bool border = u < m || v < m || u >= w - m || v >= h - m;
+        if (t < t_lo + P.end_slice) {
+          ++n_lo;
+          z_lo += d[i];
+          border_lo += border;
+        }
+        if (t > t_hi - P.end_slice) {
+          ++n_hi;
+          z_hi += d[i];
+          border_hi += border;
+        }
+      }
+      constexpr int kTouch = 3;
+      bool arm_hi;
+      if ((border_hi >= kTouch) != (border_lo >= kTouch)) {
+        arm_hi = border_hi >= kTouch;
+      } else {
+        const double mz_lo = n_lo > 0 ? z_lo / n_lo : 0.0;
+        const double mz_hi = n_hi > 0 ? z_hi / n_hi : 0.0;
+        arm_hi = mz_hi >= mz_lo;
+      }
+      if (arm_hi) {
+        t_keep_hi = t_lo + P.hand_length;
+        tip_axis = -a;
+      } else {
+        t_keep_lo = t_hi - P.hand_length;
+        tip_axis = a;
+      }
+      res.trimmed = true;
+    } else {
+      // Untrimmed: orient the axis toward the nearer end (a guess, documented as such).
+      tip_axis = a.z() > 0.0f ? Eigen::Vector3f(-a) : a;
+    }
+  }
+  res.axis = tip_axis;
+
+  // --- 4. output ----------------------------------------------------------------------------
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  int kept = 0;
+  int umin = w, vmin = h, umax = -1, vmax = -1;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (labels_[i] != keep) continue;
+    const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+    const Eigen::Vector3f p = K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]);
+    const float t = (p - cf).dot(a);
+    if (t < t_keep_lo || t > t_keep_hi) continue;
+    mask_out[i] = 1;
+    sum += p.cast<double>();
+    ++kept;
+    umin = std::min(umin, u);
+    umax = std::max(umax, u);
+    vmin = std::min(vmin, v);
+    vmax = std::max(vmax, v);
+  }
+  if (kept == 0) return res;
+  res.found = true;
+  res.pixels = kept;
+  res.centroid = (sum / kept).cast<float>();
+  res.u_min = umin;
+  res.v_min = vmin;
+  res.u_max = umax;
+  res.v_max = vmax;
+  return res;
+}
+
+}  // namespace palmtree
