@@ -1,0 +1,174 @@
+// Synthetic depth renderer: sphere-mesh hand (hand_model.h) ray cast per pixel through a pinhole
+// camera, with a depth-sensor noise model, optional scene clutter and exact ground truth
+// (joints, analytic normals, part labels). Conventions: docs/renderer.md.
+#pragma once
+
+#include <palmtree/train/frame.h>
+#include <palmtree/train/hand_model.h>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <array>
+#include <cstdint>
+#include <vector>
+
+namespace palmtree::train {
+
+// ---- Scene primitives (camera frame, mm) ---------------------------------------------------
+
+struct Sphere {
+  Eigen::Vector3f c{0, 0, 0};
+  float r = 0.0f;
+};
+
+// Convex hull of two spheres: the spheres joined by their tangent cone.
+struct Pill {
+  Sphere a, b;
+  std::uint8_t label = part::kNone;
+};
+
+// One face of a wedge (convex hull of three spheres): the triangle of the tangent points on one
+// of the two planes tangent to all three spheres. `n` is the outward unit normal.
+struct Triangle {
+  std::array<Eigen::Vector3f, 3> v{};
+  Eigen::Vector3f n{0, 0, 0};
+  std::uint8_t label = part::kNone;
+};
+
+// An infinite plane through `q` with unit normal `n` (facing the camera), visible only where
+// the camera-frame z of the surface point is >= z_min.
+struct Plane {
+  Eigen::Vector3f n{0, 0, -1};
+  Eigen::Vector3f q{0, 0, 1000};
+  float z_min = 0.0f;
+  std::uint8_t label = part::kClutter;
+};
+
+struct Scene {
+  std::vector<Pill> pills;
+  std::vector<Triangle> triangles;
+  std::vector<Plane> planes;
+
+  // Adds the two tangent-plane faces of the wedge hull(s0, s1, s2) (not its three pills).
+  // Returns false (adding nothing) when no tangent plane exists (one sphere swallows another).
+  bool add_wedge_faces(const Sphere& s0, const Sphere& s1, const Sphere& s2, std::uint8_t label);
+  // The full wedge: its three edge pills and its two faces.
+  void add_wedge(const Sphere& s0, const Sphere& s1, const Sphere& s2, std::uint8_t label);
+  void append(const Scene& other);
+  // Largest camera-frame z reached by the pills and triangles (planes ignored).
+  float max_z() const;
+};
+
+// The hand (and forearm stub) as camera-frame primitives. Labels: part::kPalm, finger bones
+// part::finger_bone(f, b) (thumb bone 0 = metacarpal/thenar), part::kForearm.
+Scene hand_scene(const HandShape& shape, const HandPose& pose,
+                 const Eigen::Isometry3f& camera_from_hand, bool forearm = true);
+
+// ---- Viewpoint -----------------------------------------------------------------------------
+
+// Where the hand is, seen from the camera. Angles in degrees (docs/renderer.md):
+//   R = Rz(roll) * Rx(-pitch) * Ry(yaw) * diag(1, -1, -1)   (rotations about camera axes)
+// yaw = pitch = roll = 0: palm facing the camera, fingers up (image -y), thumb to image +x.
+// yaw > 0 turns the palm toward image -x (the thumb comes toward the camera); pitch > 0 tips
+// the fingers away from the camera (pitch 90: fingers along +z); roll > 0 turns the image of
+// the hand clockwise. `position` is the camera-frame position of the palm centre (midpoint of
+// the wrist and the middle MCP, HandShape::palm_centre_point()).
+struct Viewpoint {
+  float yaw = 0.0f, pitch = 0.0f, roll = 0.0f;
+  Eigen::Vector3f position{0.0f, 0.0f, 400.0f};
+};
+Eigen::Matrix3f view_rotation(float yaw, float pitch, float roll);
+Eigen::Isometry3f camera_from_hand(const HandShape& shape, const Viewpoint& view);
+Viewpoint lerp(const Viewpoint& a, const Viewpoint& b, float t);
+
+// ---- Sensor --------------------------------------------------------------------------------
+
+struct SensorModel {
+  bool noise = true;  // false: exact float depth, no missing pixels, no speckles
+  // Gaussian depth noise sd(z) = sigma_scale * (sigma_base + sigma_quad * (z / 400 mm)^2) mm.
+  float sigma_base = 0.4f;
+  float sigma_quad = 1.2f;
+  float sigma_scale = 1.0f;
+  float quantum = 1.0f;  // depth quantisation step (mm), applied after the noise
+  // Missing at grazing angles: c = |n . ray| / |ray|; c < grazing_lo always missing, the
+  // probability falls linearly to 0 at grazing_hi.
+  float grazing_lo = 0.07f;
+  float grazing_hi = 0.20f;
+  float dropout = 0.003f;  // probability of a random missing pixel
+  int speckles = 6;        // isolated outlier pixels on empty background (label kClutter)
+};
+
+// ---- Rendering -----------------------------------------------------------------------------
+
+struct RayHit {
+  bool hit = false;
+  float t = 0.0f;  // along (x, y, 1): equals the camera-frame depth z of the hit
+  Eigen::Vector3f normal{0, 0, 0};
+  std::uint8_t label = part::kNone;
+};
+// The nearest surface along the ray from the camera centre with direction (x, y, 1), by brute
+// force over every primitive (the reference for the rasteriser).
+RayHit cast_ray(const Scene& scene, float x, float y);
+
+// Rasterises the scene: each primitive is intersected exactly for the pixels of its projected
+// bounding box (z-buffer). Frame: depth (mm, 0 = nothing or missing), labels, normals (exact,
+// unit, toward the camera, for hand AND forearm pixels; zero elsewhere, including clutter), no
+// joints. Pixels that lose their depth to the sensor model lose their label and normal too, so
+// label != kNone <=> depth > 0. Deterministic in noise_seed.
+Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& sensor,
+                   std::uint64_t noise_seed);
+
+// Hand + optional clutter -> frame with joints (camera frame) and has_joints = true.
+Frame render(const HandShape& shape, const HandPose& pose,
+             const Eigen::Isometry3f& camera_from_hand, const Intrinsics& K,
+             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter = nullptr);
+
+// ---- Generator -----------------------------------------------------------------------------
+
+struct SynthConfig {
+  Intrinsics K = Intrinsics::msra();
+  float yaw_min = -70, yaw_max = 70, pitch_min = -15, pitch_max = 85, roll_min = -30,
+        roll_max = 30;                   // degrees
+  float dist_min = 200, dist_max = 600;  // mm, wrist/palm centre distance
+  bool noise = true;
+  bool clutter = false;
+  enum class Poses { kRandom, kGestures, kMixed } poses = Poses::kMixed;
+};
+
+// Everything that defines one synthetic frame.
+struct SynthSample {
+  HandShape shape;
+  HandPose pose;
+  Viewpoint view;
+  int gesture = -1;  // Gesture index, -1 for a random articulation
+  Scene clutter;     // camera frame, label kClutter; empty without clutter
+  SensorModel sensor;
+  std::uint64_t noise_seed = 0;
+};
+
+class SynthGenerator {
+ public:
+  SynthGenerator(SynthConfig cfg, std::uint64_t seed);
+  // Frame `index` of the sequence for this seed: deterministic in (seed, index), independent of
+  // call order, safe to call from several threads at once.
+  Frame render(std::uint64_t index) const;
+  // The parameters of frame `index` (what render(index) draws).
+  SynthSample sample(std::uint64_t index) const;
+  Frame render(const SynthSample& s) const;
+  // For smooth sequences: a's shape, clutter and sensor, pose and viewpoint interpolated
+  // linearly from a (t = 0) to b (t = 1), noise from noise_seed.
+  static SynthSample blend(const SynthSample& a, const SynthSample& b, float t,
+                           std::uint64_t noise_seed);
+  Frame render_blend(const SynthSample& a, const SynthSample& b, float t,
+                     std::uint64_t noise_seed) const {
+    return render(blend(a, b, t, noise_seed));
+  }
+  const SynthConfig& config() const { return cfg_; }
+  std::uint64_t seed() const { return seed_; }
+
+ private:
+  SynthConfig cfg_;
+  std::uint64_t seed_;
+};
+
+}  // namespace palmtree::train

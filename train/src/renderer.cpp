@@ -1,0 +1,677 @@
+// Sphere-mesh ray casting, sensor model, clutter and the synthetic frame generator.
+#include <palmtree/train/renderer.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+
+namespace palmtree::train {
+
+namespace {
+
+constexpr float kInf = std::numeric_limits<float>::infinity();
+constexpr float kDeg = 3.14159265358979f / 180.0f;
+constexpr float kNear = 1.0f;  // mm: nothing is rendered nearer than this
+
+using Eigen::Vector3f;
+
+// ---- Prepared primitives (per-frame constants for the per-pixel tests) ---------------------
+
+// Sub-surface codes stored per pixel to recover the normal.
+enum Sub : std::uint8_t { kSphereA = 0, kSphereB = 1, kCone = 2, kFace = 3, kPlane = 4 };
+
+struct PillP {
+  Vector3f c0, c1, w;
+  float r0, r1, r0sq, r1sq;
+  bool cone;      // false when one sphere contains the other
+  float sa, ca2;  // sin(alpha), cos^2(alpha) of the tangent cone
+  float h0, h1;   // axial range of the cone's lateral surface (from c0)
+  float sa_ca;    // sin * cos (for the normal)
+  float ca;
+};
+
+PillP prepare(const Pill& p) {
+  PillP q;
+  q.c0 = p.a.c;
+  q.c1 = p.b.c;
+  q.r0 = p.a.r;
+  q.r1 = p.b.r;
+  q.r0sq = q.r0 * q.r0;
+  q.r1sq = q.r1 * q.r1;
+  const Vector3f axis = q.c1 - q.c0;
+  const float L = axis.norm();
+  q.cone = L > std::fabs(q.r0 - q.r1) + 1e-4f;
+  q.w = q.cone ? Vector3f(axis / L) : Vector3f::UnitZ();
+  q.sa = q.cone ? (q.r0 - q.r1) / L : 0.0f;
+  q.ca2 = 1.0f - q.sa * q.sa;
+  q.ca = std::sqrt(std::max(0.0f, q.ca2));
+  q.sa_ca = q.sa * q.ca;
+  q.h0 = q.r0 * q.sa;
+  q.h1 = L + q.r1 * q.sa;
+  return q;
+}
+
+// Nearest entry of the ray (d, |d|^2 = a) into the pill; sub-surface in `sub`.
+inline float hit_pill(const PillP& p, const Vector3f& d, float a, float inv_a, std::uint8_t& sub) {
+  float best = kInf;
+  // Sphere 0 and the cone, in coordinates centred on the foot of c0 on the ray.
+  const float tr0 = d.dot(p.c0) * inv_a;
+  const Vector3f e = tr0 * d - p.c0;
+  const float ee = e.squaredNorm();
+  if (ee <= p.r0sq) {
+    const float t = tr0 - std::sqrt((p.r0sq - ee) * inv_a);
+    if (t > kNear) {
+      best = t;
+      sub = kSphereA;
+    }
+  }
+  {
+    const float tr1 = d.dot(p.c1) * inv_a;
+    const Vector3f e1 = tr1 * d - p.c1;
+    const float ee1 = e1.squaredNorm();
+    if (ee1 <= p.r1sq) {
+      const float t = tr1 - std::sqrt((p.r1sq - ee1) * inv_a);
+      if (t > kNear && t < best) {
+        best = t;
+        sub = kSphereB;
+      }
+    }
+  }
+  if (p.cone) {
+    // Point s along the ray from the foot: q = s d + e (e . d = 0). Axial h = s dw + ew,
+    // lateral surface: ca^2 (|q|^2 - h^2) = (r0 - sa h)^2 with r0 - sa h >= 0, h in [h0, h1].
+    const float dw = d.dot(p.w);
+    const float ew = e.dot(p.w);
+    const float g0 = p.r0 - p.sa * ew;
+    const float A = p.ca2 * (a - dw * dw) - p.sa * p.sa * dw * dw;
+    const float B = 2.0f * dw * (p.sa * g0 - p.ca2 * ew);
+    const float C = p.ca2 * (ee - ew * ew) - g0 * g0;
+    if (std::fabs(A) > 1e-9f) {
+      const float disc = B * B - 4.0f * A * C;
+      if (disc >= 0.0f) {
+        const float sq = std::sqrt(disc);
+        const float inv2a = 0.5f / A;
+        const float s1 = (-B - sq) * inv2a, s2 = (-B + sq) * inv2a;
+        for (float s : {std::min(s1, s2), std::max(s1, s2)}) {
+          const float t = tr0 + s;
+          if (t <= kNear || t >= best) continue;
+          const float h = s * dw + ew;
+          if (h < p.h0 || h > p.h1 || p.r0 - p.sa * h < 0.0f) continue;
+          best = t;
+          sub = kCone;
+          break;
+        }
+      }
+    }
+  }
+  return best;
+}
+
+Vector3f pill_normal(const PillP& p, std::uint8_t sub, const Vector3f& x) {
+  if (sub == kSphereA) return (x - p.c0).normalized();
+  if (sub == kSphereB) return (x - p.c1).normalized();
+  const Vector3f q = x - p.c0;
+  const Vector3f radial = q - q.dot(p.w) * p.w;
+  return (p.sa * p.w + p.ca * radial.normalized()).normalized();
+}
+
+struct TriP {
+  Vector3f k1, k2, qvec, n;  // det = d.k1, u = d.k2 / det, v = d.qvec / det, t = T / det
+  float T;
+};
+
+TriP prepare(const Triangle& tr) {
+  const Vector3f e1 = tr.v[1] - tr.v[0], e2 = tr.v[2] - tr.v[0], tv = -tr.v[0];
+  TriP q;
+  q.k1 = e2.cross(e1);
+  q.k2 = e2.cross(tv);
+  q.qvec = tv.cross(e1);
+  q.T = e2.dot(q.qvec);
+  q.n = tr.n;
+  return q;
+}
+
+inline float hit_tri(const TriP& p, const Vector3f& d) {
+  const float det = d.dot(p.k1);
+  if (std::fabs(det) < 1e-12f) return kInf;
+  const float inv = 1.0f / det;
+  const float u = d.dot(p.k2) * inv;
+  if (u < 0.0f || u > 1.0f) return kInf;
+  const float v = d.dot(p.qvec) * inv;
+  if (v < 0.0f || u + v > 1.0f) return kInf;
+  const float t = p.T * inv;
+  return t > kNear ? t : kInf;
+}
+
+inline float hit_plane(const Plane& p, const Vector3f& d) {
+  const float nd = p.n.dot(d);
+  if (nd >= -1e-9f) return kInf;  // back-facing or parallel
+  const float t = p.n.dot(p.q) / nd;
+  return (t > kNear && t >= p.z_min) ? t : kInf;
+}
+
+// ---- Projected bounds ----------------------------------------------------------------------
+
+struct Box {
+  float u0, u1, v0, v1;
+  void unite(const Box& b) {
+    u0 = std::min(u0, b.u0);
+    u1 = std::max(u1, b.u1);
+    v0 = std::min(v0, b.v0);
+    v1 = std::max(v1, b.v1);
+  }
+};
+
+Box full_box(const Intrinsics& K) {
+  return {0.0f, static_cast<float>(K.width - 1), 0.0f, static_cast<float>(K.height - 1)};
+}
+
+// Exact image extent of a sphere along one axis (x or y with z): tangent planes through the
+// camera containing the other image axis.
+bool sphere_extent(float x, float z, float r, float f, float c, float& lo, float& hi) {
+  const float rho = std::sqrt(x * x + z * z);
+  if (r >= rho * 0.999f) return false;
+  const float th = std::atan2(x, z), dl = std::asin(r / rho);
+  const float a = th - dl, b = th + dl;
+  constexpr float kLimit = 1.55f;  // ~89 deg
+  if (a <= -kLimit || b >= kLimit) return false;
+  lo = f * std::tan(a) + c;
+  hi = f * std::tan(b) + c;
+  return true;
+}
+
+Box sphere_box(const Vector3f& c, float r, const Intrinsics& K) {
+  Box b = full_box(K);
+  if (c.z() - r <= kNear) return b;
+  float lo, hi;
+  if (sphere_extent(c.x(), c.z(), r, K.fx, K.cx, lo, hi)) {
+    b.u0 = lo;
+    b.u1 = hi;
+  }
+  if (sphere_extent(c.y(), c.z(), r, K.fy, K.cy, lo, hi)) {
+    b.v0 = lo;
+    b.v1 = hi;
+  }
+  return b;
+}
+
+Box tri_box(const Triangle& t, const Intrinsics& K) {
+  Box b{kInf, -kInf, kInf, -kInf};
+  for (const auto& v : t.v) {
+    if (v.z() <= kNear) return full_box(K);
+    const float u = K.fx * v.x() / v.z() + K.cx, w = K.fy * v.y() / v.z() + K.cy;
+    b.unite({u, u, w, w});
+  }
+  return b;
+}
+
+// Integer pixel range [u0, u1] x [v0, v1] inside the image; false if empty.
+bool clip(const Box& b, const Intrinsics& K, int& u0, int& u1, int& v0, int& v1) {
+  if (!(b.u1 >= 0.0f) || !(b.v1 >= 0.0f) || !(b.u0 <= K.width - 1.0f) || !(b.v0 <= K.height - 1.0f))
+    return false;
+  u0 = std::max(0, static_cast<int>(std::floor(b.u0)));
+  u1 = std::min(K.width - 1, static_cast<int>(std::ceil(b.u1)));
+  v0 = std::max(0, static_cast<int>(std::floor(b.v0)));
+  v1 = std::min(K.height - 1, static_cast<int>(std::ceil(b.v1)));
+  return u0 <= u1 && v0 <= v1;
+}
+
+bool is_hand_or_forearm(std::uint8_t l) { return part::is_hand(l) || l == part::kForearm; }
+
+}  // namespace
+
+// ---- Scene ---------------------------------------------------------------------------------
+
+bool Scene::add_wedge_faces(const Sphere& s0, const Sphere& s1, const Sphere& s2,
+                            std::uint8_t label) {
+  // Unit n with n . c_i + r_i equal for all i: n . e1 = r0 - r1, n . e2 = r0 - r2.
+  const Vector3f e1 = s1.c - s0.c, e2 = s2.c - s0.c;
+  const Vector3f m = e1.cross(e2);
+  if (m.norm() < 1e-6f) return false;
+  const double g11 = e1.dot(e1), g12 = e1.dot(e2), g22 = e2.dot(e2);
+  const double b1 = s0.r - s1.r, b2 = s0.r - s2.r;
+  const double det = g11 * g22 - g12 * g12;
+  const double al = (b1 * g22 - b2 * g12) / det, be = (b2 * g11 - b1 * g12) / det;
+  const Vector3f n0 = (static_cast<float>(al) * e1 + static_cast<float>(be) * e2);
+  const float rest = 1.0f - n0.squaredNorm();
+  if (rest <= 1e-6f) return false;
+  const Vector3f mu = m.normalized();
+  for (float sign : {1.0f, -1.0f}) {
+    const Vector3f n = (n0 + sign * std::sqrt(rest) * mu).normalized();
+    Triangle t;
+    t.v = {s0.c + s0.r * n, s1.c + s1.r * n, s2.c + s2.r * n};
+    t.n = n;
+    t.label = label;
+    triangles.push_back(t);
+  }
+  return true;
+}
+
+void Scene::add_wedge(const Sphere& s0, const Sphere& s1, const Sphere& s2, std::uint8_t label) {
+  pills.push_back({s0, s1, label});
+  pills.push_back({s1, s2, label});
+  pills.push_back({s2, s0, label});
+  add_wedge_faces(s0, s1, s2, label);
+}
+
+void Scene::append(const Scene& o) {
+  pills.insert(pills.end(), o.pills.begin(), o.pills.end());
+  triangles.insert(triangles.end(), o.triangles.begin(), o.triangles.end());
+  planes.insert(planes.end(), o.planes.begin(), o.planes.end());
+}
+
+float Scene::max_z() const {
+  float z = -kInf;
+  for (const auto& p : pills) z = std::max({z, p.a.c.z() + p.a.r, p.b.c.z() + p.b.r});
+  for (const auto& t : triangles)
+    for (const auto& v : t.v) z = std::max(z, v.z());
+  return z;
+}
+
+Scene hand_scene(const HandShape& shape, const HandPose& pose,
+                 const Eigen::Isometry3f& camera_from_hand, bool forearm) {
+  const Skeleton sk = forward_kinematics(shape, pose);
+  Scene s;
+  s.pills.reserve(24);
+  auto cam = [&](const Vector3f& p) -> Vector3f { return camera_from_hand * p; };
+  for (int f = 0; f < kNumFingers; ++f) {
+    const FingerShape& fs = shape.fingers[f];
+    for (int b = 0; b < 3; ++b) {
+      Vector3f end = sk.joints[finger_joint(f, b + 1)];
+      // The TIP joint sits half a tip radius inside the end of the finger.
+      if (b == 2) end -= 0.5f * fs.radius[3] * sk.bone[3 * f + 2].col(1);
+      s.pills.push_back({{cam(sk.joints[finger_joint(f, b)]), fs.radius[b]},
+                         {cam(end), fs.radius[b + 1]},
+                         part::finger_bone(f, b)});
+    }
+  }
+  std::array<Sphere, 4> palm;
+  for (int i = 0; i < 4; ++i) palm[i] = {cam(shape.palm_centre[i]), shape.palm_radius[i]};
+  // Wedges (0, 1, 2) and (0, 2, 3); the shared edge (0, 2) once.
+  s.pills.push_back({palm[0], palm[1], part::kPalm});
+  s.pills.push_back({palm[1], palm[2], part::kPalm});
+  s.pills.push_back({palm[2], palm[0], part::kPalm});
+  s.pills.push_back({palm[2], palm[3], part::kPalm});
+  s.pills.push_back({palm[3], palm[0], part::kPalm});
+  s.add_wedge_faces(palm[0], palm[1], palm[2], part::kPalm);
+  s.add_wedge_faces(palm[0], palm[2], palm[3], part::kPalm);
+  if (forearm) {
+    const Eigen::Matrix3f& F = sk.forearm;
+    const float hw = shape.forearm_half_width, r = shape.forearm_radius, L = shape.forearm_length;
+    for (float side : {1.0f, -1.0f}) {
+      const Vector3f a = F * Vector3f(side * hw, -0.1f * r, 0.0f);
+      const Vector3f b = F * Vector3f(side * hw * 1.1f, -L, 0.0f);
+      s.pills.push_back({{cam(a), r}, {cam(b), r * 1.15f}, part::kForearm});
+    }
+  }
+  return s;
+}
+
+// ---- Viewpoint -----------------------------------------------------------------------------
+
+Eigen::Matrix3f view_rotation(float yaw, float pitch, float roll) {
+  using Eigen::AngleAxisf;
+  const Eigen::Matrix3f base = Eigen::Vector3f(1.0f, -1.0f, -1.0f).asDiagonal();
+  return (AngleAxisf(roll * kDeg, Vector3f::UnitZ()) *
+          AngleAxisf(-pitch * kDeg, Vector3f::UnitX()) * AngleAxisf(yaw * kDeg, Vector3f::UnitY()))
+             .toRotationMatrix() *
+         base;
+}
+
+Eigen::Isometry3f camera_from_hand(const HandShape& shape, const Viewpoint& view) {
+  Eigen::Isometry3f T = Eigen::Isometry3f::Identity();
+  T.linear() = view_rotation(view.yaw, view.pitch, view.roll);
+  T.translation() = view.position - T.linear() * shape.palm_centre_point();
+  return T;
+}
+
+Viewpoint lerp(const Viewpoint& a, const Viewpoint& b, float t) {
+  Viewpoint v;
+  v.yaw = a.yaw + t * (b.yaw - a.yaw);
+  v.pitch = a.pitch + t * (b.pitch - a.pitch);
+  v.roll = a.roll + t * (b.roll - a.roll);
+  v.position = a.position + t * (b.position - a.position);
+  return v;
+}
+
+// ---- Rendering -----------------------------------------------------------------------------
+
+RayHit cast_ray(const Scene& scene, float x, float y) {
+  const Vector3f d(x, y, 1.0f);
+  const float a = d.squaredNorm(), inv_a = 1.0f / a;
+  RayHit best;
+  float bt = kInf;
+  for (const Pill& p : scene.pills) {
+    const PillP q = prepare(p);
+    std::uint8_t sub = 0;
+    const float t = hit_pill(q, d, a, inv_a, sub);
+    if (t < bt) {
+      bt = t;
+      best.normal = pill_normal(q, sub, t * d);
+      best.label = p.label;
+    }
+  }
+  for (const Triangle& tr : scene.triangles) {
+    const float t = hit_tri(prepare(tr), d);
+    if (t < bt) {
+      bt = t;
+      best.normal = tr.n;
+      best.label = tr.label;
+    }
+  }
+  for (const Plane& pl : scene.planes) {
+    const float t = hit_plane(pl, d);
+    if (t < bt) {
+      bt = t;
+      best.normal = pl.n;
+      best.label = pl.label;
+    }
+  }
+  best.hit = bt < kInf;
+  best.t = best.hit ? bt : 0.0f;
+  return best;
+}
+
+Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& sensor,
+                   std::uint64_t noise_seed) {
+  const int W = K.width, H = K.height;
+  const std::size_t N = static_cast<std::size_t>(W) * H;
+  Frame fr;
+  fr.resize(K);
+  fr.labels.assign(N, part::kNone);
+  fr.normals.assign(3 * N, 0.0f);
+  std::vector<float> zb(N, kInf);
+  std::vector<std::int32_t> id(N, -1);
+  std::vector<std::uint8_t> sub(N, 0);
+  std::vector<float> rx(W), ry(H);
+  for (int u = 0; u < W; ++u) rx[u] = (u - K.cx) / K.fx;
+  for (int v = 0; v < H; ++v) ry[v] = (v - K.cy) / K.fy;
+
+  const int np = static_cast<int>(scene.pills.size());
+  const int nt = static_cast<int>(scene.triangles.size());
+  std::vector<PillP> pills(np);
+  std::vector<TriP> tris(nt);
+  for (int i = 0; i < np; ++i) {
+    const Pill& p = scene.pills[i];
+    pills[i] = prepare(p);
+    Box b = sphere_box(p.a.c, p.a.r, K);
+    b.unite(sphere_box(p.b.c, p.b.r, K));
+    int u0, u1, v0, v1;
+    if (!clip(b, K, u0, u1, v0, v1)) continue;
+    const PillP& q = pills[i];
+    for (int v = v0; v <= v1; ++v) {
+      const std::size_t row = static_cast<std::size_t>(v) * W;
+      for (int u = u0; u <= u1; ++u) {
+        const Vector3f d(rx[u], ry[v], 1.0f);
+        const float a = d.squaredNorm();
+        std::uint8_t s = 0;
+        const float t = hit_pill(q, d, a, 1.0f / a, s);
+        if (t < zb[row + u]) {
+          zb[row + u] = t;
+          id[row + u] = i;
+          sub[row + u] = s;
+        }
+      }
+    }
+  }
+  for (int i = 0; i < nt; ++i) {
+    tris[i] = prepare(scene.triangles[i]);
+    int u0, u1, v0, v1;
+    if (!clip(tri_box(scene.triangles[i], K), K, u0, u1, v0, v1)) continue;
+    for (int v = v0; v <= v1; ++v) {
+      const std::size_t row = static_cast<std::size_t>(v) * W;
+      for (int u = u0; u <= u1; ++u) {
+        const float t = hit_tri(tris[i], Vector3f(rx[u], ry[v], 1.0f));
+        if (t < zb[row + u]) {
+          zb[row + u] = t;
+          id[row + u] = np + i;
+          sub[row + u] = kFace;
+        }
+      }
+    }
+  }
+  for (int i = 0; i < static_cast<int>(scene.planes.size()); ++i) {
+    const Plane& pl = scene.planes[i];
+    for (int v = 0; v < H; ++v) {
+      const std::size_t row = static_cast<std::size_t>(v) * W;
+      for (int u = 0; u < W; ++u) {
+        const float t = hit_plane(pl, Vector3f(rx[u], ry[v], 1.0f));
+        if (t < zb[row + u]) {
+          zb[row + u] = t;
+          id[row + u] = np + nt + i;
+          sub[row + u] = kPlane;
+        }
+      }
+    }
+  }
+
+  Rng rng(noise_seed, 0x5e7507);
+  const float inv400sq = 1.0f / (400.0f * 400.0f);
+  for (int v = 0; v < H; ++v) {
+    for (int u = 0; u < W; ++u) {
+      const std::size_t k = static_cast<std::size_t>(v) * W + u;
+      const int i = id[k];
+      if (i < 0) continue;
+      const Vector3f d(rx[u], ry[v], 1.0f);
+      const float t = zb[k];
+      Vector3f n;
+      std::uint8_t label;
+      if (i < np) {
+        n = pill_normal(pills[i], sub[k], t * d);
+        label = scene.pills[i].label;
+      } else if (i < np + nt) {
+        n = tris[i - np].n;
+        label = scene.triangles[i - np].label;
+      } else {
+        n = scene.planes[i - np - nt].n;
+        label = scene.planes[i - np - nt].label;
+      }
+      float z = t;
+      if (sensor.noise) {
+        const float c = std::fabs(n.dot(d)) / d.norm();
+        if (c < sensor.grazing_lo) continue;
+        if (c < sensor.grazing_hi &&
+            rng.uniform() < (sensor.grazing_hi - c) / (sensor.grazing_hi - sensor.grazing_lo))
+          continue;
+        if (rng.uniform() < sensor.dropout) continue;
+        const float sd =
+            sensor.sigma_scale * (sensor.sigma_base + sensor.sigma_quad * z * z * inv400sq);
+        z += sd * rng.normal();
+        z = std::round(z / sensor.quantum) * sensor.quantum;
+        if (z <= 0.0f) continue;
+      }
+      fr.depth[k] = z;
+      fr.labels[k] = label;
+      if (is_hand_or_forearm(label)) {
+        fr.normals[3 * k] = n.x();
+        fr.normals[3 * k + 1] = n.y();
+        fr.normals[3 * k + 2] = n.z();
+      }
+    }
+  }
+  if (sensor.noise && sensor.speckles > 0) {
+    float zlo = kInf, zhi = 0.0f;
+    for (std::size_t k = 0; k < N; ++k)
+      if (fr.depth[k] > 0.0f) {
+        zlo = std::min(zlo, fr.depth[k]);
+        zhi = std::max(zhi, fr.depth[k]);
+      }
+    if (zhi > 0.0f) {
+      for (int s = 0; s < sensor.speckles; ++s) {
+        const std::size_t k = static_cast<std::size_t>(rng.below(static_cast<int>(N)));
+        const float z = std::round(rng.uniform(std::max(100.0f, zlo - 100.0f), zhi + 500.0f));
+        if (is_hand_or_forearm(fr.labels[k])) continue;  // speckles only off the hand
+        fr.depth[k] = z;
+        fr.labels[k] = part::kClutter;
+      }
+    }
+  }
+  return fr;
+}
+
+Frame render(const HandShape& shape, const HandPose& pose,
+             const Eigen::Isometry3f& camera_from_hand, const Intrinsics& K,
+             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter) {
+  Scene scene = hand_scene(shape, pose, camera_from_hand);
+  if (clutter) scene.append(*clutter);
+  Frame fr = render_scene(scene, K, sensor, noise_seed);
+  const Joints local = joints_local(shape, pose);
+  for (int j = 0; j < kNumJoints; ++j) fr.joints[j] = camera_from_hand * local[j];
+  fr.has_joints = true;
+  return fr;
+}
+
+// ---- Generator -----------------------------------------------------------------------------
+
+namespace {
+
+// Clutter behind the hand: a wall, a table and/or a torso, all farther than the hand's
+// farthest point plus a gap.
+Scene make_clutter(Rng& rng, const Scene& hand, const Intrinsics& K) {
+  float ymax = -kInf;
+  Vector3f centre = Vector3f::Zero();
+  for (const auto& p : hand.pills) {
+    ymax = std::max({ymax, p.a.c.y() + p.a.r, p.b.c.y() + p.b.r});
+    centre += 0.5f * (p.a.c + p.b.c);
+  }
+  centre /= static_cast<float>(std::max<std::size_t>(1, hand.pills.size()));
+  const float zlim = hand.max_z() + rng.uniform(60.0f, 200.0f);
+  bool wall = rng.chance(0.8f), table = rng.chance(0.5f), body = rng.chance(0.6f);
+  if (!wall && !table && !body) wall = true;
+  Scene c;
+  if (body) {
+    const float r = rng.uniform(130.0f, 190.0f);
+    const float x = centre.x() + rng.uniform(-150.0f, 150.0f);
+    const float z = zlim + r + rng.uniform(0.0f, 250.0f);
+    const float y = centre.y() + rng.uniform(-250.0f, 100.0f);
+    c.pills.push_back(
+        {{Vector3f(x, y, z), r}, {Vector3f(x, y + 600.0f, z + 30.0f), r * 1.1f}, part::kClutter});
+  }
+  if (table) {
+    const float beta = rng.uniform(0.0f, 30.0f) * kDeg;
+    // Plane y + z tan(beta) = h, below the hand at the hand's depth.
+    const float h =
+        std::max(50.0f, ymax + centre.z() * std::tan(beta) + rng.uniform(30.0f, 150.0f));
+    Plane p;
+    p.n = -Vector3f(0.0f, 1.0f, std::tan(beta)).normalized();
+    p.q = Vector3f(0.0f, h, 0.0f);
+    p.z_min = zlim;
+    p.label = part::kClutter;
+    c.planes.push_back(p);
+  }
+  if (wall) {
+    const Eigen::Matrix3f R =
+        (Eigen::AngleAxisf(rng.uniform(-25.0f, 25.0f) * kDeg, Vector3f::UnitY()) *
+         Eigen::AngleAxisf(rng.uniform(-20.0f, 20.0f) * kDeg, Vector3f::UnitX()))
+            .toRotationMatrix();
+    Plane p;
+    p.n = R * Vector3f(0.0f, 0.0f, -1.0f);
+    p.q = Vector3f(0.0f, 0.0f, zlim + rng.uniform(150.0f, 900.0f));
+    // Push the wall back until it is beyond zlim at every image corner.
+    for (int it = 0; it < 4; ++it) {
+      float zmin = kInf;
+      for (float u : {0.0f, K.width - 1.0f})
+        for (float v : {0.0f, K.height - 1.0f}) {
+          const Vector3f d((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0f);
+          const float nd = p.n.dot(d);
+          if (nd < 0.0f) zmin = std::min(zmin, p.n.dot(p.q) / nd);
+        }
+      if (zmin >= zlim) break;
+      p.q.z() += zlim - zmin + 20.0f;
+    }
+    p.z_min = zlim;
+    p.label = part::kClutter;
+    c.planes.push_back(p);
+  }
+  return c;
+}
+
+// True if every joint projects at least `margin` pixels inside the image.
+bool joints_in_view(const Joints& local, const Eigen::Isometry3f& T, const Intrinsics& K,
+                    float margin) {
+  for (const auto& j : local) {
+    const Vector3f p = T * j;
+    if (p.z() < 50.0f) return false;
+    const Eigen::Vector2f uv = K.project(p);
+    if (uv.x() < margin || uv.y() < margin || uv.x() > K.width - 1 - margin ||
+        uv.y() > K.height - 1 - margin)
+      return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+SynthGenerator::SynthGenerator(SynthConfig cfg, std::uint64_t seed) : cfg_(cfg), seed_(seed) {
+  if (cfg_.K.width <= 0 || cfg_.K.height <= 0 || !(cfg_.K.fx > 0.0f) || !(cfg_.K.fy > 0.0f))
+    throw Error("SynthGenerator: invalid intrinsics");
+  if (!(cfg_.dist_min > 0.0f) || cfg_.dist_max < cfg_.dist_min || cfg_.yaw_max < cfg_.yaw_min ||
+      cfg_.pitch_max < cfg_.pitch_min || cfg_.roll_max < cfg_.roll_min)
+    throw Error("SynthGenerator: invalid viewpoint ranges (need min <= max, dist > 0)");
+}
+
+SynthSample SynthGenerator::sample(std::uint64_t index) const {
+  Rng rng(seed_, index);
+  SynthSample s;
+  s.shape = sample_shape(rng);
+  bool gesture = cfg_.poses == SynthConfig::Poses::kGestures;
+  if (cfg_.poses == SynthConfig::Poses::kMixed) gesture = rng.chance(0.5f);
+  if (gesture) {
+    s.gesture = rng.below(kNumGestures);
+    s.pose = gesture_pose(static_cast<Gesture>(s.gesture), s.shape, &rng);
+  } else {
+    s.pose = sample_pose(rng);
+  }
+  const Intrinsics& K = cfg_.K;
+  Viewpoint& v = s.view;
+  v.yaw = rng.uniform(cfg_.yaw_min, cfg_.yaw_max);
+  v.pitch = rng.uniform(cfg_.pitch_min, cfg_.pitch_max);
+  v.roll = rng.uniform(cfg_.roll_min, cfg_.roll_max);
+  float dist = rng.uniform(cfg_.dist_min, cfg_.dist_max);
+  float ou = rng.uniform(-0.12f, 0.12f) * K.width, ov = rng.uniform(-0.12f, 0.12f) * K.height;
+  // Keep every joint in view: pull toward the image centre, then back off.
+  const Joints local = joints_local(s.shape, s.pose);
+  for (int it = 0; it < 60; ++it) {
+    v.position = Vector3f(ou / K.fx * dist, ov / K.fy * dist, dist);
+    if (joints_in_view(local, camera_from_hand(s.shape, v), K, 4.0f)) break;
+    ou *= 0.7f;
+    ov *= 0.7f;
+    if (it >= 2) dist *= 1.06f;
+  }
+  s.sensor.noise = cfg_.noise;
+  s.sensor.sigma_scale = rng.uniform(0.8f, 1.5f);
+  s.sensor.dropout = rng.uniform(0.001f, 0.006f);
+  s.sensor.speckles = rng.below(12);
+  if (cfg_.clutter) {
+    const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v));
+    s.clutter = make_clutter(rng, hand, K);
+  }
+  s.noise_seed = rng.next();
+  return s;
+}
+
+Frame SynthGenerator::render(const SynthSample& s) const {
+  Frame fr = train::render(
+      s.shape, s.pose, camera_from_hand(s.shape, s.view), cfg_.K, s.sensor, s.noise_seed,
+      s.clutter.pills.empty() && s.clutter.planes.empty() ? nullptr : &s.clutter);
+  return fr;
+}
+
+Frame SynthGenerator::render(std::uint64_t index) const {
+  Frame fr = render(sample(index));
+  fr.source = "synth seed " + std::to_string(seed_) + " frame " + std::to_string(index);
+  return fr;
+}
+
+SynthSample SynthGenerator::blend(const SynthSample& a, const SynthSample& b, float t,
+                                  std::uint64_t noise_seed) {
+  SynthSample s = a;
+  s.pose = lerp(a.pose, b.pose, t);
+  s.view = lerp(a.view, b.view, t);
+  s.gesture = t < 0.5f ? a.gesture : b.gesture;
+  s.noise_seed = noise_seed;
+  return s;
+}
+
+}  // namespace palmtree::train
