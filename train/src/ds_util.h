@@ -2,6 +2,7 @@
 #pragma once
 
 #include <palmtree/train/frame.h>
+#include <palmtree/train/png_io.h>
 
 #include <cerrno>
 #include <cmath>
@@ -11,6 +12,7 @@
 #include <cstring>
 #include <filesystem>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -142,5 +144,17 @@ inline void check_intrinsics(const Intrinsics& K, const std::string& what) {
         K.fx > 0 && K.fy > 0))
     throw Error(what + ": bad focal length / principal point in intrinsics");
 }
+
+// Defined in msra.cpp: the optional extras of MSRA frame `number` in `dir` (normals, labels),
+// sized by fr.K; and the folder's intrinsics.txt when present.
+void read_msra_extras(Frame& fr, const std::string& dir, std::size_t number);
+std::optional<Intrinsics> read_msra_intrinsics(const std::string& dir);
+
+// Defined in png_depth.cpp: depth from a decoded single-channel 16-bit PNG (value * unit_mm);
+// the image size must match K.
+Frame frame_from_gray16(const PngImage& img, const std::string& path, const Intrinsics& K,
+                        float unit_mm, const char* what);
+// Defined in nyu.cpp: depth from a decoded 8-bit RGB(A) PNG, (G << 8) | B.
+Frame frame_from_nyu_rgb(const PngImage& img, const std::string& path, const Intrinsics& K);
 
 }  // namespace palmtree::train::ds

@@ -58,7 +58,23 @@ MsraHeader read_header(std::FILE* f, const std::string& path, const Intrinsics& 
   return h;
 }
 
-void read_extras(Frame& fr, const std::string& dir, std::size_t number) {
+std::string fmt_joint_line(const Joints& j) {
+  std::string s;
+  char buf[64];
+  for (int k = 0; k < kNumJoints; ++k) {
+    // File convention: y up, z negative.
+    std::snprintf(buf, sizeof buf, "%s%.6f %.6f %.6f", k ? " " : "", static_cast<double>(j[k].x()),
+                  static_cast<double>(-j[k].y()), static_cast<double>(-j[k].z()));
+    s += buf;
+  }
+  s += '\n';
+  return s;
+}
+
+}  // namespace
+
+namespace ds {
+void read_msra_extras(Frame& fr, const std::string& dir, std::size_t number) {
   const std::size_t n = static_cast<std::size_t>(fr.K.width) * fr.K.height;
   const std::string np = msra_frame_path(dir, number, "normals");
   std::error_code ec;
@@ -93,7 +109,7 @@ void read_extras(Frame& fr, const std::string& dir, std::size_t number) {
   }
 }
 
-std::optional<Intrinsics> read_intrinsics_file(const std::string& dir) {
+std::optional<Intrinsics> read_msra_intrinsics(const std::string& dir) {
   const std::string p = dir + "/intrinsics.txt";
   std::error_code ec;
   if (!fs::exists(p, ec)) return std::nullopt;
@@ -115,20 +131,7 @@ std::optional<Intrinsics> read_intrinsics_file(const std::string& dir) {
   return K;
 }
 
-std::string fmt_joint_line(const Joints& j) {
-  std::string s;
-  char buf[64];
-  for (int k = 0; k < kNumJoints; ++k) {
-    // File convention: y up, z negative.
-    std::snprintf(buf, sizeof buf, "%s%.6f %.6f %.6f", k ? " " : "", static_cast<double>(j[k].x()),
-                  static_cast<double>(-j[k].y()), static_cast<double>(-j[k].z()));
-    s += buf;
-  }
-  s += '\n';
-  return s;
-}
-
-}  // namespace
+}  // namespace ds
 
 std::string msra_frame_path(const std::string& dir, std::size_t number, const char* kind) {
   char buf[48];
@@ -320,7 +323,7 @@ MsraFolder::MsraFolder(std::string dir, ReadOptions opts) : dir_(std::move(dir))
   while (dir_.size() > 1 && dir_.back() == '/') dir_.pop_back();
   std::error_code ec;
   if (!fs::is_directory(dir_, ec)) throw Error(dir_ + ": not a directory");
-  if (auto K = read_intrinsics_file(dir_)) opts_.K = *K;
+  if (auto K = ds::read_msra_intrinsics(dir_)) opts_.K = *K;
   ds::check_intrinsics(opts_.K, dir_);
   JointFileIssues issues;
   joints_ = read_msra_joints(dir_ + "/joint.txt", opts_.skip_bad ? &issues : nullptr);
@@ -384,7 +387,7 @@ Frame MsraFolder::load(std::size_t i) const {
   Frame fr = read_msra_depth(msra_frame_path(dir_, number, "depth"), opts_.K);
   fr.has_joints = true;
   fr.joints = joints_[i];
-  read_extras(fr, dir_, number);
+  ds::read_msra_extras(fr, dir_, number);
   return fr;
 }
 

@@ -148,4 +148,141 @@ struct Split {
 };
 Split leave_one_subject_out(const Dataset& ds, int subject);
 
+// ---- Dataset keypoints other than MSRA's 21 ---------------------------------------------------
+// A dataset's own labelled joints (ICVL's 16, NYU's 14) in the camera frame, with the bone
+// structure for drawing and the nearest MSRA joint of each.
+struct Keypoints {
+  std::string dataset;               // "icvl" or "nyu"
+  std::vector<Eigen::Vector3f> uvd;  // as labelled: pixel u, v and depth in mm
+  std::vector<Eigen::Vector3f> xyz;  // camera frame (x right, y down, z forward), mm
+  std::vector<int> parent;           // bone to this joint's parent, -1 for none
+  std::vector<int> finger;           // MSRA finger order (0 index .. 4 thumb), -1 palm
+  std::vector<int> to_msra;          // nearest MSRA joint index, -1 when none
+  std::vector<const char*> names;
+  std::size_t size() const { return uvd.size(); }
+};
+
+// ---- ICVL -------------------------------------------------------------------------------------
+// 320 x 240 16-bit PNG depth in mm; labels.txt lines `name u1 v1 d1 ... u16 v16 d16`.
+inline constexpr int kIcvlNumJoints = 16;
+inline constexpr std::array<const char*, kIcvlNumJoints> kIcvlJointNames = {
+    "palm",      "thumb_root",  "thumb_mid",  "thumb_tip",  "index_root", "index_mid",
+    "index_tip", "middle_root", "middle_mid", "middle_tip", "ring_root",  "ring_mid",
+    "ring_tip",  "pinky_root",  "pinky_mid",  "pinky_tip"};
+// Nearest MSRA joint of each ICVL joint: finger root -> MCP, mid -> PIP, tip -> TIP; thumb root
+// -> thumb_mcp (17), thumb mid -> thumb_pip (18), thumb tip -> 20; the palm centre has none.
+inline constexpr std::array<int, kIcvlNumJoints> kIcvlToMsra = {
+    -1,         kThumbMcp,  kThumbPip, kThumbTip, kIndexMcp, kIndexPip,  kIndexTip,  kMiddleMcp,
+    kMiddlePip, kMiddleTip, kRingMcp,  kRingPip,  kRingTip,  kLittleMcp, kLittlePip, kLittleTip};
+
+struct IcvlLabel {
+  std::string name;  // image path as written in the label file (relative to the Depth folder)
+  std::array<Eigen::Vector3f, kIcvlNumJoints> uvd{};
+  std::array<Eigen::Vector3f, kIcvlNumJoints> xyz{};  // camera frame, backprojected with K
+};
+
+// Reads a 16-bit single-channel PNG in mm of the ICVL size (K.width x K.height).
+Frame read_icvl_depth(const std::string& path, const Intrinsics& K = Intrinsics::icvl());
+// Reads an ICVL label file. With skip_bad, malformed lines are skipped and counted in *skipped.
+std::vector<IcvlLabel> read_icvl_labels(const std::string& path, bool skip_bad = false,
+                                        std::size_t* skipped = nullptr,
+                                        const Intrinsics& K = Intrinsics::icvl());
+Keypoints icvl_keypoints(const IcvlLabel& label);
+
+// An ICVL sequence: a label file plus the folder its image names are relative to (by default
+// <label file's folder>/Depth, as in the ICVL release).
+class IcvlSequence {
+ public:
+  explicit IcvlSequence(const std::string& labels_file, std::string depth_dir = "",
+                        ReadOptions opts = {false, Intrinsics::icvl()});
+  std::size_t size() const { return labels_.size(); }
+  Frame load(std::size_t i) const;  // depth only (has_joints false: ICVL has 16 joints)
+  bool try_load(std::size_t i, Frame& out) const;  // see MsraFolder::try_load
+  const IcvlLabel& label(std::size_t i) const { return labels_.at(i); }
+  std::size_t skipped() const { return skipped_open_ + skipped_load_.load(); }
+
+ private:
+  std::string depth_dir_;
+  ReadOptions opts_;
+  std::vector<IcvlLabel> labels_;
+  std::size_t skipped_open_ = 0;
+  mutable std::atomic<std::size_t> skipped_load_{0};
+};
+
+// ---- NYU --------------------------------------------------------------------------------------
+// 640 x 480 8-bit RGB PNG, depth mm = (G << 8) | B, 0 = none. Labels: 14 (u, v, d) in the
+// evaluation order below. NYU's own 3-D convention has y up (v = cy - fy y / z); the xyz here are
+// in OUR camera frame (y down), i.e. Intrinsics::backproject(u, v, d), so y_ours = -y_nyu.
+inline constexpr int kNyuNumJoints = 14;
+inline constexpr std::array<const char*, kNyuNumJoints> kNyuJointNames = {
+    "pinky_tip", "pinky_mid", "ring_tip",  "ring_mid",   "middle_tip", "middle_mid", "index_tip",
+    "index_mid", "thumb_tip", "thumb_mid", "thumb_root", "palm_1",     "palm_2",     "palm_centre"};
+// MSRA joint of each NYU joint: TIP -> TIP and "mid" (PIP) -> PIP; thumb root -> thumb_mcp is
+// only approximate (see kNyuDirect); the palm points have no MSRA counterpart.
+inline constexpr std::array<int, kNyuNumJoints> kNyuToMsra = {
+    kLittleTip, kLittlePip, kRingTip,  kRingPip,  kMiddleTip, kMiddlePip, kIndexTip,
+    kIndexPip,  kThumbTip,  kThumbPip, kThumbMcp, -1,         -1,         -1};
+// True where the mapping is direct (the 10 TIP and PIP joints), false where only nearest.
+inline constexpr std::array<bool, kNyuNumJoints> kNyuDirect = {
+    true, true, true, true, true, true, true, true, true, true, false, false, false, false};
+
+struct NyuLabels {
+  std::string name;  // leading non-numeric token of the line, if any (e.g. a method name)
+  std::array<Eigen::Vector3f, kNyuNumJoints> uvd{};
+  std::array<Eigen::Vector3f, kNyuNumJoints> xyz{};  // OUR camera frame (y down), mm
+};
+
+// Reads an NYU depth PNG. K must match the image size (default: Intrinsics::nyu()).
+Frame read_nyu_depth(const std::string& path, const Intrinsics& K = Intrinsics::nyu());
+// Reads a text file of NYU labels: one frame per line, 42 numbers (14 x u v d), optionally
+// preceded by a name. With skip_bad, malformed lines are skipped and counted in *skipped.
+std::vector<NyuLabels> read_nyu_labels(const std::string& path, bool skip_bad = false,
+                                       std::size_t* skipped = nullptr,
+                                       const Intrinsics& K = Intrinsics::nyu());
+Keypoints nyu_keypoints(const NyuLabels& labels);
+
+// ---- Generic 16-bit PNG depth ---------------------------------------------------------------
+// A single-channel 16-bit PNG; depth mm = value * unit_mm (0.125 for the SR305, 1 for
+// HANDS2017). The image size must match K exactly.
+Frame read_png_depth(const std::string& path, const Intrinsics& K, float unit_mm);
+
+// Known cameras of the real frames in tests/data/real.
+Intrinsics sr305_intrinsics();    // 640 x 480, f 476.007, c (313.683, 242.755); unit 0.125 mm
+Intrinsics hands17_intrinsics();  // 640 x 480, f 475.066, c (315.945, 245.287); unit 1 mm
+
+// ---- One frame from any supported file ------------------------------------------------------
+enum class Format { kAuto, kMsra, kIcvl, kNyu, kPng };
+// "auto", "msra", "icvl", "nyu", "png" (throws Error otherwise).
+Format parse_format(const std::string& s);
+const char* format_name(Format f);
+
+struct LoadOptions {
+  // Intrinsics to use. MSRA: default the folder's intrinsics.txt, else the MSRA camera. PNG:
+  // default fx = fy = 241.42 * width / 320, principal point at the image centre. ICVL and NYU:
+  // default their own cameras. Given intrinsics must match the image size.
+  std::optional<Intrinsics> K;
+  std::optional<float> unit_mm;  // generic PNG depth unit (default 1 mm)
+  bool joints = true;            // MSRA: take the frame's joints from the folder's joint.txt
+  // ICVL or NYU label file for the frame. Empty: NYU labels are looked for next to the image
+  // (gt_test_frame<N>_uvd_14joints.txt or gt_train_... for depth_<k>_<N>.png).
+  std::string labels_path;
+};
+
+struct LoadedFrame {
+  Frame frame;
+  Format format = Format::kAuto;       // the format actually read
+  std::optional<Keypoints> keypoints;  // ICVL/NYU labels when found
+};
+
+// Loads one frame. kAuto: *.bin -> MSRA (joints from joint.txt next to it when present);
+// 8-bit RGB PNG -> NYU; 16-bit grey PNG -> ICVL if 320 x 240 and neither K nor unit_mm is
+// given, else generic PNG. Used by every command taking --input FRAME.
+Frame load_frame(const std::string& path, Format fmt = Format::kAuto, const LoadOptions& opts = {});
+LoadedFrame load_frame_labelled(const std::string& path, Format fmt = Format::kAuto,
+                                const LoadOptions& opts = {});
+
+// Reads 21 joints in camera-frame mm from a text file of 63 numbers (21 x "x y z", any
+// whitespace or commas) or a JSON object {"joints": [[x, y, z], ... 21 entries]}.
+Joints read_joints_file(const std::string& path);
+
 }  // namespace palmtree::train

@@ -1,0 +1,110 @@
+// palmtree show: draw a depth frame colour-mapped, with its joints and bones, into a PNG.
+#include <palmtree/platform/draw.h>
+#include <palmtree/train/datasets.h>
+
+#include <cstdio>
+#include <sstream>
+
+#include "command.h"
+
+namespace palmtree::cli {
+namespace {
+
+// "fx,fy,cx,cy,w,h" -> Intrinsics.
+Intrinsics parse_intrinsics(const std::string& s) {
+  std::vector<double> v;
+  std::stringstream ss(s);
+  std::string tok;
+  while (std::getline(ss, tok, ',')) {
+    char* end = nullptr;
+    const double x = std::strtod(tok.c_str(), &end);
+    if (tok.empty() || end == tok.c_str() || *end != '\0' || !std::isfinite(x))
+      throw train::Error("--intrinsics: '" + tok + "' is not a number (expected fx,fy,cx,cy,w,h)");
+    v.push_back(x);
+  }
+  if (v.size() != 6)
+    throw train::Error("--intrinsics: expected 6 comma-separated values fx,fy,cx,cy,w,h, got " +
+                       std::to_string(v.size()));
+  Intrinsics K{static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]),
+               static_cast<float>(v[3]), static_cast<int>(v[4]),   static_cast<int>(v[5])};
+  if (!(K.fx > 0 && K.fy > 0) || v[4] != K.width || v[5] != K.height || K.width <= 0 ||
+      K.height <= 0 || K.width > train::kMaxImageSide || K.height > train::kMaxImageSide)
+    throw train::Error("--intrinsics: need fx, fy > 0 and integer 0 < w, h <= " +
+                       std::to_string(train::kMaxImageSide));
+  return K;
+}
+
+struct ShowArgs {
+  std::string input, format = "auto", intrinsics, joints, labels, out;
+  float unit = 0.0f;
+  float near_mm = 0.0f, far_mm = 0.0f;
+  bool no_joints = false;
+};
+
+int run_show(const ShowArgs& a) {
+  train::LoadOptions lo;
+  if (!a.intrinsics.empty()) lo.K = parse_intrinsics(a.intrinsics);
+  if (a.unit != 0.0f) {
+    if (!(a.unit > 0.0f)) throw train::Error("--unit must be > 0 mm");
+    lo.unit_mm = a.unit;
+  }
+  lo.labels_path = a.labels;
+  const train::Format fmt = train::parse_format(a.format);
+  const train::LoadedFrame lf = train::load_frame_labelled(a.input, fmt, lo);
+  const train::Frame& f = lf.frame;
+  platform::DepthColourOptions co;
+  co.near_mm = a.near_mm;
+  co.far_mm = a.far_mm;
+  std::array<float, 2> range{};
+  platform::RgbImage img = platform::colour_depth(f.view(), co, &range);
+  std::string drawn = "no joints";
+  if (!a.no_joints) {
+    if (!a.joints.empty()) {
+      platform::draw_joints(img, f.K, train::read_joints_file(a.joints));
+      drawn = "21 joints from " + a.joints;
+    } else if (f.has_joints) {
+      platform::draw_joints(img, f.K, f.joints);
+      drawn = "21 joints";
+    } else if (lf.keypoints) {
+      platform::draw_keypoints(img, f.K, *lf.keypoints);
+      drawn = std::to_string(lf.keypoints->size()) + " " + lf.keypoints->dataset + " labels";
+    }
+  }
+  platform::write_png(a.out, img);
+  std::size_t valid = 0;
+  for (float d : f.depth) valid += d > 0.0f;
+  std::printf("%s: %s frame %dx%d, %zu valid pixels, colour range %.0f-%.0f mm, %s -> %s\n",
+              a.input.c_str(), train::format_name(lf.format), f.width(), f.height(), valid,
+              static_cast<double>(range[0]), static_cast<double>(range[1]), drawn.c_str(),
+              a.out.c_str());
+  return 0;
+}
+
+const Registrar reg(
+    "show", "Draw a depth frame (colour-mapped) with its joints and bones into a PNG",
+    [](CLI::App& sub) -> std::function<int()> {
+      auto a = std::make_shared<ShowArgs>();
+      sub.add_option("--input", a->input,
+                     "Depth frame: MSRA NNNNNN_depth.bin, ICVL/generic 16-bit PNG, NYU RGB PNG")
+          ->required();
+      sub.add_option("--format", a->format, "Frame format: auto|msra|icvl|nyu|png")
+          ->check(CLI::IsMember({"auto", "msra", "icvl", "nyu", "png"}))
+          ->capture_default_str();
+      sub.add_option("--intrinsics", a->intrinsics,
+                     "Camera as fx,fy,cx,cy,w,h (default: the format's own camera)");
+      sub.add_option("--unit", a->unit, "Depth unit of a generic 16-bit PNG in mm (default 1)");
+      sub.add_option("--joints", a->joints,
+                     "21 camera-frame joints (text of 63 numbers, or JSON {\"joints\": [[x,y,z],"
+                     "...]}) drawn instead of the frame's own");
+      sub.add_option("--labels", a->labels,
+                     "ICVL or NYU label file for the frame (NYU labels next to the image are "
+                     "found automatically)");
+      sub.add_option("--near", a->near_mm, "Colour range start in mm (default: 2nd percentile)");
+      sub.add_option("--far", a->far_mm, "Colour range end in mm (default: 98th percentile)");
+      sub.add_flag("--no-joints", a->no_joints, "Draw the depth only");
+      sub.add_option("--out", a->out, "Output PNG")->required();
+      return [a] { return run_show(*a); };
+    });
+
+}  // namespace
+}  // namespace palmtree::cli

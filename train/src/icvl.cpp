@@ -1,0 +1,109 @@
+// ICVL reader: 16-bit PNG depth in mm, label lines `name u1 v1 d1 ... u16 v16 d16`.
+#include <palmtree/train/datasets.h>
+#include <palmtree/train/png_io.h>
+
+#include <filesystem>
+
+#include "ds_util.h"
+
+namespace palmtree::train {
+namespace fs = std::filesystem;
+
+namespace {
+constexpr long long kMaxLabelBytes = 512ll << 20;
+
+// ICVL bones: palm centre is the root of every finger root; then root -> mid -> tip.
+constexpr std::array<int, kIcvlNumJoints> kIcvlParent = {-1, 0, 1, 2,  0,  4, 5,  0,
+                                                         7,  8, 0, 10, 11, 0, 13, 14};
+// ICVL finger order is thumb, index, middle, ring, pinky; MSRA's is index .. little, thumb.
+constexpr std::array<int, kIcvlNumJoints> kIcvlFinger = {-1, 4, 4, 4, 0, 0, 0, 1,
+                                                         1,  1, 2, 2, 2, 3, 3, 3};
+}  // namespace
+
+Frame read_icvl_depth(const std::string& path, const Intrinsics& K) {
+  return ds::frame_from_gray16(read_png(path), path, K, 1.0f, "an ICVL frame");
+}
+
+std::vector<IcvlLabel> read_icvl_labels(const std::string& path, bool skip_bad,
+                                        std::size_t* skipped, const Intrinsics& K) {
+  ds::check_intrinsics(K, path);
+  const auto lines = ds::read_lines(path, kMaxLabelBytes);
+  std::vector<IcvlLabel> out;
+  std::vector<float> v;
+  std::string what;
+  std::size_t bad = 0;
+  for (std::size_t ln = 0; ln < lines.size(); ++ln) {
+    const std::string& l = lines[ln];
+    if (ds::is_blank(l)) continue;
+    std::size_t b = l.find_first_not_of(" \t");
+    std::size_t e = l.find_first_of(" \t", b);
+    IcvlLabel lab;
+    lab.name = l.substr(b, e == std::string::npos ? std::string::npos : e - b);
+    bool ok = e != std::string::npos && ds::parse_floats(l.c_str() + e, v, &what);
+    if (e == std::string::npos) what = "no values after the image name";
+    if (ok && v.size() != 3 * kIcvlNumJoints) {
+      what = "expected " + std::to_string(3 * kIcvlNumJoints) +
+             " values (16 joints x u v d), got " + std::to_string(v.size());
+      ok = false;
+    }
+    for (int k = 0; ok && k < kIcvlNumJoints; ++k) {
+      lab.uvd[k] = Eigen::Vector3f(v[3 * k], v[3 * k + 1], v[3 * k + 2]);
+      if (!(lab.uvd[k].z() > 0.0f)) {
+        what = "joint " + std::to_string(k) + " (" + kIcvlJointNames[k] + ") has depth <= 0";
+        ok = false;
+      }
+      lab.xyz[k] = K.backproject(lab.uvd[k].x(), lab.uvd[k].y(), lab.uvd[k].z());
+    }
+    if (!ok) {
+      if (!skip_bad) throw Error(path + ": line " + std::to_string(ln + 1) + ": " + what);
+      ++bad;
+      continue;
+    }
+    out.push_back(std::move(lab));
+  }
+  if (skipped) *skipped = bad;
+  return out;
+}
+
+Keypoints icvl_keypoints(const IcvlLabel& label) {
+  Keypoints k;
+  k.dataset = "icvl";
+  for (int j = 0; j < kIcvlNumJoints; ++j) {
+    k.uvd.push_back(label.uvd[j]);
+    k.xyz.push_back(label.xyz[j]);
+    k.parent.push_back(kIcvlParent[j]);
+    k.finger.push_back(kIcvlFinger[j]);
+    k.to_msra.push_back(kIcvlToMsra[j]);
+    k.names.push_back(kIcvlJointNames[j]);
+  }
+  return k;
+}
+
+IcvlSequence::IcvlSequence(const std::string& labels_file, std::string depth_dir, ReadOptions opts)
+    : depth_dir_(std::move(depth_dir)), opts_(opts) {
+  if (depth_dir_.empty()) depth_dir_ = (fs::path(labels_file).parent_path() / "Depth").string();
+  labels_ = read_icvl_labels(labels_file, opts_.skip_bad, &skipped_open_, opts_.K);
+}
+
+Frame IcvlSequence::load(std::size_t i) const {
+  if (i >= labels_.size())
+    throw Error(depth_dir_ + ": ICVL frame " + std::to_string(i) + " out of range (" +
+                std::to_string(labels_.size()) + " frames)");
+  return read_icvl_depth((fs::path(depth_dir_) / labels_[i].name).string(), opts_.K);
+}
+
+bool IcvlSequence::try_load(std::size_t i, Frame& out) const {
+  if (!opts_.skip_bad) {
+    out = load(i);
+    return true;
+  }
+  try {
+    out = load(i);
+    return true;
+  } catch (const Error&) {
+    ++skipped_load_;
+    return false;
+  }
+}
+
+}  // namespace palmtree::train
