@@ -116,9 +116,11 @@ int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float*
   const double cx = ((u0 + u1) * 0.5 - K.cx) * cz * ifx;
   const double cy = ((v0 + v1) * 0.5 - K.cy) * cz * ify;
 
-  // 2. Silhouette and depth-step flags over the box.
+  // 2. Silhouette flags, then depth-step flags over the box. A step between 4-neighbours p, q
+  //    is a discontinuity when it exceeds the bound and also differs by more than the bound
+  //    from the steps just before p and just after q (linear prediction along the line), so
+  //    steep but smooth surfaces are not cut. Both pixels of such a pair are jump pixels.
   const float jump = params_.max_depth_jump_mm;
-  bool any_jump = false;
   for (int v = v0; v <= v1; ++v) {
     const std::size_t row = static_cast<std::size_t>(v) * W;
     for (int u = u0; u <= u1; ++u) {
@@ -126,16 +128,42 @@ int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float*
       if (!(F[i] & kHand)) continue;
       const bool l = u > 0 && (F[i - 1] & kHand), r = u < W - 1 && (F[i + 1] & kHand);
       const bool t = v > 0 && (F[i - W] & kHand), b = v < H - 1 && (F[i + W] & kHand);
-      std::uint8_t f = kHand;
-      if (!(l && r && t && b)) f |= kEdge;
-      if (jump > 0.f) {
-        const float z = Z[i];
-        if ((l && std::fabs(Z[i - 1] - z) > jump) || (r && std::fabs(Z[i + 1] - z) > jump) ||
-            (t && std::fabs(Z[i - W] - z) > jump) || (b && std::fabs(Z[i + W] - z) > jump))
-          f |= kJump;
+      if (!(l && r && t && b)) F[i] |= kEdge;
+    }
+  }
+  bool any_jump = false;
+  if (jump > 0.f) {
+    // Pair (a, b = a + step) on a line; pa = a - step, pb = b + step when they are hand pixels.
+    auto discontinuous = [&](std::size_t a, std::size_t b, bool has_pa, std::size_t pa, bool has_pb,
+                             std::size_t pb) {
+      const float s = Z[b] - Z[a];
+      if (!(std::fabs(s) > jump)) return false;
+      const float sa = has_pa ? Z[a] - Z[pa] : 0.f;
+      const float sb = has_pb ? Z[pb] - Z[b] : 0.f;
+      return std::fabs(s - sa) > jump && std::fabs(s - sb) > jump;
+    };
+    for (int v = v0; v <= v1; ++v) {
+      const std::size_t row = static_cast<std::size_t>(v) * W;
+      for (int u = u0; u <= u1; ++u) {
+        const std::size_t i = row + u;
+        if (!(F[i] & kHand)) continue;
+        if (u + 1 <= u1 && (F[i + 1] & kHand)) {
+          const bool pa = u > 0 && (F[i - 1] & kHand), pb = u + 2 < W && (F[i + 2] & kHand);
+          if (discontinuous(i, i + 1, pa, pa ? i - 1 : i, pb, pb ? i + 2 : i)) {
+            F[i] |= kJump;
+            F[i + 1] |= kJump;
+            any_jump = true;
+          }
+        }
+        if (v + 1 <= v1 && (F[i + W] & kHand)) {
+          const bool pa = v > 0 && (F[i - W] & kHand), pb = v + 2 < H && (F[i + 2 * W] & kHand);
+          if (discontinuous(i, i + W, pa, pa ? i - W : i, pb, pb ? i + 2 * W : i)) {
+            F[i] |= kJump;
+            F[i + W] |= kJump;
+            any_jump = true;
+          }
+        }
       }
-      any_jump = any_jump || (f & kJump);
-      F[i] = f;
     }
   }
 
