@@ -72,7 +72,7 @@ std::vector<std::string> list_msra_folders(const std::string& root) {
     const int sa = subject_from_name(a.filename().string());
     const int sb = subject_from_name(b.filename().string());
     if (sa != sb) return sa < sb;
-    return a.filename().string() < b.filename().string();
+    return natural_less(a.filename().string(), b.filename().string());
   });
   for (const auto& s : subjects) {
     if (has_joint_file(s)) {  // a subject folder given directly as a root of gestures
