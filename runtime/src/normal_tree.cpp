@@ -1,0 +1,321 @@
+#include <palmtree/crc32c.h>
+#include <palmtree/normal_tree.h>
+#include <palmtree/normals.h>
+
+#include <cmath>
+#include <cstring>
+
+namespace palmtree {
+namespace {
+
+using ntree::kHeaderBytes;
+using ntree::kLeafBytes;
+using ntree::kNodeBytes;
+using ntree::kTreeEntryBytes;
+
+std::uint32_t rd_u32(const std::uint8_t* p) {
+  std::uint32_t v;
+  std::memcpy(&v, p, 4);
+  return v;
+}
+float rd_f32(const std::uint8_t* p) {
+  float v;
+  std::memcpy(&v, p, 4);
+  return v;
+}
+NormalTreeNode rd_node(const std::uint8_t* p) {
+  NormalTreeNode n;
+  std::memcpy(&n, p, sizeof n);
+  return n;
+}
+
+NormalTreeCheck fail(NormalTreeStatus s, const char* msg, std::uint32_t index = 0) {
+  return NormalTreeCheck{s, msg, index};
+}
+
+// Walks one tree in pre-order and checks that node `i` starts a subtree of depth
+// <= max_depth - d whose right children sit right after their left subtrees. Returns the
+// index one past the subtree, or 0 on error (0 can never be a valid end). Recursion is
+// bounded by max_depth <= kMaxDepth.
+std::uint32_t walk(const std::uint8_t* nodes, std::uint32_t count, std::uint32_t i, std::uint32_t d,
+                   std::uint32_t max_depth, NormalTreeCheck* err) {
+  const NormalTreeNode n = rd_node(nodes + static_cast<std::size_t>(i) * kNodeBytes);
+  if (n.is_leaf()) return i + 1;
+  if (d >= max_depth) {
+    *err = fail(NormalTreeStatus::kBadStructure, "tree deeper than the header's max_depth", i);
+    return 0;
+  }
+  if (i + 1 >= count) {
+    *err = fail(NormalTreeStatus::kBadStructure, "split node's left child is past the tree end", i);
+    return 0;
+  }
+  if (n.child <= i + 1 || n.child >= count) {
+    *err = fail(NormalTreeStatus::kBadStructure,
+                "split node's right child index out of range or not forward", i);
+    return 0;
+  }
+  const std::uint32_t end_left = walk(nodes, count, i + 1, d + 1, max_depth, err);
+  if (end_left == 0) return 0;
+  if (end_left != n.child) {
+    *err = fail(NormalTreeStatus::kBadStructure,
+                "split node's right child does not follow its left subtree", i);
+    return 0;
+  }
+  return walk(nodes, count, n.child, d + 1, max_depth, err);
+}
+
+}  // namespace
+
+NormalTreeCheck verify_normal_tree(const void* data, std::size_t size, NormalTreeInfo* info) {
+  if (data == nullptr) return fail(NormalTreeStatus::kNullBuffer, "model buffer is null");
+  const auto* b = static_cast<const std::uint8_t*>(data);
+  if (size < kHeaderBytes)
+    return fail(NormalTreeStatus::kTruncated, "model shorter than the 48-byte header");
+  if (std::memcmp(b, ntree::kMagic, 4) != 0)
+    return fail(NormalTreeStatus::kBadMagic, "magic is not 'PTNT' (not a normal tree model)");
+  if (rd_u32(b + 4) != ntree::kFormatVersion)
+    return fail(NormalTreeStatus::kBadVersion, "format version is not 1");
+  const std::uint32_t total = rd_u32(b + 8);
+  if (total > size)
+    return fail(NormalTreeStatus::kTruncated, "model shorter than its header's total length");
+  if (total != size)
+    return fail(NormalTreeStatus::kBadLength, "header's total length differs from the buffer size");
+  if (crc32c(b + 16, size - 16) != rd_u32(b + 12))
+    return fail(NormalTreeStatus::kBadChecksum, "CRC-32C mismatch (corrupt model)");
+
+  NormalTreeInfo in;
+  if (rd_u32(b + 16) != 0) return fail(NormalTreeStatus::kBadHeader, "flags are not 0");
+  in.radius_mm = rd_f32(b + 20);
+  in.background_mm = rd_f32(b + 24);
+  in.max_depth = rd_u32(b + 28);
+  in.theta_levels = rd_u32(b + 32);
+  in.tree_count = rd_u32(b + 36);
+  in.node_count = rd_u32(b + 40);
+  in.leaf_count = rd_u32(b + 44);
+  if (!(in.radius_mm > 0.0f && in.radius_mm <= ntree::kMaxRadiusMm))
+    return fail(NormalTreeStatus::kBadHeader, "radius_mm not in (0, 100]");
+  if (!(in.background_mm > 0.0f && in.background_mm <= ntree::kMaxBackgroundMm))
+    return fail(NormalTreeStatus::kBadHeader, "background_mm not in (0, 100000]");
+  if (in.max_depth < 1 || in.max_depth > ntree::kMaxDepth)
+    return fail(NormalTreeStatus::kBadHeader, "max_depth not in [1, 32]");
+  if (in.theta_levels > in.max_depth)
+    return fail(NormalTreeStatus::kBadHeader, "theta_levels greater than max_depth");
+  if (in.tree_count < 1 || in.tree_count > ntree::kMaxTrees)
+    return fail(NormalTreeStatus::kBadHeader, "tree_count not in [1, 64]");
+  if (in.node_count < 1 || in.node_count > ntree::kMaxNodes)
+    return fail(NormalTreeStatus::kBadHeader, "node_count not in [1, 2^24]");
+  if (in.leaf_count < 1 || in.leaf_count > in.node_count)
+    return fail(NormalTreeStatus::kBadHeader, "leaf_count not in [1, node_count]");
+  const std::uint64_t expect = kHeaderBytes + std::uint64_t{kTreeEntryBytes} * in.tree_count +
+                               std::uint64_t{kNodeBytes} * in.node_count +
+                               std::uint64_t{kLeafBytes} * in.leaf_count;
+  if (expect != size)
+    return fail(NormalTreeStatus::kBadLength, "total length does not match the header's counts");
+
+  const std::uint8_t* table = b + kHeaderBytes;
+  const std::uint8_t* nodes = table + kTreeEntryBytes * in.tree_count;
+  const std::uint8_t* leaves = nodes + kNodeBytes * in.node_count;
+
+  // Tree table: contiguous, non-empty, covering all nodes.
+  std::uint64_t next = 0;
+  for (std::uint32_t t = 0; t < in.tree_count; ++t) {
+    const std::uint32_t first = rd_u32(table + kTreeEntryBytes * t);
+    const std::uint32_t count = rd_u32(table + kTreeEntryBytes * t + 4);
+    if (first != next)
+      return fail(NormalTreeStatus::kBadTreeTable,
+                  "tree's first_node does not follow the previous tree", t);
+    if (count < 1 || count > in.node_count - first)
+      return fail(NormalTreeStatus::kBadTreeTable, "tree's node_count empty or past the node array",
+                  t);
+    next = std::uint64_t{first} + count;
+  }
+  if (next != in.node_count)
+    return fail(NormalTreeStatus::kBadTreeTable, "trees do not cover the node array");
+
+  // Nodes, one by one.
+  const std::int32_t r2max = ntree::kOffsetSteps * ntree::kOffsetSteps;
+  for (std::uint32_t i = 0; i < in.node_count; ++i) {
+    const NormalTreeNode n = rd_node(nodes + kNodeBytes * static_cast<std::size_t>(i));
+    if (n.is_leaf()) {
+      if (n.leaf() >= in.leaf_count)
+        return fail(NormalTreeStatus::kBadNode, "leaf index out of range", i);
+      std::uint32_t tbits;
+      std::memcpy(&tbits, &n.threshold, 4);
+      if (tbits != 0 || n.off[0] != 0 || n.off[1] != 0 || n.off[2] != 0 || n.off[3] != 0)
+        return fail(NormalTreeStatus::kBadNode, "leaf node's threshold/offsets are not 0", i);
+    } else {
+      if (!std::isfinite(n.threshold) || std::fabs(n.threshold) > ntree::kMaxThreshold)
+        return fail(NormalTreeStatus::kBadNode, "threshold not finite or beyond 1e6", i);
+      for (int k = 0; k < 4; k += 2) {
+        const std::int32_t x = n.off[k], y = n.off[k + 1];
+        if (x < -ntree::kOffsetSteps || y < -ntree::kOffsetSteps || x * x + y * y > r2max)
+          return fail(NormalTreeStatus::kBadNode, "probe offset outside the radius disc", i);
+      }
+    }
+  }
+
+  // Structure, tree by tree.
+  for (std::uint32_t t = 0; t < in.tree_count; ++t) {
+    const std::uint32_t first = rd_u32(table + kTreeEntryBytes * t);
+    const std::uint32_t count = rd_u32(table + kTreeEntryBytes * t + 4);
+    NormalTreeCheck err;
+    const std::uint32_t end =
+        walk(nodes + kNodeBytes * static_cast<std::size_t>(first), count, 0, 0, in.max_depth, &err);
+    if (end == 0) {
+      err.index += first;
+      return err;
+    }
+    if (end != count)
+      return fail(NormalTreeStatus::kBadStructure, "tree has nodes not reachable from its root", t);
+  }
+
+  // Leaves: finite unit vectors.
+  for (std::uint32_t l = 0; l < in.leaf_count; ++l) {
+    const float x = rd_f32(leaves + kLeafBytes * l);
+    const float y = rd_f32(leaves + kLeafBytes * l + 4);
+    const float z = rd_f32(leaves + kLeafBytes * l + 8);
+    if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z))
+      return fail(NormalTreeStatus::kBadLeaf, "leaf normal not finite", l);
+    const float n2 = x * x + y * y + z * z;
+    if (std::fabs(n2 - 1.0f) > 1e-4f)
+      return fail(NormalTreeStatus::kBadLeaf, "leaf normal not unit length", l);
+  }
+  if (info) *info = in;
+  return NormalTreeCheck{};
+}
+
+NormalTreeCheck NormalTree::load(const void* data, std::size_t size) {
+  nodes_ = nullptr;
+  leaves_ = nullptr;
+  trees_ = nullptr;
+  info_ = NormalTreeInfo{};
+  if (data != nullptr && reinterpret_cast<std::uintptr_t>(data) % 4 != 0)
+    return fail(NormalTreeStatus::kMisaligned, "model buffer not 4-byte aligned");
+  NormalTreeInfo in;
+  const NormalTreeCheck c = verify_normal_tree(data, size, &in);
+  if (!c.ok()) return c;
+  const auto* b = static_cast<const std::uint8_t*>(data);
+  trees_ = reinterpret_cast<const std::uint32_t*>(b + kHeaderBytes);
+  nodes_ =
+      reinterpret_cast<const NormalTreeNode*>(b + kHeaderBytes + kTreeEntryBytes * in.tree_count);
+  leaves_ = reinterpret_cast<const float*>(b + kHeaderBytes + kTreeEntryBytes * in.tree_count +
+                                           kNodeBytes * in.node_count);
+  info_ = in;
+  step_mm_ = in.radius_mm / static_cast<float>(ntree::kOffsetSteps);
+  return c;
+}
+
+bool NormalTree::init(int max_w, int max_h, const NormalTreeParams&) {
+  if (!loaded() || max_w <= 0 || max_h <= 0) return false;
+  max_w_ = max_w;
+  max_h_ = max_h;
+  return true;
+}
+
+namespace {
+constexpr int kLanes = 16;
+// A hand pixel is a mask pixel with a measured depth, as in the PCA normals.
+inline bool hand_depth(float z) { return z > 0.0f && z < 1e30f; }
+}  // namespace
+
+void NormalTree::predict_batch(const NormalTreeImage& im, const NormalTreePixel* px, int n,
+                               float* out) const {
+  float acc[kLanes][3] = {};
+  for (std::uint32_t t = 0; t < info_.tree_count; ++t) {
+    const NormalTreeNode* nodes = nodes_ + trees_[2 * t];
+    std::uint32_t idx[kLanes] = {};
+    // Every path has at most max_depth splits (verified), so max_depth steps reach the leaves.
+    for (std::uint32_t step = 0; step < info_.max_depth; ++step) {
+      bool moved = false;
+      for (int l = 0; l < n; ++l) {
+        const NormalTreeNode& nd = nodes[idx[l]];
+        if (nd.is_leaf()) continue;
+        moved = true;
+        const float f = normal_tree_feature(im, px[l], nd.off);
+        idx[l] = f < nd.threshold ? idx[l] + 1 : nd.child;
+      }
+      if (!moved) break;
+    }
+    for (int l = 0; l < n; ++l) {
+      const float* leaf = leaves_ + 3 * static_cast<std::size_t>(nodes[idx[l]].leaf());
+      acc[l][0] += leaf[0];
+      acc[l][1] += leaf[1];
+      acc[l][2] += leaf[2];
+    }
+  }
+  for (int l = 0; l < n; ++l) {
+    float x = acc[l][0], y = acc[l][1], z = acc[l][2];
+    if (info_.tree_count > 1) {
+      const float len = std::sqrt(x * x + y * y + z * z);
+      if (len > 1e-6f) {
+        x /= len;
+        y /= len;
+        z /= len;
+      } else {  // opposite leaves cancelled: fall back to facing the camera
+        x = 0.0f;
+        y = 0.0f;
+        z = -1.0f;
+      }
+    }
+    out[3 * l] = x;
+    out[3 * l + 1] = y;
+    out[3 * l + 2] = z;
+  }
+}
+
+bool NormalTree::predict(const DepthView& depth, const std::uint8_t* mask, int u, int v,
+                         float out[3]) const {
+  if (!loaded() || depth.depth == nullptr || mask == nullptr) return false;
+  const NormalTreeImage im{depth.depth, mask, depth.width(), depth.height(), info_.background_mm};
+  NormalTreePixel px;
+  if (!normal_tree_pixel(im, depth.K.fx, depth.K.fy, step_mm_, u, v, &px)) return false;
+  predict_batch(im, &px, 1, out);
+  return true;
+}
+
+int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
+                        std::uint8_t* edge_out) const {
+  if (!loaded() || max_w_ <= 0 || depth.depth == nullptr || mask == nullptr ||
+      normals_out == nullptr)
+    return -1;
+  const int w = depth.width(), h = depth.height();
+  if (w <= 0 || h <= 0 || w > max_w_ || h > max_h_) return -1;
+  const std::size_t npix = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
+  std::memset(normals_out, 0, npix * 3 * sizeof(float));
+  if (edge_out) std::memset(edge_out, 0, npix);
+  const NormalTreeImage im{depth.depth, mask, w, h, info_.background_mm};
+  NormalTreePixel px[kLanes];
+  std::size_t where[kLanes];
+  float out[kLanes * 3];
+  int n = 0, count = 0;
+  auto flush = [&]() {
+    predict_batch(im, px, n, out);
+    for (int l = 0; l < n; ++l)
+      std::memcpy(normals_out + 3 * where[l], out + 3 * l, 3 * sizeof(float));
+    count += n;
+    n = 0;
+  };
+  const float* Z = depth.depth;
+  auto hand = [&](std::size_t j) { return mask[j] != 0 && hand_depth(Z[j]); };
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      if (!hand(i)) continue;
+      // Silhouette pixels are treated as the PCA normals treat them: in-plane outward normal.
+      const bool edge = u == 0 || v == 0 || u == w - 1 || v == h - 1 || !hand(i - 1) ||
+                        !hand(i + 1) || !hand(i - w) || !hand(i + w);
+      if (edge) {
+        if (edge_out) edge_out[i] = 1;
+        if (silhouette_normal(mask, w, h, u, v, normals_out + 3 * i)) ++count;
+        continue;
+      }
+      if (!normal_tree_pixel(im, depth.K.fx, depth.K.fy, step_mm_, u, v, &px[n])) continue;
+      where[n++] = i;
+      if (n == kLanes) flush();
+    }
+  }
+  if (n > 0) flush();
+  return count;
+}
+
+}  // namespace palmtree
