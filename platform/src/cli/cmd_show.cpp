@@ -2,7 +2,10 @@
 #include <palmtree/platform/draw.h>
 #include <palmtree/train/datasets.h>
 
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <memory>
 #include <sstream>
 
 #include "command.h"
