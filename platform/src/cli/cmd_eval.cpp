@@ -1,0 +1,83 @@
+// palmtree eval: pose accuracy and speed of a model on a labelled dataset or synthetic set.
+#include <palmtree/train/frame_ops.h>
+#include <palmtree/train/metrics.h>
+
+#include <filesystem>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "pose_common.h"
+
+namespace palmtree::cli {
+namespace {
+
+struct EvalArgs {
+  std::string dataset, model, json, plots;
+  int synth = 0, limit = 0, rotate = 0;
+  std::uint64_t seed = 1000;
+  float roll = -1.f;
+  bool no_noise = false;
+};
+
+int run_eval(const EvalArgs& a) {
+  if (a.rotate % 90 != 0) throw train::Error("--rotate must be a multiple of 90 degrees");
+  train::SynthConfig sc;
+  if (a.roll >= 0.f) sc.roll_min = sc.roll_max = a.roll;
+  sc.noise = !a.no_noise;
+  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
+  const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
+  train::LoadedPoseModel model(model_path);
+  train::PoseMetrics metrics;
+  PosePipeline pipe;
+  int pipe_w = 0, pipe_h = 0, missed = 0;
+  for (std::size_t i = 0; i < fs.count; ++i) {
+    train::Frame f = fs.frame(i);
+    if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
+    if (a.rotate) f = train::rotate_frame_90(f, a.rotate / 90);
+    if (f.width() != pipe_w || f.height() != pipe_h) {
+      if (!pipe.init(model.view(), f.width(), f.height()))
+        throw train::Error(model_path + ": cannot initialise the pipeline");
+      pipe_w = f.width();
+      pipe_h = f.height();
+    }
+    const PoseResult r = pipe.estimate(f.view());
+    if (!r.found) ++missed;
+    metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+  }
+  std::printf("%s", metrics.to_text().c_str());
+  if (missed)
+    std::printf("frames without a segmented hand: %d (counted with their error)\n", missed);
+  if (!a.json.empty()) {
+    nlohmann::json j = nlohmann::json::parse(metrics.to_json());
+    j["no_hand_frames"] = missed;
+    j["model"] = model_path;
+    j["rotate_deg"] = a.rotate;
+    train::write_text_file(a.json, j.dump(2));
+  }
+  if (!a.plots.empty()) {
+    std::filesystem::create_directories(a.plots);
+    metrics.write_plots(a.plots);
+  }
+  return 0;
+}
+
+Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed",
+              [](CLI::App& sub) {
+                auto a = std::make_shared<EvalArgs>();
+                sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
+                sub.add_option("--synth", a->synth, "Evaluate on N synthetic frames instead");
+                sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
+                sub.add_option("--roll", a->roll, "Synthetic: fixed in-plane roll (deg)");
+                sub.add_flag("--no-noise", a->no_noise, "Synthetic: no sensor noise");
+                sub.add_option("--rotate", a->rotate,
+                               "Rotate every frame by 0, 90, 180 or 270 deg in the image");
+                sub.add_option("--limit", a->limit, "At most this many frames");
+                sub.add_option("--model", a->model, "Pose model (.ptpm); default: bundled");
+                sub.add_option("--json", a->json, "Write the figures as JSON");
+                sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
+                return [a] { return run_eval(*a); };
+              });
+
+}  // namespace
+}  // namespace palmtree::cli

@@ -1,0 +1,112 @@
+// palmtree train: trains every stage of the pose model (and uses a normal tree when asked).
+#include <palmtree/platform/progress.h>
+
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
+
+#include "pose_common.h"
+
+namespace palmtree::cli {
+namespace {
+
+struct TrainArgs {
+  std::string dataset, out, feature = "normal", finger = "progressive", normals = "pca";
+  std::string normal_model, work_dir;
+  int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
+  int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
+  int min_leaf = 20;
+  std::uint64_t seed = 1;
+  bool quiet = false;
+};
+
+int run_train(const TrainArgs& a) {
+  train::PoseTrainConfig cfg;
+  cfg.feature = parse_feature(a.feature);
+  if (a.finger == "progressive")
+    cfg.finger_mode = FingerMode::kProgressive;
+  else if (a.finger == "whole")
+    cfg.finger_mode = FingerMode::kWhole;
+  else
+    throw train::Error("--finger must be progressive or whole");
+  if (a.normals == "pca") {
+    cfg.normal_method = NormalMethod::kPca;
+  } else if (a.normals == "tree") {
+    cfg.normal_method = NormalMethod::kTree;
+    cfg.normal_tree_path =
+        a.normal_model.empty() ? models_dir() + "/normal_tree.ptn" : a.normal_model;
+  } else {
+    throw train::Error("--normals must be pca or tree");
+  }
+  if (a.trees < 1 || a.trees > 64) throw train::Error("--trees must be in [1, 64]");
+  if (a.depth < 1 || a.depth > 30) throw train::Error("--depth must be in [1, 30]");
+  cfg.forest.num_trees = a.trees;
+  cfg.forest.max_depth = a.depth;
+  cfg.forest.candidate_features = a.candidates;
+  cfg.forest.min_samples_leaf = a.min_leaf;
+  cfg.threads = a.threads;
+  cfg.seed = a.seed;
+  cfg.wrist_samples = a.wrist_samples;
+  cfg.mcp_samples = a.mcp_samples;
+  cfg.finger_samples = a.finger_samples;
+  cfg.work_dir = a.work_dir;
+  train::SynthConfig sc;
+  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
+  train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
+
+  std::mutex mu;
+  std::map<std::string, std::unique_ptr<platform::Progress>> bars;
+  const auto t0 = std::chrono::steady_clock::now();
+  train::PoseModel m = train::train_pose_model(
+      cfg, src,
+      [&](const std::string& s) {
+        if (a.quiet) return;
+        std::lock_guard<std::mutex> l(mu);
+        const double secs =
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        std::fprintf(stderr, "[%7.1fs] %s\n", secs, s.c_str());
+      },
+      [&](const std::string& stage, std::size_t done, std::size_t total) {
+        if (a.quiet) return;
+        std::lock_guard<std::mutex> l(mu);
+        auto& b = bars[stage];
+        if (!b) b = std::make_unique<platform::Progress>(stage, total);
+        const std::size_t have = b->done();
+        if (done > have) b->tick(done - have);
+        if (done >= total) b->finish();
+      });
+  m.save(a.out);
+  std::printf("wrote %s: %zu nodes, %zu bytes\n", a.out.c_str(), m.total_nodes(),
+              static_cast<std::size_t>(std::filesystem::file_size(a.out)));
+  std::printf("%s\n", m.info.c_str());
+  return 0;
+}
+
+Registrar reg("train", "Train the normal tree choice and every pose stage", [](CLI::App& sub) {
+  auto a = std::make_shared<TrainArgs>();
+  sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree with joints");
+  sub.add_option("--synth", a->synth, "Train on N synthetic frames instead");
+  sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
+  sub.add_option("--feature", a->feature, "Split feature: normal (paper) or depth (baseline)");
+  sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
+  sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
+  sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");
+  sub.add_option("--trees", a->trees, "Trees per stage forest");
+  sub.add_option("--depth", a->depth, "Maximum tree depth");
+  sub.add_option("--candidates", a->candidates, "Candidate features per node");
+  sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");
+  sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
+  sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
+  sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
+  sub.add_option("--threads", a->threads, "Training threads");
+  sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
+  sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
+  sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
+  sub.add_flag("--quiet", a->quiet, "No log or progress bars");
+  return [a] { return run_train(*a); };
+});
+
+}  // namespace
+}  // namespace palmtree::cli

@@ -1,0 +1,212 @@
+// The hierarchical FCRF pipeline (paper sections 4-5): segment -> normals -> wrist -> mcp ->
+// palm -> pip -> dip -> tip. See docs/pipeline.md.
+//
+// Every stage is a free function over a list of hand points (3D point, normal, pixel), so the
+// trainer (train/pose_train.cpp) runs exactly the code the device runs, on the same inputs.
+// PosePipeline strings them together with buffers sized once at init(); estimate() never
+// allocates.
+#pragma once
+
+#include <palmtree/features.h>
+#include <palmtree/forest.h>
+#include <palmtree/frames.h>
+#include <palmtree/meanshift.h>
+#include <palmtree/normal_tree.h>
+#include <palmtree/normals.h>
+#include <palmtree/segment.h>
+#include <palmtree/types.h>
+
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
+#include <vector>
+
+namespace palmtree {
+
+enum class NormalMethod : std::uint8_t { kPca = 0, kTree = 1 };
+// progressive: PIP, DIP, TIP each by its own forest in its own frame (paper 5.3-5.4);
+// whole: one forest per finger regresses PIP, DIP and TIP together given the palm pose
+// (the paper's MSRA variant).
+enum class FingerMode : std::uint8_t { kProgressive = 0, kWhole = 1 };
+
+// Stage names, in order, as the profiler reports them.
+enum Stage : int {
+  kStageSegment = 0,
+  kStageNormals,
+  kStageWrist,
+  kStageMcp,
+  kStagePalm,
+  kStagePip,
+  kStageDip,
+  kStageTip,
+  kNumStages
+};
+inline constexpr std::array<const char*, kNumStages> kStageNames = {
+    "segment", "normals", "wrist", "mcp", "palm", "pip", "dip", "tip"};
+
+struct StageSettings {
+  int max_points = 256;       // input budget: points are sub-sampled to at most this many
+  float bandwidth_mm = 15.f;  // mean-shift bandwidth (Gaussian sigma) of the votes
+  float radius_mm = 0.f;      // input points within this distance of the parent joint (0: all)
+};
+
+// A hand point: camera-frame position, unit normal toward the camera (silhouette points carry
+// their in-plane silhouette normal), pixel index, silhouette flag.
+struct HandPoint {
+  Eigen::Vector3f p;
+  Eigen::Vector3f n;
+  std::int32_t pixel;
+  std::uint8_t edge;
+};
+
+// Non-owning view of a trained pose model (the forests of every stage and the palm template).
+struct PoseModelView {
+  FeatureKind feature = FeatureKind::kNormalDifference;
+  NormalMethod normal_method = NormalMethod::kPca;
+  PcaNormalParams pca{};
+  const NormalTree* normal_tree = nullptr;  // loaded tree when normal_method == kTree
+  SegmentParams segment{};
+  FingerMode finger_mode = FingerMode::kProgressive;
+
+  ForestView wrist;                         // 1 joint
+  ForestView mcp;                           // 5 joints (index, middle, ring, little, thumb)
+  std::array<ForestView, 5> pip, dip, tip;  // progressive: 1 joint each
+  std::array<ForestView, 5> finger;         // whole: 3 joints each (PIP, DIP, TIP)
+
+  // Palm template: wrist then the 5 MCPs in palm-frame coordinates (wrist at the origin,
+  // +y toward the middle MCP, +z out of the palm), mm.
+  std::array<Eigen::Vector3f, 6> palm_template{};
+  // Per finger, the in-plane angle of the PIP frame (frames.h pip_frame / finger_angle).
+  std::array<float, 5> finger_angle{};
+  // Per finger and level (PIP, DIP, TIP), the mean offset from the parent joint in that
+  // stage's frame: the estimate when a stage has no input point near its parent.
+  std::array<std::array<Eigen::Vector3f, 3>, 5> fallback{};
+  // Lateral limit of a PIP about its MCP in the finger's frame: |x| <= limit * |(y, z)|
+  // (paper 5.3: the offsets are kept along the finger's direction).
+  float pip_lateral_limit = 0.45f;
+
+  StageSettings wrist_s{256, 15.f, 0.f}, mcp_s{384, 15.f, 0.f}, pip_s{96, 10.f, 30.f},
+      dip_s{64, 8.f, 22.f}, tip_s{64, 8.f, 22.f}, finger_s{128, 10.f, 45.f};
+
+  bool validate() const;  // every forest it needs validates and has the right joint count
+};
+
+// ---- stage building blocks (shared by runtime and training) ---------------------------------
+
+// Deterministic sub-sampling: indices (into pts) of at most `budget` points, evenly strided,
+// optionally restricted to edge / non-edge points and to a ball around `centre`.
+enum class PointFilter : std::uint8_t { kAll, kEdge, kInterior };
+int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
+                  float radius, int budget, int* out);
+
+// Per-thread scratch for running stages: vote storage for up to `joints` x `capacity` votes
+// and an index list. Sized once.
+struct StageScratch {
+  std::vector<Vote> votes;
+  std::vector<VoteBuffer> buffers;
+  std::vector<int> indices;
+  void reserve(int joints, int capacity, int max_points);
+};
+
+struct JointEstimate {
+  Eigen::Vector3f pos = Eigen::Vector3f::Zero();
+  float confidence = 0.f;
+  bool valid = false;
+};
+
+// The frame of a point for a stage. wrist: eq. (9) from the silhouette normal; mcp: eq. (10).
+LocalFrame wrist_point_frame(const HandPoint& h);
+LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist);
+
+// Runs one forest over the selected points with per-point frames (frame_of(point) -> R) or one
+// shared frame, and mean-shifts each joint's votes. out: forest.num_joints estimates.
+// Returns the number of points used.
+int run_wrist_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+                    const StageSettings& s, StageScratch& scratch, JointEstimate* out);
+int run_mcp_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+                  const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& scratch,
+                  JointEstimate* out);
+// Points near `centre` (s.radius_mm), all with frame R.
+int run_shared_frame_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts,
+                           int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
+                           const StageSettings& s, StageScratch& scratch, JointEstimate* out);
+
+// Palm: fits the template to the wrist and MCP estimates (weighted Umeyama with scale clamped
+// to [0.8, 1.25]); replaces the MCPs by the fitted template and returns the palm frame.
+struct PalmPose {
+  LocalFrame frame;                    // y: wrist -> middle MCP, z: palm normal
+  std::array<Eigen::Vector3f, 5> mcp;  // fitted MCPs
+  float scale = 1.f;
+  float rms = 0.f;
+};
+PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist,
+                  const JointEstimate* mcp /*5*/);
+
+// The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
+// pose and the hand points. Uses m.finger_mode.
+void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                       int n, const PalmPose& palm, StageScratch& scratch, Joints& joints,
+                       float* confidence /*21*/, float* stage_us /*pip, dip, tip*/);
+
+// The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
+Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
+                              const Eigen::Vector3f& mcp, const Eigen::Vector3f& pip);
+
+// ---- preprocessing: segmentation, normals, hand points ---------------------------------------
+class FramePrep {
+ public:
+  bool init(int max_w, int max_h, const PoseModelView& m);
+  // Segments (unless `mask` is given: then it is the hand mask), computes normals and the hand
+  // point list. False when the frame is larger than init's or there is no hand.
+  bool run(const DepthView& depth, const std::uint8_t* mask = nullptr);
+
+  const std::uint8_t* mask() const { return mask_.data(); }
+  const float* normals() const { return normals_.data(); }
+  const std::uint8_t* edges() const { return edge_.data(); }
+  const HandPoint* points() const { return points_.data(); }
+  int num_points() const { return num_points_; }
+  const SegmentResult& segment() const { return seg_; }
+  FeatureContext context(const DepthView& depth) const;
+  float segment_us() const { return seg_us_; }
+  float normals_us() const { return normals_us_; }
+
+ private:
+  const PoseModelView* m_ = nullptr;
+  int max_w_ = 0, max_h_ = 0;
+  Segmenter segmenter_;
+  std::vector<std::uint8_t> seg_scratch_;
+  PcaNormals pca_;
+  std::vector<std::uint8_t> mask_, edge_;
+  std::vector<float> normals_;
+  std::vector<HandPoint> points_;
+  int num_points_ = 0;
+  SegmentResult seg_{};
+  float seg_us_ = 0, normals_us_ = 0;
+};
+
+// ---- the whole pipeline ------------------------------------------------------------------------
+struct PoseResult {
+  bool found = false;  // a hand was segmented and every stage ran
+  Joints joints{};
+  std::array<float, kNumJoints> confidence{};
+  std::array<float, kNumStages> stage_us{};  // wall time per stage, microseconds
+  float total_us = 0;
+  int hand_points = 0;
+  float mean_confidence() const;
+};
+
+class PosePipeline {
+ public:
+  // Sizes every buffer for frames up to max_w x max_h. False if the model does not validate.
+  bool init(const PoseModelView& model, int max_w, int max_h);
+  // Estimates the pose. mask: optional hand mask (skips segmentation). Never allocates.
+  PoseResult estimate(const DepthView& depth, const std::uint8_t* mask = nullptr);
+  const FramePrep& prep() const { return prep_; }
+
+ private:
+  const PoseModelView* m_ = nullptr;
+  FramePrep prep_;
+  StageScratch scratch_;
+};
+
+}  // namespace palmtree

@@ -1,0 +1,388 @@
+#include <palmtree/pipeline.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+namespace palmtree {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+float micros_since(Clock::time_point t0) {
+  return std::chrono::duration<float, std::micro>(Clock::now() - t0).count();
+}
+
+bool forest_ok(const ForestView& f, std::uint32_t joints) {
+  return f.nodes != nullptr && f.num_joints == joints && f.num_trees > 0 && f.validate();
+}
+
+std::uint32_t max_trees(const PoseModelView& m) {
+  std::uint32_t t = std::max(m.wrist.num_trees, m.mcp.num_trees);
+  for (int k = 0; k < kNumFingers; ++k)
+    t = std::max(
+        {t, m.pip[k].num_trees, m.dip[k].num_trees, m.tip[k].num_trees, m.finger[k].num_trees});
+  return t;
+}
+
+int max_budget(const PoseModelView& m) {
+  return std::max({m.wrist_s.max_points, m.mcp_s.max_points, m.pip_s.max_points, m.dip_s.max_points,
+                   m.tip_s.max_points, m.finger_s.max_points, 1});
+}
+
+bool finite3(const Eigen::Vector3f& v) { return v.allFinite(); }
+
+// Mean-shifts the votes of each joint of the forest.
+void shift_votes(const ForestView& f, const StageSettings& s, StageScratch& sc,
+                 JointEstimate* out) {
+  MeanShiftParams mp;
+  mp.bandwidth = s.bandwidth_mm;
+  for (std::uint32_t k = 0; k < f.num_joints; ++k) {
+    const VoteBuffer& b = sc.buffers[k];
+    const MeanShiftResult r = mean_shift(b.data, b.count, mp);
+    out[k].pos = r.mode;
+    out[k].confidence = r.confidence();
+    out[k].valid = r.valid;
+  }
+}
+
+void clear_votes(StageScratch& sc, std::uint32_t joints) {
+  for (std::uint32_t k = 0; k < joints && k < sc.buffers.size(); ++k) sc.buffers[k].clear();
+}
+
+}  // namespace
+
+bool PoseModelView::validate() const {
+  if (!forest_ok(wrist, 1) || !forest_ok(mcp, 5)) return false;
+  for (int k = 0; k < kNumFingers; ++k) {
+    if (finger_mode == FingerMode::kProgressive) {
+      if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
+    } else if (!forest_ok(finger[k], 3)) {
+      return false;
+    }
+    if (!std::isfinite(finger_angle[k])) return false;
+    for (const auto& f : fallback[k])
+      if (!finite3(f)) return false;
+  }
+  for (const auto& t : palm_template)
+    if (!finite3(t)) return false;
+  if (normal_method == NormalMethod::kTree && (normal_tree == nullptr || !normal_tree->loaded()))
+    return false;
+  const StageSettings* all[] = {&wrist_s, &pip_s, &mcp_s, &dip_s, &tip_s, &finger_s};
+  for (const StageSettings* s : all)
+    if (s->max_points < 1 || s->max_points > (1 << 16) || !(s->bandwidth_mm > 0.f) ||
+        !(s->radius_mm >= 0.f))
+      return false;
+  return std::isfinite(pip_lateral_limit) && pip_lateral_limit >= 0.f;
+}
+
+int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
+                  float radius, int budget, int* out) {
+  if (budget <= 0 || n <= 0) return 0;
+  const float r2 = radius * radius;
+  auto eligible = [&](const HandPoint& h) {
+    if (filter == PointFilter::kEdge && !h.edge) return false;
+    if (filter == PointFilter::kInterior && h.edge) return false;
+    return radius <= 0.f || (h.p - centre).squaredNorm() <= r2;
+  };
+  int count = 0;
+  for (int i = 0; i < n; ++i) count += eligible(pts[i]) ? 1 : 0;
+  if (count == 0) return 0;
+  // Evenly strided: take eligible point number floor((j + 0.5) * count / budget).
+  const int take = std::min(count, budget);
+  int j = 0, seen = 0;
+  long long next = static_cast<long long>(count) / (2LL * take);
+  for (int i = 0; i < n && j < take; ++i) {
+    if (!eligible(pts[i])) continue;
+    if (seen == next) {
+      out[j++] = i;
+      next = ((2LL * j + 1) * count) / (2LL * take);
+    }
+    ++seen;
+  }
+  return j;
+}
+
+void StageScratch::reserve(int joints, int capacity, int max_points) {
+  votes.assign(static_cast<std::size_t>(joints) * capacity, Vote{});
+  buffers.resize(static_cast<std::size_t>(joints));
+  for (int k = 0; k < joints; ++k)
+    buffers[k] = VoteBuffer(votes.data() + static_cast<std::size_t>(k) * capacity, capacity);
+  indices.assign(static_cast<std::size_t>(max_points), 0);
+}
+
+LocalFrame wrist_point_frame(const HandPoint& h) { return wrist_frame(h.n); }
+LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist) {
+  return mcp_frame(h.n, h.p, wrist);
+}
+
+int run_wrist_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+                    const StageSettings& s, StageScratch& sc, JointEstimate* out) {
+  const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
+  const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
+                              sc.indices.data());
+  clear_votes(sc, f.num_joints);
+  for (int i = 0; i < m; ++i) {
+    const HandPoint& h = pts[sc.indices[i]];
+    const LocalFrame fr = wrist_point_frame(h);
+    if (fr.valid) add_votes(f, ctx, h.p, fr.R, sc.buffers.data());
+  }
+  shift_votes(f, s, sc, out);
+  return m;
+}
+
+int run_mcp_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+                  const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& sc,
+                  JointEstimate* out) {
+  const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
+  const int m =
+      select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm, budget, sc.indices.data());
+  clear_votes(sc, f.num_joints);
+  for (int i = 0; i < m; ++i) {
+    const HandPoint& h = pts[sc.indices[i]];
+    const LocalFrame fr = mcp_point_frame(h, wrist);
+    if (fr.valid) add_votes(f, ctx, h.p, fr.R, sc.buffers.data());
+  }
+  shift_votes(f, s, sc, out);
+  return m;
+}
+
+int run_shared_frame_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts,
+                           int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
+                           const StageSettings& s, StageScratch& sc, JointEstimate* out) {
+  const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
+  const int m =
+      select_points(pts, n, PointFilter::kAll, centre, s.radius_mm, budget, sc.indices.data());
+  clear_votes(sc, f.num_joints);
+  for (int i = 0; i < m; ++i) add_votes(f, ctx, pts[sc.indices[i]].p, R, sc.buffers.data());
+  shift_votes(f, s, sc, out);
+  return m;
+}
+
+PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const JointEstimate* mcp) {
+  Eigen::Vector3f src[6], dst[6];
+  float w[6];
+  src[0] = m.palm_template[0];
+  dst[0] = wrist;
+  w[0] = 1.f;
+  for (int k = 0; k < 5; ++k) {
+    src[k + 1] = m.palm_template[k + 1];
+    dst[k + 1] = mcp[k].pos;
+    w[k + 1] = mcp[k].valid ? std::max(mcp[k].confidence, 0.05f) : 0.f;
+  }
+  RigidFit fit = fit_rigid(src, dst, w, 6, true);
+  if (fit.valid && (fit.s < 0.8f || fit.s > 1.25f)) {
+    // Implausible scale: keep the rotation of a rigid fit and the template's own size.
+    fit = fit_rigid(src, dst, w, 6, false);
+  }
+  PalmPose out;
+  if (!fit.valid) {
+    // Too few usable MCPs: place the template facing the camera, fingers up, at the wrist.
+    fit.R = palm_frame(wrist, wrist + Eigen::Vector3f(0, -1, 0), camera_toward()).R;
+    fit.s = 1.f;
+    fit.t = wrist - fit.R * m.palm_template[0];
+  }
+  for (int k = 0; k < 5; ++k) out.mcp[k] = fit.apply(m.palm_template[k + 1]);
+  const Eigen::Vector3f fitted_wrist = fit.apply(m.palm_template[0]);
+  out.frame = palm_frame(fitted_wrist, out.mcp[kMiddle], fit.R.col(2));
+  out.frame.valid = out.frame.valid && fit.valid;
+  out.scale = fit.s;
+  out.rms = fit.rms;
+  return out;
+}
+
+Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
+                              const Eigen::Vector3f& mcp, const Eigen::Vector3f& pip) {
+  const Eigen::Matrix3f R = pip_frame(palm.frame.R, m.finger_angle[finger]).R;
+  Eigen::Vector3f d = R.transpose() * (pip - mcp);
+  const float lim = m.pip_lateral_limit * std::hypot(d.y(), d.z());
+  d.x() = std::clamp(d.x(), -lim, lim);
+  return mcp + R * d;
+}
+
+void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                       int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
+                       float* confidence, float* stage_us) {
+  const Eigen::Vector3f z_palm = palm.frame.R.col(2);
+  JointEstimate est[3];
+  for (int k = 0; k < kNumFingers; ++k) {
+    const Eigen::Vector3f mcp = palm.mcp[k];
+    const Eigen::Matrix3f R_pip = pip_frame(palm.frame.R, m.finger_angle[k]).R;
+    const int j_pip = finger_joint(k, 1), j_dip = finger_joint(k, 2), j_tip = finger_joint(k, 3);
+    if (m.finger_mode == FingerMode::kWhole) {
+      const auto t0 = Clock::now();
+      run_shared_frame_stage(m.finger[k], ctx, pts, n, mcp, R_pip, m.finger_s, sc, est);
+      for (int l = 0; l < 3; ++l) {
+        const int j = finger_joint(k, l + 1);
+        joints[j] = est[l].valid ? est[l].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][l]);
+        confidence[j] = est[l].valid ? est[l].confidence : 0.f;
+      }
+      joints[j_pip] = constrain_pip(m, k, palm, mcp, joints[j_pip]);
+      stage_us[0] += micros_since(t0);
+      continue;
+    }
+    auto t0 = Clock::now();
+    run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
+    const Eigen::Vector3f pip =
+        constrain_pip(m, k, palm, mcp,
+                      est[0].valid ? est[0].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
+    joints[j_pip] = pip;
+    confidence[j_pip] = est[0].valid ? est[0].confidence : 0.f;
+    stage_us[0] += micros_since(t0);
+
+    t0 = Clock::now();
+    const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
+    run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
+    const Eigen::Vector3f dip =
+        est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
+    joints[j_dip] = dip;
+    confidence[j_dip] = est[0].valid ? est[0].confidence : 0.f;
+    stage_us[1] += micros_since(t0);
+
+    t0 = Clock::now();
+    const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
+    run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
+    joints[j_tip] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
+    confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
+    stage_us[2] += micros_since(t0);
+  }
+}
+
+// ---- FramePrep --------------------------------------------------------------------------------
+
+bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
+  if (max_w <= 0 || max_h <= 0) return false;
+  m_ = &m;
+  max_w_ = max_w;
+  max_h_ = max_h;
+  const std::size_t px = static_cast<std::size_t>(max_w) * max_h;
+  seg_scratch_.assign(Segmenter::scratch_bytes(max_w, max_h), 0);
+  if (!segmenter_.init(seg_scratch_.data(), seg_scratch_.size(), max_w, max_h, m.segment))
+    return false;
+  if (m.normal_method == NormalMethod::kPca) {
+    if (!pca_.init(max_w, max_h, m.pca)) return false;
+  } else if (m.normal_tree == nullptr || !m.normal_tree->loaded()) {
+    return false;
+  }
+  mask_.assign(px, 0);
+  edge_.assign(px, 0);
+  normals_.assign(3 * px, 0.f);
+  points_.resize(px);
+  return true;
+}
+
+bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
+  num_points_ = 0;
+  seg_ = SegmentResult{};
+  seg_us_ = normals_us_ = 0;
+  if (m_ == nullptr || depth.depth == nullptr || depth.width() <= 0 || depth.height() <= 0 ||
+      depth.width() > max_w_ || depth.height() > max_h_)
+    return false;
+  const int w = depth.width(), h = depth.height();
+  const std::size_t px = static_cast<std::size_t>(w) * h;
+  auto t0 = Clock::now();
+  if (mask != nullptr) {
+    std::copy(mask, mask + px, mask_.begin());
+    seg_.found = true;
+  } else {
+    seg_ = segmenter_.run(depth, mask_.data());
+  }
+  seg_us_ = micros_since(t0);
+  if (!seg_.found) return false;
+
+  t0 = Clock::now();
+  int got = 0;
+  if (m_->normal_method == NormalMethod::kPca)
+    got = pca_.compute(depth, mask_.data(), normals_.data(), edge_.data());
+  else
+    got = m_->normal_tree->compute(depth, mask_.data(), normals_.data(), edge_.data());
+  if (got <= 0) {
+    normals_us_ = micros_since(t0);
+    return false;
+  }
+  for (int v = 0; v < h; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      const float* n = &normals_[3 * i];
+      if (!mask_[i] || (n[0] == 0.f && n[1] == 0.f && n[2] == 0.f)) continue;
+      const float z = depth.depth[i];
+      if (!(z > 0.f) || !std::isfinite(z)) continue;
+      HandPoint& hp = points_[static_cast<std::size_t>(num_points_++)];
+      hp.p = depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      hp.n = Eigen::Vector3f(n[0], n[1], n[2]);
+      hp.pixel = static_cast<std::int32_t>(i);
+      hp.edge = edge_[i];
+    }
+  }
+  normals_us_ = micros_since(t0);
+  return num_points_ > 0;
+}
+
+FeatureContext FramePrep::context(const DepthView& depth) const {
+  return FeatureContext::full(depth, normals_.data(), mask_.data());
+}
+
+// ---- PosePipeline -----------------------------------------------------------------------------
+
+float PoseResult::mean_confidence() const {
+  float s = 0;
+  for (float c : confidence) s += c;
+  return s / kNumJoints;
+}
+
+bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
+  m_ = nullptr;
+  if (!model.validate()) return false;
+  if (!prep_.init(max_w, max_h, model)) return false;
+  const int budget = max_budget(model);
+  scratch_.reserve(5, budget * static_cast<int>(max_trees(model)), budget);
+  m_ = &model;
+  return true;
+}
+
+PoseResult PosePipeline::estimate(const DepthView& depth, const std::uint8_t* mask) {
+  PoseResult r;
+  if (m_ == nullptr) return r;
+  const auto t_all = Clock::now();
+  const bool ok = prep_.run(depth, mask);
+  r.stage_us[kStageSegment] = prep_.segment_us();
+  r.stage_us[kStageNormals] = prep_.normals_us();
+  r.hand_points = prep_.num_points();
+  if (!ok) {
+    r.total_us = micros_since(t_all);
+    return r;
+  }
+  const PoseModelView& m = *m_;
+  const FeatureContext ctx = prep_.context(depth);
+  const HandPoint* pts = prep_.points();
+  const int n = prep_.num_points();
+
+  auto t0 = Clock::now();
+  JointEstimate wrist;
+  run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
+  if (!wrist.valid) wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
+  r.joints[kWrist] = wrist.pos;
+  r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  r.stage_us[kStageWrist] = micros_since(t0);
+
+  t0 = Clock::now();
+  JointEstimate mcp[5];
+  run_mcp_stage(m.mcp, ctx, pts, n, wrist.pos, m.mcp_s, scratch_, mcp);
+  r.stage_us[kStageMcp] = micros_since(t0);
+
+  t0 = Clock::now();
+  const PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  for (int k = 0; k < 5; ++k) {
+    r.joints[finger_joint(k, 0)] = palm.mcp[k];
+    r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
+  }
+  r.stage_us[kStagePalm] = micros_since(t0);
+
+  run_finger_stages(m, ctx, pts, n, palm, scratch_, r.joints, r.confidence.data(),
+                    &r.stage_us[kStagePip]);
+  r.found = true;
+  r.total_us = micros_since(t_all);
+  return r;
+}
+
+}  // namespace palmtree

@@ -1,0 +1,64 @@
+#include <palmtree/train/metrics.h>
+
+#include <Eigen/Geometry>
+#include <catch2/catch.hpp>
+
+#include <cmath>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+// A flat right hand facing the camera, fingers up (image -y), thumb side at +x.
+Joints flat_hand(float z) {
+  Joints j{};
+  j[kWrist] = {0, 0, z};
+  const float xs[5] = {20, 0, -20, -38, 40};  // index, middle, ring, little, thumb
+  for (int f = 0; f < kNumFingers; ++f)
+    for (int l = 0; l < 4; ++l)
+      j[finger_joint(f, l)] = {xs[f], -80.0f - 25.0f * static_cast<float>(l), z};
+  return j;
+}
+}  // namespace
+
+TEST_CASE("metrics: errors, success rate and JSON keys", "[eval]") {
+  PoseMetrics m;
+  const Joints gt = flat_hand(400);
+  Joints est = gt;
+  m.add(est, gt, 1.0);                          // perfect frame
+  est[kIndexTip] += Eigen::Vector3f(0, 0, 21);  // one joint off by 21 mm
+  m.add(est, gt, 3.0);
+  CHECK(m.frames() == 2);
+  CHECK(m.mean_error_mm() == Approx(21.0 / 21 / 2));
+  CHECK(m.per_joint_mm()[kIndexTip] == Approx(10.5));
+  CHECK(m.per_joint_mm()[kWrist] == 0.0);
+  CHECK(m.success_rate(20) == Approx(0.5));
+  CHECK(m.success_rate(21) == Approx(1.0));
+  CHECK(m.median_ms() == Approx(3.0));
+  const std::string js = m.to_json();
+  for (const char* key : {"\"frames\"", "\"mean_error_mm\"", "\"per_joint_mm\"", "\"success_rate\"",
+                          "\"80\"", "\"ms_per_frame\""})
+    CHECK(js.find(key) != std::string::npos);
+}
+
+TEST_CASE("metrics: palm viewpoint of a palm-facing hand is zero, yaw follows rotation", "[eval]") {
+  const Joints gt = flat_hand(400);
+  PalmAngles v = palm_viewpoint(gt);
+  CHECK(std::abs(v.yaw_deg) < 1e-3f);
+  CHECK(std::abs(v.pitch_deg) < 1e-3f);
+  // Turn the hand by 30 degrees about the camera's vertical (y) axis.
+  const Eigen::Matrix3f R = Eigen::AngleAxisf(0.5235988f, Eigen::Vector3f::UnitY()).matrix();
+  Joints r = gt;
+  for (auto& p : r) p = R * p;
+  v = palm_viewpoint(r);
+  CHECK(std::abs(std::abs(v.yaw_deg) - 30.0f) < 0.1f);
+  CHECK(std::abs(v.pitch_deg) < 0.1f);
+}
+
+TEST_CASE("metrics: SVG charts contain the series", "[eval]") {
+  const std::string s = svg_line_chart("t", "x", "y", {{"a", {0, 1, 2}, {1, 4, 9}}});
+  CHECK(s.find("<polyline") != std::string::npos);
+  CHECK(s.find("</svg>") != std::string::npos);
+  const std::string b = svg_bar_chart("t", "mm", {"wrist", "tip"}, {1.0, 2.0});
+  CHECK(b.find("wrist") != std::string::npos);
+}

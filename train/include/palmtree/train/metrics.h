@@ -1,0 +1,75 @@
+// Pose evaluation metrics (paper section 6): mean joint error, per-joint error, the success
+// rate (fraction of frames whose worst joint is within D mm) and the error by viewpoint.
+#pragma once
+
+#include <palmtree/types.h>
+
+#include <array>
+#include <string>
+#include <vector>
+
+namespace palmtree::train {
+
+// Palm orientation of a ground-truth pose, relative to the camera, in degrees (docs/eval.md):
+// yaw = rotation of the palm normal about the camera's vertical axis, pitch = about its
+// horizontal axis; both 0 when the palm faces the camera. Computed from the wrist and the
+// MCP joints, so it works for any labelled frame.
+struct PalmAngles {
+  float yaw_deg = 0;
+  float pitch_deg = 0;
+};
+PalmAngles palm_viewpoint(const Joints& gt);
+
+class PoseMetrics {
+ public:
+  static constexpr int kMaxThreshold = 80;  // success rate for D = 0 .. 80 mm
+
+  // Adds one frame's estimate against its ground truth; ms = the estimate's latency.
+  void add(const Joints& estimate, const Joints& gt, double ms);
+
+  int frames() const { return static_cast<int>(worst_.size()); }
+  double mean_error_mm() const;  // mean over frames and joints
+  std::array<double, kNumJoints> per_joint_mm() const;
+  double success_rate(double threshold_mm) const;  // fraction of frames with worst joint <= D
+  double median_ms() const;
+  // Mean error per viewpoint bin of `bin_deg` degrees: (bin centre, mean error, frames).
+  struct Bin {
+    float centre_deg;
+    double mean_mm;
+    int frames;
+  };
+  std::vector<Bin> error_by_yaw(float bin_deg = 10) const;
+  std::vector<Bin> error_by_pitch(float bin_deg = 10) const;
+
+  // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
+  // ms_per_frame, error_by_yaw and error_by_pitch.
+  std::string to_json() const;
+  // Human-readable summary.
+  std::string to_text() const;
+  // Writes the success-rate curve, the per-joint errors and the error by viewpoint as SVG
+  // pictures into `dir` (the paper's figures 5 and 6): success_rate.svg, per_joint.svg,
+  // error_by_yaw.svg, error_by_pitch.svg.
+  void write_plots(const std::string& dir) const;
+
+ private:
+  std::vector<double> worst_, mean_, ms_;
+  std::vector<PalmAngles> view_;
+  std::array<double, kNumJoints> joint_sum_{};
+  std::vector<Bin> bins(bool yaw, float bin_deg) const;
+};
+
+// --- minimal SVG charts (host only) ---------------------------------------------------------
+struct Series {
+  std::string label;
+  std::vector<double> x, y;
+};
+// A line chart of one or more series with axes, ticks, labels and a legend.
+std::string svg_line_chart(const std::string& title, const std::string& xlabel,
+                           const std::string& ylabel, const std::vector<Series>& series);
+// A bar chart (one bar per category).
+std::string svg_bar_chart(const std::string& title, const std::string& ylabel,
+                          const std::vector<std::string>& categories,
+                          const std::vector<double>& values);
+void write_text_file(const std::string& path, const std::string& text);
+
+}  // namespace palmtree::train

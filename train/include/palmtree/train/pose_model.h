@@ -1,0 +1,95 @@
+// The trained pose model on the host: every stage's forest, the palm template and the
+// settings the runtime pipeline needs (runtime/include/palmtree/pipeline.h), with a binary
+// file format (.ptpm) and the training of all stages (docs/pipeline.md).
+#pragma once
+
+#include <palmtree/pipeline.h>
+#include <palmtree/train/forest_train.h>
+#include <palmtree/train/frame.h>
+#include <palmtree/train/normal_tree_train.h>
+
+#include <array>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace palmtree::train {
+
+struct PoseModel {
+  FeatureKind feature = FeatureKind::kNormalDifference;
+  NormalMethod normal_method = NormalMethod::kPca;
+  PcaNormalParams pca{};
+  SegmentParams segment{};
+  FingerMode finger_mode = FingerMode::kProgressive;
+  Forest wrist, mcp;
+  std::array<Forest, 5> pip, dip, tip, finger;
+  std::array<Eigen::Vector3f, 6> palm_template{};
+  std::array<float, 5> finger_angle{};
+  std::array<std::array<Eigen::Vector3f, 3>, 5> fallback{};
+  float pip_lateral_limit = 0.45f;
+  StageSettings wrist_s{256, 15.f, 0.f}, mcp_s{384, 15.f, 0.f}, pip_s{96, 10.f, 30.f},
+      dip_s{64, 8.f, 22.f}, tip_s{64, 8.f, 22.f}, finger_s{128, 10.f, 45.f};
+  std::vector<std::uint8_t> normal_tree;  // .ptn image when normal_method == kTree
+  std::string info;                       // training summary (JSON text)
+
+  // File format .ptpm, little-endian: char[4] "PTPM", u32 version, u64 total length,
+  // u32 CRC-32C of everything after this header (bytes 20..end), then the fields in the order
+  // of serialize() (docs/pipeline.md). load() checks length, checksum, every count and the
+  // forests (ForestView::validate) and throws Error naming the file and the field.
+  std::vector<std::uint8_t> serialize() const;
+  static PoseModel deserialize(const std::uint8_t* data, std::size_t size, const std::string& name);
+  void save(const std::string& path) const;
+  static PoseModel load(const std::string& path);
+  std::size_t total_nodes() const;
+};
+
+// A model ready for the runtime: owns the PoseModel, the normal tree (if any) and the view.
+class LoadedPoseModel {
+ public:
+  explicit LoadedPoseModel(PoseModel m);
+  explicit LoadedPoseModel(const std::string& path) : LoadedPoseModel(PoseModel::load(path)) {}
+  LoadedPoseModel(const LoadedPoseModel&) = delete;
+  LoadedPoseModel& operator=(const LoadedPoseModel&) = delete;
+  const PoseModelView& view() const { return view_; }
+  const PoseModel& model() const { return model_; }
+
+ private:
+  PoseModel model_;
+  std::unique_ptr<NormalTreeHandle> tree_;
+  PoseModelView view_;
+};
+
+// ---- training --------------------------------------------------------------------------------
+struct PoseTrainConfig {
+  FeatureKind feature = FeatureKind::kNormalDifference;
+  NormalMethod normal_method = NormalMethod::kPca;
+  std::string normal_tree_path;  // .ptn used when normal_method == kTree
+  FingerMode finger_mode = FingerMode::kProgressive;
+  ForestTrainParams forest{};  // trees, depth, ... shared by every stage
+  int wrist_samples = 48;      // sampled input points per frame and stage
+  int mcp_samples = 64;
+  int finger_samples = 24;
+  int threads = 2;
+  std::uint64_t seed = 1;
+  std::string work_dir;  // per-stage checkpoints (resume); empty: none
+  // Parent joints as the runtime sees them: each stage is trained on the previous stages' own
+  // estimates on the training frames (true), or on ground truth (false; only for tests).
+  bool use_estimated_parents = true;
+};
+
+// Frames to train on: frame(i) for i in [0, count). Called from several threads.
+struct FrameSource {
+  std::size_t count = 0;
+  std::function<Frame(std::size_t)> frame;
+};
+
+using TrainLog = std::function<void(const std::string&)>;
+// (stage name, done, total) for a progress bar.
+using TrainProgress = std::function<void(const std::string&, std::size_t, std::size_t)>;
+
+PoseModel train_pose_model(const PoseTrainConfig& cfg, const FrameSource& frames,
+                           const TrainLog& log = {}, const TrainProgress& progress = {});
+
+}  // namespace palmtree::train

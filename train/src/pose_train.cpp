@@ -1,0 +1,527 @@
+// Training of every FCRF stage (docs/pipeline.md). Each stage is trained on the parents the
+// runtime will see: the previous stages' own estimates on the training frames, computed with
+// the runtime's stage functions (pipeline.h) on the runtime's own preprocessing.
+#include <palmtree/train/pose_model.h>
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <thread>
+
+namespace palmtree::train {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// A preprocessed training frame: the crop of the mask's bounding box (depth, normals, mask
+// with 2 on silhouette pixels) and the ground truth.
+struct TrainFrame {
+  Intrinsics K{};
+  int u0 = 0, v0 = 0, w = 0, h = 0;
+  std::vector<float> depth, normals;
+  std::vector<std::uint8_t> mask;
+  Joints gt{};
+
+  FeatureContext context() const {
+    FeatureContext c;
+    c.K = K;
+    c.u0 = u0;
+    c.v0 = v0;
+    c.width = w;
+    c.height = h;
+    c.depth = depth.data();
+    c.normals = normals.data();
+    c.mask = mask.data();
+    return c;
+  }
+  // The hand points exactly as FramePrep lists them.
+  void points(std::vector<HandPoint>& out) const {
+    out.clear();
+    for (int v = 0; v < h; ++v)
+      for (int u = 0; u < w; ++u) {
+        const std::size_t i = static_cast<std::size_t>(v) * w + u;
+        if (!mask[i]) continue;
+        const float* n = &normals[3 * i];
+        if (n[0] == 0.f && n[1] == 0.f && n[2] == 0.f) continue;
+        HandPoint hp;
+        hp.p = K.backproject(static_cast<float>(u + u0), static_cast<float>(v + v0), depth[i]);
+        hp.n = Eigen::Vector3f(n[0], n[1], n[2]);
+        hp.pixel = static_cast<std::int32_t>(i);
+        hp.edge = mask[i] == 2 ? 1 : 0;
+        out.push_back(hp);
+      }
+  }
+};
+
+template <typename F>
+void parallel_for(std::size_t n, int threads, F&& fn) {
+  threads = std::max(1, threads);
+  std::atomic<std::size_t> next{0};
+  std::vector<std::thread> pool;
+  std::mutex err_mu;
+  std::exception_ptr err;
+  for (int t = 0; t < threads; ++t)
+    pool.emplace_back([&, t] {
+      try {
+        for (std::size_t i = next++; i < n; i = next++) fn(i, t);
+      } catch (...) {
+        std::lock_guard<std::mutex> l(err_mu);
+        if (!err) err = std::current_exception();
+        next = n;
+      }
+    });
+  for (auto& th : pool) th.join();
+  if (err) std::rethrow_exception(err);
+}
+
+// The ground-truth palm frame: y wrist -> middle MCP, z out of the palm (x toward the thumb).
+LocalFrame gt_palm_frame(const Joints& j) {
+  const Eigen::Vector3f y = (j[kMiddleMcp] - j[kWrist]).normalized();
+  const Eigen::Vector3f x = j[kIndexMcp] - j[kLittleMcp];
+  return palm_frame(j[kWrist], j[kMiddleMcp], x.cross(y));
+}
+
+// Random subset of up to k indices of eligible points (deterministic for the rng).
+void sample_points(const std::vector<HandPoint>& pts, PointFilter filter,
+                   const Eigen::Vector3f& centre, float radius, int k, std::mt19937_64& rng,
+                   std::vector<int>& out) {
+  out.clear();
+  const float r2 = radius * radius;
+  for (int i = 0; i < static_cast<int>(pts.size()); ++i) {
+    const HandPoint& h = pts[i];
+    if (filter == PointFilter::kEdge && !h.edge) continue;
+    if (filter == PointFilter::kInterior && h.edge) continue;
+    if (radius > 0.f && (h.p - centre).squaredNorm() > r2) continue;
+    out.push_back(i);
+  }
+  // Partial Fisher-Yates.
+  const int take = std::min<int>(k, static_cast<int>(out.size()));
+  for (int i = 0; i < take; ++i) {
+    std::uniform_int_distribution<int> d(i, static_cast<int>(out.size()) - 1);
+    std::swap(out[i], out[d(rng)]);
+  }
+  out.resize(static_cast<std::size_t>(take));
+}
+
+std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
+  std::uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x632BE59BD9B4E019ull + (a << 6) + (a >> 2));
+  x ^= x >> 31;
+  x *= 0xBF58476D1CE4E5B9ull;
+  x ^= x >> 27;
+  return x;
+}
+
+class Trainer {
+ public:
+  Trainer(const PoseTrainConfig& cfg, const FrameSource& src, const TrainLog& log,
+          const TrainProgress& progress)
+      : cfg_(cfg), src_(src), log_(log), progress_(progress) {}
+
+  PoseModel run();
+
+ private:
+  void say(const std::string& s) {
+    if (log_) log_(s);
+  }
+  void prepare();
+  void statics();
+  Forest train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt);
+  PoseModelView view() const;  // of the model so far (forests trained up to now)
+
+  const PoseTrainConfig& cfg_;
+  const FrameSource& src_;
+  const TrainLog& log_;
+  const TrainProgress& progress_;
+  PoseModel m_;
+  std::unique_ptr<NormalTreeHandle> tree_;
+  std::vector<TrainFrame> frames_;
+  nlohmann::json info_;
+};
+
+PoseModelView Trainer::view() const {
+  PoseModelView v;
+  v.feature = m_.feature;
+  v.normal_method = m_.normal_method;
+  v.pca = m_.pca;
+  v.normal_tree = tree_ ? &tree_->tree() : nullptr;
+  v.segment = m_.segment;
+  v.finger_mode = m_.finger_mode;
+  v.wrist = m_.wrist.view();
+  v.mcp = m_.mcp.view();
+  for (int k = 0; k < 5; ++k) {
+    v.pip[k] = m_.pip[k].view();
+    v.dip[k] = m_.dip[k].view();
+    v.tip[k] = m_.tip[k].view();
+    v.finger[k] = m_.finger[k].view();
+  }
+  v.palm_template = m_.palm_template;
+  v.finger_angle = m_.finger_angle;
+  v.fallback = m_.fallback;
+  v.pip_lateral_limit = m_.pip_lateral_limit;
+  v.wrist_s = m_.wrist_s;
+  v.mcp_s = m_.mcp_s;
+  v.pip_s = m_.pip_s;
+  v.dip_s = m_.dip_s;
+  v.tip_s = m_.tip_s;
+  v.finger_s = m_.finger_s;
+  return v;
+}
+
+void Trainer::prepare() {
+  const auto t0 = Clock::now();
+  frames_.assign(src_.count, TrainFrame{});
+  std::vector<char> ok(src_.count, 0);
+  const PoseModelView v = view();
+  std::vector<std::unique_ptr<FramePrep>> preps(static_cast<std::size_t>(cfg_.threads));
+  std::vector<std::pair<int, int>> sizes(static_cast<std::size_t>(cfg_.threads), {0, 0});
+  std::atomic<std::size_t> done{0};
+  parallel_for(src_.count, cfg_.threads, [&](std::size_t i, int t) {
+    Frame f = src_.frame(i);
+    if (!f.has_joints) throw Error(f.source + ": training frame has no joints");
+    auto& prep = preps[static_cast<std::size_t>(t)];
+    if (!prep || sizes[t] != std::make_pair(f.width(), f.height())) {
+      prep = std::make_unique<FramePrep>();
+      if (!prep->init(f.width(), f.height(), v)) throw Error("cannot initialise preprocessing");
+      sizes[t] = {f.width(), f.height()};
+    }
+    if (prep->run(f.view())) {
+      const SegmentResult& s = prep->segment();
+      TrainFrame& tf = frames_[i];
+      tf.K = f.K;
+      tf.u0 = s.u_min;
+      tf.v0 = s.v_min;
+      tf.w = s.u_max - s.u_min + 1;
+      tf.h = s.v_max - s.v_min + 1;
+      tf.gt = f.joints;
+      const std::size_t n = static_cast<std::size_t>(tf.w) * tf.h;
+      tf.depth.resize(n);
+      tf.normals.resize(3 * n);
+      tf.mask.resize(n);
+      for (int y = 0; y < tf.h; ++y)
+        for (int x = 0; x < tf.w; ++x) {
+          const std::size_t src = static_cast<std::size_t>(y + tf.v0) * f.width() + x + tf.u0;
+          const std::size_t dst = static_cast<std::size_t>(y) * tf.w + x;
+          const bool m = prep->mask()[src] != 0;
+          tf.depth[dst] = m ? f.depth[src] : 0.f;
+          tf.mask[dst] = m ? (prep->edges()[src] ? 2 : 1) : 0;
+          for (int c = 0; c < 3; ++c)
+            tf.normals[3 * dst + c] = m ? prep->normals()[3 * src + c] : 0.f;
+        }
+      ok[i] = 1;
+    }
+    if (progress_) progress_("prepare", ++done, src_.count);
+  });
+  std::vector<TrainFrame> kept;
+  for (std::size_t i = 0; i < frames_.size(); ++i)
+    if (ok[i]) kept.push_back(std::move(frames_[i]));
+  const std::size_t dropped = frames_.size() - kept.size();
+  frames_ = std::move(kept);
+  const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+  say("prepared " + std::to_string(frames_.size()) + " frames (" + std::to_string(dropped) +
+      " without a segmented hand skipped) in " + std::to_string(secs) + " s");
+  info_["frames"] = frames_.size();
+  info_["frames_skipped"] = dropped;
+  if (frames_.empty()) throw Error("no usable training frame (segmentation found no hand)");
+}
+
+void Trainer::statics() {
+  // Palm template and finger directions: means over the ground truth in its palm frame.
+  std::array<Eigen::Vector3f, 6> tmpl{};
+  for (auto& t : tmpl) t.setZero();
+  std::array<Eigen::Vector2f, 5> dir{};
+  for (auto& d : dir) d.setZero();
+  for (const TrainFrame& f : frames_) {
+    const Eigen::Matrix3f R = gt_palm_frame(f.gt).R;
+    tmpl[0] += R.transpose() * (f.gt[kWrist] - f.gt[kWrist]);
+    for (int k = 0; k < 5; ++k) {
+      tmpl[k + 1] += R.transpose() * (f.gt[finger_joint(k, 0)] - f.gt[kWrist]);
+      const Eigen::Vector3f d =
+          R.transpose() * (f.gt[finger_joint(k, 1)] - f.gt[finger_joint(k, 0)]);
+      dir[k] += Eigen::Vector2f(d.x(), d.y()).normalized();
+    }
+  }
+  const float n = static_cast<float>(frames_.size());
+  for (auto& t : tmpl) t /= n;
+  m_.palm_template = tmpl;
+  for (int k = 0; k < 5; ++k)
+    m_.finger_angle[k] = finger_angle(Eigen::Vector3f(dir[k].x(), dir[k].y(), 0.f));
+}
+
+Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt) {
+  const std::string ckpt =
+      cfg_.work_dir.empty() ? std::string() : cfg_.work_dir + "/" + name + ".ptfr";
+  if (!ckpt.empty() && std::filesystem::exists(ckpt)) {
+    Forest f = Forest::load(ckpt);
+    say(name + ": resumed from " + ckpt + " (" + std::to_string(f.nodes.size()) + " nodes)");
+    info_["stages"][name] = {{"samples", set.size()}, {"resumed", true}};
+    return f;
+  }
+  if (set.size() == 0) throw Error(name + ": no training sample (no input point near a parent)");
+  ForestTrainParams p = cfg_.forest;
+  p.seed = mix(cfg_.seed, salt);
+  p.num_threads = cfg_.threads;
+  ForestTrainStats stats;
+  say(name + ": training " + std::to_string(p.num_trees) + " trees on " +
+      std::to_string(set.size()) + " samples");
+  Forest f = train_forest(
+      set, m_.feature, p,
+      [&](std::size_t d, std::size_t t) {
+        if (progress_) progress_(name, d, t);
+      },
+      &stats);
+  say(name + ": " + std::to_string(stats.nodes) + " nodes, " + std::to_string(stats.leaves) +
+      " leaves, depth " + std::to_string(stats.depth_reached) + ", " +
+      std::to_string(stats.seconds) + " s");
+  info_["stages"][name] = {{"samples", set.size()},
+                           {"nodes", stats.nodes},
+                           {"depth", stats.depth_reached},
+                           {"seconds", stats.seconds}};
+  if (!ckpt.empty()) {
+    std::filesystem::create_directories(cfg_.work_dir);
+    f.save(ckpt);
+  }
+  return f;
+}
+
+PoseModel Trainer::run() {
+  const auto t_start = Clock::now();
+  m_.feature = cfg_.feature;
+  m_.normal_method = cfg_.normal_method;
+  m_.finger_mode = cfg_.finger_mode;
+  if (cfg_.normal_method == NormalMethod::kTree) {
+    if (cfg_.normal_tree_path.empty()) throw Error("normal method tree needs a normal tree model");
+    m_.normal_tree = read_file_bytes(cfg_.normal_tree_path);
+    tree_ = std::make_unique<NormalTreeHandle>(m_.normal_tree.data(), m_.normal_tree.size(),
+                                               cfg_.normal_tree_path);
+  }
+  prepare();
+  statics();
+  const std::size_t F = frames_.size();
+  std::vector<std::vector<HandPoint>> pts_buf(static_cast<std::size_t>(cfg_.threads));
+  std::vector<StageScratch> scratch(static_cast<std::size_t>(cfg_.threads));
+  auto ensure_scratch = [&](int t, const PoseModelView& v) {
+    int budget = std::max({v.wrist_s.max_points, v.mcp_s.max_points, v.pip_s.max_points,
+                           v.dip_s.max_points, v.tip_s.max_points, v.finger_s.max_points});
+    scratch[t].reserve(5, budget * std::max(1, cfg_.forest.num_trees), budget);
+  };
+  for (int t = 0; t < cfg_.threads; ++t) ensure_scratch(t, view());
+
+  // Builds a stage's training set: per frame, sampled points with their frames and targets.
+  struct Pending {
+    std::vector<ForestSample> s;
+    std::vector<float> targets;
+  };
+  auto build = [&](const std::string& name, int joints, std::uint64_t salt,
+                   const std::function<void(std::size_t, const std::vector<HandPoint>&,
+                                            std::mt19937_64&, Pending&)>& per_frame) {
+    ForestTrainSet set;
+    set.num_joints = joints;
+    for (const TrainFrame& f : frames_) set.add_context(f.context());
+    std::vector<Pending> pend(F);
+    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+      std::mt19937_64 rng(mix(mix(cfg_.seed, salt), i));
+      frames_[i].points(pts_buf[t]);
+      per_frame(i, pts_buf[t], rng, pend[i]);
+    });
+    for (std::size_t i = 0; i < F; ++i) {
+      for (auto& s : pend[i].s) s.context = static_cast<std::uint32_t>(i);
+      set.samples.insert(set.samples.end(), pend[i].s.begin(), pend[i].s.end());
+      set.targets.insert(set.targets.end(), pend[i].targets.begin(), pend[i].targets.end());
+    }
+    say(name + ": " + std::to_string(set.size()) + " samples from " + std::to_string(F) +
+        " frames");
+    return set;
+  };
+  auto push = [](Pending& p, const HandPoint& h, const Eigen::Matrix3f& R,
+                 std::initializer_list<Eigen::Vector3f> joints) {
+    ForestSample s;
+    s.p = h.p;
+    s.R = R;
+    p.s.push_back(s);
+    for (const Eigen::Vector3f& j : joints) {
+      const Eigen::Vector3f o = R.transpose() * (j - h.p);
+      p.targets.insert(p.targets.end(), {o.x(), o.y(), o.z()});
+    }
+  };
+  const bool est = cfg_.use_estimated_parents;
+
+  // --- wrist ---
+  {
+    ForestTrainSet set = build(
+        "wrist", 1, 1,
+        [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+          std::vector<int> idx;
+          sample_points(pts, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, cfg_.wrist_samples,
+                        rng, idx);
+          for (int j : idx) {
+            const LocalFrame fr = wrist_point_frame(pts[j]);
+            if (fr.valid) push(p, pts[j], fr.R, {frames_[i].gt[kWrist]});
+          }
+        });
+    m_.wrist = train_stage("wrist", set, 1);
+  }
+  std::vector<Eigen::Vector3f> wrist(F);
+  {
+    const PoseModelView v = view();
+    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+      frames_[i].points(pts_buf[t]);
+      JointEstimate e;
+      run_wrist_stage(v.wrist, frames_[i].context(), pts_buf[t].data(),
+                      static_cast<int>(pts_buf[t].size()), v.wrist_s, scratch[t], &e);
+      wrist[i] = est && e.valid ? e.pos : frames_[i].gt[kWrist];
+    });
+    double err = 0;
+    for (std::size_t i = 0; i < F; ++i) err += (wrist[i] - frames_[i].gt[kWrist]).norm();
+    info_["train_error_mm"]["wrist"] = err / static_cast<double>(F);
+    say("wrist: mean error on the training frames " + std::to_string(err / F) + " mm");
+  }
+
+  // --- mcp ---
+  {
+    ForestTrainSet set = build(
+        "mcp", 5, 2,
+        [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+          std::vector<int> idx;
+          sample_points(pts, PointFilter::kInterior, wrist[i], m_.mcp_s.radius_mm, cfg_.mcp_samples,
+                        rng, idx);
+          const Joints& g = frames_[i].gt;
+          for (int j : idx) {
+            const LocalFrame fr = mcp_point_frame(pts[j], wrist[i]);
+            if (fr.valid)
+              push(p, pts[j], fr.R,
+                   {g[kIndexMcp], g[kMiddleMcp], g[kRingMcp], g[kLittleMcp], g[kThumbMcp]});
+          }
+        });
+    m_.mcp = train_stage("mcp", set, 2);
+  }
+  std::vector<PalmPose> palm(F);
+  {
+    const PoseModelView v = view();
+    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+      frames_[i].points(pts_buf[t]);
+      JointEstimate e[5];
+      run_mcp_stage(v.mcp, frames_[i].context(), pts_buf[t].data(),
+                    static_cast<int>(pts_buf[t].size()), wrist[i], v.mcp_s, scratch[t], e);
+      if (!est) {
+        for (int k = 0; k < 5; ++k) e[k] = {frames_[i].gt[finger_joint(k, 0)], 1.f, true};
+      }
+      palm[i] = fit_palm(v, wrist[i], e);
+    });
+    double err = 0;
+    for (std::size_t i = 0; i < F; ++i)
+      for (int k = 0; k < 5; ++k)
+        err += (palm[i].mcp[k] - frames_[i].gt[finger_joint(k, 0)]).norm();
+    info_["train_error_mm"]["mcp"] = err / (5.0 * static_cast<double>(F));
+    say("mcp (palm fit): mean error on the training frames " + std::to_string(err / (5.0 * F)) +
+        " mm");
+  }
+
+  // --- fingers ---
+  // cur[i][k][l]: the estimate of finger k's joint at level l (0 MCP .. 3 TIP) on frame i.
+  std::vector<std::array<std::array<Eigen::Vector3f, 4>, 5>> cur(F);
+  for (std::size_t i = 0; i < F; ++i)
+    for (int k = 0; k < 5; ++k) cur[i][k][0] = palm[i].mcp[k];
+  auto stage_frame = [&](std::size_t i, int k, int level) -> Eigen::Matrix3f {
+    if (level == 1 || m_.finger_mode == FingerMode::kWhole)
+      return pip_frame(palm[i].frame.R, m_.finger_angle[k]).R;
+    return chain_frame(cur[i][k][level - 1], cur[i][k][level - 2], palm[i].frame.R.col(2)).R;
+  };
+  const char* level_name[4] = {"mcp", "pip", "dip", "tip"};
+  for (int k = 0; k < 5; ++k) {
+    const std::string fname =
+        std::string(kJointNames[finger_joint(k, 0)])
+            .substr(0, std::string(kJointNames[finger_joint(k, 0)]).find('_'));
+    if (m_.finger_mode == FingerMode::kWhole) {
+      const std::string name = fname + "_finger";
+      ForestTrainSet set = build(
+          name, 3, 100 + k,
+          [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+            std::vector<int> idx;
+            sample_points(pts, PointFilter::kAll, cur[i][k][0], m_.finger_s.radius_mm,
+                          cfg_.finger_samples, rng, idx);
+            const Eigen::Matrix3f R = stage_frame(i, k, 1);
+            const Joints& g = frames_[i].gt;
+            for (int j : idx)
+              push(p, pts[j], R,
+                   {g[finger_joint(k, 1)], g[finger_joint(k, 2)], g[finger_joint(k, 3)]});
+          });
+      m_.finger[k] = train_stage(name, set, 100 + k);
+      for (int l = 0; l < 3; ++l) {
+        Eigen::Vector3f mean = Eigen::Vector3f::Zero();
+        for (std::size_t i = 0; i < F; ++i)
+          mean += stage_frame(i, k, 1).transpose() *
+                  (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]);
+        m_.fallback[k][l] = mean / static_cast<float>(F);
+      }
+      continue;
+    }
+    for (int level = 1; level <= 3; ++level) {
+      const std::string name = fname + "_" + level_name[level];
+      const StageSettings& s = level == 1 ? m_.pip_s : level == 2 ? m_.dip_s : m_.tip_s;
+      const int jt = finger_joint(k, level);
+      ForestTrainSet set = build(
+          name, 1, 10 * k + level + 10,
+          [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+            std::vector<int> idx;
+            sample_points(pts, PointFilter::kAll, cur[i][k][level - 1], s.radius_mm,
+                          cfg_.finger_samples, rng, idx);
+            const Eigen::Matrix3f R = stage_frame(i, k, level);
+            for (int j : idx) push(p, pts[j], R, {frames_[i].gt[jt]});
+          });
+      Forest f = train_stage(name, set, 10 * k + level + 10);
+      Eigen::Vector3f mean = Eigen::Vector3f::Zero();
+      for (std::size_t i = 0; i < F; ++i)
+        mean += stage_frame(i, k, level).transpose() * (frames_[i].gt[jt] - cur[i][k][level - 1]);
+      m_.fallback[k][level - 1] = mean / static_cast<float>(F);
+      (level == 1 ? m_.pip : level == 2 ? m_.dip : m_.tip)[k] = std::move(f);
+      // This stage's own estimates on the training frames become the next stage's parents.
+      const ForestView fv = (level == 1 ? m_.pip : level == 2 ? m_.dip : m_.tip)[k].view();
+      const PoseModelView v = view();
+      double err = 0;
+      std::mutex mu;
+      parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+        frames_[i].points(pts_buf[t]);
+        const Eigen::Matrix3f R = stage_frame(i, k, level);
+        JointEstimate e;
+        run_shared_frame_stage(fv, frames_[i].context(), pts_buf[t].data(),
+                               static_cast<int>(pts_buf[t].size()), cur[i][k][level - 1], R, s,
+                               scratch[t], &e);
+        Eigen::Vector3f pos =
+            e.valid ? e.pos : Eigen::Vector3f(cur[i][k][level - 1] + R * m_.fallback[k][level - 1]);
+        if (level == 1) pos = constrain_pip(v, k, palm[i], cur[i][k][0], pos);
+        cur[i][k][level] = est ? pos : frames_[i].gt[jt];
+        std::lock_guard<std::mutex> l(mu);
+        err += (pos - frames_[i].gt[jt]).norm();
+      });
+      info_["train_error_mm"][name] = err / static_cast<double>(F);
+      say(name + ": mean error on the training frames " + std::to_string(err / F) + " mm");
+    }
+  }
+  info_["seconds"] = std::chrono::duration<double>(Clock::now() - t_start).count();
+  info_["feature"] = m_.feature == FeatureKind::kNormalDifference ? "normal" : "depth";
+  info_["trees"] = cfg_.forest.num_trees;
+  info_["max_depth"] = cfg_.forest.max_depth;
+  info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole ? "whole" : "progressive";
+  info_["seed"] = cfg_.seed;
+  m_.info = info_.dump();
+  return std::move(m_);
+}
+
+}  // namespace
+
+PoseModel train_pose_model(const PoseTrainConfig& cfg, const FrameSource& frames,
+                           const TrainLog& log, const TrainProgress& progress) {
+  if (frames.count == 0 || !frames.frame) throw Error("train: no training frames");
+  if (cfg.threads < 1 || cfg.threads > 64) throw Error("train: threads must be in [1, 64]");
+  Trainer t(cfg, frames, log, progress);
+  return t.run();
+}
+
+}  // namespace palmtree::train
