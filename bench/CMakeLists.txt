@@ -7,3 +7,30 @@ foreach(src ${PALMTREE_BENCH_SOURCES})
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE palmtree_platform)
 endforeach()
+
+# --- bench_normals peers (benchmark only; never linked into the runtime) ---------------------
+# PCL IntegralImageNormalEstimation and OpenCV rgbd::RgbdNormals. Debian's PCL config needs
+# MPI's C component looked up first (the project already enables C). Each peer is compiled in
+# only when found (PALMTREE_BENCH_HAVE_PCL / _OPENCV); otherwise bench_normals prints
+# "peer X skipped: not installed".
+if(TARGET bench_normals)
+  find_package(MPI QUIET COMPONENTS C)
+  find_package(PCL 1.10 QUIET COMPONENTS common features)
+  if(PCL_FOUND)
+    target_include_directories(bench_normals SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+    target_link_libraries(bench_normals PRIVATE ${PCL_LIBRARIES})
+    target_compile_definitions(bench_normals PRIVATE PALMTREE_BENCH_HAVE_PCL=1)
+    message(STATUS "bench_normals: PCL ${PCL_VERSION} peer enabled")
+  else()
+    message(STATUS "bench_normals: PCL not found, peer skipped")
+  endif()
+  find_package(OpenCV QUIET COMPONENTS core rgbd)
+  if(OpenCV_FOUND)
+    target_include_directories(bench_normals SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+    target_link_libraries(bench_normals PRIVATE ${OpenCV_LIBS})
+    target_compile_definitions(bench_normals PRIVATE PALMTREE_BENCH_HAVE_OPENCV=1)
+    message(STATUS "bench_normals: OpenCV ${OpenCV_VERSION} rgbd peer enabled")
+  else()
+    message(STATUS "bench_normals: OpenCV (with the rgbd contrib module) not found, peer skipped")
+  endif()
+endif()

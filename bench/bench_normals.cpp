@@ -1,0 +1,367 @@
+// bench_normals: per-pixel surface normals of noisy synthetic hand frames, palmtree against
+// PCL IntegralImageNormalEstimation and OpenCV rgbd::RgbdNormals (FALS), side by side: median
+// ms per frame over several runs, angular error and coverage on the hand pixels.
+//
+//   bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] [--seed S]
+//
+// Without --dataset, N frames (default 40) are rendered with train::SynthGenerator (320 x 240,
+// sensor noise on). Every method gets the same input: the frame's depth restricted to the
+// estimator mask (valid depth with a hand or forearm label). Only the normal computation is
+// timed (conversions into a peer's own point format are not). Errors are measured on the hand
+// pixels (exact normal, valid depth, hand label); peers' normals are turned toward the camera
+// before measuring (their sign convention is not what is compared). Coverage = hand pixels
+// with a finite non-zero normal.
+#include <palmtree/normals.h>
+#include <palmtree/train/datasets.h>
+#include <palmtree/train/renderer.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#ifdef PALMTREE_BENCH_HAVE_PCL
+#include <pcl/features/integral_image_normal.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+#endif
+#ifdef PALMTREE_BENCH_HAVE_OPENCV
+#include <opencv2/core.hpp>
+#include <opencv2/rgbd.hpp>
+#endif
+
+using namespace palmtree;
+
+namespace {
+
+struct Input {
+  train::Frame frame;
+  std::vector<std::uint8_t> mask;   // estimator mask (valid depth, hand or forearm label)
+  std::vector<float> masked_depth;  // depth restricted to the mask (0 elsewhere)
+  std::vector<std::uint8_t> eval;   // hand pixels the error is measured on
+  std::vector<std::uint8_t> sil;    // silhouette pixels of the mask
+};
+
+// One method under test. prepare() converts the input into the method's own format (untimed),
+// compute() is what is timed, fetch() writes normals in palmtree's layout (3 floats per pixel,
+// zero = no normal).
+struct Method {
+  std::string name;
+  std::function<void(const Input&)> prepare;
+  std::function<void()> compute;
+  std::function<void(const Input&, std::vector<float>&)> fetch;
+};
+
+// ---- palmtree -----------------------------------------------------------------------------
+// One entry per palmtree method.
+void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm) {
+  auto pca = std::make_shared<PcaNormals>();
+  PcaNormalParams p;
+  p.radius_mm = radius_mm;
+  if (!pca->init(w, h, p)) {
+    std::fprintf(stderr, "bench_normals: bad radius %.1f\n", static_cast<double>(radius_mm));
+    std::exit(1);
+  }
+  auto buf = std::make_shared<std::vector<float>>();
+  auto in = std::make_shared<const Input*>(nullptr);
+  char name[64];
+  std::snprintf(name, sizeof name, "palmtree PCA (r %.0f mm)", static_cast<double>(radius_mm));
+  out.push_back({name,
+                 [buf, in](const Input& i) {
+                   *in = &i;
+                   buf->resize(3 * i.frame.depth.size());
+                 },
+                 [pca, buf, in] {
+                   const Input& i = **in;
+                   pca->compute(i.frame.view(), i.mask.data(), buf->data(), nullptr);
+                 },
+                 [buf](const Input&, std::vector<float>& n) { n = *buf; }});
+}
+
+// ---- PCL ----------------------------------------------------------------------------------
+#ifdef PALMTREE_BENCH_HAVE_PCL
+void add_pcl_method(std::vector<Method>& out, int method, const char* label) {
+  using Cloud = pcl::PointCloud<pcl::PointXYZ>;
+  auto cloud = std::make_shared<Cloud>();
+  auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
+  auto ne = std::make_shared<pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>>();
+  ne->setNormalEstimationMethod(
+      static_cast<
+          pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>::NormalEstimationMethod>(
+          method));
+  ne->setMaxDepthChangeFactor(0.02f);  // PCL's tutorial values (cloud in metres)
+  ne->setNormalSmoothingSize(10.0f);
+  out.push_back({std::string("PCL IntegralImage ") + label,
+                 [cloud, ne](const Input& i) {
+                   const Intrinsics& K = i.frame.K;
+                   cloud->width = static_cast<std::uint32_t>(K.width);
+                   cloud->height = static_cast<std::uint32_t>(K.height);
+                   cloud->is_dense = false;
+                   cloud->points.resize(static_cast<std::size_t>(K.width) * K.height);
+                   const float nan = std::numeric_limits<float>::quiet_NaN();
+                   for (int v = 0; v < K.height; ++v)
+                     for (int u = 0; u < K.width; ++u) {
+                       const std::size_t k = static_cast<std::size_t>(v) * K.width + u;
+                       const float z = i.masked_depth[k];
+                       pcl::PointXYZ& p = cloud->points[k];
+                       if (z > 0.f) {
+                         const Eigen::Vector3f q = K.backproject(u, v, z) * 0.001f;
+                         p.x = q.x();
+                         p.y = q.y();
+                         p.z = q.z();
+                       } else {
+                         p.x = p.y = p.z = nan;
+                       }
+                     }
+                   ne->setInputCloud(cloud);
+                 },
+                 [ne, normals] { ne->compute(*normals); },
+                 [normals](const Input& i, std::vector<float>& n) {
+                   n.assign(3 * i.frame.depth.size(), 0.f);
+                   for (std::size_t k = 0; k < i.frame.depth.size() && k < normals->size(); ++k) {
+                     const pcl::Normal& q = (*normals)[k];
+                     if (!std::isfinite(q.normal_x) || !std::isfinite(q.normal_y) ||
+                         !std::isfinite(q.normal_z))
+                       continue;
+                     n[3 * k] = q.normal_x;
+                     n[3 * k + 1] = q.normal_y;
+                     n[3 * k + 2] = q.normal_z;
+                   }
+                 }});
+}
+#endif
+
+// ---- OpenCV -------------------------------------------------------------------------------
+#ifdef PALMTREE_BENCH_HAVE_OPENCV
+void add_opencv_method(std::vector<Method>& out, int w, int h, const Intrinsics& K, int window) {
+  cv::Mat Kcv = (cv::Mat_<float>(3, 3) << K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
+  auto est = std::make_shared<cv::rgbd::RgbdNormals>(
+      h, w, CV_32F, Kcv, window, cv::rgbd::RgbdNormals::RGBD_NORMALS_METHOD_FALS);
+  est->initialize();
+  auto points = std::make_shared<cv::Mat>();
+  auto normals = std::make_shared<cv::Mat>();
+  out.push_back({"OpenCV rgbd FALS (window " + std::to_string(window) + ")",
+                 [points, Kcv](const Input& i) {
+                   cv::Mat depth(i.frame.height(), i.frame.width(), CV_32F);
+                   for (int v = 0; v < depth.rows; ++v)
+                     for (int u = 0; u < depth.cols; ++u)
+                       depth.at<float>(v, u) =
+                           i.masked_depth[static_cast<std::size_t>(v) * depth.cols + u] * 0.001f;
+                   cv::rgbd::depthTo3d(depth, Kcv, *points);
+                 },
+                 [est, points, normals] { (*est)(*points, *normals); },
+                 [normals](const Input& i, std::vector<float>& n) {
+                   n.assign(3 * i.frame.depth.size(), 0.f);
+                   for (int v = 0; v < normals->rows; ++v)
+                     for (int u = 0; u < normals->cols; ++u) {
+                       const cv::Vec3f q = normals->at<cv::Vec3f>(v, u);
+                       if (!std::isfinite(q[0]) || !std::isfinite(q[1]) || !std::isfinite(q[2]))
+                         continue;
+                       const std::size_t k = static_cast<std::size_t>(v) * normals->cols + u;
+                       n[3 * k] = q[0];
+                       n[3 * k + 1] = q[1];
+                       n[3 * k + 2] = q[2];
+                     }
+                 }});
+}
+#endif
+
+Input make_input(train::Frame f) {
+  Input in;
+  in.frame = std::move(f);
+  const std::size_t n = in.frame.depth.size();
+  in.mask.resize(n);
+  mask_from_valid_depth(in.frame.view(), in.mask.data());
+  const bool labelled = in.frame.labels.size() == n;
+  if (labelled)
+    for (std::size_t i = 0; i < n; ++i)
+      if (!(part::is_hand(in.frame.labels[i]) || in.frame.labels[i] == part::kForearm))
+        in.mask[i] = 0;
+  in.masked_depth.assign(n, 0.f);
+  in.eval.assign(n, 0);
+  in.sil.assign(n, 0);
+  const bool has_normals = in.frame.normals.size() == 3 * n;
+  for (int v = 0; v < in.frame.height(); ++v)
+    for (int u = 0; u < in.frame.width(); ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * in.frame.width() + u;
+      if (!in.mask[i]) continue;
+      in.masked_depth[i] = in.frame.depth[i];
+      in.sil[i] = is_silhouette(in.mask.data(), in.frame.width(), in.frame.height(), u, v);
+      if (!has_normals) continue;
+      const float* g = &in.frame.normals[3 * i];
+      if (g[0] == 0.f && g[1] == 0.f && g[2] == 0.f) continue;
+      if (labelled && !part::is_hand(in.frame.labels[i])) continue;
+      in.eval[i] = 1;
+    }
+  return in;
+}
+
+struct Score {
+  std::vector<double> errors, errors_inner;
+  std::size_t pixels = 0, covered = 0;
+};
+
+void score(const Input& in, const std::vector<float>& n, Score& s) {
+  const Intrinsics& K = in.frame.K;
+  for (int v = 0; v < K.height; ++v)
+    for (int u = 0; u < K.width; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * K.width + u;
+      if (!in.eval[i]) continue;
+      ++s.pixels;
+      const float* e = &n[3 * i];
+      const double le = std::sqrt(double(e[0]) * e[0] + double(e[1]) * e[1] + double(e[2]) * e[2]);
+      if (!(le > 1e-6)) continue;
+      ++s.covered;
+      const float* g = &in.frame.normals[3 * i];
+      double dot = (double(e[0]) * g[0] + double(e[1]) * g[1] + double(e[2]) * g[2]) / le;
+      const Eigen::Vector3f p = K.backproject(u, v, in.frame.depth[i]);
+      // Toward the camera (only matters for peers; palmtree's silhouette normals have n.p = 0).
+      if (e[0] * p.x() + e[1] * p.y() + e[2] * p.z() > 0.f) dot = -dot;
+      const double a = std::acos(std::clamp(dot, -1.0, 1.0)) * 180.0 / M_PI;
+      s.errors.push_back(a);
+      if (!in.sil[i]) s.errors_inner.push_back(a);
+    }
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return NAN;
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+double mean(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return v.empty() ? NAN : s / v.size();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string dataset;
+  int frames = 40, runs = 5;
+  float radius = 10.f;
+  unsigned long long seed = 1;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> const char* {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "bench_normals: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--dataset")
+      dataset = next();
+    else if (a == "--frames")
+      frames = std::atoi(next());
+    else if (a == "--runs")
+      runs = std::atoi(next());
+    else if (a == "--radius")
+      radius = static_cast<float>(std::atof(next()));
+    else if (a == "--seed")
+      seed = std::strtoull(next(), nullptr, 10);
+    else {
+      std::fprintf(stderr,
+                   "usage: bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] "
+                   "[--seed S]\n");
+      return 2;
+    }
+  }
+  if (frames < 1 || runs < 1) return 2;
+
+  std::vector<Input> inputs;
+  std::string source;
+  try {
+    if (!dataset.empty()) {
+      const train::Dataset ds(dataset);
+      const std::size_t n = std::min<std::size_t>(frames, ds.size());
+      for (std::size_t k = 0; k < n; ++k) inputs.push_back(make_input(ds.load(k)));
+      source = dataset;
+    } else {
+      train::SynthConfig cfg;  // 320 x 240, sensor noise on
+      const train::SynthGenerator gen(cfg, seed);
+      for (int k = 0; k < frames; ++k) inputs.push_back(make_input(gen.render(k)));
+      source = "synthetic noisy hands, seed " + std::to_string(seed);
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_normals: %s\n", e.what());
+    return 1;
+  }
+  if (inputs.empty()) return 1;
+  int w = 0, h = 0;
+  std::size_t eval_pixels = 0, mask_pixels = 0;
+  for (const Input& in : inputs) {
+    w = std::max(w, in.frame.width());
+    h = std::max(h, in.frame.height());
+    for (std::size_t i = 0; i < in.mask.size(); ++i) {
+      eval_pixels += in.eval[i];
+      mask_pixels += in.mask[i];
+    }
+  }
+  if (eval_pixels == 0) {
+    std::fprintf(stderr, "bench_normals: no hand pixels with exact normals\n");
+    return 1;
+  }
+
+  std::vector<Method> methods;
+  add_palmtree_methods(methods, w, h, radius);
+#ifdef PALMTREE_BENCH_HAVE_PCL
+  using IINE = pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>;
+  add_pcl_method(methods, IINE::COVARIANCE_MATRIX, "COVARIANCE_MATRIX");
+  add_pcl_method(methods, IINE::AVERAGE_3D_GRADIENT, "AVERAGE_3D_GRADIENT");
+#endif
+#ifdef PALMTREE_BENCH_HAVE_OPENCV
+  const bool same_camera = std::all_of(inputs.begin(), inputs.end(), [&](const Input& in) {
+    return in.frame.K == inputs[0].frame.K;
+  });
+  if (same_camera) {
+    add_opencv_method(methods, w, h, inputs[0].frame.K, 7);
+    add_opencv_method(methods, w, h, inputs[0].frame.K, 3);
+  }
+#endif
+
+  std::printf(
+      "bench_normals: %zu frames %dx%d (%s), %d runs, %zu mask pixels, %zu hand pixels "
+      "scored\n",
+      inputs.size(), w, h, source.c_str(), runs, mask_pixels, eval_pixels);
+  std::printf("%-40s %9s %9s %9s %12s %9s\n", "method", "ms/frame", "mean deg", "median",
+              "non-sil mean", "coverage");
+  std::vector<float> normals;
+  for (Method& m : methods) {
+    Score s;
+    std::vector<double> run_ms;
+    for (int r = 0; r < runs; ++r) {
+      double total = 0;
+      for (const Input& in : inputs) {
+        m.prepare(in);
+        const auto t0 = std::chrono::steady_clock::now();
+        m.compute();
+        total += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                     .count();
+        if (r == 0) {
+          m.fetch(in, normals);
+          score(in, normals, s);
+        }
+      }
+      run_ms.push_back(total / inputs.size());
+    }
+    std::printf("%-40s %9.3f %9.2f %9.2f %12.2f %8.1f %%\n", m.name.c_str(), median(run_ms),
+                mean(s.errors), median(s.errors), mean(s.errors_inner),
+                100.0 * static_cast<double>(s.covered) / s.pixels);
+  }
+#ifndef PALMTREE_BENCH_HAVE_PCL
+  std::printf("peer PCL skipped: not installed\n");
+#endif
+#ifndef PALMTREE_BENCH_HAVE_OPENCV
+  std::printf("peer OpenCV skipped: not installed\n");
+#else
+  if (!same_camera) std::printf("peer OpenCV skipped: frames with different cameras\n");
+#endif
+  return 0;
+}
