@@ -76,8 +76,10 @@ bool eigenvector_impl(const Sym3<T>& a, T lambda, T v[3], T rel_eps) {
     }
   }
   T scale = T(0);
-  for (const T* r : {r0, r1, r2})
-    for (int k = 0; k < 3; ++k) scale = std::fmax(scale, std::fabs(r[k]));
+  for (const T x : {r0[0], r0[1], r0[2], r1[1], r1[2], r2[2]}) {
+    const T ax = x < T(0) ? -x : x;
+    scale = ax > scale ? ax : scale;
+  }
   // |r_i x r_j| is up to scale^2; below rel_eps * scale^2 the rows are (nearly) parallel.
   const T thresh = rel_eps * scale * scale;
   if (!(best > thresh * thresh) || !(scale > T(0))) return false;
@@ -88,10 +90,49 @@ bool eigenvector_impl(const Sym3<T>& a, T lambda, T v[3], T rel_eps) {
   return true;
 }
 
+// Eigenvalues of a positive semi-definite matrix: the smallest by Newton's method on the
+// characteristic polynomial g(l) = l^3 - c2 l^2 + c1 l - c0 started at 0. For a PSD matrix 0 is
+// at or left of the smallest root, where g is increasing and concave, so the iterates rise
+// monotonically to it without overshoot (quadratically once close; when l0 << l1, as for
+// surface patches, the first step is already within a few per cent). The other two follow
+// from the deflated quadratic. No trigonometric calls.
+template <typename T>
+void psd_eigenvalues_impl(const Sym3<T>& a, T out[3]) {
+  const T c2 = a.xx + a.yy + a.zz;
+  const T c1 = a.xx * a.yy - a.xy * a.xy + a.xx * a.zz - a.xz * a.xz + a.yy * a.zz - a.yz * a.yz;
+  const T c0 = a.xx * (a.yy * a.zz - a.yz * a.yz) - a.xy * (a.xy * a.zz - a.yz * a.xz) +
+               a.xz * (a.xy * a.yz - a.yy * a.xz);
+  T l = T(0);
+  if (c0 > T(0)) {
+    const T tol = T(8) * std::numeric_limits<T>::epsilon() * c2;
+    for (int it = 0; it < 48; ++it) {
+      const T g = ((l - c2) * l + c1) * l - c0;
+      const T dg = (T(3) * l - T(2) * c2) * l + c1;
+      if (!(g < T(0)) || !(dg > T(0))) break;
+      const T step = g / dg;  // < 0
+      l -= step;
+      if (!(-step > tol)) break;
+    }
+  } else if (!(c0 == c0)) {
+    l = c0;  // NaN
+  }
+  const T s = c2 - l, p = c1 - l * s;
+  T disc = s * s * T(0.25) - p;
+  disc = disc > T(0) ? std::sqrt(disc) : T(0);
+  out[0] = l;
+  out[1] = s * T(0.5) - disc;
+  out[2] = s * T(0.5) + disc;
+  if (out[1] < out[0]) out[1] = out[0];
+}
+
 template <typename T>
 bool smallest_impl(const Sym3<T>& a, T v[3], T gap_eps, T* lambdas_out) {
   T l[3];
-  eigenvalues_impl(a, l);
+  psd_eigenvalues_impl(a, l);
+  // Newton is fast and accurate when l0 is well below l1 (surface patches). Near-multiple
+  // roots make the polynomial ill-conditioned (Newton stalls about eps^(1/3) short) and a
+  // large l0 costs precision in float: there the trigonometric method decides.
+  if (!(l[0] < T(0.25) * l[1])) eigenvalues_impl(a, l);
   if (lambdas_out) {
     lambdas_out[0] = l[0];
     lambdas_out[1] = l[1];
@@ -99,8 +140,7 @@ bool smallest_impl(const Sym3<T>& a, T v[3], T gap_eps, T* lambdas_out) {
   }
   if (!std::isfinite(l[0]) || !std::isfinite(l[2]) || !(l[2] > T(0))) return false;
   if (!(l[1] - l[0] > gap_eps * l[2])) return false;
-  // Refine the smallest eigenvalue against the other two: the vector is computed from
-  // (A - l0 I), whose rank is 2 when l0 is simple.
+  // The vector from the rows of (A - l0 I), whose rank is 2 when l0 is simple.
   return eigenvector_impl(a, l[0], v, T(1e3) * std::numeric_limits<T>::epsilon());
 }
 
@@ -108,6 +148,8 @@ bool smallest_impl(const Sym3<T>& a, T v[3], T gap_eps, T* lambdas_out) {
 
 void sym3_eigenvalues(const Sym3<float>& a, float out[3]) { eigenvalues_impl(a, out); }
 void sym3_eigenvalues(const Sym3<double>& a, double out[3]) { eigenvalues_impl(a, out); }
+void sym3_psd_eigenvalues(const Sym3<float>& a, float out[3]) { psd_eigenvalues_impl(a, out); }
+void sym3_psd_eigenvalues(const Sym3<double>& a, double out[3]) { psd_eigenvalues_impl(a, out); }
 bool sym3_eigenvector(const Sym3<float>& a, float lambda, float v[3], float rel_eps) {
   return eigenvector_impl(a, lambda, v, rel_eps);
 }

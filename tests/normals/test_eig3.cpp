@@ -43,9 +43,13 @@ TEST_CASE("eig3: random rotations of known spectra") {
     std::sort(e, e + 3);
     if (e[1] - e[0] < 1e-3 * e[2]) continue;
     const Eigen::Matrix3d A = R * Eigen::Vector3d(e[0], e[1], e[2]).asDiagonal() * R.transpose();
-    double l[3];
+    double l[3], ln[3];
     palmtree::sym3_eigenvalues(from<double>(A), l);
-    for (int k = 0; k < 3; ++k) REQUIRE(l[k] == Approx(e[k]).margin(1e-9 * e[2]));
+    palmtree::sym3_psd_eigenvalues(from<double>(A), ln);
+    for (int k = 0; k < 3; ++k) {
+      REQUIRE(l[k] == Approx(e[k]).margin(1e-9 * e[2]));
+      REQUIRE(ln[k] == Approx(e[k]).margin(1e-9 * e[2]));
+    }
     double v[3];
     REQUIRE(palmtree::sym3_smallest_eigenvector(from<double>(A), v));
     const double dot = std::fabs(Eigen::Vector3d(v[0], v[1], v[2]).dot(R.col(0)));
@@ -55,7 +59,25 @@ TEST_CASE("eig3: random rotations of known spectra") {
     float vf[3];
     REQUIRE(palmtree::sym3_smallest_eigenvector(from<float>(Af), vf));
     const double dotf = std::fabs(Eigen::Vector3d(vf[0], vf[1], vf[2]).dot(R.col(0)));
+    INFO("spectrum " << e[0] << " " << e[1] << " " << e[2]);
     REQUIRE(dotf > std::cos(0.5 * M_PI / 180.0));
+  }
+}
+
+TEST_CASE("eig3: Newton eigenvalues of singular and near-degenerate covariances") {
+  std::mt19937 rng(5);
+  for (const Eigen::Vector3d& e : {Eigen::Vector3d(0, 4, 9), Eigen::Vector3d(1, 1.1, 50),
+                                   Eigen::Vector3d(0, 0, 7), Eigen::Vector3d(1e-6, 30, 30)}) {
+    // (No triple root: the polynomial is ill-conditioned there and Newton stops about
+    // eps^(1/3) short; sym3_smallest_eigenvector then falls back to the trigonometric method.)
+    const Eigen::Matrix3d R = rotation(rng);
+    const Eigen::Matrix3d A = R * e.asDiagonal() * R.transpose();
+    double ln[3];
+    palmtree::sym3_psd_eigenvalues(from<double>(A), ln);
+    for (int k = 0; k < 3; ++k) CHECK(ln[k] == Approx(e[k]).margin(1e-6 * e[2]));
+    float lf[3];
+    palmtree::sym3_psd_eigenvalues(from<float>(A.cast<float>().eval()), lf);
+    for (int k = 0; k < 3; ++k) CHECK(lf[k] == Approx(e[k]).margin(1e-3 * e[2]));
   }
 }
 

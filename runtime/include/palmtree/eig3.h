@@ -1,7 +1,7 @@
-// Closed-form eigen decomposition of symmetric 3x3 matrices (no iteration, no allocation).
-// Eigenvalues by the trigonometric method (O. K. Smith, "Eigenvalues of a symmetric 3x3
-// matrix", CACM 1961); eigenvectors as the best-conditioned cross product of two rows of
-// (A - lambda I). Used by the PCA normals for the smallest-eigenvalue eigenvector.
+// Eigen decomposition of symmetric 3x3 matrices (no allocation, bounded work). Eigenvalues by
+// the trigonometric method (O. K. Smith, "Eigenvalues of a symmetric 3x3 matrix", CACM 1961)
+// or, for covariances, by Newton on the characteristic polynomial; eigenvectors as the
+// best-conditioned cross product of two rows of (A - lambda I). Used by the PCA normals.
 #pragma once
 
 namespace palmtree {
@@ -17,6 +17,13 @@ struct Sym3 {
 void sym3_eigenvalues(const Sym3<float>& a, float out[3]);
 void sym3_eigenvalues(const Sym3<double>& a, double out[3]);
 
+// Eigenvalues (ascending) of a positive semi-definite matrix such as a covariance, without
+// trigonometric calls: the smallest by monotone Newton iteration on the characteristic
+// polynomial from 0 (bounded iteration count, deterministic), the others by deflation. A
+// numerically singular matrix (det <= 0) gives out[0] = 0.
+void sym3_psd_eigenvalues(const Sym3<float>& a, float out[3]);
+void sym3_psd_eigenvalues(const Sym3<double>& a, double out[3]);
+
 // Unit eigenvector for eigenvalue `lambda` (one of the eigenvalues of `a`). Returns false when
 // it is not determined, i.e. when `lambda` is (numerically) a repeated eigenvalue: the rows of
 // (A - lambda I) then span less than a plane. `rel_eps` is relative to the largest magnitude
@@ -25,9 +32,10 @@ bool sym3_eigenvector(const Sym3<float>& a, float lambda, float v[3], float rel_
 bool sym3_eigenvector(const Sym3<double>& a, double lambda, double v[3], double rel_eps = 1e-10);
 
 // Unit eigenvector of the smallest eigenvalue (the surface normal of a covariance matrix),
-// unoriented. Returns false for degenerate input: non-finite entries, the smallest eigenvalue
-// repeated (ambiguous direction: isotropic or line-like point sets) judged by
-// (l1 - l0) <= gap_eps * l2, or a zero matrix. lambdas_out (optional) receives the eigenvalues.
+// unoriented; `a` must be positive semi-definite (eigenvalues by sym3_psd_eigenvalues). Returns
+// false for degenerate input: non-finite entries, the smallest eigenvalue repeated (ambiguous
+// direction: isotropic or line-like point sets) judged by (l1 - l0) <= gap_eps * l2, or a zero
+// matrix. lambdas_out (optional) receives the eigenvalues.
 bool sym3_smallest_eigenvector(const Sym3<float>& a, float v[3], float gap_eps = 1e-4f,
                                float* lambdas_out = nullptr);
 bool sym3_smallest_eigenvector(const Sym3<double>& a, double v[3], double gap_eps = 1e-8,
