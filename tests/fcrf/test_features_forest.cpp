@@ -1,0 +1,426 @@
+// Difference features on an analytic scene, and forest training / evaluation / serialisation.
+#include <palmtree/features.h>
+#include <palmtree/forest.h>
+#include <palmtree/frames.h>
+#include <palmtree/train/forest_train.h>
+#include <catch2/catch.hpp>
+
+#include <Eigen/Geometry>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <random>
+#include <vector>
+
+using Eigen::Matrix3f;
+using Eigen::Vector3f;
+using palmtree::FeatureContext;
+using palmtree::FeatureKind;
+
+namespace {
+
+// An ellipsoid {x : |S^-1 A^T (x - c)| = 1}: centre c, axes A (rotation), semi-axes S.
+struct Ellipsoid {
+  Vector3f c;
+  Matrix3f A;
+  Vector3f s;
+};
+
+// Ray-cast depth and exact normals (toward the camera) of a set of ellipsoids.
+struct Scene {
+  palmtree::Intrinsics K = palmtree::Intrinsics::msra();
+  std::vector<float> depth, normals;
+  void render(const std::vector<Ellipsoid>& es) {
+    const int w = K.width, h = K.height;
+    depth.assign(static_cast<std::size_t>(w) * h, 0.0f);
+    normals.assign(3 * depth.size(), 0.0f);
+    for (int v = 0; v < h; ++v) {
+      for (int u = 0; u < w; ++u) {
+        const Vector3f d((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0f);
+        float best = 1e30f;
+        Vector3f bn = Vector3f::Zero();
+        for (const Ellipsoid& e : es) {
+          const Vector3f inv = e.s.cwiseInverse();
+          const Vector3f dd = (e.A.transpose() * d).cwiseProduct(inv);
+          const Vector3f oo = (e.A.transpose() * (-e.c)).cwiseProduct(inv);
+          const float a = dd.squaredNorm(), b = 2.0f * dd.dot(oo), c = oo.squaredNorm() - 1.0f;
+          const float disc = b * b - 4 * a * c;
+          if (disc < 0) continue;
+          const float t = (-b - std::sqrt(disc)) / (2 * a);
+          if (t <= 0 || t >= best) continue;
+          best = t;
+          const Vector3f y = oo + t * dd;  // unit-sphere coordinates
+          Vector3f n = e.A * y.cwiseProduct(inv);
+          n.normalize();
+          if (n.dot(d) > 0) n = -n;
+          bn = n;
+        }
+        if (best < 1e29f) {
+          const std::size_t i = static_cast<std::size_t>(v) * w + u;
+          depth[i] = best;  // d.z = 1, so t is the depth
+          normals[3 * i] = bn.x();
+          normals[3 * i + 1] = bn.y();
+          normals[3 * i + 2] = bn.z();
+        }
+      }
+    }
+  }
+  FeatureContext context() const {
+    return FeatureContext::full(palmtree::DepthView{depth.data(), K}, normals.data());
+  }
+  Vector3f point(int u, int v) const {
+    return K.backproject(static_cast<float>(u), static_cast<float>(v), depth[v * K.width + u]);
+  }
+  Vector3f normal(int u, int v) const {
+    const std::size_t i = static_cast<std::size_t>(v) * K.width + u;
+    return {normals[3 * i], normals[3 * i + 1], normals[3 * i + 2]};
+  }
+};
+
+Matrix3f random_rotation(std::mt19937& g, float max_angle) {
+  std::normal_distribution<float> n(0.0f, 1.0f);
+  const Vector3f axis = Vector3f(n(g), n(g), n(g)).normalized();
+  const float ang = std::uniform_real_distribution<float>(0.3f * max_angle, max_angle)(g);
+  return Eigen::AngleAxisf(ang, axis).toRotationMatrix();
+}
+
+Ellipsoid transformed(const Ellipsoid& e, const Matrix3f& Q, const Vector3f& t) {
+  return Ellipsoid{Q * e.c + t, Q * e.A, e.s};
+}
+
+}  // namespace
+
+TEST_CASE("probes never read out of bounds and misses have the documented values",
+          "[fcrf][features]") {
+  Scene sc;
+  sc.render({Ellipsoid{Vector3f(0, 0, 400), Matrix3f::Identity(), Vector3f(60, 40, 30)}});
+  const FeatureContext c = sc.context();
+  REQUIRE(c.ok(FeatureKind::kNormalDifference));
+  REQUIRE(c.ok(FeatureKind::kDepthDifference));
+  const Vector3f p = sc.point(160, 120);
+  const Matrix3f R = Matrix3f::Identity();
+  const float zero[3] = {0, 0, 0};
+  const float off_image[3] = {5000, 0, 0};
+  const float behind[3] = {0, 0, -1000};  // q.z < 0
+  const float off_hand[3] = {0, 55, 0};   // beyond the 40 mm semi-axis: background pixel
+  CHECK(palmtree::normal_difference(c, p, R, zero, zero) == Approx(1.0f));
+  CHECK(palmtree::normal_difference(c, p, R, zero, off_image) == palmtree::kNormalMiss);
+  CHECK(palmtree::normal_difference(c, p, R, behind, zero) == palmtree::kNormalMiss);
+  CHECK(palmtree::normal_difference(c, p, R, off_hand, zero) == palmtree::kNormalMiss);
+  const float bg = p.z() + palmtree::kDepthBackgroundOffset;
+  CHECK(palmtree::depth_difference(c, p, R, zero, zero) == 0.0f);
+  CHECK(palmtree::depth_difference(c, p, R, off_image, zero) == Approx(bg - p.z()));
+  CHECK(palmtree::depth_difference(c, p, R, zero, behind) == Approx(p.z() - bg));
+  CHECK(palmtree::depth_difference(c, p, R, off_hand, off_image) == 0.0f);
+  const float huge[3] = {1e30f, -1e30f, 1e30f};
+  const float nan[3] = {std::nanf(""), 0, 0};
+  CHECK(palmtree::normal_difference(c, p, R, huge, nan) == palmtree::kNormalMiss);
+  // A mask zero at the point turns hits into misses.
+  std::vector<std::uint8_t> mask(sc.depth.size(), 1);
+  mask[120 * 320 + 160] = 0;
+  FeatureContext cm = c;
+  cm.mask = mask.data();
+  CHECK(palmtree::normal_difference(cm, p, R, zero, zero) == palmtree::kNormalMiss);
+  // A crop: the same pixel read through an offset buffer.
+  std::vector<float> crop_n(3 * 100 * 80, 0.0f);
+  for (int v = 0; v < 80; ++v)
+    for (int u = 0; u < 100; ++u)
+      for (int k = 0; k < 3; ++k)
+        crop_n[3 * (v * 100 + u) + k] = sc.normals[3 * ((v + 80) * 320 + (u + 110)) + k];
+  FeatureContext cc = c;
+  cc.u0 = 110;
+  cc.v0 = 80;
+  cc.width = 100;
+  cc.height = 80;
+  cc.normals = crop_n.data();
+  cc.depth = nullptr;
+  REQUIRE(cc.ok(FeatureKind::kNormalDifference));
+  CHECK_FALSE(cc.ok(FeatureKind::kDepthDifference));
+  const float d1[3] = {12, -7, 0}, d2[3] = {-20, 15, 3};
+  CHECK(palmtree::normal_difference(cc, p, R, d1, d2) ==
+        palmtree::normal_difference(c, p, R, d1, d2));
+  CHECK(palmtree::normal_difference(cc, p, R, off_image, zero) == palmtree::kNormalMiss);
+}
+
+TEST_CASE("normal difference is invariant to rigid motions, depth difference is not",
+          "[fcrf][features]") {
+  std::mt19937 g(5);
+  const Ellipsoid base{Vector3f(0, 0, 450), Matrix3f::Identity(), Vector3f(90, 70, 45)};
+  Scene s0;
+  s0.render({base});
+  const FeatureContext c0 = s0.context();
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  int n_total = 0, n_agree = 0, d_agree = 0, n_miss_mismatch = 0, n_both = 0, n_both_agree = 0;
+  for (int trial = 0; trial < 8; ++trial) {
+    const Matrix3f Q = random_rotation(g, 0.7f);  // up to 40 degrees
+    const Vector3f t = base.c - Q * base.c + Vector3f(uni(g) * 30, uni(g) * 30, uni(g) * 50);
+    Scene s1;
+    s1.render({transformed(base, Q, t)});
+    const FeatureContext c1 = s1.context();
+    for (int k = 0; k < 40; ++k) {
+      // A surface point seen fairly frontally before and after the motion.
+      const int u = 160 + static_cast<int>(uni(g) * 40), v = 120 + static_cast<int>(uni(g) * 30);
+      const Vector3f p = s0.point(u, v), n = s0.normal(u, v);
+      if (n.z() > -0.6f) continue;
+      const Vector3f p1 = Q * p + t;
+      if ((Q * n).z() > -0.6f) continue;
+      // Frame from the normal and a fixed reference point of the object (as eq. 10).
+      const Vector3f ref = base.c + Vector3f(0, 60, -20);
+      const palmtree::LocalFrame f0 = palmtree::mcp_frame(n, p, ref);
+      const palmtree::LocalFrame f1 = palmtree::mcp_frame(Q * n, p1, Q * ref + t);
+      // The probe point in s1 is the transformed point: use s1's own surface point at p1.
+      for (int j = 0; j < 25; ++j) {
+        // Probes near the tangent plane (the paper's offsets reach along the surface).
+        const float d1[3] = {uni(g) * 40, uni(g) * 40, uni(g) * 4};
+        const float d2[3] = {uni(g) * 40, uni(g) * 40, uni(g) * 4};
+        const float fn0 = palmtree::normal_difference(c0, p, f0.R, d1, d2);
+        const float fn1 = palmtree::normal_difference(c1, p1, f1.R, d1, d2);
+        const float fd0 = palmtree::depth_difference(c0, p, f0.R, d1, d2);
+        const float fd1 = palmtree::depth_difference(c1, p1, f1.R, d1, d2);
+        ++n_total;
+        n_agree += std::fabs(fn0 - fn1) < 0.1f;
+        n_miss_mismatch += (fn0 == palmtree::kNormalMiss) != (fn1 == palmtree::kNormalMiss);
+        if (fn0 != palmtree::kNormalMiss && fn1 != palmtree::kNormalMiss) {
+          ++n_both;
+          n_both_agree += std::fabs(fn0 - fn1) < 0.1f;
+        }
+        d_agree += std::fabs(fd0 - fd1) < 3.0f;
+      }
+    }
+  }
+  REQUIRE(n_total > 2000);
+  const double fn = static_cast<double>(n_agree) / n_total;
+  const double fd = static_cast<double>(d_agree) / n_total;
+  std::printf(
+      "feature invariance over %d probes: normal diff agrees (|df| < 0.1) %.1f %% (hit/miss "
+      "differs %.1f %%; %.1f %% of the probes hitting in both), depth diff agrees (|df| < 3 mm) "
+      "%.1f %%\n",
+      n_total, 100 * fn, 100.0 * n_miss_mismatch / n_total, 100.0 * n_both_agree / n_both,
+      100 * fd);
+  CHECK(fn > 0.8);
+  CHECK(static_cast<double>(n_both_agree) / n_both > 0.95);
+  CHECK(fd < 0.6);
+  CHECK(fn > fd + 0.3);
+}
+
+namespace {
+
+// Toy regression: per frame a "palm" ellipsoid with a "finger" ellipsoid; two joints, the palm
+// centre and the finger tip, from surface points with the frame of eq. (10) built with a
+// reference point straight above the point (a reference AT the target, the palm centre, makes
+// the frame spin for points right above it). The normal differences tell where on the shape a
+// point lies, hence its offsets.
+struct ToyData {
+  std::vector<Scene> scenes;
+  std::vector<Vector3f> tips;
+  palmtree::train::ForestTrainSet set;
+  std::vector<int> frame_of;  // per sample
+};
+
+ToyData make_toy(int frames, int points_per_frame, std::uint32_t seed) {
+  ToyData d;
+  d.scenes.resize(frames);
+  d.set.num_joints = 2;
+  std::mt19937 g(seed);
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  for (int f = 0; f < frames; ++f) {
+    // A "palm" ellipsoid and a "finger" ellipsoid sticking out at its +x end, bent toward +y
+    // by a random angle: the target is the finger's tip (unambiguous, unlike a lone ellipsoid).
+    const Matrix3f A = random_rotation(g, 1.0f);  // palm roughly facing the camera
+    const Ellipsoid palm{Vector3f(uni(g) * 30, uni(g) * 30, 430 + uni(g) * 40), A,
+                         Vector3f(50 + 8 * uni(g), 40 + 6 * uni(g), 18 + 3 * uni(g))};
+    const float bend = 0.6f * uni(g);
+    const Matrix3f B = A * Eigen::AngleAxisf(bend, Vector3f::UnitZ()).toRotationMatrix();
+    const float len = 35 + 8 * uni(g);
+    const Vector3f base = palm.c + A.col(0) * (palm.s.x() - 5);
+    const Ellipsoid finger{base + B.col(0) * len, B, Vector3f(len, 9, 8)};
+    d.scenes[f].render({palm, finger});
+    const Vector3f tip = finger.c + B.col(0) * len;
+    d.tips.push_back(tip);
+    const std::uint32_t ci = d.set.add_context(d.scenes[f].context());
+    int got = 0;
+    for (int tries = 0; got < points_per_frame && tries < 50 * points_per_frame; ++tries) {
+      const int u = 160 + static_cast<int>(uni(g) * 110), v = 120 + static_cast<int>(uni(g) * 100);
+      if (d.scenes[f].depth[v * 320 + u] <= 0) continue;
+      const Vector3f p = d.scenes[f].point(u, v), n = d.scenes[f].normal(u, v);
+      const palmtree::LocalFrame fr = palmtree::mcp_frame(n, p, p + Vector3f(0, -100, 0));
+      if (!fr.valid) continue;
+      const Vector3f joints[2] = {palm.c, tip};
+      d.set.add(ci, p, fr.R, joints);
+      d.frame_of.push_back(f);
+      ++got;
+    }
+  }
+  return d;
+}
+
+// Weighted mean of the trees' leaf offsets for sample i of a set.
+Vector3f predict(const palmtree::ForestView& fv, const palmtree::train::ForestTrainSet& s,
+                 std::size_t i, int joint) {
+  const palmtree::train::ForestSample& x = s.samples[i];
+  Vector3f acc = Vector3f::Zero();
+  float w = 0.0f;
+  for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+    const palmtree::LeafVote& lv =
+        fv.leaf(fv.evaluate_tree(t, s.contexts[x.context], x.p, x.R))[joint];
+    acc += (lv.weight + 1e-3f) * Vector3f(lv.offset[0], lv.offset[1], lv.offset[2]);
+    w += lv.weight + 1e-3f;
+  }
+  return acc / w;
+}
+
+}  // namespace
+
+TEST_CASE("a forest beats the constant-mean baseline on held-out data", "[fcrf][forest]") {
+  ToyData train = make_toy(40, 250, 1);
+  ToyData test = make_toy(10, 100, 2);
+  palmtree::train::ForestTrainParams P;
+  P.num_trees = 3;
+  P.max_depth = 12;
+  P.min_samples_leaf = 10;
+  P.candidate_features = 100;
+  P.offset_range = 40.0f;
+  P.seed = 42;
+  std::size_t calls = 0, last_done = 0, last_total = 0;
+  palmtree::train::ForestTrainStats st;
+  const palmtree::train::Forest forest = palmtree::train::train_forest(
+      train.set, FeatureKind::kNormalDifference, P,
+      [&](std::size_t done, std::size_t total) {
+        ++calls;
+        CHECK(done >= last_done);
+        last_done = done;
+        last_total = total;
+      },
+      &st);
+  const palmtree::ForestView fv = forest.view();
+  REQUIRE(fv.validate());
+  CHECK(fv.num_trees == 3);
+  CHECK(calls > 0);
+  CHECK(last_done == last_total);
+  CHECK(last_total == 3 * train.set.size());
+  CHECK(st.depth_reached <= 12);
+
+  const auto target = [](const palmtree::train::ForestTrainSet& set, std::size_t i, int k) {
+    const float* t = set.targets.data() + 6 * i + 3 * k;
+    return Vector3f(t[0], t[1], t[2]);
+  };
+  for (int k = 0; k < 2; ++k) {
+    Vector3f mean = Vector3f::Zero();
+    for (std::size_t i = 0; i < train.set.size(); ++i) mean += target(train.set, i, k);
+    mean /= static_cast<float>(train.set.size());
+    double err_forest = 0, err_base = 0, err_train = 0;
+    for (std::size_t i = 0; i < test.set.size(); ++i) {
+      err_forest += (predict(fv, test.set, i, k) - target(test.set, i, k)).norm();
+      err_base += (mean - target(test.set, i, k)).norm();
+    }
+    for (std::size_t i = 0; i < train.set.size(); ++i) {
+      err_train += (predict(fv, train.set, i, k) - target(train.set, i, k)).norm();
+    }
+    err_forest /= test.set.size();
+    err_base /= test.set.size();
+    err_train /= train.set.size();
+    std::printf(
+        "toy regression, joint %d (%s), held out: forest %.1f mm, constant mean %.1f mm; "
+        "training set: forest %.1f mm (%zu nodes)\n",
+        k, k == 0 ? "palm centre" : "finger tip", err_forest, err_base, err_train,
+        forest.nodes.size());
+    CHECK(err_forest < 0.7 * err_base);
+    CHECK(err_train < err_forest);
+  }
+
+  // Votes through the runtime API land near the truth for a typical held-out point.
+  palmtree::Vote storage[2][8];
+  palmtree::VoteBuffer buf[2] = {{storage[0], 8}, {storage[1], 8}};
+  const palmtree::train::ForestSample& x = test.set.samples[0];
+  CHECK(palmtree::add_votes(fv, test.set.contexts[x.context], x.p, x.R, buf) == 6);
+  CHECK(buf[0].count == 3);
+  CHECK(buf[1].count == 3);
+}
+
+TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[fcrf][forest]") {
+  ToyData d = make_toy(12, 200, 9);
+  palmtree::train::ForestTrainParams P;
+  P.num_trees = 2;
+  P.max_depth = 20;
+  P.min_samples_leaf = 5;
+  P.candidate_features = 60;
+  P.max_split_samples = 500;
+  P.sample_fraction = 0.8f;
+  P.seed = 77;
+  P.num_threads = 1;
+  const auto f1 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
+  P.num_threads = 2;
+  const auto f2 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
+  P.num_threads = 3;
+  const auto f3 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
+  const std::vector<std::uint8_t> b1 = f1.serialize(), b2 = f2.serialize(), b3 = f3.serialize();
+  CHECK(f1.nodes.size() > 50);
+  CHECK(b1 == b2);
+  CHECK(b1 == b3);
+  P.seed = 78;
+  const auto f4 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
+  CHECK(f4.serialize() != b1);
+
+  // Round trip.
+  const palmtree::train::Forest r = palmtree::train::Forest::deserialize(b1.data(), b1.size());
+  CHECK(r.serialize() == b1);
+  CHECK(r.view().validate());
+  // Corruptions are refused.
+  std::vector<std::uint8_t> bad = b1;
+  bad[0] = 'X';
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(b1.data(), b1.size() - 1),
+                  palmtree::train::Error);
+  // A right-child index pointing backwards (node 0 is a split: its `right` field at 24 + 4*(T+1) +
+  // 28).
+  bad = b1;
+  const std::size_t node0 = 24 + 4 * (f1.num_trees() + 1);
+  REQUIRE(f1.nodes[0].kind != palmtree::kLeafNode);
+  bad[node0 + 28] = 0;
+  bad[node0 + 29] = bad[node0 + 30] = bad[node0 + 31] = 0;
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
+
+  // Depth difference forests train too.
+  P.num_trees = 1;
+  const auto fd = palmtree::train::train_forest(d.set, FeatureKind::kDepthDifference, P);
+  CHECK(fd.view().validate());
+  CHECK(fd.nodes[0].kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference));
+
+  // Input errors throw.
+  palmtree::train::ForestTrainSet empty;
+  CHECK_THROWS_AS(palmtree::train::train_forest(empty, FeatureKind::kNormalDifference, P),
+                  palmtree::train::Error);
+  palmtree::train::ForestTrainSet wrong = d.set;
+  wrong.samples[3].context = 999;
+  CHECK_THROWS_AS(palmtree::train::train_forest(wrong, FeatureKind::kNormalDifference, P),
+                  palmtree::train::Error);
+}
+
+// Training speed (not a pass/fail test): run with `test_fcrf "[.speed]"`.
+TEST_CASE("forest training speed", "[.speed]") {
+  const int frames = 200, per = 1000;
+  ToyData d = make_toy(frames, per, 21);
+  for (int threads : {1, 2}) {
+    palmtree::train::ForestTrainParams P;
+    P.num_trees = 2;
+    P.max_depth = 20;
+    P.min_samples_leaf = 20;
+    P.candidate_features = 300;
+    P.thresholds_per_feature = 10;
+    P.max_split_samples = 2048;
+    P.num_threads = threads;
+    palmtree::train::ForestTrainStats st;
+    const auto f = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P, {}, &st);
+    std::printf(
+        "speed: %zu samples, %d trees, depth <= 20 (reached %d), %d candidates, %d threads: "
+        "%.1f s (%.1f s per tree), %.0f samples/s per tree, %.1f ns per feature "
+        "evaluation (%.2e evaluations), %zu nodes\n",
+        d.set.size(), P.num_trees, st.depth_reached, P.candidate_features, threads, st.seconds,
+        st.seconds / P.num_trees, d.set.size() * P.num_trees / st.seconds,
+        1e9 * st.seconds * threads / st.feature_evaluations, st.feature_evaluations,
+        f.nodes.size());
+  }
+  SUCCEED();
+}

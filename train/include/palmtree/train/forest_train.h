@@ -1,0 +1,121 @@
+// Host learner for the frame conditioned regression forests (FCRF, paper sec. 4) and the
+// owning forest container with its binary blob format.
+//
+// A training sample is an input point p of some frame (a FeatureContext), its local frame R
+// and the offsets to the K joints of the stage in that local frame, o~_k = R^T (joint_k - p).
+// Splits use one feature kind (normal or depth difference, features.h) with random probe
+// offsets; the objective is the reduction of the offsets' sum of squared deviations, i.e. the
+// sum over the K joints of the trace of the covariance times the count (a unimodal Gaussian
+// per node, as in Shotton et al.). Leaves store, per joint, the mean-shift mode of their
+// offsets (Gaussian kernel) and a weight: the fraction of the leaf's offsets within one
+// bandwidth of that mode.
+//
+// Determinism: every node draws its features, thresholds and subsamples from its own RNG
+// seeded from (seed, tree, path from the root), and trees are assembled in pre-order at the
+// end, so the result (and serialize()'s bytes) is identical for any thread count.
+#pragma once
+
+#include <palmtree/features.h>
+#include <palmtree/forest.h>
+#include <palmtree/train/frame.h>
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+namespace palmtree::train {
+
+struct ForestSample {
+  std::uint32_t context = 0;  // index into ForestTrainSet::contexts
+  Eigen::Vector3f p = Eigen::Vector3f::Zero();
+  Eigen::Matrix3f R = Eigen::Matrix3f::Identity();
+};
+
+struct ForestTrainSet {
+  // Non-owning views of each training frame's buffers (depth, normals, mask): the caller
+  // keeps the buffers alive while training. Crops (u0, v0, width, height) save memory.
+  std::vector<FeatureContext> contexts;
+  std::vector<ForestSample> samples;
+  int num_joints = 1;
+  std::vector<float> targets;  // samples.size() * num_joints * 3, o~ (mm), joint-major per sample
+
+  std::uint32_t add_context(const FeatureContext& c) {
+    contexts.push_back(c);
+    return static_cast<std::uint32_t>(contexts.size() - 1);
+  }
+  // Adds a sample given the joints in camera coordinates (num_joints of them): the targets are
+  // rotated into the local frame, o~ = R^T (joint - p).
+  void add(std::uint32_t context, const Eigen::Vector3f& p, const Eigen::Matrix3f& R,
+           const Eigen::Vector3f* joints);
+  // Adds a sample with offsets already in the local frame (num_joints * 3 floats).
+  void add_local(std::uint32_t context, const Eigen::Vector3f& p, const Eigen::Matrix3f& R,
+                 const float* local_offsets);
+  std::size_t size() const { return samples.size(); }
+};
+
+struct ForestTrainParams {
+  int num_trees = 3;
+  int max_depth = 20;                 // root has depth 0; nodes at max_depth become leaves
+  int min_samples_leaf = 20;          // nodes with fewer than 2x this many samples become leaves
+  int candidate_features = 300;       // random (delta1, delta2) pairs tried per node
+  int thresholds_per_feature = 10;    // thresholds drawn from the node's feature values
+  float offset_range = 100.0f;        // mm: probe offsets uniform in [-r, r]^3 (local frame)
+  float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
+  int max_split_samples = 2048;       // split search on at most this many random node samples
+  float sample_fraction = 1.0f;       // per tree, a random subset of this fraction of samples
+  float leaf_bandwidth = 15.0f;       // mm, Gaussian sigma of the leaf mean shift
+  int max_leaf_samples = 512;         // leaf mean shift on at most this many offsets
+  int num_threads = 0;                // 0: std::thread::hardware_concurrency()
+  std::uint64_t seed = 1;
+};
+
+struct ForestTrainStats {
+  std::size_t nodes = 0;
+  std::size_t leaves = 0;
+  int depth_reached = 0;
+  double feature_evaluations = 0.0;  // split search + partitioning
+  double seconds = 0.0;              // wall clock
+  int threads = 1;
+};
+
+// Called with (samples settled in leaves so far, total over all trees); from worker threads,
+// serialised by a lock; keep it quick.
+using ForestProgress = std::function<void(std::size_t done, std::size_t total)>;
+
+// An owning forest: the arrays of ForestView (see runtime forest.h for the layout).
+struct Forest {
+  std::vector<ForestNode> nodes;
+  std::vector<std::uint32_t> tree_begin;  // num_trees + 1
+  std::vector<LeafVote> leaves;           // num_leaves * num_joints
+  std::uint32_t num_joints = 0;
+
+  std::uint32_t num_trees() const {
+    return tree_begin.empty() ? 0 : static_cast<std::uint32_t>(tree_begin.size() - 1);
+  }
+  std::uint32_t num_leaves() const {
+    return num_joints ? static_cast<std::uint32_t>(leaves.size() / num_joints) : 0;
+  }
+  ForestView view() const;
+
+  // Blob, all fields little-endian:
+  //   char[4] "PTFR", u32 version (1), u32 num_trees, u32 num_nodes, u32 num_leaves,
+  //   u32 num_joints, u32 tree_begin[num_trees + 1],
+  //   num_nodes x 36-byte node {f32 delta1[3], f32 delta2[3], f32 threshold, u32 right,
+  //                             u8 kind, u8 pad[3] = 0},
+  //   num_leaves * num_joints x 16-byte vote {f32 offset[3], f32 weight}.
+  // Nothing follows. deserialize() checks sizes and ForestView::validate(), throws Error.
+  std::vector<std::uint8_t> serialize() const;
+  static Forest deserialize(const std::uint8_t* data, std::size_t size);
+  void save(const std::string& path) const;
+  static Forest load(const std::string& path);
+};
+
+// Trains a forest. Throws Error on inconsistent input (no samples, bad context index, a
+// context unusable for the feature kind, wrong target count, non-finite targets).
+Forest train_forest(const ForestTrainSet& set, FeatureKind kind, const ForestTrainParams& params,
+                    const ForestProgress& progress = {}, ForestTrainStats* stats = nullptr);
+
+}  // namespace palmtree::train
