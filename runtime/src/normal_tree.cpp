@@ -206,9 +206,10 @@ NormalTreeCheck NormalTree::load(const void* data, std::size_t size) {
 }
 
 bool NormalTree::init(int max_w, int max_h, const NormalTreeParams&) {
-  if (!loaded() || max_w <= 0 || max_h <= 0) return false;
+  if (!loaded() || max_w < 1 || max_h < 1 || max_w > 8192 || max_h > 8192) return false;
   max_w_ = max_w;
   max_h_ = max_h;
+  probe_.assign(static_cast<std::size_t>(max_w) * static_cast<std::size_t>(max_h), 0.0f);
   return true;
 }
 
@@ -216,25 +217,46 @@ namespace {
 constexpr int kLanes = 16;
 // A hand pixel is a mask pixel with a measured depth, as in the PCA normals.
 inline bool hand_depth(float z) { return z > 0.0f && z < 1e30f; }
+
+// The probe values P(q) precomputed over a box (crop coordinates): the same values as
+// NormalTreeImage::probe, one load and a branch-free bounds test per probe.
+struct BoxImage {
+  const float* p;
+  int width, height;
+  float background;
+  float probe(int u, int v) const {
+    const bool in = static_cast<unsigned>(u) < static_cast<unsigned>(width) &&
+                    static_cast<unsigned>(v) < static_cast<unsigned>(height);
+    const std::size_t i = in ? static_cast<std::size_t>(v) * static_cast<std::size_t>(width) +
+                                   static_cast<std::size_t>(u)
+                             : 0;
+    const float x = p[i];
+    return in ? x : background;
+  }
+};
 }  // namespace
 
-void NormalTree::predict_batch(const NormalTreeImage& im, const NormalTreePixel* px, int n,
+template <class Image>
+void NormalTree::predict_batch(const Image& im, const NormalTreePixel* px, int n,
                                float* out) const {
   float acc[kLanes][3] = {};
   for (std::uint32_t t = 0; t < info_.tree_count; ++t) {
     const NormalTreeNode* nodes = nodes_ + trees_[2 * t];
     std::uint32_t idx[kLanes] = {};
     // Every path has at most max_depth splits (verified), so max_depth steps reach the leaves.
+    // Leaves stay put; their zero offsets probe the pixel itself, so every lane can run the
+    // same branch-free step.
     for (std::uint32_t step = 0; step < info_.max_depth; ++step) {
-      bool moved = false;
+      std::uint32_t active = 0;
       for (int l = 0; l < n; ++l) {
         const NormalTreeNode& nd = nodes[idx[l]];
-        if (nd.is_leaf()) continue;
-        moved = true;
+        const std::uint32_t leaf = nd.child >> 31;
         const float f = normal_tree_feature(im, px[l], nd.off);
-        idx[l] = f < nd.threshold ? idx[l] + 1 : nd.child;
+        const std::uint32_t next = f < nd.threshold ? idx[l] + 1 : nd.child;
+        idx[l] = leaf ? idx[l] : next;
+        active |= leaf ^ 1u;
       }
-      if (!moved) break;
+      if (!active) break;
     }
     for (int l = 0; l < n; ++l) {
       const float* leaf = leaves_ + 3 * static_cast<std::size_t>(nodes[idx[l]].leaf());
@@ -274,7 +296,7 @@ bool NormalTree::predict(const DepthView& depth, const std::uint8_t* mask, int u
 }
 
 int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-                        std::uint8_t* edge_out) const {
+                        std::uint8_t* edge_out) {
   if (!loaded() || max_w_ <= 0 || depth.depth == nullptr || mask == nullptr ||
       normals_out == nullptr)
     return -1;
@@ -283,22 +305,45 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
   const std::size_t npix = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
   std::memset(normals_out, 0, npix * 3 * sizeof(float));
   if (edge_out) std::memset(edge_out, 0, npix);
-  const NormalTreeImage im{depth.depth, mask, w, h, info_.background_mm};
+  const float* Z = depth.depth;
+  const float bg = info_.background_mm;
+
+  // 1. Bounding box of the mask pixels that can be probed (P(q) != background).
+  const NormalTreeImage ref{Z, mask, w, h, bg};
+  int u0 = w, u1 = -1, v0 = h, v1 = -1;
+  for (int v = 0; v < h; ++v) {
+    const std::uint8_t* row = mask + static_cast<std::size_t>(v) * w;
+    for (int u = 0; u < w; ++u) {
+      if (!row[u]) continue;
+      u0 = u < u0 ? u : u0;
+      u1 = u > u1 ? u : u1;
+      v0 = v < v0 ? v : v0;
+      v1 = v > v1 ? v : v1;
+    }
+  }
+  if (u1 < 0) return 0;
+  // 2. P(q) over the box.
+  const int bw = u1 - u0 + 1, bh = v1 - v0 + 1;
+  for (int v = 0; v < bh; ++v)
+    for (int u = 0; u < bw; ++u)
+      probe_[static_cast<std::size_t>(v) * bw + u] = ref.probe(u0 + u, v0 + v);
+  const BoxImage box{probe_.data(), bw, bh, bg};
+
+  // 3. Per hand pixel: silhouette normal, or the tree's.
   NormalTreePixel px[kLanes];
   std::size_t where[kLanes];
   float out[kLanes * 3];
   int n = 0, count = 0;
   auto flush = [&]() {
-    predict_batch(im, px, n, out);
+    predict_batch(box, px, n, out);
     for (int l = 0; l < n; ++l)
       std::memcpy(normals_out + 3 * where[l], out + 3 * l, 3 * sizeof(float));
     count += n;
     n = 0;
   };
-  const float* Z = depth.depth;
   auto hand = [&](std::size_t j) { return mask[j] != 0 && hand_depth(Z[j]); };
-  for (int v = 0; v < h; ++v) {
-    for (int u = 0; u < w; ++u) {
+  for (int v = v0; v <= v1; ++v) {
+    for (int u = u0; u <= u1; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!hand(i)) continue;
       // Silhouette pixels are treated as the PCA normals treat them: in-plane outward normal.
@@ -309,7 +354,9 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
         if (silhouette_normal(mask, w, h, u, v, normals_out + 3 * i)) ++count;
         continue;
       }
-      if (!normal_tree_pixel(im, depth.K.fx, depth.K.fy, step_mm_, u, v, &px[n])) continue;
+      if (!normal_tree_pixel(ref, depth.K.fx, depth.K.fy, step_mm_, u, v, &px[n])) continue;
+      px[n].u -= u0;  // box coordinates
+      px[n].v -= v0;
       where[n++] = i;
       if (n == kLanes) flush();
     }

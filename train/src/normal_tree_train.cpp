@@ -318,7 +318,7 @@ std::vector<std::uint8_t> training_hand_mask(const Frame& f) {
   if (!lab && !nor) throw Error(f.source + ": frame has neither part labels nor normals");
   std::vector<std::uint8_t> m(n, 0);
   for (std::size_t i = 0; i < n; ++i) {
-    bool h = lab ? part::is_hand(f.labels[i])
+    bool h = lab ? (part::is_hand(f.labels[i]) || f.labels[i] == part::kForearm)
                  : (f.normals[3 * i] != 0.0f || f.normals[3 * i + 1] != 0.0f ||
                     f.normals[3 * i + 2] != 0.0f);
     m[i] = (h && depth_ok(f.depth[i])) ? 1 : 0;
@@ -342,13 +342,16 @@ int NormalTreeTrainSet::add_frame(const Frame& f, int samples, std::uint64_t see
       }
   if (u1 < 0) return 0;
   if (u1 - u0 + 1 > 32767 || v1 - v0 + 1 > 32767) throw Error(f.source + ": frame too large");
-  // Candidates: interior hand pixels (all 4-neighbours hand) with a non-zero exact normal.
+  // Candidates: interior mask pixels (all 4-neighbours on the mask), on the hand proper when
+  // the frame has labels, with a non-zero exact normal.
+  const bool lab = f.labels.size() == n;
   std::vector<std::uint32_t> cand;
   for (int v = v0; v <= v1; ++v)
     for (int u = u0; u <= u1; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * W + u;
       if (!mask[i] || u == 0 || v == 0 || u == W - 1 || v == H - 1) continue;
       if (!mask[i - 1] || !mask[i + 1] || !mask[i - W] || !mask[i + W]) continue;
+      if (lab && !part::is_hand(f.labels[i])) continue;
       const float* nn = &f.normals[3 * i];
       if (nn[0] == 0.0f && nn[1] == 0.0f && nn[2] == 0.0f) continue;
       if (!std::isfinite(nn[0]) || !std::isfinite(nn[1]) || !std::isfinite(nn[2])) continue;
@@ -727,7 +730,9 @@ NormalTreeModel train_normal_tree(const NormalTreeTrainSet& set, const NormalTre
 void NormalErrorStats::add(const Frame& f, const float* pred, const std::uint8_t* edge) {
   const std::size_t n = static_cast<std::size_t>(f.width()) * f.height();
   if (f.normals.size() != 3 * n) throw Error(f.source + ": frame has no exact normals");
+  const bool lab = f.labels.size() == n;
   for (std::size_t i = 0; i < n; ++i) {
+    if (!(f.depth[i] > 0.0f) || (lab && !part::is_hand(f.labels[i]))) continue;
     const float* g = &f.normals[3 * i];
     const double gl = std::sqrt(double{g[0]} * g[0] + double{g[1]} * g[1] + double{g[2]} * g[2]);
     if (!(gl > 0)) continue;

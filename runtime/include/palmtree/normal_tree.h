@@ -15,6 +15,7 @@
 #include <bit>
 #include <cstddef>
 #include <cstdint>
+#include <vector>
 
 namespace palmtree {
 
@@ -105,8 +106,10 @@ inline int normal_tree_round(float o) {
   return static_cast<int>(o + 4096.5f) - 4096;  // floor(o + 0.5)
 }
 
-// The split feature f = P(x + u s) - P(x + v s) for offsets off[0..3] (steps).
-inline float normal_tree_feature(const NormalTreeImage& im, const NormalTreePixel& px,
+// The split feature f = P(x + u s) - P(x + v s) for offsets off[0..3] (steps). `Image` is
+// NormalTreeImage or anything with the same probe() values (the runtime's cropped probe image).
+template <class Image>
+inline float normal_tree_feature(const Image& im, const NormalTreePixel& px,
                                  const std::int8_t* off) {
   const float a = im.probe(px.u + normal_tree_round(static_cast<float>(off[0]) * px.sx),
                            px.v + normal_tree_round(static_cast<float>(off[1]) * px.sy));
@@ -172,8 +175,8 @@ class NormalTree {
   bool loaded() const { return nodes_ != nullptr; }
   const NormalTreeInfo& info() const { return info_; }
 
-  // Mirrors the PCA normals: fixes the largest frame; false if the sizes are not positive or
-  // no model is loaded. No allocation.
+  // Mirrors the PCA normals: fixes the largest frame and allocates the probe scratch image
+  // (max_w x max_h floats) once; false if the sizes are not in [1, 8192] or no model is loaded.
   bool init(int max_w, int max_h, const NormalTreeParams& params = {});
 
   // Same contract as PcaNormals::compute: hand pixels are mask pixels with a measured depth
@@ -184,14 +187,15 @@ class NormalTree {
   // elsewhere. Returns the number of pixels given a normal, or -1 if not initialised, a
   // pointer is null or the frame is larger than init's. No allocation.
   int compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-              std::uint8_t* edge_out = nullptr) const;
+              std::uint8_t* edge_out = nullptr);
 
   // Predicts the normal of one pixel, averaged over the trees (re-normalised). False (and
   // out untouched) when the pixel is outside the image or its depth is not valid.
   bool predict(const DepthView& depth, const std::uint8_t* mask, int u, int v, float out[3]) const;
 
  private:
-  void predict_batch(const NormalTreeImage& im, const NormalTreePixel* px, int n, float* out) const;
+  template <class Image>
+  void predict_batch(const Image& im, const NormalTreePixel* px, int n, float* out) const;
 
   const NormalTreeNode* nodes_ = nullptr;
   const float* leaves_ = nullptr;
@@ -200,6 +204,8 @@ class NormalTree {
   float step_mm_ = 0.0f;
   int max_w_ = 0;
   int max_h_ = 0;
+  // P(q) over the mask's bounding box of the current frame (background elsewhere).
+  std::vector<float> probe_;
 };
 
 }  // namespace palmtree

@@ -76,17 +76,18 @@ struct NormalTreeTrainOptions {
   int threads = 2;
 };
 
-// Hand mask of a training frame: part labels is_hand() when the frame has labels, else a
-// non-zero exact normal; and a measured depth.
+// Mask of a training frame (what the probes see, like eval-normals' mask): a measured depth
+// and, when the frame has part labels, hand or forearm labels; without labels, a non-zero
+// exact normal.
 std::vector<std::uint8_t> training_hand_mask(const Frame& f);
 
 // Training samples: frames (cropped to their hand's bounding box, which changes no feature
 // value) and chosen interior hand pixels with their exact normals.
 class NormalTreeTrainSet {
  public:
-  // Adds up to `samples` interior (non-silhouette) hand pixels of `frame` with a non-zero exact
-  // normal, chosen at random with `seed`. Needs frame.normals; throws Error otherwise.
-  // Returns the number of samples added.
+  // Adds up to `samples` interior (non-silhouette) mask pixels of `frame` with a non-zero exact
+  // normal (hand labels only, when the frame has labels), chosen at random with `seed`. Needs
+  // frame.normals; throws Error otherwise. Returns the number of samples added.
   int add_frame(const Frame& frame, int samples, std::uint64_t seed);
   std::size_t frames() const { return crops_.size(); }
   std::size_t samples() const { return samples_.size(); }
@@ -136,9 +137,10 @@ bool best_threshold(const std::vector<float>& values, const std::vector<double>&
 // Angular error of predicted normals against a frame's exact ones.
 class NormalErrorStats {
  public:
-  // Adds the pixels where the frame has an exact normal and `pred` (3 per pixel) a non-zero
-  // one; `edge` (optional) marks silhouette pixels, counted separately. Pixels with an exact
-  // normal but no prediction count as missing.
+  // Adds the pixels with a measured depth and an exact normal (hand labels only, when the frame
+  // has labels, as eval-normals counts) where `pred` (3 per pixel) is non-zero; `edge` (optional)
+  // marks silhouette pixels, counted separately. Pixels with an exact normal but no prediction
+  // count as missing.
   void add(const Frame& f, const float* pred, const std::uint8_t* edge = nullptr);
   std::size_t pixels() const { return all_.size(); }
   std::size_t interior_pixels() const { return interior_.size(); }
