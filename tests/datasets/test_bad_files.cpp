@@ -3,6 +3,13 @@
 #include <palmtree/train/datasets.h>
 #include <catch2/catch.hpp>
 
+#include <unistd.h>
+
+#include <climits>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <random>
 #include <string>
 
 using namespace palmtree;
@@ -170,4 +177,53 @@ TEST_CASE("PNG readers reject wrong kinds and sizes", "[datasets][bad]") {
                {"joint_nan.txt", "not a PNG"});
   expect_error([&] { load_frame(kBad + "nope.png"); }, {"nope.png", "no such file"});
   expect_error([&] { parse_format("jpeg"); }, {"jpeg"});
+}
+
+TEST_CASE("mutated MSRA files either read or throw Error", "[datasets][bad]") {
+  // Start from a valid 320x240 frame and corrupt header words, lengths and bytes at random:
+  // every outcome must be a clean read or a train::Error (ASan/UBSan builds check the rest).
+  namespace fs = std::filesystem;
+  const fs::path dir =
+      fs::temp_directory_path() / ("palmtree_ds_mut_" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  const std::string good = kBad + "missing_frame/000000_depth.bin";
+  std::vector<char> base;
+  {
+    std::ifstream in(good, std::ios::binary);
+    base.assign(std::istreambuf_iterator<char>(in), {});
+  }
+  REQUIRE(base.size() == 40);
+  std::mt19937 rng(1234);
+  const std::string p = (dir / "m_depth.bin").string();
+  int ok = 0, errors = 0;
+  for (int it = 0; it < 400; ++it) {
+    std::vector<char> b = base;
+    const int kind = it % 4;
+    if (kind == 0) {  // one header field set to an extreme or random value
+      const std::int32_t vals[] = {
+          0, -1, 1, 320, 240, 321, 1 << 30, INT32_MIN, INT32_MAX, static_cast<std::int32_t>(rng())};
+      const std::int32_t v = vals[rng() % 10];
+      std::memcpy(b.data() + 4 * (rng() % 6), &v, 4);
+    } else if (kind == 1) {  // truncated or extended
+      b.resize(rng() % 60);
+    } else {  // random bytes anywhere
+      for (int k = 0; k < 3; ++k) b[rng() % b.size()] = static_cast<char>(rng());
+    }
+    {
+      std::ofstream out(p, std::ios::binary | std::ios::trunc);
+      out.write(b.data(), static_cast<std::streamsize>(b.size()));
+    }
+    try {
+      const Frame f = read_msra_depth(p);
+      CHECK(f.depth.size() == 320u * 240u);
+      ++ok;
+    } catch (const Error& e) {
+      CHECK(std::string(e.what()).find(p) != std::string::npos);
+      ++errors;
+    }
+  }
+  CHECK(ok > 0);
+  CHECK(errors > 0);
+  std::error_code ec;
+  fs::remove_all(dir, ec);
 }

@@ -290,4 +290,25 @@ TEST_CASE("palmtree show draws a real frame into a PNG", "[datasets][cli]") {
             out) != 0);
   CHECK(run("show --out " + out) != 0);  // --input is required
   CHECK(run("show --help") == 0);
+  // --normals-out needs a frame with normals.
+  CHECK(run("show --input " + kReal + "depth_1_0000001.png --out " + out + " --normals-out " +
+            (tmp.path / "n.png").string()) != 0);
+  {
+    Frame f;
+    f.resize(Intrinsics::msra());
+    f.depth[100 * 320 + 100] = 400.0f;
+    f.has_joints = true;
+    for (auto& j : f.joints) j = Eigen::Vector3f(0.0f, 0.0f, 400.0f);
+    f.normals.assign(3 * 320 * 240, 0.0f);
+    f.normals[3 * (100 * 320 + 100) + 2] = -1.0f;
+    MsraWriter w((tmp.path / "msra").string());
+    w.add(f);
+  }
+  REQUIRE(run("show --input " + (tmp.path / "msra" / "000000_depth.bin").string() + " --out " +
+              out + " --normals-out " + (tmp.path / "n.png").string()) == 0);
+  const PngImage n = read_png((tmp.path / "n.png").string());
+  REQUIRE(n.width == 320);
+  CHECK(n.at(100, 100, 0) == 128);
+  CHECK(n.at(100, 100, 2) == 0);
+  CHECK(n.at(0, 0, 0) == 0);
 }

@@ -38,7 +38,7 @@ Intrinsics parse_intrinsics(const std::string& s) {
 }
 
 struct ShowArgs {
-  std::string input, format = "auto", intrinsics, joints, labels, out;
+  std::string input, format = "auto", intrinsics, joints, labels, out, normals_out;
   float unit = 0.0f;
   float near_mm = 0.0f, far_mm = 0.0f;
   bool no_joints = false;
@@ -74,6 +74,12 @@ int run_show(const ShowArgs& a) {
     }
   }
   platform::write_png(a.out, img);
+  if (!a.normals_out.empty()) {
+    if (f.normals.empty())
+      throw train::Error(a.input + ": --normals-out: the frame has no normals (MSRA " +
+                         "NNNNNN_normals.bin written by palmtree synth)");
+    platform::write_png(a.normals_out, platform::draw_normals(f.normals, f.width(), f.height()));
+  }
   std::size_t valid = 0;
   for (float d : f.depth) valid += d > 0.0f;
   std::printf("%s: %s frame %dx%d, %zu valid pixels, colour range %.0f-%.0f mm, %s -> %s\n",
@@ -106,6 +112,9 @@ const Registrar reg(
       sub.add_option("--far", a->far_mm, "Colour range end in mm (default: 98th percentile)");
       sub.add_flag("--no-joints", a->no_joints, "Draw the depth only");
       sub.add_option("--out", a->out, "Output PNG")->required();
+      sub.add_option("--normals-out", a->normals_out,
+                     "Also write the frame's exact normals as RGB (n+1)/2 (MSRA frames with "
+                     "NNNNNN_normals.bin)");
       return [a] { return run_show(*a); };
     });
 
