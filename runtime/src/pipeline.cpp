@@ -66,7 +66,8 @@ bool PoseModelView::validate() const {
   }
   for (const auto& t : palm_template)
     if (!finite3(t)) return false;
-  if (normal_method == NormalMethod::kTree && (normal_tree == nullptr || !normal_tree->loaded()))
+  if (normal_method == NormalMethod::kTree &&
+      (normal_tree == nullptr || !verify_normal_tree(normal_tree, normal_tree_bytes).ok()))
     return false;
   const StageSettings* all[] = {&wrist_s, &pip_s, &mcp_s, &dip_s, &tip_s, &finger_s};
   for (const StageSettings* s : all)
@@ -261,7 +262,8 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
     return false;
   if (m.normal_method == NormalMethod::kPca) {
     if (!pca_.init(max_w, max_h, m.pca)) return false;
-  } else if (m.normal_tree == nullptr || !m.normal_tree->loaded()) {
+  } else if (m.normal_tree == nullptr || !tree_.load(m.normal_tree, m.normal_tree_bytes).ok() ||
+             !tree_.init(max_w, max_h)) {
     return false;
   }
   mask_.assign(px, 0);
@@ -295,7 +297,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
   if (m_->normal_method == NormalMethod::kPca)
     got = pca_.compute(depth, mask_.data(), normals_.data(), edge_.data());
   else
-    got = m_->normal_tree->compute(depth, mask_.data(), normals_.data(), edge_.data());
+    got = tree_.compute(depth, mask_.data(), normals_.data(), edge_.data());
   if (got <= 0) {
     normals_us_ = micros_since(t0);
     return false;

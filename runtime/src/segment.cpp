@@ -15,6 +15,7 @@ constexpr std::int32_t kEligible = -1;
 
 struct Blob {
   int size = 0;
+  double area_px = 0;  // sum of z^2 over the pixels: metric area = area_px / (fx fy)
   float near = std::numeric_limits<float>::infinity();
   int near_index = -1;
 };
@@ -30,6 +31,7 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int 
     const int i = queue[head++];
     const float di = d[i];
     ++b.size;
+    b.area_px += static_cast<double>(di) * di;
     if (di < b.near) {
       b.near = di;
       b.near_index = i;
@@ -98,9 +100,10 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
   for (std::size_t i = 0; i < n; ++i) {
     if (labels_[i] != kEligible) continue;
     const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
-    const float need =
-        std::max(static_cast<float>(P.min_pixels), P.min_area * fxfy / (b.near * b.near));
-    if (static_cast<float>(b.size) >= need && b.near < best_blob.near) {
+    // Sizeable: enough pixels and enough metric (fronto-parallel) area, each pixel counting
+    // z^2 / (fx fy) mm^2, so an oblique hand reaching toward the camera still qualifies.
+    const bool sizeable = b.size >= P.min_pixels && b.area_px >= P.min_area * fxfy;
+    if (sizeable && b.near < best_blob.near) {
       best = next;
       best_blob = b;
     }
@@ -117,6 +120,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
   next = 0;
   std::int32_t keep = -1, largest = -1;
   int largest_size = 0, keep_size = 0;
+  double keep_area = 0;
   for (std::size_t i = 0; i < n; ++i) {
     if (labels_[i] != kEligible) continue;
     const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
@@ -127,12 +131,11 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
     if (labels_[best_blob.near_index] == next) {
       keep = next;
       keep_size = b.size;
+      keep_area = b.area_px;
     }
     ++next;
   }
-  const float need = std::max(static_cast<float>(P.min_pixels),
-                              P.min_area * fxfy / (best_blob.near * best_blob.near));
-  if (keep < 0 || static_cast<float>(keep_size) < need) {
+  if (keep < 0 || keep_size < P.min_pixels || keep_area < P.min_area * fxfy) {
     keep = largest;
     keep_size = largest_size;
   }

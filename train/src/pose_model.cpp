@@ -272,7 +272,8 @@ LoadedPoseModel::LoadedPoseModel(PoseModel m) : model_(std::move(m)) {
   v.feature = p.feature;
   v.normal_method = p.normal_method;
   v.pca = p.pca;
-  v.normal_tree = tree_ ? &tree_->tree() : nullptr;
+  v.normal_tree = p.normal_tree.empty() ? nullptr : p.normal_tree.data();
+  v.normal_tree_bytes = p.normal_tree.size();
   v.segment = p.segment;
   v.finger_mode = p.finger_mode;
   v.wrist = p.wrist.view();

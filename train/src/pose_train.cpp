@@ -150,7 +150,8 @@ PoseModelView Trainer::view() const {
   v.feature = m_.feature;
   v.normal_method = m_.normal_method;
   v.pca = m_.pca;
-  v.normal_tree = tree_ ? &tree_->tree() : nullptr;
+  v.normal_tree = m_.normal_tree.empty() ? nullptr : m_.normal_tree.data();
+  v.normal_tree_bytes = m_.normal_tree.size();
   v.segment = m_.segment;
   v.finger_mode = m_.finger_mode;
   v.wrist = m_.wrist.view();

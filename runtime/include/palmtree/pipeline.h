@@ -64,7 +64,10 @@ struct PoseModelView {
   FeatureKind feature = FeatureKind::kNormalDifference;
   NormalMethod normal_method = NormalMethod::kPca;
   PcaNormalParams pca{};
-  const NormalTree* normal_tree = nullptr;  // loaded tree when normal_method == kTree
+  // The .ptn image of the normal tree when normal_method == kTree (4-byte aligned; each
+  // FramePrep loads its own NormalTree over it, so pipelines never share scratch).
+  const std::uint8_t* normal_tree = nullptr;
+  std::size_t normal_tree_bytes = 0;
   SegmentParams segment{};
   FingerMode finger_mode = FingerMode::kProgressive;
 
@@ -176,6 +179,7 @@ class FramePrep {
   Segmenter segmenter_;
   std::vector<std::uint8_t> seg_scratch_;
   PcaNormals pca_;
+  NormalTree tree_;
   std::vector<std::uint8_t> mask_, edge_;
   std::vector<float> normals_;
   std::vector<HandPoint> points_;

@@ -4,8 +4,8 @@
 // Algorithm (all in fixed scratch memory given at init, no heap per frame):
 //  1. Connected components (4-connected) over pixels with depth in [min_depth, max_depth];
 //     neighbours join when their depths differ by less than max_jump. A component is sizeable
-//     when it has at least max(min_pixels, min_area * fx * fy / z_near^2) pixels (its
-//     metric area is at least min_area), z_near being its nearest depth. The sizeable
+//     when it has at least min_pixels pixels and a metric area (each pixel counting
+//     z^2 / (fx fy) mm^2) of at least min_area; z_near is its nearest depth. The sizeable
 //     component with the smallest z_near is the hand's surface.
 //  2. Depth band: its pixels with depth <= z_near + band are labelled again; the component
 //     holding the nearest pixel is kept (or the largest band component if that one is not
@@ -31,8 +31,8 @@ namespace palmtree {
 struct SegmentParams {
   float min_depth = 100.0f;   // mm, nearer measurements are ignored
   float max_depth = 2500.0f;  // mm, farther measurements are ignored
-  float max_jump = 20.0f;     // mm, neighbour depth step that still connects
-  float band = 150.0f;        // mm behind the nearest point of the chosen blob
+  float max_jump = 35.0f;     // mm, neighbour depth step that still connects
+  float band = 250.0f;        // mm behind the nearest point of the chosen blob
   float min_area = 2500.0f;   // mm^2 of fronto-parallel surface for a sizeable blob
   int min_pixels = 40;        // and at least this many pixels
   bool trim_forearm = true;
