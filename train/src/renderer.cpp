@@ -27,8 +27,8 @@ struct PillP {
   bool cone;      // false when one sphere contains the other
   float sa, ca2;  // sin(alpha), cos^2(alpha) of the tangent cone
   float h0, h1;   // axial range of the cone's lateral surface (from c0)
-  float sa_ca;    // sin * cos (for the normal)
   float ca;
+  float bound_sq;  // the pill lies within this squared distance of c0
 };
 
 PillP prepare(const Pill& p) {
@@ -46,7 +46,7 @@ PillP prepare(const Pill& p) {
   q.sa = q.cone ? (q.r0 - q.r1) / L : 0.0f;
   q.ca2 = 1.0f - q.sa * q.sa;
   q.ca = std::sqrt(std::max(0.0f, q.ca2));
-  q.sa_ca = q.sa * q.ca;
+  q.bound_sq = std::max(q.r0, L + q.r1) * std::max(q.r0, L + q.r1);
   q.h0 = q.r0 * q.sa;
   q.h1 = L + q.r1 * q.sa;
   return q;
@@ -59,6 +59,7 @@ inline float hit_pill(const PillP& p, const Vector3f& d, float a, float inv_a, s
   const float tr0 = d.dot(p.c0) * inv_a;
   const Vector3f e = tr0 * d - p.c0;
   const float ee = e.squaredNorm();
+  if (ee > p.bound_sq) return best;  // the ray passes farther from c0 than any pill point
   if (ee <= p.r0sq) {
     const float t = tr0 - std::sqrt((p.r0sq - ee) * inv_a);
     if (t > kNear) {
@@ -298,7 +299,14 @@ Scene hand_scene(const HandShape& shape, const HandPose& pose,
   s.add_wedge_faces(palm[0], palm[2], palm[3], part::kPalm);
   if (forearm) {
     const Eigen::Matrix3f& F = sk.forearm;
-    const float hw = shape.forearm_half_width, r = shape.forearm_radius, L = shape.forearm_length;
+    const float hw = shape.forearm_half_width, r = shape.forearm_radius;
+    // The stub ends no nearer to the camera than half the wrist's depth (or 60 mm): a forearm
+    // pointing at the camera is cut short instead of swallowing the view.
+    float L = shape.forearm_length;
+    const float z_wrist = camera_from_hand.translation().z();
+    const float dz = (camera_from_hand.linear() * (F * Vector3f(0.0f, -1.0f, 0.0f))).z();
+    const float z_floor = std::max(60.0f, 0.5f * z_wrist) + 1.2f * r;
+    if (z_wrist + L * dz < z_floor && dz < 0.0f) L = std::max(0.0f, (z_floor - z_wrist) / dz);
     for (float side : {1.0f, -1.0f}) {
       const Vector3f a = F * Vector3f(side * hw, -0.1f * r, 0.0f);
       const Vector3f b = F * Vector3f(side * hw * 1.1f, -L, 0.0f);
@@ -313,8 +321,8 @@ Scene hand_scene(const HandShape& shape, const HandPose& pose,
 Eigen::Matrix3f view_rotation(float yaw, float pitch, float roll) {
   using Eigen::AngleAxisf;
   const Eigen::Matrix3f base = Eigen::Vector3f(1.0f, -1.0f, -1.0f).asDiagonal();
-  return (AngleAxisf(roll * kDeg, Vector3f::UnitZ()) *
-          AngleAxisf(-pitch * kDeg, Vector3f::UnitX()) * AngleAxisf(yaw * kDeg, Vector3f::UnitY()))
+  return (AngleAxisf(roll * kDeg, Vector3f::UnitZ()) * AngleAxisf(pitch * kDeg, Vector3f::UnitX()) *
+          AngleAxisf(yaw * kDeg, Vector3f::UnitY()))
              .toRotationMatrix() *
          base;
 }
@@ -381,10 +389,18 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
   fr.resize(K);
   fr.labels.assign(N, part::kNone);
   fr.normals.assign(3 * N, 0.0f);
-  std::vector<float> zb(N, kInf);
-  std::vector<std::int32_t> id(N, -1);
-  std::vector<std::uint8_t> sub(N, 0);
-  std::vector<float> rx(W), ry(H);
+  // Per-thread scratch, reused across frames (no large allocation per frame).
+  thread_local std::vector<float> zb_buf, rx, ry;
+  thread_local std::vector<std::int32_t> id_buf;
+  thread_local std::vector<std::uint8_t> sub_buf;
+  zb_buf.assign(N, kInf);
+  id_buf.assign(N, -1);
+  sub_buf.resize(N);
+  rx.resize(W);
+  ry.resize(H);
+  float* zb = zb_buf.data();
+  std::int32_t* id = id_buf.data();
+  std::uint8_t* sub = sub_buf.data();
   for (int u = 0; u < W; ++u) rx[u] = (u - K.cx) / K.fx;
   for (int v = 0; v < H; ++v) ry[v] = (v - K.cy) / K.fy;
 

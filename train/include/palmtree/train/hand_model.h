@@ -60,8 +60,8 @@ struct HandShape {
   std::array<Eigen::Vector3f, 4> palm_centre{};
   std::array<float, 4> palm_radius{};
   // Forearm stub: two pills (radial, ulnar) from the wrist toward the elbow.
-  float forearm_length = 110.0f;
-  float forearm_radius = 17.0f;  // at the wrist; grows by 15 % toward the elbow
+  float forearm_length = 250.0f;  // not scaled with the hand by sample_shape
+  float forearm_radius = 17.0f;   // at the wrist; grows by 15 % toward the elbow
   float forearm_half_width = 13.0f;
 
   // Wrist to the middle fingertip joint with the hand flat (mm).

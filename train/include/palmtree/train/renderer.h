@@ -67,12 +67,13 @@ Scene hand_scene(const HandShape& shape, const HandPose& pose,
 // ---- Viewpoint -----------------------------------------------------------------------------
 
 // Where the hand is, seen from the camera. Angles in degrees (docs/renderer.md):
-//   R = Rz(roll) * Rx(-pitch) * Ry(yaw) * diag(1, -1, -1)   (rotations about camera axes)
+//   R = Rz(roll) * Rx(pitch) * Ry(yaw) * diag(1, -1, -1)   (rotations about camera axes)
 // yaw = pitch = roll = 0: palm facing the camera, fingers up (image -y), thumb to image +x.
 // yaw > 0 turns the palm toward image -x (the thumb comes toward the camera); pitch > 0 tips
-// the fingers away from the camera (pitch 90: fingers along +z); roll > 0 turns the image of
-// the hand clockwise. `position` is the camera-frame position of the palm centre (midpoint of
-// the wrist and the middle MCP, HandShape::palm_centre_point()).
+// the fingers toward the camera (pitch 90: fingers along -z, palm facing image +y, forearm
+// pointing away from the camera); roll > 0 turns the image of the hand clockwise. `position` is the
+// camera-frame position of the palm centre (midpoint of the wrist and the middle MCP,
+// HandShape::palm_centre_point()).
 struct Viewpoint {
   float yaw = 0.0f, pitch = 0.0f, roll = 0.0f;
   Eigen::Vector3f position{0.0f, 0.0f, 400.0f};

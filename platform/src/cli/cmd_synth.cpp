@@ -1,0 +1,222 @@
+// palmtree synth: render synthetic hand depth frames into an MSRA-layout folder
+// (docs/renderer.md).
+#include <palmtree/platform/progress.h>
+#include <palmtree/train/datasets.h>
+#include <palmtree/train/renderer.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cstdio>
+#include <exception>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <thread>
+#include <utility>
+#include <vector>
+
+#include "command.h"
+
+namespace palmtree::cli {
+namespace {
+
+struct SynthArgs {
+  std::string out;
+  std::uint64_t frames = 0;
+  std::uint64_t seed = 1;
+  std::pair<float, float> yaw{-70.0f, 70.0f}, pitch{-15.0f, 85.0f}, roll{-30.0f, 30.0f},
+      dist{200.0f, 600.0f};
+  std::string intrinsics;
+  bool clutter = false;
+  bool no_noise = false;
+  std::string poses = "mixed";
+  int threads = 1;
+};
+
+Intrinsics parse_intrinsics(const std::string& s) {
+  Intrinsics K;
+  std::vector<std::string> parts;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) parts.push_back(item);
+  auto bad = [&](const std::string& why) {
+    return train::Error("--intrinsics '" + s + "': " + why +
+                        " (want fx,fy,cx,cy,width,height, e.g. 241.42,241.42,160,120,320,240)");
+  };
+  if (parts.size() != 6) throw bad("need 6 comma-separated values");
+  float v[4];
+  long wh[2];
+  try {
+    for (int i = 0; i < 4; ++i) {
+      std::size_t used = 0;
+      v[i] = std::stof(parts[i], &used);
+      if (used != parts[i].size()) throw bad("'" + parts[i] + "' is not a number");
+    }
+    for (int i = 0; i < 2; ++i) {
+      std::size_t used = 0;
+      wh[i] = std::stol(parts[4 + i], &used);
+      if (used != parts[4 + i].size()) throw bad("'" + parts[4 + i] + "' is not an integer");
+    }
+  } catch (const std::logic_error&) {
+    throw bad("not a number");
+  }
+  if (!(v[0] > 0.0f) || !(v[1] > 0.0f)) throw bad("fx and fy must be > 0");
+  if (wh[0] < 8 || wh[1] < 8 || wh[0] > 8192 || wh[1] > 8192)
+    throw bad("width and height must be 8..8192");
+  K.fx = v[0];
+  K.fy = v[1];
+  K.cx = v[2];
+  K.cy = v[3];
+  K.width = static_cast<int>(wh[0]);
+  K.height = static_cast<int>(wh[1]);
+  return K;
+}
+
+void check_range(const char* name, const std::pair<float, float>& r) {
+  if (!(r.first <= r.second))
+    throw train::Error(std::string(name) + " " + std::to_string(r.first) + " " +
+                       std::to_string(r.second) + ": the first value must be <= the second");
+}
+
+int run_synth(const SynthArgs& a) {
+  if (a.frames == 0) throw train::Error("--frames must be >= 1");
+  if (a.threads < 1 || a.threads > 256) throw train::Error("--threads must be 1..256");
+  check_range("--yaw", a.yaw);
+  check_range("--pitch", a.pitch);
+  check_range("--roll", a.roll);
+  check_range("--dist", a.dist);
+  if (!(a.dist.first > 0.0f)) throw train::Error("--dist must be > 0 mm");
+  if (a.pitch.first < -90.0f || a.pitch.second > 90.0f)
+    throw train::Error("--pitch must lie within -90..90 degrees");
+
+  train::SynthConfig cfg;
+  if (!a.intrinsics.empty()) cfg.K = parse_intrinsics(a.intrinsics);
+  cfg.yaw_min = a.yaw.first;
+  cfg.yaw_max = a.yaw.second;
+  cfg.pitch_min = a.pitch.first;
+  cfg.pitch_max = a.pitch.second;
+  cfg.roll_min = a.roll.first;
+  cfg.roll_max = a.roll.second;
+  cfg.dist_min = a.dist.first;
+  cfg.dist_max = a.dist.second;
+  cfg.noise = !a.no_noise;
+  cfg.clutter = a.clutter;
+  cfg.poses = a.poses == "random"     ? train::SynthConfig::Poses::kRandom
+              : a.poses == "gestures" ? train::SynthConfig::Poses::kGestures
+                                      : train::SynthConfig::Poses::kMixed;
+  const train::SynthGenerator gen(cfg, a.seed);
+  train::MsraWriter writer(a.out);
+
+  nlohmann::json meta;
+  meta["generator"] = "palmtree synth";
+  meta["seed"] = a.seed;
+  meta["frames"] = a.frames;
+  meta["intrinsics"] = {cfg.K.fx, cfg.K.fy, cfg.K.cx, cfg.K.cy, cfg.K.width, cfg.K.height};
+  meta["yaw"] = {cfg.yaw_min, cfg.yaw_max};
+  meta["pitch"] = {cfg.pitch_min, cfg.pitch_max};
+  meta["roll"] = {cfg.roll_min, cfg.roll_max};
+  meta["dist"] = {cfg.dist_min, cfg.dist_max};
+  meta["noise"] = cfg.noise;
+  meta["clutter"] = cfg.clutter;
+  meta["poses"] = a.poses;
+  nlohmann::json per_frame = nlohmann::json::array();
+
+  platform::Progress progress("synth", a.frames);
+  // Frames are rendered in batches by the workers and written in index order, so the output
+  // is the same for any thread count.
+  const std::uint64_t batch = static_cast<std::uint64_t>(a.threads) * 8;
+  std::vector<train::Frame> frames;
+  std::vector<train::SynthSample> samples;
+  for (std::uint64_t start = 0; start < a.frames; start += batch) {
+    const std::uint64_t n = std::min(batch, a.frames - start);
+    frames.assign(n, train::Frame{});
+    samples.assign(n, train::SynthSample{});
+    std::atomic<std::uint64_t> next{0};
+    std::exception_ptr failure;
+    std::atomic<bool> failed{false};
+    auto work = [&] {
+      try {
+        for (std::uint64_t i; !failed && (i = next.fetch_add(1)) < n;) {
+          samples[i] = gen.sample(start + i);
+          frames[i] = gen.render(samples[i]);
+          frames[i].source =
+              "synth seed " + std::to_string(a.seed) + " frame " + std::to_string(start + i);
+          progress.tick();
+        }
+      } catch (...) {
+        if (!failed.exchange(true)) failure = std::current_exception();
+      }
+    };
+    std::vector<std::thread> pool;
+    const int workers = static_cast<int>(std::min<std::uint64_t>(a.threads, n));
+    for (int t = 1; t < workers; ++t) pool.emplace_back(work);
+    work();
+    for (auto& t : pool) t.join();
+    if (failure) std::rethrow_exception(failure);
+    for (std::uint64_t i = 0; i < n; ++i) {
+      writer.add(frames[i]);
+      const train::SynthSample& s = samples[i];
+      per_frame.push_back(
+          {{"frame", start + i},
+           {"gesture", s.gesture < 0 ? std::string("random")
+                                     : std::string(train::gesture_name(
+                                           static_cast<train::Gesture>(s.gesture)))},
+           {"yaw", s.view.yaw},
+           {"pitch", s.view.pitch},
+           {"roll", s.view.roll},
+           {"position", {s.view.position.x(), s.view.position.y(), s.view.position.z()}},
+           {"hand_length", s.shape.hand_length()}});
+    }
+  }
+  writer.finish();
+  progress.finish();
+  meta["per_frame"] = std::move(per_frame);
+  const std::string meta_path = a.out + "/synth.json";
+  std::ofstream os(meta_path);
+  os << meta.dump(1) << "\n";
+  if (!os) throw train::Error(meta_path + ": write failed");
+  std::printf("wrote %llu frames (%dx%d, seed %llu, poses %s%s%s) to %s\n",
+              static_cast<unsigned long long>(a.frames), cfg.K.width, cfg.K.height,
+              static_cast<unsigned long long>(a.seed), a.poses.c_str(),
+              cfg.noise ? ", noise" : ", exact", cfg.clutter ? ", clutter" : "", a.out.c_str());
+  return 0;
+}
+
+const Registrar reg(
+    "synth",
+    "Render synthetic right-hand depth frames (joints, exact normals, part labels) into an "
+    "MSRA-layout folder",
+    [](CLI::App& sub) -> std::function<int()> {
+      auto a = std::make_shared<SynthArgs>();
+      sub.add_option("--out", a->out,
+                     "Output folder (joint.txt, NNNNNN_depth.bin, _normals.bin, _labels.bin, "
+                     "synth.json)")
+          ->required();
+      sub.add_option("--frames", a->frames, "Number of frames")->required();
+      sub.add_option("--seed", a->seed, "Sequence seed (frame i depends on seed and i only)")
+          ->capture_default_str();
+      sub.add_option("--yaw", a->yaw, "Yaw range, degrees (A B)")->capture_default_str();
+      sub.add_option("--pitch", a->pitch,
+                     "Pitch range, degrees (A B); 0 = palm to the camera, fingers up; > 0 "
+                     "tips the fingers toward the camera")
+          ->capture_default_str();
+      sub.add_option("--roll", a->roll, "In-plane roll range, degrees (A B)")
+          ->capture_default_str();
+      sub.add_option("--dist", a->dist, "Palm-centre distance range, mm (A B)")
+          ->capture_default_str();
+      sub.add_option(
+          "--intrinsics", a->intrinsics,
+          "Camera fx,fy,cx,cy,width,height (default MSRA 241.42,241.42,160,120,320,240)");
+      sub.add_flag("--clutter", a->clutter, "Add a wall, table and/or torso behind the hand");
+      sub.add_flag("--no-noise", a->no_noise, "Exact depth: no sensor noise, dropouts or speckles");
+      sub.add_option("--poses", a->poses, "Articulations: random|gestures|mixed")
+          ->check(CLI::IsMember({"random", "gestures", "mixed"}))
+          ->capture_default_str();
+      sub.add_option("--threads", a->threads, "Rendering threads (output is identical for any)")
+          ->capture_default_str();
+      return [a] { return run_synth(*a); };
+    });
+
+}  // namespace
+}  // namespace palmtree::cli
