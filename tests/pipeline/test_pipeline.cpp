@@ -1,0 +1,177 @@
+#include <palmtree/pipeline.h>
+#include <palmtree/train/frame_ops.h>
+#include <palmtree/train/metrics.h>
+#include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstdio>
+#include <memory>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+
+PoseTrainConfig tiny_config() {
+  PoseTrainConfig c;
+  c.forest.num_trees = 1;
+  c.forest.max_depth = 8;
+  c.forest.candidate_features = 40;
+  c.forest.min_samples_leaf = 5;
+  c.wrist_samples = 24;
+  c.mcp_samples = 32;
+  c.finger_samples = 12;
+  c.threads = 2;
+  c.seed = 3;
+  return c;
+}
+
+SynthConfig narrow_views() {
+  SynthConfig s;
+  s.yaw_min = -30;
+  s.yaw_max = 30;
+  s.pitch_min = -10;
+  s.pitch_max = 30;
+  s.dist_min = 300;
+  s.dist_max = 450;
+  return s;
+}
+
+// One tiny model shared by the test cases of this file (trained once).
+const LoadedPoseModel& tiny_model() {
+  static std::unique_ptr<LoadedPoseModel> m = [] {
+    SynthGenerator gen(narrow_views(), 11);
+    FrameSource src{80, [&](std::size_t i) { return gen.render(i); }};
+    return std::make_unique<LoadedPoseModel>(train_pose_model(tiny_config(), src));
+  }();
+  return *m;
+}
+
+}  // namespace
+
+TEST_CASE("pipeline: select_points is deterministic, bounded and filtered", "[pipeline]") {
+  std::vector<HandPoint> pts(1000);
+  for (int i = 0; i < 1000; ++i) {
+    pts[i].p = Eigen::Vector3f(static_cast<float>(i), 0, 400);
+    pts[i].n = Eigen::Vector3f(0, 0, -1);
+    pts[i].pixel = i;
+    pts[i].edge = i % 10 == 0;
+  }
+  std::vector<int> a(1000), b(1000);
+  const int na = select_points(pts.data(), 1000, PointFilter::kAll, {}, 0.f, 64, a.data());
+  const int nb = select_points(pts.data(), 1000, PointFilter::kAll, {}, 0.f, 64, b.data());
+  REQUIRE(na == 64);
+  REQUIRE(nb == na);
+  CHECK(std::equal(a.begin(), a.begin() + na, b.begin()));
+  for (int i = 1; i < na; ++i) CHECK(a[i] > a[i - 1]);
+  CHECK(a[na - 1] - a[0] > 900);  // spread over the whole list
+  const int ne = select_points(pts.data(), 1000, PointFilter::kEdge, {}, 0.f, 500, a.data());
+  CHECK(ne == 100);
+  for (int i = 0; i < ne; ++i) CHECK(pts[a[i]].edge);
+  const int nr = select_points(pts.data(), 1000, PointFilter::kInterior,
+                               Eigen::Vector3f(500, 0, 400), 20.f, 500, a.data());
+  CHECK(nr == 36);  // 480..520 (41 points) minus the edge points 480, 490, ..., 520
+}
+
+TEST_CASE("pipeline: a tiny trained model beats the mean pose at the centroid", "[pipeline]") {
+  const LoadedPoseModel& model = tiny_model();
+  // The trivial baseline: the mean training pose relative to the segmented hand's centroid.
+  SynthGenerator train_gen(narrow_views(), 11);
+  PosePipeline pipe;
+  REQUIRE(pipe.init(model.view(), 320, 240));
+  Joints mean{};
+  for (auto& j : mean) j.setZero();
+  int n = 0;
+  for (int i = 0; i < 80; ++i) {
+    const Frame f = train_gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult r = pipe.estimate(f.view());
+    if (!r.found) continue;
+    for (int j = 0; j < kNumJoints; ++j) mean[j] += f.joints[j] - pipe.prep().segment().centroid;
+    ++n;
+  }
+  REQUIRE(n > 40);
+  for (auto& j : mean) j /= static_cast<float>(n);
+
+  SynthGenerator test_gen(narrow_views(), 999);  // other seed: other hands, poses, views
+  PoseMetrics ours, baseline;
+  for (int i = 0; i < 30; ++i) {
+    const Frame f = test_gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult r = pipe.estimate(f.view());
+    if (!r.found) continue;
+    Joints b;
+    for (int j = 0; j < kNumJoints; ++j) b[j] = mean[j] + pipe.prep().segment().centroid;
+    ours.add(r.joints, f.joints, 0);
+    baseline.add(b, f.joints, 0);
+  }
+  REQUIRE(ours.frames() >= 20);
+  INFO("ours " << ours.mean_error_mm() << " mm, baseline " << baseline.mean_error_mm() << " mm");
+  CHECK(ours.mean_error_mm() < baseline.mean_error_mm());
+}
+
+TEST_CASE("pipeline: model file round trip and rejection of corrupt files", "[pipeline]") {
+  const PoseModel& m = tiny_model().model();
+  const std::vector<std::uint8_t> bytes = m.serialize();
+  const PoseModel back = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+  CHECK(back.serialize() == bytes);
+  // Truncations at many lengths and flipped bits are rejected with a message naming the file.
+  for (std::size_t len : {std::size_t{0}, std::size_t{3}, std::size_t{19}, std::size_t{20},
+                          bytes.size() / 2, bytes.size() - 1}) {
+    try {
+      PoseModel::deserialize(bytes.data(), len, "model.ptpm");
+      FAIL("truncated model accepted at " << len);
+    } catch (const Error& e) {
+      CHECK(std::string(e.what()).find("model.ptpm") != std::string::npos);
+    }
+  }
+  for (std::size_t at : {std::size_t{4}, std::size_t{25}, bytes.size() / 3, bytes.size() - 2}) {
+    std::vector<std::uint8_t> bad = bytes;
+    bad[at] ^= 0x10;
+    CHECK_THROWS_AS(PoseModel::deserialize(bad.data(), bad.size(), "flip"), Error);
+  }
+}
+
+TEST_CASE("pipeline: no hand, all-zero and tiny frames give found = false", "[pipeline]") {
+  PosePipeline pipe;
+  REQUIRE(pipe.init(tiny_model().view(), 320, 240));
+  std::vector<float> zero(320 * 240, 0.f);
+  DepthView v{zero.data(), Intrinsics::msra()};
+  CHECK_FALSE(pipe.estimate(v).found);
+  // A flat wall far away: no sizeable near blob is a hand... it is segmented but must not crash.
+  std::vector<float> wall(320 * 240, 1500.f);
+  v.depth = wall.data();
+  const PoseResult r = pipe.estimate(v);
+  for (const auto& j : r.joints) CHECK(j.allFinite());
+  // A frame larger than the init size is refused.
+  std::vector<float> big(640 * 480, 500.f);
+  DepthView vb{big.data(), Intrinsics::nyu()};
+  CHECK_FALSE(pipe.estimate(vb).found);
+}
+
+TEST_CASE("pipeline: rotate_frame_90 rotates the point cloud exactly", "[pipeline]") {
+  SynthGenerator gen(narrow_views(), 5);
+  const Frame f = gen.render(0);
+  const Frame r = rotate_frame_90(f, 1);
+  REQUIRE(r.width() == f.height());
+  REQUIRE(r.height() == f.width());
+  // Every valid pixel backprojects to the rotated point (x, y, z) -> (-y, x, z).
+  int checked = 0;
+  for (int v = 0; v < f.height(); v += 7)
+    for (int u = 0; u < f.width(); u += 7) {
+      const float z = f.depth[static_cast<std::size_t>(v) * f.width() + u];
+      if (z <= 0) continue;
+      const Eigen::Vector3f p = f.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      const int u2 = f.height() - 1 - v, v2 = u;
+      REQUIRE(r.depth[static_cast<std::size_t>(v2) * r.width() + u2] == z);
+      const Eigen::Vector3f q = r.K.backproject(static_cast<float>(u2), static_cast<float>(v2), z);
+      CHECK((q - Eigen::Vector3f(-p.y(), p.x(), p.z())).norm() < 1e-3f);
+      ++checked;
+    }
+  CHECK(checked > 20);
+  CHECK((r.joints[kWrist] -
+         Eigen::Vector3f(-f.joints[kWrist].y(), f.joints[kWrist].x(), f.joints[kWrist].z()))
+            .norm() < 1e-4f);
+  const Frame back = rotate_frame_90(r, 3);
+  CHECK(back.depth == f.depth);
+}
