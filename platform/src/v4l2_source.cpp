@@ -402,9 +402,10 @@ SourceStatus V4l2Source::next(RawDepthFrame& frame, int timeout_ms) {
   for (;;) {
     int wait = -1;
     if (timeout_ms >= 0) {
-      const auto left =
-          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - Clock::now()).count();
-      wait = static_cast<int>(std::max<long long>(left, 0));
+      // Round up so that a wait shorter than 1 ms does not become a busy poll(0).
+      const auto left_us =
+          std::chrono::duration_cast<std::chrono::microseconds>(deadline - Clock::now()).count();
+      wait = static_cast<int>(std::max<long long>((left_us + 999) / 1000, 0));
     }
     pollfd pfd{fd_, POLLIN, 0};
     const int r = sys_.poll(&pfd, 1, wait);

@@ -1,0 +1,206 @@
+// palmtree record: record any depth source (V4L2 camera, replay) into a .ptrec file.
+// Stops after --frames / --seconds, at the end of a replay, or on Ctrl-C (SIGINT/SIGTERM); the
+// file is always finalised (frame count in the header) and a summary is printed.
+#include <palmtree/platform/recording.h>
+#include <palmtree/platform/source.h>
+
+#include <algorithm>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <memory>
+#include <thread>
+
+#include "command.h"
+
+namespace palmtree::cli {
+namespace {
+
+volatile std::sig_atomic_t g_stop = 0;
+void on_signal(int) { g_stop = 1; }
+
+struct RecordArgs {
+  std::string source, out;
+  std::uint64_t frames = 0;
+  double seconds = 0.0;
+  int timeout_ms = 1000;
+  double reconnect_s = 0.0;
+  bool quiet = false;
+};
+
+// Exit codes: 0 done (limit reached, source ended, or interrupted), 1 error, 3 the device
+// disconnected and did not come back.
+int run_record(const RecordArgs& a) {
+  using Clock = std::chrono::steady_clock;
+  using platform::SourceCode;
+  if (a.timeout_ms <= 0) throw platform::SourceError("--timeout-ms must be > 0");
+  auto src = platform::make_source(a.source);
+  platform::SourceStatus s = src->open();
+  if (s.ok()) s = src->start();
+  if (!s.ok()) {
+    std::fprintf(stderr, "palmtree record: error: %s\n", s.message.c_str());
+    return 1;
+  }
+  const platform::SourceInfo info = src->info();
+  platform::RecordingInfo ri;
+  ri.width = info.width;
+  ri.height = info.height;
+  ri.unit_mm = info.unit_mm;
+  ri.has_intrinsics = info.has_intrinsics;
+  ri.K = info.K;
+  platform::RecordingWriter writer(a.out, ri);
+  if (!a.quiet)
+    std::fprintf(stderr, "recording %s -> %s\n", src->description().c_str(), a.out.c_str());
+
+  struct sigaction sa {};
+  sa.sa_handler = on_signal;
+  sigemptyset(&sa.sa_mask);
+  sa.sa_flags = 0;  // no SA_RESTART: blocking calls return early
+  struct sigaction old_int {
+  }, old_term{};
+  sigaction(SIGINT, &sa, &old_int);
+  sigaction(SIGTERM, &sa, &old_term);
+  g_stop = 0;
+
+  platform::RawDepthFrame frame;
+  frame.reserve(info.width, info.height);
+  const auto t0 = Clock::now();
+  const auto deadline =
+      t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(a.seconds));
+  std::uint64_t timeouts = 0, errors = 0, reconnects = 0;
+  int consecutive_errors = 0;
+  int waited_ms = 0;  // time spent waiting for the current frame
+  int rc = 0;
+  std::string reason = "interrupted";
+  for (;;) {
+    if (g_stop) break;
+    if (a.frames != 0 && writer.frames() >= a.frames) {
+      reason = "frame limit reached";
+      break;
+    }
+    const auto now = Clock::now();
+    if (a.seconds > 0.0 && now >= deadline) {
+      reason = "time limit reached";
+      break;
+    }
+    // Wait in slices of <= 200 ms so Ctrl-C and --seconds are honoured promptly; a timeout is
+    // counted once --timeout-ms passed without a frame.
+    int slice = std::min(200, a.timeout_ms - waited_ms);
+    if (a.seconds > 0.0) {
+      const auto left =
+          std::chrono::duration_cast<std::chrono::milliseconds>(deadline - now).count();
+      slice = static_cast<int>(std::clamp<long long>(left, 1, slice));
+    }
+    const auto t_call = Clock::now();
+    s = src->next(frame, slice);
+    if (s.ok()) {
+      waited_ms = 0;
+      consecutive_errors = 0;
+      writer.write(frame);
+      continue;
+    }
+    if (s.code == SourceCode::kTimeout) {
+      waited_ms += std::max(
+          1, static_cast<int>(
+                 std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - t_call)
+                     .count()));
+      if (waited_ms >= a.timeout_ms) {
+        ++timeouts;
+        waited_ms = 0;
+        if (!a.quiet)
+          std::fprintf(stderr, "palmtree record: warning: no frame for %d ms (stalled)\n",
+                       a.timeout_ms);
+      }
+      continue;
+    }
+    if (s.code == SourceCode::kEnd) {
+      reason = "source ended";
+      break;
+    }
+    if (s.code == SourceCode::kDisconnected) {
+      std::fprintf(stderr, "palmtree record: warning: %s\n", s.message.c_str());
+      bool back = false;
+      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                            std::chrono::duration<double>(a.reconnect_s));
+      while (a.reconnect_s > 0.0 && !g_stop && Clock::now() < until) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        platform::SourceStatus r = src->reopen();
+        if (r.ok()) {
+          back = true;
+          break;
+        }
+        if (r.code != SourceCode::kDisconnected) {
+          std::fprintf(stderr, "palmtree record: error: %s\n", r.message.c_str());
+          break;
+        }
+      }
+      if (!back) {
+        reason = "device disconnected";
+        rc = 3;
+        break;
+      }
+      const platform::SourceInfo again = src->info();
+      if (again.width != info.width || again.height != info.height ||
+          again.unit_mm != info.unit_mm) {
+        std::fprintf(stderr, "palmtree record: error: the device came back with another format\n");
+        reason = "format changed";
+        rc = 1;
+        break;
+      }
+      ++reconnects;
+      if (!a.quiet) std::fprintf(stderr, "palmtree record: reconnected\n");
+      continue;
+    }
+    ++errors;
+    std::fprintf(stderr, "palmtree record: warning: %s\n", s.message.c_str());
+    if (++consecutive_errors >= 5) {
+      reason = "repeated errors";
+      rc = 1;
+      break;
+    }
+  }
+  sigaction(SIGINT, &old_int, nullptr);
+  sigaction(SIGTERM, &old_term, nullptr);
+  const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+  const platform::SourceStats st = src->stats();
+  src->stop();
+  src->close();
+  writer.close();
+  std::printf(
+      "recorded %llu frames (%dx%d, unit %g mm) to %s in %.2f s (%.1f fps): drops %llu, "
+      "timeouts %llu, errors %llu, reconnects %llu; stopped: %s\n",
+      static_cast<unsigned long long>(writer.frames()), info.width, info.height,
+      static_cast<double>(info.unit_mm), a.out.c_str(), secs,
+      secs > 0 ? static_cast<double>(writer.frames()) / secs : 0.0,
+      static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(timeouts),
+      static_cast<unsigned long long>(errors), static_cast<unsigned long long>(reconnects),
+      reason.c_str());
+  return rc;
+}
+
+const Registrar reg("record", "Record a depth source (V4L2 camera, replay) into a .ptrec file",
+                    [](CLI::App& sub) -> std::function<int()> {
+                      auto a = std::make_shared<RecordArgs>();
+                      sub.add_option(
+                             "--source", a->source,
+                             "Source spec: v4l2:/dev/video0[?unit=MM&width=W&height=H&fps=F], "
+                             "replay:PATH[?speed=recorded|fast|loop] (see docs/sources.md)")
+                          ->required();
+                      sub.add_option("--out", a->out, "Output recording (.ptrec)")->required();
+                      sub.add_option("--frames", a->frames, "Stop after N frames (0 = no limit)");
+                      sub.add_option("--seconds", a->seconds, "Stop after S seconds (0 = no limit)")
+                          ->check(CLI::NonNegativeNumber);
+                      sub.add_option("--timeout-ms", a->timeout_ms,
+                                     "Wait this long for a frame before counting a timeout")
+                          ->capture_default_str();
+                      sub.add_option(
+                             "--reconnect", a->reconnect_s,
+                             "After a disconnect keep reopening the device for up to S seconds "
+                             "(0 = stop recording)")
+                          ->check(CLI::NonNegativeNumber);
+                      sub.add_flag("--quiet", a->quiet, "Print only the summary");
+                      return [a] { return run_record(*a); };
+                    });
+
+}  // namespace
+}  // namespace palmtree::cli
