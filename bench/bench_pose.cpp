@@ -1,0 +1,128 @@
+// Pose accuracy benchmark: the normal difference feature against the depth difference baseline
+// (the paper's central claim), trained on the same synthetic frames with the same budget and
+// evaluated on the same held-out frames (other seed: other hands, poses and views), side by
+// side; and the in-plane rotation test (frames rotated by 0, 90, 180, 270 deg, no rotation
+// augmentation in training). Optionally evaluates saved models instead of training.
+//
+//   bench_pose [--train N] [--test M] [--trees T] [--depth D] [--threads 2]
+//   bench_pose --model A.ptpm --model B.ptpm [--test M]
+#include <palmtree/train/frame_ops.h>
+#include <palmtree/train/metrics.h>
+#include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
+
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <cstdio>
+#include <memory>
+#include <string>
+#include <vector>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+
+struct Row {
+  std::string name;
+  PoseMetrics m[4];  // rotations 0, 90, 180, 270
+  double train_s = 0;
+};
+
+void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frames, Row& row) {
+  PosePipeline pipes[2];
+  int sizes[2][2] = {{0, 0}, {0, 0}};
+  for (int i = 0; i < frames; ++i) {
+    const Frame f0 = gen.render(static_cast<std::uint64_t>(i));
+    for (int q = 0; q < 4; ++q) {
+      const Frame f = rotate_frame_90(f0, q);
+      const int k = q % 2;
+      if (sizes[k][0] != f.width()) {
+        if (!pipes[k].init(model.view(), f.width(), f.height()))
+          throw Error("cannot initialise the pipeline");
+        sizes[k][0] = f.width();
+        sizes[k][1] = f.height();
+      }
+      const PoseResult r = pipes[k].estimate(f.view());
+      row.m[q].add(r.joints, f.joints, r.total_us / 1000.0);
+    }
+  }
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Pose accuracy: normal vs depth difference feature, and in-plane rotations"};
+  int train_frames = 400, test_frames = 100, trees = 2, depth = 14, threads = 2;
+  std::uint64_t seed = 7, test_seed = 4242;
+  std::vector<std::string> models;
+  app.add_option("--train", train_frames, "Synthetic training frames per model");
+  app.add_option("--test", test_frames, "Held-out synthetic frames");
+  app.add_option("--trees", trees, "Trees per stage");
+  app.add_option("--depth", depth, "Tree depth");
+  app.add_option("--threads", threads, "Training threads");
+  app.add_option("--seed", seed, "Training seed");
+  app.add_option("--test-seed", test_seed, "Held-out seed");
+  app.add_option("--model", models, "Evaluate these saved models instead of training");
+  CLI11_PARSE(app, argc, argv);
+
+  const SynthConfig views;  // MSRA-like viewpoints
+  std::vector<Row> rows;
+  std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
+  if (models.empty()) {
+    for (FeatureKind kind : {FeatureKind::kNormalDifference, FeatureKind::kDepthDifference}) {
+      PoseTrainConfig cfg;
+      cfg.feature = kind;
+      cfg.forest.num_trees = trees;
+      cfg.forest.max_depth = depth;
+      cfg.forest.candidate_features = 150;
+      cfg.threads = threads;
+      cfg.seed = seed;
+      SynthGenerator gen(views, seed);
+      FrameSource src{static_cast<std::size_t>(train_frames),
+                      [&](std::size_t i) { return gen.render(i); }};
+      const auto t0 = std::chrono::steady_clock::now();
+      loaded.push_back(std::make_unique<LoadedPoseModel>(train_pose_model(cfg, src)));
+      Row r;
+      r.name = kind == FeatureKind::kNormalDifference ? "normal difference" : "depth difference";
+      r.train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      rows.push_back(std::move(r));
+    }
+  } else {
+    for (const std::string& m : models) {
+      loaded.push_back(std::make_unique<LoadedPoseModel>(m));
+      Row r;
+      r.name = m;
+      rows.push_back(std::move(r));
+    }
+  }
+  const SynthGenerator test_gen(views, test_seed);
+  for (std::size_t k = 0; k < rows.size(); ++k)
+    evaluate(*loaded[k], test_gen, test_frames, rows[k]);
+
+  std::printf("held-out synthetic frames: %d (seed %llu), MSRA-like viewpoints\n", test_frames,
+              static_cast<unsigned long long>(test_seed));
+  if (models.empty())
+    std::printf("training: %d frames (seed %llu), %d trees, depth %d, same for both\n\n",
+                train_frames, static_cast<unsigned long long>(seed), trees, depth);
+  std::printf("%-22s %10s %10s %10s %10s %10s %10s\n", "model", "mean mm", "<=40mm", "<=20mm",
+              "ms/frame", "train s", "");
+  for (const Row& r : rows)
+    std::printf("%-22s %10.2f %9.1f%% %9.1f%% %10.2f %10.1f\n", r.name.c_str(),
+                r.m[0].mean_error_mm(), 100 * r.m[0].success_rate(40),
+                100 * r.m[0].success_rate(20), r.m[0].median_ms(), r.train_s);
+  std::printf("\nin-plane rotation (mean joint error, mm)\n%-22s %8s %8s %8s %8s %12s\n", "model",
+              "0", "90", "180", "270", "max/min-1");
+  for (const Row& r : rows) {
+    double lo = 1e9, hi = 0;
+    for (const auto& m : r.m) {
+      lo = std::min(lo, m.mean_error_mm());
+      hi = std::max(hi, m.mean_error_mm());
+    }
+    std::printf("%-22s %8.2f %8.2f %8.2f %8.2f %11.1f%%\n", r.name.c_str(), r.m[0].mean_error_mm(),
+                r.m[1].mean_error_mm(), r.m[2].mean_error_mm(), r.m[3].mean_error_mm(),
+                100 * (hi / lo - 1));
+  }
+  std::printf("\nerror by yaw / pitch of the first model:\n%s", rows[0].m[0].to_text().c_str());
+  return 0;
+}
