@@ -65,6 +65,7 @@ bool PcaNormals::init(int max_width, int max_height, const PcaNormalParams& p) {
   flags_.assign(n, 0);
   dist_.assign(n, 0);
   integral_.assign(static_cast<std::size_t>(max_width + 1) * (max_height + 1) * kChannels, 0.0);
+  row_.assign(static_cast<std::size_t>(max_width) * kChannels, 0.0);
   ready_ = true;
   return true;
 }
@@ -126,9 +127,20 @@ int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float*
     for (int u = u0; u <= u1; ++u) {
       const std::size_t i = row + u;
       if (!(F[i] & kHand)) continue;
-      const bool l = u > 0 && (F[i - 1] & kHand), r = u < W - 1 && (F[i + 1] & kHand);
-      const bool t = v > 0 && (F[i - W] & kHand), b = v < H - 1 && (F[i + W] & kHand);
-      if (!(l && r && t && b)) F[i] |= kEdge;
+      if (u == 0 || v == 0 || u == W - 1 || v == H - 1) {
+        F[i] |= kEdge;
+        continue;
+      }
+      // Off-hand 4-neighbour q (inside the image here) that is not a single-pixel hole.
+      auto contour = [&](std::size_t q, int qu, int qv) {
+        if (F[q] & kHand) return false;
+        if (qu <= 0 || qv <= 0 || qu >= W - 1 || qv >= H - 1) return true;
+        return !((F[q - 1] & kHand) && (F[q + 1] & kHand) && (F[q - W] & kHand) &&
+                 (F[q + W] & kHand));
+      };
+      if (contour(i - 1, u - 1, v) || contour(i + 1, u + 1, v) || contour(i - W, u, v - 1) ||
+          contour(i + W, u, v + 1))
+        F[i] |= kEdge;
     }
   }
   bool any_jump = false;
@@ -220,34 +232,35 @@ int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float*
     const double* prev = II + static_cast<std::size_t>(y) * stride;
     double* cur = II + static_cast<std::size_t>(y + 1) * stride;
     for (int c = 0; c < C; ++c) cur[c] = 0.0;
+    // Row prefix sums into R, then cur = prev + R as one flat (vectorisable) loop.
     double acc[C] = {};
+    double* R = row_.data();
     const float fy_row = (static_cast<float>(v) - K.cy) * ify;
     for (int x = 0; x < bw; ++x) {
       const std::uint8_t f = F[frow + x];
-      double val[C] = {};
       if ((f & (kHand | kJump)) == kHand) {
         const float z = Z[frow + x];
         const double px = (static_cast<float>(x + u0) - K.cx) * ifx * z - cx;
         const double py = fy_row * z - cy;
         const double pz = z - cz;
-        val[0] = 1.0;
-        val[1] = px;
-        val[2] = py;
-        val[3] = pz;
-        val[4] = px * px;
-        val[5] = px * py;
-        val[6] = px * pz;
-        val[7] = py * py;
-        val[8] = py * pz;
-        val[9] = pz * pz;
+        acc[0] += 1.0;
+        acc[1] += px;
+        acc[2] += py;
+        acc[3] += pz;
+        acc[4] += px * px;
+        acc[5] += px * py;
+        acc[6] += px * pz;
+        acc[7] += py * py;
+        acc[8] += py * pz;
+        acc[9] += pz * pz;
       }
-      double* o = cur + static_cast<std::size_t>(x + 1) * C;
-      const double* p = prev + static_cast<std::size_t>(x + 1) * C;
-      for (int c = 0; c < C; ++c) {
-        acc[c] += val[c];
-        o[c] = p[c] + acc[c];
-      }
+      double* r = R + static_cast<std::size_t>(x) * C;
+      for (int c = 0; c < C; ++c) r[c] = acc[c];
     }
+    const std::size_t n = static_cast<std::size_t>(bw) * C;
+    const double* p = prev + C;
+    double* o = cur + C;
+    for (std::size_t j = 0; j < n; ++j) o[j] = p[j] + R[j];
   }
 
   // 5. Per pixel: silhouette normal, or the box PCA normal (jump pixels are done in step 6).

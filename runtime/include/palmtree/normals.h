@@ -36,13 +36,24 @@ struct NormalStats {
   int missing = 0;      // mask_pixels - normals
 };
 
-// Silhouette (edge) pixel: a hand pixel (mask != 0) with at least one 4-neighbour off the mask;
-// neighbours outside the image count as off the mask.
+// Silhouette (edge) pixel: a hand pixel (mask != 0) with at least one 4-neighbour off the mask
+// that is not a single-pixel hole; neighbours outside the image count as off the mask. A
+// single-pixel hole is an off-mask pixel inside the image whose four 4-neighbours are all on
+// the mask (a sensor dropout, not a contour). compute() applies this to its hand pixels
+// (mask != 0 and a valid depth).
+inline bool is_single_hole(const std::uint8_t* mask, int width, int height, int u, int v) {
+  if (u <= 0 || v <= 0 || u >= width - 1 || v >= height - 1) return false;
+  const std::size_t i = static_cast<std::size_t>(v) * width + u;
+  return !mask[i] && mask[i - 1] && mask[i + 1] && mask[i - width] && mask[i + width];
+}
 inline bool is_silhouette(const std::uint8_t* mask, int width, int height, int u, int v) {
   const std::size_t i = static_cast<std::size_t>(v) * width + u;
   if (!mask[i]) return false;
   if (u == 0 || v == 0 || u == width - 1 || v == height - 1) return true;
-  return !mask[i - 1] || !mask[i + 1] || !mask[i - width] || !mask[i + width];
+  return (!mask[i - 1] && !is_single_hole(mask, width, height, u - 1, v)) ||
+         (!mask[i + 1] && !is_single_hole(mask, width, height, u + 1, v)) ||
+         (!mask[i - width] && !is_single_hole(mask, width, height, u, v - 1)) ||
+         (!mask[i + width] && !is_single_hole(mask, width, height, u, v + 1));
 }
 
 // Outward 2D silhouette normal at (u, v) from the first moment of the mask over the 5x5 window
@@ -88,6 +99,7 @@ class PcaNormals {
   std::vector<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
   std::vector<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
   std::vector<double> integral_;     // (bw + 1) x (bh + 1) x kChannels over the mask's box
+  std::vector<double> row_;          // one row of prefix sums (bw x kChannels)
 };
 
 }  // namespace palmtree
