@@ -62,8 +62,8 @@ Intrinsics parse_intrinsics(const std::string& s) {
     throw bad("not a number");
   }
   if (!(v[0] > 0.0f) || !(v[1] > 0.0f)) throw bad("fx and fy must be > 0");
-  if (wh[0] < 8 || wh[1] < 8 || wh[0] > 8192 || wh[1] > 8192)
-    throw bad("width and height must be 8..8192");
+  if (wh[0] < 8 || wh[1] < 8 || wh[0] > train::kMaxImageSide || wh[1] > train::kMaxImageSide)
+    throw bad("width and height must be 8.." + std::to_string(train::kMaxImageSide));
   K.fx = v[0];
   K.fy = v[1];
   K.cx = v[2];
@@ -196,15 +196,12 @@ const Registrar reg(
       sub.add_option("--frames", a->frames, "Number of frames")->required();
       sub.add_option("--seed", a->seed, "Sequence seed (frame i depends on seed and i only)")
           ->capture_default_str();
-      sub.add_option("--yaw", a->yaw, "Yaw range, degrees (A B)")->capture_default_str();
+      sub.add_option("--yaw", a->yaw, "Yaw range, degrees (A B; default -70 70)");
       sub.add_option("--pitch", a->pitch,
-                     "Pitch range, degrees (A B); 0 = palm to the camera, fingers up; > 0 "
-                     "tips the fingers toward the camera")
-          ->capture_default_str();
-      sub.add_option("--roll", a->roll, "In-plane roll range, degrees (A B)")
-          ->capture_default_str();
-      sub.add_option("--dist", a->dist, "Palm-centre distance range, mm (A B)")
-          ->capture_default_str();
+                     "Pitch range, degrees (A B; default -15 85); 0 = palm to the camera, "
+                     "fingers up; > 0 tips the fingers toward the camera");
+      sub.add_option("--roll", a->roll, "In-plane roll range, degrees (A B; default -30 30)");
+      sub.add_option("--dist", a->dist, "Palm-centre distance range, mm (A B; default 200 600)");
       sub.add_option(
           "--intrinsics", a->intrinsics,
           "Camera fx,fy,cx,cy,width,height (default MSRA 241.42,241.42,160,120,320,240)");
