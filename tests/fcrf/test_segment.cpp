@@ -1,0 +1,232 @@
+// Hand segmentation: synthetic scenes, the real NYU and SR305 frames, the cluttered renderer.
+#include <palmtree/segment.h>
+#include <palmtree/train/png_io.h>
+#include <palmtree/train/renderer.h>
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <vector>
+
+using Eigen::Vector3f;
+using palmtree::DepthView;
+using palmtree::Intrinsics;
+using palmtree::SegmentResult;
+
+namespace {
+
+struct SegFixture {
+  std::vector<std::uint8_t> scratch;
+  palmtree::Segmenter seg;
+  explicit SegFixture(int w, int h, const palmtree::SegmentParams& p = {}) {
+    scratch.resize(palmtree::Segmenter::scratch_bytes(w, h) + 8);
+    // Deliberately not the vector's own (malloc) alignment: offset by 4 bytes.
+    REQUIRE(seg.init(scratch.data() + 4, scratch.size() - 4, w, h, p));
+  }
+};
+
+// Spheres/capsules as sphere sweeps on a plane-free background (depth 0 = nothing).
+struct Blob {
+  Vector3f a, b;  // segment end points (a == b: sphere)
+  float r;
+  int label;
+};
+
+void render_blobs(const Intrinsics& K, const std::vector<Blob>& blobs, float wall,
+                  std::vector<float>& depth, std::vector<int>& label) {
+  depth.assign(static_cast<std::size_t>(K.width) * K.height, wall);
+  label.assign(depth.size(), wall > 0 ? 0 : -1);
+  for (int v = 0; v < K.height; ++v) {
+    for (int u = 0; u < K.width; ++u) {
+      const Vector3f d = Vector3f((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0f);
+      float best = wall > 0 ? wall : 1e30f;
+      int bl = -1;
+      for (std::size_t k = 0; k < blobs.size(); ++k) {
+        const Blob& bb = blobs[k];
+        // Sample the sweep densely: the nearest sphere hit along the segment.
+        for (int s = 0; s <= 40; ++s) {
+          const Vector3f c = bb.a + (bb.b - bb.a) * (s / 40.0f);
+          const float A = d.squaredNorm(), B = -2 * d.dot(c), C = c.squaredNorm() - bb.r * bb.r;
+          const float disc = B * B - 4 * A * C;
+          if (disc < 0) continue;
+          const float t = (-B - std::sqrt(disc)) / (2 * A);
+          if (t > 0 && t < best) {
+            best = t;
+            bl = bb.label;
+          }
+        }
+      }
+      const std::size_t i = static_cast<std::size_t>(v) * K.width + u;
+      if (bl >= 0) {
+        depth[i] = best;
+        label[i] = bl;
+      }
+    }
+  }
+}
+
+std::vector<float> nyu_depth(const palmtree::train::PngImage& img) {
+  std::vector<float> d(static_cast<std::size_t>(img.width) * img.height);
+  for (int v = 0; v < img.height; ++v)
+    for (int u = 0; u < img.width; ++u)
+      d[static_cast<std::size_t>(v) * img.width + u] =
+          static_cast<float>((img.at(u, v, 1) << 8) | img.at(u, v, 2));
+  return d;
+}
+
+float mask_area_mm2(const std::vector<std::uint8_t>& mask, const std::vector<float>& depth,
+                    const Intrinsics& K) {
+  double a = 0;
+  for (std::size_t i = 0; i < mask.size(); ++i)
+    if (mask[i]) a += depth[i] * depth[i] / (K.fx * K.fy);
+  return static_cast<float>(a);
+}
+
+// Distance in pixels from (u, v) to the nearest mask pixel (searching a small window).
+int mask_distance(const std::vector<std::uint8_t>& mask, int w, int h, int u, int v, int r) {
+  int best = r + 1;
+  for (int dv = -r; dv <= r; ++dv)
+    for (int du = -r; du <= r; ++du) {
+      const int x = u + du, y = v + dv;
+      if (x < 0 || y < 0 || x >= w || y >= h || !mask[static_cast<std::size_t>(y) * w + x])
+        continue;
+      best = std::min(best, std::max(std::abs(du), std::abs(dv)));
+    }
+  return best;
+}
+
+}  // namespace
+
+TEST_CASE("segmentation of empty frames and bad setups", "[fcrf][segment]") {
+  SegFixture f(320, 240);
+  const Intrinsics K = Intrinsics::msra();
+  std::vector<float> zero(320 * 240, 0.0f);
+  std::vector<std::uint8_t> mask(320 * 240, 7);
+  const SegmentResult r = f.seg.run(DepthView{zero.data(), K}, mask.data());
+  CHECK_FALSE(r.found);
+  CHECK(std::all_of(mask.begin(), mask.end(), [](std::uint8_t m) { return m == 0; }));
+  // Only specks: no sizeable blob.
+  zero[1000] = 500.0f;
+  zero[5000] = 600.0f;
+  CHECK_FALSE(f.seg.run(DepthView{zero.data(), K}, mask.data()).found);
+  // A view larger than the init size is refused.
+  std::vector<float> big(640 * 480, 500.0f);
+  std::vector<std::uint8_t> bigmask(640 * 480);
+  CHECK_FALSE(f.seg.run(DepthView{big.data(), Intrinsics::nyu()}, bigmask.data()).found);
+  palmtree::Segmenter s2;
+  std::vector<std::uint8_t> small(100);
+  CHECK_FALSE(s2.init(small.data(), small.size(), 320, 240));
+  CHECK_FALSE(s2.run(DepthView{zero.data(), K}, mask.data()).found);
+}
+
+TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segment]") {
+  const Intrinsics K = Intrinsics::msra();
+  // Hand: palm + 4 fingers at ~450 mm; forearm from the wrist going down and away to the image
+  // border and into a body at ~800 mm; a wall at 1200 mm.
+  std::vector<Blob> blobs;
+  const Vector3f palm(10, -10, 450);
+  blobs.push_back({palm + Vector3f(-15, 0, 0), palm + Vector3f(15, 0, 0), 35, 1});
+  for (int k = 0; k < 4; ++k) {
+    const Vector3f base = palm + Vector3f(-30 + 20.0f * k, -40, 0);
+    blobs.push_back({base, base + Vector3f(-6 + 4.0f * k, -65, 5), 8, 1});
+  }
+  const Vector3f wrist = palm + Vector3f(0, 60, 10);
+  blobs.push_back({wrist, wrist + Vector3f(0, 30, 8), 27, 3});  // wrist (allowed either way)
+  blobs.push_back({wrist + Vector3f(0, 30, 8), Vector3f(0, 400, 780), 30, 2});   // forearm
+  blobs.push_back({Vector3f(-100, 300, 900), Vector3f(150, 300, 900), 200, 0});  // body
+  std::vector<float> depth;
+  std::vector<int> label;
+  render_blobs(K, blobs, 1200.0f, depth, label);
+  SegFixture f(320, 240);
+  std::vector<std::uint8_t> mask(depth.size());
+  const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+  REQUIRE(r.found);
+  int hand = 0, hand_in = 0, arm = 0, arm_in = 0, other_in = 0;
+  for (std::size_t i = 0; i < mask.size(); ++i) {
+    if (label[i] == 1) {
+      ++hand;
+      hand_in += mask[i] != 0;
+    } else if (label[i] == 2) {
+      ++arm;
+      arm_in += mask[i] != 0;
+    } else if (label[i] != 3) {
+      other_in += mask[i] != 0;
+    }
+  }
+  std::printf(
+      "synthetic near blob: hand %d px (%d in mask), forearm %d px (%d in mask), other in "
+      "mask %d, trimmed %d, near %.0f mm\n",
+      hand, hand_in, arm, arm_in, other_in, r.trimmed, r.near_depth);
+  CHECK(hand_in > 0.97 * hand);
+  CHECK(other_in == 0);
+  CHECK(arm_in < 0.35 * arm);
+  CHECK(r.trimmed);
+  CHECK(r.axis.y() < -0.5f);  // toward the fingertips (up in the image)
+  CHECK((r.centroid - palm).norm() < 50.0f);
+  CHECK(r.near_depth == Approx(450 - 35).margin(10));
+}
+
+TEST_CASE("segmentation on the real NYU frame keeps the labelled hand", "[fcrf][segment]") {
+  const std::string dir = std::string(PALMTREE_TEST_DATA_DIR) + "/real/";
+  const palmtree::train::PngImage img = palmtree::train::read_png(dir + "depth_1_0000001.png");
+  REQUIRE(img.width == 640);
+  REQUIRE(img.channels >= 3);
+  const std::vector<float> depth = nyu_depth(img);
+  const Intrinsics K = Intrinsics::nyu();
+  SegFixture f(640, 480);
+  std::vector<std::uint8_t> mask(depth.size());
+  const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+  REQUIRE(r.found);
+  std::ifstream in(dir + "gt_test_frame0000001_uvd_14joints.txt");
+  REQUIRE(in.good());
+  float uvd[14][3];
+  for (auto& j : uvd) in >> j[0] >> j[1] >> j[2];
+  REQUIRE(in.good());
+  int fingers_ok = 0, all_ok = 0;
+  for (int j = 0; j < 14; ++j) {
+    const int d = mask_distance(mask, 640, 480, static_cast<int>(std::lround(uvd[j][0])),
+                                static_cast<int>(std::lround(uvd[j][1])), 3);
+    if (d <= 3) {
+      ++all_ok;
+      if (j < 10) ++fingers_ok;
+    }
+  }
+  const float area = mask_area_mm2(mask, depth, K);
+  std::printf(
+      "NYU frame 1: mask %d px (blob %d before trimming, trimmed %d), area %.0f mm^2, "
+      "near %.0f mm, finger joints in/near mask %d/10, all joints %d/14\n",
+      r.pixels, r.blob_pixels, r.trimmed, area, r.near_depth, fingers_ok, all_ok);
+  CHECK(fingers_ok >= 8);
+  CHECK(all_ok >= 11);
+  CHECK(area > 8000.0f);   // an open hand seen frontally is ~15000 mm^2
+  CHECK(area < 40000.0f);  // hand + wrist, not the arm or the body
+}
+
+TEST_CASE("segmentation on the SR305 frames finds a blob", "[fcrf][segment]") {
+  const std::string dir = std::string(PALMTREE_TEST_DATA_DIR) + "/real/";
+  Intrinsics K{476.007f, 476.007f, 313.683f, 242.755f, 640, 480};
+  SegFixture f(640, 480);
+  for (const char* name : {"sr305_20210326-230536_110.png", "sr305_20210326-230536_30.png",
+                           "sr305_20210326-231615_0.png"}) {
+    const palmtree::train::PngImage img = palmtree::train::read_png(dir + name);
+    REQUIRE(img.width == 640);
+    REQUIRE(img.bit_depth == 16);
+    std::vector<float> depth(static_cast<std::size_t>(640) * 480);
+    for (int v = 0; v < 480; ++v)
+      for (int u = 0; u < 640; ++u)
+        depth[static_cast<std::size_t>(v) * 640 + u] = img.at(u, v) * 0.125f;
+    std::vector<std::uint8_t> mask(depth.size());
+    const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+    const float area = mask_area_mm2(mask, depth, K);
+    std::printf(
+        "SR305 %s: found %d, %d px, area %.0f mm^2, near %.0f mm, centroid (%.0f %.0f %.0f), "
+        "trimmed %d\n",
+        name, r.found, r.pixels, area, r.near_depth, r.centroid.x(), r.centroid.y(), r.centroid.z(),
+        r.trimmed);
+    CHECK(r.found);
+    CHECK(area > 3000.0f);
+    CHECK(area < 40000.0f);
+  }
+}
