@@ -150,13 +150,15 @@ TEST_CASE("MSRA writer keeps non-MSRA intrinsics in intrinsics.txt", "[datasets]
   f.resize(K);
   f.depth[60 * 160 + 80] = 400.0f;
   f.has_joints = true;
+  for (auto& j : f.joints) j = Eigen::Vector3f(1.0f, 2.0f, 400.0f);
   {
     MsraWriter w(dir.str());
     w.add(f);
     Frame g;
     g.resize(Intrinsics::msra());
     g.has_joints = true;
-    CHECK_THROWS_AS(w.add(g), Error);  // one folder, one camera
+    g.joints = f.joints;
+    CHECK_THROWS_WITH(w.add(g), Catch::Contains("intrinsics differ"));  // one folder, one camera
   }
   MsraFolder folder(dir.str());
   REQUIRE(folder.size() == 1);
@@ -171,6 +173,10 @@ TEST_CASE("MSRA writer rejects frames without joints or with bad buffers", "[dat
   f.resize(Intrinsics::msra());
   CHECK_THROWS_AS(w.add(f), Error);  // no joints
   f.has_joints = true;
+  for (auto& j : f.joints) j = Eigen::Vector3f(0.0f, 0.0f, 500.0f);
+  f.joints[3].x() = 3.0e38f;  // finite but absurd (e.g. uninitialised)
+  CHECK_THROWS_WITH(w.add(f), Catch::Contains("1 km"));
+  f.joints[3].x() = 0.0f;
   f.normals.assign(10, 0.0f);
   CHECK_THROWS_AS(w.add(f), Error);  // wrong normals size
   f.normals.clear();

@@ -60,12 +60,14 @@ MsraHeader read_header(std::FILE* f, const std::string& path, const Intrinsics& 
 
 std::string fmt_joint_line(const Joints& j) {
   std::string s;
-  char buf[64];
+  char buf[80];  // one value: %.6f of any float fits in 48 characters
   for (int k = 0; k < kNumJoints; ++k) {
     // File convention: y up, z negative.
-    std::snprintf(buf, sizeof buf, "%s%.6f %.6f %.6f", k ? " " : "", static_cast<double>(j[k].x()),
-                  static_cast<double>(-j[k].y()), static_cast<double>(-j[k].z()));
-    s += buf;
+    const float v[3] = {j[k].x(), -j[k].y(), -j[k].z()};
+    for (int c = 0; c < 3; ++c) {
+      std::snprintf(buf, sizeof buf, "%s%.6f", (k || c) ? " " : "", static_cast<double>(v[c]));
+      s += buf;
+    }
   }
   s += '\n';
   return s;
@@ -244,9 +246,13 @@ void MsraWriter::add(const Frame& fr) {
   if (fr.depth.size() != n)
     throw Error(what + ": depth has " + std::to_string(fr.depth.size()) + " values, expected " +
                 std::to_string(n));
-  for (int k = 0; k < kNumJoints; ++k)
+  for (int k = 0; k < kNumJoints; ++k) {
     if (!fr.joints[k].allFinite())
-      throw Error(what + ": joint " + std::to_string(k) + " not finite");
+      throw Error(what + ": joint " + std::to_string(k) + " is not finite");
+    if (fr.joints[k].cwiseAbs().maxCoeff() > 1.0e6f)
+      throw Error(what + ": joint " + std::to_string(k) +
+                  " is more than 1 km from the camera (uninitialised joints?)");
+  }
   int l = W, t = H, r = 0, b = 0;
   for (int v = 0; v < H; ++v)
     for (int u = 0; u < W; ++u) {
