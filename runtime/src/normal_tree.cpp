@@ -209,7 +209,7 @@ bool NormalTree::init(int max_w, int max_h, const NormalTreeParams&) {
   if (!loaded() || max_w < 1 || max_h < 1 || max_w > 8192 || max_h > 8192) return false;
   max_w_ = max_w;
   max_h_ = max_h;
-  probe_.assign(static_cast<std::size_t>(max_w) * static_cast<std::size_t>(max_h), 0.0f);
+  probe_.assign(static_cast<std::size_t>(max_w) * static_cast<std::size_t>(max_h) + 1, 0.0f);
   return true;
 }
 
@@ -219,19 +219,19 @@ constexpr int kLanes = 16;
 inline bool hand_depth(float z) { return z > 0.0f && z < 1e30f; }
 
 // The probe values P(q) precomputed over a box (crop coordinates): the same values as
-// NormalTreeImage::probe, one load and a branch-free bounds test per probe.
+// NormalTreeImage::probe. p[0] holds the background and the box starts at p[1], so an
+// out-of-box probe just reads p[0]: one load, no branch.
 struct BoxImage {
   const float* p;
   int width, height;
-  float background;
   float probe(int u, int v) const {
-    const bool in = static_cast<unsigned>(u) < static_cast<unsigned>(width) &&
-                    static_cast<unsigned>(v) < static_cast<unsigned>(height);
-    const std::size_t i = in ? static_cast<std::size_t>(v) * static_cast<std::size_t>(width) +
-                                   static_cast<std::size_t>(u)
-                             : 0;
-    const float x = p[i];
-    return in ? x : background;
+    const std::size_t in =
+        static_cast<std::size_t>(static_cast<unsigned>(u) < static_cast<unsigned>(width)) &
+        static_cast<std::size_t>(static_cast<unsigned>(v) < static_cast<unsigned>(height));
+    const std::size_t i = (static_cast<std::size_t>(v) * static_cast<std::size_t>(width) +
+                           static_cast<std::size_t>(u) + 1) &
+                          (std::size_t{0} - in);
+    return p[i];
   }
 };
 }  // namespace
@@ -252,8 +252,11 @@ void NormalTree::predict_batch(const Image& im, const NormalTreePixel* px, int n
         const NormalTreeNode& nd = nodes[idx[l]];
         const std::uint32_t leaf = nd.child >> 31;
         const float f = normal_tree_feature(im, px[l], nd.off);
-        const std::uint32_t next = f < nd.threshold ? idx[l] + 1 : nd.child;
-        idx[l] = leaf ? idx[l] : next;
+        // Mask selects (not ?:) so the compiler emits no data-dependent branch.
+        const std::uint32_t left = 0u - static_cast<std::uint32_t>(f < nd.threshold);
+        const std::uint32_t next = ((idx[l] + 1) & left) | (nd.child & ~left);
+        const std::uint32_t stay = 0u - leaf;
+        idx[l] = (idx[l] & stay) | (next & ~stay);
         active |= leaf ^ 1u;
       }
       if (!active) break;
@@ -324,10 +327,11 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
   if (u1 < 0) return 0;
   // 2. P(q) over the box.
   const int bw = u1 - u0 + 1, bh = v1 - v0 + 1;
+  probe_[0] = bg;
   for (int v = 0; v < bh; ++v)
     for (int u = 0; u < bw; ++u)
-      probe_[static_cast<std::size_t>(v) * bw + u] = ref.probe(u0 + u, v0 + v);
-  const BoxImage box{probe_.data(), bw, bh, bg};
+      probe_[1 + static_cast<std::size_t>(v) * bw + u] = ref.probe(u0 + u, v0 + v);
+  const BoxImage box{probe_.data(), bw, bh};
 
   // 3. Per hand pixel: silhouette normal, or the tree's.
   NormalTreePixel px[kLanes];
@@ -342,13 +346,21 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
     n = 0;
   };
   auto hand = [&](std::size_t j) { return mask[j] != 0 && hand_depth(Z[j]); };
+  // Off-hand neighbour q of a hand pixel not on the border (so q is inside the image).
+  auto contour = [&](std::size_t q, int qu, int qv) {
+    if (hand(q)) return false;
+    if (qu <= 0 || qv <= 0 || qu >= w - 1 || qv >= h - 1) return true;
+    return !(hand(q - 1) && hand(q + 1) && hand(q - w) && hand(q + w));
+  };
   for (int v = v0; v <= v1; ++v) {
     for (int u = u0; u <= u1; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!hand(i)) continue;
-      // Silhouette pixels are treated as the PCA normals treat them: in-plane outward normal.
-      const bool edge = u == 0 || v == 0 || u == w - 1 || v == h - 1 || !hand(i - 1) ||
-                        !hand(i + 1) || !hand(i - w) || !hand(i + w);
+      // Silhouette pixels are treated as the PCA normals treat them (in-plane outward normal):
+      // the image border, or an off-hand 4-neighbour that is not a single-pixel hole.
+      const bool edge = u == 0 || v == 0 || u == w - 1 || v == h - 1 || contour(i - 1, u - 1, v) ||
+                        contour(i + 1, u + 1, v) || contour(i - w, u, v - 1) ||
+                        contour(i + w, u, v + 1);
       if (edge) {
         if (edge_out) edge_out[i] = 1;
         if (silhouette_normal(mask, w, h, u, v, normals_out + 3 * i)) ++count;

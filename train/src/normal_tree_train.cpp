@@ -350,7 +350,15 @@ int NormalTreeTrainSet::add_frame(const Frame& f, int samples, std::uint64_t see
     for (int u = u0; u <= u1; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * W + u;
       if (!mask[i] || u == 0 || v == 0 || u == W - 1 || v == H - 1) continue;
-      if (!mask[i - 1] || !mask[i + 1] || !mask[i - W] || !mask[i + W]) continue;
+      // Not a silhouette pixel by the runtime's rule: off-mask neighbours must be single holes.
+      auto contour = [&](std::size_t q, int qu, int qv) {
+        if (mask[q]) return false;
+        if (qu <= 0 || qv <= 0 || qu >= W - 1 || qv >= H - 1) return true;
+        return !(mask[q - 1] && mask[q + 1] && mask[q - W] && mask[q + W]);
+      };
+      if (contour(i - 1, u - 1, v) || contour(i + 1, u + 1, v) || contour(i - W, u, v - 1) ||
+          contour(i + W, u, v + 1))
+        continue;
       if (lab && !part::is_hand(f.labels[i])) continue;
       const float* nn = &f.normals[3 * i];
       if (nn[0] == 0.0f && nn[1] == 0.0f && nn[2] == 0.0f) continue;

@@ -38,7 +38,7 @@ inline constexpr float kMaxRadiusMm = 100.0f;
 inline constexpr float kMaxBackgroundMm = 100000.0f;
 inline constexpr float kMaxThreshold = 1.0e6f;  // |threshold| bound (mm)
 inline constexpr float kMinCentreDepthMm = 1.0f;
-inline constexpr float kMaxPixelOffset = 2048.0f;  // pixel offsets are clamped to this
+inline constexpr float kMaxPixelOffset = 2048.0f;  // pixel offsets never exceed this
 }  // namespace ntree
 
 // One node as stored in the file (12 bytes, pre-order: the left child is the next node).
@@ -74,7 +74,8 @@ struct NormalTreeImage {
 };
 
 // A pixel ready for feature evaluation: its position and the pixel size of one offset step
-// at its depth (fx * step_mm / d, fy * step_mm / d), as in Shotton et al.'s u / d(x).
+// at its depth (fx * step_mm / d, fy * step_mm / d, as in Shotton et al.'s u / d(x)), in
+// [-2048/127, 2048/127].
 struct NormalTreePixel {
   int u = 0;
   int v = 0;
@@ -92,19 +93,23 @@ inline bool normal_tree_pixel(const NormalTreeImage& im, float fx, float fy, flo
   const float d = im.depth[static_cast<std::size_t>(v) * static_cast<std::size_t>(im.width) +
                            static_cast<std::size_t>(u)];
   if (!(d >= ntree::kMinCentreDepthMm && d < im.background)) return false;
+  // Pixels per step, clamped to +-kMaxPixelOffset / 127 (NaN -> the negative bound), so every
+  // pixel offset q * s (|q| <= 127) lies within +-kMaxPixelOffset.
+  constexpr float kMaxScale = ntree::kMaxPixelOffset / static_cast<float>(ntree::kOffsetSteps);
+  auto clamp_scale = [](float s) {
+    s = s > kMaxScale ? kMaxScale : s;
+    return s >= -kMaxScale ? s : -kMaxScale;
+  };
   px->u = u;
   px->v = v;
-  px->sx = fx * step_mm / d;
-  px->sy = fy * step_mm / d;
+  px->sx = clamp_scale(fx * step_mm / d);
+  px->sy = clamp_scale(fy * step_mm / d);
   return true;
 }
 
-// Rounds a pixel offset (clamped to +-kMaxPixelOffset, so never overflows) to an integer.
-inline int normal_tree_round(float o) {
-  o = o < -ntree::kMaxPixelOffset ? -ntree::kMaxPixelOffset : o;
-  o = o > ntree::kMaxPixelOffset ? ntree::kMaxPixelOffset : o;
-  return static_cast<int>(o + 4096.5f) - 4096;  // floor(o + 0.5)
-}
+// Rounds a pixel offset o, |o| <= kMaxPixelOffset (guaranteed by normal_tree_pixel's clamped
+// scales), to the nearest integer: floor(o + 0.5).
+inline int normal_tree_round(float o) { return static_cast<int>(o + 4096.5f) - 4096; }
 
 // The split feature f = P(x + u s) - P(x + v s) for offsets off[0..3] (steps). `Image` is
 // NormalTreeImage or anything with the same probe() values (the runtime's cropped probe image).
@@ -176,11 +181,12 @@ class NormalTree {
   const NormalTreeInfo& info() const { return info_; }
 
   // Mirrors the PCA normals: fixes the largest frame and allocates the probe scratch image
-  // (max_w x max_h floats) once; false if the sizes are not in [1, 8192] or no model is loaded.
+  // (max_w x max_h + 1 floats) once; false if the sizes are not in [1, 8192] or no model is loaded.
   bool init(int max_w, int max_h, const NormalTreeParams& params = {});
 
   // Same contract as PcaNormals::compute: hand pixels are mask pixels with a measured depth
-  // (finite, > 0); silhouette pixels (a 4-neighbour not a hand pixel, or the image border) get
+  // (finite, > 0); silhouette pixels (the image border, or a 4-neighbour that is not a hand
+  // pixel and not a single-pixel hole, as PcaNormals decides) get
   // the in-plane silhouette_normal() of normals.h, like the PCA normals, and are marked in
   // edge_out (optional, 1 byte per pixel); every other hand pixel whose depth is in
   // [1, background) mm gets the tree's unit normal. normals_out (3 floats per pixel) is zero
