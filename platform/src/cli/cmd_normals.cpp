@@ -2,6 +2,7 @@
 #include <palmtree/normals.h>
 #include <palmtree/platform/draw.h>
 #include <palmtree/train/datasets.h>
+#include <palmtree/train/normal_tree_train.h>
 
 #include <chrono>
 #include <cstdio>
@@ -40,7 +41,17 @@ NormalMethod make_method(const MethodArgs& a, int width, int height) {
       return pca->compute(d, m, n, e);
     }};
   }
-  throw train::Error("unknown --method '" + a.method + "' (known: pca)");
+  if (a.method == "tree") {  // the normal tree (docs/normal_tree.md); --radius comes from the model
+    const std::string path = a.model.empty() ? models_dir() + "/normal_tree.ptn" : a.model;
+    auto tree = std::make_shared<train::NormalTreeHandle>(path);
+    if (!tree->tree().init(width, height))
+      throw train::Error(path + ": cannot size the normal tree for " + std::to_string(width) +
+                         " x " + std::to_string(height));
+    return {[tree](const DepthView& d, const std::uint8_t* m, float* n, std::uint8_t* e) {
+      return tree->tree().compute(d, m, n, e);
+    }};
+  }
+  throw train::Error("unknown --method '" + a.method + "' (known: pca, tree)");
 }
 
 // The estimator's mask: valid depth, restricted to hand + forearm labels when the frame has
