@@ -3,6 +3,7 @@
 // ms per frame over several runs, angular error and coverage on the hand pixels.
 //
 //   bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] [--seed S]
+//                 [--tree-model M]   (default models/normal_tree.ptn; skipped if missing)
 //
 // Without --dataset, N frames (default 40) are rendered with train::SynthGenerator (320 x 240,
 // sensor noise on). Every method gets the same input: the frame's depth restricted to the
@@ -13,6 +14,7 @@
 // with a finite non-zero normal.
 #include <palmtree/normals.h>
 #include <palmtree/train/datasets.h>
+#include <palmtree/train/normal_tree_train.h>
 #include <palmtree/train/renderer.h>
 
 #include <algorithm>
@@ -60,7 +62,8 @@ struct Method {
 
 // ---- palmtree -----------------------------------------------------------------------------
 // One entry per palmtree method.
-void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm) {
+void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm,
+                          const std::string& tree_model) {
   auto pca = std::make_shared<PcaNormals>();
   PcaNormalParams p;
   p.radius_mm = radius_mm;
@@ -82,6 +85,41 @@ void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_m
                    pca->compute(i.frame.view(), i.mask.data(), buf->data(), nullptr);
                  },
                  [buf](const Input&, std::vector<float>& n) { n = *buf; }});
+
+  // The normal tree (docs/normal_tree.md), when its model is there.
+  std::shared_ptr<train::NormalTreeHandle> tree;
+  try {
+    tree = std::make_shared<train::NormalTreeHandle>(tree_model);
+  } catch (const std::exception& e) {
+    std::printf("palmtree tree skipped: %s\n", e.what());
+    return;
+  }
+  if (!tree->tree().init(w, h)) return;
+  auto tbuf = std::make_shared<std::vector<float>>();
+  auto tin = std::make_shared<const Input*>(nullptr);
+  std::snprintf(name, sizeof name, "palmtree tree (%u tree%s, %u nodes)",
+                tree->tree().info().tree_count, tree->tree().info().tree_count > 1 ? "s" : "",
+                tree->tree().info().node_count);
+  out.push_back({name,
+                 [tbuf, tin](const Input& i) {
+                   *tin = &i;
+                   tbuf->resize(3 * i.frame.depth.size());
+                 },
+                 [tree, tbuf, tin] {
+                   const Input& i = **tin;
+                   tree->tree().compute(i.frame.view(), i.mask.data(), tbuf->data(), nullptr);
+                 },
+                 [tbuf](const Input&, std::vector<float>& n) { n = *tbuf; }});
+}
+
+// Default normal tree model: $PALMTREE_MODELS_DIR or the source tree's models/.
+std::string default_tree_model() {
+  if (const char* env = std::getenv("PALMTREE_MODELS_DIR"))
+    return std::string(env) + "/normal_tree.ptn";
+  std::string here = __FILE__;  // .../bench/bench_normals.cpp
+  const std::size_t slash = here.find_last_of('/');
+  here = slash == std::string::npos ? std::string(".") : here.substr(0, slash);
+  return here + "/../models/normal_tree.ptn";
 }
 
 // ---- PCL ----------------------------------------------------------------------------------
@@ -247,6 +285,7 @@ int main(int argc, char** argv) {
   int frames = 40, runs = 5;
   float radius = 10.f;
   unsigned long long seed = 1;
+  std::string tree_model = default_tree_model();
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> const char* {
@@ -266,10 +305,12 @@ int main(int argc, char** argv) {
       radius = static_cast<float>(std::atof(next()));
     else if (a == "--seed")
       seed = std::strtoull(next(), nullptr, 10);
+    else if (a == "--tree-model")
+      tree_model = next();
     else {
       std::fprintf(stderr,
                    "usage: bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] "
-                   "[--seed S]\n");
+                   "[--seed S] [--tree-model M]\n");
       return 2;
     }
   }
@@ -310,7 +351,7 @@ int main(int argc, char** argv) {
   }
 
   std::vector<Method> methods;
-  add_palmtree_methods(methods, w, h, radius);
+  add_palmtree_methods(methods, w, h, radius, tree_model);
 #ifdef PALMTREE_BENCH_HAVE_PCL
   using IINE = pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>;
   add_pcl_method(methods, IINE::COVARIANCE_MATRIX, "COVARIANCE_MATRIX");
