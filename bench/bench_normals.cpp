@@ -10,8 +10,8 @@
 // estimator mask (valid depth with a hand or forearm label). Only the normal computation is
 // timed (conversions into a peer's own point format are not). Errors are measured on the hand
 // pixels (exact normal, valid depth, hand label); peers' normals are turned toward the camera
-// before measuring (their sign convention is not what is compared). Coverage = hand pixels
-// with a finite non-zero normal.
+// before measuring (their sign convention is not what is compared); palmtree's are not. Coverage =
+// hand pixels with a finite non-zero normal.
 #include <palmtree/normals.h>
 #include <palmtree/train/datasets.h>
 #include <palmtree/train/normal_tree_train.h>
@@ -58,6 +58,10 @@ struct Method {
   std::function<void(const Input&)> prepare;
   std::function<void()> compute;
   std::function<void(const Input&, std::vector<float>&)> fetch;
+  // Peers: turn each normal toward the camera before scoring (their sign is not what is
+  // compared). palmtree's normals are scored as they are (silhouette normals lie in the image
+  // plane and may face away from the optical axis).
+  bool orient_peer = false;
 };
 
 // ---- palmtree -----------------------------------------------------------------------------
@@ -171,7 +175,8 @@ void add_pcl_method(std::vector<Method>& out, int method, const char* label) {
                      n[3 * k + 1] = q.normal_y;
                      n[3 * k + 2] = q.normal_z;
                    }
-                 }});
+                 },
+                 true});
 }
 #endif
 
@@ -206,7 +211,8 @@ void add_opencv_method(std::vector<Method>& out, int w, int h, const Intrinsics&
                        n[3 * k + 1] = q[1];
                        n[3 * k + 2] = q[2];
                      }
-                 }});
+                 },
+                 true});
 }
 #endif
 
@@ -245,7 +251,7 @@ struct Score {
   std::size_t pixels = 0, covered = 0;
 };
 
-void score(const Input& in, const std::vector<float>& n, Score& s) {
+void score(const Input& in, const std::vector<float>& n, bool orient, Score& s) {
   const Intrinsics& K = in.frame.K;
   for (int v = 0; v < K.height; ++v)
     for (int u = 0; u < K.width; ++u) {
@@ -259,8 +265,7 @@ void score(const Input& in, const std::vector<float>& n, Score& s) {
       const float* g = &in.frame.normals[3 * i];
       double dot = (double(e[0]) * g[0] + double(e[1]) * g[1] + double(e[2]) * g[2]) / le;
       const Eigen::Vector3f p = K.backproject(u, v, in.frame.depth[i]);
-      // Toward the camera (only matters for peers; palmtree's silhouette normals have n.p = 0).
-      if (e[0] * p.x() + e[1] * p.y() + e[2] * p.z() > 0.f) dot = -dot;
+      if (orient && e[0] * p.x() + e[1] * p.y() + e[2] * p.z() > 0.f) dot = -dot;
       const double a = std::acos(std::clamp(dot, -1.0, 1.0)) * 180.0 / M_PI;
       s.errors.push_back(a);
       if (!in.sil[i]) s.errors_inner.push_back(a);
@@ -387,7 +392,7 @@ int main(int argc, char** argv) {
                      .count();
         if (r == 0) {
           m.fetch(in, normals);
-          score(in, normals, s);
+          score(in, normals, m.orient_peer, s);
         }
       }
       run_ms.push_back(total / inputs.size());
