@@ -4,6 +4,7 @@
 #include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -229,4 +230,36 @@ TEST_CASE("segmentation on the SR305 frames finds a blob", "[fcrf][segment]") {
     CHECK(area > 3000.0f);
     CHECK(area < 40000.0f);
   }
+}
+
+TEST_CASE("segmentation recovers the hand in cluttered synthetic frames", "[fcrf][segment]") {
+  palmtree::train::SynthConfig cfg;
+  cfg.clutter = true;
+  const palmtree::train::SynthGenerator gen(cfg, 2024);
+  SegFixture f(cfg.K.width, cfg.K.height);
+  const int frames = 40;
+  int good = 0;
+  std::vector<double> ious;
+  for (int i = 0; i < frames; ++i) {
+    const palmtree::train::Frame fr = gen.render(static_cast<std::uint64_t>(i));
+    REQUIRE(fr.labels.size() == fr.depth.size());
+    std::vector<std::uint8_t> mask(fr.depth.size());
+    const SegmentResult r = f.seg.run(fr.view(), mask.data());
+    int inter = 0, uni = 0;
+    for (std::size_t p = 0; p < mask.size(); ++p) {
+      const bool h = palmtree::part::is_hand(fr.labels[p]);
+      const bool m = mask[p] != 0;
+      inter += h && m;
+      uni += h || m;
+    }
+    const double iou = uni ? static_cast<double>(inter) / uni : 0.0;
+    ious.push_back(iou);
+    good += r.found && iou > 0.8;
+  }
+  std::sort(ious.begin(), ious.end());
+  std::printf(
+      "cluttered synthetic frames: IoU > 0.8 on %d/%d, IoU min %.2f, 10th pct %.2f, "
+      "median %.2f\n",
+      good, frames, ious.front(), ious[frames / 10], ious[frames / 2]);
+  CHECK(good >= 0.7 * frames);
 }

@@ -36,7 +36,7 @@ struct SegmentParams {
   float min_area = 2500.0f;   // mm^2 of fronto-parallel surface for a sizeable blob
   int min_pixels = 40;        // and at least this many pixels
   bool trim_forearm = true;
-  float hand_length = 200.0f;  // mm kept from the fingertip end along the main axis
+  float hand_length = 170.0f;  // mm kept from the fingertip end along the main axis
   float end_slice = 40.0f;     // mm at each end examined by the arm-end heuristic
   int border_margin = 2;       // px: a pixel this close to the image edge touches the border
 };
