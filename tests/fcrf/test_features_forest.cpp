@@ -400,7 +400,7 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
 
 // Training speed (not a pass/fail test): run with `test_fcrf "[.speed]"`.
 TEST_CASE("forest training speed", "[.speed]") {
-  const int frames = 200, per = 1000;
+  const int frames = 50, per = 1000;
   ToyData d = make_toy(frames, per, 21);
   for (int threads : {1, 2}) {
     palmtree::train::ForestTrainParams P;
