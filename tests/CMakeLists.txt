@@ -2,6 +2,9 @@ find_package(Catch2 2 REQUIRED)
 include(Catch)
 add_library(palmtree_test_main OBJECT main.cpp)
 target_link_libraries(palmtree_test_main PUBLIC Catch2::Catch2)
+# Catch2's main pulls in std::regex, which GCC 12 falsely flags (-Wmaybe-uninitialized) at
+# the optimisation levels of the sanitizer build.
+target_compile_options(palmtree_test_main PRIVATE -Wno-maybe-uninitialized)
 
 # One test executable per area: tests/<area>/*.cpp -> test_<area>, unless the area has its
 # own CMakeLists.txt.

@@ -117,7 +117,7 @@ HandShape default_shape() {
   h.palm_centre = {Eigen::Vector3f{21.0f, 83.0f, 1.0f}, Eigen::Vector3f{-35.0f, 73.0f, 2.0f},
                    Eigen::Vector3f{-20.0f, 14.0f, 0.0f}, Eigen::Vector3f{15.0f, 12.0f, 0.0f}};
   h.palm_radius = {12.0f, 10.5f, 14.0f, 15.0f};
-  h.forearm_length = 250.0f;
+  h.forearm_length = 450.0f;  // long enough to leave the image, as a real arm does
   h.forearm_radius = 17.0f;
   h.forearm_half_width = 13.0f;
   return h;

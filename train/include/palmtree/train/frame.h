@@ -15,14 +15,21 @@ struct Error : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+// Eigen vectors are not zeroed by value-initialisation: use this for a defined start.
+inline Joints zero_joints() {
+  Joints j;
+  for (auto& p : j) p.setZero();
+  return j;
+}
+
 struct Frame {
   Intrinsics K{};
   std::vector<float> depth;  // K.width * K.height, mm, 0 = no measurement
   bool has_joints = false;
-  Joints joints{};              // camera frame, mm, DESIGN.md order
-  std::vector<float> normals;   // optional exact normals, 3 per pixel, zero off the hand
+  Joints joints = zero_joints();     // camera frame, mm, DESIGN.md order
+  std::vector<float> normals;        // optional exact normals, 3 per pixel, zero off the hand
   std::vector<std::uint8_t> labels;  // optional part labels (palmtree::part)
-  std::string source;          // where it came from (file name), for messages
+  std::string source;                // where it came from (file name), for messages
 
   int width() const { return K.width; }
   int height() const { return K.height; }
