@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The main job: installs dependencies, builds, renders a synthetic sequence and writes
-# pictures of it (out/main/). Later stages grow this into estimating poses with the bundled model.
+# The main job: installs dependencies, builds, renders a synthetic sequence, estimates the hand
+# pose of every frame with the bundled default model (models/default.ptpm), and writes
+# pictures of the estimates next to the ground truth, plus the accuracy figures (out/main/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
@@ -9,8 +10,11 @@ cmake --build --preset release -j "$(nproc)"
 bin=build/release/palmtree
 out=out/main
 rm -rf "$out" && mkdir -p "$out"
-"$bin" synth --out "$out/synth" --frames 16 --seed 1
-for i in 000000 000005 000010 000015; do
-  "$bin" show --input "$out/synth/${i}_depth.bin" --out "$out/${i}.png"
+"$bin" synth --out "$out/synth" --frames 24 --seed 2026
+"$bin" eval --dataset "$out/synth" --json "$out/eval.json" --plots "$out/plots"
+for i in 000000 000006 000012 000018; do
+  "$bin" estimate --input "$out/synth/${i}_depth.bin" --json --png "$out/${i}_estimate.png" \
+    > "$out/${i}_estimate.json" || echo "frame $i: no hand found"
+  "$bin" show --input "$out/synth/${i}_depth.bin" --out "$out/${i}_truth.png" >/dev/null
 done
-echo "wrote $out/synth (MSRA layout) and pictures $out/*.png"
+echo "wrote $out: synth/ (MSRA layout), eval.json, plots/*.svg, *_estimate.png|json, *_truth.png"
