@@ -1,5 +1,5 @@
-#include <catch2/catch.hpp>
 #include <palmtree/types.h>
+#include <catch2/catch.hpp>
 
 using namespace palmtree;
 

@@ -20,9 +20,13 @@ struct Intrinsics {
   // The MSRA-15 camera (the default).
   static constexpr Intrinsics msra() { return Intrinsics{}; }
   // The NYU Kinect v1 depth camera (640 x 480).
-  static constexpr Intrinsics nyu() { return Intrinsics{588.03f, 587.07f, 320.0f, 240.0f, 640, 480}; }
+  static constexpr Intrinsics nyu() {
+    return Intrinsics{588.03f, 587.07f, 320.0f, 240.0f, 640, 480};
+  }
   // ICVL (Creative Senz3D, 320 x 240).
-  static constexpr Intrinsics icvl() { return Intrinsics{241.42f, 241.42f, 160.0f, 120.0f, 320, 240}; }
+  static constexpr Intrinsics icvl() {
+    return Intrinsics{241.42f, 241.42f, 160.0f, 120.0f, 320, 240};
+  }
 
   // Pixel (u, v) with depth z (mm) -> camera-frame point (mm).
   Eigen::Vector3f backproject(float u, float v, float z) const {
@@ -51,11 +55,26 @@ inline constexpr int kNumFingers = 5;
 
 enum Joint : int {
   kWrist = 0,
-  kIndexMcp = 1, kIndexPip, kIndexDip, kIndexTip,
-  kMiddleMcp = 5, kMiddlePip, kMiddleDip, kMiddleTip,
-  kRingMcp = 9, kRingPip, kRingDip, kRingTip,
-  kLittleMcp = 13, kLittlePip, kLittleDip, kLittleTip,
-  kThumbMcp = 17, kThumbPip, kThumbDip, kThumbTip,
+  kIndexMcp = 1,
+  kIndexPip,
+  kIndexDip,
+  kIndexTip,
+  kMiddleMcp = 5,
+  kMiddlePip,
+  kMiddleDip,
+  kMiddleTip,
+  kRingMcp = 9,
+  kRingPip,
+  kRingDip,
+  kRingTip,
+  kLittleMcp = 13,
+  kLittlePip,
+  kLittleDip,
+  kLittleTip,
+  kThumbMcp = 17,
+  kThumbPip,
+  kThumbDip,
+  kThumbTip,
 };
 
 // Fingers in MSRA order: index, middle, ring, little, thumb. Joint of finger f, level l
@@ -64,14 +83,13 @@ enum Finger : int { kIndex = 0, kMiddle, kRing, kLittle, kThumb };
 constexpr int finger_joint(int finger, int level) { return 1 + 4 * finger + level; }
 
 // Parent of each joint in the kinematic tree (-1 for the wrist).
-inline constexpr std::array<int, kNumJoints> kJointParent = {
-    -1, 0, 1, 2, 3, 0, 5, 6, 7, 0, 9, 10, 11, 0, 13, 14, 15, 0, 17, 18, 19};
+inline constexpr std::array<int, kNumJoints> kJointParent = {-1, 0,  1, 2,  3,  0,  5, 6,  7,  0, 9,
+                                                             10, 11, 0, 13, 14, 15, 0, 17, 18, 19};
 
 inline constexpr std::array<const char*, kNumJoints> kJointNames = {
-    "wrist",      "index_mcp",  "index_pip",  "index_dip",  "index_tip",  "middle_mcp",
-    "middle_pip", "middle_dip", "middle_tip", "ring_mcp",   "ring_pip",   "ring_dip",
-    "ring_tip",   "little_mcp", "little_pip", "little_dip", "little_tip", "thumb_mcp",
-    "thumb_pip",  "thumb_dip",  "thumb_tip"};
+    "wrist",      "index_mcp",  "index_pip",  "index_dip", "index_tip", "middle_mcp", "middle_pip",
+    "middle_dip", "middle_tip", "ring_mcp",   "ring_pip",  "ring_dip",  "ring_tip",   "little_mcp",
+    "little_pip", "little_dip", "little_tip", "thumb_mcp", "thumb_pip", "thumb_dip",  "thumb_tip"};
 
 using Joints = std::array<Eigen::Vector3f, kNumJoints>;
 
@@ -81,7 +99,9 @@ inline constexpr std::uint8_t kNone = 0;     // background / no surface
 inline constexpr std::uint8_t kForearm = 1;  // forearm stub (not hand)
 inline constexpr std::uint8_t kPalm = 2;
 // Finger f (0..4, MSRA order), bone b (0 proximal, 1 middle, 2 distal): 3 + 3 f + b.
-constexpr std::uint8_t finger_bone(int f, int b) { return static_cast<std::uint8_t>(3 + 3 * f + b); }
+constexpr std::uint8_t finger_bone(int f, int b) {
+  return static_cast<std::uint8_t>(3 + 3 * f + b);
+}
 inline constexpr std::uint8_t kClutter = 255;  // scene clutter (body, table, background)
 constexpr bool is_hand(std::uint8_t l) { return l >= kPalm && l < 3 + 3 * kNumFingers; }
 }  // namespace part
