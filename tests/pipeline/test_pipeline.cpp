@@ -175,3 +175,20 @@ TEST_CASE("pipeline: rotate_frame_90 rotates the point cloud exactly", "[pipelin
   const Frame back = rotate_frame_90(r, 3);
   CHECK(back.depth == f.depth);
 }
+
+TEST_CASE("pipeline: the bundled default model loads and lands on held-out hands", "[pipeline]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PosePipeline pipe;
+  REQUIRE(pipe.init(model.view(), 320, 240));
+  SynthGenerator gen(SynthConfig{}, 31337);  // a seed no bundled model was trained on
+  PoseMetrics m;
+  for (int i = 0; i < 20; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult r = pipe.estimate(f.view());
+    m.add(r.joints, f.joints, 0);
+  }
+  INFO("mean joint error " << m.mean_error_mm() << " mm");
+  // A regression guard for the bundled model (measured ~24 mm on 200 frames): a broken model,
+  // loader or pipeline lands far off (the mean pose at the centroid is ~40 mm).
+  CHECK(m.mean_error_mm() < 35.0);
+}
