@@ -260,15 +260,9 @@ PoseModel PoseModel::load(const std::string& path) {
   return deserialize(b.data(), b.size(), path);
 }
 
-LoadedPoseModel::LoadedPoseModel(PoseModel m) : model_(std::move(m)) {
-  const PoseModel& p = model_;
-  if (p.normal_method == NormalMethod::kTree) {
-    if (p.normal_tree.empty())
-      throw Error("pose model: normal method is tree but no tree is stored");
-    tree_ = std::make_unique<NormalTreeHandle>(p.normal_tree.data(), p.normal_tree.size(),
-                                               "pose model normal tree");
-  }
-  PoseModelView& v = view_;
+PoseModelView PoseModel::view() const {
+  const PoseModel& p = *this;
+  PoseModelView v;
   v.feature = p.feature;
   v.normal_method = p.normal_method;
   v.pca = p.pca;
@@ -294,7 +288,19 @@ LoadedPoseModel::LoadedPoseModel(PoseModel m) : model_(std::move(m)) {
   v.dip_s = p.dip_s;
   v.tip_s = p.tip_s;
   v.finger_s = p.finger_s;
-  if (!v.validate()) throw Error("pose model: a stage forest is missing or malformed");
+  return v;
+}
+
+LoadedPoseModel::LoadedPoseModel(PoseModel m) : model_(std::move(m)) {
+  const PoseModel& p = model_;
+  if (p.normal_method == NormalMethod::kTree) {
+    if (p.normal_tree.empty())
+      throw Error("pose model: normal method is tree but no tree is stored");
+    tree_ = std::make_unique<NormalTreeHandle>(p.normal_tree.data(), p.normal_tree.size(),
+                                               "pose model normal tree");
+  }
+  view_ = p.view();
+  if (!view_.validate()) throw Error("pose model: a stage forest is missing or malformed");
 }
 
 }  // namespace palmtree::train

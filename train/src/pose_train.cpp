@@ -145,35 +145,7 @@ class Trainer {
   nlohmann::json info_;
 };
 
-PoseModelView Trainer::view() const {
-  PoseModelView v;
-  v.feature = m_.feature;
-  v.normal_method = m_.normal_method;
-  v.pca = m_.pca;
-  v.normal_tree = m_.normal_tree.empty() ? nullptr : m_.normal_tree.data();
-  v.normal_tree_bytes = m_.normal_tree.size();
-  v.segment = m_.segment;
-  v.finger_mode = m_.finger_mode;
-  v.wrist = m_.wrist.view();
-  v.mcp = m_.mcp.view();
-  for (int k = 0; k < 5; ++k) {
-    v.pip[k] = m_.pip[k].view();
-    v.dip[k] = m_.dip[k].view();
-    v.tip[k] = m_.tip[k].view();
-    v.finger[k] = m_.finger[k].view();
-  }
-  v.palm_template = m_.palm_template;
-  v.finger_angle = m_.finger_angle;
-  v.fallback = m_.fallback;
-  v.pip_lateral_limit = m_.pip_lateral_limit;
-  v.wrist_s = m_.wrist_s;
-  v.mcp_s = m_.mcp_s;
-  v.pip_s = m_.pip_s;
-  v.dip_s = m_.dip_s;
-  v.tip_s = m_.tip_s;
-  v.finger_s = m_.finger_s;
-  return v;
-}
+PoseModelView Trainer::view() const { return m_.view(); }
 
 void Trainer::prepare() {
   const auto t0 = Clock::now();

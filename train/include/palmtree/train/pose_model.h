@@ -43,6 +43,8 @@ struct PoseModel {
   void save(const std::string& path) const;
   static PoseModel load(const std::string& path);
   std::size_t total_nodes() const;
+  // A runtime view of this model (valid while the model lives and is not modified).
+  PoseModelView view() const;
 };
 
 // A model ready for the runtime: owns the PoseModel, the normal tree (if any) and the view.
