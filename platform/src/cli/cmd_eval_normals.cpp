@@ -15,50 +15,10 @@
 #include <nlohmann/json.hpp>
 
 #include "command.h"
+#include "normal_method.h"
 
 namespace palmtree::cli {
 namespace {
-
-// A normal estimator selected by --method. compute() has the PcaNormals::compute contract:
-// 3 floats per pixel (zero off the mask), optional edge mask, returns the normals written.
-struct NormalMethod {
-  std::function<int(const DepthView&, const std::uint8_t* mask, float* normals, std::uint8_t* edge)>
-      compute;
-};
-
-struct MethodArgs {
-  std::string method = "pca";
-  std::string model;
-  float radius_mm = 10.0f;
-};
-
-// One branch per method.
-NormalMethod make_method(const MethodArgs& a, int width, int height) {
-  if (a.method == "pca") {
-    if (!a.model.empty())
-      std::fprintf(stderr, "palmtree eval-normals: --model is ignored by pca\n");
-    auto pca = std::make_shared<PcaNormals>();
-    PcaNormalParams p;
-    p.radius_mm = a.radius_mm;
-    if (!pca->init(width, height, p))
-      throw train::Error("pca: --radius " + std::to_string(a.radius_mm) +
-                         " mm is out of range (2-30 mm)");
-    return {[pca](const DepthView& d, const std::uint8_t* m, float* n, std::uint8_t* e) {
-      return pca->compute(d, m, n, e);
-    }};
-  }
-  if (a.method == "tree") {  // the normal tree (docs/normal_tree.md); --radius comes from the model
-    const std::string path = a.model.empty() ? models_dir() + "/normal_tree.ptn" : a.model;
-    auto tree = std::make_shared<train::NormalTreeHandle>(path);
-    if (!tree->tree().init(width, height))
-      throw train::Error(path + ": cannot size the normal tree for " + std::to_string(width) +
-                         " x " + std::to_string(height));
-    return {[tree](const DepthView& d, const std::uint8_t* m, float* n, std::uint8_t* e) {
-      return tree->tree().compute(d, m, n, e);
-    }};
-  }
-  throw train::Error("unknown --method '" + a.method + "' (known: pca, tree)");
-}
 
 // The estimator's mask: valid depth, restricted to hand + forearm labels when the frame has
 // labels.
@@ -89,7 +49,7 @@ int run_eval(const EvalArgs& a) {
   const train::Dataset ds(a.dataset);
   const std::size_t n = a.frames ? std::min(a.frames, ds.size()) : ds.size();
   if (n == 0) throw train::Error(a.dataset + ": no frames");
-  NormalMethod m;
+  NormalEstimator m;
   int mw = 0, mh = 0;
   std::vector<std::uint8_t> mask;
   std::vector<float> est;
@@ -106,7 +66,7 @@ int run_eval(const EvalArgs& a) {
     if (f.width() > mw || f.height() > mh) {  // (re)size the estimator for the largest frame
       mw = std::max(mw, f.width());
       mh = std::max(mh, f.height());
-      m = make_method(a.method, mw, mh);
+      m = make_normal_estimator(a.method, mw, mh, "eval-normals");
     }
     hand_mask(f, mask);
     est.resize(3 * f.depth.size());

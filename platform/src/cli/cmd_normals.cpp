@@ -10,49 +10,10 @@
 #include <memory>
 
 #include "command.h"
+#include "normal_method.h"
 
 namespace palmtree::cli {
 namespace {
-
-// A normal estimator selected by --method. compute() has the PcaNormals::compute contract:
-// 3 floats per pixel (zero off the mask), optional edge mask, returns the normals written.
-struct NormalMethod {
-  std::function<int(const DepthView&, const std::uint8_t* mask, float* normals, std::uint8_t* edge)>
-      compute;
-};
-
-struct MethodArgs {
-  std::string method = "pca";
-  std::string model;
-  float radius_mm = 10.0f;
-};
-
-// One branch per method.
-NormalMethod make_method(const MethodArgs& a, int width, int height) {
-  if (a.method == "pca") {
-    if (!a.model.empty()) std::fprintf(stderr, "palmtree normals: --model is ignored by pca\n");
-    auto pca = std::make_shared<PcaNormals>();
-    PcaNormalParams p;
-    p.radius_mm = a.radius_mm;
-    if (!pca->init(width, height, p))
-      throw train::Error("pca: --radius " + std::to_string(a.radius_mm) +
-                         " mm is out of range (2-30 mm)");
-    return {[pca](const DepthView& d, const std::uint8_t* m, float* n, std::uint8_t* e) {
-      return pca->compute(d, m, n, e);
-    }};
-  }
-  if (a.method == "tree") {  // the normal tree (docs/normal_tree.md); --radius comes from the model
-    const std::string path = a.model.empty() ? models_dir() + "/normal_tree.ptn" : a.model;
-    auto tree = std::make_shared<train::NormalTreeHandle>(path);
-    if (!tree->tree().init(width, height))
-      throw train::Error(path + ": cannot size the normal tree for " + std::to_string(width) +
-                         " x " + std::to_string(height));
-    return {[tree](const DepthView& d, const std::uint8_t* m, float* n, std::uint8_t* e) {
-      return tree->tree().compute(d, m, n, e);
-    }};
-  }
-  throw train::Error("unknown --method '" + a.method + "' (known: pca, tree)");
-}
 
 // The estimator's mask: valid depth, restricted to hand + forearm labels when the frame has
 // labels.
@@ -72,7 +33,7 @@ struct NormalsArgs {
 
 int run_normals(const NormalsArgs& a) {
   const train::Frame f = train::load_frame(a.input);
-  const NormalMethod m = make_method(a.method, f.width(), f.height());
+  const NormalEstimator m = make_normal_estimator(a.method, f.width(), f.height(), "normals");
   const std::vector<std::uint8_t> mask = hand_mask(f);
   std::vector<float> normals(3 * f.depth.size());
   std::vector<std::uint8_t> edge(f.depth.size());
