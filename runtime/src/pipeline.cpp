@@ -13,15 +13,13 @@ float micros_since(Clock::time_point t0) {
   return std::chrono::duration<float, std::micro>(Clock::now() - t0).count();
 }
 
-bool forest_ok(const ForestView& f, std::uint32_t joints) {
-  return f.nodes != nullptr && f.num_joints == joints && f.num_trees > 0 && f.validate();
-}
+bool forest_ok(const StageForest& f, std::uint32_t joints) { return f.validate(joints); }
 
 std::uint32_t max_trees(const PoseModelView& m) {
-  std::uint32_t t = std::max(m.wrist.num_trees, m.mcp.num_trees);
+  std::uint32_t t = std::max(m.wrist.num_trees(), m.mcp.num_trees());
   for (int k = 0; k < kNumFingers; ++k)
-    t = std::max(
-        {t, m.pip[k].num_trees, m.dip[k].num_trees, m.tip[k].num_trees, m.finger[k].num_trees});
+    t = std::max({t, m.pip[k].num_trees(), m.dip[k].num_trees(), m.tip[k].num_trees(),
+                  m.finger[k].num_trees()});
   return t;
 }
 
@@ -33,11 +31,11 @@ int max_budget(const PoseModelView& m) {
 bool finite3(const Eigen::Vector3f& v) { return v.allFinite(); }
 
 // Mean-shifts the votes of each joint of the forest.
-void shift_votes(const ForestView& f, const StageSettings& s, StageScratch& sc,
+void shift_votes(const StageForest& f, const StageSettings& s, StageScratch& sc,
                  JointEstimate* out) {
   MeanShiftParams mp;
   mp.bandwidth = s.bandwidth_mm;
-  for (std::uint32_t k = 0; k < f.num_joints; ++k) {
+  for (std::uint32_t k = 0; k < f.num_joints(); ++k) {
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);
     out[k].pos = r.mode;
@@ -50,7 +48,20 @@ void clear_votes(StageScratch& sc, std::uint32_t joints) {
   for (std::uint32_t k = 0; k < joints && k < sc.buffers.size(); ++k) sc.buffers[k].clear();
 }
 
+// Every selected point's votes into the stage's per-joint buffers.
+void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
+                const Eigen::Matrix3f& R, StageScratch& sc) {
+  add_votes(f.tree, ctx, p, R, sc.buffers.data());
+}
+
 }  // namespace
+
+std::uint32_t StageForest::num_trees() const { return tree.num_trees; }
+std::uint32_t StageForest::num_joints() const { return tree.num_joints; }
+bool StageForest::validate(std::uint32_t joints) const {
+  return tree.nodes != nullptr && tree.num_joints == joints && tree.num_trees > 0 &&
+         tree.validate();
+}
 
 bool PoseModelView::validate() const {
   if (!forest_ok(wrist, 1) || !forest_ok(mcp, 5)) return false;
@@ -117,45 +128,45 @@ LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist) {
   return mcp_frame(h.n, h.p, wrist);
 }
 
-int run_wrist_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                     const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
                               sc.indices.data());
-  clear_votes(sc, f.num_joints);
+  clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) {
     const HandPoint& h = pts[sc.indices[i]];
     const LocalFrame fr = wrist_point_frame(h);
-    if (fr.valid) add_votes(f, ctx, h.p, fr.R, sc.buffers.data());
+    if (fr.valid) cast_votes(f, ctx, h.p, fr.R, sc);
   }
   shift_votes(f, s, sc, out);
   return m;
 }
 
-int run_mcp_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& sc,
                   JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m =
       select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm, budget, sc.indices.data());
-  clear_votes(sc, f.num_joints);
+  clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) {
     const HandPoint& h = pts[sc.indices[i]];
     const LocalFrame fr = mcp_point_frame(h, wrist);
-    if (fr.valid) add_votes(f, ctx, h.p, fr.R, sc.buffers.data());
+    if (fr.valid) cast_votes(f, ctx, h.p, fr.R, sc);
   }
   shift_votes(f, s, sc, out);
   return m;
 }
 
-int run_shared_frame_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts,
+int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts,
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
                            const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m =
       select_points(pts, n, PointFilter::kAll, centre, s.radius_mm, budget, sc.indices.data());
-  clear_votes(sc, f.num_joints);
-  for (int i = 0; i < m; ++i) add_votes(f, ctx, pts[sc.indices[i]].p, R, sc.buffers.data());
+  clear_votes(sc, f.num_joints());
+  for (int i = 0; i < m; ++i) cast_votes(f, ctx, pts[sc.indices[i]].p, R, sc);
   shift_votes(f, s, sc, out);
   return m;
 }

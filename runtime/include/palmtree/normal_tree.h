@@ -10,12 +10,12 @@
 // (no copy, no heap). Evaluation never reads outside the image: probes are clamped and tested.
 #pragma once
 
+#include <palmtree/arena.h>
 #include <palmtree/types.h>
 
 #include <bit>
 #include <cstddef>
 #include <cstdint>
-#include <vector>
 
 namespace palmtree {
 
@@ -211,7 +211,7 @@ class NormalTree {
   int max_w_ = 0;
   int max_h_ = 0;
   // P(q) over the mask's bounding box of the current frame (background elsewhere).
-  std::vector<float> probe_;
+  Buffer<float> probe_;
 };
 
 }  // namespace palmtree

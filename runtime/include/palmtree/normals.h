@@ -7,10 +7,10 @@
 // in the image plane (z = 0), pointing outward from the hand.
 #pragma once
 
+#include <palmtree/arena.h>
 #include <palmtree/types.h>
 
 #include <cstdint>
-#include <vector>
 
 namespace palmtree {
 
@@ -96,10 +96,10 @@ class PcaNormals {
   int max_w_ = 0, max_h_ = 0;
   bool ready_ = false;
   NormalStats stats_{};
-  std::vector<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
-  std::vector<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
-  std::vector<double> integral_;     // (bw + 1) x (bh + 1) x kChannels over the mask's box
-  std::vector<double> row_;          // one row of prefix sums (bw x kChannels)
+  Buffer<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
+  Buffer<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
+  Buffer<double> integral_;     // (bw + 1) x (bh + 1) x kChannels over the mask's box
+  Buffer<double> row_;          // one row of prefix sums (bw x kChannels)
 };
 
 }  // namespace palmtree

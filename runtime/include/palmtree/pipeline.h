@@ -7,6 +7,7 @@
 // allocates.
 #pragma once
 
+#include <palmtree/arena.h>
 #include <palmtree/features.h>
 #include <palmtree/forest.h>
 #include <palmtree/frames.h>
@@ -19,7 +20,6 @@
 #include <Eigen/Core>
 #include <array>
 #include <cstdint>
-#include <vector>
 
 namespace palmtree {
 
@@ -59,6 +59,26 @@ struct HandPoint {
   std::uint8_t edge;
 };
 
+struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
+
+// A stage's forest: the training-side layout (ForestView: the trainer's forests and .ptpm
+// files) or the flattened runtime layout (FlatForestView: codegen's .ptm files and generated
+// arrays). `flat` wins when set.
+struct StageForest {
+  ForestView tree{};
+  const FlatForestView* flat = nullptr;
+
+  StageForest() = default;
+  StageForest(const ForestView& t) : tree(t) {}  // NOLINT(google-explicit-constructor)
+  explicit StageForest(const FlatForestView* f) : flat(f) {}
+
+  std::uint32_t num_trees() const;
+  std::uint32_t num_joints() const;
+  bool empty() const { return flat == nullptr && tree.nodes == nullptr; }
+  // Set, validating, with `joints` joints and at least one tree.
+  bool validate(std::uint32_t joints) const;
+};
+
 // Non-owning view of a trained pose model (the forests of every stage and the palm template).
 struct PoseModelView {
   FeatureKind feature = FeatureKind::kNormalDifference;
@@ -71,10 +91,10 @@ struct PoseModelView {
   SegmentParams segment{};
   FingerMode finger_mode = FingerMode::kProgressive;
 
-  ForestView wrist;                         // 1 joint
-  ForestView mcp;                           // 5 joints (index, middle, ring, little, thumb)
-  std::array<ForestView, 5> pip, dip, tip;  // progressive: 1 joint each
-  std::array<ForestView, 5> finger;         // whole: 3 joints each (PIP, DIP, TIP)
+  StageForest wrist;                         // 1 joint
+  StageForest mcp;                           // 5 joints (index, middle, ring, little, thumb)
+  std::array<StageForest, 5> pip, dip, tip;  // progressive: 1 joint each
+  std::array<StageForest, 5> finger;         // whole: 3 joints each (PIP, DIP, TIP)
 
   // Palm template: wrist then the 5 MCPs in palm-frame coordinates (wrist at the origin,
   // +y toward the middle MCP, +z out of the palm), mm.
@@ -105,9 +125,9 @@ int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::
 // Per-thread scratch for running stages: vote storage for up to `joints` x `capacity` votes
 // and an index list. Sized once.
 struct StageScratch {
-  std::vector<Vote> votes;
-  std::vector<VoteBuffer> buffers;
-  std::vector<int> indices;
+  Buffer<Vote> votes;
+  Buffer<VoteBuffer> buffers;
+  Buffer<int> indices;
   void reserve(int joints, int capacity, int max_points);
 };
 
@@ -124,13 +144,13 @@ LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist);
 // Runs one forest over the selected points with per-point frames (frame_of(point) -> R) or one
 // shared frame, and mean-shifts each joint's votes. out: forest.num_joints estimates.
 // Returns the number of points used.
-int run_wrist_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                     const StageSettings& s, StageScratch& scratch, JointEstimate* out);
-int run_mcp_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts, int n,
+int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& scratch,
                   JointEstimate* out);
 // Points near `centre` (s.radius_mm), all with frame R.
-int run_shared_frame_stage(const ForestView& f, const FeatureContext& ctx, const HandPoint* pts,
+int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts,
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
                            const StageSettings& s, StageScratch& scratch, JointEstimate* out);
 
@@ -177,12 +197,12 @@ class FramePrep {
   const PoseModelView* m_ = nullptr;
   int max_w_ = 0, max_h_ = 0;
   Segmenter segmenter_;
-  std::vector<std::uint8_t> seg_scratch_;
+  Buffer<std::uint8_t> seg_scratch_;
   PcaNormals pca_;
   NormalTree tree_;
-  std::vector<std::uint8_t> mask_, edge_;
-  std::vector<float> normals_;
-  std::vector<HandPoint> points_;
+  Buffer<std::uint8_t> mask_, edge_;
+  Buffer<float> normals_;
+  Buffer<HandPoint> points_;
   int num_points_ = 0;
   SegmentResult seg_{};
   float seg_us_ = 0, normals_us_ = 0;
