@@ -212,12 +212,12 @@ Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose
   return mcp + R * d;
 }
 
-void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
-                       int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
-                       float* confidence, float* stage_us) {
+void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
+                float* stage_us) {
   const Eigen::Vector3f z_palm = palm.frame.R.col(2);
   JointEstimate est[3];
-  for (int k = 0; k < kNumFingers; ++k) {
+  {
     const Eigen::Vector3f mcp = palm.mcp[k];
     const Eigen::Matrix3f R_pip = pip_frame(palm.frame.R, m.finger_angle[k]).R;
     const int j_pip = finger_joint(k, 1), j_dip = finger_joint(k, 2), j_tip = finger_joint(k, 3);
@@ -231,7 +231,7 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
       }
       joints[j_pip] = constrain_pip(m, k, palm, mcp, joints[j_pip]);
       stage_us[0] += micros_since(t0);
-      continue;
+      return;
     }
     auto t0 = Clock::now();
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
@@ -258,6 +258,13 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
     confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
     stage_us[2] += micros_since(t0);
   }
+}
+
+void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                       int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
+                       float* confidence, float* stage_us) {
+  for (int k = 0; k < kNumFingers; ++k)
+    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
 }
 
 // ---- FramePrep --------------------------------------------------------------------------------

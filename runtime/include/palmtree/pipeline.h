@@ -171,6 +171,12 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
                        int n, const PalmPose& palm, StageScratch& scratch, Joints& joints,
                        float* confidence /*21*/, float* stage_us /*pip, dip, tip*/);
 
+// One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
+// them on different threads, each with its own scratch; the results do not depend on it).
+void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
+                float* confidence /*21*/, float* stage_us /*pip, dip, tip*/);
+
 // The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
                               const Eigen::Vector3f& mcp, const Eigen::Vector3f& pip);
