@@ -45,3 +45,9 @@ endif()
 if(PALMTREE_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
+# Install rules, pkg-config and CMake package config (issue: device/packaging).
+include(${CMAKE_CURRENT_SOURCE_DIR}/cmake/install.cmake OPTIONAL)
+# Examples (the firmware-like app) build when their folder exists.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/examples/CMakeLists.txt)
+  add_subdirectory(examples)
+endif()
