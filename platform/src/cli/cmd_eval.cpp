@@ -18,6 +18,7 @@ struct EvalArgs {
   std::uint64_t seed = 1000;
   float roll = -1.f;
   bool no_noise = false;
+  bool oracle_mask = false;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -41,7 +42,17 @@ int run_eval(const EvalArgs& a) {
       pipe_w = f.width();
       pipe_h = f.height();
     }
-    const PoseResult r = pipe.estimate(f.view());
+    PoseResult r;
+    if (a.oracle_mask) {
+      if (f.labels.size() != f.depth.size())
+        throw train::Error(f.source + ": --oracle-mask needs part labels (synthetic frames)");
+      std::vector<std::uint8_t> mask(f.depth.size());
+      for (std::size_t p = 0; p < mask.size(); ++p)
+        mask[p] = f.depth[p] > 0 && part::is_hand(f.labels[p]) ? 1 : 0;
+      r = pipe.estimate(f.view(), mask.data());
+    } else {
+      r = pipe.estimate(f.view());
+    }
     if (!r.found) ++missed;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
   }
@@ -73,6 +84,8 @@ Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed"
                 sub.add_option("--rotate", a->rotate,
                                "Rotate every frame by 0, 90, 180 or 270 deg in the image");
                 sub.add_option("--limit", a->limit, "At most this many frames");
+                sub.add_flag("--oracle-mask", a->oracle_mask,
+                             "Diagnostic: use the renderer's hand labels instead of segmenting");
                 sub.add_option("--model", a->model, "Pose model (.ptpm); default: bundled");
                 sub.add_option("--json", a->json, "Write the figures as JSON");
                 sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");

@@ -31,7 +31,7 @@ namespace palmtree {
 struct SegmentParams {
   float min_depth = 100.0f;   // mm, nearer measurements are ignored
   float max_depth = 2500.0f;  // mm, farther measurements are ignored
-  float max_jump = 35.0f;     // mm, neighbour depth step that still connects
+  float max_jump = 90.0f;     // mm, neighbour depth step that still connects
   float band = 250.0f;        // mm behind the nearest point of the chosen blob
   float min_area = 2500.0f;   // mm^2 of fronto-parallel surface for a sizeable blob
   int min_pixels = 40;        // and at least this many pixels
