@@ -1,3 +1,4 @@
+#include <palmtree/flat_forest.h>
 #include <palmtree/pipeline.h>
 
 #include <algorithm>
@@ -51,14 +52,22 @@ void clear_votes(StageScratch& sc, std::uint32_t joints) {
 // Every selected point's votes into the stage's per-joint buffers.
 void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
                 const Eigen::Matrix3f& R, StageScratch& sc) {
-  add_votes(f.tree, ctx, p, R, sc.buffers.data());
+  if (f.flat != nullptr)
+    add_votes(*f.flat, ctx, p, R, sc.buffers.data());
+  else
+    add_votes(f.tree, ctx, p, R, sc.buffers.data());
 }
 
 }  // namespace
 
-std::uint32_t StageForest::num_trees() const { return tree.num_trees; }
-std::uint32_t StageForest::num_joints() const { return tree.num_joints; }
+std::uint32_t StageForest::num_trees() const {
+  return flat != nullptr ? flat->num_trees : tree.num_trees;
+}
+std::uint32_t StageForest::num_joints() const {
+  return flat != nullptr ? flat->num_joints : tree.num_joints;
+}
 bool StageForest::validate(std::uint32_t joints) const {
+  if (flat != nullptr) return flat->num_joints == joints && flat->num_trees > 0 && flat->validate();
   return tree.nodes != nullptr && tree.num_joints == joints && tree.num_trees > 0 &&
          tree.validate();
 }

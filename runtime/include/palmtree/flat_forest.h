@@ -1,0 +1,131 @@
+// The flattened runtime layout of an FCRF regression forest (what codegen writes into .ptm
+// model files and generated arrays) and its evaluation. See docs/model-format.md.
+//
+// Layout (all arrays 16-byte aligned, little-endian, used in place from the model image):
+//  * nodes: 8-byte FlatNode, all trees' nodes, tree t in [tree_begin[t], tree_begin[t + 1]), in
+//    pre-order: a split's LEFT child is the next node, its RIGHT child is `right_offset()`
+//    nodes further on (relative, 29 bits, so trees may exceed 64 k nodes). Go left iff
+//    feature value < threshold.
+//  * features: one entry per split node (in pre-order of the splits), in one of two encodings:
+//    - exact (FlatFeatureF32, 32 bytes): the two probe offsets and the threshold as float32,
+//      bit-identical to the trained forest;
+//    - quantised (FlatFeature, 16 bytes): the offsets as int16 steps of `offset_step` mm
+//      (delta = q * offset_step), the threshold float32.
+//    Exactly one of `features` / `features_f32` is set.
+//  * leaves: a leaf node's `index` points into the deduplicated leaf table; leaf l's votes are
+//    leaves[l * num_joints + k] (LeafVote of forest.h: offset o~ in mm, weight in [0, 1]).
+// Features are evaluated by features.h's rules (same probes, same miss values); only the probe
+// offsets are the dequantised ones.
+//
+// Call validate() (or check()) once after loading; evaluation assumes a validated view and
+// then never indexes out of range.
+#pragma once
+
+#include <palmtree/features.h>
+#include <palmtree/forest.h>
+#include <palmtree/meanshift.h>
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <cstdint>
+
+namespace palmtree {
+
+namespace flat {
+inline constexpr std::uint32_t kLeafBit = 1u << 31;  // FlatNode::link: leaf
+inline constexpr std::uint32_t kKindShift = 29;      // FlatNode::link bits 29-30: FeatureKind
+inline constexpr std::uint32_t kKindMask = 3u << kKindShift;
+inline constexpr std::uint32_t kOffsetMask = (1u << kKindShift) - 1;  // right-child offset
+inline constexpr std::uint32_t kMaxNodes = 1u << 28;                  // per forest
+inline constexpr std::uint32_t kMaxDepth = 64;  // split levels on any root-to-leaf path
+inline constexpr std::uint32_t kMaxTrees = 64;
+inline constexpr std::uint32_t kMaxJoints = 64;
+inline constexpr int kOffsetSteps = 32767;      // |q| <= this
+inline constexpr float kMaxOffsetMm = 1000.0f;  // |delta component| = |q| * step <= this
+inline constexpr float kMaxThreshold = 1.0e6f;  // |threshold|
+inline constexpr float kMaxVoteMm = 10000.0f;   // |leaf offset component|
+inline constexpr std::size_t kAlign = 16;       // every array's alignment
+inline constexpr int kLanes = 16;               // lock-step lanes (point, tree) per batch
+}  // namespace flat
+
+struct FlatNode {
+  std::uint32_t index;  // split: feature index; leaf: leaf index (deduplicated table)
+  std::uint32_t link;   // split: kind << 29 | right-child offset (>= 2); leaf: kLeafBit
+  bool is_leaf() const { return (link & flat::kLeafBit) != 0; }
+  std::uint32_t right_offset() const { return link & flat::kOffsetMask; }
+  std::uint32_t kind() const { return (link & flat::kKindMask) >> flat::kKindShift; }
+};
+static_assert(sizeof(FlatNode) == 8);
+
+struct alignas(16) FlatFeature {
+  std::int16_t d1[3];  // probe offsets, steps of offset_step mm, local frame
+  std::int16_t d2[3];
+  float threshold;  // go left iff f < threshold
+};
+static_assert(sizeof(FlatFeature) == 16);
+
+struct alignas(16) FlatFeatureF32 {
+  float d1[3];  // probe offsets, mm, local frame
+  float d2[3];
+  float threshold;         // go left iff f < threshold
+  std::uint32_t reserved;  // 0
+};
+static_assert(sizeof(FlatFeatureF32) == 32);
+
+struct FlatForestView {
+  const FlatNode* nodes = nullptr;
+  std::uint32_t num_nodes = 0;
+  const std::uint32_t* tree_begin = nullptr;  // num_trees + 1 entries, [0] = 0, [T] = num_nodes
+  std::uint32_t num_trees = 0;
+  const FlatFeature* features = nullptr;         // quantised encoding, or
+  const FlatFeatureF32* features_f32 = nullptr;  // exact encoding
+  std::uint32_t num_features = 0;
+  const LeafVote* leaves = nullptr;  // num_leaves * num_joints
+  std::uint32_t num_leaves = 0;
+  std::uint32_t num_joints = 0;
+  float offset_step = 0.0f;  // mm per quantisation step (quantised encoding; 0 when exact)
+  bool exact() const { return features_f32 != nullptr; }
+
+  // Semantic check: pointers set (one feature encoding) and 16-byte aligned (nodes: 8), sizes
+  // and counts within the
+  // limits above, tree ranges, every tree a well-formed pre-order tree (right child forward,
+  // exactly after the left subtree, in range, depth <= kMaxDepth), known feature kinds,
+  // feature and leaf indices in range, offsets, thresholds and votes finite and bounded.
+  // Returns nullptr when valid, else a static message naming the field; *where (optional)
+  // receives the offending node / feature / leaf / tree index.
+  const char* check(std::uint32_t* where = nullptr) const;
+  bool validate() const { return check() == nullptr; }
+
+  const LeafVote* leaf(std::uint32_t l) const {
+    return leaves + static_cast<std::size_t>(l) * num_joints;
+  }
+  float dequantise(std::int16_t q) const { return static_cast<float>(q) * offset_step; }
+
+  // Leaf index reached in tree t (one point at a time; the reference the lock-step paths
+  // match exactly).
+  std::uint32_t evaluate_tree(std::uint32_t t, const FeatureContext& ctx, const Eigen::Vector3f& p,
+                              const Eigen::Matrix3f& R) const;
+};
+
+// Evaluates all trees for point p with frame R (the trees in lock-step) and pushes, for every
+// joint k with leaf weight > min_weight, the vote (p + R o~, point_weight * weight) into
+// per_joint[k]. Same semantics and vote order as forest.h's add_votes. Returns the votes pushed.
+int add_votes(const FlatForestView& forest, const FeatureContext& ctx, const Eigen::Vector3f& p,
+              const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight = 1.f,
+              float min_weight = 0.f);
+
+// Leaf indices of n points: leaf_out[i * num_trees + t]. Point i has frame R[i * r_stride]
+// (r_stride 0: one shared frame). Points and trees go through the forest together, up to
+// flat::kLanes (point, tree) lanes in lock-step, with the next nodes, features and probed
+// pixels prefetched. Results identical to evaluate_tree.
+void evaluate_batch(const FlatForestView& forest, const FeatureContext& ctx,
+                    const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride, int n,
+                    std::uint32_t* leaf_out);
+
+// add_votes for n points (frames as in evaluate_batch), evaluated in lock-step batches; the
+// votes are pushed in the order of n successive add_votes calls, so the result is identical.
+int add_votes_batch(const FlatForestView& forest, const FeatureContext& ctx,
+                    const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride, int n,
+                    VoteBuffer* per_joint, float point_weight = 1.f, float min_weight = 0.f);
+
+}  // namespace palmtree

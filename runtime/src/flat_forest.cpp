@@ -1,0 +1,346 @@
+#include <palmtree/flat_forest.h>
+
+#include <cmath>
+#include <cstdint>
+
+namespace palmtree {
+
+namespace {
+
+bool aligned(const void* p, std::size_t a) { return reinterpret_cast<std::uintptr_t>(p) % a == 0; }
+
+bool finite_bounded(float v, float bound) { return std::isfinite(v) && std::fabs(v) <= bound; }
+
+// The value of a feature whose two probes are already projected: exactly features.h's
+// normal_difference / depth_difference after their probe_pixel calls.
+inline float normal_value(const FeatureContext& c, const ProbePixel& a, const ProbePixel& b) {
+  const float* na = c.normals + 3 * a.index;
+  const float* nb = c.normals + 3 * b.index;
+  const float aa = na[0] * na[0] + na[1] * na[1] + na[2] * na[2];
+  const float bb = nb[0] * nb[0] + nb[1] * nb[1] + nb[2] * nb[2];
+  bool hit = a.inside && b.inside && aa >= 0.25f && bb >= 0.25f;
+  if (c.mask != nullptr) hit = hit && c.mask[a.index] != 0 && c.mask[b.index] != 0;
+  const float dot = na[0] * nb[0] + na[1] * nb[1] + na[2] * nb[2];
+  return hit ? dot : kNormalMiss;
+}
+
+inline float depth_value(const FeatureContext& c, float pz, const ProbePixel& a,
+                         const ProbePixel& b) {
+  const float da = c.depth[a.index];
+  const float db = c.depth[b.index];
+  bool hit_a = a.inside && da > 0.0f;
+  bool hit_b = b.inside && db > 0.0f;
+  if (c.mask != nullptr) {
+    hit_a = hit_a && c.mask[a.index] != 0;
+    hit_b = hit_b && c.mask[b.index] != 0;
+  }
+  const float bg = pz + kDepthBackgroundOffset;
+  return (hit_a ? da : bg) - (hit_b ? db : bg);
+}
+
+inline void prefetch(const void* p) { __builtin_prefetch(p, 0, 3); }
+
+// The probe offsets of feature j in either encoding, as the floats features.h gets.
+struct QuantisedFeatures {
+  const FlatFeature* f;
+  float step;
+  const void* at(std::uint32_t j) const { return f + j; }
+  void offsets(std::uint32_t j, float* d1, float* d2, float* thr) const {
+    const FlatFeature& ft = f[j];
+    for (int c = 0; c < 3; ++c) {
+      d1[c] = static_cast<float>(ft.d1[c]) * step;
+      d2[c] = static_cast<float>(ft.d2[c]) * step;
+    }
+    *thr = ft.threshold;
+  }
+};
+struct ExactFeatures {
+  const FlatFeatureF32* f;
+  const void* at(std::uint32_t j) const { return f + j; }
+  void offsets(std::uint32_t j, float* d1, float* d2, float* thr) const {
+    const FlatFeatureF32& ft = f[j];
+    for (int c = 0; c < 3; ++c) {
+      d1[c] = ft.d1[c];
+      d2[c] = ft.d2[c];
+    }
+    *thr = ft.threshold;
+  }
+};
+
+// Lock-step traversal of up to flat::kLanes lanes. Lane l starts at node cur[l] with point
+// *pt[l] and frame *fr[l]; on return cur[l] holds the leaf index it reached. Each round runs
+// three passes over the pending lanes so that the memory accesses of one lane overlap with
+// the others': (1) read the node, finish leaves, prefetch the feature; (2) project the probes
+// and prefetch the probed pixels; (3) read them, decide, step, prefetch the next node.
+template <class Features>
+void run_lanes_with(const FlatForestView& f, const Features& features, const FeatureContext& ctx,
+                    const Eigen::Vector3f* const* pt, const Eigen::Matrix3f* const* fr,
+                    std::uint32_t* cur, int count) {
+  std::uint32_t pending = count >= 32 ? ~0u : ((1u << count) - 1u);
+  std::uint32_t feat[flat::kLanes];
+  std::uint8_t kind[flat::kLanes];
+  ProbePixel pa[flat::kLanes], pb[flat::kLanes];
+  float thr[flat::kLanes];
+  const bool has_mask = ctx.mask != nullptr;
+  while (pending != 0) {
+    for (std::uint32_t m = pending; m != 0; m &= m - 1) {
+      const int l = __builtin_ctz(m);
+      const FlatNode n = f.nodes[cur[l]];
+      if (n.is_leaf()) {
+        cur[l] = n.index;
+        pending &= ~(1u << l);
+        continue;
+      }
+      feat[l] = n.index;
+      kind[l] = static_cast<std::uint8_t>(n.kind());
+      prefetch(features.at(n.index));
+    }
+    for (std::uint32_t m = pending; m != 0; m &= m - 1) {
+      const int l = __builtin_ctz(m);
+      float d1[3], d2[3];
+      features.offsets(feat[l], d1, d2, &thr[l]);
+      const Eigen::Vector3f& p = *pt[l];
+      const Eigen::Matrix3f& R = *fr[l];
+      // The same expressions as features.h's normal_difference / depth_difference.
+      const Eigen::Vector3f q1 = p + R * Eigen::Vector3f(d1[0], d1[1], d1[2]);
+      const Eigen::Vector3f q2 = p + R * Eigen::Vector3f(d2[0], d2[1], d2[2]);
+      pa[l] = probe_pixel(ctx, q1);
+      pb[l] = probe_pixel(ctx, q2);
+      if (kind[l] == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)) {
+        prefetch(ctx.depth + pa[l].index);
+        prefetch(ctx.depth + pb[l].index);
+      } else {
+        prefetch(ctx.normals + 3 * pa[l].index);
+        prefetch(ctx.normals + 3 * pb[l].index);
+      }
+      if (has_mask) {
+        prefetch(ctx.mask + pa[l].index);
+        prefetch(ctx.mask + pb[l].index);
+      }
+    }
+    for (std::uint32_t m = pending; m != 0; m &= m - 1) {
+      const int l = __builtin_ctz(m);
+      const float v = kind[l] == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)
+                          ? depth_value(ctx, pt[l]->z(), pa[l], pb[l])
+                          : normal_value(ctx, pa[l], pb[l]);
+      const std::uint32_t i = cur[l];
+      // Branch-free child select: left (i + 1) or right (i + offset).
+      const std::uint32_t go_right = v < thr[l] ? 0u : 1u;
+      const std::uint32_t off = f.nodes[i].right_offset();
+      const std::uint32_t next = i + 1u + go_right * (off - 1u);
+      cur[l] = next;
+      prefetch(&f.nodes[next]);
+    }
+  }
+}
+
+void run_lanes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* const* pt,
+               const Eigen::Matrix3f* const* fr, std::uint32_t* cur, int count) {
+  if (f.exact())
+    run_lanes_with(f, ExactFeatures{f.features_f32}, ctx, pt, fr, cur, count);
+  else
+    run_lanes_with(f, QuantisedFeatures{f.features, f.offset_step}, ctx, pt, fr, cur, count);
+}
+
+int push_votes(const FlatForestView& f, std::uint32_t leaf, const Eigen::Vector3f& p,
+               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
+               float min_weight) {
+  int pushed = 0;
+  const LeafVote* lv = f.leaf(leaf);
+  for (std::uint32_t k = 0; k < f.num_joints; ++k) {
+    if (!(lv[k].weight > min_weight)) continue;
+    const Eigen::Vector3f o(lv[k].offset[0], lv[k].offset[1], lv[k].offset[2]);
+    if (per_joint[k].push(p + R * o, point_weight * lv[k].weight)) ++pushed;
+  }
+  return pushed;
+}
+
+}  // namespace
+
+const char* FlatForestView::check(std::uint32_t* where) const {
+  std::uint32_t dummy = 0;
+  std::uint32_t& at = where != nullptr ? *where : dummy;
+  at = 0;
+  if (nodes == nullptr || tree_begin == nullptr || leaves == nullptr)
+    return "forest: an array is missing";
+  if (features != nullptr && features_f32 != nullptr)
+    return "forest: both feature tables (quantised and exact) are set";
+  if (features == nullptr && features_f32 == nullptr && num_features != 0)
+    return "forest: the feature table is missing";
+  const void* ftab = features != nullptr ? static_cast<const void*>(features)
+                                         : static_cast<const void*>(features_f32);
+  if (!aligned(nodes, 8) || (ftab != nullptr && !aligned(ftab, flat::kAlign)) ||
+      !aligned(leaves, flat::kAlign) || !aligned(tree_begin, 4))
+    return "forest: an array is not aligned (nodes 8, features and leaves 16 bytes)";
+  if (num_trees == 0 || num_trees > flat::kMaxTrees) return "forest: tree count not in [1, 64]";
+  if (num_joints == 0 || num_joints > flat::kMaxJoints) return "forest: joint count not in [1, 64]";
+  if (num_nodes == 0 || num_nodes > flat::kMaxNodes) return "forest: node count not in [1, 2^28]";
+  if (num_leaves == 0 || num_leaves > num_nodes) return "forest: leaf count not in [1, nodes]";
+  if (num_features > num_nodes) return "forest: more features than nodes";
+  if (exact()) {
+    if (offset_step != 0.0f) return "forest: offset_step must be 0 with exact features";
+  } else if (features != nullptr &&
+             (!std::isfinite(offset_step) || !(offset_step > 0.0f) ||
+              offset_step * static_cast<float>(flat::kOffsetSteps) > flat::kMaxOffsetMm)) {
+    return "forest: offset_step not in (0, 1000 / 32767] mm";
+  }
+  if (tree_begin[0] != 0 || tree_begin[num_trees] != num_nodes)
+    return "forest: tree_begin must start at 0 and end at the node count";
+  for (std::uint32_t t = 0; t < num_trees; ++t) {
+    const std::uint32_t b = tree_begin[t];
+    const std::uint32_t e = tree_begin[t + 1];
+    at = t;
+    if (!(b < e) || e > num_nodes) return "forest: tree_begin not strictly increasing";
+    // Pre-order walk with an explicit stack of pending right children: every node is reached
+    // exactly once, the right child follows its left subtree exactly, the tree ends at e.
+    std::uint32_t stack[flat::kMaxDepth];
+    std::uint32_t depth = 0;
+    std::uint32_t i = b;
+    for (;;) {
+      at = i;
+      const FlatNode& n = nodes[i];
+      if (n.is_leaf()) {
+        if (n.link != flat::kLeafBit) return "forest: leaf node with reserved bits set";
+        if (n.index >= num_leaves) return "forest: leaf index out of range";
+        if (depth == 0) {
+          if (i + 1 != e) return "forest: nodes after the end of a tree (unreachable)";
+          break;
+        }
+        const std::uint32_t r = stack[--depth];
+        if (r != i + 1) return "forest: right child does not follow its left subtree";
+        i = r;
+        continue;
+      }
+      const std::uint32_t k = n.kind();
+      if (k != static_cast<std::uint32_t>(FeatureKind::kNormalDifference) &&
+          k != static_cast<std::uint32_t>(FeatureKind::kDepthDifference))
+        return "forest: unknown feature kind";
+      const std::uint32_t off = n.right_offset();
+      if (off < 2) return "forest: right child not forward (offset < 2)";
+      if (off >= e - i) return "forest: right child beyond the end of its tree";
+      if (n.index >= num_features) return "forest: feature index out of range";
+      if (depth >= flat::kMaxDepth) return "forest: tree deeper than 64 levels";
+      stack[depth++] = i + off;
+      ++i;  // left child; i + 1 < e since off >= 2 and i + off < e
+    }
+  }
+  for (std::uint32_t j = 0; j < num_features; ++j) {
+    at = j;
+    float thr;
+    if (exact()) {
+      const FlatFeatureF32& ft = features_f32[j];
+      for (int c = 0; c < 3; ++c)
+        if (!finite_bounded(ft.d1[c], flat::kMaxOffsetMm) ||
+            !finite_bounded(ft.d2[c], flat::kMaxOffsetMm))
+          return "forest: feature offset not finite or beyond 1000 mm";
+      if (ft.reserved != 0) return "forest: feature reserved word not 0";
+      thr = ft.threshold;
+    } else {
+      const FlatFeature& ft = features[j];
+      for (int c = 0; c < 3; ++c)
+        if (ft.d1[c] < -flat::kOffsetSteps || ft.d2[c] < -flat::kOffsetSteps)
+          return "forest: feature offset -32768 (outside +-32767 steps)";
+      thr = ft.threshold;
+    }
+    if (!finite_bounded(thr, flat::kMaxThreshold))
+      return "forest: feature threshold not finite or beyond 1e6";
+  }
+  const std::size_t nv = static_cast<std::size_t>(num_leaves) * num_joints;
+  for (std::size_t j = 0; j < nv; ++j) {
+    at = static_cast<std::uint32_t>(j / num_joints);
+    const LeafVote& v = leaves[j];
+    for (int c = 0; c < 3; ++c)
+      if (!finite_bounded(v.offset[c], flat::kMaxVoteMm))
+        return "forest: leaf vote offset not finite or beyond 10 m";
+    if (!std::isfinite(v.weight) || v.weight < 0.0f || v.weight > 1.0f)
+      return "forest: leaf vote weight not in [0, 1]";
+  }
+  at = 0;
+  return nullptr;
+}
+
+std::uint32_t FlatForestView::evaluate_tree(std::uint32_t t, const FeatureContext& ctx,
+                                            const Eigen::Vector3f& p,
+                                            const Eigen::Matrix3f& R) const {
+  std::uint32_t i = tree_begin[t];
+  while (!nodes[i].is_leaf()) {
+    const FlatNode& n = nodes[i];
+    float d1[3], d2[3], thr;
+    if (exact())
+      ExactFeatures{features_f32}.offsets(n.index, d1, d2, &thr);
+    else
+      QuantisedFeatures{features, offset_step}.offsets(n.index, d1, d2, &thr);
+    const float v = evaluate_feature(ctx, static_cast<FeatureKind>(n.kind()), p, R, d1, d2);
+    i = v < thr ? i + 1 : i + n.right_offset();
+  }
+  return nodes[i].index;
+}
+
+int add_votes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
+              const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
+              float min_weight) {
+  int pushed = 0;
+  const Eigen::Vector3f* pt[flat::kLanes];
+  const Eigen::Matrix3f* fr[flat::kLanes];
+  std::uint32_t cur[flat::kLanes];
+  for (int l = 0; l < flat::kLanes; ++l) {
+    pt[l] = &p;
+    fr[l] = &R;
+  }
+  for (std::uint32_t t0 = 0; t0 < f.num_trees; t0 += flat::kLanes) {
+    const int count = static_cast<int>(f.num_trees - t0 < static_cast<std::uint32_t>(flat::kLanes)
+                                           ? f.num_trees - t0
+                                           : flat::kLanes);
+    for (int l = 0; l < count; ++l) cur[l] = f.tree_begin[t0 + static_cast<std::uint32_t>(l)];
+    run_lanes(f, ctx, pt, fr, cur, count);
+    for (int l = 0; l < count; ++l)
+      pushed += push_votes(f, cur[l], p, R, per_joint, point_weight, min_weight);
+  }
+  return pushed;
+}
+
+void evaluate_batch(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
+                    const Eigen::Matrix3f* R, int r_stride, int n, std::uint32_t* leaf_out) {
+  if (n <= 0) return;
+  const Eigen::Vector3f* pt[flat::kLanes];
+  const Eigen::Matrix3f* fr[flat::kLanes];
+  std::uint32_t cur[flat::kLanes];
+  const std::size_t total = static_cast<std::size_t>(n) * f.num_trees;
+  for (std::size_t first = 0; first < total; first += flat::kLanes) {
+    const int count = static_cast<int>(total - first < static_cast<std::size_t>(flat::kLanes)
+                                           ? total - first
+                                           : static_cast<std::size_t>(flat::kLanes));
+    for (int l = 0; l < count; ++l) {
+      const std::size_t lane = first + static_cast<std::size_t>(l);
+      const std::size_t i = lane / f.num_trees;
+      const std::uint32_t t = static_cast<std::uint32_t>(lane % f.num_trees);
+      pt[l] = p + i;
+      fr[l] = R + i * static_cast<std::size_t>(r_stride);
+      cur[l] = f.tree_begin[t];
+    }
+    run_lanes(f, ctx, pt, fr, cur, count);
+    for (int l = 0; l < count; ++l) leaf_out[first + static_cast<std::size_t>(l)] = cur[l];
+  }
+}
+
+int add_votes_batch(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
+                    const Eigen::Matrix3f* R, int r_stride, int n, VoteBuffer* per_joint,
+                    float point_weight, float min_weight) {
+  constexpr int kChunk = 16;  // points per chunk: at most 16 x 64 leaf indices on the stack
+  std::uint32_t leaves[kChunk * flat::kMaxTrees];
+  int pushed = 0;
+  for (int i0 = 0; i0 < n; i0 += kChunk) {
+    const int m = n - i0 < kChunk ? n - i0 : kChunk;
+    const Eigen::Matrix3f* Ri = R + static_cast<std::size_t>(i0) * r_stride;
+    evaluate_batch(f, ctx, p + i0, Ri, r_stride, m, leaves);
+    for (int i = 0; i < m; ++i) {
+      const Eigen::Matrix3f& Rp = Ri[static_cast<std::size_t>(i) * r_stride];
+      for (std::uint32_t t = 0; t < f.num_trees; ++t)
+        pushed += push_votes(f, leaves[static_cast<std::size_t>(i) * f.num_trees + t], p[i0 + i],
+                             Rp, per_joint, point_weight, min_weight);
+    }
+  }
+  return pushed;
+}
+
+}  // namespace palmtree

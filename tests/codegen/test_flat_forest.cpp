@@ -1,0 +1,316 @@
+// The flattened forest layout: exact equivalence with the training-side layout (with the
+// dequantised offsets), the lock-step paths, the flattener's limits and the semantic checks.
+#include <palmtree/flat_forest.h>
+#include <palmtree/pipeline.h>
+#include <palmtree/train/flatten.h>
+#include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
+#include <catch2/catch.hpp>
+
+#include <cstring>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+
+const LoadedPoseModel& default_model() {
+  static std::unique_ptr<LoadedPoseModel> m =
+      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  return *m;
+}
+
+// Hand points and their feature context for a few synthetic frames.
+struct PreparedFrame {
+  Frame frame;
+  std::vector<HandPoint> points;
+  std::vector<float> normals;
+  std::vector<std::uint8_t> mask;
+  FeatureContext ctx() const {
+    return FeatureContext::full(frame.view(), normals.data(), mask.data());
+  }
+};
+
+std::vector<PreparedFrame> prepared_frames(int n) {
+  const PoseModelView& v = default_model().view();
+  SynthGenerator gen(SynthConfig{}, 99);
+  FramePrep prep;
+  REQUIRE(prep.init(320, 240, v));
+  std::vector<PreparedFrame> out;
+  for (int i = 0; i < n; ++i) {
+    PreparedFrame f;
+    f.frame = gen.render(static_cast<std::uint64_t>(i));
+    if (!prep.run(f.frame.view())) continue;
+    f.points.assign(prep.points(), prep.points() + prep.num_points());
+    f.normals.assign(prep.normals(), prep.normals() + 3 * 320 * 240);
+    f.mask.assign(prep.mask(), prep.mask() + 320 * 240);
+    out.push_back(std::move(f));
+  }
+  return out;
+}
+
+// A small hand-made forest: tree 0 = split(leaf 0, leaf 1), tree 1 = leaf 2.
+Forest tiny_forest() {
+  Forest f;
+  f.num_joints = 1;
+  ForestNode split{};
+  split.delta1[0] = 10.f;
+  split.delta2[1] = -20.f;
+  split.threshold = 0.5f;
+  split.right = 2;
+  split.kind = static_cast<std::uint8_t>(FeatureKind::kNormalDifference);
+  ForestNode leaf{};
+  leaf.kind = kLeafNode;
+  f.nodes = {split, leaf, leaf, leaf};
+  f.nodes[1].right = 0;
+  f.nodes[2].right = 1;
+  f.nodes[3].right = 2;
+  f.tree_begin = {0, 3, 4};
+  f.leaves = {LeafVote{{1.f, 2.f, 3.f}, 0.5f}, LeafVote{{4.f, 5.f, 6.f}, 1.f},
+              LeafVote{{1.f, 2.f, 3.f}, 0.5f}};
+  return f;
+}
+
+}  // namespace
+
+TEST_CASE("flat forest: evaluates exactly like the dequantised training layout", "[codegen]") {
+  const PoseModel& pm = default_model().model();
+  const auto frames = prepared_frames(4);
+  REQUIRE(frames.size() >= 3);
+  const Forest* forests[] = {&pm.wrist, &pm.mcp, &pm.pip[1], &pm.dip[2], &pm.tip[4]};
+  for (const bool quantise : {false, true}) {
+    std::size_t compared = 0, differ_from_float = 0;
+    for (const Forest* src : forests) {
+      REQUIRE(src->num_trees() > 0);
+      FlattenStats st;
+      FlattenOptions opts;
+      opts.quantise = quantise;
+      const FlatForest ff = flatten_forest(src->view(), "test forest", &st, opts);
+      const FlatForestView fv = ff.view();
+      REQUIRE(fv.validate());
+      REQUIRE(fv.exact() == !quantise);
+      CHECK(st.max_offset_error_mm <= 0.5f * st.offset_step + 2.4e-7f * st.max_offset_abs);
+      if (!quantise) CHECK(st.max_offset_error_mm == 0.f);
+      CHECK(st.leaves_out <= st.leaves_in);
+      const Forest dq = dequantised_forest(ff);
+      const ForestView dv = dq.view();
+      REQUIRE(dv.validate());
+      const ForestView orig = src->view();
+      for (const PreparedFrame& f : frames) {
+        const FeatureContext ctx = f.ctx();
+        std::vector<Eigen::Vector3f> p;
+        std::vector<Eigen::Matrix3f> R;
+        for (std::size_t i = 0; i < f.points.size(); i += 7) {
+          const LocalFrame lf = wrist_point_frame(f.points[i]);
+          if (!lf.valid) continue;
+          p.push_back(f.points[i].p);
+          R.push_back(lf.R);
+        }
+        const int n = static_cast<int>(p.size());
+        REQUIRE(n > 10);
+        std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
+        evaluate_batch(fv, ctx, p.data(), R.data(), 1, n, batch.data());
+        std::vector<std::uint32_t> shared(static_cast<std::size_t>(n) * fv.num_trees);
+        evaluate_batch(fv, ctx, p.data(), R.data(), 0, n, shared.data());
+        for (int i = 0; i < n; ++i) {
+          for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+            const std::uint32_t a = fv.evaluate_tree(t, ctx, p[i], R[i]);
+            const std::uint32_t b = dv.evaluate_tree(t, ctx, p[i], R[i]);
+            // Leaves are deduplicated: compare the votes, not the indices.
+            REQUIRE(std::memcmp(fv.leaf(a), dv.leaf(b), sizeof(LeafVote) * fv.num_joints) == 0);
+            REQUIRE(batch[static_cast<std::size_t>(i) * fv.num_trees + t] == a);
+            REQUIRE(shared[static_cast<std::size_t>(i) * fv.num_trees + t] ==
+                    fv.evaluate_tree(t, ctx, p[i], R[0]));
+            const std::uint32_t c = orig.evaluate_tree(t, ctx, p[i], R[i]);
+            if (std::memcmp(fv.leaf(a), orig.leaf(c), sizeof(LeafVote) * fv.num_joints) != 0)
+              ++differ_from_float;
+            ++compared;
+          }
+        }
+        // add_votes (per point, trees in lock-step) and add_votes_batch push the same votes in
+        // the same order as the training layout's add_votes.
+        const std::uint32_t J = fv.num_joints;
+        const int cap = n * static_cast<int>(fv.num_trees);
+        std::vector<Vote> s1(static_cast<std::size_t>(J) * cap), s2(s1.size()), s3(s1.size());
+        std::vector<VoteBuffer> b1, b2, b3;
+        for (std::uint32_t k = 0; k < J; ++k) {
+          b1.emplace_back(s1.data() + k * cap, cap);
+          b2.emplace_back(s2.data() + k * cap, cap);
+          b3.emplace_back(s3.data() + k * cap, cap);
+        }
+        int n1 = 0, n2 = 0, n3 = 0;
+        for (int i = 0; i < n; ++i) {
+          n1 += add_votes(dv, ctx, p[i], R[i], b1.data(), 0.7f, 0.1f);
+          n2 += add_votes(fv, ctx, p[i], R[i], b2.data(), 0.7f, 0.1f);
+        }
+        n3 = add_votes_batch(fv, ctx, p.data(), R.data(), 1, n, b3.data(), 0.7f, 0.1f);
+        REQUIRE(n1 > 0);
+        REQUIRE(n1 == n2);
+        REQUIRE(n1 == n3);
+        for (std::uint32_t k = 0; k < J; ++k) {
+          REQUIRE(b1[k].count == b2[k].count);
+          REQUIRE(b1[k].count == b3[k].count);
+          for (int v = 0; v < b1[k].count; ++v) {
+            REQUIRE(b1[k].data[v].pos == b2[k].data[v].pos);
+            REQUIRE(b1[k].data[v].weight == b2[k].data[v].weight);
+            REQUIRE(b1[k].data[v].pos == b3[k].data[v].pos);
+          }
+        }
+      }
+    }
+    CHECK(compared > 1000);
+    if (quantise) {
+      // Quantising the offsets changes the leaf of only a small fraction of (point, tree) pairs.
+      CHECK(differ_from_float * 200 < compared);
+      WARN("quantised: leaves differing from the float offsets: " << differ_from_float << " of "
+                                                                  << compared);
+    } else {
+      CHECK(differ_from_float == 0);  // exact encoding: the trained forest itself
+    }
+  }
+}
+
+namespace {
+// Largest joint distance between two pipelines over `frames` synthetic frames.
+float worst_move(const PoseModelView& va, const PoseModelView& vb, int frames, int* found) {
+  PosePipeline a, b;
+  REQUIRE(a.init(va, 320, 240));
+  REQUIRE(b.init(vb, 320, 240));
+  SynthGenerator gen(SynthConfig{}, 4242);
+  float worst = 0.f;
+  *found = 0;
+  for (int i = 0; i < frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult ra = a.estimate(f.view());
+    const PoseResult rb = b.estimate(f.view());
+    REQUIRE(ra.found == rb.found);
+    if (!ra.found) continue;
+    ++*found;
+    for (int j = 0; j < kNumJoints; ++j)
+      worst = std::max(worst, (ra.joints[j] - rb.joints[j]).norm());
+  }
+  return worst;
+}
+}  // namespace
+
+TEST_CASE("flat forest: the exact flat layout gives the trained model's poses", "[codegen]") {
+  const LoadedPoseModel& tm = default_model();
+  const FlatPoseModel fm(tm.model());
+  REQUIRE(fm.view().validate());
+  REQUIRE(fm.entries().size() == 2 + 5 * 3);
+  int found = 0;
+  CHECK(worst_move(tm.view(), fm.view(), 10, &found) == 0.f);  // bound 0: bit-identical
+  CHECK(found >= 7);
+}
+
+TEST_CASE("flat forest: quantised layout = the training layout with dequantised offsets",
+          "[codegen]") {
+  const LoadedPoseModel& tm = default_model();
+  FlattenOptions q;
+  q.quantise = true;
+  const FlatPoseModel fm(tm.model(), q);
+  REQUIRE(fm.view().validate());
+  // The same trees in the training layout with the dequantised offsets.
+  PoseModel dq = tm.model();
+  Forest* dst[] = {&dq.wrist, &dq.mcp};
+  *dst[0] = dequantised_forest(*fm.entries()[0].forest);
+  *dst[1] = dequantised_forest(*fm.entries()[1].forest);
+  for (std::size_t e = 2; e < fm.entries().size(); ++e) {
+    const std::string& n = fm.entries()[e].name;
+    const int k = n.back() - '0';
+    Forest& f = n.rfind("pip", 0) == 0   ? dq.pip[k]
+                : n.rfind("dip", 0) == 0 ? dq.dip[k]
+                : n.rfind("tip", 0) == 0 ? dq.tip[k]
+                                         : dq.finger[k];
+    f = dequantised_forest(*fm.entries()[e].forest);
+  }
+  const LoadedPoseModel dqm(std::move(dq));
+  int found = 0;
+  CHECK(worst_move(dqm.view(), fm.view(), 10, &found) == 0.f);  // the layout changes nothing
+  CHECK(found >= 7);
+  // The quantisation itself moves joints (the cascade amplifies rare flipped probes): report.
+  const float q_move = worst_move(tm.view(), fm.view(), 10, &found);
+  WARN("quantised offsets: largest joint move over 10 frames " << q_move << " mm");
+}
+
+TEST_CASE("flat forest: hostile flat forests are rejected with a reason", "[codegen]") {
+  const FlatForest good = flatten_forest(tiny_forest().view());
+  REQUIRE(good.num_leaves() == 2);  // leaves 0 and 2 are identical: deduplicated
+  REQUIRE(good.view().check() == nullptr);
+  auto reason = [](FlatForest f, auto&& mutate) {
+    mutate(f);
+    const char* r = f.view().check();
+    return std::string(r ? r : "accepted");
+  };
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].link = 1; }),
+             Catch::Contains("not forward"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].link = 7; }),
+             Catch::Contains("beyond the end"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[1].index = 9; }),
+             Catch::Contains("leaf index out of range"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].index = 5; }),
+             Catch::Contains("feature index"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].link |= 2u << flat::kKindShift; }),
+             Catch::Contains("unknown feature kind"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.offset_step = 1.0f; }),
+             Catch::Contains("offset_step"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.features_f32[0].threshold = 1e30f; }),
+             Catch::Contains("threshold"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.leaves[0].weight = -1.f; }),
+             Catch::Contains("weight"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.leaves[1].offset[2] = NAN; }),
+             Catch::Contains("offset"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.features_f32[0].d2[1] = 5000.f; }),
+             Catch::Contains("feature offset"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.features_f32[0].reserved = 1; }),
+             Catch::Contains("reserved"));
+  FlattenOptions q;
+  q.quantise = true;
+  const FlatForest gq = flatten_forest(tiny_forest().view(), "q", nullptr, q);
+  REQUIRE(gq.view().check() == nullptr);
+  CHECK_THAT(reason(gq, [](FlatForest& f) { f.offset_step = 1.0f; }),
+             Catch::Contains("offset_step not in"));
+  CHECK_THAT(reason(gq, [](FlatForest& f) { f.features[0].d1[0] = -32768; }),
+             Catch::Contains("-32768"));
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.tree_begin[1] = 2; }),
+             Catch::Contains("beyond the end"));
+  CHECK_THAT(reason(good,
+                    [](FlatForest& f) {
+                      f.tree_begin = {0, 4};
+                    }),
+             Catch::Contains("after the end"));
+}
+
+TEST_CASE("flat forest: the flattener checks its limits and never truncates", "[codegen]") {
+  Forest f = tiny_forest();
+  f.nodes[0].delta1[2] = 1500.f;
+  CHECK_THROWS_WITH(flatten_forest(f.view(), "big"), Catch::Contains("exceeds the limit"));
+  f = tiny_forest();
+  f.nodes[0].threshold = INFINITY;
+  CHECK_THROWS_WITH(flatten_forest(f.view(), "inf"), Catch::Contains("threshold"));
+  // A chain of 70 splits exceeds the depth limit.
+  Forest deep;
+  deep.num_joints = 1;
+  const int levels = 70;
+  for (int i = 0; i < levels; ++i) {
+    ForestNode s{};
+    s.kind = 0;
+    s.threshold = 0.f;
+    s.right = static_cast<std::uint32_t>(2 * levels - i);  // a leaf at the end (reverse order)
+    deep.nodes.push_back(s);
+  }
+  for (int i = 0; i <= levels; ++i) {
+    ForestNode l{};
+    l.kind = kLeafNode;
+    l.right = 0;
+    deep.nodes.push_back(l);
+  }
+  deep.tree_begin = {0, static_cast<std::uint32_t>(deep.nodes.size())};
+  deep.leaves = {LeafVote{{0, 0, 0}, 1.f}};
+  REQUIRE(deep.view().validate());
+  CHECK_THROWS_WITH(flatten_forest(deep.view(), "deep"), Catch::Contains("deeper than"));
+}

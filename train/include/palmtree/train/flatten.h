@@ -1,0 +1,126 @@
+// Flattener: a trained forest (ForestView, 36-byte float nodes) -> the runtime's flat layout
+// (flat_forest.h: 8-byte pre-order nodes, 16-byte quantised features, deduplicated leaves).
+//
+// Encodings: exact (default): offsets float32 in 32-byte features, bit-identical to the
+// trained forest (bound 0: poses are identical). Quantised (FlattenOptions::quantise): each
+// forest gets one offset step s = max |delta component| / 32767 (mm), every
+// probe offset component becomes round(delta / s), so |dequantised - delta| <= s / 2 per
+// component, plus the float rounding of q * s (2^-22 |delta|, under 0.03 um at 100 mm):
+// reported in FlattenStats::max_offset_error_mm and checked for every offset. Thresholds and leaf
+// votes stay float32 (bit-exact). Feature kinds, tree structure and leaf order of the votes are
+// preserved, so the flat forest evaluates exactly like the input forest with the dequantised
+// offsets (dequantised_forest() builds that forest, for tests).
+//
+// Limits (flat::kMaxNodes nodes, kMaxDepth split levels, kMaxTrees trees, kMaxJoints joints,
+// |offset| <= kMaxOffsetMm, |threshold| <= kMaxThreshold, |vote| <= kMaxVoteMm, weight in [0, 1])
+// are checked: a forest beyond one throws Error naming the limit, the tree and the node; nothing
+// is ever truncated or clamped.
+#pragma once
+
+#include <palmtree/flat_forest.h>
+#include <palmtree/forest.h>
+#include <palmtree/train/forest_train.h>
+#include <palmtree/train/pose_model.h>
+
+#include <array>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace palmtree::train {
+
+// A std::allocator that hands out 16-byte aligned storage (the flat arrays' alignment).
+template <class T>
+struct Aligned16Allocator {
+  using value_type = T;
+  Aligned16Allocator() noexcept = default;
+  template <class U>
+  Aligned16Allocator(const Aligned16Allocator<U>&) noexcept {}  // NOLINT
+  T* allocate(std::size_t n) {
+    return static_cast<T*>(::operator new (n * sizeof(T), std::align_val_t{flat::kAlign}));
+  }
+  void deallocate(T* p, std::size_t) noexcept {
+    ::operator delete (p, std::align_val_t{flat::kAlign});
+  }
+  template <class U>
+  bool operator==(const Aligned16Allocator<U>&) const noexcept {
+    return true;
+  }
+};
+template <class T>
+using AlignedVector = std::vector<T, Aligned16Allocator<T>>;
+
+// An owning flat forest (the arrays of FlatForestView).
+struct FlatForest {
+  AlignedVector<FlatNode> nodes;
+  AlignedVector<std::uint32_t> tree_begin;     // num_trees + 1
+  AlignedVector<FlatFeature> features;         // quantised encoding, or
+  AlignedVector<FlatFeatureF32> features_f32;  // exact encoding
+  bool exact = true;
+  AlignedVector<LeafVote> leaves;  // num_leaves * num_joints, deduplicated
+  std::uint32_t num_joints = 0;
+  float offset_step = 0.0f;
+
+  std::uint32_t num_trees() const {
+    return tree_begin.empty() ? 0 : static_cast<std::uint32_t>(tree_begin.size() - 1);
+  }
+  std::uint32_t num_leaves() const {
+    return num_joints ? static_cast<std::uint32_t>(leaves.size() / num_joints) : 0;
+  }
+  FlatForestView view() const;
+  // Bytes of the arrays (nodes + features + leaves + tree table).
+  std::size_t bytes() const;
+};
+
+struct FlattenOptions {
+  bool quantise = false;  // int16 offsets (16-byte features) instead of exact float32 (32 bytes)
+};
+
+struct FlattenStats {
+  std::uint32_t nodes = 0;
+  std::uint32_t splits = 0;
+  std::uint32_t leaves_in = 0;       // leaves of the input forest
+  std::uint32_t leaves_out = 0;      // after deduplication
+  std::uint32_t max_depth = 0;       // split levels on the longest path
+  float offset_step = 0.0f;          // mm (0: exact encoding)
+  float max_offset_abs = 0.0f;       // mm, largest |delta component| of the input
+  float max_offset_error_mm = 0.0f;  // measured max |dequantised - delta| (0 when exact)
+};
+
+// Flattens a validated ForestView (throws Error if it does not validate or exceeds a limit).
+// `name` prefixes error messages (e.g. "mcp forest").
+FlatForest flatten_forest(const ForestView& forest, const std::string& name = "forest",
+                          FlattenStats* stats = nullptr, const FlattenOptions& opts = {});
+
+// The training-side forest with the flat forest's structure and the dequantised offsets: it
+// evaluates bit-identically to the flat forest (tests use it to check the runtime layout).
+Forest dequantised_forest(const FlatForest& f);
+
+// Every forest of a pose model flattened, with a PoseModelView whose stage forests are the flat
+// ones (the other fields as PoseModel::view()). Valid while `m` lives (the normal tree image is
+// the model's). Throws Error (naming the stage) if a forest cannot be flattened.
+class FlatPoseModel {
+ public:
+  explicit FlatPoseModel(const PoseModel& m, const FlattenOptions& opts = {});
+  FlatPoseModel(const FlatPoseModel&) = delete;
+  FlatPoseModel& operator=(const FlatPoseModel&) = delete;
+  const PoseModelView& view() const { return view_; }
+
+  struct Entry {
+    std::string name;  // "wrist", "mcp", "pip0", ...
+    const FlatForest* forest;
+    FlattenStats stats;
+  };
+  // The non-empty forests in file order (wrist, mcp, then per finger pip, dip, tip, finger).
+  const std::vector<Entry>& entries() const { return entries_; }
+
+ private:
+  FlatForest wrist_, mcp_;
+  std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
+  std::array<FlatForestView, 22> views_{};
+  std::vector<Entry> entries_;
+  PoseModelView view_;
+};
+
+}  // namespace palmtree::train
