@@ -5,6 +5,24 @@ add_library(palmtree_platform STATIC ${PALMTREE_PLATFORM_SOURCES})
 target_include_directories(palmtree_platform PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(palmtree_platform PUBLIC palmtree_train)
 
+# libcamera source (platform/src/libcamera_source.cpp): its camera side is compiled only when
+# libcamera-dev is found (pkg-config libcamera) and not cross-compiling; the format helpers are
+# always built.
+option(PALMTREE_WITH_LIBCAMERA "Build the libcamera source when libcamera-dev is found" ON)
+if(PALMTREE_WITH_LIBCAMERA AND NOT CMAKE_CROSSCOMPILING)
+  find_package(PkgConfig QUIET)
+  if(PKG_CONFIG_FOUND)
+    pkg_check_modules(LIBCAMERA QUIET IMPORTED_TARGET libcamera)
+  endif()
+endif()
+if(LIBCAMERA_FOUND)
+  target_link_libraries(palmtree_platform PUBLIC PkgConfig::LIBCAMERA)
+  target_compile_definitions(palmtree_platform PUBLIC PALMTREE_HAVE_LIBCAMERA=1)
+  message(STATUS "libcamera ${LIBCAMERA_VERSION}: the libcamera source is built")
+else()
+  message(STATUS "libcamera not found (or disabled): the libcamera source is not built")
+endif()
+
 # Subcommands register themselves (see platform/src/cli/command.h); each lives in its own file.
 file(GLOB PALMTREE_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)
 add_executable(palmtree ${PALMTREE_CLI_SOURCES})
