@@ -1,8 +1,13 @@
+#include <palmtree/crc32c.h>
+#include <palmtree/model.h>
+#include <palmtree/palmtree_generated.h>
 #include <palmtree/train/flatten.h>
+#include <palmtree/train/renderer.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <fstream>
 #include <string>
 #include <unordered_map>
 
@@ -234,6 +239,157 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
     one(m.tip[k], tip_[k], view_.tip[k], "tip" + d);
     one(m.finger[k], finger_[k], view_.finger[k], "finger" + d);
   }
+}
+
+namespace {
+
+flatbuffers::Offset<fb::Forest> write_forest(flatbuffers::FlatBufferBuilder& b,
+                                             const FlatForest* f) {
+  if (f == nullptr) return fb::CreateForest(b);
+  // Every array 16-byte aligned (structs of 16 bytes are by their own alignment).
+  b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);
+  const auto tb = b.CreateVector(f->tree_begin.data(), f->tree_begin.size());
+  b.ForceVectorAlignment(f->nodes.size(), sizeof(FlatNode), flat::kAlign);
+  const auto nodes =
+      b.CreateVectorOfStructs(reinterpret_cast<const fb::Node*>(f->nodes.data()), f->nodes.size());
+  flatbuffers::Offset<flatbuffers::Vector<const fb::FeatureQ*>> fq = 0;
+  flatbuffers::Offset<flatbuffers::Vector<const fb::FeatureF32*>> ff = 0;
+  if (f->exact) {
+    if (!f->features_f32.empty())
+      ff = b.CreateVectorOfStructs(reinterpret_cast<const fb::FeatureF32*>(f->features_f32.data()),
+                                   f->features_f32.size());
+  } else if (!f->features.empty()) {
+    fq = b.CreateVectorOfStructs(reinterpret_cast<const fb::FeatureQ*>(f->features.data()),
+                                 f->features.size());
+  }
+  const auto leaves = b.CreateVectorOfStructs(reinterpret_cast<const fb::Vote*>(f->leaves.data()),
+                                              f->leaves.size());
+  return fb::CreateForest(b, f->num_joints, f->offset_step, tb, nodes, fq, ff, leaves);
+}
+
+fb::StageSettings settings(const StageSettings& s) {
+  return fb::StageSettings(s.max_points, s.bandwidth_mm, s.radius_mm);
+}
+
+}  // namespace
+
+AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& flat,
+                                      const Intrinsics& K) {
+  flatbuffers::FlatBufferBuilder b(1 << 20);
+  const auto wrist = write_forest(b, flat.wrist());
+  const auto mcp = write_forest(b, flat.mcp());
+  std::vector<flatbuffers::Offset<fb::Forest>> pip, dip, tip, finger;
+  for (int k = 0; k < 5; ++k) {
+    pip.push_back(write_forest(b, flat.pip(k)));
+    dip.push_back(write_forest(b, flat.dip(k)));
+    tip.push_back(write_forest(b, flat.tip(k)));
+    finger.push_back(write_forest(b, flat.finger(k)));
+  }
+  const auto pipv = b.CreateVector(pip), dipv = b.CreateVector(dip), tipv = b.CreateVector(tip),
+             fingerv = b.CreateVector(finger);
+  flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
+  if (!m.normal_tree.empty()) {
+    b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
+    nt = b.CreateVector(m.normal_tree.data(), m.normal_tree.size());
+  }
+  std::vector<fb::Vec3> palm, fallback;
+  for (const auto& p : m.palm_template) palm.emplace_back(p.x(), p.y(), p.z());
+  for (const auto& f : m.fallback)
+    for (const auto& p : f) fallback.emplace_back(p.x(), p.y(), p.z());
+  const auto palmv = b.CreateVectorOfStructs(palm);
+  const auto fallbackv = b.CreateVectorOfStructs(fallback);
+  const auto anglev = b.CreateVector(m.finger_angle.data(), m.finger_angle.size());
+  const auto info = b.CreateString(m.info);
+  const fb::PcaParams pca(m.pca.radius_mm, m.pca.max_depth_jump_mm, m.pca.min_neighbours);
+  const SegmentParams& s = m.segment;
+  const fb::SegmentParams seg(s.min_depth, s.max_depth, s.max_jump, s.band, s.min_area,
+                              s.min_pixels, s.trim_forearm, s.hand_length, s.end_slice,
+                              s.border_margin);
+  const fb::StageSettings ws = settings(m.wrist_s), ms = settings(m.mcp_s), ps = settings(m.pip_s),
+                          ds = settings(m.dip_s), ts = settings(m.tip_s), fs = settings(m.finger_s);
+  const fb::CameraIntrinsics cam(K.fx, K.fy, K.cx, K.cy, K.width, K.height);
+  const auto root = fb::CreateModel(
+      b, ptm::kSchemaVersion, static_cast<std::uint8_t>(m.feature),
+      static_cast<std::uint8_t>(m.normal_method), static_cast<std::uint8_t>(m.finger_mode), &pca,
+      &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
+      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info);
+  b.Finish(root, fb::ModelIdentifier());
+  const std::size_t n = b.GetSize();
+  if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");
+  AlignedVector<std::uint8_t> out(ptm::kHeaderBytes + n, 0);
+  std::memcpy(out.data(), ptm::kMagic, 4);
+  const std::uint32_t version = ptm::kHeaderVersion;
+  const auto off = static_cast<std::uint32_t>(ptm::kHeaderBytes);
+  std::memcpy(out.data() + 4, &version, 4);
+  std::memcpy(out.data() + 20, &off, 4);
+  std::memcpy(out.data() + ptm::kHeaderBytes, b.GetBufferPointer(), n);
+  seal_ptm(out);
+  return out;
+}
+
+void seal_ptm(AlignedVector<std::uint8_t>& image) {
+  if (image.size() < ptm::kHeaderBytes) throw Error("ptm: image shorter than its header");
+  const std::uint64_t len = image.size();
+  std::memcpy(image.data() + 8, &len, 8);
+  const std::uint32_t crc =
+      crc32c(image.data() + ptm::kHeaderBytes, image.size() - ptm::kHeaderBytes);
+  std::memcpy(image.data() + 16, &crc, 4);
+}
+
+AlignedVector<std::uint8_t> read_aligned_file(const std::string& path) {
+  std::ifstream f(path, std::ios::binary | std::ios::ate);
+  if (!f) throw Error(path + ": cannot open");
+  const std::streamoff n = f.tellg();
+  if (n < 0) throw Error(path + ": cannot read its size");
+  AlignedVector<std::uint8_t> out(static_cast<std::size_t>(n));
+  f.seekg(0);
+  if (n > 0 && !f.read(reinterpret_cast<char*>(out.data()), n)) throw Error(path + ": read failed");
+  return out;
+}
+
+void write_file(const std::string& path, const std::uint8_t* data, std::size_t size) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary);
+    if (!f) throw Error(path + ": cannot open for writing");
+    f.write(reinterpret_cast<const char*>(data), static_cast<std::streamsize>(size));
+    if (!f.flush()) throw Error(path + ": write failed");
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) throw Error(path + ": cannot rename into place");
+}
+
+PoseComparison compare_pipelines(const PoseModelView& a, const PoseModelView& b, int frames,
+                                 std::uint64_t seed) {
+  const SynthConfig cfg;
+  PosePipeline pa, pb;
+  if (!pa.init(a, cfg.K.width, cfg.K.height)) throw Error("compare: model a does not initialise");
+  if (!pb.init(b, cfg.K.width, cfg.K.height)) throw Error("compare: model b does not initialise");
+  const SynthGenerator gen(cfg, seed);
+  PoseComparison c;
+  double sum = 0.0;
+  for (int i = 0; i < frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult ra = pa.estimate(f.view());
+    const PoseResult rb = pb.estimate(f.view());
+    ++c.frames;
+    if (ra.found != rb.found) {
+      ++c.found_mismatch;
+      continue;
+    }
+    if (!ra.found) continue;
+    ++c.found;
+    for (int j = 0; j < kNumJoints; ++j) {
+      const float d = (ra.joints[j] - rb.joints[j]).norm();
+      sum += d;
+      if (d > c.max_move_mm || c.worst_frame < 0) {
+        c.max_move_mm = std::max(c.max_move_mm, d);
+        c.worst_frame = i;
+        c.worst_joint = j;
+      }
+    }
+  }
+  c.mean_move_mm = c.found > 0 ? static_cast<float>(sum / (21.0 * c.found)) : 0.f;
+  return c;
 }
 
 }  // namespace palmtree::train

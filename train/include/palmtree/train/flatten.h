@@ -114,13 +114,54 @@ class FlatPoseModel {
   };
   // The non-empty forests in file order (wrist, mcp, then per finger pip, dip, tip, finger).
   const std::vector<Entry>& entries() const { return entries_; }
+  // A stage's flat forest, nullptr when the stage has none (finger: 0..4).
+  const FlatForest* wrist() const { return nonempty(wrist_); }
+  const FlatForest* mcp() const { return nonempty(mcp_); }
+  const FlatForest* pip(int k) const { return nonempty(pip_[static_cast<std::size_t>(k)]); }
+  const FlatForest* dip(int k) const { return nonempty(dip_[static_cast<std::size_t>(k)]); }
+  const FlatForest* tip(int k) const { return nonempty(tip_[static_cast<std::size_t>(k)]); }
+  const FlatForest* finger(int k) const { return nonempty(finger_[static_cast<std::size_t>(k)]); }
 
  private:
+  static const FlatForest* nonempty(const FlatForest& f) {
+    return f.num_trees() > 0 ? &f : nullptr;
+  }
   FlatForest wrist_, mcp_;
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
   std::array<FlatForestView, 22> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };
+
+// ---- .ptm files (models/palmtree.fbs, runtime/include/palmtree/model.h) ---------------------
+
+// The .ptm image (32-byte header + flatbuffer) of pose model `m` with the forests of `flat`
+// (flattened from m) and default intrinsics K. 16-byte aligned, ready for Model::load.
+AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& flat,
+                                      const Intrinsics& K = Intrinsics::msra());
+// Rewrites the header's length and CRC-32C for the image's current bytes (tests patch images
+// and re-seal them to reach the checks behind the checksum).
+void seal_ptm(AlignedVector<std::uint8_t>& image);
+// Reads a file into 16-byte aligned memory (throws Error naming the file).
+AlignedVector<std::uint8_t> read_aligned_file(const std::string& path);
+void write_file(const std::string& path, const std::uint8_t* data, std::size_t size);
+
+// ---- the equivalence check (codegen and tests) ---------------------------------------------
+
+struct PoseComparison {
+  int frames = 0;            // frames rendered
+  int found = 0;             // frames where both pipelines found a hand
+  int found_mismatch = 0;    // frames where only one did (counts as an unbounded move)
+  float max_move_mm = 0.f;   // largest distance of a joint between the two pipelines
+  float mean_move_mm = 0.f;  // over every joint of the found frames
+  int worst_frame = -1;
+  int worst_joint = -1;
+  bool within(float bound_mm) const { return found_mismatch == 0 && max_move_mm <= bound_mm; }
+};
+
+// Runs PosePipeline with model a and with model b on `frames` synthetic frames (SynthGenerator
+// with the default SynthConfig and `seed`, 320 x 240) and compares the 21 joints.
+PoseComparison compare_pipelines(const PoseModelView& a, const PoseModelView& b, int frames,
+                                 std::uint64_t seed);
 
 }  // namespace palmtree::train
