@@ -1,0 +1,453 @@
+// palmtree run: the live app. Reads a depth source (V4L2 camera, libcamera, replay, synthetic),
+// estimates the hand pose of every frame and prints one JSON line per frame (or, on a terminal,
+// a live summary); Ctrl-C stops cleanly and prints a latency table (p50/p95/p99 per stage).
+//
+// With --threads N > 1, N pipelines (one per thread, each with its own buffers) estimate
+// consecutive frames at the same time; results are printed in frame order. The source keeps
+// handing out its newest frame, so a slow consumer drops frames instead of queueing them.
+#include <palmtree/platform/draw.h>
+#include <palmtree/platform/source.h>
+#include <palmtree/platform/synth_source.h>
+#include <unistd.h>
+#ifdef PALMTREE_HAVE_LIBCAMERA
+#include <palmtree/platform/libcamera_source.h>
+#endif
+
+#include <algorithm>
+#include <chrono>
+#include <condition_variable>
+#include <csignal>
+#include <cstdio>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <thread>
+#include <vector>
+
+#include "pose_common.h"
+
+namespace palmtree::cli {
+namespace {
+
+// The sources implemented outside source.cpp. Registered by `run` only: `record --source synth`
+// is refused on purpose (tests/sources expects it; an endless synthetic recording is no use).
+void register_sources() {
+  platform::register_synth_source();
+#ifdef PALMTREE_HAVE_LIBCAMERA
+  platform::register_libcamera_source();
+#endif
+}
+
+volatile std::sig_atomic_t g_stop = 0;
+void on_signal(int) { g_stop = 1; }
+
+using Clock = std::chrono::steady_clock;
+
+struct RunArgs {
+  std::string source, model, show;
+  int threads = 1;
+  bool json = false;
+  std::uint64_t frames = 0;
+  double reconnect_s = 0.0;
+  int timeout_ms = 1000;
+  bool quiet = false;
+};
+
+// One frame in flight: its depth in mm, what the source said about it, and its estimate.
+struct Slot {
+  std::vector<float> depth;
+  Intrinsics K{};
+  std::int64_t timestamp_us = 0;
+  std::uint32_t sequence = 0;
+  std::uint64_t index = 0;  // frames estimated before this one
+  bool has_truth = false;
+  Joints truth{};
+  Clock::time_point received;
+  PoseResult result;
+  PosePipeline pipe;
+  // Worker hand-off (threads > 1).
+  bool busy = false;  // holds a frame that has not been printed yet
+  bool done = false;  // the estimate is ready
+};
+
+class Workers {
+ public:
+  Workers(std::vector<std::unique_ptr<Slot>>& slots, bool threaded) : slots_(slots) {
+    if (!threaded) return;
+    for (std::size_t i = 0; i < slots_.size(); ++i) threads_.emplace_back([this, i] { loop(i); });
+  }
+  ~Workers() {
+    {
+      std::lock_guard<std::mutex> lock(m_);
+      quit_ = true;
+    }
+    cv_.notify_all();
+    for (auto& t : threads_) t.join();
+  }
+  // Starts estimating slot i (inline when there are no threads).
+  void submit(std::size_t i) {
+    Slot& s = *slots_[i];
+    if (threads_.empty()) {
+      s.result = s.pipe.estimate(DepthView{s.depth.data(), s.K});
+      s.busy = true;
+      s.done = true;
+      return;
+    }
+    {
+      std::lock_guard<std::mutex> lock(m_);
+      s.busy = true;
+      s.done = false;
+    }
+    cv_.notify_all();
+  }
+  // Waits until slot i's estimate is ready.
+  void wait(std::size_t i) {
+    std::unique_lock<std::mutex> lock(m_);
+    done_cv_.wait(lock, [&] { return slots_[i]->done; });
+  }
+
+ private:
+  void loop(std::size_t i) {
+    Slot& s = *slots_[i];
+    for (;;) {
+      {
+        std::unique_lock<std::mutex> lock(m_);
+        cv_.wait(lock, [&] { return quit_ || (s.busy && !s.done); });
+        if (quit_) return;
+      }
+      s.result = s.pipe.estimate(DepthView{s.depth.data(), s.K});
+      {
+        std::lock_guard<std::mutex> lock(m_);
+        s.done = true;
+      }
+      done_cv_.notify_all();
+    }
+  }
+
+  std::vector<std::unique_ptr<Slot>>& slots_;
+  std::vector<std::thread> threads_;
+  std::mutex m_;
+  std::condition_variable cv_, done_cv_;
+  bool quit_ = false;
+};
+
+double percentile(std::vector<float> v, double p) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const double pos = p / 100.0 * static_cast<double>(v.size() - 1);
+  const std::size_t lo = static_cast<std::size_t>(pos);
+  const std::size_t hi = std::min(lo + 1, v.size() - 1);
+  const double f = pos - static_cast<double>(lo);
+  return v[lo] * (1.0 - f) + v[hi] * f;
+}
+
+// What has been printed so far, for the live summary and the final table.
+struct Tally {
+  std::uint64_t frames = 0, found = 0;
+  std::array<std::vector<float>, kNumStages> stage;  // over frames with a hand
+  std::vector<float> total, latency;                 // over every frame
+  double confidence_sum = 0.0;
+  double error_sum = 0.0;
+  std::uint64_t error_frames = 0;
+  Clock::time_point first, last;
+};
+
+void print_table(std::FILE* out, const Tally& t, double seconds, const platform::SourceStats& st) {
+  std::fprintf(
+      out, "frames %llu, hand found in %llu, %.2f s, %.1f fps; drops %llu, timeouts %llu\n",
+      static_cast<unsigned long long>(t.frames), static_cast<unsigned long long>(t.found), seconds,
+      seconds > 0 ? static_cast<double>(t.frames) / seconds : 0.0,
+      static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(st.timeouts));
+  if (t.error_frames > 0)
+    std::fprintf(out, "mean joint error against the synthetic truth: %.1f mm over %llu frames\n",
+                 t.error_sum / static_cast<double>(t.error_frames),
+                 static_cast<unsigned long long>(t.error_frames));
+  std::fprintf(out, "%-10s %10s %10s %10s   (microseconds)\n", "stage", "p50", "p95", "p99");
+  for (int s = 0; s < kNumStages; ++s)
+    std::fprintf(out, "%-10s %10.0f %10.0f %10.0f\n", kStageNames[s], percentile(t.stage[s], 50),
+                 percentile(t.stage[s], 95), percentile(t.stage[s], 99));
+  std::fprintf(out, "%-10s %10.0f %10.0f %10.0f\n", "total", percentile(t.total, 50),
+               percentile(t.total, 95), percentile(t.total, 99));
+  std::fprintf(out, "%-10s %10.0f %10.0f %10.0f   (frame received -> estimate printed)\n",
+               "latency", percentile(t.latency, 50), percentile(t.latency, 95),
+               percentile(t.latency, 99));
+}
+
+nlohmann::json frame_json(const Slot& s, double latency_us, double error_mm) {
+  const PoseResult& r = s.result;
+  nlohmann::json j;
+  j["frame"] = s.index;
+  j["sequence"] = s.sequence;
+  j["timestamp_us"] = s.timestamp_us;
+  j["found"] = r.found;
+  nlohmann::json joints = nlohmann::json::array();
+  for (const auto& p : r.joints) joints.push_back({p.x(), p.y(), p.z()});
+  j["joints"] = joints;
+  j["confidence"] = r.mean_confidence();
+  j["hand_points"] = r.hand_points;
+  nlohmann::json st;
+  for (int k = 0; k < kNumStages; ++k) st[kStageNames[k]] = std::lround(r.stage_us[k]);
+  j["stage_us"] = st;
+  j["total_us"] = std::lround(r.total_us);
+  j["latency_us"] = std::lround(latency_us);
+  if (error_mm >= 0) j["truth_error_mm"] = error_mm;
+  return j;
+}
+
+int run_live(const RunArgs& a) {
+  using platform::SourceCode;
+  if (a.threads < 1 || a.threads > 64) throw train::Error("--threads must be in [1, 64]");
+  if (a.timeout_ms <= 0) throw train::Error("--timeout-ms must be > 0");
+  register_sources();
+  auto src = platform::make_source(a.source);  // spec errors first, before the model loads
+  const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
+  train::LoadedPoseModel model(model_path);
+  auto* synth = dynamic_cast<platform::SynthSource*>(src.get());
+  platform::SourceStatus s = src->open();
+  if (s.ok()) s = src->start();
+  if (!s.ok()) {
+    std::fprintf(stderr, "palmtree run: error: %s\n", s.message.c_str());
+    return s.code == SourceCode::kDisconnected ? 3 : 1;
+  }
+  const platform::SourceInfo info = src->info();
+
+  std::vector<std::unique_ptr<Slot>> slots;
+  for (int i = 0; i < a.threads; ++i) {
+    auto slot = std::make_unique<Slot>();
+    slot->depth.assign(static_cast<std::size_t>(info.width) * info.height, 0.f);
+    if (!slot->pipe.init(model.view(), info.width, info.height))
+      throw train::Error(model_path + ": the pipeline cannot be initialised for " +
+                         std::to_string(info.width) + "x" + std::to_string(info.height));
+    slots.push_back(std::move(slot));
+  }
+
+  const bool tty = ::isatty(1) != 0;
+  const bool json = a.json || !tty;
+  std::FILE* report = json ? stderr : stdout;
+  if (!a.quiet)
+    std::fprintf(stderr, "palmtree run: %s, model %s, %d thread%s\n", src->description().c_str(),
+                 model_path.c_str(), a.threads, a.threads == 1 ? "" : "s");
+
+  struct sigaction sa {};
+  sa.sa_handler = on_signal;
+  sigemptyset(&sa.sa_mask);
+  sa.sa_flags = 0;  // no SA_RESTART: blocking calls return early
+  struct sigaction old_int {
+  }, old_term{};
+  sigaction(SIGINT, &sa, &old_int);
+  sigaction(SIGTERM, &sa, &old_term);
+  g_stop = 0;
+
+  Tally tally;
+  for (auto& v : tally.stage) v.reserve(4096);
+  tally.total.reserve(4096);
+  tally.latency.reserve(4096);
+  Clock::time_point last_live{}, last_show{};
+
+  const auto write_show = [&](const Slot& sl) {
+    platform::RgbImage img = platform::colour_depth(DepthView{sl.depth.data(), sl.K});
+    if (sl.result.found) platform::draw_joints(img, sl.K, sl.result.joints);
+    platform::write_png(a.show, img);
+  };
+
+  // Prints slot i's estimate (after waiting for it) and frees the slot.
+  Workers workers(slots, a.threads > 1);
+  const auto collect = [&](std::size_t i) {
+    Slot& sl = *slots[i];
+    if (!sl.busy) return;
+    workers.wait(i);
+    const auto now = Clock::now();
+    const double latency_us = std::chrono::duration<double, std::micro>(now - sl.received).count();
+    const PoseResult& r = sl.result;
+    double err = -1.0;
+    if (sl.has_truth && r.found) {
+      double e = 0.0;
+      for (int j = 0; j < kNumJoints; ++j) e += (r.joints[j] - sl.truth[j]).norm();
+      err = e / kNumJoints;
+      tally.error_sum += err;
+      ++tally.error_frames;
+    }
+    if (tally.frames == 0) tally.first = now;
+    tally.last = now;
+    ++tally.frames;
+    if (r.found) {
+      ++tally.found;
+      tally.confidence_sum += r.mean_confidence();
+      for (int k = 0; k < kNumStages; ++k) tally.stage[k].push_back(r.stage_us[k]);
+    }
+    tally.total.push_back(r.total_us);
+    tally.latency.push_back(static_cast<float>(latency_us));
+    if (json) {
+      std::printf("%s\n", frame_json(sl, latency_us, err).dump().c_str());
+      std::fflush(stdout);
+    } else if (now - last_live > std::chrono::milliseconds(250)) {
+      last_live = now;
+      const double secs = std::chrono::duration<double>(tally.last - tally.first).count();
+      std::printf("\rframes %6llu  %5.1f fps  total %6.2f ms  hand %3.0f%%  confidence %.2f  %s",
+                  static_cast<unsigned long long>(tally.frames),
+                  secs > 0 ? static_cast<double>(tally.frames - 1) / secs : 0.0,
+                  r.total_us / 1000.0,
+                  100.0 * static_cast<double>(tally.found) / static_cast<double>(tally.frames),
+                  r.mean_confidence(), r.found ? "       " : "no hand");
+      std::fflush(stdout);
+    }
+    if (!a.show.empty() && now - last_show > std::chrono::milliseconds(500)) {
+      write_show(sl);
+      last_show = now;
+    }
+    sl.busy = false;
+  };
+
+  platform::RawDepthFrame frame;
+  frame.reserve(info.width, info.height);
+  const auto t0 = Clock::now();
+  std::uint64_t submitted = 0;
+  std::uint64_t errors = 0;
+  int consecutive_errors = 0;
+  int waited_ms = 0;
+  int rc = 0;
+  std::string reason = "interrupted";
+  std::size_t last_slot = 0;
+  for (;;) {
+    if (g_stop) break;
+    if (a.frames != 0 && submitted >= a.frames) {
+      reason = "frame limit reached";
+      break;
+    }
+    const int slice = std::min(200, a.timeout_ms - waited_ms);
+    const auto t_call = Clock::now();
+    s = src->next(frame, slice);
+    if (s.ok()) {
+      waited_ms = 0;
+      consecutive_errors = 0;
+      if (frame.width != info.width || frame.height != info.height) {
+        std::fprintf(stderr, "palmtree run: error: the source changed its frame size to %dx%d\n",
+                     frame.width, frame.height);
+        reason = "format changed";
+        rc = 1;
+        break;
+      }
+      const std::size_t i = static_cast<std::size_t>(submitted % slots.size());
+      collect(i);
+      Slot& sl = *slots[i];
+      sl.received = Clock::now();
+      platform::to_millimetres(frame, sl.depth);
+      sl.K = info.K;
+      sl.K.width = frame.width;
+      sl.K.height = frame.height;
+      sl.timestamp_us = frame.timestamp_us;
+      sl.sequence = frame.sequence;
+      sl.index = submitted;
+      sl.has_truth = synth != nullptr;
+      if (synth) sl.truth = synth->last_joints();
+      workers.submit(i);
+      last_slot = i;
+      ++submitted;
+      continue;
+    }
+    if (s.code == SourceCode::kTimeout) {
+      waited_ms += std::max(
+          1, static_cast<int>(
+                 std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - t_call)
+                     .count()));
+      if (waited_ms >= a.timeout_ms) {
+        waited_ms = 0;
+        if (!a.quiet)
+          std::fprintf(stderr, "palmtree run: warning: no frame for %d ms (stalled)\n",
+                       a.timeout_ms);
+      }
+      continue;
+    }
+    if (s.code == SourceCode::kEnd) {
+      reason = "source ended";
+      break;
+    }
+    if (s.code == SourceCode::kDisconnected) {
+      std::fprintf(stderr, "palmtree run: warning: %s\n", s.message.c_str());
+      bool back = false;
+      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                            std::chrono::duration<double>(a.reconnect_s));
+      while (a.reconnect_s > 0.0 && !g_stop && Clock::now() < until) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(100));
+        const platform::SourceStatus r = src->reopen();
+        if (r.ok()) {
+          back = true;
+          break;
+        }
+        if (r.code != SourceCode::kDisconnected) {
+          std::fprintf(stderr, "palmtree run: error: %s\n", r.message.c_str());
+          break;
+        }
+      }
+      if (!back) {
+        reason = "device disconnected";
+        rc = 3;
+        break;
+      }
+      const platform::SourceInfo again = src->info();
+      if (again.width != info.width || again.height != info.height) {
+        std::fprintf(stderr, "palmtree run: error: the device came back with another format\n");
+        reason = "format changed";
+        rc = 1;
+        break;
+      }
+      if (!a.quiet) std::fprintf(stderr, "palmtree run: reconnected\n");
+      continue;
+    }
+    ++errors;
+    std::fprintf(stderr, "palmtree run: warning: %s\n", s.message.c_str());
+    if (++consecutive_errors >= 5) {
+      reason = "repeated errors";
+      rc = 1;
+      break;
+    }
+  }
+  // Print what is still in flight, oldest first.
+  for (std::uint64_t k = 0; k < slots.size(); ++k)
+    collect(static_cast<std::size_t>((submitted + k) % slots.size()));
+  sigaction(SIGINT, &old_int, nullptr);
+  sigaction(SIGTERM, &old_term, nullptr);
+  if (!a.show.empty() && submitted > 0) write_show(*slots[last_slot]);
+  const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+  const platform::SourceStats st = src->stats();
+  src->stop();
+  src->close();
+  if (!json) std::printf("\n");
+  std::fprintf(report, "palmtree run: stopped: %s\n", reason.c_str());
+  print_table(report, tally, secs, st);
+  if (st.disconnects > 0 || st.reconnects > 0 || errors > 0)
+    std::fprintf(report, "disconnects %llu, reconnects %llu, errors %llu\n",
+                 static_cast<unsigned long long>(st.disconnects),
+                 static_cast<unsigned long long>(st.reconnects),
+                 static_cast<unsigned long long>(errors));
+  return rc;
+}
+
+const Registrar reg(
+    "run", "Estimate the hand pose of every frame of a live source (camera, replay, synthetic)",
+    [](CLI::App& sub) -> std::function<int()> {
+      auto a = std::make_shared<RunArgs>();
+      sub.add_option("--source", a->source,
+                     "Source spec: v4l2:/dev/video0[?unit=0.125], libcamera:ID, replay:PATH, "
+                     "synth[?fps=30&seed=1&w=320&h=240&clutter=1] (see docs/device.md)")
+          ->required();
+      sub.add_option("--model", a->model, "Pose model (.ptpm); default: the bundled one");
+      sub.add_option("--threads", a->threads,
+                     "Estimate this many frames at once, one pipeline per thread")
+          ->capture_default_str();
+      sub.add_flag("--json", a->json,
+                   "One JSON line per frame (the default when stdout is not a terminal)");
+      sub.add_option("--show", a->show,
+                     "Keep this PNG updated with the newest frame and its joints (twice a second)");
+      sub.add_option("--frames", a->frames, "Stop after N frames (0 = until the source ends)");
+      sub.add_option("--timeout-ms", a->timeout_ms, "Warn when no frame comes for this long")
+          ->capture_default_str();
+      sub.add_option("--reconnect", a->reconnect_s,
+                     "After a disconnect keep reopening the device for up to S seconds (0 = stop)")
+          ->check(CLI::NonNegativeNumber);
+      sub.add_flag("--quiet", a->quiet, "No start line and no stall warnings");
+      return [a] { return run_live(*a); };
+    });
+
+}  // namespace
+}  // namespace palmtree::cli

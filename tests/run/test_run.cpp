@@ -1,0 +1,273 @@
+// palmtree run, end to end: JSON lines on the synthetic source, the same joints with several
+// threads, a .ptrec replay of the synthetic frames giving the same joints as the live source,
+// Ctrl-C with the final latency table, --show, and clear errors.
+#include <fcntl.h>
+#include <palmtree/platform/recording.h>
+#include <palmtree/platform/synth_source.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <catch2/catch.hpp>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+extern char** environ;
+
+using namespace palmtree;
+using namespace palmtree::platform;
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+struct TempDir {
+  fs::path path;
+  TempDir() {
+    static int counter = 0;
+    path = fs::temp_directory_path() /
+           ("palmtree_run_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
+    fs::remove_all(path);
+    fs::create_directories(path);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path, ec);
+  }
+  std::string file(const std::string& n) const { return (path / n).string(); }
+};
+
+std::string slurp(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+bool contains(const std::string& s, const std::string& part) {
+  return s.find(part) != std::string::npos;
+}
+
+struct Child {
+  pid_t pid = -1;
+  std::string out, err;
+};
+
+Child spawn(const std::vector<std::string>& args, const TempDir& d) {
+  std::vector<std::string> argv = {PALMTREE_CLI};
+  argv.insert(argv.end(), args.begin(), args.end());
+  std::vector<char*> cargv;
+  for (auto& a : argv) cargv.push_back(a.data());
+  cargv.push_back(nullptr);
+  Child c;
+  static int n = 0;
+  c.out = d.file("out" + std::to_string(n));
+  c.err = d.file("err" + std::to_string(n++));
+  posix_spawn_file_actions_t fa;
+  posix_spawn_file_actions_init(&fa);
+  posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
+  posix_spawn_file_actions_addopen(&fa, 1, c.out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  posix_spawn_file_actions_addopen(&fa, 2, c.err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  if (posix_spawn(&c.pid, cargv[0], &fa, nullptr, cargv.data(), environ) != 0) c.pid = -1;
+  posix_spawn_file_actions_destroy(&fa);
+  return c;
+}
+
+int wait_exit(const Child& c) {
+  int status = 0;
+  if (c.pid < 0 || waitpid(c.pid, &status, 0) != c.pid) return -1;
+  return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+}
+
+struct Result {
+  int code = -1;
+  std::vector<json> lines;
+  std::string out, err;
+};
+
+Result run_cli(const std::vector<std::string>& args) {
+  TempDir d;
+  const Child c = spawn(args, d);
+  Result r;
+  r.code = wait_exit(c);
+  r.out = slurp(c.out);
+  r.err = slurp(c.err);
+  std::istringstream in(r.out);
+  std::string line;
+  while (std::getline(in, line))
+    if (!line.empty()) r.lines.push_back(json::parse(line));
+  return r;
+}
+
+void check_line(const json& j, std::uint64_t frame) {
+  CHECK(j.at("frame").get<std::uint64_t>() == frame);
+  REQUIRE(j.at("joints").size() == 21);
+  for (const auto& p : j.at("joints")) REQUIRE(p.size() == 3);
+  CHECK(j.at("stage_us").size() == 8);
+  for (const char* s : {"segment", "normals", "wrist", "mcp", "palm", "pip", "dip", "tip"})
+    CHECK(j.at("stage_us").contains(s));
+  CHECK(j.contains("confidence"));
+  CHECK(j.contains("timestamp_us"));
+  CHECK(j.at("total_us").get<double>() >= 0);
+}
+
+}  // namespace
+
+TEST_CASE("run: JSON lines on the synthetic source, near the synthetic truth", "[run]") {
+  const Result r =
+      run_cli({"run", "--source", "synth?speed=fast&seed=3", "--frames", "8", "--json"});
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  REQUIRE(r.lines.size() == 8);
+  int found = 0;
+  double err = 0;
+  for (std::size_t i = 0; i < r.lines.size(); ++i) {
+    const json& j = r.lines[i];
+    check_line(j, i);
+    CHECK(j.at("sequence").get<std::uint32_t>() == i);
+    CHECK(j.at("timestamp_us").get<std::int64_t>() == std::llround(i * 1e6 / 30.0));
+    if (j.at("found").get<bool>()) {
+      ++found;
+      REQUIRE(j.contains("truth_error_mm"));
+      err += j.at("truth_error_mm").get<double>();
+      CHECK(j.at("hand_points").get<int>() > 0);
+      CHECK(j.at("stage_us").at("segment").get<long>() > 0);
+    }
+  }
+  REQUIRE(found >= 6);
+  // The bundled model's mean error on held-out synthetic hands is under 35 mm (tests/pipeline).
+  CHECK(err / found < 40.0);
+  // The final table: every stage with its percentiles.
+  CHECK(contains(r.err, "stopped: frame limit reached"));
+  CHECK(contains(r.err, "p50"));
+  CHECK(contains(r.err, "p99"));
+  for (const char* s : {"segment", "normals", "wrist", "mcp", "palm", "pip", "dip", "tip", "total"})
+    CHECK(contains(r.err, std::string("\n") + s));
+}
+
+TEST_CASE("run: several threads give the same joints in the same order", "[run]") {
+  const Result one =
+      run_cli({"run", "--source", "synth?speed=fast&seed=4", "--frames", "6", "--json"});
+  const Result three = run_cli(
+      {"run", "--source", "synth?speed=fast&seed=4", "--frames", "6", "--json", "--threads", "3"});
+  REQUIRE(one.code == 0);
+  REQUIRE(three.code == 0);
+  REQUIRE(one.lines.size() == 6);
+  REQUIRE(three.lines.size() == 6);
+  for (std::size_t i = 0; i < 6; ++i) {
+    CHECK(three.lines[i].at("frame") == i);
+    CHECK(three.lines[i].at("joints") == one.lines[i].at("joints"));
+    CHECK(three.lines[i].at("found") == one.lines[i].at("found"));
+  }
+}
+
+TEST_CASE("run: a .ptrec replay of synthetic frames gives the live source's joints", "[run]") {
+  TempDir d;
+  const std::string rec = d.file("synth.ptrec");
+  {
+    SynthSource s(synth_options_from_spec(parse_source_spec("synth?speed=fast&seed=6")));
+    REQUIRE(s.open().ok());
+    REQUIRE(s.start().ok());
+    RecordingInfo ri;
+    ri.width = s.info().width;
+    ri.height = s.info().height;
+    ri.unit_mm = s.info().unit_mm;
+    ri.has_intrinsics = true;
+    ri.K = s.info().K;
+    RecordingWriter w(rec, ri);
+    RawDepthFrame f;
+    for (int i = 0; i < 4; ++i) {
+      REQUIRE(s.next(f, 0).ok());
+      w.write(f);
+    }
+    w.close();
+  }
+  const Result live =
+      run_cli({"run", "--source", "synth?speed=fast&seed=6", "--frames", "4", "--json"});
+  const Result replay = run_cli({"run", "--source", "replay:" + rec + "?speed=fast", "--json"});
+  INFO(replay.err);
+  REQUIRE(live.code == 0);
+  REQUIRE(replay.code == 0);
+  CHECK(contains(replay.err, "stopped: source ended"));
+  REQUIRE(replay.lines.size() == 4);
+  for (std::size_t i = 0; i < 4; ++i) {
+    check_line(replay.lines[i], i);
+    CHECK_FALSE(replay.lines[i].contains("truth_error_mm"));
+    CHECK(replay.lines[i].at("joints") == live.lines[i].at("joints"));
+  }
+}
+
+TEST_CASE("run: Ctrl-C stops cleanly and prints the latency table", "[run]") {
+  TempDir d;
+  const std::string png = d.file("show.png");
+  const Child c =
+      spawn({"run", "--source", "synth?fps=20&w=160&h=120", "--json", "--show", png}, d);
+  REQUIRE(c.pid > 0);
+  // Wait (at most 120 s, for slow sanitizer builds) until a few frames were printed.
+  int lines = 0;
+  bool exited = false;
+  int status = 0;
+  for (int k = 0; k < 1200 && lines < 3 && !exited; ++k) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    const std::string out = slurp(c.out);
+    lines = static_cast<int>(std::count(out.begin(), out.end(), '\n'));
+    exited = waitpid(c.pid, &status, WNOHANG) == c.pid;
+  }
+  INFO(slurp(c.err));
+  REQUIRE_FALSE(exited);
+  REQUIRE(lines >= 3);
+  ::kill(c.pid, SIGINT);
+  const int code = wait_exit(c);
+  const std::string err = slurp(c.err);
+  INFO(err);
+  CHECK(code == 0);
+  CHECK(contains(err, "stopped: interrupted"));
+  CHECK(contains(err, "p95"));
+  CHECK(contains(err, "latency"));
+  // Every line printed is a whole JSON line.
+  std::istringstream in(slurp(c.out));
+  std::string line;
+  int parsed = 0;
+  while (std::getline(in, line)) {
+    CHECK_NOTHROW(json::parse(line));
+    ++parsed;
+  }
+  CHECK(parsed >= 3);
+  // --show left a PNG of the newest frame.
+  const std::string p = slurp(png);
+  REQUIRE(p.size() > 8);
+  CHECK(p.substr(1, 3) == "PNG");
+}
+
+TEST_CASE("run: bad sources and options fail with a clear message", "[run]") {
+  Result r = run_cli({"run", "--source", "bogus:x"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "unknown source kind 'bogus'"));
+  r = run_cli({"run", "--source", "synth?colour=1"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "unknown parameter 'colour'"));
+  r = run_cli({"run", "--source", "replay:/no/such/file.ptrec"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "/no/such/file.ptrec"));
+  r = run_cli({"run", "--source", "v4l2:/dev/palmtree-no-such-video"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "no such device node"));
+  r = run_cli({"run", "--source", "synth", "--threads", "0"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "--threads"));
+  r = run_cli({"run", "--source", "synth", "--model", "/no/such/model.ptpm"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "/no/such/model.ptpm"));
+  // libcamera: not built in, or built and no such camera; either way a clear error.
+  r = run_cli({"run", "--source", "libcamera:/no/such/camera"});
+  CHECK(r.code == 1);
+  CHECK(contains(r.err, "libcamera"));
+}
