@@ -1,0 +1,113 @@
+// palmtree profile: per-stage wall time of the runtime Estimator over a dataset or synthetic
+// frames: p50/p95/p99 per stage and for the whole frame, and frames per second.
+#include <palmtree/estimator.h>
+#include <palmtree/train/metrics.h>
+
+#include <algorithm>
+#include <nlohmann/json.hpp>
+
+#include "pose_common.h"
+
+namespace palmtree::cli {
+namespace {
+
+struct ProfileArgs {
+  std::string dataset, model, json;
+  int synth = 0, threads = 2, limit = 1000, repeat = 1;
+  std::uint64_t seed = 1000;
+  bool pipelined = false;
+};
+
+int run_profile(const ProfileArgs& a) {
+  if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
+    throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
+  if (a.repeat < 1) throw train::Error("--repeat must be at least 1");
+  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, train::SynthConfig{}, a.limit);
+  // Every frame is loaded before timing, so the figures are the runtime's alone.
+  std::vector<train::Frame> frames;
+  frames.reserve(fs.count);
+  int max_w = 1, max_h = 1;
+  for (std::size_t i = 0; i < fs.count; ++i) {
+    frames.push_back(fs.frame(i));
+    max_w = std::max(max_w, frames.back().width());
+    max_h = std::max(max_h, frames.back().height());
+  }
+  const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
+  train::LoadedPoseModel model(model_path);
+
+  EstimatorConfig cfg;
+  cfg.max_width = max_w;
+  cfg.max_height = max_h;
+  cfg.threads = a.threads;
+  cfg.parallelism = a.pipelined ? Parallelism::kAcrossFrames : Parallelism::kWithinFrame;
+  const std::size_t total = frames.size() * static_cast<std::size_t>(a.repeat);
+  cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
+  Estimator est;
+  if (est.create(model.view(), cfg) != Status::kOk)
+    throw train::Error(model_path + ": " + est.error());
+
+  int no_hand = 0;
+  Estimate e;
+  for (int r = 0; r < a.repeat; ++r) {
+    if (!a.pipelined) {
+      for (const auto& f : frames) no_hand += est.estimate(f.view(), &e) == Status::kNoHand;
+      continue;
+    }
+    std::size_t next = 0;
+    while (next < frames.size() || est.in_flight() > 0) {
+      while (next < frames.size() && est.in_flight() < est.slots()) {
+        if (est.submit(frames[next].view(), next) != Status::kOk)
+          throw train::Error(frames[next].source + ": " + est.error());
+        ++next;
+      }
+      no_hand += est.collect(&e) == Status::kNoHand;
+    }
+  }
+  const Profiler& p = est.profiler();
+  std::printf("%d frames x %d, %d thread%s (%s), model %s\n", static_cast<int>(frames.size()),
+              a.repeat, a.threads, a.threads == 1 ? "" : "s",
+              a.pipelined ? "frames pipelined" : "within each frame", model_path.c_str());
+  if (no_hand)
+    std::printf("frames without a hand: %d (their stages after normals are 0)\n", no_hand);
+  std::printf("%-10s %9s %9s %9s\n", "stage", "p50 ms", "p95 ms", "p99 ms");
+  nlohmann::json stages = nlohmann::json::object();
+  for (int s = 0; s < kNumStages; ++s) {
+    const Percentiles q = p.stage(s);
+    std::printf("%-10s %9.3f %9.3f %9.3f\n", kStageNames[s], q.p50, q.p95, q.p99);
+    stages[kStageNames[s]] = {{"p50", q.p50}, {"p95", q.p95}, {"p99", q.p99}};
+  }
+  const Percentiles t = p.total();
+  std::printf("%-10s %9.3f %9.3f %9.3f\n", "frame", t.p50, t.p95, t.p99);
+  std::printf("fps %.1f\n", p.fps());
+  if (!a.json.empty()) {
+    nlohmann::json j;
+    j["threads"] = a.threads;
+    j["frames"] = p.frames();
+    j["fps"] = p.fps();
+    j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
+    j["stages"] = stages;
+    train::write_text_file(a.json, j.dump(2));
+  }
+  return 0;
+}
+
+Registrar reg("profile", "Per-stage p50/p95/p99 and frames per second of the runtime",
+              [](CLI::App& sub) {
+                auto a = std::make_shared<ProfileArgs>();
+                sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
+                sub.add_option("--synth", a->synth, "Profile N synthetic frames instead");
+                sub.add_option("--seed", a->seed, "Seed of the synthetic frames (default 1000)");
+                sub.add_option("--limit", a->limit, "At most this many frames (default 1000)");
+                sub.add_option("--repeat", a->repeat, "Passes over the frames (default 1)");
+                sub.add_option("--threads", a->threads, "Runtime threads (default 2)");
+                sub.add_flag("--pipelined", a->pipelined,
+                             "Pipeline frames over the threads (throughput) instead of "
+                             "splitting each frame (latency)");
+                sub.add_option("--model", a->model, "Pose model (.ptpm); default: bundled");
+                sub.add_option("--json", a->json,
+                               "Write threads, frames, fps, total_ms and stages (ms) as JSON");
+                return [a] { return run_profile(*a); };
+              });
+
+}  // namespace
+}  // namespace palmtree::cli

@@ -1,0 +1,153 @@
+// palmtree::Estimator: the fixed-memory, multi-threaded runtime front end (docs/runtime.md).
+//
+//   palmtree::Estimator est;
+//   palmtree::EstimatorConfig cfg;            // 320 x 240, 2 threads
+//   if (est.create(model_view, cfg) != palmtree::Status::kOk) puts(est.error());
+//   palmtree::Estimate out;
+//   est.estimate(depth_view, &out);           // 21 joints, confidences, per-stage times
+//
+// Memory: create() sizes every buffer (frame preprocessing, vote storage, profiler ring) for the
+// model and the largest frame; estimate()/submit()/collect() never allocate. With a caller
+// block, every buffer lands inside it (bytes_needed() tells its size, measured by a counting
+// Arena running the same create()).
+//
+// Threads: a fixed pool of cfg.threads threads (the caller counts as one) made at create.
+//  * Parallelism::kWithinFrame (default): one frame at a time, its work spread over the threads
+//    (the MCP stage's points in contiguous parts with per-part vote buffers merged in point
+//    order, its five joints' mean shifts, the five fingers) -- lower latency.
+//  * Parallelism::kAcrossFrames: up to cfg.threads frames in flight (submit/collect), each on
+//    its own thread with its own buffers -- higher throughput.
+// The joints and confidences are bit-identical whatever the thread count and mode, and equal to
+// PosePipeline's (the same stage functions, the votes in the same order).
+#pragma once
+
+#include <palmtree/arena.h>
+#include <palmtree/pipeline.h>
+#include <palmtree/profiler.h>
+#include <palmtree/thread_pool.h>
+#include <palmtree/types.h>
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+
+namespace palmtree {
+
+enum class Status : int {
+  kOk = 0,
+  kNoHand = 1,          // the frame was processed; no hand was found (joints are zero)
+  kFrameTooLarge = 2,   // wider or taller than create's maximum
+  kBadFrame = 3,        // null depth, non-positive size or invalid intrinsics
+  kBadArgument = 4,     // bad configuration, null output pointer, ...
+  kBadModel = 5,        // the model does not validate
+  kArenaTooSmall = 6,   // the caller's block is smaller than bytes_needed()
+  kNotCreated = 7,      // create() has not succeeded
+  kBusy = 8,            // submit: every slot is in flight; estimate: frames are in flight
+  kNothingPending = 9,  // collect: no frame submitted
+  kOutOfMemory = 10,    // C API: the handle could not be allocated
+};
+const char* status_name(Status s);
+
+enum class Parallelism : std::uint8_t { kWithinFrame = 0, kAcrossFrames = 1 };
+
+struct EstimatorConfig {
+  int max_width = 320;  // largest frame estimate() accepts
+  int max_height = 240;
+  int threads = 2;  // in [1, ThreadPool::kMaxThreads]; 1: no worker thread
+  Parallelism parallelism = Parallelism::kWithinFrame;
+  int profile_frames = 1024;  // profiler ring (0: no profiling)
+};
+
+// Eigen vectors are not zeroed by value-initialisation: the defined start of an Estimate.
+inline Joints zeroed_joints() {
+  Joints j;
+  for (auto& p : j) p.setZero();
+  return j;
+}
+
+struct Estimate {
+  Status status = Status::kNotCreated;
+  Joints joints = zeroed_joints();  // camera frame, mm, MSRA order; zero unless status == kOk
+  std::array<float, kNumJoints> confidence{};
+  std::array<float, kNumStages> stage_us{};  // wall time per stage (kStageNames), microseconds
+  float total_us = 0;                        // the whole frame
+  int hand_points = 0;
+  std::uint64_t tag = 0;  // submit()'s tag (estimate(): 0)
+};
+
+class Estimator {
+ public:
+  Estimator();
+  ~Estimator();
+  Estimator(const Estimator&) = delete;
+  Estimator& operator=(const Estimator&) = delete;
+
+  // Bytes a caller block must hold for create(model, cfg, block, bytes) (0 if create fails).
+  static std::size_t bytes_needed(const PoseModelView& model, const EstimatorConfig& cfg);
+
+  // Sizes everything and starts the threads. The model (and what it points into) must outlive
+  // the estimator. arena: optional caller block of arena_bytes (any alignment); nullptr: heap.
+  // A failed create leaves the estimator empty (kNotCreated) with error() set.
+  Status create(const PoseModelView& model, const EstimatorConfig& cfg, void* arena = nullptr,
+                std::size_t arena_bytes = 0);
+  void destroy();
+  bool created() const { return m_ != nullptr; }
+
+  // One frame, synchronously. depth.K is the frame's intrinsics (its width/height the frame
+  // size). Returns out->status. Never allocates. kBusy while submitted frames are in flight.
+  Status estimate(const DepthView& depth, Estimate* out);
+  // 16-bit depth (sensor units; mm = value * mm_per_unit, 0 = none), converted into a buffer
+  // sized at create.
+  Status estimate(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+                  Estimate* out);
+
+  // Pipelining: submit copies the frame into a free slot (the caller may reuse its buffer at
+  // once) and starts it on a worker thread (slot 0 runs on the caller, inside collect());
+  // collect returns the oldest frame's estimate. At most slots() frames in flight.
+  Status submit(const DepthView& depth, std::uint64_t tag = 0);
+  Status submit(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+                std::uint64_t tag = 0);
+  Status collect(Estimate* out);
+  int in_flight() const { return in_flight_; }
+  int slots() const { return num_lanes_; }
+
+  // Per-stage times of every frame estimated or collected (a fixed ring).
+  const Profiler& profiler() const { return profiler_; }
+  Profiler& profiler() { return profiler_; }
+
+  const EstimatorConfig& config() const { return cfg_; }
+  int threads() const { return pool_.size(); }
+  // The last error or a description of the last non-kOk status ("" when none).
+  const char* error() const { return error_; }
+
+ private:
+  struct Lane;
+  struct Work;
+  Status fail(Status s, const char* fmt, ...) __attribute__((format(printf, 3, 4)));
+  Status check_frame(const Intrinsics& K, const void* depth) const;
+  Status load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16, float mm_per_unit,
+                   const Intrinsics& K, bool copy_float);
+  void run_lane(Lane& lane, bool parallel);
+  void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
+               const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
+  static void lane_job(void* ctx);
+  void finish(Lane& lane, Estimate* out);
+
+  const PoseModelView* m_ = nullptr;
+  EstimatorConfig cfg_{};
+  ThreadPool pool_;
+  Lane* lanes_ = nullptr;  // num_lanes_ of them, in lane_store_
+  int num_lanes_ = 0;
+  Buffer<std::uint8_t> lane_store_;
+  int budget_ = 0, trees_ = 0, parts_ = 1;
+  // Within-frame scratch: per-thread finger scratch and per-part MCP votes.
+  Buffer<StageScratch> finger_scratch_;
+  Buffer<Vote> part_votes_;  // parts x 5 joints x (mcp budget x trees)
+  Buffer<VoteBuffer> part_buffers_;
+  // Pipelining ring.
+  int head_ = 0, in_flight_ = 0;
+  Profiler profiler_;
+  char error_[256] = {};
+};
+
+}  // namespace palmtree

@@ -1,0 +1,462 @@
+#include <palmtree/estimator.h>
+#include <palmtree/flat_forest.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdarg>
+#include <cstdio>
+#include <new>
+
+namespace palmtree {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+float micros_since(Clock::time_point t0) {
+  return std::chrono::duration<float, std::micro>(Clock::now() - t0).count();
+}
+double seconds_now() {
+  return std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
+}
+
+constexpr int kMcpJoints = 5;
+
+std::uint32_t max_trees(const PoseModelView& m) {
+  std::uint32_t t = std::max(m.wrist.num_trees(), m.mcp.num_trees());
+  for (int k = 0; k < kNumFingers; ++k)
+    t = std::max({t, m.pip[k].num_trees(), m.dip[k].num_trees(), m.tip[k].num_trees(),
+                  m.finger[k].num_trees()});
+  return t;
+}
+
+int max_budget(const PoseModelView& m) {
+  return std::max({m.wrist_s.max_points, m.mcp_s.max_points, m.pip_s.max_points, m.dip_s.max_points,
+                   m.tip_s.max_points, m.finger_s.max_points, 1});
+}
+
+bool intrinsics_ok(const Intrinsics& K) {
+  return std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy) &&
+         K.fx > 0.f && K.fy > 0.f && K.width > 0 && K.height > 0;
+}
+
+// Runs f(task, thread) for every task on the pool (a captureless trampoline: no allocation).
+template <class F>
+void for_each_task(ThreadPool& pool, int count, F& f) {
+  pool.parallel_for(
+      count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
+}
+
+void cast(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
+          const Eigen::Matrix3f& R, VoteBuffer* buffers) {
+  if (f.flat != nullptr)
+    add_votes(*f.flat, ctx, p, R, buffers);
+  else
+    add_votes(f.tree, ctx, p, R, buffers);
+}
+
+}  // namespace
+
+const char* status_name(Status s) {
+  switch (s) {
+    case Status::kOk:
+      return "ok";
+    case Status::kNoHand:
+      return "no hand";
+    case Status::kFrameTooLarge:
+      return "frame too large";
+    case Status::kBadFrame:
+      return "bad frame";
+    case Status::kBadArgument:
+      return "bad argument";
+    case Status::kBadModel:
+      return "bad model";
+    case Status::kArenaTooSmall:
+      return "arena too small";
+    case Status::kNotCreated:
+      return "not created";
+    case Status::kBusy:
+      return "busy";
+    case Status::kNothingPending:
+      return "nothing pending";
+    case Status::kOutOfMemory:
+      return "out of memory";
+  }
+  return "unknown status";
+}
+
+// One frame's worth of buffers: preprocessing, the serial stages' scratch, a frame copy.
+struct Estimator::Lane {
+  Estimator* owner = nullptr;
+  int index = 0;
+  FramePrep prep;
+  StageScratch scratch;
+  Buffer<float> depth;  // submit's copy / 16-bit conversion (max_w x max_h)
+  DepthView view{};
+  bool pending = false;  // loaded, not yet run (slot 0 runs inside collect)
+  bool parallel = false;
+  Estimate result{};
+  std::uint64_t tag = 0;
+};
+
+Estimator::Estimator() = default;
+Estimator::~Estimator() { destroy(); }
+
+Status Estimator::fail(Status s, const char* fmt, ...) {
+  va_list ap;
+  va_start(ap, fmt);
+  std::vsnprintf(error_, sizeof error_, fmt, ap);
+  va_end(ap);
+  return s;
+}
+
+void Estimator::destroy() {
+  pool_.stop();
+  for (int i = 0; i < num_lanes_; ++i) lanes_[i].~Lane();
+  lanes_ = nullptr;
+  num_lanes_ = 0;
+  // Release (or, for arena blocks, forget) every buffer.
+  Buffer<std::uint8_t>().swap(lane_store_);
+  Buffer<StageScratch>().swap(finger_scratch_);
+  Buffer<Vote>().swap(part_votes_);
+  Buffer<VoteBuffer>().swap(part_buffers_);
+  profiler_ = Profiler();
+  m_ = nullptr;
+  head_ = in_flight_ = 0;
+}
+
+std::size_t Estimator::bytes_needed(const PoseModelView& model, const EstimatorConfig& cfg) {
+  Arena counter(nullptr, 0);
+  Estimator probe;
+  {
+    ArenaScope scope(&counter);
+    if (probe.create(model, cfg) != Status::kOk) return 0;
+  }
+  probe.destroy();
+  return counter.used();
+}
+
+Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg, void* arena_mem,
+                         std::size_t arena_bytes) {
+  destroy();
+  error_[0] = '\0';
+  if (cfg.max_width <= 0 || cfg.max_height <= 0 || cfg.max_width > 8192 || cfg.max_height > 8192)
+    return fail(Status::kBadArgument, "max frame size %dx%d not in [1, 8192]", cfg.max_width,
+                cfg.max_height);
+  if (cfg.threads < 1 || cfg.threads > ThreadPool::kMaxThreads)
+    return fail(Status::kBadArgument, "threads %d not in [1, %d]", cfg.threads,
+                ThreadPool::kMaxThreads);
+  if (cfg.profile_frames < 0 || cfg.profile_frames > (1 << 24))
+    return fail(Status::kBadArgument, "profile_frames %d not in [0, 2^24]", cfg.profile_frames);
+  if (!model.validate()) return fail(Status::kBadModel, "the model does not validate");
+
+  Arena arena(arena_mem, arena_bytes);
+  bool ok = true;
+  {
+    // With a caller block, everything below is placed in it; otherwise the current arena (a
+    // counting one in bytes_needed) or the heap.
+    ArenaScope scope(arena_mem != nullptr ? &arena : current_arena());
+    cfg_ = cfg;
+    budget_ = max_budget(model);
+    trees_ = static_cast<int>(max_trees(model));
+    const bool across = cfg.parallelism == Parallelism::kAcrossFrames;
+    num_lanes_ = across ? cfg.threads : 1;
+    parts_ = across ? 1 : cfg.threads;
+    lane_store_.assign(sizeof(Lane) * static_cast<std::size_t>(num_lanes_), 0);
+    lanes_ = reinterpret_cast<Lane*>(lane_store_.data());
+    const std::size_t px = static_cast<std::size_t>(cfg.max_width) * cfg.max_height;
+    for (int i = 0; i < num_lanes_; ++i) {
+      Lane* l = new (&lanes_[i]) Lane();
+      l->owner = this;
+      l->index = i;
+      ok = ok && l->prep.init(cfg.max_width, cfg.max_height, model);
+      l->scratch.reserve(kMcpJoints, budget_ * trees_, budget_);
+      l->depth.assign(px, 0.f);
+    }
+    if (!across) {
+      finger_scratch_.resize(static_cast<std::size_t>(cfg.threads));
+      finger_scratch_[0] = StageScratch();  // thread 0 uses the lane's scratch
+      for (int t = 1; t < cfg.threads; ++t)
+        finger_scratch_[t].reserve(3, budget_ * trees_, budget_);
+      const std::size_t cap = static_cast<std::size_t>(model.mcp_s.max_points) * trees_;
+      part_votes_.assign(static_cast<std::size_t>(parts_) * kMcpJoints * cap, Vote{});
+      part_buffers_.resize(static_cast<std::size_t>(parts_) * kMcpJoints);
+      for (std::size_t b = 0; b < part_buffers_.size(); ++b)
+        part_buffers_[b] = VoteBuffer(part_votes_.data() + b * cap, static_cast<int>(cap));
+    }
+    ok = ok && profiler_.init(cfg.profile_frames);
+  }
+  if (!ok) {
+    destroy();
+    return fail(Status::kBadModel, "cannot size the frame buffers for %dx%d with this model",
+                cfg.max_width, cfg.max_height);
+  }
+  if (arena.overflowed()) {
+    const std::size_t need = arena.used();
+    destroy();
+    return fail(Status::kArenaTooSmall, "arena of %zu bytes is too small: %zu needed", arena_bytes,
+                need);
+  }
+  if (!pool_.start(cfg.threads)) {
+    destroy();
+    return fail(Status::kBadArgument, "cannot start %d threads", cfg.threads);
+  }
+  m_ = &model;
+  return Status::kOk;
+}
+
+Status Estimator::check_frame(const Intrinsics& K, const void* depth) const {
+  if (m_ == nullptr) return Status::kNotCreated;
+  if (depth == nullptr || !intrinsics_ok(K)) return Status::kBadFrame;
+  if (K.width > cfg_.max_width || K.height > cfg_.max_height) return Status::kFrameTooLarge;
+  return Status::kOk;
+}
+
+Status Estimator::load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16,
+                            float mm_per_unit, const Intrinsics& K, bool copy_float) {
+  const Status s = check_frame(
+      K, fview != nullptr ? static_cast<const void*>(fview->depth) : static_cast<const void*>(u16));
+  if (s != Status::kOk) {
+    if (s == Status::kNotCreated) return fail(s, "the estimator is not created");
+    if (s == Status::kBadFrame)
+      return fail(s, "bad frame: null depth or invalid intrinsics (%dx%d, fx %g, fy %g)", K.width,
+                  K.height, static_cast<double>(K.fx), static_cast<double>(K.fy));
+    return fail(s, "frame %dx%d is larger than the estimator's maximum %dx%d", K.width, K.height,
+                cfg_.max_width, cfg_.max_height);
+  }
+  const std::size_t px = static_cast<std::size_t>(K.width) * K.height;
+  if (u16 != nullptr) {
+    if (!(std::isfinite(mm_per_unit) && mm_per_unit > 0.f))
+      return fail(Status::kBadArgument, "mm_per_unit %g must be positive",
+                  static_cast<double>(mm_per_unit));
+    float* d = lane.depth.data();
+    for (std::size_t i = 0; i < px; ++i) d[i] = static_cast<float>(u16[i]) * mm_per_unit;
+    lane.view = DepthView{d, K};
+  } else if (copy_float) {
+    std::copy(fview->depth, fview->depth + px, lane.depth.begin());
+    lane.view = DepthView{lane.depth.data(), K};
+  } else {
+    lane.view = DepthView{fview->depth, K};
+  }
+  return Status::kOk;
+}
+
+void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
+                        const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out) {
+  const PoseModelView& m = *m_;
+  const StageForest& f = m.mcp;
+  StageScratch& sc = lane.scratch;
+  if (!parallel || parts_ <= 1) {
+    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_s, sc, out);
+    return;
+  }
+  // The same selection as run_mcp_stage, then the selected points in parts_ contiguous ranges,
+  // each voting into its own buffers; concatenated in part order the votes are exactly the
+  // serial stage's (point order, then tree order), so the mean shifts see the same input.
+  const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
+  const int sel = select_points(pts, n, PointFilter::kInterior, wrist, m.mcp_s.radius_mm, budget,
+                                sc.indices.data());
+  const int* idx = sc.indices.data();
+  const int parts = parts_;
+  auto vote_part = [&](int part, int) {
+    VoteBuffer* b = &part_buffers_[static_cast<std::size_t>(part) * kMcpJoints];
+    for (int k = 0; k < kMcpJoints; ++k) b[k].clear();
+    const int lo = static_cast<int>(static_cast<long long>(sel) * part / parts);
+    const int hi = static_cast<int>(static_cast<long long>(sel) * (part + 1) / parts);
+    for (int i = lo; i < hi; ++i) {
+      const HandPoint& h = pts[idx[i]];
+      const LocalFrame fr = mcp_point_frame(h, wrist);
+      if (fr.valid) cast(f, ctx, h.p, fr.R, b);
+    }
+  };
+  for_each_task(pool_, parts, vote_part);
+  for (int k = 0; k < kMcpJoints; ++k) {
+    VoteBuffer& dst = sc.buffers[k];
+    dst.clear();
+    for (int p = 0; p < parts; ++p) {
+      const VoteBuffer& src = part_buffers_[static_cast<std::size_t>(p) * kMcpJoints + k];
+      const int room = std::min(src.count, dst.capacity - dst.count);
+      std::copy(src.data, src.data + room, dst.data + dst.count);
+      dst.count += room;
+      dst.dropped += src.dropped + (src.count - room);
+    }
+  }
+  auto shift_joint = [&](int k, int) {
+    MeanShiftParams mp;
+    mp.bandwidth = m.mcp_s.bandwidth_mm;
+    const VoteBuffer& b = sc.buffers[k];
+    const MeanShiftResult r = mean_shift(b.data, b.count, mp);
+    out[k].pos = r.mode;
+    out[k].confidence = r.confidence();
+    out[k].valid = r.valid;
+  };
+  for_each_task(pool_, kMcpJoints, shift_joint);
+}
+
+void Estimator::run_lane(Lane& lane, bool parallel) {
+  Estimate& r = lane.result;
+  r = Estimate{};
+  r.tag = lane.tag;
+  const auto t_all = Clock::now();
+  const bool ok = lane.prep.run(lane.view);
+  r.stage_us[kStageSegment] = lane.prep.segment_us();
+  r.stage_us[kStageNormals] = lane.prep.normals_us();
+  r.hand_points = lane.prep.num_points();
+  if (!ok) {
+    r.status = Status::kNoHand;
+    r.total_us = micros_since(t_all);
+    return;
+  }
+  const PoseModelView& m = *m_;
+  const FeatureContext ctx = lane.prep.context(lane.view);
+  const HandPoint* pts = lane.prep.points();
+  const int n = lane.prep.num_points();
+
+  auto t0 = Clock::now();
+  JointEstimate wrist;
+  run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
+  if (!wrist.valid) wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
+  r.joints[kWrist] = wrist.pos;
+  r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  r.stage_us[kStageWrist] = micros_since(t0);
+
+  t0 = Clock::now();
+  JointEstimate mcp[kMcpJoints];
+  run_mcp(lane, ctx, pts, n, wrist.pos, parallel, mcp);
+  r.stage_us[kStageMcp] = micros_since(t0);
+
+  t0 = Clock::now();
+  const PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  for (int k = 0; k < kNumFingers; ++k) {
+    r.joints[finger_joint(k, 0)] = palm.mcp[k];
+    r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
+  }
+  r.stage_us[kStagePalm] = micros_since(t0);
+
+  if (!parallel || pool_.size() <= 1) {
+    run_finger_stages(m, ctx, pts, n, palm, lane.scratch, r.joints, r.confidence.data(),
+                      &r.stage_us[kStagePip]);
+  } else {
+    // Fingers are independent given the palm: one task per finger, each thread with its own
+    // scratch (no state carries between stages), each finger writing only its own joints.
+    t0 = Clock::now();
+    float finger_us[kNumFingers][3] = {};
+    auto finger = [&](int k, int thread) {
+      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
+      run_finger(m, ctx, pts, n, palm, k, sc, r.joints, r.confidence.data(), finger_us[k]);
+    };
+    for_each_task(pool_, kNumFingers, finger);
+    // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
+    // proportion to their summed per-finger times.
+    const float wall = micros_since(t0);
+    float sum[3] = {0, 0, 0};
+    for (int k = 0; k < kNumFingers; ++k)
+      for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
+    const float all = sum[0] + sum[1] + sum[2];
+    for (int l = 0; l < 3; ++l) r.stage_us[kStagePip + l] = all > 0.f ? wall * sum[l] / all : 0.f;
+  }
+  r.status = Status::kOk;
+  r.hand_points = n;
+  r.total_us = micros_since(t_all);
+}
+
+void Estimator::finish(Lane& lane, Estimate* out) {
+  profiler_.record(lane.result.stage_us.data(), lane.result.total_us, seconds_now());
+  if (out != nullptr) *out = lane.result;
+  if (lane.result.status == Status::kNoHand)
+    fail(Status::kNoHand, "no hand in the frame (%d hand points)", lane.result.hand_points);
+}
+
+Status Estimator::estimate(const DepthView& depth, Estimate* out) {
+  if (out == nullptr) return fail(Status::kBadArgument, "null output");
+  *out = Estimate{};
+  if (in_flight_ > 0)
+    return out->status = fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
+  if (m_ == nullptr) return out->status = fail(Status::kNotCreated, "the estimator is not created");
+  Lane& lane = lanes_[0];
+  const Status s = load_lane(lane, &depth, nullptr, 0.f, depth.K, false);
+  if (s != Status::kOk) return out->status = s;
+  lane.tag = 0;
+  run_lane(lane, cfg_.parallelism == Parallelism::kWithinFrame);
+  finish(lane, out);
+  return out->status;
+}
+
+Status Estimator::estimate(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+                           Estimate* out) {
+  if (out == nullptr) return fail(Status::kBadArgument, "null output");
+  *out = Estimate{};
+  if (in_flight_ > 0)
+    return out->status = fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
+  if (m_ == nullptr) return out->status = fail(Status::kNotCreated, "the estimator is not created");
+  Lane& lane = lanes_[0];
+  const Status s = load_lane(lane, nullptr, depth, mm_per_unit, K, false);
+  if (s != Status::kOk) return out->status = s;
+  lane.tag = 0;
+  run_lane(lane, cfg_.parallelism == Parallelism::kWithinFrame);
+  finish(lane, out);
+  return out->status;
+}
+
+void Estimator::lane_job(void* ctx) {
+  Lane& lane = *static_cast<Lane*>(ctx);
+  lane.owner->run_lane(lane, false);
+}
+
+Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
+  if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
+  if (in_flight_ >= num_lanes_)
+    return fail(Status::kBusy, "all %d slots are in flight: collect first", num_lanes_);
+  Lane& lane = lanes_[(head_ + in_flight_) % num_lanes_];
+  const Status s = load_lane(lane, &depth, nullptr, 0.f, depth.K, true);
+  if (s != Status::kOk) return s;
+  lane.tag = tag;
+  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
+  lane.pending = true;
+  if (lane.index > 0) {
+    lane.pending = false;
+    pool_.post(lane.index, &Estimator::lane_job, &lane);
+  }
+  ++in_flight_;
+  return Status::kOk;
+}
+
+Status Estimator::submit(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+                         std::uint64_t tag) {
+  if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
+  if (in_flight_ >= num_lanes_)
+    return fail(Status::kBusy, "all %d slots are in flight: collect first", num_lanes_);
+  Lane& lane = lanes_[(head_ + in_flight_) % num_lanes_];
+  const Status s = load_lane(lane, nullptr, depth, mm_per_unit, K, true);
+  if (s != Status::kOk) return s;
+  lane.tag = tag;
+  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
+  lane.pending = true;
+  if (lane.index > 0) {
+    lane.pending = false;
+    pool_.post(lane.index, &Estimator::lane_job, &lane);
+  }
+  ++in_flight_;
+  return Status::kOk;
+}
+
+Status Estimator::collect(Estimate* out) {
+  if (out == nullptr) return fail(Status::kBadArgument, "null output");
+  *out = Estimate{};
+  if (m_ == nullptr) return out->status = fail(Status::kNotCreated, "the estimator is not created");
+  if (in_flight_ == 0)
+    return out->status = fail(Status::kNothingPending, "no submitted frame to collect");
+  Lane& lane = lanes_[head_];
+  if (lane.index == 0) {
+    if (lane.pending) run_lane(lane, lane.parallel);
+    lane.pending = false;
+  } else {
+    pool_.wait(lane.index);
+  }
+  head_ = (head_ + 1) % num_lanes_;
+  --in_flight_;
+  finish(lane, out);
+  return out->status;
+}
+
+}  // namespace palmtree

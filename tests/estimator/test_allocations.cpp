@@ -1,0 +1,189 @@
+// Zero heap allocations per frame: every malloc-family call (and so every operator new) of the
+// process is counted while frames are estimated. Without sanitizers the test binary interposes
+// malloc/calloc/realloc/free/memalign/aligned_alloc/posix_memalign over glibc's __libc_*
+// entry points; under ASan it installs the sanitizer's malloc/free hooks instead.
+#include <palmtree/estimator.h>
+#include <catch2/catch.hpp>
+
+#include <atomic>
+#include <cerrno>
+#include <cstddef>
+#include <cstdint>
+#include <cstdlib>
+#include <vector>
+
+#include "fixtures.h"
+
+namespace {
+std::atomic<bool> g_counting{false};
+std::atomic<long> g_allocs{0};
+inline void note_alloc() {
+  if (g_counting.load(std::memory_order_relaxed)) g_allocs.fetch_add(1, std::memory_order_relaxed);
+}
+}  // namespace
+
+#if defined(__SANITIZE_ADDRESS__)
+extern "C" int __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*,
+                                                                             std::size_t),
+                                                         void (*free_hook)(const volatile void*));
+namespace {
+void asan_malloc_hook(const volatile void*, std::size_t) { note_alloc(); }
+void asan_free_hook(const volatile void*) {}
+const bool g_hooked =
+    __sanitizer_install_malloc_and_free_hooks(asan_malloc_hook, asan_free_hook) != 0;
+}  // namespace
+#else
+extern "C" {
+void* __libc_malloc(std::size_t);
+void* __libc_calloc(std::size_t, std::size_t);
+void* __libc_realloc(void*, std::size_t);
+void* __libc_memalign(std::size_t, std::size_t);
+void __libc_free(void*);
+
+void* malloc(std::size_t n) {
+  note_alloc();
+  return __libc_malloc(n);
+}
+void* calloc(std::size_t a, std::size_t b) {
+  note_alloc();
+  return __libc_calloc(a, b);
+}
+void* realloc(void* p, std::size_t n) {
+  note_alloc();
+  return __libc_realloc(p, n);
+}
+void free(void* p) { __libc_free(p); }
+void* memalign(std::size_t a, std::size_t n) {
+  note_alloc();
+  return __libc_memalign(a, n);
+}
+void* aligned_alloc(std::size_t a, std::size_t n) {
+  note_alloc();
+  return __libc_memalign(a, n);
+}
+int posix_memalign(void** out, std::size_t a, std::size_t n) {
+  note_alloc();
+  void* p = __libc_memalign(a, n);
+  if (p == nullptr) return ENOMEM;
+  *out = p;
+  return 0;
+}
+}
+namespace {
+const bool g_hooked = true;
+}
+#endif
+
+using namespace palmtree;
+using namespace palmtree::test;
+
+namespace {
+
+struct Counted {
+  long allocs;
+  int frames, ok, no_hand, too_large;
+};
+
+// Runs `rounds` passes over the frames while counting, with the estimator created before.
+Counted run_counted(Estimator& est, const std::vector<train::Frame>& frames,
+                    const std::vector<std::vector<std::uint16_t>>& u16, int total, bool pipelined) {
+  Counted c{0, 0, 0, 0, 0};
+  Estimate e;
+  g_allocs = 0;
+  g_counting = true;
+  int i = 0;
+  while (c.frames < total) {
+    const std::size_t k = static_cast<std::size_t>(i++) % frames.size();
+    Status s;
+    if (pipelined) {
+      s = est.submit(frames[k].view(), k);
+      if (s == Status::kOk) {
+        ++c.frames;  // counted when collected below
+        if (est.in_flight() == est.slots()) {
+          est.collect(&e);
+          s = e.status;
+        } else {
+          continue;
+        }
+      }
+    } else if (k % 3 == 1) {
+      s = est.estimate(u16[k].data(), 1.0f, frames[k].K, &e);
+      ++c.frames;
+    } else {
+      s = est.estimate(frames[k].view(), &e);
+      ++c.frames;
+    }
+    c.ok += s == Status::kOk;
+    c.no_hand += s == Status::kNoHand;
+    c.too_large += s == Status::kFrameTooLarge;
+  }
+  while (pipelined && est.in_flight() > 0) {
+    est.collect(&e);
+    c.ok += e.status == Status::kOk;
+    c.no_hand += e.status == Status::kNoHand;
+  }
+  g_counting = false;
+  c.allocs = g_allocs.load();
+  return c;
+}
+
+}  // namespace
+
+TEST_CASE("allocations: the hook sees heap allocations (positive control)", "[estimator]") {
+  REQUIRE(g_hooked);
+  g_allocs = 0;
+  g_counting = true;
+  std::vector<int>* v = new std::vector<int>(100);
+  void* p = std::malloc(64);
+  g_counting = false;
+  std::free(p);
+  delete v;
+  CHECK(g_allocs.load() >= 3);
+}
+
+TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estimator]") {
+  const auto& model = default_model();
+  // Every frame rendered before counting: hands, odd sizes, no hand, too large.
+  std::vector<train::Frame> frames = hand_frames(24);
+  for (auto& f : hand_frames(4, 317, 233, 77)) frames.push_back(std::move(f));
+  for (auto& f : hand_frames(2, 161, 121, 78)) frames.push_back(std::move(f));
+  for (int kind = 0; kind < 3; ++kind) frames.push_back(empty_frame(320, 240, kind));
+  frames.push_back(empty_frame(199, 97, 0));
+  frames.push_back(empty_frame(640, 480, 1));  // larger than the maximum
+  frames.push_back(empty_frame(320, 241, 0));  // one row too many
+  std::vector<std::vector<std::uint16_t>> u16;
+  for (const auto& f : frames) {
+    std::vector<std::uint16_t> d(f.depth.size());
+    for (std::size_t i = 0; i < d.size(); ++i)
+      d[i] = static_cast<std::uint16_t>(std::min(f.depth[i], 65535.f));
+    u16.push_back(std::move(d));
+  }
+  for (int threads : {1, 2}) {
+    for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
+      Estimator est;
+      EstimatorConfig cfg;
+      cfg.threads = threads;
+      cfg.parallelism = mode;
+      cfg.profile_frames = 256;  // the ring wraps during the run
+      REQUIRE(est.create(model.view(), cfg) == Status::kOk);
+      const bool pipelined = mode == Parallelism::kAcrossFrames;
+      const Counted c = run_counted(est, frames, u16, 600, pipelined);
+      INFO("threads " << threads << (pipelined ? " pipelined" : " within-frame") << ": " << c.frames
+                      << " frames, " << c.ok << " ok, " << c.no_hand << " no hand, " << c.too_large
+                      << " too large");
+      CHECK(c.allocs == 0);
+      CHECK(c.ok > 300);
+      CHECK(c.no_hand >= 60);
+      if (!pipelined) CHECK(c.too_large >= 30);
+      // Reading the profile does not allocate either.
+      g_allocs = 0;
+      g_counting = true;
+      const Percentiles p = est.profiler().total();
+      const double fps = est.profiler().fps();
+      g_counting = false;
+      CHECK(g_allocs.load() == 0);
+      CHECK(p.p99 >= p.p50);
+      CHECK(fps > 0.0);
+    }
+  }
+}

@@ -1,0 +1,254 @@
+#include <palmtree/estimator.h>
+#include <palmtree/pipeline.h>
+#include <palmtree/profiler.h>
+#include <palmtree/thread_pool.h>
+#include <catch2/catch.hpp>
+
+#include <atomic>
+#include <cstring>
+#include <vector>
+
+#include "fixtures.h"
+
+using namespace palmtree;
+using namespace palmtree::test;
+
+TEST_CASE("thread pool: every task runs exactly once, on a valid thread", "[estimator]") {
+  for (int threads : {1, 2, 3, 5}) {
+    ThreadPool pool;
+    REQUIRE(pool.start(threads));
+    REQUIRE(pool.size() == threads);
+    for (int count : {1, 2, 7, 64}) {
+      std::vector<std::atomic<int>> hits(static_cast<std::size_t>(count));
+      struct Ctx {
+        std::vector<std::atomic<int>>* hits;
+        int threads;
+        std::atomic<int> bad_thread{0};
+      } ctx{&hits, threads};
+      for (int round = 0; round < 20; ++round)
+        pool.parallel_for(
+            count,
+            [](void* c, int task, int thread) {
+              auto* x = static_cast<Ctx*>(c);
+              (*x->hits)[static_cast<std::size_t>(task)]++;
+              if (thread < 0 || thread >= x->threads) x->bad_thread++;
+            },
+            &ctx);
+      for (auto& h : hits) CHECK(h.load() == 20);
+      CHECK(ctx.bad_thread.load() == 0);
+    }
+    // post / wait on every worker.
+    std::atomic<int> done{0};
+    for (int w = 1; w < threads; ++w)
+      REQUIRE(pool.post(
+          w, [](void* c) { static_cast<std::atomic<int>*>(c)->fetch_add(1); }, &done));
+    for (int w = 1; w < threads; ++w) pool.wait(w);
+    CHECK(done.load() == threads - 1);
+    CHECK_FALSE(pool.post(
+        threads, [](void*) {}, nullptr));  // no such worker
+  }
+  ThreadPool bad;
+  CHECK_FALSE(bad.start(0));
+  CHECK_FALSE(bad.start(ThreadPool::kMaxThreads + 1));
+}
+
+TEST_CASE("profiler: nearest-rank percentiles and fps over the ring", "[estimator]") {
+  Profiler p;
+  REQUIRE(p.init(100));
+  float stages[kNumStages] = {};
+  for (int i = 1; i <= 250; ++i) {  // the ring keeps frames 151..250
+    for (int s = 0; s < kNumStages; ++s) stages[s] = 1000.f * static_cast<float>(s + 1);
+    p.record(stages, 1000.f * static_cast<float>(i), 0.01 * i);
+  }
+  CHECK(p.frames() == 100);
+  CHECK(p.recorded() == 250);
+  const Percentiles t = p.total();
+  CHECK(t.p50 == Approx(200.f));  // ms: frames 151..250, the 50th value
+  CHECK(t.p95 == Approx(245.f));
+  CHECK(t.p99 == Approx(249.f));
+  CHECK(p.stage(kStageMcp).p50 == Approx(4.f));
+  CHECK(p.fps() == Approx(99.0 / 0.99));  // 99 intervals of 10 ms
+  p.clear();
+  CHECK(p.frames() == 0);
+  CHECK(p.total().p99 == 0.f);
+}
+
+TEST_CASE(
+    "estimator: the same joints as PosePipeline, bitwise, for 1, 2 and 3 threads and "
+    "both modes",
+    "[estimator]") {
+  const auto& model = default_model();
+  std::vector<train::Frame> frames = hand_frames(12);
+  frames.push_back(empty_frame(320, 240, 0));
+  PosePipeline ref;
+  REQUIRE(ref.init(model.view(), 320, 240));
+  std::vector<PoseResult> want;
+  for (const auto& f : frames) want.push_back(ref.estimate(f.view()));
+
+  int found = 0;
+  for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
+    for (int threads : {1, 2, 3}) {
+      Estimator est;
+      EstimatorConfig cfg;
+      cfg.threads = threads;
+      cfg.parallelism = mode;
+      REQUIRE(est.create(model.view(), cfg) == Status::kOk);
+      REQUIRE(est.threads() == threads);
+      for (std::size_t i = 0; i < frames.size(); ++i) {
+        Estimate e;
+        const Status s = est.estimate(frames[i].view(), &e);
+        CHECK(s == (want[i].found ? Status::kOk : Status::kNoHand));
+        CHECK(e.hand_points == want[i].hand_points);
+        if (!want[i].found) {
+          for (const auto& j : e.joints) CHECK(j.isZero());
+          continue;
+        }
+        ++found;
+        CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
+        CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
+              0);
+      }
+      // Pipelined: submit/collect in batches of slots(), results in submission order.
+      std::size_t next = 0, got = 0;
+      while (got < frames.size()) {
+        while (next < frames.size() && est.in_flight() < est.slots()) {
+          REQUIRE(est.submit(frames[next].view(), next) == Status::kOk);
+          ++next;
+        }
+        Estimate e;
+        est.collect(&e);
+        REQUIRE(e.tag == got);
+        if (!want[got].found) {
+          CHECK(e.status == Status::kNoHand);
+          ++got;
+          continue;
+        }
+        CHECK(std::memcmp(e.joints.data(), want[got].joints.data(), sizeof e.joints) == 0);
+        CHECK(std::memcmp(e.confidence.data(), want[got].confidence.data(), sizeof e.confidence) ==
+              0);
+        ++got;
+      }
+      Estimate e;
+      CHECK(est.collect(&e) == Status::kNothingPending);
+    }
+  }
+  CHECK(found >= 6 * 9);  // most rendered hands are found
+}
+
+TEST_CASE("estimator: statuses for bad, oversized, odd and handless frames", "[estimator]") {
+  const auto& model = default_model();
+  Estimator est;
+  Estimate e;
+  CHECK(est.estimate(hand_frames(1)[0].view(), &e) == Status::kNotCreated);
+  EstimatorConfig cfg;
+  cfg.threads = 2;
+  REQUIRE(est.create(model.view(), cfg) == Status::kOk);
+
+  const train::Frame big = empty_frame(321, 240, 1);
+  CHECK(est.estimate(big.view(), &e) == Status::kFrameTooLarge);
+  CHECK(e.status == Status::kFrameTooLarge);
+  CHECK(std::string(est.error()).find("321x240") != std::string::npos);
+  CHECK(est.submit(big.view()) == Status::kFrameTooLarge);
+  CHECK(est.in_flight() == 0);
+
+  DepthView null_view{nullptr, Intrinsics{}};
+  CHECK(est.estimate(null_view, &e) == Status::kBadFrame);
+  train::Frame f = hand_frames(1)[0];
+  DepthView bad_k = f.view();
+  bad_k.K.fx = 0.f;
+  CHECK(est.estimate(bad_k, &e) == Status::kBadFrame);
+  CHECK(est.estimate(f.view(), nullptr) == Status::kBadArgument);
+
+  for (int kind = 0; kind < 3; ++kind) {
+    CHECK(est.estimate(empty_frame(320, 240, kind).view(), &e) == Status::kNoHand);
+    CHECK(e.joints[kWrist].isZero());
+  }
+  // An odd size within the maximum.
+  const train::Frame odd = hand_frames(1, 317, 233)[0];
+  CHECK(est.estimate(odd.view(), &e) == Status::kOk);
+  CHECK(e.joints[kWrist].allFinite());
+  CHECK(e.joints[kWrist].z() > 100.f);
+
+  // 16-bit input in 0.5 mm units gives the float result of the converted depth.
+  std::vector<std::uint16_t> u16(f.depth.size());
+  std::vector<float> back(f.depth.size());
+  for (std::size_t i = 0; i < u16.size(); ++i) {
+    u16[i] = static_cast<std::uint16_t>(f.depth[i] * 2.f + 0.5f);
+    back[i] = static_cast<float>(u16[i]) * 0.5f;
+  }
+  Estimate a, b;
+  REQUIRE(est.estimate(u16.data(), 0.5f, f.K, &a) == Status::kOk);
+  REQUIRE(est.estimate(DepthView{back.data(), f.K}, &b) == Status::kOk);
+  CHECK(same_pose(a, b));
+  CHECK(est.estimate(u16.data(), 0.f, f.K, &a) == Status::kBadArgument);
+
+  // Submit copies the frame: the caller's buffer may change right after.
+  train::Frame g = f;
+  REQUIRE(est.submit(g.view(), 5) == Status::kOk);
+  CHECK(est.submit(g.view(), 6) == Status::kBusy);  // one slot in within-frame mode
+  CHECK(est.estimate(g.view(), &a) == Status::kBusy);
+  std::fill(g.depth.begin(), g.depth.end(), 0.f);
+  REQUIRE(est.collect(&a) == Status::kOk);
+  CHECK(a.tag == 5);
+  Estimate c;
+  REQUIRE(est.estimate(f.view(), &c) == Status::kOk);
+  CHECK(same_pose(a, c));
+
+  // Stage times are filled and add up to about the frame's time.
+  float sum = 0;
+  for (float t : c.stage_us) {
+    CHECK(t >= 0.f);
+    sum += t;
+  }
+  CHECK(sum > 0.f);
+  CHECK(sum <= c.total_us * 1.05f + 5.f);
+  CHECK(est.profiler().recorded() > 5);
+}
+
+TEST_CASE("estimator: bad configurations and models are refused with a message", "[estimator]") {
+  const auto& model = default_model();
+  Estimator est;
+  EstimatorConfig cfg;
+  cfg.threads = 0;
+  CHECK(est.create(model.view(), cfg) == Status::kBadArgument);
+  CHECK_FALSE(est.created());
+  CHECK(std::string(est.error()).find("threads") != std::string::npos);
+  cfg.threads = 2;
+  cfg.max_width = 0;
+  CHECK(est.create(model.view(), cfg) == Status::kBadArgument);
+  PoseModelView broken = model.view();
+  broken.mcp = StageForest{};
+  CHECK(est.create(broken, EstimatorConfig{}) == Status::kBadModel);
+  CHECK_FALSE(est.created());
+}
+
+TEST_CASE("estimator: everything inside a caller block sized by bytes_needed", "[estimator]") {
+  const auto& model = default_model();
+  for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
+    EstimatorConfig cfg;
+    cfg.parallelism = mode;
+    const std::size_t need = Estimator::bytes_needed(model.view(), cfg);
+    REQUIRE(need > 320u * 240u * 4u);  // at least the frame buffers
+    std::vector<std::uint8_t> block(need + Arena::kAlign);
+    {
+      // One byte short of the need (after the alignment slack) is refused.
+      Estimator small;
+      CHECK(small.create(model.view(), cfg, block.data() + 1, need - 1) == Status::kArenaTooSmall);
+      CHECK(std::string(small.error()).find(std::to_string(need)) != std::string::npos);
+    }
+    Estimator est;
+    REQUIRE(est.create(model.view(), cfg, block.data(), block.size()) == Status::kOk);
+    const train::Frame f = hand_frames(2)[1];
+    Estimate in_block, on_heap;
+    REQUIRE(est.estimate(f.view(), &in_block) == Status::kOk);
+    Estimator heap;
+    REQUIRE(heap.create(model.view(), cfg) == Status::kOk);
+    REQUIRE(heap.estimate(f.view(), &on_heap) == Status::kOk);
+    CHECK(same_pose(in_block, on_heap));
+    // A block with a larger maximum frame needs more.
+    EstimatorConfig vga = cfg;
+    vga.max_width = 640;
+    vga.max_height = 480;
+    CHECK(Estimator::bytes_needed(model.view(), vga) > need);
+  }
+}
