@@ -4,6 +4,17 @@
 //
 //   bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] [--seed S]
 //                 [--tree-model M]   (default models/normal_tree.ptn; skipped if missing)
+//                 [--noise on|off] [--quantum MM] [--sigma-scale X] [--ray-noise K]
+//                 [--only palmtree|pca]
+//
+// --noise off renders exact depth (no noise, no missing pixels); --quantum overrides the depth
+// quantisation step and --sigma-scale multiplies each frame's noise sd (analysis only: the
+// standard figures use the renderer's own sensor model). --ray-noise sets
+// PcaNormalParams::ray_noise_ratio (0 = plain PCA). --only skips the other methods.
+//
+// Columns: "interior" = hand pixels not on the silhouette, "sil" = silhouette pixels (which get
+// the in-plane silhouette normal, as the paper says), "band" = interior pixels within 2 px of
+// the silhouette.
 //
 // Without --dataset, N frames (default 40) are rendered with train::SynthGenerator (320 x 240,
 // sensor noise on). Every method gets the same input: the frame's depth restricted to the
@@ -48,6 +59,7 @@ struct Input {
   std::vector<float> masked_depth;  // depth restricted to the mask (0 elsewhere)
   std::vector<std::uint8_t> eval;   // hand pixels the error is measured on
   std::vector<std::uint8_t> sil;    // silhouette pixels of the mask
+  std::vector<std::uint8_t> band;   // non-silhouette pixels within 2 px (Chebyshev) of one
 };
 
 // One method under test. prepare() converts the input into the method's own format (untimed),
@@ -66,11 +78,12 @@ struct Method {
 
 // ---- palmtree -----------------------------------------------------------------------------
 // One entry per palmtree method.
-void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm,
-                          const std::string& tree_model) {
+void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm, float ray_noise,
+                          const std::string& tree_model, bool with_tree) {
   auto pca = std::make_shared<PcaNormals>();
   PcaNormalParams p;
   p.radius_mm = radius_mm;
+  if (ray_noise >= 0.f) p.ray_noise_ratio = ray_noise;
   if (!pca->init(w, h, p)) {
     std::fprintf(stderr, "bench_normals: bad radius %.1f\n", static_cast<double>(radius_mm));
     std::exit(1);
@@ -78,7 +91,7 @@ void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_m
   auto buf = std::make_shared<std::vector<float>>();
   auto in = std::make_shared<const Input*>(nullptr);
   char name[64];
-  std::snprintf(name, sizeof name, "palmtree PCA (r %.0f mm)", static_cast<double>(radius_mm));
+  std::snprintf(name, sizeof name, "palmtree PCA (r %g mm)", static_cast<double>(radius_mm));
   out.push_back({name,
                  [buf, in](const Input& i) {
                    *in = &i;
@@ -90,6 +103,7 @@ void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_m
                  },
                  [buf](const Input&, std::vector<float>& n) { n = *buf; }});
 
+  if (!with_tree) return;
   // The normal tree (docs/normal_tree.md), when its model is there.
   std::shared_ptr<train::NormalTreeHandle> tree;
   try {
@@ -230,6 +244,7 @@ Input make_input(train::Frame f) {
   in.masked_depth.assign(n, 0.f);
   in.eval.assign(n, 0);
   in.sil.assign(n, 0);
+  in.band.assign(n, 0);
   const bool has_normals = in.frame.normals.size() == 3 * n;
   for (int v = 0; v < in.frame.height(); ++v)
     for (int u = 0; u < in.frame.width(); ++u) {
@@ -243,11 +258,26 @@ Input make_input(train::Frame f) {
       if (labelled && !part::is_hand(in.frame.labels[i])) continue;
       in.eval[i] = 1;
     }
+  const int W = in.frame.width(), H = in.frame.height();
+  for (int v = 0; v < H; ++v)
+    for (int u = 0; u < W; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * W + u;
+      if (!in.mask[i] || in.sil[i]) continue;
+      for (int dv = -2; dv <= 2 && !in.band[i]; ++dv)
+        for (int du = -2; du <= 2; ++du) {
+          const int x = u + du, y = v + dv;
+          if (x < 0 || y < 0 || x >= W || y >= H) continue;
+          if (in.sil[static_cast<std::size_t>(y) * W + x]) {
+            in.band[i] = 1;
+            break;
+          }
+        }
+    }
   return in;
 }
 
 struct Score {
-  std::vector<double> errors, errors_inner;
+  std::vector<double> errors, errors_inner, errors_sil, errors_band;
   std::size_t pixels = 0, covered = 0;
 };
 
@@ -268,7 +298,8 @@ void score(const Input& in, const std::vector<float>& n, bool orient, Score& s) 
       if (orient && e[0] * p.x() + e[1] * p.y() + e[2] * p.z() > 0.f) dot = -dot;
       const double a = std::acos(std::clamp(dot, -1.0, 1.0)) * 180.0 / M_PI;
       s.errors.push_back(a);
-      if (!in.sil[i]) s.errors_inner.push_back(a);
+      (in.sil[i] ? s.errors_sil : s.errors_inner).push_back(a);
+      if (in.band[i]) s.errors_band.push_back(a);
     }
 }
 
@@ -288,9 +319,12 @@ double mean(const std::vector<double>& v) {
 int main(int argc, char** argv) {
   std::string dataset;
   int frames = 40, runs = 5;
-  float radius = 10.f;
+  float radius = PcaNormalParams{}.radius_mm;
   unsigned long long seed = 1;
   std::string tree_model = default_tree_model();
+  bool noise = true;
+  float quantum = -1.f, sigma_scale = -1.f, ray_noise = -1.f;
+  std::string only;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> const char* {
@@ -312,10 +346,21 @@ int main(int argc, char** argv) {
       seed = std::strtoull(next(), nullptr, 10);
     else if (a == "--tree-model")
       tree_model = next();
+    else if (a == "--noise")
+      noise = std::string(next()) != "off";
+    else if (a == "--quantum")
+      quantum = static_cast<float>(std::atof(next()));
+    else if (a == "--sigma-scale")
+      sigma_scale = static_cast<float>(std::atof(next()));
+    else if (a == "--ray-noise")
+      ray_noise = static_cast<float>(std::atof(next()));
+    else if (a == "--only")
+      only = next();
     else {
       std::fprintf(stderr,
                    "usage: bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] "
-                   "[--seed S] [--tree-model M]\n");
+                   "[--seed S] [--tree-model M] [--noise on|off] [--quantum MM] "
+                   "[--sigma-scale X] [--ray-noise K] [--only palmtree|pca]\n");
       return 2;
     }
   }
@@ -331,9 +376,19 @@ int main(int argc, char** argv) {
       source = dataset;
     } else {
       train::SynthConfig cfg;  // 320 x 240, sensor noise on
+      cfg.noise = noise;
       const train::SynthGenerator gen(cfg, seed);
-      for (int k = 0; k < frames; ++k) inputs.push_back(make_input(gen.render(k)));
-      source = "synthetic noisy hands, seed " + std::to_string(seed);
+      for (int k = 0; k < frames; ++k) {
+        train::SynthSample smp = gen.sample(static_cast<std::uint64_t>(k));
+        if (quantum > 0.f) smp.sensor.quantum = quantum;
+        if (sigma_scale >= 0.f) smp.sensor.sigma_scale *= sigma_scale;
+        train::Frame fr = gen.render(smp);
+        inputs.push_back(make_input(std::move(fr)));
+      }
+      source = std::string("synthetic ") + (noise ? "noisy" : "noise-free") + " hands, seed " +
+               std::to_string(seed);
+      if (quantum > 0.f) source += ", quantum " + std::to_string(quantum) + " mm";
+      if (sigma_scale >= 0.f) source += ", noise x" + std::to_string(sigma_scale);
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "bench_normals: %s\n", e.what());
@@ -356,17 +411,21 @@ int main(int argc, char** argv) {
   }
 
   std::vector<Method> methods;
-  add_palmtree_methods(methods, w, h, radius, tree_model);
+  add_palmtree_methods(methods, w, h, radius, ray_noise, tree_model, only != "pca");
+  const bool peers = only.empty();
+  (void)peers;
 #ifdef PALMTREE_BENCH_HAVE_PCL
-  using IINE = pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>;
-  add_pcl_method(methods, IINE::COVARIANCE_MATRIX, "COVARIANCE_MATRIX");
-  add_pcl_method(methods, IINE::AVERAGE_3D_GRADIENT, "AVERAGE_3D_GRADIENT");
+  if (peers) {
+    using IINE = pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal>;
+    add_pcl_method(methods, IINE::COVARIANCE_MATRIX, "COVARIANCE_MATRIX");
+    add_pcl_method(methods, IINE::AVERAGE_3D_GRADIENT, "AVERAGE_3D_GRADIENT");
+  }
 #endif
 #ifdef PALMTREE_BENCH_HAVE_OPENCV
   const bool same_camera = std::all_of(inputs.begin(), inputs.end(), [&](const Input& in) {
     return in.frame.K == inputs[0].frame.K;
   });
-  if (same_camera) {
+  if (same_camera && peers) {
     add_opencv_method(methods, w, h, inputs[0].frame.K, 7);
     add_opencv_method(methods, w, h, inputs[0].frame.K, 3);
   }
@@ -376,8 +435,13 @@ int main(int argc, char** argv) {
       "bench_normals: %zu frames %dx%d (%s), %d runs, %zu mask pixels, %zu hand pixels "
       "scored\n",
       inputs.size(), w, h, source.c_str(), runs, mask_pixels, eval_pixels);
-  std::printf("%-40s %9s %9s %9s %12s %9s\n", "method", "ms/frame", "mean deg", "median",
-              "non-sil mean", "coverage");
+  std::printf("%-40s %8s %8s %7s %9s %7s %7s %8s\n", "method", "ms/frame", "mean deg", "median",
+              "interior", "sil", "band", "coverage");
+  std::size_t sil_pixels = 0;
+  for (const Input& in : inputs)
+    for (std::size_t i = 0; i < in.eval.size(); ++i) sil_pixels += in.eval[i] && in.sil[i];
+  std::printf("scored pixels on the silhouette: %.1f %%\n",
+              100.0 * static_cast<double>(sil_pixels) / eval_pixels);
   std::vector<float> normals;
   for (Method& m : methods) {
     Score s;
@@ -397,8 +461,9 @@ int main(int argc, char** argv) {
       }
       run_ms.push_back(total / inputs.size());
     }
-    std::printf("%-40s %9.3f %9.2f %9.2f %12.2f %8.1f %%\n", m.name.c_str(), median(run_ms),
-                mean(s.errors), median(s.errors), mean(s.errors_inner),
+    std::printf("%-40s %8.3f %8.2f %7.2f %9.2f %7.2f %7.2f %6.1f %%\n", m.name.c_str(),
+                median(run_ms), mean(s.errors), median(s.errors), mean(s.errors_inner),
+                mean(s.errors_sil), mean(s.errors_band),
                 100.0 * static_cast<double>(s.covered) / s.pixels);
   }
 #ifndef PALMTREE_BENCH_HAVE_PCL

@@ -144,7 +144,95 @@ bool smallest_impl(const Sym3<T>& a, T v[3], T gap_eps, T* lambdas_out) {
   return eigenvector_impl(a, l[0], v, T(1e3) * std::numeric_limits<T>::epsilon());
 }
 
+template <typename T>
+bool smallest_fast_impl(const Sym3<T>& a, T v[3], T gap_eps, T* lambdas_out) {
+  // Adjugate (cofactor matrix; symmetric).
+  const T c00 = a.yy * a.zz - a.yz * a.yz, c01 = a.xz * a.yz - a.xy * a.zz,
+          c02 = a.xy * a.yz - a.xz * a.yy, c11 = a.xx * a.zz - a.xz * a.xz,
+          c12 = a.xy * a.xz - a.xx * a.yz, c22 = a.xx * a.yy - a.xy * a.xy;
+  const T c2 = a.xx + a.yy + a.zz;
+  const T c1 = c00 + c11 + c22;
+  const T c0 = a.xx * c00 + a.xy * c01 + a.xz * c02;
+  if (!(c2 > T(0)) || !std::isfinite(c2) || !std::isfinite(c1) || !std::isfinite(c0)) return false;
+  // Start: the column of the largest diagonal entry.
+  T w0, w1, w2;
+  if (c00 >= c11 && c00 >= c22) {
+    w0 = c00, w1 = c01, w2 = c02;
+  } else if (c11 >= c22) {
+    w0 = c01, w1 = c11, w2 = c12;
+  } else {
+    w0 = c02, w1 = c12, w2 = c22;
+  }
+  // adj / c1 has eigenvalues in [0, 1] and its largest is >= 1/3 (c1 = trace adj), so steps
+  // without normalisation neither overflow nor underflow; normalise every 4 steps.
+  const T sc = T(1) / c1;
+  if (!(sc > T(0)) || !std::isfinite(sc)) return false;
+  const T a00 = c00 * sc, a01 = c01 * sc, a02 = c02 * sc, a11 = c11 * sc, a12 = c12 * sc,
+          a22 = c22 * sc;
+  auto step = [&](int n) {
+    for (int k = 0; k < n; ++k) {
+      const T x = a00 * w0 + a01 * w1 + a02 * w2;
+      const T y = a01 * w0 + a11 * w1 + a12 * w2;
+      const T z = a02 * w0 + a12 * w1 + a22 * w2;
+      w0 = x, w1 = y, w2 = z;
+      if ((k & 3) == 3) {
+        const T len2 = w0 * w0 + w1 * w1 + w2 * w2;
+        if (!(len2 > T(0))) return false;
+        const T inv = T(1) / std::sqrt(len2);
+        w0 *= inv, w1 *= inv, w2 *= inv;
+      }
+    }
+    return true;
+  };
+  {
+    // The start column, unit length (its entries are up to c1 in size).
+    const T len2 = w0 * w0 + w1 * w1 + w2 * w2;
+    if (!(len2 > T(0)) || !std::isfinite(len2)) return false;
+    const T inv = T(1) / std::sqrt(len2);
+    w0 *= inv, w1 *= inv, w2 *= inv;
+  }
+  T l[3];
+  auto values = [&]() {
+    // mu = w^T adj w ~ l1 l2; l0 = det / (l1 l2); l1 + l2 = trace - l0.
+    const T mu = w0 * (c00 * w0 + c01 * w1 + c02 * w2) + w1 * (c01 * w0 + c11 * w1 + c12 * w2) +
+                 w2 * (c02 * w0 + c12 * w1 + c22 * w2);
+    const T l0 = mu > T(0) ? (c0 > T(0) ? c0 / mu : T(0)) : T(0);
+    const T s = c2 - l0;
+    T disc = s * s - T(4) * mu;
+    disc = disc > T(0) ? std::sqrt(disc) : T(0);
+    l[0] = l0;
+    l[1] = (s - disc) * T(0.5);
+    l[2] = (s + disc) * T(0.5);
+    if (l[1] < l[0]) l[1] = l[0];
+    return mu;
+  };
+  if (!step(4)) return false;
+  const T mu = values();
+  // Non-planar neighbourhoods (l0 >= l1 / 4) converge slowly: the reference solver decides.
+  if (!(l[0] < T(0.25) * l[1])) return smallest_impl(a, v, gap_eps, lambdas_out);
+  if (lambdas_out) {
+    lambdas_out[0] = l[0];
+    lambdas_out[1] = l[1];
+    lambdas_out[2] = l[2];
+  }
+  if (!(mu > T(0)) || !std::isfinite(l[2])) return false;
+  if (!(l[1] - l[0] > gap_eps * l[2])) return false;
+  v[0] = w0;
+  v[1] = w1;
+  v[2] = w2;
+  return true;
+}
+
 }  // namespace
+
+bool sym3_smallest_eigenvector_fast(const Sym3<float>& a, float v[3], float gap_eps,
+                                    float* lambdas_out) {
+  return smallest_fast_impl(a, v, gap_eps, lambdas_out);
+}
+bool sym3_smallest_eigenvector_fast(const Sym3<double>& a, double v[3], double gap_eps,
+                                    double* lambdas_out) {
+  return smallest_fast_impl(a, v, gap_eps, lambdas_out);
+}
 
 void sym3_eigenvalues(const Sym3<float>& a, float out[3]) { eigenvalues_impl(a, out); }
 void sym3_eigenvalues(const Sym3<double>& a, double out[3]) { eigenvalues_impl(a, out); }

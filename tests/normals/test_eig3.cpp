@@ -7,6 +7,8 @@
 #include <random>
 
 using palmtree::Sym3;
+using palmtree::sym3_smallest_eigenvector;
+using palmtree::sym3_smallest_eigenvector_fast;
 
 namespace {
 
@@ -105,4 +107,49 @@ TEST_CASE("eig3: repeated eigenvalues") {
     CHECK_FALSE(palmtree::sym3_smallest_eigenvector(Sym3<double>{0, 0, 0, 0, 0, 0}, v));
     CHECK_FALSE(palmtree::sym3_smallest_eigenvector(Sym3<double>{NAN, 0, 0, 1, 0, 2}, v));
   }
+}
+
+// The fast (adjugate power iteration) smallest eigenvector, in float, against the double
+// reference on covariance-like spectra: planar (l0 << l1), mildly curved and nearly isotropic.
+TEST_CASE("eig3: fast float smallest eigenvector agrees with the double reference") {
+  std::mt19937 rng(1234);
+  std::uniform_real_distribution<double> U(-1.0, 1.0);
+  int planar = 0;
+  for (int it = 0; it < 4000; ++it) {
+    Eigen::Matrix3d R =
+        Eigen::Quaterniond(U(rng), U(rng), U(rng), U(rng)).normalized().toRotationMatrix();
+    const double l2 = std::pow(10.0, 2.0 * (U(rng) + 1.0));  // 1 .. 1e4 (mm^2)
+    const double l1 = l2 * (0.05 + 0.95 * (U(rng) + 1.0) / 2.0);
+    const double ratio = std::pow(10.0, -3.0 * (U(rng) + 1.0) / 2.0);  // l0 / l1 in 1e-3 .. 1
+    const double l0 = l1 * ratio * 0.9;
+    const Eigen::Matrix3d A = R * Eigen::Vector3d(l0, l1, l2).asDiagonal() * R.transpose();
+    const Sym3<float> af{float(A(0, 0)), float(A(0, 1)), float(A(0, 2)),
+                         float(A(1, 1)), float(A(1, 2)), float(A(2, 2))};
+    const Sym3<double> ad{A(0, 0), A(0, 1), A(0, 2), A(1, 1), A(1, 2), A(2, 2)};
+    float vf[3], lf[3];
+    double vd[3];
+    const bool okf = sym3_smallest_eigenvector_fast(af, vf, 1e-4f, lf);
+    REQUIRE(sym3_smallest_eigenvector(ad, vd));
+    REQUIRE(okf);
+    const double dot = std::fabs(vf[0] * vd[0] + vf[1] * vd[1] + vf[2] * vd[2]);
+    const double deg = std::acos(std::min(1.0, dot)) * 180.0 / M_PI;
+    INFO("spectrum " << l0 << " " << l1 << " " << l2);
+    CHECK(
+        std::fabs(std::sqrt(double(vf[0]) * vf[0] + double(vf[1]) * vf[1] + double(vf[2]) * vf[2]) -
+                  1.0) < 1e-5);
+    if (ratio < 0.25) {
+      ++planar;
+      CHECK(deg < 0.05);  // surface patches (the Newton float solver is off by 0.03 here too)
+      CHECK(std::fabs(lf[0] - l0) < 1e-3 * l2);
+    } else {
+      CHECK(deg < 2.0);  // near-isotropic (no surface): 20 steps, within 2 deg
+    }
+  }
+  CHECK(planar > 1000);
+  // Degenerate input is refused like the reference refuses it.
+  float v[3];
+  CHECK_FALSE(sym3_smallest_eigenvector_fast(Sym3<float>{0, 0, 0, 0, 0, 0}, v));
+  CHECK_FALSE(sym3_smallest_eigenvector_fast(Sym3<float>{2, 0, 0, 2, 0, 2}, v));  // isotropic
+  CHECK_FALSE(sym3_smallest_eigenvector_fast(Sym3<float>{1, 0, 0, 0, 0, 0}, v));  // a line
+  CHECK_FALSE(sym3_smallest_eigenvector_fast(Sym3<float>{NAN, 0, 0, 1, 0, 1}, v));
 }

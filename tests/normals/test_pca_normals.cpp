@@ -96,7 +96,10 @@ TEST_CASE("pca: bad parameters are refused") {
   CHECK_FALSE(pca.init(320, 240, PcaNormalParams{10.f, -1.f, 4}));
   REQUIRE(pca.init(320, 240));
   CHECK_FALSE(pca.set_params(PcaNormalParams{40.f, 15.f, 4}));
-  CHECK(pca.params().radius_mm == 10.f);
+  CHECK(pca.params().radius_mm == PcaNormalParams{}.radius_mm);
+  PcaNormalParams bad;
+  bad.ray_noise_ratio = -1.f;
+  CHECK_FALSE(pca.set_params(bad));
   Scene s;
   std::vector<float> n(3 * s.depth.size());
   CHECK(pca.compute(s.view(), nullptr, n.data()) == -1);
@@ -368,43 +371,117 @@ TEST_CASE("pca: deterministic") {
 
 // The per-pixel work is one box query on the integral images (no loop over the window): the
 // result must equal a brute-force PCA over exactly the same window, for every radius.
+// With ray_noise_ratio k > 0 the reference whitens the covariance by M = I + t r r^T
+// (t = 1 / sqrt(1 + k) - 1, r the pixel's unit ray) and maps the eigenvector back by M.
 TEST_CASE("pca: integral-image boxes equal brute-force windows at every radius") {
   Scene s;
   s.sphere({0, 0, 420}, 50.f);
   s.add_noise(0.7f, 12u);
   const auto d = inset(s);
-  for (float radius : {3.f, 10.f, 25.f}) {
-    PcaNormalParams p;
-    p.radius_mm = radius;
-    p.max_depth_jump_mm = 0.f;
-    const Result r = run(s, p);
-    int checked = 0;
-    for (int v = 0; v < s.H(); v += 3)
-      for (int u = 0; u < s.W(); u += 3) {
-        const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
-        if (!s.mask[i] || d[i] < 2) continue;
-        const float z = s.depth[i];
-        const int hu = std::max(1, static_cast<int>(radius * s.K.fx / z + 0.5f));
-        const int hv = std::max(1, static_cast<int>(radius * s.K.fy / z + 0.5f));
-        Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-        std::vector<Eigen::Vector3d> pts;
-        for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)
-          for (int x = std::max(0, u - hu); x <= std::min(s.W() - 1, u + hu); ++x) {
-            const std::size_t j = static_cast<std::size_t>(y) * s.W() + x;
-            if (!s.mask[j]) continue;
-            pts.push_back(s.K.backproject(x, y, s.depth[j]).cast<double>());
-            mean += pts.back();
-          }
-        mean /= pts.size();
-        Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-        for (auto& q : pts) cov += (q - mean) * (q - mean).transpose();
-        Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(cov);
-        const Eigen::Vector3f ref = es.eigenvectors().col(0).cast<float>();
-        const float angle = std::min(angle_deg(&r.n[3 * i], ref.data()),
-                                     180.f - angle_deg(&r.n[3 * i], ref.data()));
-        REQUIRE(angle < 0.05f);
-        ++checked;
-      }
-    CHECK(checked > 100);
+  for (float kappa : {0.f, 30.f})
+    for (float radius : {3.f, 10.f, 25.f}) {
+      INFO("radius " << radius << " ray_noise_ratio " << kappa);
+      PcaNormalParams p;
+      p.radius_mm = radius;
+      p.max_depth_jump_mm = 0.f;
+      p.ray_noise_ratio = kappa;
+      const Result r = run(s, p);
+      int checked = 0;
+      for (int v = 0; v < s.H(); v += 3)
+        for (int u = 0; u < s.W(); u += 3) {
+          const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
+          if (!s.mask[i] || d[i] < 2) continue;
+          const float z = s.depth[i];
+          const int hu = std::max(1, static_cast<int>(radius * s.K.fx / z + 0.5f));
+          const int hv = std::max(1, static_cast<int>(radius * s.K.fy / z + 0.5f));
+          Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+          std::vector<Eigen::Vector3d> pts;
+          for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)
+            for (int x = std::max(0, u - hu); x <= std::min(s.W() - 1, u + hu); ++x) {
+              const std::size_t j = static_cast<std::size_t>(y) * s.W() + x;
+              if (!s.mask[j]) continue;
+              pts.push_back(s.K.backproject(x, y, s.depth[j]).cast<double>());
+              mean += pts.back();
+            }
+          mean /= pts.size();
+          Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+          for (auto& q : pts) cov += (q - mean) * (q - mean).transpose();
+          const Eigen::Vector3d ray = s.K.backproject(u, v, z).cast<double>().normalized();
+          const double t = 1.0 / std::sqrt(1.0 + kappa) - 1.0;
+          const Eigen::Matrix3d M = Eigen::Matrix3d::Identity() + t * ray * ray.transpose();
+          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(M * cov * M);
+          const Eigen::Vector3f ref = (M * es.eigenvectors().col(0)).normalized().cast<float>();
+          const float angle = std::min(angle_deg(&r.n[3 * i], ref.data()),
+                                       180.f - angle_deg(&r.n[3 * i], ref.data()));
+          REQUIRE(angle < 0.05f);
+          ++checked;
+        }
+      CHECK(checked > 100);
+    }
+}
+
+// prepare() once, then compute_rows() over disjoint row ranges (as two threads would): the
+// output equals compute()'s bit for bit, whatever the split, including splits through rows
+// with depth-jump pixels (whose normals come from neighbours in the adjacent rows).
+TEST_CASE("pca: row ranges after prepare() equal the whole frame") {
+  Scene s;
+  s.plane({0, 0, 560}, tilted(20), disc(160, 120, 90));
+  s.plane({0, 0, 480}, tilted(35, 10), [](int u, int v) { return u > 140 && u < 200 && v > 60; });
+  s.sphere({-40, -30, 430}, 30.f);
+  s.add_noise(1.5f, 21u);
+  PcaNormals pca;
+  REQUIRE(pca.init(320, 240));
+  std::vector<float> whole(3 * s.depth.size(), -1.f);
+  std::vector<std::uint8_t> whole_edge(s.depth.size(), 7);
+  const int got = pca.compute(s.view(), s.mask.data(), whole.data(), whole_edge.data());
+  REQUIRE(got > 1000);
+  REQUIRE(pca.stats().jump_pixels > 20);
+  const palmtree::NormalStats st = pca.stats();
+  for (int split : {1, 60, 61, 97, 119, 120, 121, 150, 239}) {
+    INFO("split at row " << split);
+    std::vector<float> parts(3 * s.depth.size(), -1.f);
+    std::vector<std::uint8_t> parts_edge(s.depth.size(), 7);
+    REQUIRE(pca.prepare(s.view(), s.mask.data()));
+    CHECK(pca.stats().jump_pixels == st.jump_pixels);
+    CHECK(pca.stats().edge_pixels == st.edge_pixels);
+    // The second half first: the order must not matter either.
+    const int b = pca.compute_rows(split, s.H(), parts.data(), parts_edge.data());
+    const int a = pca.compute_rows(0, split, parts.data(), parts_edge.data());
+    CHECK(a + b == got);
+    CHECK(std::memcmp(parts.data(), whole.data(), whole.size() * sizeof(float)) == 0);
+    CHECK(parts_edge == whole_edge);
+  }
+  // Three ranges, one empty.
+  std::vector<float> parts(3 * s.depth.size(), -1.f);
+  REQUIRE(pca.prepare(s.view(), s.mask.data()));
+  CHECK(pca.compute_rows(0, 80, parts.data()) + pca.compute_rows(80, 80, parts.data()) +
+            pca.compute_rows(80, 240, parts.data()) ==
+        got);
+  CHECK(std::memcmp(parts.data(), whole.data(), whole.size() * sizeof(float)) == 0);
+  // Bad ranges and use before prepare().
+  CHECK(pca.compute_rows(-1, 10, parts.data()) == -1);
+  CHECK(pca.compute_rows(10, 241, parts.data()) == -1);
+  CHECK(pca.compute_rows(20, 10, parts.data()) == -1);
+  CHECK(pca.compute_rows(0, 10, nullptr) == -1);
+  PcaNormals fresh;
+  REQUIRE(fresh.init(320, 240));
+  CHECK(fresh.compute_rows(0, 10, parts.data()) == -1);
+  CHECK_FALSE(fresh.prepare(s.view(), nullptr));
+}
+
+// Depth noise moves points along their rays. Plain PCA (isotropic total least squares) then
+// tilts the normals of oblique surfaces toward the camera; the ray-whitened fit does not.
+TEST_CASE("pca: ray-noise whitening removes the bias of depth noise on oblique planes") {
+  for (float tilt : {45.f, 60.f}) {
+    Scene s;
+    s.plane({0, 0, 450}, tilted(tilt, 15), disc(160, 120, 80));
+    s.add_noise(2.f, 5u);
+    PcaNormalParams plain;
+    plain.ray_noise_ratio = 0.f;
+    const ErrStats e0 = errors(s, run(s, plain), 3);
+    const ErrStats e1 = errors(s, run(s, PcaNormalParams{}), 3);
+    INFO("tilt " << tilt << ": plain " << e0.mean << " deg, whitened " << e1.mean << " deg");
+    CHECK(e1.mean < 0.75 * e0.mean);
+    CHECK(e1.missing == 0);
   }
 }

@@ -41,4 +41,17 @@ bool sym3_smallest_eigenvector(const Sym3<float>& a, float v[3], float gap_eps =
 bool sym3_smallest_eigenvector(const Sym3<double>& a, double v[3], double gap_eps = 1e-8,
                                double* lambdas_out = nullptr);
 
+// The same as sym3_smallest_eigenvector, faster and branch-light (used per pixel by the PCA
+// normals): power iteration on the adjugate adj(A) = det(A) A^-1, whose dominant eigenvector
+// is the smallest eigenvector of A (eigenvalues l1 l2 >= l0 l2 >= l0 l1), started from its
+// column of largest diagonal; each step shrinks the error by l0 / l1. 4 steps; when then
+// l0 >= l1 / 4 (non-planar neighbourhoods, slow convergence) the result is
+// sym3_smallest_eigenvector's. The eigenvalues follow from the invariants and the Rayleigh
+// quotient (l1 l2). Returns false for the same degenerate input (non-finite, zero,
+// (l1 - l0) <= gap_eps * l2, or a rank-1 matrix whose adjugate vanishes).
+bool sym3_smallest_eigenvector_fast(const Sym3<float>& a, float v[3], float gap_eps = 1e-4f,
+                                    float* lambdas_out = nullptr);
+bool sym3_smallest_eigenvector_fast(const Sym3<double>& a, double v[3], double gap_eps = 1e-8,
+                                    double* lambdas_out = nullptr);
+
 }  // namespace palmtree

@@ -16,8 +16,9 @@ namespace palmtree {
 
 struct PcaNormalParams {
   // Metric neighbourhood radius (mm): the box half-window at depth z is radius * f / z pixels.
-  // Accepted range [2, 30]; the paper uses 10 and finds 5-15 comparable.
-  float radius_mm = 10.f;
+  // Accepted range [2, 30]; the paper uses 10 and finds 5-15 comparable. On noisy synthetic
+  // hands 5 mm errs least (fingers are 15-20 mm wide; see docs/normals.md), hence the default.
+  float radius_mm = 5.f;
   // Depth discontinuity: two 4-neighbouring hand pixels whose depths differ by more than this
   // (mm) lie on different surfaces (e.g. a finger in front of the palm). Windows never reach
   // across such a step (see normals.md). 0 disables the rule (plain mask-restricted windows).
@@ -25,6 +26,13 @@ struct PcaNormalParams {
   // Fewer valid points than this in the window (or a degenerate covariance) -> no normal.
   // At least 3.
   int min_neighbours = 4;
+  // Depth sensors err along the viewing ray, not isotropically. Plain PCA (total least squares
+  // with isotropic noise) then tilts normals toward the camera: the ray-direction noise adds
+  // sigma^2 r r^T to the covariance. The plane is fitted under the noise covariance
+  // W = I + k r r^T (r = the pixel's unit ray): the normal is W^-1/2 times the smallest
+  // eigenvector of W^-1/2 C W^-1/2 (the maximum-likelihood plane under that noise). k is the
+  // ratio of along-ray to isotropic noise variance; 0 = plain PCA. Range [0, 1e4].
+  float ray_noise_ratio = 30.f;
 };
 
 // Counters of the last compute().
@@ -79,9 +87,23 @@ class PcaNormals {
   // null): 1 on silhouette pixels, 0 elsewhere. Only pixels with mask != 0 and a valid depth
   // are hand pixels. Returns the number of hand pixels that got a normal, or -1 when the frame
   // is larger than the init size, a pointer is null or the intrinsics are invalid.
-  // Never allocates.
+  // Never allocates. Equivalent to prepare() then compute_rows(0, height) (and stats()).
   int compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
               std::uint8_t* edge_out = nullptr);
+
+  // Splitting one frame over threads (results identical to compute(), bit for bit):
+  //   if (!pca.prepare(depth, mask)) ...;                // one thread: flags, steps, integrals
+  //   pca.compute_rows(0, h / 2, normals, edge);         // thread A  } disjoint row ranges of
+  //   pca.compute_rows(h / 2, h, normals, edge);         // thread B  } the same output buffers
+  // prepare() returns false on the same bad input as compute() (-1). compute_rows() is const
+  // and only reads the prepared state, so any number of threads may run it on disjoint row
+  // ranges [y0, y1) at once; it writes only rows [y0, y1) of normals_out and edge_out (zeroing
+  // them first) and reads `depth` and `mask` (which must stay alive and unchanged until the
+  // last compute_rows of the frame). It returns the number of normals given in those rows
+  // (-1 if not prepared or the range is not within [0, height]). stats() holds the counts of
+  // prepare() (mask, edge, jump pixels); normals/missing are set by compute() only.
+  bool prepare(const DepthView& depth, const std::uint8_t* mask);
+  int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr) const;
 
   const NormalStats& stats() const { return stats_; }
   const PcaNormalParams& params() const { return params_; }
@@ -91,15 +113,33 @@ class PcaNormals {
 
  private:
   static bool valid(const PcaNormalParams& p);
+  // The PCA normal of a hand pixel that is neither silhouette nor jump pixel (box-relative
+  // x, y); false if there is none. It runs pca_batch() on one lane: every pixel's normal comes
+  // from the same code whichever way it is reached, so the bits are the same.
+  bool pca_normal(int u, int v, float n[3]) const;
+  // PCA normals of n <= kBatch pixels (frame coordinates us[i], vs[i]) in lock-step:
+  // out = 3 floats per lane, ok = whether the lane got a normal.
+  static constexpr int kBatch = 8;
+  void pca_batch(const int* us, const int* vs, int n, float* out, bool* ok) const;
 
   PcaNormalParams params_{};
   int max_w_ = 0, max_h_ = 0;
   bool ready_ = false;
   NormalStats stats_{};
+  // The prepared frame (valid after prepare() returned true).
+  struct Frame {
+    const float* depth = nullptr;
+    const std::uint8_t* mask = nullptr;
+    int w = 0, h = 0;
+    Intrinsics K{};
+    int u0 = 0, v0 = 0, bw = 0, bh = 0;  // the hand's bounding box (bw = 0: no hand pixel)
+    bool any_jump = false;
+    double cx = 0, cy = 0, cz = 0;  // centre the moments are taken about
+  } fr_{};
+  bool prepared_ = false;
   Buffer<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
   Buffer<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
   Buffer<double> integral_;     // (bw + 1) x (bh + 1) x kChannels over the mask's box
-  Buffer<double> row_;          // one row of prefix sums (bw x kChannels)
 };
 
 }  // namespace palmtree
