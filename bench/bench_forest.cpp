@@ -1,0 +1,277 @@
+// bench_forest: tree traversal in ns per pixel per tree, the flattened runtime layout
+// (flat_forest.h) against the training-side layout (forest.h ForestView, 36-byte nodes), on the
+// same trees and the same hand pixels, side by side; medians of several runs. Also bytes per
+// node and the model sizes.
+//
+//   bench_forest [--runs 7] [--frames 8] [--depth 18] [--model models/default.ptpm]
+#include <palmtree/flat_forest.h>
+#include <palmtree/forest.h>
+#include <palmtree/pipeline.h>
+#include <palmtree/train/flatten.h>
+#include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+
+struct Points {
+  std::vector<Eigen::Vector3f> p;
+  std::vector<Eigen::Matrix3f> R;
+};
+
+struct BenchScene {
+  Frame frame;
+  std::vector<float> normals;
+  std::vector<std::uint8_t> mask;
+  Points pts;
+  FeatureContext ctx() const {
+    return FeatureContext::full(frame.view(), normals.data(), mask.data());
+  }
+};
+
+// Synthetic hands through the runtime's own preprocessing; every hand pixel with its
+// wrist-stage frame (eq. 9), as the wrist stage evaluates them.
+std::vector<BenchScene> make_scenes(const PoseModelView& v, int frames) {
+  SynthGenerator gen(SynthConfig{}, 31);
+  FramePrep prep;
+  if (!prep.init(320, 240, v)) throw Error("FramePrep init failed");
+  std::vector<BenchScene> out;
+  for (int i = 0; i < frames; ++i) {
+    BenchScene s;
+    s.frame = gen.render(static_cast<std::uint64_t>(i));
+    if (!prep.run(s.frame.view())) continue;
+    s.normals.assign(prep.normals(), prep.normals() + 3 * 320 * 240);
+    s.mask.assign(prep.mask(), prep.mask() + 320 * 240);
+    for (int k = 0; k < prep.num_points(); ++k) {
+      const LocalFrame f = wrist_point_frame(prep.points()[k]);
+      if (!f.valid) continue;
+      s.pts.p.push_back(prep.points()[k].p);
+      s.pts.R.push_back(f.R);
+    }
+    out.push_back(std::move(s));
+  }
+  return out;
+}
+
+// A random full tree of the given depth (normal-difference splits, offsets in +-100 mm,
+// thresholds in [-1, 1]), pre-order: the stress case of deep trees whose lower levels miss
+// the cache.
+Forest random_forest(int trees, int depth, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> off(-100.f, 100.f), thr(-0.9f, 1.0f), w(0.f, 1.f);
+  Forest f;
+  f.num_joints = 1;
+  f.tree_begin.push_back(0);
+  for (int t = 0; t < trees; ++t) {
+    const std::uint32_t base = static_cast<std::uint32_t>(f.nodes.size());
+    const std::uint32_t count = (2u << depth) - 1;  // 2^(depth+1) - 1 nodes
+    f.nodes.resize(base + count);
+    // Recursive pre-order build with an explicit stack: (node index, level).
+    std::vector<std::pair<std::uint32_t, int>> stack{{base, 0}};
+    while (!stack.empty()) {
+      const auto [i, level] = stack.back();
+      stack.pop_back();
+      ForestNode& n = f.nodes[i];
+      n = ForestNode{};
+      if (level == depth) {
+        n.kind = kLeafNode;
+        n.right = static_cast<std::uint32_t>(f.leaves.size());
+        f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
+        continue;
+      }
+      for (int c = 0; c < 3; ++c) {
+        n.delta1[c] = off(rng);
+        n.delta2[c] = off(rng);
+      }
+      n.threshold = thr(rng);
+      n.kind = static_cast<std::uint8_t>(FeatureKind::kNormalDifference);
+      const std::uint32_t subtree = (2u << (depth - level - 1)) - 1;
+      n.right = i + 1 + subtree;
+      stack.push_back({n.right, level + 1});
+      stack.push_back({i + 1, level + 1});
+    }
+    f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
+  }
+  return f;
+}
+
+using Clock = std::chrono::steady_clock;
+
+template <class F>
+double median_ns(int runs, F&& body) {
+  std::vector<double> t;
+  for (int r = 0; r < runs; ++r) {
+    const auto t0 = Clock::now();
+    body();
+    t.push_back(std::chrono::duration<double, std::nano>(Clock::now() - t0).count());
+  }
+  std::sort(t.begin(), t.end());
+  return t[t.size() / 2];
+}
+
+volatile std::uint64_t g_sink = 0;
+
+// The bundled models: $PALMTREE_MODELS_DIR or the source tree's models/.
+std::string models_dir() {
+  if (const char* env = std::getenv("PALMTREE_MODELS_DIR")) return env;
+  std::string here = __FILE__;  // .../bench/bench_forest.cpp
+  const std::size_t slash = here.find_last_of('/');
+  here = slash == std::string::npos ? std::string(".") : here.substr(0, slash);
+  return here + "/../models";
+}
+
+void bench_pair(const char* label, const ForestView& tree, const FlatForestView& flat,
+                const std::vector<BenchScene>& scenes, int runs) {
+  std::size_t pixels = 0;
+  for (const BenchScene& s : scenes) pixels += s.pts.p.size();
+  const double per = static_cast<double>(pixels) * tree.num_trees;
+  // Correctness first: both layouts reach the same votes for every pixel and tree.
+  std::size_t mismatches = 0;
+  for (const BenchScene& s : scenes) {
+    const FeatureContext c = s.ctx();
+    for (std::size_t i = 0; i < s.pts.p.size(); ++i)
+      for (std::uint32_t t = 0; t < tree.num_trees; ++t) {
+        const LeafVote* a = tree.leaf(tree.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
+        const LeafVote* b = flat.leaf(flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
+        if (std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0) ++mismatches;
+      }
+  }
+  const double t_tree = median_ns(runs, [&] {
+    std::uint64_t acc = 0;
+    for (const BenchScene& s : scenes) {
+      const FeatureContext c = s.ctx();
+      for (std::size_t i = 0; i < s.pts.p.size(); ++i)
+        for (std::uint32_t t = 0; t < tree.num_trees; ++t)
+          acc += tree.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]);
+    }
+    g_sink = g_sink + acc;
+  });
+  const double t_flat1 = median_ns(runs, [&] {
+    std::uint64_t acc = 0;
+    for (const BenchScene& s : scenes) {
+      const FeatureContext c = s.ctx();
+      for (std::size_t i = 0; i < s.pts.p.size(); ++i)
+        for (std::uint32_t t = 0; t < flat.num_trees; ++t)
+          acc += flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]);
+    }
+    g_sink = g_sink + acc;
+  });
+  std::vector<std::uint32_t> leaves;
+  const double t_trees = median_ns(runs, [&] {
+    std::uint64_t acc = 0;
+    std::uint32_t out[flat::kMaxTrees];
+    for (const BenchScene& s : scenes) {
+      const FeatureContext c = s.ctx();
+      for (std::size_t i = 0; i < s.pts.p.size(); ++i) {
+        evaluate_batch(flat, c, &s.pts.p[i], &s.pts.R[i], 1, 1, out);
+        for (std::uint32_t t = 0; t < flat.num_trees; ++t) acc += out[t];
+      }
+    }
+    g_sink = g_sink + acc;
+  });
+  const double t_batch = median_ns(runs, [&] {
+    std::uint64_t acc = 0;
+    for (const BenchScene& s : scenes) {
+      const FeatureContext c = s.ctx();
+      const int n = static_cast<int>(s.pts.p.size());
+      leaves.resize(static_cast<std::size_t>(n) * flat.num_trees);
+      evaluate_batch(flat, c, s.pts.p.data(), s.pts.R.data(), 1, n, leaves.data());
+      for (std::uint32_t l : leaves) acc += l;
+    }
+    g_sink = g_sink + acc;
+  });
+  std::printf("\n%s: %u trees, %u nodes, %zu pixels x %u trees, %d runs (median)%s\n", label,
+              tree.num_trees, tree.num_nodes, pixels, tree.num_trees, runs,
+              mismatches ? "  ** LAYOUTS DISAGREE **" : "  (identical leaves)");
+  std::printf("  %-52s %9s %8s\n", "layout", "ns/px/tree", "speedup");
+  std::printf("  %-52s %9.1f %8s\n", "training ForestView (36-byte nodes), one at a time",
+              t_tree / per, "1.00x");
+  std::printf("  %-52s %9.1f %7.2fx\n", "flat, one pixel and tree at a time", t_flat1 / per,
+              t_tree / t_flat1);
+  std::printf("  %-52s %9.1f %7.2fx\n", "flat, one pixel, its trees in lock-step (add_votes)",
+              t_trees / per, t_tree / t_trees);
+  std::printf("  %-52s %9.1f %7.2fx\n", "flat, 16 (pixel, tree) lanes lock-step + prefetch",
+              t_batch / per, t_tree / t_batch);
+  if (mismatches) std::printf("  %zu (pixel, tree) pairs disagree\n", mismatches);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"bench_forest: flat vs training forest layout, ns per pixel per tree"};
+  int runs = 7, frames = 8, depth = 18;
+  std::string model = models_dir() + "/default.ptpm";
+  app.add_option("--runs", runs, "timed runs per layout (median)")->capture_default_str();
+  app.add_option("--frames", frames, "synthetic frames (all hand pixels)")->capture_default_str();
+  app.add_option("--depth", depth, "depth of the random deep forest (0: skip)")
+      ->capture_default_str();
+  app.add_option("--model", model, "trained pose model (.ptpm)")->capture_default_str();
+  CLI11_PARSE(app, argc, argv);
+  try {
+    if (runs < 1 || frames < 1 || depth < 0 || depth > 22)
+      throw Error("--runs and --frames >= 1, --depth in [0, 22]");
+    const LoadedPoseModel lm(model);
+    const std::vector<BenchScene> scenes = make_scenes(lm.view(), frames);
+    if (scenes.empty()) throw Error("no hand found in the synthetic frames");
+
+    // Sizes.
+    const FlatPoseModel exact(lm.model());
+    FlattenOptions qo;
+    qo.quantise = true;
+    const FlatPoseModel quant(lm.model(), qo);
+    std::size_t nodes = 0, flat_bytes = 0, q_bytes = 0, tree_bytes = 0;
+    for (std::size_t e = 0; e < exact.entries().size(); ++e) {
+      const FlatForest& f = *exact.entries()[e].forest;
+      nodes += f.nodes.size();
+      flat_bytes += f.bytes();
+      q_bytes += quant.entries()[e].forest->bytes();
+      const FlatForestView v = f.view();
+      tree_bytes += v.num_nodes * sizeof(ForestNode) + (v.num_trees + 1) * 4 +
+                    static_cast<std::size_t>(v.num_leaves) * v.num_joints * sizeof(LeafVote);
+    }
+    const auto ptm_exact = write_ptm(lm.model(), exact);
+    const auto ptm_quant = write_ptm(lm.model(), quant);
+    std::printf("model %s: %zu nodes in %zu forests\n", model.c_str(), nodes,
+                exact.entries().size());
+    std::printf("  %-44s %12s %12s\n", "layout", "bytes/node", "total bytes");
+    std::printf("  %-44s %12.2f %12zu\n", "training (36-byte nodes + votes)",
+                static_cast<double>(tree_bytes) / static_cast<double>(nodes), tree_bytes);
+    std::printf("  %-44s %12.2f %12zu\n", "flat exact (8-byte nodes, 32-byte features)",
+                static_cast<double>(flat_bytes) / static_cast<double>(nodes), flat_bytes);
+    std::printf("  %-44s %12.2f %12zu\n", "flat quantised (8-byte nodes, 16-byte feat.)",
+                static_cast<double>(q_bytes) / static_cast<double>(nodes), q_bytes);
+    std::printf("  .ptpm file %zu bytes, .ptm exact %zu bytes, .ptm quantised %zu bytes\n",
+                static_cast<std::size_t>(std::filesystem::file_size(model)), ptm_exact.size(),
+                ptm_quant.size());
+    std::printf(
+        "  (nodes: 8 bytes flat vs 36 training; a split adds a feature, a leaf its votes)\n");
+
+    bench_pair("default model, mcp forest (5 joints)", lm.view().mcp.tree, *exact.view().mcp.flat,
+               scenes, runs);
+    bench_pair("default model, wrist forest", lm.view().wrist.tree, *exact.view().wrist.flat,
+               scenes, runs);
+    if (depth > 0) {
+      const Forest deep = random_forest(2, depth, 5);
+      const FlatForest fd = flatten_forest(deep.view(), "deep");
+      const std::string label = "random full forest, depth " + std::to_string(depth);
+      bench_pair(label.c_str(), deep.view(), fd.view(), scenes, runs);
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_forest: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
