@@ -1,5 +1,6 @@
 #include <palmtree/estimator.h>
 #include <palmtree/flat_forest.h>
+#include <palmtree/model.h>
 
 #include <algorithm>
 #include <chrono>
@@ -133,7 +134,8 @@ std::size_t Estimator::bytes_needed(const PoseModelView& model, const EstimatorC
     if (probe.create(model, cfg) != Status::kOk) return 0;
   }
   probe.destroy();
-  return counter.used();
+  // The block may start anywhere: the arena skips up to kAlign - 1 bytes to align its start.
+  return counter.used() + Arena::kAlign - 1;
 }
 
 Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg, void* arena_mem,
@@ -192,7 +194,7 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
                 cfg.max_width, cfg.max_height);
   }
   if (arena.overflowed()) {
-    const std::size_t need = arena.used();
+    const std::size_t need = arena.used() + Arena::kAlign - 1;  // as bytes_needed()
     destroy();
     return fail(Status::kArenaTooSmall, "arena of %zu bytes is too small: %zu needed", arena_bytes,
                 need);
@@ -203,6 +205,20 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
   }
   m_ = &model;
   return Status::kOk;
+}
+
+Status Estimator::create(const Model& model, const EstimatorConfig& cfg, void* arena,
+                         std::size_t arena_bytes) {
+  if (!model.loaded()) {
+    destroy();
+    return fail(Status::kBadModel, "the model is not loaded%s%s", model.error()[0] ? ": " : "",
+                model.error());
+  }
+  return create(model.view(), cfg, arena, arena_bytes);
+}
+
+std::size_t Estimator::bytes_needed(const Model& model, const EstimatorConfig& cfg) {
+  return model.loaded() ? bytes_needed(model.view(), cfg) : 0;
 }
 
 Status Estimator::check_frame(const Intrinsics& K, const void* depth) const {

@@ -187,3 +187,34 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
     }
   }
 }
+
+TEST_CASE("allocations: inside a caller block create takes from the heap only what threads need",
+          "[estimator]") {
+  const auto& model = default_model();
+  EstimatorConfig cfg;  // 2 threads: one worker
+  const std::size_t need = Estimator::bytes_needed(model.view(), cfg);
+  std::vector<std::uint8_t> block(need);
+  long in_block = 0, on_heap = 0;
+  {
+    Estimator est;
+    g_allocs = 0;
+    g_counting = true;
+    const Status s = est.create(model.view(), cfg, block.data(), block.size());
+    g_counting = false;
+    in_block = g_allocs.load();
+    REQUIRE(s == Status::kOk);
+  }
+  {
+    Estimator est;
+    g_allocs = 0;
+    g_counting = true;
+    const Status s = est.create(model.view(), cfg);
+    g_counting = false;
+    on_heap = g_allocs.load();
+    REQUIRE(s == Status::kOk);
+  }
+  INFO("heap allocations during create: " << in_block << " with a block, " << on_heap
+                                          << " without");
+  CHECK(in_block <= 2);  // the worker thread's start record (and nothing else)
+  CHECK(on_heap > 20);   // every buffer
+}

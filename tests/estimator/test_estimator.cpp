@@ -1,10 +1,12 @@
 #include <palmtree/estimator.h>
+#include <palmtree/model.h>
 #include <palmtree/pipeline.h>
 #include <palmtree/profiler.h>
 #include <palmtree/thread_pool.h>
 #include <catch2/catch.hpp>
 
 #include <atomic>
+#include <cstdio>
 #include <cstring>
 #include <vector>
 
@@ -229,15 +231,17 @@ TEST_CASE("estimator: everything inside a caller block sized by bytes_needed", "
     cfg.parallelism = mode;
     const std::size_t need = Estimator::bytes_needed(model.view(), cfg);
     REQUIRE(need > 320u * 240u * 4u);  // at least the frame buffers
-    std::vector<std::uint8_t> block(need + Arena::kAlign);
+    std::vector<std::uint8_t> block(need + 1);
     {
-      // One byte short of the need (after the alignment slack) is refused.
+      // Half of it is refused, naming the need.
       Estimator small;
-      CHECK(small.create(model.view(), cfg, block.data() + 1, need - 1) == Status::kArenaTooSmall);
+      CHECK(small.create(model.view(), cfg, block.data() + 1, need / 2) == Status::kArenaTooSmall);
       CHECK(std::string(small.error()).find(std::to_string(need)) != std::string::npos);
+      CHECK_FALSE(small.created());
     }
+    // Exactly `need` bytes at an odd address suffice.
     Estimator est;
-    REQUIRE(est.create(model.view(), cfg, block.data(), block.size()) == Status::kOk);
+    REQUIRE(est.create(model.view(), cfg, block.data() + 1, need) == Status::kOk);
     const train::Frame f = hand_frames(2)[1];
     Estimate in_block, on_heap;
     REQUIRE(est.estimate(f.view(), &in_block) == Status::kOk);
@@ -251,4 +255,40 @@ TEST_CASE("estimator: everything inside a caller block sized by bytes_needed", "
     vga.max_height = 480;
     CHECK(Estimator::bytes_needed(model.view(), vga) > need);
   }
+}
+
+TEST_CASE("estimator: from the bundled .ptm model, the joints of the .ptpm it was made from",
+          "[estimator]") {
+  std::vector<std::uint8_t> bytes;
+  {
+    std::FILE* f = std::fopen(PALMTREE_MODELS_DIR "/default.ptm", "rb");
+    REQUIRE(f != nullptr);
+    std::fseek(f, 0, SEEK_END);
+    bytes.resize(static_cast<std::size_t>(std::ftell(f)));
+    std::fseek(f, 0, SEEK_SET);
+    REQUIRE(std::fread(bytes.data(), 1, bytes.size(), f) == bytes.size());
+    std::fclose(f);
+  }
+  // A vector's block comes from malloc: 16-byte aligned here (checked, not assumed).
+  REQUIRE(reinterpret_cast<std::uintptr_t>(bytes.data()) % 16 == 0);
+  Model model;
+  REQUIRE(model.load(bytes.data(), bytes.size()));
+  Estimator from_ptm, from_ptpm;
+  REQUIRE(from_ptm.create(model, EstimatorConfig{}) == Status::kOk);
+  REQUIRE(from_ptpm.create(default_model().view(), EstimatorConfig{}) == Status::kOk);
+  CHECK(Estimator::bytes_needed(model, EstimatorConfig{}) > 0);
+  int found = 0;
+  for (const auto& f : hand_frames(8, 320, 240, 555)) {
+    Estimate a, b;
+    const Status s = from_ptm.estimate(f.view(), &a);
+    REQUIRE(from_ptpm.estimate(f.view(), &b) == s);
+    if (s != Status::kOk) continue;
+    ++found;
+    // default.ptm is the exact (f32) encoding: the same votes, the same bits.
+    CHECK(same_pose(a, b));
+  }
+  CHECK(found >= 6);
+  Model empty;
+  Estimator none;
+  CHECK(none.create(empty, EstimatorConfig{}) == Status::kBadModel);
 }

@@ -1,9 +1,12 @@
 // palmtree profile: per-stage wall time of the runtime Estimator over a dataset or synthetic
 // frames: p50/p95/p99 per stage and for the whole frame, and frames per second.
 #include <palmtree/estimator.h>
+#include <palmtree/model.h>
 #include <palmtree/train/metrics.h>
 
 #include <algorithm>
+#include <cstdio>
+#include <memory>
 #include <nlohmann/json.hpp>
 
 #include "pose_common.h"
@@ -16,6 +19,40 @@ struct ProfileArgs {
   int synth = 0, threads = 2, limit = 1000, repeat = 1;
   std::uint64_t seed = 1000;
   bool pipelined = false;
+};
+
+// A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
+class AnyPoseModel {
+ public:
+  explicit AnyPoseModel(const std::string& path) {
+    if (path.size() < 4 || path.compare(path.size() - 4, 4, ".ptm") != 0) {
+      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
+      return;
+    }
+    std::FILE* f = std::fopen(path.c_str(), "rb");
+    if (f == nullptr) throw train::Error(path + ": cannot open");
+    std::fseek(f, 0, SEEK_END);
+    const long n = std::ftell(f);
+    std::fseek(f, 0, SEEK_SET);
+    storage_.resize(static_cast<std::size_t>(n > 0 ? n : 0) / 16 + 1);  // 16-byte aligned
+    auto* bytes = reinterpret_cast<std::uint8_t*>(storage_.data());
+    const bool read = n > 0 && std::fread(bytes, 1, static_cast<std::size_t>(n), f) ==
+                                   static_cast<std::size_t>(n);
+    std::fclose(f);
+    if (!read) throw train::Error(path + ": cannot read");
+    ptm_ = std::make_unique<Model>();
+    if (!ptm_->load(bytes, static_cast<std::size_t>(n)))
+      throw train::Error(path + ": " + ptm_->error());
+  }
+  const PoseModelView& view() const { return ptm_ ? ptm_->view() : ptpm_->view(); }
+
+ private:
+  struct alignas(16) Block {
+    std::uint8_t b[16];
+  };
+  std::vector<Block> storage_;
+  std::unique_ptr<Model> ptm_;
+  std::unique_ptr<train::LoadedPoseModel> ptpm_;
 };
 
 int run_profile(const ProfileArgs& a) {
@@ -32,8 +69,8 @@ int run_profile(const ProfileArgs& a) {
     max_w = std::max(max_w, frames.back().width());
     max_h = std::max(max_h, frames.back().height());
   }
-  const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
-  train::LoadedPoseModel model(model_path);
+  const std::string model_path = a.model.empty() ? models_dir() + "/default.ptm" : a.model;
+  const AnyPoseModel model(model_path);
 
   EstimatorConfig cfg;
   cfg.max_width = max_w;
@@ -103,7 +140,8 @@ Registrar reg("profile", "Per-stage p50/p95/p99 and frames per second of the run
                 sub.add_flag("--pipelined", a->pipelined,
                              "Pipeline frames over the threads (throughput) instead of "
                              "splitting each frame (latency)");
-                sub.add_option("--model", a->model, "Pose model (.ptpm); default: bundled");
+                sub.add_option("--model", a->model,
+                               "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
                 sub.add_option("--json", a->json,
                                "Write threads, frames, fps, total_ms and stages (ms) as JSON");
                 return [a] { return run_profile(*a); };

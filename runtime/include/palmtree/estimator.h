@@ -33,6 +33,8 @@
 
 namespace palmtree {
 
+class Model;  // model.h: a verified .ptm image
+
 enum class Status : int {
   kOk = 0,
   kNoHand = 1,          // the frame was processed; no hand was found (joints are zero)
@@ -82,7 +84,9 @@ class Estimator {
   Estimator(const Estimator&) = delete;
   Estimator& operator=(const Estimator&) = delete;
 
-  // Bytes a caller block must hold for create(model, cfg, block, bytes) (0 if create fails).
+  // Bytes a caller block (at any address) must hold for create(model, cfg, block, bytes): the
+  // aligned sizes a counting Arena sums over the same create, plus the alignment slack. 0 if
+  // create fails.
   static std::size_t bytes_needed(const PoseModelView& model, const EstimatorConfig& cfg);
 
   // Sizes everything and starts the threads. The model (and what it points into) must outlive
@@ -90,6 +94,11 @@ class Estimator {
   // A failed create leaves the estimator empty (kNotCreated) with error() set.
   Status create(const PoseModelView& model, const EstimatorConfig& cfg, void* arena = nullptr,
                 std::size_t arena_bytes = 0);
+  // The same from a loaded .ptm model (kBadModel when it is not loaded); it must outlive the
+  // estimator.
+  Status create(const Model& model, const EstimatorConfig& cfg, void* arena = nullptr,
+                std::size_t arena_bytes = 0);
+  static std::size_t bytes_needed(const Model& model, const EstimatorConfig& cfg);
   void destroy();
   bool created() const { return m_ != nullptr; }
 
