@@ -12,9 +12,10 @@
 // standard figures use the renderer's own sensor model). --ray-noise sets
 // PcaNormalParams::ray_noise_ratio (0 = plain PCA). --only skips the other methods.
 //
-// Columns: "interior" = hand pixels not on the silhouette, "sil" = silhouette pixels (which get
-// the in-plane silhouette normal, as the paper says), "band" = interior pixels within 2 px of
-// the silhouette.
+// Columns: "ms/frame" = median over runs of the wall-clock mean per frame, "cpu ms" the same in
+// process CPU time (all threads); "interior" = hand pixels not on the silhouette, "sil" =
+// silhouette pixels (which get the in-plane silhouette normal, as the paper says), "band" =
+// interior pixels within 2 px of the silhouette.
 //
 // Without --dataset, N frames (default 40) are rendered with train::SynthGenerator (320 x 240,
 // sensor noise on). Every method gets the same input: the frame's depth restricted to the
@@ -34,6 +35,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <functional>
 #include <memory>
 #include <string>
@@ -303,6 +305,14 @@ void score(const Input& in, const std::vector<float>& n, bool orient, Score& s) 
     }
 }
 
+// CPU time of the whole process (all threads, so multi-threaded peers are charged in full);
+// steadier than wall time on a shared machine.
+double process_cpu_ms() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
+}
+
 double median(std::vector<double> v) {
   if (v.empty()) return NAN;
   std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
@@ -435,35 +445,38 @@ int main(int argc, char** argv) {
       "bench_normals: %zu frames %dx%d (%s), %d runs, %zu mask pixels, %zu hand pixels "
       "scored\n",
       inputs.size(), w, h, source.c_str(), runs, mask_pixels, eval_pixels);
-  std::printf("%-40s %8s %8s %7s %9s %7s %7s %8s\n", "method", "ms/frame", "mean deg", "median",
-              "interior", "sil", "band", "coverage");
   std::size_t sil_pixels = 0;
   for (const Input& in : inputs)
     for (std::size_t i = 0; i < in.eval.size(); ++i) sil_pixels += in.eval[i] && in.sil[i];
   std::printf("scored pixels on the silhouette: %.1f %%\n",
               100.0 * static_cast<double>(sil_pixels) / eval_pixels);
+  std::printf("%-40s %8s %8s %8s %7s %9s %7s %7s %8s\n", "method", "ms/frame", "cpu ms", "mean deg",
+              "median", "interior", "sil", "band", "coverage");
   std::vector<float> normals;
   for (Method& m : methods) {
     Score s;
-    std::vector<double> run_ms;
+    std::vector<double> run_ms, run_cpu;
     for (int r = 0; r < runs; ++r) {
-      double total = 0;
+      double total = 0, cpu = 0;
       for (const Input& in : inputs) {
         m.prepare(in);
+        const double c0 = process_cpu_ms();
         const auto t0 = std::chrono::steady_clock::now();
         m.compute();
         total += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
                      .count();
+        cpu += process_cpu_ms() - c0;
         if (r == 0) {
           m.fetch(in, normals);
           score(in, normals, m.orient_peer, s);
         }
       }
       run_ms.push_back(total / inputs.size());
+      run_cpu.push_back(cpu / inputs.size());
     }
-    std::printf("%-40s %8.3f %8.2f %7.2f %9.2f %7.2f %7.2f %6.1f %%\n", m.name.c_str(),
-                median(run_ms), mean(s.errors), median(s.errors), mean(s.errors_inner),
-                mean(s.errors_sil), mean(s.errors_band),
+    std::printf("%-40s %8.3f %8.3f %8.2f %7.2f %9.2f %7.2f %7.2f %6.1f %%\n", m.name.c_str(),
+                median(run_ms), median(run_cpu), mean(s.errors), median(s.errors),
+                mean(s.errors_inner), mean(s.errors_sil), mean(s.errors_band),
                 100.0 * static_cast<double>(s.covered) / s.pixels);
   }
 #ifndef PALMTREE_BENCH_HAVE_PCL

@@ -23,7 +23,7 @@ struct NormalEstimator {
 struct MethodArgs {
   std::string method = "pca";
   std::string model;
-  float radius_mm = 10.0f;
+  float radius_mm = PcaNormalParams{}.radius_mm;  // pca only (the tree's comes from its model)
 };
 
 // One branch per method; `cmd` names the command in warnings.
