@@ -1,9 +1,12 @@
 #include <palmtree/train/metrics.h>
+#include <palmtree/train/renderer.h>
 
 #include <Eigen/Geometry>
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 using namespace palmtree;
 using namespace palmtree::train;
@@ -61,4 +64,29 @@ TEST_CASE("metrics: SVG charts contain the series", "[eval]") {
   CHECK(s.find("</svg>") != std::string::npos);
   const std::string b = svg_bar_chart("t", "mm", {"wrist", "tip"}, {1.0, 2.0});
   CHECK(b.find("wrist") != std::string::npos);
+}
+
+TEST_CASE("metrics: palm viewpoint recovers the renderer's yaw and pitch whatever the roll",
+          "[eval]") {
+  palmtree::train::SynthConfig cfg;
+  cfg.noise = false;
+  palmtree::train::SynthGenerator gen(cfg, 77);
+  std::vector<double> dyaw, dpitch;
+  for (int i = 0; i < 200; ++i) {
+    const palmtree::train::SynthSample s = gen.sample(static_cast<std::uint64_t>(i));
+    const palmtree::train::Frame f = gen.render(s);
+    const PalmAngles v = palm_viewpoint(f.joints);
+    dyaw.push_back(std::abs(v.yaw_deg - s.view.yaw));
+    dpitch.push_back(std::abs(v.pitch_deg - s.view.pitch));
+  }
+  std::sort(dyaw.begin(), dyaw.end());
+  std::sort(dpitch.begin(), dpitch.end());
+  INFO("yaw error median " << dyaw[100] << " p90 " << dyaw[180]);
+  INFO("pitch error median " << dpitch[100] << " p90 " << dpitch[180]);
+  // The joints' palm frame is not the model's hand frame exactly (palm shape, articulation),
+  // but a sign or axis mix-up would err by tens of degrees.
+  CHECK(dyaw[100] < 6.0);
+  CHECK(dpitch[100] < 6.0);
+  CHECK(dyaw[180] < 15.0);
+  CHECK(dpitch[180] < 15.0);
 }

@@ -17,15 +17,21 @@ constexpr double kRadToDeg = 57.29577951308232;
 }
 
 PalmAngles palm_viewpoint(const Joints& gt) {
+  // The palm's frame from the joints: y from the wrist to the middle MCP (toward the fingers),
+  // x toward the thumb side, z = x cross y out of the palm.
   const Eigen::Vector3f y = (gt[kMiddleMcp] - gt[kWrist]).normalized();
-  Eigen::Vector3f x = gt[kIndexMcp] - gt[kLittleMcp];  // toward the thumb side
+  Eigen::Vector3f x = gt[kIndexMcp] - gt[kLittleMcp];
   x = (x - x.dot(y) * y).normalized();
-  const Eigen::Vector3f z = x.cross(y);  // out of the palm
+  const Eigen::Vector3f z = x.cross(y);
+  // The renderer's convention (docs/renderer.md): camera_from_hand = Rz(roll) Rx(pitch)
+  // Ry(yaw) diag(1, -1, -1). With M = [x y z] diag(1, -1, -1) = Rz Rx Ry, M's last row is
+  // (-cos p sin y, sin p, cos p cos y) whatever the roll: pitch = asin(M21), yaw =
+  // atan2(-M20, M22). Pitch > 0 tips the fingers toward the camera, yaw > 0 brings the thumb
+  // side toward it.
+  const float m20 = x.z(), m21 = -y.z(), m22 = -z.z();
   PalmAngles v;
-  // Palm facing the camera: z = (0, 0, -1). Yaw turns it about the camera's vertical axis,
-  // pitch about the horizontal axis.
-  v.yaw_deg = static_cast<float>(std::atan2(z.x(), -z.z()) * kRadToDeg);
-  v.pitch_deg = static_cast<float>(std::atan2(-z.y(), std::hypot(z.x(), z.z())) * kRadToDeg);
+  v.pitch_deg = static_cast<float>(std::asin(std::clamp(m21, -1.0f, 1.0f)) * kRadToDeg);
+  v.yaw_deg = static_cast<float>(std::atan2(-m20, m22) * kRadToDeg);
   return v;
 }
 

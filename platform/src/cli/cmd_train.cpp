@@ -18,6 +18,7 @@ struct TrainArgs {
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
+  float dist_min = -1.f, dist_max = -1.f;
   std::uint64_t seed = 1;
   bool quiet = false;
 };
@@ -53,6 +54,11 @@ int run_train(const TrainArgs& a) {
   cfg.finger_samples = a.finger_samples;
   cfg.work_dir = a.work_dir;
   train::SynthConfig sc;
+  if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
+  if (a.dist_max > 0.f) sc.dist_max = a.dist_max;
+  if (sc.dist_min > sc.dist_max)
+    throw train::Error("--dist-min must not exceed --dist-max (" + std::to_string(sc.dist_min) +
+                       " > " + std::to_string(sc.dist_max) + " mm)");
   FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
   train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
 
@@ -101,6 +107,8 @@ Registrar reg("train", "Train the normal tree choice and every pose stage", [](C
   sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
   sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
   sub.add_option("--threads", a->threads, "Training threads");
+  sub.add_option("--dist-min", a->dist_min, "Synthetic: nearest hand distance (mm, default 200)");
+  sub.add_option("--dist-max", a->dist_max, "Synthetic: farthest hand distance (mm, default 600)");
   sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
   sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
   sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");

@@ -10,10 +10,12 @@
 
 namespace palmtree::train {
 
-// Palm orientation of a ground-truth pose, relative to the camera, in degrees (docs/eval.md):
-// yaw = rotation of the palm normal about the camera's vertical axis, pitch = about its
-// horizontal axis; both 0 when the palm faces the camera. Computed from the wrist and the
-// MCP joints, so it works for any labelled frame.
+// Palm orientation of a ground-truth pose, relative to the camera, in degrees, in the
+// renderer's convention (docs/renderer.md: camera_from_hand = Rz(roll) Rx(pitch) Ry(yaw)
+// diag(1, -1, -1)), so synthetic sets are binned by the yaw and pitch they were drawn with:
+// both 0 when the palm faces the camera with the fingers up; yaw > 0 brings the thumb side
+// toward the camera, pitch > 0 tips the fingers toward it; independent of the in-plane roll.
+// Computed from the wrist and the MCP joints, so it works for any labelled frame.
 struct PalmAngles {
   float yaw_deg = 0;
   float pitch_deg = 0;
