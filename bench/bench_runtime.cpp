@@ -13,6 +13,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <memory>
 #include <string>
 #include <vector>
@@ -33,14 +34,22 @@ struct Config {
   int threads;
   Parallelism mode;
   Estimator est;
-  std::vector<double> p50_ms, fps;             // per run
+  std::vector<double> p50_ms, fps, cpu_ms;     // per run
   std::vector<std::vector<double>> stage_p50;  // per stage, per run
 };
+
+// CPU time of the whole process (every thread), seconds.
+double cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
+}
 
 // One pass over the frames; latency p50 from the per-frame totals, fps from the wall time.
 void run_once(Config& c, const std::vector<train::Frame>& frames) {
   c.est.profiler().clear();
   Estimate e;
+  const double c0 = cpu_seconds();
   const auto t0 = std::chrono::steady_clock::now();
   if (c.mode == Parallelism::kWithinFrame) {
     for (const auto& f : frames) c.est.estimate(f.view(), &e);
@@ -56,6 +65,7 @@ void run_once(Config& c, const std::vector<train::Frame>& frames) {
   }
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   c.fps.push_back(static_cast<double>(frames.size()) / s);
+  c.cpu_ms.push_back(1000.0 * (cpu_seconds() - c0) / static_cast<double>(frames.size()));
   c.p50_ms.push_back(c.est.profiler().total().p50);
   c.stage_p50.resize(kNumStages);
   for (int k = 0; k < kNumStages; ++k) c.stage_p50[k].push_back(c.est.profiler().stage(k).p50);
@@ -123,9 +133,9 @@ int main(int argc, char** argv) {
   std::vector<train::Frame> frames;
   for (int i = 0; i < frames_n; ++i) frames.push_back(gen.render(static_cast<std::uint64_t>(i)));
 
-  Config cfgs[3] = {{"1 thread", 1, Parallelism::kWithinFrame, {}, {}, {}, {}},
-                    {"split frame", threads, Parallelism::kWithinFrame, {}, {}, {}, {}},
-                    {"pipelined", threads, Parallelism::kAcrossFrames, {}, {}, {}, {}}};
+  Config cfgs[3] = {{"1 thread", 1, Parallelism::kWithinFrame, {}, {}, {}, {}, {}},
+                    {"split frame", threads, Parallelism::kWithinFrame, {}, {}, {}, {}, {}},
+                    {"pipelined", threads, Parallelism::kAcrossFrames, {}, {}, {}, {}, {}}};
   for (Config& c : cfgs) {
     EstimatorConfig ec;
     ec.threads = c.threads;
@@ -141,6 +151,7 @@ int main(int argc, char** argv) {
     run_once(c, frames);
     c.p50_ms.clear();
     c.fps.clear();
+    c.cpu_ms.clear();
     c.stage_p50.clear();
   }
   for (int r = 0; r < runs; ++r)
@@ -157,13 +168,22 @@ int main(int argc, char** argv) {
               "lat. gain");
   for (Config& c : cfgs) {
     const double lat = median(c.p50_ms), fps = median(c.fps);
-    std::printf("%-24s %8d %12.2f %10.1f %9.2fx %9.2fx\n", c.name, c.threads, lat, fps,
-                fps / base_fps, base_lat / lat);
+    std::printf("%-24s %8d %12.2f %10.1f %9.2fx %9.2fx %12.2f\n", c.name, c.threads, lat, fps,
+                fps / base_fps, base_lat / lat, median(c.cpu_ms));
   }
   std::printf("\nper-stage p50 ms (%s vs %s, %d threads)\n%-10s %10s %12s\n", cfgs[0].name,
               cfgs[1].name, threads, "stage", "1 thread", "split frame");
   for (int k = 0; k < kNumStages; ++k)
     std::printf("%-10s %10.3f %12.3f\n", kStageNames[k], median(cfgs[0].stage_p50[k]),
                 median(cfgs[1].stage_p50[k]));
+  std::printf("\nmemory (Estimator::bytes_needed, max 320x240)\n");
+  for (const Config& c : cfgs) {
+    EstimatorConfig ec;
+    ec.threads = c.threads;
+    ec.parallelism = c.mode;
+    ec.profile_frames = 1024;
+    std::printf("%-24s %10.2f MiB\n", c.name,
+                static_cast<double>(Estimator::bytes_needed(model.view(), ec)) / (1 << 20));
+  }
   return 0;
 }

@@ -7,9 +7,10 @@
 namespace palmtree {
 namespace {
 
-// Spin iterations before blocking (about 20-50 us): the jobs of one frame follow each other
-// closely, and a condition-variable wake-up costs tens of microseconds.
-constexpr int kSpins = 20000;
+// Spin iterations before blocking (a few microseconds to tens of them): the jobs of one frame
+// follow each other closely, and a condition-variable wake-up costs tens of microseconds; a
+// longer spin steals the core from the caller when the machine is oversubscribed.
+constexpr int kSpins = 2000;
 
 inline void cpu_relax() {
 #if defined(__x86_64__) || defined(__i386__)
