@@ -113,14 +113,17 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
     std::uint8_t* f = F + row;
     const float* z = Z + row;
     const std::uint8_t* m = mask + row;
+    // Integer sums (vectorisable, exact): depths clamped to 65535 mm only for the centre, which
+    // is just the origin the moments are taken about.
     int rc = 0;
-    double rzd = 0.0;
+    std::int32_t rz = 0;  // <= 8192 * 65535 < 2^31
     for (int u = 0; u < W; ++u) {
       const bool h = m[u] != 0 && valid_depth(z[u]);
       f[u] = h ? kHand : 0;
       rc += h;
-      rzd += h ? static_cast<double>(z[u]) : 0.0;
+      rz += h ? static_cast<std::int32_t>(std::min(z[u], 65535.f)) : 0;
     }
+    const double rzd = static_cast<double>(rz);
     if (rc == 0) continue;
     int a = 0, b = W - 1;
     while (!f[a]) ++a;
@@ -218,38 +221,39 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
   fr_.any_jump = any_jump;
   std::uint8_t* D = dist_.data();  // box-relative, stride bw
   if (any_jump) {
+    // Forward pass: d = min(self, the three neighbours above + 1, left + 1). The row above is
+    // taken first over the whole row (vectorisable), then the left neighbour in one sweep;
+    // the same values as the classic raster order.
     for (int y = 0; y < bh; ++y) {
-      const std::size_t frow = static_cast<std::size_t>(y + v0) * W + u0;
+      const std::uint8_t* frow = F + static_cast<std::size_t>(y + v0) * W + u0;
       std::uint8_t* d = D + static_cast<std::size_t>(y) * bw;
-      for (int x = 0; x < bw; ++x) {
-        int best = (F[frow + x] & kJump) ? 0 : 255;
-        if (best) {
-          if (x > 0) best = std::min(best, d[x - 1] + 1);
-          if (y > 0) {
-            const std::uint8_t* up = d - bw;
-            best = std::min(best, up[x] + 1);
-            if (x > 0) best = std::min(best, up[x - 1] + 1);
-            if (x < bw - 1) best = std::min(best, up[x + 1] + 1);
-          }
+      for (int x = 0; x < bw; ++x) d[x] = (frow[x] & kJump) ? 0 : 255;
+      if (y > 0) {
+        const std::uint8_t* up = d - bw;
+        for (int x = 0; x < bw; ++x) {
+          int m = up[x];
+          if (x > 0) m = std::min<int>(m, up[x - 1]);
+          if (x < bw - 1) m = std::min<int>(m, up[x + 1]);
+          d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(m + 1, 255)));
         }
-        d[x] = static_cast<std::uint8_t>(best);
       }
+      for (int x = 1; x < bw; ++x)
+        d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(d[x - 1] + 1, 255)));
     }
+    // Backward pass, mirrored: the three neighbours below, then the right neighbour.
     for (int y = bh - 1; y >= 0; --y) {
       std::uint8_t* d = D + static_cast<std::size_t>(y) * bw;
-      for (int x = bw - 1; x >= 0; --x) {
-        int best = d[x];
-        if (best) {
-          if (x < bw - 1) best = std::min(best, d[x + 1] + 1);
-          if (y < bh - 1) {
-            const std::uint8_t* dn = d + bw;
-            best = std::min(best, dn[x] + 1);
-            if (x > 0) best = std::min(best, dn[x - 1] + 1);
-            if (x < bw - 1) best = std::min(best, dn[x + 1] + 1);
-          }
+      if (y < bh - 1) {
+        const std::uint8_t* dn = d + bw;
+        for (int x = 0; x < bw; ++x) {
+          int m = dn[x];
+          if (x > 0) m = std::min<int>(m, dn[x - 1]);
+          if (x < bw - 1) m = std::min<int>(m, dn[x + 1]);
+          d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(m + 1, 255)));
         }
-        d[x] = static_cast<std::uint8_t>(best);
       }
+      for (int x = bw - 2; x >= 0; --x)
+        d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(d[x + 1] + 1, 255)));
     }
   }
 
