@@ -201,7 +201,7 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
               t_tree / per, "1.00x");
   std::printf("  %-52s %9.1f %7.2fx\n", "flat, one pixel and tree at a time", t_flat1 / per,
               t_tree / t_flat1);
-  std::printf("  %-52s %9.1f %7.2fx\n", "flat, one pixel, its trees in lock-step (add_votes)",
+  std::printf("  %-52s %9.1f %7.2fx\n", "flat, one pixel, its trees in lock-step lanes",
               t_trees / per, t_tree / t_trees);
   std::printf("  %-52s %9.1f %7.2fx\n", "flat, 16 (pixel, tree) lanes lock-step + prefetch",
               t_batch / per, t_tree / t_batch);

@@ -142,6 +142,21 @@ void run_lanes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::
     run_lanes_with(f, QuantisedFeatures{f.features, f.offset_step}, ctx, pt, fr, cur, count);
 }
 
+// One pixel down tree t, the encoding fixed at compile time (no per-node dispatch).
+template <class Features>
+std::uint32_t walk(const FlatForestView& f, const Features& features, std::uint32_t t,
+                   const FeatureContext& ctx, const Eigen::Vector3f& p, const Eigen::Matrix3f& R) {
+  std::uint32_t i = f.tree_begin[t];
+  for (;;) {
+    const FlatNode n = f.nodes[i];
+    if (n.is_leaf()) return n.index;
+    float d1[3], d2[3], thr;
+    features.offsets(n.index, d1, d2, &thr);
+    const float v = evaluate_feature(ctx, static_cast<FeatureKind>(n.kind()), p, R, d1, d2);
+    i = v < thr ? i + 1 : i + n.right_offset();
+  }
+}
+
 int push_votes(const FlatForestView& f, std::uint32_t leaf, const Eigen::Vector3f& p,
                const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
                float min_weight) {
@@ -262,39 +277,24 @@ const char* FlatForestView::check(std::uint32_t* where) const {
 std::uint32_t FlatForestView::evaluate_tree(std::uint32_t t, const FeatureContext& ctx,
                                             const Eigen::Vector3f& p,
                                             const Eigen::Matrix3f& R) const {
-  std::uint32_t i = tree_begin[t];
-  while (!nodes[i].is_leaf()) {
-    const FlatNode& n = nodes[i];
-    float d1[3], d2[3], thr;
-    if (exact())
-      ExactFeatures{features_f32}.offsets(n.index, d1, d2, &thr);
-    else
-      QuantisedFeatures{features, offset_step}.offsets(n.index, d1, d2, &thr);
-    const float v = evaluate_feature(ctx, static_cast<FeatureKind>(n.kind()), p, R, d1, d2);
-    i = v < thr ? i + 1 : i + n.right_offset();
-  }
-  return nodes[i].index;
+  if (exact()) return walk(*this, ExactFeatures{features_f32}, t, ctx, p, R);
+  return walk(*this, QuantisedFeatures{features, offset_step}, t, ctx, p, R);
 }
 
+// One pixel: its trees one after the other (measured faster than lock-step lanes over a point's
+// 2-3 trees, bench_forest), with the encoding dispatched once per call.
 int add_votes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
               float min_weight) {
   int pushed = 0;
-  const Eigen::Vector3f* pt[flat::kLanes];
-  const Eigen::Matrix3f* fr[flat::kLanes];
-  std::uint32_t cur[flat::kLanes];
-  for (int l = 0; l < flat::kLanes; ++l) {
-    pt[l] = &p;
-    fr[l] = &R;
-  }
-  for (std::uint32_t t0 = 0; t0 < f.num_trees; t0 += flat::kLanes) {
-    const int count = static_cast<int>(f.num_trees - t0 < static_cast<std::uint32_t>(flat::kLanes)
-                                           ? f.num_trees - t0
-                                           : flat::kLanes);
-    for (int l = 0; l < count; ++l) cur[l] = f.tree_begin[t0 + static_cast<std::uint32_t>(l)];
-    run_lanes(f, ctx, pt, fr, cur, count);
-    for (int l = 0; l < count; ++l)
-      pushed += push_votes(f, cur[l], p, R, per_joint, point_weight, min_weight);
+  if (f.exact()) {
+    const ExactFeatures fs{f.features_f32};
+    for (std::uint32_t t = 0; t < f.num_trees; ++t)
+      pushed += push_votes(f, walk(f, fs, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);
+  } else {
+    const QuantisedFeatures fs{f.features, f.offset_step};
+    for (std::uint32_t t = 0; t < f.num_trees; ++t)
+      pushed += push_votes(f, walk(f, fs, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);
   }
   return pushed;
 }

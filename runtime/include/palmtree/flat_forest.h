@@ -107,7 +107,7 @@ struct FlatForestView {
                               const Eigen::Matrix3f& R) const;
 };
 
-// Evaluates all trees for point p with frame R (the trees in lock-step) and pushes, for every
+// Evaluates all trees for point p with frame R (one after the other) and pushes, for every
 // joint k with leaf weight > min_weight, the vote (p + R o~, point_weight * weight) into
 // per_joint[k]. Same semantics and vote order as forest.h's add_votes. Returns the votes pushed.
 int add_votes(const FlatForestView& forest, const FeatureContext& ctx, const Eigen::Vector3f& p,
