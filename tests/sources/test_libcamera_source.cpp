@@ -9,7 +9,7 @@ using namespace palmtree::platform;
 
 namespace {
 
-bool contains(const std::string& s, const std::string& part) {
+[[maybe_unused]] bool contains(const std::string& s, const std::string& part) {
   return s.find(part) != std::string::npos;
 }
 
