@@ -2,9 +2,11 @@
 // estimates the hand pose of every frame and prints one JSON line per frame (or, on a terminal,
 // a live summary); Ctrl-C stops cleanly and prints a latency table (p50/p95/p99 per stage).
 //
-// With --threads N > 1, N pipelines (one per thread, each with its own buffers) estimate
-// consecutive frames at the same time; results are printed in frame order. The source keeps
+// Estimation runs on palmtree::Estimator (runtime/include/palmtree/estimator.h): --threads N
+// spreads each frame's work over N threads (the joints do not depend on N). The source keeps
 // handing out its newest frame, so a slow consumer drops frames instead of queueing them.
+#include <palmtree/estimator.h>
+#include <palmtree/model.h>
 #include <palmtree/platform/draw.h>
 #include <palmtree/platform/source.h>
 #include <palmtree/platform/synth_source.h>
@@ -15,11 +17,11 @@
 
 #include <algorithm>
 #include <chrono>
-#include <condition_variable>
 #include <csignal>
 #include <cstdio>
+#include <fstream>
+#include <iterator>
 #include <memory>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <thread>
 #include <vector>
@@ -53,7 +55,7 @@ struct RunArgs {
   bool quiet = false;
 };
 
-// One frame in flight: its depth in mm, what the source said about it, and its estimate.
+// The frame being estimated: its depth in mm, what the source said about it, its estimate.
 struct Slot {
   std::vector<float> depth;
   Intrinsics K{};
@@ -64,71 +66,36 @@ struct Slot {
   Joints truth{};
   Clock::time_point received;
   PoseResult result;
-  PosePipeline pipe;
-  // Worker hand-off (threads > 1).
   bool busy = false;  // holds a frame that has not been printed yet
-  bool done = false;  // the estimate is ready
 };
 
-class Workers {
+// The model: a runtime .ptm (palmtree::Model, verified and used in place, as on the device) or a
+// training-side .ptpm (train::LoadedPoseModel). Throws train::Error naming the file.
+class RunModel {
  public:
-  Workers(std::vector<std::unique_ptr<Slot>>& slots, bool threaded) : slots_(slots) {
-    if (!threaded) return;
-    for (std::size_t i = 0; i < slots_.size(); ++i) threads_.emplace_back([this, i] { loop(i); });
-  }
-  ~Workers() {
-    {
-      std::lock_guard<std::mutex> lock(m_);
-      quit_ = true;
+  explicit RunModel(const std::string& path) {
+    if (path.size() >= 4 && path.compare(path.size() - 4, 4, ".ptm") == 0) {
+      std::ifstream f(path, std::ios::binary);
+      if (!f) throw train::Error(path + ": cannot open");
+      const std::vector<char> data((std::istreambuf_iterator<char>(f)),
+                                   std::istreambuf_iterator<char>());
+      bytes_.resize(data.size() + ptm::kAlign);
+      const auto base = reinterpret_cast<std::uintptr_t>(bytes_.data());
+      const std::size_t off = (ptm::kAlign - base % ptm::kAlign) % ptm::kAlign;
+      std::copy(data.begin(), data.end(), bytes_.begin() + static_cast<std::ptrdiff_t>(off));
+      model_ = std::make_unique<Model>();
+      if (!model_->load(bytes_.data() + off, data.size()))
+        throw train::Error(path + ": " + model_->error());
+    } else {
+      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
     }
-    cv_.notify_all();
-    for (auto& t : threads_) t.join();
   }
-  // Starts estimating slot i (inline when there are no threads).
-  void submit(std::size_t i) {
-    Slot& s = *slots_[i];
-    if (threads_.empty()) {
-      s.result = s.pipe.estimate(DepthView{s.depth.data(), s.K});
-      s.busy = true;
-      s.done = true;
-      return;
-    }
-    {
-      std::lock_guard<std::mutex> lock(m_);
-      s.busy = true;
-      s.done = false;
-    }
-    cv_.notify_all();
-  }
-  // Waits until slot i's estimate is ready.
-  void wait(std::size_t i) {
-    std::unique_lock<std::mutex> lock(m_);
-    done_cv_.wait(lock, [&] { return slots_[i]->done; });
-  }
+  const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
 
  private:
-  void loop(std::size_t i) {
-    Slot& s = *slots_[i];
-    for (;;) {
-      {
-        std::unique_lock<std::mutex> lock(m_);
-        cv_.wait(lock, [&] { return quit_ || (s.busy && !s.done); });
-        if (quit_) return;
-      }
-      s.result = s.pipe.estimate(DepthView{s.depth.data(), s.K});
-      {
-        std::lock_guard<std::mutex> lock(m_);
-        s.done = true;
-      }
-      done_cv_.notify_all();
-    }
-  }
-
-  std::vector<std::unique_ptr<Slot>>& slots_;
-  std::vector<std::thread> threads_;
-  std::mutex m_;
-  std::condition_variable cv_, done_cv_;
-  bool quit_ = false;
+  std::vector<std::uint8_t> bytes_;
+  std::unique_ptr<Model> model_;
+  std::unique_ptr<train::LoadedPoseModel> ptpm_;
 };
 
 double percentile(std::vector<float> v, double p) {
@@ -196,12 +163,13 @@ nlohmann::json frame_json(const Slot& s, double latency_us, double error_mm) {
 
 int run_live(const RunArgs& a) {
   using platform::SourceCode;
-  if (a.threads < 1 || a.threads > 64) throw train::Error("--threads must be in [1, 64]");
+  if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
+    throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
   if (a.timeout_ms <= 0) throw train::Error("--timeout-ms must be > 0");
   register_sources();
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
-  train::LoadedPoseModel model(model_path);
+  const RunModel model(model_path);
   auto* synth = dynamic_cast<platform::SynthSource*>(src.get());
   platform::SourceStatus s = src->open();
   if (s.ok()) s = src->start();
@@ -211,15 +179,22 @@ int run_live(const RunArgs& a) {
   }
   const platform::SourceInfo info = src->info();
 
+  EstimatorConfig cfg;
+  cfg.max_width = info.width;
+  cfg.max_height = info.height;
+  cfg.threads = a.threads;
+  cfg.parallelism = Parallelism::kWithinFrame;
+  cfg.profile_frames = 0;  // run keeps its own statistics
+  Estimator est;
+  if (est.create(model.view(), cfg) != Status::kOk)
+    throw train::Error(model_path + ": the estimator cannot be created for " +
+                       std::to_string(info.width) + "x" + std::to_string(info.height) + ": " +
+                       est.error());
   std::vector<std::unique_ptr<Slot>> slots;
-  for (int i = 0; i < a.threads; ++i) {
-    auto slot = std::make_unique<Slot>();
-    slot->depth.assign(static_cast<std::size_t>(info.width) * info.height, 0.f);
-    if (!slot->pipe.init(model.view(), info.width, info.height))
-      throw train::Error(model_path + ": the pipeline cannot be initialised for " +
-                         std::to_string(info.width) + "x" + std::to_string(info.height));
-    slots.push_back(std::move(slot));
-  }
+  slots.push_back(std::make_unique<Slot>());
+  slots[0]->depth.assign(static_cast<std::size_t>(info.width) * info.height, 0.f);
+  Estimate estimate;
+  std::uint64_t estimator_errors = 0;
 
   const bool tty = ::isatty(1) != 0;
   const bool json = a.json || !tty;
@@ -250,12 +225,29 @@ int run_live(const RunArgs& a) {
     platform::write_png(a.show, img);
   };
 
-  // Prints slot i's estimate (after waiting for it) and frees the slot.
-  Workers workers(slots, a.threads > 1);
+  // Estimates slot i's frame.
+  const auto submit = [&](std::size_t i) {
+    Slot& sl = *slots[i];
+    const Status st = est.estimate(DepthView{sl.depth.data(), sl.K}, &estimate);
+    PoseResult& r = sl.result;
+    r = PoseResult{};
+    r.found = st == Status::kOk;
+    r.joints = estimate.joints;
+    r.confidence = estimate.confidence;
+    r.stage_us = estimate.stage_us;
+    r.total_us = estimate.total_us;
+    r.hand_points = estimate.hand_points;
+    if (st != Status::kOk && st != Status::kNoHand) {
+      ++estimator_errors;
+      std::fprintf(stderr, "palmtree run: warning: frame %llu: %s (%s)\n",
+                   static_cast<unsigned long long>(sl.index), status_name(st), est.error());
+    }
+    sl.busy = true;
+  };
+  // Prints slot i's estimate and frees the slot.
   const auto collect = [&](std::size_t i) {
     Slot& sl = *slots[i];
     if (!sl.busy) return;
-    workers.wait(i);
     const auto now = Clock::now();
     const double latency_us = std::chrono::duration<double, std::micro>(now - sl.received).count();
     const PoseResult& r = sl.result;
@@ -340,7 +332,7 @@ int run_live(const RunArgs& a) {
       sl.index = submitted;
       sl.has_truth = synth != nullptr;
       if (synth) sl.truth = synth->last_joints();
-      workers.submit(i);
+      submit(i);
       last_slot = i;
       ++submitted;
       continue;
@@ -415,6 +407,7 @@ int run_live(const RunArgs& a) {
   if (!json) std::printf("\n");
   std::fprintf(report, "palmtree run: stopped: %s\n", reason.c_str());
   print_table(report, tally, secs, st);
+  errors += estimator_errors;
   if (st.disconnects > 0 || st.reconnects > 0 || errors > 0)
     std::fprintf(report, "disconnects %llu, reconnects %llu, errors %llu\n",
                  static_cast<unsigned long long>(st.disconnects),
@@ -431,9 +424,9 @@ const Registrar reg(
                      "Source spec: v4l2:/dev/video0[?unit=0.125], libcamera:ID, replay:PATH, "
                      "synth[?fps=30&seed=1&w=320&h=240&clutter=1] (see docs/device.md)")
           ->required();
-      sub.add_option("--model", a->model, "Pose model (.ptpm); default: the bundled one");
+      sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: the bundled one");
       sub.add_option("--threads", a->threads,
-                     "Estimate this many frames at once, one pipeline per thread")
+                     "Threads per frame (palmtree::Estimator; the joints do not depend on it)")
           ->capture_default_str();
       sub.add_flag("--json", a->json,
                    "One JSON line per frame (the default when stdout is not a terminal)");
