@@ -17,10 +17,15 @@ cd "$(dirname "$0")/.."
 which=${1:-all}
 root=$(realpath -m "${CROSS_BUILD_ROOT:-build/cross}")
 jobs=${JOBS:-$(nproc)}
-# Test areas (tests/<area>) cross-built and run; the runtime's own areas first.
-AARCH64_TESTS=${AARCH64_TESTS:-"core fcrf pipeline"}
-ARMHF_TESTS=${ARMHF_TESTS:-"core"}
+# Test areas (tests/<area>) cross-built and run (set to "" for the runtime and the packaging
+# test only, which need neither train/ nor platform/).
+AARCH64_TESTS=${AARCH64_TESTS-"core fcrf pipeline"}
+ARMHF_TESTS=${ARMHF_TESTS-"core"}
 SPAWNING_TESTS="cli: |palmtree record"
+# AARCH64_CLI=0 skips the CLI. FIRMWARE_MODEL_DIR=<host build>/examples/firmware_model also
+# builds examples/firmware for the target and prints its size.
+AARCH64_CLI=${AARCH64_CLI-1}
+FIRMWARE_MODEL_DIR=${FIRMWARE_MODEL_DIR-}
 
 SUDO=""
 [[ $(id -u) -ne 0 ]] && SUDO=sudo
@@ -78,8 +83,11 @@ cross() {
     -DCMAKE_TOOLCHAIN_FILE="$PWD/$tc" -DPALMTREE_CROSS_SYSROOT="$sr" \
     -DPALMTREE_BUILD_BENCH=OFF \
     -DPNG_LIBRARY="$sr/usr/lib/$triple/libpng16.a" -DPNG_PNG_INCLUDE_DIR="$sr/usr/include" \
-    -DZLIB_LIBRARY="$sr/usr/lib/$triple/libz.a" -DZLIB_INCLUDE_DIR="$sr/usr/include" >/dev/null
+    -DZLIB_LIBRARY="$sr/usr/lib/$triple/libz.a" -DZLIB_INCLUDE_DIR="$sr/usr/include" \
+    ${FIRMWARE_MODEL_DIR:+-DPALMTREE_FIRMWARE_MODEL_DIR="$(realpath "$FIRMWARE_MODEL_DIR")"} \
+    >/dev/null
   local targets=(palmtree_runtime "$@")
+  [[ -n $FIRMWARE_MODEL_DIR ]] && targets+=(palmtree_firmware)
   local regex="^packaging: "
   for a in $areas; do
     targets+=("test_$a")
@@ -91,16 +99,24 @@ cross() {
   # Tests that start the CLI cannot run: without binfmt_misc a cross binary cannot exec another.
   ctest --test-dir "$b" -j "$jobs" -R "$regex" -E "$SPAWNING_TESTS" --output-on-failure \
     --timeout 900
+  if [[ -n $FIRMWARE_MODEL_DIR ]]; then
+    echo "== $name: palmtree_firmware size (bytes; the model array is in .rodata, counted in text)"
+    "$triple-size" "$b/examples/palmtree_firmware"
+  fi
   echo "== $name: done in $((SECONDS - t0)) s"
 }
 
 if [[ $which == aarch64 || $which == all ]]; then
-  cross aarch64 arm64 aarch64-linux-gnu toolchains/aarch64-linux-gnu.cmake "$AARCH64_TESTS" palmtree
-  echo "== aarch64: palmtree run on the synthetic source under qemu-aarch64"
-  qemu-aarch64 -L /usr/aarch64-linux-gnu "$root/aarch64/palmtree" run \
-    --source "synth?speed=fast&seed=3" --frames 5 --json --quiet >"$root/aarch64/run-synth.jsonl"
-  test "$(wc -l <"$root/aarch64/run-synth.jsonl")" -eq 5
-  echo "   5 JSON lines: ok"
+  cli=()
+  [[ $AARCH64_CLI == 1 ]] && cli=(palmtree)
+  cross aarch64 arm64 aarch64-linux-gnu toolchains/aarch64-linux-gnu.cmake "$AARCH64_TESTS" "${cli[@]}"
+  if [[ $AARCH64_CLI == 1 ]]; then
+    echo "== aarch64: palmtree run on the synthetic source under qemu-aarch64"
+    qemu-aarch64 -L /usr/aarch64-linux-gnu "$root/aarch64/palmtree" run \
+      --source "synth?speed=fast&seed=3" --frames 5 --json --quiet >"$root/aarch64/run-synth.jsonl"
+    test "$(wc -l <"$root/aarch64/run-synth.jsonl")" -eq 5
+    echo "   5 JSON lines: ok ($root/aarch64/run-synth.jsonl)"
+  fi
 fi
 if [[ $which == armhf || $which == all ]]; then
   cross armhf armhf arm-linux-gnueabihf toolchains/arm-linux-gnueabihf.cmake "$ARMHF_TESTS"
