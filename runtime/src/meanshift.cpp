@@ -2,12 +2,45 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 namespace palmtree {
 namespace {
 
 bool usable(const Vote& v) {
   return v.weight > 0.0f && std::isfinite(v.weight) && v.pos.allFinite();
+}
+
+// exp(x) for x in [-8, 0] (the kernel's support: d < 4 sigma), in float, without libm so the
+// loops vectorise: exp(x) = 2^k * 2^f with k = floor(x log2 e), f in [0, 1), 2^f by a degree-6
+// polynomial (relative error < 2e-7, below float's epsilon). Pure float arithmetic in a fixed
+// order: the same bits on every platform that rounds IEEE float (no FMA contraction in ISO
+// C++ mode).
+inline float exp_neg(float x) {
+  const float t = x * 1.44269504f;  // log2(e), t in [-11.6, 0]
+  // floor(t) by truncation (vectorises on plain SSE2, unlike std::floor).
+  const float ti = static_cast<float>(static_cast<std::int32_t>(t));
+  const float fl = ti > t ? ti - 1.0f : ti;
+  const float f = t - fl;
+  float p = 1.53533092e-4f;
+  p = p * f + 1.33989179e-3f;
+  p = p * f + 9.61844921e-3f;
+  p = p * f + 5.55033460e-2f;
+  p = p * f + 2.40226343e-1f;
+  p = p * f + 6.93147182e-1f;
+  p = p * f + 1.0f;
+  // 2^fl by building the float's exponent (fl in [-12, 0]).
+  const std::int32_t e = static_cast<std::int32_t>(fl) + 127;
+  const std::uint32_t bits = static_cast<std::uint32_t>(e) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return p * scale;
+}
+
+// The Gaussian kernel without a branch: exp on the argument clamped to the support, masked.
+inline float gauss(float d2, float inv_two_h2, float lim) {
+  const float e = exp_neg(std::max(-d2 * inv_two_h2, -8.0f));
+  return d2 < lim ? e : 0.0f;
 }
 
 struct Kernel {
@@ -17,37 +50,76 @@ struct Kernel {
   float operator()(float d2) const {
     if (flat) return d2 < h2 ? 1.0f : 0.0f;
     // Truncated at 4 sigma (weight < 3.4e-4).
-    return d2 < 16.0f * h2 ? std::exp(-d2 * inv_two_h2) : 0.0f;
+    return gauss(d2, inv_two_h2, 16.0f * h2);
   }
 };
 
 // Density-weighted mean of the votes around m; returns false if no vote is in reach.
+// Checked = false when every vote is usable (the common case): no branch but the kernel's.
+template <bool Checked>
 bool shift(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3f& m,
            Eigen::Vector3f& out, float& density) {
-  double sw = 0.0, sx = 0.0, sy = 0.0, sz = 0.0;
-  for (int i = 0; i < n; ++i) {
-    const Vote& v = votes[i];
-    if (!usable(v)) continue;
-    const float w = v.weight * k((v.pos - m).squaredNorm());
-    sw += w;
-    sx += static_cast<double>(w) * v.pos.x();
-    sy += static_cast<double>(w) * v.pos.y();
-    sz += static_cast<double>(w) * v.pos.z();
+  const float mx = m.x(), my = m.y(), mz = m.z();
+  float sw = 0.0f, sx = 0.0f, sy = 0.0f, sz = 0.0f;
+  if (!Checked && !k.flat) {
+    // Eight independent lanes summed in a fixed order at the end: vectorisable, and the same
+    // result whatever the SIMD width the compiler picks.
+    constexpr int kLanes = 8;
+    float aw[kLanes] = {}, ax[kLanes] = {}, ay[kLanes] = {}, az[kLanes] = {};
+    const float inv = k.inv_two_h2, lim = 16.0f * k.h2;
+    int i = 0;
+    for (; i + kLanes <= n; i += kLanes) {
+      for (int j = 0; j < kLanes; ++j) {
+        const Vote& v = votes[i + j];
+        const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
+        const float w = v.weight * gauss(dx * dx + dy * dy + dz * dz, inv, lim);
+        aw[j] += w;
+        ax[j] += w * v.pos.x();
+        ay[j] += w * v.pos.y();
+        az[j] += w * v.pos.z();
+      }
+    }
+    for (int j = 0; i < n; ++i, ++j) {
+      const Vote& v = votes[i];
+      const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
+      const float w = v.weight * gauss(dx * dx + dy * dy + dz * dz, inv, lim);
+      aw[j] += w;
+      ax[j] += w * v.pos.x();
+      ay[j] += w * v.pos.y();
+      az[j] += w * v.pos.z();
+    }
+    for (int j = 0; j < kLanes; ++j) {
+      sw += aw[j];
+      sx += ax[j];
+      sy += ay[j];
+      sz += az[j];
+    }
+  } else {
+    for (int i = 0; i < n; ++i) {
+      const Vote& v = votes[i];
+      if (Checked && !usable(v)) continue;
+      const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
+      const float w = v.weight * k(dx * dx + dy * dy + dz * dz);
+      sw += w;
+      sx += w * v.pos.x();
+      sy += w * v.pos.y();
+      sz += w * v.pos.z();
+    }
   }
-  density = static_cast<float>(sw);
-  if (!(sw > 0.0)) return false;
-  out = Eigen::Vector3f(static_cast<float>(sx / sw), static_cast<float>(sy / sw),
-                        static_cast<float>(sz / sw));
+  density = sw;
+  if (!(sw > 0.0f)) return false;
+  out = Eigen::Vector3f(sx / sw, sy / sw, sz / sw);
   return true;
 }
 
+template <bool Checked>
 float density_at(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3f& m) {
-  double sw = 0.0;
+  float sw = 0.0f;
   for (int i = 0; i < n; ++i) {
-    if (!usable(votes[i])) continue;
+    if (Checked && !usable(votes[i])) continue;
     sw += votes[i].weight * k((votes[i].pos - m).squaredNorm());
   }
-  return static_cast<float>(sw);
+  return sw;
 }
 
 }  // namespace
@@ -56,8 +128,12 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
   MeanShiftResult res;
   if (votes == nullptr || n <= 0) return res;
   double tw = 0.0, mx = 0.0, my = 0.0, mz = 0.0;
+  bool all_usable = true;
   for (int i = 0; i < n; ++i) {
-    if (!usable(votes[i])) continue;
+    if (!usable(votes[i])) {
+      all_usable = false;
+      continue;
+    }
     const double w = votes[i].weight;
     tw += w;
     mx += w * votes[i].pos.x();
@@ -110,22 +186,35 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
   }
 
   // --- climb ---------------------------------------------------------------------------------
+  // A seed whose path comes within merge distance of an earlier seed's mode would climb to the
+  // same mode: it stops there and is not counted again (same result, fewer iterations).
+  const float merge2 = 0.01f * h * h;  // (h / 10)^2
+  Eigen::Vector3f modes[kMaxMeanShiftSeeds];
+  int nmodes = 0;
   bool have = false;
   for (int s = 0; s < ns; ++s) {
     Eigen::Vector3f m = seeds[s];
     int it = 0;
+    bool merged = false;
     for (; it < max_iter; ++it) {
       Eigen::Vector3f next;
       float dens = 0.0f;
-      if (!shift(votes, n, k, m, next, dens)) break;
+      const bool ok = all_usable ? shift<false>(votes, n, k, m, next, dens)
+                                 : shift<true>(votes, n, k, m, next, dens);
+      if (!ok) break;
       const float step2 = (next - m).squaredNorm();
       m = next;
+      for (int q = 0; q < nmodes && !merged; ++q) merged = (m - modes[q]).squaredNorm() < merge2;
+      if (merged) break;
       if (step2 < tol2) {
         ++it;
         break;
       }
     }
-    const float support = density_at(votes, n, k, m);
+    if (merged) continue;
+    modes[nmodes++] = m;
+    const float support =
+        all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
     if (!have || support > res.support) {
       res.mode = m;
       res.support = support;
@@ -139,7 +228,7 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
     // defined): fall back to the weighted mean.
     res.mode = seeds[0];
     res.valid = true;
-    res.support = density_at(votes, n, k, res.mode);
+    res.support = density_at<true>(votes, n, k, res.mode);
   }
   return res;
 }

@@ -371,6 +371,7 @@ bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
 
 PoseResult PosePipeline::estimate(const DepthView& depth, const std::uint8_t* mask) {
   PoseResult r;
+  for (auto& j : r.joints) j.setZero();  // Eigen does not zero on value-initialisation
   if (m_ == nullptr) return r;
   const auto t_all = Clock::now();
   const bool ok = prep_.run(depth, mask);

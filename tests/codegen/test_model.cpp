@@ -20,7 +20,7 @@ namespace {
 
 const LoadedPoseModel& trained() {
   static std::unique_ptr<LoadedPoseModel> m =
-      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/compact.ptpm");
   return *m;
 }
 
@@ -114,24 +114,28 @@ TEST_CASE("model: the flattened model gives the trained model's poses (bound 0 m
   CHECK(c.within(0.f));
 }
 
-TEST_CASE("model: the bundled models/default.ptm loads and matches default.ptpm", "[codegen]") {
-  const AlignedVector<std::uint8_t> img =
-      read_aligned_file(std::string(PALMTREE_MODELS_DIR) + "/default.ptm");
-  REQUIRE(img.size() <= (16u << 20));
-  Model m;
-  INFO(m.error());
-  REQUIRE(m.load(img.data(), img.size()));
-  CHECK(m.default_intrinsics() == Intrinsics::msra());
-  const PoseComparison c = compare_pipelines(trained().view(), m.view(), 4, 5);
-  CHECK(c.found >= 2);
-  CHECK(c.within(0.f));
+TEST_CASE("model: the bundled .ptm models load and match their .ptpm", "[codegen]") {
+  for (const char* name : {"compact", "default"}) {
+    INFO(name);
+    const std::string base = std::string(PALMTREE_MODELS_DIR) + "/" + name;
+    const AlignedVector<std::uint8_t> img = read_aligned_file(base + ".ptm");
+    REQUIRE(img.size() <= (16u << 20));
+    Model m;
+    INFO(m.error());
+    REQUIRE(m.load(img.data(), img.size()));
+    CHECK(m.default_intrinsics() == Intrinsics::msra());
+    const LoadedPoseModel ptpm(base + ".ptpm");
+    const PoseComparison c = compare_pipelines(ptpm.view(), m.view(), 4, 5);
+    CHECK(c.found >= 2);
+    CHECK(c.within(0.f));
+  }
 }
 
 TEST_CASE("model: the generated C++ array loads through Model::load", "[codegen]") {
   using namespace palmtree::generated;
   CHECK(reinterpret_cast<std::uintptr_t>(test_model) % 16 == 0);
   const AlignedVector<std::uint8_t> file =
-      read_aligned_file(std::string(PALMTREE_MODELS_DIR) + "/default.ptm");
+      read_aligned_file(std::string(PALMTREE_MODELS_DIR) + "/compact.ptm");
   REQUIRE(test_model_size == file.size());
   CHECK(std::memcmp(test_model, file.data(), file.size()) == 0);
   CHECK(crc32c(test_model + ptm::kHeaderBytes, test_model_size - ptm::kHeaderBytes) ==

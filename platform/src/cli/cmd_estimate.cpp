@@ -37,7 +37,7 @@ int run_estimate(const EstimateArgs& a) {
   }
   const train::Frame f = train::load_frame(a.input, train::parse_format(a.format), lo);
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
-  train::LoadedPoseModel model(model_path);
+  const PoseModelFile model(model_path);
   PosePipeline pipe;
   if (!pipe.init(model.view(), f.width(), f.height()))
     throw train::Error(model_path + ": the pipeline cannot be initialised for a " +
@@ -69,7 +69,7 @@ Registrar reg("estimate", "Estimate the 21 joints of one depth frame", [](CLI::A
   sub.add_option("--input", a->input, "Depth frame (MSRA .bin, ICVL/NYU/16-bit PNG)")->required();
   sub.add_option("--format", a->format, "auto, msra, icvl, nyu or png");
   sub.add_option("--unit", a->unit, "Depth unit of a generic 16-bit PNG (mm)");
-  sub.add_option("--model", a->model, "Pose model (.ptpm); default: the bundled one");
+  sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: models/default.ptm");
   sub.add_flag("--json", a->json, "Print {\"joints\": [[x, y, z] x 21], ...} (camera frame, mm)");
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");
   return [a] { return run_estimate(*a); };

@@ -28,7 +28,7 @@ int run_eval(const EvalArgs& a) {
   sc.noise = !a.no_noise;
   FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
-  train::LoadedPoseModel model(model_path);
+  const PoseModelFile model(model_path);
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0;
@@ -86,7 +86,8 @@ Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed"
                 sub.add_option("--limit", a->limit, "At most this many frames");
                 sub.add_flag("--oracle-mask", a->oracle_mask,
                              "Diagnostic: use the renderer's hand labels instead of segmenting");
-                sub.add_option("--model", a->model, "Pose model (.ptpm); default: bundled");
+                sub.add_option("--model", a->model,
+                               "Pose model (.ptm or .ptpm); default: models/default.ptm");
                 sub.add_option("--json", a->json, "Write the figures as JSON");
                 sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
                 return [a] { return run_eval(*a); };

@@ -1,19 +1,47 @@
 // Helpers shared by the pose commands (train, estimate, eval).
 #pragma once
 
+#include <palmtree/model.h>
 #include <palmtree/train/datasets.h>
+#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 
 #include <cstdio>
+#include <memory>
 #include <string>
 
 #include "command.h"
 
 namespace palmtree::cli {
 
-// The bundled default pose model.
-inline std::string default_pose_model() { return models_dir() + "/default.ptpm"; }
+// The bundled default pose model: the runtime's flatbuffer model (codegen of default.ptpm).
+inline std::string default_pose_model() { return models_dir() + "/default.ptm"; }
+
+// A pose model file for the commands: a runtime .ptm (verified by palmtree::Model, used in
+// place: what the device runs) or a training-side .ptpm (train::LoadedPoseModel). Throws
+// train::Error naming the file and the reason.
+class PoseModelFile {
+ public:
+  explicit PoseModelFile(const std::string& path) : path_(path) {
+    if (path.size() >= 4 && path.compare(path.size() - 4, 4, ".ptm") == 0) {
+      bytes_ = train::read_aligned_file(path);
+      model_ = std::make_unique<Model>();
+      if (!model_->load(bytes_.data(), bytes_.size()))
+        throw train::Error(path + ": " + model_->error());
+    } else {
+      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
+    }
+  }
+  const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+  train::AlignedVector<std::uint8_t> bytes_;
+  std::unique_ptr<Model> model_;
+  std::unique_ptr<train::LoadedPoseModel> ptpm_;
+};
 
 // The frames of `--dataset DIR` (an MSRA-layout folder or P0..P8 tree) or `--synth N --seed S`.
 struct FrameSet {
