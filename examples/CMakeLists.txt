@@ -34,6 +34,10 @@ add_executable(palmtree_firmware firmware/firmware.cpp ${_fw_model_cpp})
 target_include_directories(palmtree_firmware PRIVATE ${_fw_model_dir})
 target_link_libraries(palmtree_firmware PRIVATE palmtree_runtime)
 target_compile_options(palmtree_firmware PRIVATE -fno-exceptions -fno-rtti)
+# The app replaces the global operator new/delete (malloc/free underneath) to count heap use;
+# GCC 12 then flags new[] -> free() once delete[] is inlined (seen in the ASan build): a false
+# positive for a matched replacement pair.
+target_compile_options(palmtree_firmware PRIVATE -Wno-mismatched-new-delete)
 if(PALMTREE_FIRMWARE_STATIC)
   target_link_options(palmtree_firmware PRIVATE -static)
 endif()
