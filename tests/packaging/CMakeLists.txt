@@ -15,6 +15,7 @@ add_test(NAME "packaging: install, then build a consumer with find_package and p
                  -DPKG_CONFIG=${PALMTREE_PKG_CONFIG}
                  -DEMULATOR=${_pt_emulator}
                  -DTOOLCHAIN=${CMAKE_TOOLCHAIN_FILE}
+                 -DSANITIZE=${PALMTREE_SANITIZE}
                  -P ${CMAKE_CURRENT_SOURCE_DIR}/run_packaging_test.cmake)
 set_tests_properties("packaging: install, then build a consumer with find_package and pkg-config"
                      PROPERTIES TIMEOUT 300)

@@ -39,6 +39,12 @@ set(tc_args "")
 if(TOOLCHAIN)
   set(tc_args -DCMAKE_TOOLCHAIN_FILE=${TOOLCHAIN})
 endif()
+# A sanitizer build installs an instrumented library: its consumers link the runtimes too.
+set(san_flags "")
+if(SANITIZE)
+  set(san_flags -fsanitize=address,undefined)
+  list(APPEND tc_args -DCMAKE_EXE_LINKER_FLAGS=-fsanitize=address,undefined)
+endif()
 run_checked("configure the find_package consumer"
   ${CMAKE_COMMAND} -S ${CONSUMER_DIR} -B ${WORK_DIR}/cmake-consumer -G ${GENERATOR}
   -DCMAKE_BUILD_TYPE=Release -DCMAKE_PREFIX_PATH=${prefix} ${tc_args})
@@ -60,7 +66,8 @@ string(STRIP "${LAST_OUTPUT}" flags)
 separate_arguments(flags UNIX_COMMAND "${flags}")
 message(STATUS "pkg-config palmtree: ${flags}")
 run_checked("compile the pkg-config consumer"
-  ${CXX} -std=c++20 -O1 ${CONSUMER_DIR}/consumer.cpp -o ${WORK_DIR}/pc-consumer ${flags})
+  ${CXX} -std=c++20 -O1 ${san_flags} ${CONSUMER_DIR}/consumer.cpp -o ${WORK_DIR}/pc-consumer
+  ${flags})
 run_checked("run the pkg-config consumer" ${run_prefix} ${WORK_DIR}/pc-consumer)
 message(STATUS "pkg-config consumer: ${LAST_OUTPUT}")
 if(NOT LAST_OUTPUT MATCHES "palmtree [0-9]+\\.[0-9]+\\.[0-9]+ ok")
