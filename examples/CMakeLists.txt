@@ -3,7 +3,7 @@
 # firmware/: palmtree_firmware, a firmware-like V4L2 capture loop that links the runtime and a
 # generated-array model (palmtree-codegen --cpp) statically and checks that it never allocates
 # after streaming starts (docs/device.md, "Firmware-like example").
-set(PALMTREE_FIRMWARE_MODEL "${PROJECT_SOURCE_DIR}/models/compact.ptpm"
+set(PALMTREE_FIRMWARE_MODEL "${PROJECT_SOURCE_DIR}/models/default.ptpm"
     CACHE FILEPATH "Trained pose model compiled into palmtree_firmware")
 set(PALMTREE_FIRMWARE_MODEL_DIR "" CACHE PATH
     "Directory with default_model.h/.cpp from palmtree-codegen --cpp --name default_model (cross builds take them from a host build)")

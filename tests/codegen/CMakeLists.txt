@@ -4,10 +4,10 @@
 set(PALMTREE_CODEGEN_TEST_GEN ${CMAKE_CURRENT_BINARY_DIR}/generated)
 add_custom_command(
   OUTPUT ${PALMTREE_CODEGEN_TEST_GEN}/test_model.cpp ${PALMTREE_CODEGEN_TEST_GEN}/test_model.h
-  COMMAND palmtree-codegen ${PALMTREE_MODELS_DIR}/compact.ptpm --cpp ${PALMTREE_CODEGEN_TEST_GEN}
+  COMMAND palmtree-codegen ${PALMTREE_MODELS_DIR}/default.ptpm --cpp ${PALMTREE_CODEGEN_TEST_GEN}
           --name test_model --check-frames 2
-  DEPENDS palmtree-codegen ${PALMTREE_MODELS_DIR}/compact.ptpm
-  COMMENT "palmtree-codegen --cpp: compact.ptpm -> test_model.cpp/.h"
+  DEPENDS palmtree-codegen ${PALMTREE_MODELS_DIR}/default.ptpm
+  COMMENT "palmtree-codegen --cpp: default.ptpm -> test_model.cpp/.h"
   VERBATIM)
 file(GLOB PALMTREE_CODEGEN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_executable(test_codegen ${PALMTREE_CODEGEN_TEST_SOURCES}

@@ -20,7 +20,7 @@ namespace {
 
 const LoadedPoseModel& default_model() {
   static std::unique_ptr<LoadedPoseModel> m =
-      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/compact.ptpm");
+      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
   return *m;
 }
 

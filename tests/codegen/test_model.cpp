@@ -20,7 +20,7 @@ namespace {
 
 const LoadedPoseModel& trained() {
   static std::unique_ptr<LoadedPoseModel> m =
-      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/compact.ptpm");
+      std::make_unique<LoadedPoseModel>(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
   return *m;
 }
 
@@ -115,7 +115,7 @@ TEST_CASE("model: the flattened model gives the trained model's poses (bound 0 m
 }
 
 TEST_CASE("model: the bundled .ptm models load and match their .ptpm", "[codegen]") {
-  for (const char* name : {"compact", "default"}) {
+  for (const char* name : {"default"}) {
     INFO(name);
     const std::string base = std::string(PALMTREE_MODELS_DIR) + "/" + name;
     const AlignedVector<std::uint8_t> img = read_aligned_file(base + ".ptm");
@@ -135,7 +135,7 @@ TEST_CASE("model: the generated C++ array loads through Model::load", "[codegen]
   using namespace palmtree::generated;
   CHECK(reinterpret_cast<std::uintptr_t>(test_model) % 16 == 0);
   const AlignedVector<std::uint8_t> file =
-      read_aligned_file(std::string(PALMTREE_MODELS_DIR) + "/compact.ptm");
+      read_aligned_file(std::string(PALMTREE_MODELS_DIR) + "/default.ptm");
   REQUIRE(test_model_size == file.size());
   CHECK(std::memcmp(test_model, file.data(), file.size()) == 0);
   CHECK(crc32c(test_model + ptm::kHeaderBytes, test_model_size - ptm::kHeaderBytes) ==
