@@ -1,4 +1,5 @@
 #include <palmtree/meanshift.h>
+#include <palmtree/simd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -39,7 +40,8 @@ inline float exp_neg(float x) {
 
 // The Gaussian kernel without a branch: exp on the argument clamped to the support, masked.
 inline float gauss(float d2, float inv_two_h2, float lim) {
-  const float e = exp_neg(std::max(-d2 * inv_two_h2, -8.0f));
+  const float a = -d2 * inv_two_h2;
+  const float e = exp_neg(a > -8.0f ? a : -8.0f);  // max as the SIMD backends define it
   return d2 < lim ? e : 0.0f;
 }
 
@@ -54,51 +56,91 @@ struct Kernel {
   }
 };
 
+// exp_neg and gauss over four lanes through a SIMD backend: the same operations in the same
+// order as the scalar versions above, so every backend gives their bits.
+template <class B>
+typename B::f4 exp_neg4(typename B::f4 x) {
+  using f4 = typename B::f4;
+  const f4 t = B::mul(x, B::set1(1.44269504f));
+  const f4 ti = B::to_float(B::trunc(t));
+  const f4 fl = B::select(B::gt(ti, t), B::sub(ti, B::set1(1.0f)), ti);
+  const f4 f = B::sub(t, fl);
+  f4 p = B::set1(1.53533092e-4f);
+  p = B::add(B::mul(p, f), B::set1(1.33989179e-3f));
+  p = B::add(B::mul(p, f), B::set1(9.61844921e-3f));
+  p = B::add(B::mul(p, f), B::set1(5.55033460e-2f));
+  p = B::add(B::mul(p, f), B::set1(2.40226343e-1f));
+  p = B::add(B::mul(p, f), B::set1(6.93147182e-1f));
+  p = B::add(B::mul(p, f), B::set1(1.0f));
+  const f4 scale = B::as_float(B::template shl<23>(B::iadd(B::trunc(fl), 127)));
+  return B::mul(p, scale);
+}
+
+// Eight lanes as two four-lane halves: lane j of the sums takes votes j, j + 8, j + 16, ...
+// The last partial block is padded with zero-weight votes (they add exact zeros), and the lanes
+// are summed in a fixed order at the end: the result does not depend on the backend.
+template <class B>
+void shift_sums(const Vote* votes, int n, float inv, float lim, const Eigen::Vector3f& m, float& sw,
+                float& sx, float& sy, float& sz) {
+  static_assert(sizeof(Vote) == 4 * sizeof(float), "Vote is four packed floats");
+  using f4 = typename B::f4;
+  const f4 mx = B::set1(m.x()), my = B::set1(m.y()), mz = B::set1(m.z());
+  const f4 vinv = B::set1(inv), vlim = B::set1(lim), floor8 = B::set1(-8.0f), zero = B::set1(0.f);
+  f4 aw[2] = {zero, zero}, ax[2] = {zero, zero}, ay[2] = {zero, zero}, az[2] = {zero, zero};
+  Vote pad[8];
+  for (int i = 0; i < n; i += 8) {
+    const Vote* blk = votes + i;
+    if (i + 8 > n) {
+      for (int j = 0; j < 8; ++j) pad[j] = i + j < n ? votes[i + j] : Vote{m, 0.0f};
+      blk = pad;
+    }
+    const float* p = reinterpret_cast<const float*>(blk);
+    for (int h = 0; h < 2; ++h) {
+      f4 px, py, pz, pw;
+      B::load_aos4(p + 16 * h, px, py, pz, pw);
+      const f4 dx = B::sub(px, mx), dy = B::sub(py, my), dz = B::sub(pz, mz);
+      const f4 d2 = B::add(B::add(B::mul(dx, dx), B::mul(dy, dy)), B::mul(dz, dz));
+      const f4 e = exp_neg4<B>(B::max(B::mul(B::neg(d2), vinv), floor8));
+      const f4 w = B::mul(pw, B::select(B::lt(d2, vlim), e, zero));
+      aw[h] = B::add(aw[h], w);
+      ax[h] = B::add(ax[h], B::mul(w, px));
+      ay[h] = B::add(ay[h], B::mul(w, py));
+      az[h] = B::add(az[h], B::mul(w, pz));
+    }
+  }
+  float lw[8], lx[8], ly[8], lz[8];
+  for (int h = 0; h < 2; ++h) {
+    B::store(lw + 4 * h, aw[h]);
+    B::store(lx + 4 * h, ax[h]);
+    B::store(ly + 4 * h, ay[h]);
+    B::store(lz + 4 * h, az[h]);
+  }
+  for (int j = 0; j < 8; ++j) {
+    sw += lw[j];
+    sx += lx[j];
+    sy += ly[j];
+    sz += lz[j];
+  }
+}
+
 // Density-weighted mean of the votes around m; returns false if no vote is in reach.
-// Checked = false when every vote is usable (the common case): no branch but the kernel's.
+// Checked = false when every vote is usable (the common case): the SIMD kernel (or its scalar
+// reference, same bits) for the Gaussian kernel.
 template <bool Checked>
-bool shift(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3f& m,
+bool shift(const Vote* votes, int n, const Kernel& k, bool scalar, const Eigen::Vector3f& m,
            Eigen::Vector3f& out, float& density) {
-  const float mx = m.x(), my = m.y(), mz = m.z();
   float sw = 0.0f, sx = 0.0f, sy = 0.0f, sz = 0.0f;
   if (!Checked && !k.flat) {
-    // Eight independent lanes summed in a fixed order at the end: vectorisable, and the same
-    // result whatever the SIMD width the compiler picks.
-    constexpr int kLanes = 8;
-    float aw[kLanes] = {}, ax[kLanes] = {}, ay[kLanes] = {}, az[kLanes] = {};
     const float inv = k.inv_two_h2, lim = 16.0f * k.h2;
-    int i = 0;
-    for (; i + kLanes <= n; i += kLanes) {
-      for (int j = 0; j < kLanes; ++j) {
-        const Vote& v = votes[i + j];
-        const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
-        const float w = v.weight * gauss(dx * dx + dy * dy + dz * dz, inv, lim);
-        aw[j] += w;
-        ax[j] += w * v.pos.x();
-        ay[j] += w * v.pos.y();
-        az[j] += w * v.pos.z();
-      }
-    }
-    for (int j = 0; i < n; ++i, ++j) {
-      const Vote& v = votes[i];
-      const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
-      const float w = v.weight * gauss(dx * dx + dy * dy + dz * dz, inv, lim);
-      aw[j] += w;
-      ax[j] += w * v.pos.x();
-      ay[j] += w * v.pos.y();
-      az[j] += w * v.pos.z();
-    }
-    for (int j = 0; j < kLanes; ++j) {
-      sw += aw[j];
-      sx += ax[j];
-      sy += ay[j];
-      sz += az[j];
-    }
+    if (scalar)
+      shift_sums<simd::Scalar>(votes, n, inv, lim, m, sw, sx, sy, sz);
+    else
+      shift_sums<simd::Native>(votes, n, inv, lim, m, sw, sx, sy, sz);
   } else {
     for (int i = 0; i < n; ++i) {
       const Vote& v = votes[i];
       if (Checked && !usable(v)) continue;
-      const float dx = v.pos.x() - mx, dy = v.pos.y() - my, dz = v.pos.z() - mz;
+      const float dx = v.pos.x() - m.x(), dy = v.pos.y() - m.y(), dz = v.pos.z() - m.z();
       const float w = v.weight * k(dx * dx + dy * dy + dz * dz);
       sw += w;
       sx += w * v.pos.x();
@@ -199,8 +241,8 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
     for (; it < max_iter; ++it) {
       Eigen::Vector3f next;
       float dens = 0.0f;
-      const bool ok = all_usable ? shift<false>(votes, n, k, m, next, dens)
-                                 : shift<true>(votes, n, k, m, next, dens);
+      const bool ok = all_usable ? shift<false>(votes, n, k, params.scalar_kernels, m, next, dens)
+                                 : shift<true>(votes, n, k, params.scalar_kernels, m, next, dens);
       if (!ok) break;
       const float step2 = (next - m).squaredNorm();
       m = next;

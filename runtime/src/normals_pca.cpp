@@ -1,6 +1,7 @@
 // PCA surface normals from integral images (see normals.h and docs/normals.md).
 #include <palmtree/eig3.h>
 #include <palmtree/normals.h>
+#include <palmtree/simd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -14,6 +15,167 @@ constexpr std::uint8_t kEdge = 2;  // silhouette pixel
 constexpr std::uint8_t kJump = 4;  // a 4-neighbour hand pixel is across a depth step
 
 inline bool valid_depth(float z) { return z > 0.f && z < 1e30f; }  // false for NaN too
+
+// Steps 2-4 of the batch kernel over four lanes at a time, through a SIMD backend (simd.h).
+// The operations and their order are those of the scalar reference, so every backend gives
+// the same bits (simd::Scalar is that reference).
+struct PcaLanes {
+  static constexpr int L = PcaNormals::kBatch;
+  static_assert(L % 4 == 0, "batches of whole SIMD groups");
+  float cxx[L], cxy[L], cxz[L], cyy[L], cyz[L], czz[L], px[L], py[L], pz[L];
+  bool ok[L];
+};
+
+template <class B>
+void pca_solve(PcaLanes& s, float t, float* out, bool* ok) {
+  using f4 = typename B::f4;
+  using m4 = typename B::m4;
+  constexpr int L = PcaLanes::L;
+  const auto c = [](float x) { return B::set1(x); };
+  const auto add = [](f4 x, f4 y) { return B::add(x, y); };
+  const auto sub = [](f4 x, f4 y) { return B::sub(x, y); };
+  const auto mul = [](f4 x, f4 y) { return B::mul(x, y); };
+  const auto dot3 = [&](f4 a0, f4 a1, f4 a2, f4 b0, f4 b1, f4 b2) {
+    return add(add(mul(a0, b0), mul(a1, b1)), mul(a2, b2));
+  };
+  const f4 zero = c(0.f), one = c(1.f), vt = c(t);
+  // Lane state kept between the two passes (the reference-solver fallback runs in between).
+  float r0s[L], r1s[L], r2s[L], w0s[L], w1s[L], w2s[L], l0s[L], l1s[L], l2s[L];
+  bool more[L];
+  bool any_more = false;
+  for (int g = 0; g < L; g += 4) {
+    f4 cxx = B::load(s.cxx + g), cxy = B::load(s.cxy + g), cxz = B::load(s.cxz + g),
+       cyy = B::load(s.cyy + g), cyz = B::load(s.cyz + g), czz = B::load(s.czz + g);
+    const f4 px = B::load(s.px + g), py = B::load(s.py + g), pz = B::load(s.pz + g);
+    m4 okl = B::mask_from(s.ok + g);
+    // 2. Whitening by the ray noise (PcaNormalParams::ray_noise_ratio): with
+    //    M = W^-1/2 = I + t r r^T, M C M = C + t (r q^T + q r^T) + t^2 (r.q) r r^T, q = C r.
+    const f4 rl = B::div(one, B::sqrt(dot3(px, py, pz, px, py, pz)));
+    const f4 r0 = mul(px, rl), r1 = mul(py, rl), r2 = mul(pz, rl);
+    const f4 q0 = dot3(cxx, cxy, cxz, r0, r1, r2);
+    const f4 q1 = dot3(cxy, cyy, cyz, r0, r1, r2);
+    const f4 q2 = dot3(cxz, cyz, czz, r0, r1, r2);
+    const f4 tt = mul(mul(vt, vt), dot3(r0, r1, r2, q0, q1, q2));
+    const f4 t2 = mul(vt, c(2.f));
+    cxx = add(cxx, add(mul(mul(t2, r0), q0), mul(mul(tt, r0), r0)));
+    cxy = add(cxy, add(mul(vt, add(mul(r0, q1), mul(q0, r1))), mul(mul(tt, r0), r1)));
+    cxz = add(cxz, add(mul(vt, add(mul(r0, q2), mul(q0, r2))), mul(mul(tt, r0), r2)));
+    cyy = add(cyy, add(mul(mul(t2, r1), q1), mul(mul(tt, r1), r1)));
+    cyz = add(cyz, add(mul(vt, add(mul(r1, q2), mul(q1, r2))), mul(mul(tt, r1), r2)));
+    czz = add(czz, add(mul(mul(t2, r2), q2), mul(mul(tt, r2), r2)));
+    B::store(s.cxx + g, cxx);
+    B::store(s.cxy + g, cxy);
+    B::store(s.cxz + g, cxz);
+    B::store(s.cyy + g, cyy);
+    B::store(s.cyz + g, cyz);
+    B::store(s.czz + g, czz);
+    B::store(r0s + g, r0);
+    B::store(r1s + g, r1);
+    B::store(r2s + g, r2);
+    // 3. Smallest eigenvector: power iteration on adj(C) / trace(adj(C)) (as
+    //    sym3_smallest_eigenvector_fast in eig3.cpp, four lanes at a time).
+    const f4 k00 = sub(mul(cyy, czz), mul(cyz, cyz)), k01 = sub(mul(cxz, cyz), mul(cxy, czz)),
+             k02 = sub(mul(cxy, cyz), mul(cxz, cyy)), k11 = sub(mul(cxx, czz), mul(cxz, cxz)),
+             k12 = sub(mul(cxy, cxz), mul(cxx, cyz)), k22 = sub(mul(cxx, cyy), mul(cxy, cxy));
+    const f4 c2 = add(add(cxx, cyy), czz);
+    const f4 c1 = add(add(k00, k11), k22);
+    const f4 c0 = dot3(cxx, cxy, cxz, k00, k01, k02);
+    okl = B::mand(B::mand(okl, B::mand(B::gt(c2, zero), B::gt(c1, zero))),
+                  B::mand(B::lt(c1, c(3e38f)), B::le(c0, c(3e38f))));
+    const f4 sc = B::select(okl, B::div(one, c1), zero);
+    const f4 a00 = mul(k00, sc), a01 = mul(k01, sc), a02 = mul(k02, sc), a11 = mul(k11, sc),
+             a12 = mul(k12, sc), a22 = mul(k22, sc);
+    // Start: the column of the largest diagonal entry.
+    const m4 p0 = B::mand(B::ge(a00, a11), B::ge(a00, a22));
+    const m4 p1 = B::mand(B::mnot(p0), B::ge(a11, a22));
+    f4 w0 = B::select(p0, a00, B::select(p1, a01, a02));
+    f4 w1 = B::select(p0, a01, B::select(p1, a11, a12));
+    f4 w2 = B::select(p0, a02, B::select(p1, a12, a22));
+    const auto normalise = [&]() {
+      const f4 len2 = dot3(w0, w1, w2, w0, w1, w2);
+      const m4 good = B::gt(len2, c(1e-30f));
+      okl = B::mand(okl, good);
+      const f4 inv = B::select(good, B::div(one, B::sqrt(len2)), one);
+      w0 = mul(w0, inv);
+      w1 = mul(w1, inv);
+      w2 = mul(w2, inv);
+    };
+    normalise();
+    for (int k = 0; k < 4; ++k) {
+      const f4 x = dot3(a00, a01, a02, w0, w1, w2);
+      const f4 y = dot3(a01, a11, a12, w0, w1, w2);
+      const f4 z = dot3(a02, a12, a22, w0, w1, w2);
+      w0 = x;
+      w1 = y;
+      w2 = z;
+    }
+    normalise();
+    // mu = w^T adj w = c1 w^T a w ~ l1 l2; l0 = det / (l1 l2); l1 + l2 = trace - l0.
+    const f4 mu = mul(c1, dot3(w0, w1, w2, dot3(a00, a01, a02, w0, w1, w2),
+                               dot3(a01, a11, a12, w0, w1, w2), dot3(a02, a12, a22, w0, w1, w2)));
+    const m4 mu_pos = B::gt(mu, zero);
+    okl = B::mand(okl, mu_pos);
+    const f4 e0 =
+        B::select(B::mand(mu_pos, B::gt(c0, zero)), B::div(c0, B::select(mu_pos, mu, one)), zero);
+    const f4 sum = sub(c2, e0);
+    const f4 disc0 = sub(mul(sum, sum), mul(c(4.f), mu));
+    const f4 disc = B::select(B::gt(disc0, zero), B::sqrt(disc0), zero);
+    const f4 l1a = mul(sub(sum, disc), c(0.5f));
+    const f4 l1 = B::select(B::lt(l1a, e0), e0, l1a);
+    const f4 l2 = mul(add(sum, disc), c(0.5f));
+    const m4 mo = B::mand(okl, B::mnot(B::lt(e0, mul(c(0.25f), l1))));
+    any_more = any_more || B::any(mo);
+    B::mask_store(more + g, mo);
+    B::mask_store(s.ok + g, okl);
+    B::store(w0s + g, w0);
+    B::store(w1s + g, w1);
+    B::store(w2s + g, w2);
+    B::store(l0s + g, e0);
+    B::store(l1s + g, l1);
+    B::store(l2s + g, l2);
+  }
+  if (any_more) {
+    // Non-planar neighbourhoods (l0 >= l1 / 4) converge slowly: the reference solver, lane by
+    // lane (the other lanes are left exactly as they are).
+    for (int l = 0; l < L; ++l) {
+      if (!more[l]) continue;
+      const Sym3<float> cv{s.cxx[l], s.cxy[l], s.cxz[l], s.cyy[l], s.cyz[l], s.czz[l]};
+      float e[3] = {0.f, 0.f, 0.f}, lam[3] = {0.f, 0.f, 0.f};
+      s.ok[l] = sym3_smallest_eigenvector(cv, e, 1e-4f, lam);
+      w0s[l] = e[0];
+      w1s[l] = e[1];
+      w2s[l] = e[2];
+      l0s[l] = lam[0];
+      l1s[l] = lam[1];
+      l2s[l] = lam[2];
+    }
+  }
+  // 4. Back from the whitened space (n = M u), unit length, toward the camera.
+  for (int g = 0; g < L; g += 4) {
+    const f4 w0 = B::load(w0s + g), w1 = B::load(w1s + g), w2 = B::load(w2s + g);
+    const f4 r0 = B::load(r0s + g), r1 = B::load(r1s + g), r2 = B::load(r2s + g);
+    const f4 l0 = B::load(l0s + g), l1 = B::load(l1s + g), l2 = B::load(l2s + g);
+    m4 okl = B::mand(B::mask_from(s.ok + g),
+                     B::mand(B::lt(l2, c(3e38f)), B::gt(sub(l1, l0), mul(c(1e-4f), l2))));
+    const f4 d = mul(vt, dot3(r0, r1, r2, w0, w1, w2));
+    const f4 e0 = add(w0, mul(d, r0)), e1 = add(w1, mul(d, r1)), e2 = add(w2, mul(d, r2));
+    const f4 len = B::sqrt(dot3(e0, e1, e2, e0, e1, e2));
+    okl = B::mand(okl, B::gt(len, c(1e-6f)));
+    const f4 inv = B::select(okl, B::div(one, len), zero);
+    const f4 dot = dot3(e0, e1, e2, B::load(s.px + g), B::load(s.py + g), B::load(s.pz + g));
+    const f4 sgn = B::select(B::gt(dot, zero), B::neg(inv), inv);
+    float n0[4], n1[4], n2[4];
+    B::store(n0, mul(sgn, e0));
+    B::store(n1, mul(sgn, e1));
+    B::store(n2, mul(sgn, e2));
+    B::mask_store(ok + g, okl);
+    for (int l = 0; l < 4; ++l) {
+      out[3 * (g + l)] = n0[l];
+      out[3 * (g + l) + 1] = n1[l];
+      out[3 * (g + l) + 2] = n2[l];
+    }
+  }
+}
 
 }  // namespace
 
@@ -325,8 +487,10 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
   const std::size_t stride = static_cast<std::size_t>(f.bw + 1) * C;
   const double* II = integral_.data();
   const double min_n = static_cast<double>(params_.min_neighbours);
-  float cxx[L], cxy[L], cxz[L], cyy[L], cyz[L], czz[L], px[L], py[L], pz[L];
-  bool okl[L];
+  PcaLanes lanes;
+  float *cxx = lanes.cxx, *cxy = lanes.cxy, *cxz = lanes.cxz, *cyy = lanes.cyy, *cyz = lanes.cyz,
+        *czz = lanes.czz, *px = lanes.px, *py = lanes.py, *pz = lanes.pz;
+  bool* okl = lanes.ok;
   // 1. Box sums and the centred covariance (double: the box sums are differences of totals).
   for (int l = 0; l < L; ++l) {
     const int k = l < n ? l : 0;
@@ -366,135 +530,11 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
     py[l] = (static_cast<float>(v) - K.cy) / K.fy * z;
     pz[l] = z;
   }
-  // 2. Whitening by the ray noise (PcaNormalParams::ray_noise_ratio): with M = W^-1/2 =
-  //    I + t r r^T, M C M = C + t (r q^T + q r^T) + t^2 (r.q) r r^T where q = C r.
   const float t = 1.f / std::sqrt(1.f + params_.ray_noise_ratio) - 1.f;  // 0 for plain PCA
-  float r0[L], r1[L], r2[L];
-  for (int l = 0; l < L; ++l) {
-    const float rl = 1.f / std::sqrt(px[l] * px[l] + py[l] * py[l] + pz[l] * pz[l]);
-    r0[l] = px[l] * rl;
-    r1[l] = py[l] * rl;
-    r2[l] = pz[l] * rl;
-    const float q0 = cxx[l] * r0[l] + cxy[l] * r1[l] + cxz[l] * r2[l];
-    const float q1 = cxy[l] * r0[l] + cyy[l] * r1[l] + cyz[l] * r2[l];
-    const float q2 = cxz[l] * r0[l] + cyz[l] * r1[l] + czz[l] * r2[l];
-    const float tt = t * t * (r0[l] * q0 + r1[l] * q1 + r2[l] * q2);
-    cxx[l] += t * 2.f * r0[l] * q0 + tt * r0[l] * r0[l];
-    cxy[l] += t * (r0[l] * q1 + q0 * r1[l]) + tt * r0[l] * r1[l];
-    cxz[l] += t * (r0[l] * q2 + q0 * r2[l]) + tt * r0[l] * r2[l];
-    cyy[l] += t * 2.f * r1[l] * q1 + tt * r1[l] * r1[l];
-    cyz[l] += t * (r1[l] * q2 + q1 * r2[l]) + tt * r1[l] * r2[l];
-    czz[l] += t * 2.f * r2[l] * q2 + tt * r2[l] * r2[l];
-  }
-  // 3. Smallest eigenvector: power iteration on adj(C) / trace(adj(C)) (as
-  //    sym3_smallest_eigenvector_fast in eig3.cpp, lane by lane).
-  float a00[L], a01[L], a02[L], a11[L], a12[L], a22[L], c0[L], c1[L], c2[L];
-  float w0[L], w1[L], w2[L];
-  for (int l = 0; l < L; ++l) {
-    const float k00 = cyy[l] * czz[l] - cyz[l] * cyz[l], k01 = cxz[l] * cyz[l] - cxy[l] * czz[l],
-                k02 = cxy[l] * cyz[l] - cxz[l] * cyy[l], k11 = cxx[l] * czz[l] - cxz[l] * cxz[l],
-                k12 = cxy[l] * cxz[l] - cxx[l] * cyz[l], k22 = cxx[l] * cyy[l] - cxy[l] * cxy[l];
-    c2[l] = cxx[l] + cyy[l] + czz[l];
-    c1[l] = k00 + k11 + k22;
-    c0[l] = cxx[l] * k00 + cxy[l] * k01 + cxz[l] * k02;
-    const bool good = okl[l] && c2[l] > 0.f && c1[l] > 0.f && c1[l] < 3e38f && c0[l] <= 3e38f;
-    okl[l] = good;
-    const float sc = good ? 1.f / c1[l] : 0.f;
-    a00[l] = k00 * sc;
-    a01[l] = k01 * sc;
-    a02[l] = k02 * sc;
-    a11[l] = k11 * sc;
-    a12[l] = k12 * sc;
-    a22[l] = k22 * sc;
-    // Start: the column of the largest diagonal entry.
-    const bool p0 = a00[l] >= a11[l] && a00[l] >= a22[l];
-    const bool p1 = !p0 && a11[l] >= a22[l];
-    w0[l] = p0 ? a00[l] : (p1 ? a01[l] : a02[l]);
-    w1[l] = p0 ? a01[l] : (p1 ? a11[l] : a12[l]);
-    w2[l] = p0 ? a02[l] : (p1 ? a12[l] : a22[l]);
-  }
-  auto normalise = [&](const bool* mask) {
-    for (int l = 0; l < L; ++l) {
-      const float len2 = w0[l] * w0[l] + w1[l] * w1[l] + w2[l] * w2[l];
-      const bool g = len2 > 1e-30f;
-      okl[l] = okl[l] && (g || !mask[l]);
-      const float inv = g && mask[l] ? 1.f / std::sqrt(len2) : 1.f;
-      w0[l] *= inv;
-      w1[l] *= inv;
-      w2[l] *= inv;
-    }
-  };
-  auto steps = [&](const bool* mask, int count) {
-    for (int k = 0; k < count; ++k)
-      for (int l = 0; l < L; ++l) {
-        const float x = a00[l] * w0[l] + a01[l] * w1[l] + a02[l] * w2[l];
-        const float y = a01[l] * w0[l] + a11[l] * w1[l] + a12[l] * w2[l];
-        const float z = a02[l] * w0[l] + a12[l] * w1[l] + a22[l] * w2[l];
-        w0[l] = mask[l] ? x : w0[l];
-        w1[l] = mask[l] ? y : w1[l];
-        w2[l] = mask[l] ? z : w2[l];
-      }
-    normalise(mask);
-  };
-  float l0[L], l1[L], l2[L];
-  auto values = [&]() {
-    // mu = w^T adj w = c1 w^T a w ~ l1 l2; l0 = det / (l1 l2); l1 + l2 = trace - l0.
-    for (int l = 0; l < L; ++l) {
-      const float mu = c1[l] * (w0[l] * (a00[l] * w0[l] + a01[l] * w1[l] + a02[l] * w2[l]) +
-                                w1[l] * (a01[l] * w0[l] + a11[l] * w1[l] + a12[l] * w2[l]) +
-                                w2[l] * (a02[l] * w0[l] + a12[l] * w1[l] + a22[l] * w2[l]));
-      okl[l] = okl[l] && mu > 0.f;
-      const float e0 = mu > 0.f && c0[l] > 0.f ? c0[l] / (mu > 0.f ? mu : 1.f) : 0.f;
-      const float sum = c2[l] - e0;
-      float disc = sum * sum - 4.f * mu;
-      disc = disc > 0.f ? std::sqrt(disc) : 0.f;
-      l0[l] = e0;
-      l1[l] = (sum - disc) * 0.5f;
-      l2[l] = (sum + disc) * 0.5f;
-      l1[l] = l1[l] < l0[l] ? l0[l] : l1[l];
-    }
-  };
-  bool all[L], more[L];
-  for (int l = 0; l < L; ++l) all[l] = true;
-  normalise(all);
-  steps(all, 4);
-  values();
-  bool any_more = false;
-  for (int l = 0; l < L; ++l) {
-    more[l] = okl[l] && !(l0[l] < 0.25f * l1[l]);
-    any_more = any_more || more[l];
-  }
-  if (any_more) {
-    // Non-planar neighbourhoods (l0 >= l1 / 4) converge slowly: the reference solver, lane by
-    // lane (the other lanes are left exactly as they are).
-    for (int l = 0; l < L; ++l) {
-      if (!more[l]) continue;
-      const Sym3<float> cv{cxx[l], cxy[l], cxz[l], cyy[l], cyz[l], czz[l]};
-      float e[3] = {0.f, 0.f, 0.f}, lam[3] = {0.f, 0.f, 0.f};
-      okl[l] = sym3_smallest_eigenvector(cv, e, 1e-4f, lam);
-      w0[l] = e[0];
-      w1[l] = e[1];
-      w2[l] = e[2];
-      l0[l] = lam[0];
-      l1[l] = lam[1];
-      l2[l] = lam[2];
-    }
-  }
-  // 4. Back from the whitened space (n = M u), unit length, toward the camera.
-  for (int l = 0; l < L; ++l) {
-    okl[l] = okl[l] && l2[l] < 3e38f && l1[l] - l0[l] > 1e-4f * l2[l];
-    const float d = t * (r0[l] * w0[l] + r1[l] * w1[l] + r2[l] * w2[l]);
-    float e0 = w0[l] + d * r0[l], e1 = w1[l] + d * r1[l], e2 = w2[l] + d * r2[l];
-    const float len = std::sqrt(e0 * e0 + e1 * e1 + e2 * e2);
-    okl[l] = okl[l] && len > 1e-6f;
-    const float inv = okl[l] ? 1.f / len : 0.f;
-    const float dot = e0 * px[l] + e1 * py[l] + e2 * pz[l];
-    const float sgn = dot > 0.f ? -inv : inv;
-    out[3 * l] = sgn * e0;
-    out[3 * l + 1] = sgn * e1;
-    out[3 * l + 2] = sgn * e2;
-    ok[l] = okl[l];
-  }
+  if (params_.scalar_kernels)
+    pca_solve<simd::Scalar>(lanes, t, out, ok);
+  else
+    pca_solve<simd::Native>(lanes, t, out, ok);
 }
 
 bool PcaNormals::pca_normal(int u, int v, float n[3]) const {

@@ -485,3 +485,25 @@ TEST_CASE("pca: ray-noise whitening removes the bias of depth noise on oblique p
     CHECK(e1.missing == 0);
   }
 }
+
+// The SIMD kernel (simd.h, the native backend of this build) against its scalar reference.
+TEST_CASE("pca: SIMD and scalar kernels give the same normals bit for bit") {
+  Scene s;
+  s.plane({0, 0, 560}, tilted(20), disc(160, 120, 90));
+  s.plane({0, 0, 480}, tilted(35, 10), [](int u, int v) { return u > 140 && u < 200 && v > 60; });
+  s.sphere({-40, -30, 430}, 30.f);
+  s.sphere({60, 40, 380}, 12.f);
+  s.add_noise(2.f, 7u);
+  for (float ratio : {0.f, 30.f}) {
+    PcaNormalParams p;
+    p.ray_noise_ratio = ratio;
+    const Result a = run(s, p);
+    p.scalar_kernels = true;
+    const Result b = run(s, p);
+    INFO("ray_noise_ratio " << ratio);
+    REQUIRE(a.count > 1000);
+    CHECK(a.count == b.count);
+    CHECK(std::memcmp(a.n.data(), b.n.data(), a.n.size() * sizeof(float)) == 0);
+    CHECK(a.edge == b.edge);
+  }
+}

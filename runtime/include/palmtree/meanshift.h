@@ -46,6 +46,9 @@ struct MeanShiftParams {
   int num_seeds = 8;         // clamped to [1, kMaxMeanShiftSeeds]
   int max_iterations = 30;   // per seed
   float tolerance = 0.05f;   // mm: stop when a step is shorter
+  // The portable scalar kernels instead of SIMD (simd.h): the same results bit for bit; for
+  // tests and benchmarks.
+  bool scalar_kernels = false;
 };
 
 struct MeanShiftResult {

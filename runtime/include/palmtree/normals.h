@@ -33,6 +33,9 @@ struct PcaNormalParams {
   // eigenvector of W^-1/2 C W^-1/2 (the maximum-likelihood plane under that noise). k is the
   // ratio of along-ray to isotropic noise variance; 0 = plain PCA. Range [0, 1e4].
   float ray_noise_ratio = 30.f;
+  // The portable scalar kernels instead of SIMD (simd.h): the same normals bit for bit; for
+  // tests and benchmarks.
+  bool scalar_kernels = false;
 };
 
 // Counters of the last compute().
@@ -110,6 +113,8 @@ class PcaNormals {
 
   // Number of moment channels in the integral image: count, x, y, z, xx, xy, xz, yy, yz, zz.
   static constexpr int kChannels = 10;
+  // Pixels per lock-step batch of the PCA kernel (two 4-lane SIMD groups, simd.h).
+  static constexpr int kBatch = 8;
 
  private:
   static bool valid(const PcaNormalParams& p);
@@ -119,7 +124,6 @@ class PcaNormals {
   bool pca_normal(int u, int v, float n[3]) const;
   // PCA normals of n <= kBatch pixels (frame coordinates us[i], vs[i]) in lock-step:
   // out = 3 floats per lane, ok = whether the lane got a normal.
-  static constexpr int kBatch = 8;
   void pca_batch(const int* us, const int* vs, int n, float* out, bool* ok) const;
 
   PcaNormalParams params_{};
