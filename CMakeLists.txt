@@ -16,6 +16,10 @@ option(PALMTREE_BUILD_BENCH "Build the benchmarks" ON)
 option(PALMTREE_NATIVE "Tune for the build machine (-march=native)" OFF)
 
 add_compile_options(-Wall -Wextra -Wpedantic -Wno-psabi)
+# No fused multiply-add contraction: every architecture rounds each operation the same way, so
+# the scalar reference, SSE2 and NEON give the same bits (runtime/include/palmtree/simd.h). GCC
+# contracts by default on aarch64, which has FMA in its base instruction set.
+add_compile_options(-ffp-contract=off)
 if(PALMTREE_WERROR)
   add_compile_options(-Werror)
 endif()

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Cross-builds palmtree for ARM with Debian's cross compilers and runs the tests under qemu-user.
 #   scripts/cross-test.sh [aarch64|armhf|all]      (default: all)
-# aarch64: the runtime, the palmtree CLI and the test areas in AARCH64_TESTS, run under
+# aarch64: the runtime, the palmtree CLI and the tests (AARCH64_TESTS, default all), run under
 #          qemu-aarch64 (plus a CLI smoke run: palmtree run on the synthetic source).
-# armhf:   the runtime and the test areas in ARMHF_TESTS, run under qemu-arm, plus the packaging
+# armhf:   the runtime and the test areas in ARMHF_TESTS (the runtime's own: core, fcrf and
+#          normals by default), run under qemu-arm, plus the packaging
 #          test (install, then a consumer linked against the installed runtime, run under qemu).
 # Environment: CROSS_BUILD_ROOT (default build/cross), JOBS (default nproc).
 #
@@ -19,9 +20,11 @@ root=$(realpath -m "${CROSS_BUILD_ROOT:-build/cross}")
 jobs=${JOBS:-$(nproc)}
 # Test areas (tests/<area>) cross-built and run (set to "" for the runtime and the packaging
 # test only, which need neither train/ nor platform/).
-AARCH64_TESTS=${AARCH64_TESTS-"core fcrf pipeline"}
-ARMHF_TESTS=${ARMHF_TESTS-"core"}
-SPAWNING_TESTS="cli: |palmtree record"
+# "all": every target and every test (the tests start the CLI through qemu, see
+# tests/CMakeLists.txt). Otherwise a list of areas, whose tests that start the CLI are skipped.
+AARCH64_TESTS=${AARCH64_TESTS-all}
+ARMHF_TESTS=${ARMHF_TESTS-"core fcrf normals"}
+SPAWNING_TESTS="cli: |palmtree (record|show|synth)|train-normals writes"
 # AARCH64_CLI=0 skips the CLI. FIRMWARE_MODEL_DIR=<host build>/examples/firmware_model also
 # builds examples/firmware for the target and prints its size.
 AARCH64_CLI=${AARCH64_CLI-1}
@@ -88,16 +91,24 @@ cross() {
     >/dev/null
   local targets=(palmtree_runtime "$@")
   [[ -n $FIRMWARE_MODEL_DIR ]] && targets+=(palmtree_firmware)
-  local regex="^packaging: "
-  for a in $areas; do
-    targets+=("test_$a")
-    regex+="|^$a: "
-  done
+  local regex="^packaging:"
+  local exclude="$SPAWNING_TESTS"
+  if [[ $areas == all ]]; then
+    # Every target (benchmarks are off) and every test but the v4l2 area's, which preload a
+    # fake camera library into the process (not done under qemu-user).
+    targets=(all)
+    regex="."
+    exclude="^v4l2:"
+  else
+    for a in $areas; do
+      targets+=("test_$a")
+      regex+="|^$a:"
+    done
+  fi
   echo "== $name: build ${targets[*]} (-j $jobs)"
   cmake --build "$b" -j "$jobs" --target "${targets[@]}"
   echo "== $name: build done after $((SECONDS - t0)) s; ctest under qemu: $areas"
-  # Tests that start the CLI cannot run: without binfmt_misc a cross binary cannot exec another.
-  ctest --test-dir "$b" -j "$jobs" -R "$regex" -E "$SPAWNING_TESTS" --output-on-failure \
+  ctest --test-dir "$b" -j "$jobs" -R "$regex" -E "$exclude" --output-on-failure \
     --timeout 900
   if [[ -n $FIRMWARE_MODEL_DIR ]]; then
     echo "== $name: palmtree_firmware size (bytes; the model array is in .rodata, counted in text)"

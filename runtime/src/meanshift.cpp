@@ -15,8 +15,8 @@ bool usable(const Vote& v) {
 // exp(x) for x in [-8, 0] (the kernel's support: d < 4 sigma), in float, without libm so the
 // loops vectorise: exp(x) = 2^k * 2^f with k = floor(x log2 e), f in [0, 1), 2^f by a degree-6
 // polynomial (relative error < 2e-7, below float's epsilon). Pure float arithmetic in a fixed
-// order: the same bits on every platform that rounds IEEE float (no FMA contraction in ISO
-// C++ mode).
+// order: the same bits on every platform that rounds IEEE float (the project builds with
+// -ffp-contract=off: no fused multiply-add).
 inline float exp_neg(float x) {
   const float t = x * 1.44269504f;  // log2(e), t in [-11.6, 0]
   // floor(t) by truncation (vectorises on plain SSE2, unlike std::floor).

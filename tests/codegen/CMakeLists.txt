@@ -17,6 +17,6 @@ target_include_directories(test_codegen PRIVATE ${PALMTREE_CODEGEN_TEST_GEN})
 target_link_libraries(test_codegen PRIVATE palmtree_platform Catch2::Catch2)
 target_compile_definitions(test_codegen PRIVATE
   PALMTREE_TEST_DATA_DIR="${PALMTREE_TEST_DATA_DIR}" PALMTREE_MODELS_DIR="${PALMTREE_MODELS_DIR}"
-  PALMTREE_CLI="$<TARGET_FILE:palmtree>")
+  PALMTREE_CLI="${PALMTREE_CLI_COMMAND}")
 add_dependencies(test_codegen palmtree)
 catch_discover_tests(test_codegen TEST_PREFIX "codegen: " PROPERTIES TIMEOUT 600)

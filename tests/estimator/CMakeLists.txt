@@ -5,7 +5,7 @@ add_executable(test_estimator ${srcs} $<TARGET_OBJECTS:palmtree_test_main>)
 target_link_libraries(test_estimator PRIVATE palmtree_platform Catch2::Catch2)
 target_compile_definitions(test_estimator PRIVATE
   PALMTREE_TEST_DATA_DIR="${PALMTREE_TEST_DATA_DIR}" PALMTREE_MODELS_DIR="${PALMTREE_MODELS_DIR}"
-  PALMTREE_CLI="$<TARGET_FILE:palmtree>")
+  PALMTREE_CLI="${PALMTREE_CLI_COMMAND}")
 add_dependencies(test_estimator palmtree)
 catch_discover_tests(test_estimator TEST_PREFIX "estimator: " PROPERTIES TIMEOUT 600)
 

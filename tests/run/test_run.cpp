@@ -62,7 +62,12 @@ struct Child {
 };
 
 Child spawn(const std::vector<std::string>& args, const TempDir& d) {
-  std::vector<std::string> argv = {PALMTREE_CLI};
+  // PALMTREE_CLI may be "emulator args... palmtree" in a cross build: split on spaces.
+  std::vector<std::string> argv;
+  for (std::istringstream words{std::string(PALMTREE_CLI)}; !words.eof();) {
+    std::string w;
+    if (words >> w) argv.push_back(w);
+  }
   argv.insert(argv.end(), args.begin(), args.end());
   std::vector<char*> cargv;
   for (auto& a : argv) cargv.push_back(a.data());
@@ -76,7 +81,7 @@ Child spawn(const std::vector<std::string>& args, const TempDir& d) {
   posix_spawn_file_actions_addopen(&fa, 0, "/dev/null", O_RDONLY, 0);
   posix_spawn_file_actions_addopen(&fa, 1, c.out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
   posix_spawn_file_actions_addopen(&fa, 2, c.err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  if (posix_spawn(&c.pid, cargv[0], &fa, nullptr, cargv.data(), environ) != 0) c.pid = -1;
+  if (posix_spawnp(&c.pid, cargv[0], &fa, nullptr, cargv.data(), environ) != 0) c.pid = -1;
   posix_spawn_file_actions_destroy(&fa);
   return c;
 }

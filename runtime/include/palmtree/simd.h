@@ -5,8 +5,9 @@
 // either; the scalar backend is the reference and the SIMD backends give the same bits:
 //  - only correctly rounded IEEE operations (add, sub, mul, div, sqrt) and exact ones
 //    (compare, select, negate, truncation to int32, integer add and shift, bit casts);
-//  - no fused multiply-add (the project compiles ISO C++ without -ffp-contract=fast, and the
-//    backends never call an FMA intrinsic);
+//  - no fused multiply-add: the project builds with -ffp-contract=off (GCC would otherwise
+//    fuse the scalar reference's a * b + c on aarch64) and the backends never call an FMA
+//    intrinsic;
 //  - min and max are defined as compare + select (a < b ? a : b and a > b ? a : b) on every
 //    backend, so NaN and signed zeros behave the same;
 //  - horizontal sums are never taken inside a backend: kernels store lanes and add them in a
