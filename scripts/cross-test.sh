@@ -3,8 +3,8 @@
 #   scripts/cross-test.sh [aarch64|armhf|all]      (default: all)
 # aarch64: the runtime, the palmtree CLI and the tests (AARCH64_TESTS, default all), run under
 #          qemu-aarch64 (plus a CLI smoke run: palmtree run on the synthetic source).
-# armhf:   the runtime and the test areas in ARMHF_TESTS (the runtime's own: core, fcrf and
-#          normals by default), run under qemu-arm, plus the packaging
+# armhf:   the runtime and the test areas in ARMHF_TESTS (default core: the tests that link the
+#          runtime alone, tests/CMakeLists.txt), run under qemu-arm, plus the packaging
 #          test (install, then a consumer linked against the installed runtime, run under qemu).
 # Environment: CROSS_BUILD_ROOT (default build/cross), JOBS (default nproc).
 #
@@ -23,7 +23,7 @@ jobs=${JOBS:-$(nproc)}
 # "all": every target and every test (the tests start the CLI through qemu, see
 # tests/CMakeLists.txt). Otherwise a list of areas, whose tests that start the CLI are skipped.
 AARCH64_TESTS=${AARCH64_TESTS-all}
-ARMHF_TESTS=${ARMHF_TESTS-"core fcrf normals"}
+ARMHF_TESTS=${ARMHF_TESTS-core}
 SPAWNING_TESTS="cli: |palmtree (record|show|synth)|train-normals writes"
 # AARCH64_CLI=0 skips the CLI. FIRMWARE_MODEL_DIR=<host build>/examples/firmware_model also
 # builds examples/firmware for the target and prints its size.
@@ -84,7 +84,7 @@ cross() {
   echo "== $name: configure ($b, sysroot $sr)"
   cmake -S . -B "$b" -G Ninja -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_TOOLCHAIN_FILE="$PWD/$tc" -DPALMTREE_CROSS_SYSROOT="$sr" \
-    -DPALMTREE_BUILD_BENCH=OFF \
+    -DPALMTREE_BUILD_BENCH=OFF -DPALMTREE_TEST_COMPILE_OPTIONS=-O1 \
     -DPNG_LIBRARY="$sr/usr/lib/$triple/libpng16.a" -DPNG_PNG_INCLUDE_DIR="$sr/usr/include" \
     -DZLIB_LIBRARY="$sr/usr/lib/$triple/libz.a" -DZLIB_INCLUDE_DIR="$sr/usr/include" \
     ${FIRMWARE_MODEL_DIR:+-DPALMTREE_FIRMWARE_MODEL_DIR="$(realpath "$FIRMWARE_MODEL_DIR")"} \

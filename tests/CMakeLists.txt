@@ -1,3 +1,8 @@
+# Extra compile options for the test programs only (the libraries they test keep the build's
+# flags): the sanitizer preset uses -O0 and the cross builds -O1, which compile the test code
+# much faster; the code under test is optimised as usual.
+set(PALMTREE_TEST_COMPILE_OPTIONS "" CACHE STRING "Extra compile options of the test programs")
+add_compile_options(${PALMTREE_TEST_COMPILE_OPTIONS})
 find_package(Catch2 2 REQUIRED)
 include(Catch)
 add_library(palmtree_test_main OBJECT main.cpp)
@@ -13,9 +18,14 @@ target_compile_options(palmtree_test_main PRIVATE -Wno-maybe-uninitialized)
 if(CMAKE_CROSSCOMPILING_EMULATOR)
   list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " _pt_emulator_cmd)
   set(PALMTREE_CLI_COMMAND "${_pt_emulator_cmd} $<TARGET_FILE:palmtree>")
+  # Tests that loop over many frames run fewer under the emulator (the native run does all).
+  add_compile_definitions(PALMTREE_EMULATED=1)
 else()
   set(PALMTREE_CLI_COMMAND "$<TARGET_FILE:palmtree>")
 endif()
+# Areas that test the runtime only and link nothing else (the armhf cross build runs them):
+# core holds the runtime-only tests (arena, types, SIMD, eig3, PCA normals, frames, mean shift).
+set(PALMTREE_RUNTIME_TEST_AREAS core)
 file(GLOB PALMTREE_TEST_AREAS LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
 foreach(dir ${PALMTREE_TEST_AREAS})
   if(IS_DIRECTORY ${dir} AND EXISTS ${dir}/CMakeLists.txt)
@@ -25,11 +35,16 @@ foreach(dir ${PALMTREE_TEST_AREAS})
     file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*.cpp)
     if(srcs)
       add_executable(test_${area} ${srcs} $<TARGET_OBJECTS:palmtree_test_main>)
-      target_link_libraries(test_${area} PRIVATE palmtree_platform Catch2::Catch2)
       target_compile_definitions(test_${area} PRIVATE
         PALMTREE_TEST_DATA_DIR="${PALMTREE_TEST_DATA_DIR}" PALMTREE_MODELS_DIR="${PALMTREE_MODELS_DIR}"
         PALMTREE_CLI="${PALMTREE_CLI_COMMAND}")
-      add_dependencies(test_${area} palmtree)
+      if(area IN_LIST PALMTREE_RUNTIME_TEST_AREAS)
+        # The runtime alone: these build (and cross-build) without train/, platform/ or the CLI.
+        target_link_libraries(test_${area} PRIVATE palmtree_runtime Catch2::Catch2 Threads::Threads)
+      else()
+        target_link_libraries(test_${area} PRIVATE palmtree_platform Catch2::Catch2)
+        add_dependencies(test_${area} palmtree)
+      endif()
       catch_discover_tests(test_${area} TEST_PREFIX "${area}: " PROPERTIES TIMEOUT 600)
     endif()
   endif()

@@ -168,14 +168,20 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
       cfg.profile_frames = 256;  // the ring wraps during the run
       REQUIRE(est.create(model.view(), cfg) == Status::kOk);
       const bool pipelined = mode == Parallelism::kAcrossFrames;
-      const Counted c = run_counted(est, frames, u16, 600, pipelined);
+      // 600 frames per configuration (2400 in all); under qemu (cross builds) 150.
+#ifdef PALMTREE_EMULATED
+      constexpr int kPerRun = 150;
+#else
+      constexpr int kPerRun = 600;
+#endif
+      const Counted c = run_counted(est, frames, u16, kPerRun, pipelined);
       INFO("threads " << threads << (pipelined ? " pipelined" : " within-frame") << ": " << c.frames
                       << " frames, " << c.ok << " ok, " << c.no_hand << " no hand, " << c.too_large
                       << " too large");
       CHECK(c.allocs == 0);
-      CHECK(c.ok > 300);
-      CHECK(c.no_hand >= 60);
-      if (!pipelined) CHECK(c.too_large >= 30);
+      CHECK(c.ok > kPerRun / 2);
+      CHECK(c.no_hand >= kPerRun / 10);
+      if (!pipelined) CHECK(c.too_large >= kPerRun / 20);
       // Reading the profile does not allocate either.
       g_allocs = 0;
       g_counting = true;

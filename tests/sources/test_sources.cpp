@@ -631,9 +631,23 @@ TEST_CASE("sources: palmtree record converts a replay into a .ptrec", "[sources]
   CHECK(std::system((std::string(PALMTREE_CLI) + " record --source 'bogus:x' --out " + out +
                      " > /dev/null 2>&1")
                         .c_str()) != 0);
-  CHECK(std::system((std::string(PALMTREE_CLI) + " record --source synth --out " + out +
-                     " > /dev/null 2>&1")
-                        .c_str()) != 0);
+  // The synthetic live source records too (as fast as it renders), for a given frame count.
+  const std::string synth = d.file("synth.ptrec");
+  REQUIRE(std::system((std::string(PALMTREE_CLI) +
+                       " record --quiet --source 'synth?speed=fast&seed=4&w=160&h=120' --frames 3 "
+                       "--out " +
+                       synth + " > /dev/null 2>&1")
+                          .c_str()) == 0);
+  RecordingReader c(synth);
+  CHECK(c.size() == 3);
+  CHECK(c.info().width == 160);
+  CHECK(c.info().height == 120);
+  RawDepthFrame fc;
+  REQUIRE(c.read(2, fc));
+  int valid = 0;
+  for (int v = 0; v < 120; ++v)
+    for (int u = 0; u < 160; ++u) valid += fc.at(u, v) != 0;
+  CHECK(valid > 200);  // a hand is in view
   CHECK(std::system(
             (std::string(PALMTREE_CLI) + " record --out " + out + " > /dev/null 2>&1").c_str()) !=
         0);

@@ -1,4 +1,5 @@
-// palmtree record: record any depth source (V4L2 camera, replay) into a .ptrec file.
+// palmtree record: record any depth source (V4L2 camera, libcamera, replay, synthetic) into a
+// .ptrec file.
 // Stops after --frames / --seconds, at the end of a replay, or on Ctrl-C (SIGINT/SIGTERM); the
 // file is always finalised (frame count in the header) and a summary is printed.
 #include <palmtree/platform/recording.h>

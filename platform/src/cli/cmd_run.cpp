@@ -31,15 +31,6 @@
 namespace palmtree::cli {
 namespace {
 
-// The sources implemented outside source.cpp. Registered by `run` only: `record --source synth`
-// is refused on purpose (tests/sources expects it; an endless synthetic recording is no use).
-void register_sources() {
-  platform::register_synth_source();
-#ifdef PALMTREE_HAVE_LIBCAMERA
-  platform::register_libcamera_source();
-#endif
-}
-
 volatile std::sig_atomic_t g_stop = 0;
 void on_signal(int) { g_stop = 1; }
 
@@ -166,7 +157,6 @@ int run_live(const RunArgs& a) {
   if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
     throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
   if (a.timeout_ms <= 0) throw train::Error("--timeout-ms must be > 0");
-  register_sources();
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const RunModel model(model_path);

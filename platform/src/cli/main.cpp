@@ -1,4 +1,7 @@
 // The palmtree CLI: git-style subcommands, --help on each, errors on stderr, non-zero exit.
+#include <palmtree/platform/libcamera_source.h>
+#include <palmtree/platform/synth_source.h>
+
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
@@ -22,6 +25,11 @@ std::string models_dir() {
 
 int main(int argc, char** argv) {
   using namespace palmtree::cli;
+  // The sources implemented outside source.cpp, for every command that opens one (run, record).
+  palmtree::platform::register_synth_source();
+#ifdef PALMTREE_HAVE_LIBCAMERA
+  palmtree::platform::register_libcamera_source();
+#endif
   CLI::App app{"palmtree: hand pose from a single depth image (Direction matters, ECCV 2016)"};
   app.require_subcommand(1);
   auto& cmds = registry();
