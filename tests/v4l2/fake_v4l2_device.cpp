@@ -40,8 +40,8 @@ std::uint16_t sample(std::uint32_t seq, std::uint32_t x, std::uint32_t y, std::u
   const std::uint32_t r = h / 6;
   const long dx = static_cast<long>(x) - static_cast<long>(cx);
   const long dy = static_cast<long>(y) - static_cast<long>(cy);
-  if (dx * dx + dy * dy <= static_cast<long>(r) * r)
-    return static_cast<std::uint16_t>(600 + ((x + y) & 15u));
+  const long rr = static_cast<long>(r);  // long * uint32_t is unsigned on ILP32 (armhf)
+  if (dx * dx + dy * dy <= rr * rr) return static_cast<std::uint16_t>(600 + ((x + y) & 15u));
   return static_cast<std::uint16_t>(1500 + (x + 2 * y + seq) % 64u);
 }
 

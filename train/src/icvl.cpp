@@ -42,8 +42,12 @@ std::vector<IcvlLabel> read_icvl_labels(const std::string& path, bool skip_bad,
     bool ok = e != std::string::npos && ds::parse_floats(l.c_str() + e, v, &what);
     if (e == std::string::npos) what = "no values after the image name";
     if (ok && v.size() != 3 * kIcvlNumJoints) {
-      what = "expected " + std::to_string(3 * kIcvlNumJoints) +
-             " values (16 joints x u v d), got " + std::to_string(v.size());
+      // Appended piecewise: GCC 12 on 32-bit ARM flags "literal" + std::string&& with a false
+      // -Wrestrict (GCC bug 105329).
+      what = "expected ";
+      what += std::to_string(3 * kIcvlNumJoints);
+      what += " values (16 joints x u v d), got ";
+      what += std::to_string(v.size());
       ok = false;
     }
     for (int k = 0; ok && k < kIcvlNumJoints; ++k) {
