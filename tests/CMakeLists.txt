@@ -1,6 +1,7 @@
 # Extra compile options for the test programs only (the libraries they test keep the build's
-# flags): the sanitizer preset uses -O0 and the cross builds -O1, which compile the test code
-# much faster; the code under test is optimised as usual.
+# flags): the cross builds use -O1, which compiles the test code much faster than -O3; the code
+# under test is optimised as usual. (-O0 is no good: test code inlines Eigen, which at -O0 is
+# tens of times slower.)
 set(PALMTREE_TEST_COMPILE_OPTIONS "" CACHE STRING "Extra compile options of the test programs")
 add_compile_options(${PALMTREE_TEST_COMPILE_OPTIONS})
 find_package(Catch2 2 REQUIRED)
