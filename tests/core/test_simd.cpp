@@ -71,6 +71,11 @@ TEST_CASE("simd: every backend operation gives the scalar reference's bits", "[c
       for (int l = 0; l < 4; ++l) {
         if (std::isnan(a[l])) {
           CHECK(std::isnan(b[l]));
+#if defined(PALMTREE_SIMD_NEON) && !defined(PALMTREE_SIMD_NEON64)
+        } else if (std::fpclassify(a[l]) == FP_SUBNORMAL) {
+          // armv7 NEON flushes subnormal results to zero (simd.h); its VFP-lane ops do not.
+          CHECK((b[l] == 0.f || std::memcmp(&a[l], &b[l], sizeof(float)) == 0));
+#endif
         } else {
           CHECK(std::memcmp(&a[l], &b[l], sizeof(float)) == 0);
         }
