@@ -17,19 +17,24 @@ bool usable(const Vote& v) {
 // polynomial (relative error < 2e-7, below float's epsilon). Pure float arithmetic in a fixed
 // order: the same bits on every platform that rounds IEEE float (the project builds with
 // -ffp-contract=off: no fused multiply-add).
+// The coefficients of 2^f, highest degree first; exp_neg4 below uses the same ones.
+constexpr float kExp2Poly[7] = {1.53533092e-4f,
+                                1.33989179e-3f,
+                                9.61844921e-3f,
+                                5.55033460e-2f,
+                                2.40226343e-1f,
+                                6.93147182e-1f,
+                                1.0f};
+constexpr float kLog2e = 1.44269504f;
+
 inline float exp_neg(float x) {
-  const float t = x * 1.44269504f;  // log2(e), t in [-11.6, 0]
+  const float t = x * kLog2e;  // log2(e), t in [-11.6, 0]
   // floor(t) by truncation (vectorises on plain SSE2, unlike std::floor).
   const float ti = static_cast<float>(static_cast<std::int32_t>(t));
   const float fl = ti > t ? ti - 1.0f : ti;
   const float f = t - fl;
-  float p = 1.53533092e-4f;
-  p = p * f + 1.33989179e-3f;
-  p = p * f + 9.61844921e-3f;
-  p = p * f + 5.55033460e-2f;
-  p = p * f + 2.40226343e-1f;
-  p = p * f + 6.93147182e-1f;
-  p = p * f + 1.0f;
+  float p = kExp2Poly[0];
+  for (int k = 1; k < 7; ++k) p = p * f + kExp2Poly[k];
   // 2^fl by building the float's exponent (fl in [-12, 0]).
   const std::int32_t e = static_cast<std::int32_t>(fl) + 127;
   const std::uint32_t bits = static_cast<std::uint32_t>(e) << 23;
@@ -61,17 +66,12 @@ struct Kernel {
 template <class B>
 typename B::f4 exp_neg4(typename B::f4 x) {
   using f4 = typename B::f4;
-  const f4 t = B::mul(x, B::set1(1.44269504f));
+  const f4 t = B::mul(x, B::set1(kLog2e));
   const f4 ti = B::to_float(B::trunc(t));
   const f4 fl = B::select(B::gt(ti, t), B::sub(ti, B::set1(1.0f)), ti);
   const f4 f = B::sub(t, fl);
-  f4 p = B::set1(1.53533092e-4f);
-  p = B::add(B::mul(p, f), B::set1(1.33989179e-3f));
-  p = B::add(B::mul(p, f), B::set1(9.61844921e-3f));
-  p = B::add(B::mul(p, f), B::set1(5.55033460e-2f));
-  p = B::add(B::mul(p, f), B::set1(2.40226343e-1f));
-  p = B::add(B::mul(p, f), B::set1(6.93147182e-1f));
-  p = B::add(B::mul(p, f), B::set1(1.0f));
+  f4 p = B::set1(kExp2Poly[0]);
+  for (int k = 1; k < 7; ++k) p = B::add(B::mul(p, f), B::set1(kExp2Poly[k]));
   const f4 scale = B::as_float(B::template shl<23>(B::iadd(B::trunc(fl), 127)));
   return B::mul(p, scale);
 }
