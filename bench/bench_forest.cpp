@@ -7,6 +7,7 @@
 #include <palmtree/flat_forest.h>
 #include <palmtree/forest.h>
 #include <palmtree/pipeline.h>
+#include <palmtree/simd.h>
 #include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
@@ -18,6 +19,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <random>
 #include <string>
 #include <vector>
@@ -36,9 +38,12 @@ struct BenchScene {
   Frame frame;
   std::vector<float> normals;
   std::vector<std::uint8_t> mask;
+  std::vector<float> texels;  // probe texels (features.h), what the SIMD traversal reads
   Points pts;
   FeatureContext ctx() const {
-    return FeatureContext::full(frame.view(), normals.data(), mask.data());
+    FeatureContext c = FeatureContext::full(frame.view(), normals.data(), mask.data());
+    c.texels = texels.data();
+    return c;
   }
 };
 
@@ -55,6 +60,9 @@ std::vector<BenchScene> make_scenes(const PoseModelView& v, int frames) {
     if (!prep.run(s.frame.view())) continue;
     s.normals.assign(prep.normals(), prep.normals() + 3 * 320 * 240);
     s.mask.assign(prep.mask(), prep.mask() + 320 * 240);
+    s.texels.assign(4 * 320 * 240, 0.f);
+    fill_probe_texels(FeatureContext::full(s.frame.view(), s.normals.data(), s.mask.data()),
+                      s.texels.data());
     for (int k = 0; k < prep.num_points(); ++k) {
       const LocalFrame f = wrist_point_frame(prep.points()[k]);
       if (!f.valid) continue;
@@ -110,16 +118,22 @@ Forest random_forest(int trees, int depth, std::uint64_t seed) {
 
 using Clock = std::chrono::steady_clock;
 
-template <class F>
-double median_ns(int runs, F&& body) {
-  std::vector<double> t;
-  for (int r = 0; r < runs; ++r) {
-    const auto t0 = Clock::now();
-    body();
-    t.push_back(std::chrono::duration<double, std::nano>(Clock::now() - t0).count());
+// Each body timed once per round, `runs` rounds; the median per body, in ns.
+std::vector<double> interleaved_medians(int runs,
+                                        const std::vector<std::function<void()>>& bodies) {
+  std::vector<std::vector<double>> t(bodies.size());
+  for (int r = 0; r < runs; ++r)
+    for (std::size_t b = 0; b < bodies.size(); ++b) {
+      const auto t0 = Clock::now();
+      bodies[b]();
+      t[b].push_back(std::chrono::duration<double, std::nano>(Clock::now() - t0).count());
+    }
+  std::vector<double> med;
+  for (auto& v : t) {
+    std::sort(v.begin(), v.end());
+    med.push_back(v[v.size() / 2]);
   }
-  std::sort(t.begin(), t.end());
-  return t[t.size() / 2];
+  return med;
 }
 
 volatile std::uint64_t g_sink = 0;
@@ -133,23 +147,60 @@ std::string models_dir() {
   return here + "/../models";
 }
 
+// Splits on the path to each leaf of the training forest (leaf index -> depth).
+std::vector<int> leaf_depths(const ForestView& tree) {
+  std::vector<int> depth(tree.num_leaves, 0);
+  for (std::uint32_t t = 0; t < tree.num_trees; ++t) {
+    std::vector<std::pair<std::uint32_t, int>> stack{{tree.tree_begin[t], 0}};
+    while (!stack.empty()) {
+      const auto [i, d] = stack.back();
+      stack.pop_back();
+      const ForestNode& n = tree.nodes[i];
+      if (n.is_leaf()) {
+        if (n.right < depth.size()) depth[n.right] = d;
+        continue;
+      }
+      stack.push_back({n.right, d + 1});
+      stack.push_back({i + 1, d + 1});
+    }
+  }
+  return depth;
+}
+
 void bench_pair(const char* label, const ForestView& tree, const FlatForestView& flat,
                 const std::vector<BenchScene>& scenes, int runs) {
+  const std::vector<int> depth_of = leaf_depths(tree);
+  double splits = 0;
   std::size_t pixels = 0;
   for (const BenchScene& s : scenes) pixels += s.pts.p.size();
   const double per = static_cast<double>(pixels) * tree.num_trees;
-  // Correctness first: both layouts reach the same votes for every pixel and tree.
+  // Correctness first: both layouts, and every flat traversal, reach the same votes for every
+  // pixel and tree.
   std::size_t mismatches = 0;
+  std::vector<std::uint32_t> leaves;
   for (const BenchScene& s : scenes) {
     const FeatureContext c = s.ctx();
-    for (std::size_t i = 0; i < s.pts.p.size(); ++i)
-      for (std::uint32_t t = 0; t < tree.num_trees; ++t) {
-        const LeafVote* a = tree.leaf(tree.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
-        const LeafVote* b = flat.leaf(flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
-        if (std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0) ++mismatches;
-      }
+    const int n = static_cast<int>(s.pts.p.size());
+    leaves.resize(static_cast<std::size_t>(n) * flat.num_trees);
+    for (Traversal how : {Traversal::kLanes, Traversal::kSimd}) {
+      evaluate_batch(flat, c, s.pts.p.data(), s.pts.R.data(), 1, n, leaves.data(), how);
+      for (std::size_t i = 0; i < s.pts.p.size(); ++i)
+        for (std::uint32_t t = 0; t < tree.num_trees; ++t) {
+          const std::uint32_t ta = tree.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]);
+          if (how == Traversal::kLanes) splits += depth_of[ta];
+          const LeafVote* a = tree.leaf(ta);
+          const LeafVote* b = flat.leaf(flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
+          const LeafVote* d = flat.leaf(leaves[i * flat.num_trees + t]);
+          if (std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0 ||
+              std::memcmp(a, d, sizeof(LeafVote) * tree.num_joints) != 0)
+            ++mismatches;
+        }
+    }
   }
-  const double t_tree = median_ns(runs, [&] {
+  // The layouts run in interleaved rounds (each once per round, then the median of each), so
+  // a drift of the machine's speed during the run affects them alike.
+  std::vector<std::function<void()>> bodies;
+  bodies.push_back([&] {  // 0: training layout
     std::uint64_t acc = 0;
     for (const BenchScene& s : scenes) {
       const FeatureContext c = s.ctx();
@@ -159,7 +210,7 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
     }
     g_sink = g_sink + acc;
   });
-  const double t_flat1 = median_ns(runs, [&] {
+  bodies.push_back([&] {  // 1: flat, one at a time
     std::uint64_t acc = 0;
     for (const BenchScene& s : scenes) {
       const FeatureContext c = s.ctx();
@@ -169,33 +220,37 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
     }
     g_sink = g_sink + acc;
   });
-  std::vector<std::uint32_t> leaves;
-  const double t_trees = median_ns(runs, [&] {
+  bodies.push_back([&] {  // 2: flat, one pixel's trees in lanes
     std::uint64_t acc = 0;
     std::uint32_t out[flat::kMaxTrees];
     for (const BenchScene& s : scenes) {
       const FeatureContext c = s.ctx();
       for (std::size_t i = 0; i < s.pts.p.size(); ++i) {
-        evaluate_batch(flat, c, &s.pts.p[i], &s.pts.R[i], 1, 1, out);
+        evaluate_batch(flat, c, &s.pts.p[i], &s.pts.R[i], 1, 1, out, Traversal::kLanes);
         for (std::uint32_t t = 0; t < flat.num_trees; ++t) acc += out[t];
       }
     }
     g_sink = g_sink + acc;
   });
-  const double t_batch = median_ns(runs, [&] {
-    std::uint64_t acc = 0;
-    for (const BenchScene& s : scenes) {
-      const FeatureContext c = s.ctx();
-      const int n = static_cast<int>(s.pts.p.size());
-      leaves.resize(static_cast<std::size_t>(n) * flat.num_trees);
-      evaluate_batch(flat, c, s.pts.p.data(), s.pts.R.data(), 1, n, leaves.data());
-      for (std::uint32_t l : leaves) acc += l;
-    }
-    g_sink = g_sink + acc;
-  });
+  for (Traversal how : {Traversal::kLanes, Traversal::kSimd, Traversal::kSimdScalar})
+    bodies.push_back([&, how] {  // 3, 4, 5: batches
+      std::uint64_t acc = 0;
+      for (const BenchScene& s : scenes) {
+        const FeatureContext c = s.ctx();
+        const int n = static_cast<int>(s.pts.p.size());
+        leaves.resize(static_cast<std::size_t>(n) * flat.num_trees);
+        evaluate_batch(flat, c, s.pts.p.data(), s.pts.R.data(), 1, n, leaves.data(), how);
+        for (std::uint32_t l : leaves) acc += l;
+      }
+      g_sink = g_sink + acc;
+    });
+  const std::vector<double> med = interleaved_medians(runs, bodies);
+  const double t_tree = med[0], t_flat1 = med[1], t_trees = med[2], t_batch = med[3],
+               t_simd = med[4], t_simd_scalar = med[5];
   std::printf("\n%s: %u trees, %u nodes, %zu pixels x %u trees, %d runs (median)%s\n", label,
               tree.num_trees, tree.num_nodes, pixels, tree.num_trees, runs,
               mismatches ? "  ** LAYOUTS DISAGREE **" : "  (identical leaves)");
+  std::printf("  mean %.1f splits per (pixel, tree) path\n", splits / per);
   std::printf("  %-52s %9s %8s\n", "layout", "ns/px/tree", "speedup");
   std::printf("  %-52s %9.1f %8s\n", "training ForestView (36-byte nodes), one at a time",
               t_tree / per, "1.00x");
@@ -205,6 +260,11 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
               t_trees / per, t_tree / t_trees);
   std::printf("  %-52s %9.1f %7.2fx\n", "flat, 16 (pixel, tree) lanes lock-step + prefetch",
               t_batch / per, t_tree / t_batch);
+  const std::string simd_row =
+      std::string("flat, SIMD 4 lanes over texels (") + simd::kNativeName + ", the runtime's)";
+  std::printf("  %-52s %9.1f %7.2fx\n", simd_row.c_str(), t_simd / per, t_tree / t_simd);
+  std::printf("  %-52s %9.1f %7.2fx\n", "flat, the same kernel on the scalar backend",
+              t_simd_scalar / per, t_tree / t_simd_scalar);
   if (mismatches) std::printf("  %zu (pixel, tree) pairs disagree\n", mismatches);
 }
 

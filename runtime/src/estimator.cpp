@@ -48,14 +48,6 @@ void for_each_task(ThreadPool& pool, int count, F& f) {
       count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
 }
 
-void cast(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
-          const Eigen::Matrix3f& R, VoteBuffer* buffers) {
-  if (f.flat != nullptr)
-    add_votes(*f.flat, ctx, p, R, buffers);
-  else
-    add_votes(f.tree, ctx, p, R, buffers);
-}
-
 }  // namespace
 
 const char* status_name(Status s) {
@@ -279,11 +271,10 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
     for (int k = 0; k < kMcpJoints; ++k) b[k].clear();
     const int lo = static_cast<int>(static_cast<long long>(sel) * part / parts);
     const int hi = static_cast<int>(static_cast<long long>(sel) * (part + 1) / parts);
-    for (int i = lo; i < hi; ++i) {
-      const HandPoint& h = pts[idx[i]];
-      const LocalFrame fr = mcp_point_frame(h, wrist);
-      if (fr.valid) cast(f, ctx, h.p, fr.R, b);
-    }
+    // Each part fills its own range [lo, hi) of the scratch point and frame arrays.
+    Eigen::Vector3f* pp = sc.p.data() + lo;
+    Eigen::Matrix3f* RR = sc.R.data() + lo;
+    cast_votes(f, ctx, pp, RR, 1, mcp_frames(pts, idx, lo, hi, wrist, pp, RR), b);
   };
   for_each_task(pool_, parts, vote_part);
   for (int k = 0; k < kMcpJoints; ++k) {

@@ -29,4 +29,10 @@ bool FeatureContext::ok(FeatureKind kind) const {
   return false;
 }
 
+void fill_probe_texels(const FeatureContext& c, float* texels) {
+  const std::size_t px = static_cast<std::size_t>(c.width > 0 ? c.width : 0) *
+                         static_cast<std::size_t>(c.height > 0 ? c.height : 0);
+  for (std::size_t i = 0; i < px; ++i) probe_texel(c, i, texels + 4 * i);
+}
+
 }  // namespace palmtree

@@ -49,16 +49,17 @@ void clear_votes(StageScratch& sc, std::uint32_t joints) {
   for (std::uint32_t k = 0; k < joints && k < sc.buffers.size(); ++k) sc.buffers[k].clear();
 }
 
-// Every selected point's votes into the stage's per-joint buffers.
-void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f& p,
-                const Eigen::Matrix3f& R, StageScratch& sc) {
-  if (f.flat != nullptr)
-    add_votes(*f.flat, ctx, p, R, sc.buffers.data());
-  else
-    add_votes(f.tree, ctx, p, R, sc.buffers.data());
-}
-
 }  // namespace
+
+void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
+                const Eigen::Matrix3f* R, int r_stride, int n, VoteBuffer* buffers) {
+  if (f.flat != nullptr) {
+    add_votes_batch(*f.flat, ctx, p, R, r_stride, n, buffers);
+    return;
+  }
+  for (int i = 0; i < n; ++i)
+    add_votes(f.tree, ctx, p[i], R[static_cast<std::size_t>(i) * r_stride], buffers);
+}
 
 std::uint32_t StageForest::num_trees() const {
   return flat != nullptr ? flat->num_trees : tree.num_trees;
@@ -130,11 +131,26 @@ void StageScratch::reserve(int joints, int capacity, int max_points) {
   for (int k = 0; k < joints; ++k)
     buffers[k] = VoteBuffer(votes.data() + static_cast<std::size_t>(k) * capacity, capacity);
   indices.assign(static_cast<std::size_t>(max_points), 0);
+  p.assign(static_cast<std::size_t>(max_points), Eigen::Vector3f::Zero());
+  R.assign(static_cast<std::size_t>(max_points), Eigen::Matrix3f::Identity());
 }
 
 LocalFrame wrist_point_frame(const HandPoint& h) { return wrist_frame(h.n); }
 LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist) {
   return mcp_frame(h.n, h.p, wrist);
+}
+
+int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen::Vector3f& wrist,
+               Eigen::Vector3f* p, Eigen::Matrix3f* R) {
+  int k = 0;
+  for (int i = lo; i < hi; ++i) {
+    const HandPoint& h = pts[idx[i]];
+    const LocalFrame fr = mcp_point_frame(h, wrist);
+    if (!fr.valid) continue;
+    p[k] = h.p;
+    R[k++] = fr.R;
+  }
+  return k;
 }
 
 int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
@@ -143,11 +159,15 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
   const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
                               sc.indices.data());
   clear_votes(sc, f.num_joints());
+  int k = 0;
   for (int i = 0; i < m; ++i) {
     const HandPoint& h = pts[sc.indices[i]];
     const LocalFrame fr = wrist_point_frame(h);
-    if (fr.valid) cast_votes(f, ctx, h.p, fr.R, sc);
+    if (!fr.valid) continue;
+    sc.p[k] = h.p;
+    sc.R[k++] = fr.R;
   }
+  cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
   shift_votes(f, s, sc, out);
   return m;
 }
@@ -159,11 +179,8 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
   const int m =
       select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm, budget, sc.indices.data());
   clear_votes(sc, f.num_joints());
-  for (int i = 0; i < m; ++i) {
-    const HandPoint& h = pts[sc.indices[i]];
-    const LocalFrame fr = mcp_point_frame(h, wrist);
-    if (fr.valid) cast_votes(f, ctx, h.p, fr.R, sc);
-  }
+  const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
+  cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
   shift_votes(f, s, sc, out);
   return m;
 }
@@ -175,7 +192,8 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
   const int m =
       select_points(pts, n, PointFilter::kAll, centre, s.radius_mm, budget, sc.indices.data());
   clear_votes(sc, f.num_joints());
-  for (int i = 0; i < m; ++i) cast_votes(f, ctx, pts[sc.indices[i]].p, R, sc);
+  for (int i = 0; i < m; ++i) sc.p[i] = pts[sc.indices[i]].p;
+  cast_votes(f, ctx, sc.p.data(), &R, 0, m, sc.buffers.data());
   shift_votes(f, s, sc, out);
   return m;
 }
@@ -296,6 +314,9 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
   mask_.assign(px, 0);
   edge_.assign(px, 0);
   normals_.assign(3 * px, 0.f);
+  texels_.assign(4 * px, 0.f);
+  texel_px_.assign(px, 0);
+  num_texels_ = 0;
   points_.resize(px);
   return true;
 }
@@ -310,6 +331,12 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
   const int w = depth.width(), h = depth.height();
   const std::size_t px = static_cast<std::size_t>(w) * h;
   auto t0 = Clock::now();
+  // The previous frame's texels back to zero (only mask pixels were ever written).
+  for (int k = 0; k < num_texels_; ++k) {
+    float* t = &texels_[4 * static_cast<std::size_t>(texel_px_[k])];
+    t[0] = t[1] = t[2] = t[3] = 0.f;
+  }
+  num_texels_ = 0;
   if (mask != nullptr) {
     std::copy(mask, mask + px, mask_.begin());
     seg_.found = true;
@@ -329,11 +356,15 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
     normals_us_ = micros_since(t0);
     return false;
   }
+  const FeatureContext fc = FeatureContext::full(depth, normals_.data(), mask_.data());
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      if (!mask_[i]) continue;
+      probe_texel(fc, i, &texels_[4 * i]);
+      texel_px_[static_cast<std::size_t>(num_texels_++)] = static_cast<std::int32_t>(i);
       const float* n = &normals_[3 * i];
-      if (!mask_[i] || (n[0] == 0.f && n[1] == 0.f && n[2] == 0.f)) continue;
+      if (n[0] == 0.f && n[1] == 0.f && n[2] == 0.f) continue;
       const float z = depth.depth[i];
       if (!(z > 0.f) || !std::isfinite(z)) continue;
       HandPoint& hp = points_[static_cast<std::size_t>(num_points_++)];
@@ -348,7 +379,9 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
 }
 
 FeatureContext FramePrep::context(const DepthView& depth) const {
-  return FeatureContext::full(depth, normals_.data(), mask_.data());
+  FeatureContext c = FeatureContext::full(depth, normals_.data(), mask_.data());
+  c.texels = texels_.data();
+  return c;
 }
 
 // ---- PosePipeline -----------------------------------------------------------------------------

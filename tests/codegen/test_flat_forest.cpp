@@ -314,3 +314,169 @@ TEST_CASE("flat forest: the flattener checks its limits and never truncates", "[
   REQUIRE(deep.view().validate());
   CHECK_THROWS_WITH(flatten_forest(deep.view(), "deep"), Catch::Contains("deeper than"));
 }
+
+namespace {
+
+// A random full forest with both feature kinds and wide offsets (probes leave the image and
+// go behind the camera), `trees` trees of `depth` levels, pre-order.
+Forest random_mixed_forest(int trees, int depth, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> off(-400.f, 400.f), thr_n(-1.f, 2.1f),
+      thr_d(-1200.f, 1200.f), w(0.f, 1.f), coin(0.f, 1.f);
+  Forest f;
+  f.num_joints = 2;
+  f.tree_begin.push_back(0);
+  for (int t = 0; t < trees; ++t) {
+    const std::uint32_t base = static_cast<std::uint32_t>(f.nodes.size());
+    f.nodes.resize(base + (2u << depth) - 1);
+    std::vector<std::pair<std::uint32_t, int>> stack{{base, 0}};
+    while (!stack.empty()) {
+      const auto [i, level] = stack.back();
+      stack.pop_back();
+      ForestNode& n = f.nodes[i];
+      n = ForestNode{};
+      if (level == depth) {
+        n.kind = kLeafNode;
+        n.right = static_cast<std::uint32_t>(f.leaves.size() / 2);
+        f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
+        f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
+        continue;
+      }
+      const bool depth_kind = coin(rng) < 0.4f;
+      // Offsets at any scale: some stay near the point, some reach far off the hand.
+      const float scale = coin(rng) < 0.5f ? 0.05f : 1.f;
+      for (int c = 0; c < 3; ++c) {
+        n.delta1[c] = scale * off(rng);
+        n.delta2[c] = scale * off(rng);
+      }
+      n.kind = static_cast<std::uint8_t>(depth_kind ? FeatureKind::kDepthDifference
+                                                    : FeatureKind::kNormalDifference);
+      // Depth thresholds: some near -1000 mm, where one probe on the hand and one off it
+      // (the background at p.z + 1000) compare.
+      n.threshold = !depth_kind        ? thr_n(rng)
+                    : coin(rng) < 0.5f ? thr_d(rng)
+                                       : -1000.f + 0.05f * thr_d(rng);
+      n.right = i + 1 + ((2u << (depth - level - 1)) - 1);
+      stack.push_back({n.right, level + 1});
+      stack.push_back({i + 1, level + 1});
+    }
+    f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
+  }
+  return f;
+}
+
+// Every traversal of fv over n points gives evaluate_tree's leaf for each (point, tree).
+void check_traversals(const FlatForestView& fv, const FeatureContext& ctx,
+                      const std::vector<Eigen::Vector3f>& p, const std::vector<Eigen::Matrix3f>& R,
+                      std::size_t* compared) {
+  const int n = static_cast<int>(p.size());
+  for (const int r_stride : {1, 0}) {
+    for (const Traversal how :
+         {Traversal::kAuto, Traversal::kLanes, Traversal::kSimd, Traversal::kSimdScalar}) {
+      // All points, and short batches that leave lanes idle.
+      for (const int m : {n, 1, 3, 17}) {
+        if (m > n) continue;
+        std::vector<std::uint32_t> got(static_cast<std::size_t>(m) * fv.num_trees, 0xFFFFFFFFu);
+        evaluate_batch(fv, ctx, p.data(), R.data(), r_stride, m, got.data(), how);
+        for (int i = 0; i < m; ++i)
+          for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+            const Eigen::Matrix3f& Ri = R[static_cast<std::size_t>(i) * r_stride];
+            REQUIRE(got[static_cast<std::size_t>(i) * fv.num_trees + t] ==
+                    fv.evaluate_tree(t, ctx, p[i], Ri));
+            ++*compared;
+          }
+      }
+    }
+  }
+}
+
+}  // namespace
+
+TEST_CASE("flat forest: the SIMD traversal over probe texels gives evaluate_tree's leaves",
+          "[codegen]") {
+  const PoseModel& pm = default_model().model();
+  const auto frames = prepared_frames(3);
+  REQUIRE(frames.size() >= 2);
+  const Forest mixed = random_mixed_forest(3, 9, 77);
+  const Forest* forests[] = {&pm.wrist, &pm.mcp, &pm.tip[1], &mixed};
+  std::size_t compared = 0;
+  for (const bool quantise : {false, true}) {
+    for (const Forest* src : forests) {
+      FlattenOptions opts;
+      opts.quantise = quantise;
+      const FlatForest ff = flatten_forest(src->view(), "test forest", nullptr, opts);
+      const FlatForestView fv = ff.view();
+      REQUIRE(fv.validate());
+      for (const PreparedFrame& f : frames) {
+        FeatureContext ctx = f.ctx();
+        std::vector<float> texels(4 * static_cast<std::size_t>(ctx.width) * ctx.height, -1.f);
+        fill_probe_texels(ctx, texels.data());
+        ctx.texels = texels.data();
+        std::vector<Eigen::Vector3f> p;
+        std::vector<Eigen::Matrix3f> R;
+        for (std::size_t i = 0; i < f.points.size(); i += 11) {
+          const LocalFrame lf = wrist_point_frame(f.points[i]);
+          if (!lf.valid) continue;
+          p.push_back(f.points[i].p);
+          R.push_back(lf.R);
+        }
+        // Points close to the camera: wide offsets put probes behind it (q.z < 1 mm).
+        for (int k = 0; k < 6; ++k) {
+          p.push_back(Eigen::Vector3f(5.f * k - 10.f, 3.f, 2.f + 40.f * k));
+          R.push_back(R[static_cast<std::size_t>(k)]);
+        }
+        REQUIRE(p.size() > 40);
+        check_traversals(fv, ctx, p, R, &compared);
+        // A crop of the buffers (origin inside the image): the same rules on the sub-buffer.
+        FeatureContext crop = ctx;
+        crop.u0 = 40;
+        crop.v0 = 30;
+        crop.width = 200;
+        crop.height = 150;
+        const std::size_t cpx = static_cast<std::size_t>(crop.width) * crop.height;
+        std::vector<float> cn(3 * cpx), cd(cpx), ct(4 * cpx);
+        std::vector<std::uint8_t> cm(cpx);
+        for (int v = 0; v < crop.height; ++v)
+          for (int u = 0; u < crop.width; ++u) {
+            const std::size_t src_i =
+                static_cast<std::size_t>(v + crop.v0) * ctx.width + u + crop.u0;
+            const std::size_t dst_i = static_cast<std::size_t>(v) * crop.width + u;
+            for (int c = 0; c < 3; ++c) cn[3 * dst_i + c] = f.normals[3 * src_i + c];
+            cd[dst_i] = ctx.depth[src_i];
+            cm[dst_i] = f.mask[src_i];
+          }
+        crop.normals = cn.data();
+        crop.depth = cd.data();
+        crop.mask = cm.data();
+        crop.texels = nullptr;
+        fill_probe_texels(crop, ct.data());
+        crop.texels = ct.data();
+        check_traversals(fv, crop, p, R, &compared);
+      }
+    }
+  }
+  CHECK(compared > 100000);
+}
+
+TEST_CASE("flat forest: FramePrep's probe texels are the frame's, cleared between frames",
+          "[codegen]") {
+  const PoseModelView& v = default_model().view();
+  SynthGenerator gen(SynthConfig{}, 5);
+  FramePrep prep;
+  REQUIRE(prep.init(320, 240, v));
+  int checked = 0;
+  for (int i = 0; i < 4; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    if (!prep.run(f.view())) continue;
+    const FeatureContext ctx = prep.context(f.view());
+    REQUIRE(ctx.texels != nullptr);
+    std::vector<float> want(4 * 320 * 240);
+    FeatureContext plain = ctx;
+    plain.texels = nullptr;
+    fill_probe_texels(plain, want.data());
+    // Every texel, including the ones the previous frame's hand had set.
+    REQUIRE(std::memcmp(want.data(), ctx.texels, want.size() * sizeof(float)) == 0);
+    ++checked;
+  }
+  CHECK(checked >= 3);
+}

@@ -146,6 +146,70 @@ TEST_CASE("simd: every backend operation gives the scalar reference's bits", "[c
   }
 }
 
+TEST_CASE("simd: the integer, mask and gather operations of the traversal kernel agree",
+          "[core][simd]") {
+  std::mt19937 g(3);
+  std::uniform_int_distribution<std::int32_t> any(std::numeric_limits<std::int32_t>::min(),
+                                                  std::numeric_limits<std::int32_t>::max());
+  std::uniform_int_distribution<std::int32_t> small(-3, 3);
+  int checked = 0;
+  for (int round = 0; round < 500; ++round) {
+    std::int32_t x[4], y[4];
+    for (int l = 0; l < 4; ++l) {
+      x[l] = round % 3 == 0 ? small(g) : any(g);
+      y[l] = round % 2 == 0 ? x[(l + round) % 4] : any(g);  // equal lanes now and then
+    }
+    std::int32_t a[4], b[4];
+    const auto both_i = [&](auto fs, auto fn) {
+      S::store_i(a, fs(S::load_i(x), S::load_i(y)));
+      N::store_i(b, fn(N::load_i(x), N::load_i(y)));
+      CHECK(std::memcmp(a, b, sizeof a) == 0);
+      ++checked;
+    };
+    both_i([](auto p, auto q) { return S::iadd(p, q); },
+           [](auto p, auto q) { return N::iadd(p, q); });
+    both_i([](auto p, auto q) { return S::iand(p, q); },
+           [](auto p, auto q) { return N::iand(p, q); });
+    both_i([](auto p, auto) { return S::sra<16>(p); }, [](auto p, auto) { return N::sra<16>(p); });
+    both_i([](auto p, auto) { return S::sra<16>(S::shl<16>(p)); },
+           [](auto p, auto) { return N::sra<16>(N::shl<16>(p)); });
+    both_i([](auto p, auto q) { return S::select_i(S::ieq(p, q), p, S::set1_i(-7)); },
+           [](auto p, auto q) { return N::select_i(N::ieq(p, q), p, N::set1_i(-7)); });
+    // Bit casts both ways, and keep (m ? a : +0).
+    both_i([](auto p, auto q) { return S::as_int(S::keep(S::ieq(p, q), S::as_float(p))); },
+           [](auto p, auto q) { return N::as_int(N::keep(N::ieq(p, q), N::as_float(p))); });
+    // Lane masks as bits.
+    const float fx[4] = {static_cast<float>(x[0]), static_cast<float>(x[1]),
+                         static_cast<float>(x[2]), static_cast<float>(x[3])};
+    const float fy[4] = {static_cast<float>(y[0]), static_cast<float>(y[1]),
+                         static_cast<float>(y[2]), static_cast<float>(y[3])};
+    const int bs = S::bits(S::lt(S::load(fx), S::load(fy)));
+    CHECK(bs == N::bits(N::lt(N::load(fx), N::load(fy))));
+    for (int l = 0; l < 4; ++l) CHECK(((bs >> l) & 1) == (fx[l] < fy[l] ? 1 : 0));
+  }
+  CHECK(checked > 2000);
+  // gather4: four records at four addresses, transposed (and any bytes, not only floats).
+  float recs[7][4];
+  for (int r = 0; r < 7; ++r)
+    for (int c = 0; c < 4; ++c) recs[r][c] = static_cast<float>(10 * r + c);
+  const std::int16_t packed[8] = {-32767, 32767, -1, 2, 3, -4, 5, 6};
+  const float* pk = reinterpret_cast<const float*>(packed);
+  const float* ptrs[][4] = {{recs[3], recs[0], recs[6], recs[3]}, {pk, recs[1], pk, recs[2]}};
+  for (const auto& pp : ptrs) {
+    S::f4 s4[4];
+    N::f4 n4[4];
+    S::gather4(pp[0], pp[1], pp[2], pp[3], s4[0], s4[1], s4[2], s4[3]);
+    N::gather4(pp[0], pp[1], pp[2], pp[3], n4[0], n4[1], n4[2], n4[3]);
+    for (int c = 0; c < 4; ++c) {
+      std::int32_t a[4], b[4];
+      S::store_i(a, S::as_int(s4[c]));
+      N::store_i(b, N::as_int(n4[c]));
+      CHECK(std::memcmp(a, b, sizeof a) == 0);
+      for (int l = 0; l < 4; ++l) CHECK(std::memcmp(&a[l], pp[l] + c, 4) == 0);
+    }
+  }
+}
+
 TEST_CASE("simd: mean shift gives the same mode with SIMD and scalar kernels", "[core][simd]") {
   std::mt19937 g(5);
   std::normal_distribution<float> nd(0.f, 1.f);

@@ -24,6 +24,7 @@
 
 #include <Eigen/Core>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 
 namespace palmtree {
@@ -46,6 +47,10 @@ struct FeatureContext {
   const float* depth = nullptr;        // width * height, mm, 0 = none (depth feature)
   const float* normals = nullptr;      // 3 * width * height, unit, toward the camera, 0 = none
   const std::uint8_t* mask = nullptr;  // optional, width * height, nonzero = usable pixel
+  // Optional: the probe texels of these buffers (see probe_texel), 4 floats per pixel. When
+  // set, flat_forest.h's batch traversal reads them (one 16-byte load per probe, SIMD lanes);
+  // the single-point functions here ignore them. Both give the same values.
+  const float* texels = nullptr;
 
   // The whole image of a DepthView (crop = full image).
   static FeatureContext full(const DepthView& d, const float* normals,
@@ -59,6 +64,16 @@ struct ProbePixel {
   int index;
   bool inside;
 };
+
+// q = p + R delta, component i as p_i + (R_i0 d_0 + (R_i1 d_1 + R_i2 d_2)): the order of
+// Eigen's fixed-size product (measured bit for bit), written out so that the SIMD traversal
+// (flat_forest.cpp) repeats it exactly, lane by lane, on every architecture.
+inline Eigen::Vector3f probe_point(const Eigen::Vector3f& p, const Eigen::Matrix3f& R,
+                                   const float* d) {
+  Eigen::Vector3f q;
+  for (int i = 0; i < 3; ++i) q[i] = p[i] + (R(i, 0) * d[0] + (R(i, 1) * d[1] + R(i, 2) * d[2]));
+  return q;
+}
 
 inline ProbePixel probe_pixel(const FeatureContext& c, const Eigen::Vector3f& q) {
   const bool front = q.z() >= kMinProbeDepth;
@@ -76,8 +91,8 @@ inline ProbePixel probe_pixel(const FeatureContext& c, const Eigen::Vector3f& q)
 // n(q1) . n(q2), or kNormalMiss. Requires c.ok(FeatureKind::kNormalDifference).
 inline float normal_difference(const FeatureContext& c, const Eigen::Vector3f& p,
                                const Eigen::Matrix3f& R, const float* delta1, const float* delta2) {
-  const Eigen::Vector3f q1 = p + R * Eigen::Vector3f(delta1[0], delta1[1], delta1[2]);
-  const Eigen::Vector3f q2 = p + R * Eigen::Vector3f(delta2[0], delta2[1], delta2[2]);
+  const Eigen::Vector3f q1 = probe_point(p, R, delta1);
+  const Eigen::Vector3f q2 = probe_point(p, R, delta2);
   const ProbePixel a = probe_pixel(c, q1);
   const ProbePixel b = probe_pixel(c, q2);
   const float* na = c.normals + 3 * a.index;
@@ -94,8 +109,8 @@ inline float normal_difference(const FeatureContext& c, const Eigen::Vector3f& p
 // Requires c.ok(FeatureKind::kDepthDifference).
 inline float depth_difference(const FeatureContext& c, const Eigen::Vector3f& p,
                               const Eigen::Matrix3f& R, const float* delta1, const float* delta2) {
-  const Eigen::Vector3f q1 = p + R * Eigen::Vector3f(delta1[0], delta1[1], delta1[2]);
-  const Eigen::Vector3f q2 = p + R * Eigen::Vector3f(delta2[0], delta2[1], delta2[2]);
+  const Eigen::Vector3f q1 = probe_point(p, R, delta1);
+  const Eigen::Vector3f q2 = probe_point(p, R, delta2);
   const ProbePixel a = probe_pixel(c, q1);
   const ProbePixel b = probe_pixel(c, q2);
   const float da = c.depth[a.index];
@@ -115,5 +130,31 @@ inline float evaluate_feature(const FeatureContext& c, FeatureKind kind, const E
   return kind == FeatureKind::kDepthDifference ? depth_difference(c, p, R, delta1, delta2)
                                                : normal_difference(c, p, R, delta1, delta2);
 }
+
+// The probe texel of buffer pixel i: what either feature reads there, with the mask and the
+// validity rules folded in, as 4 floats {nx, ny, nz, d}:
+//   n = the normal if the pixel is usable by the normal feature (mask nonzero if a mask is
+//       given, |n|^2 >= 0.25 in the order above), else (0, 0, 0), so |n|^2 < 0.25 there too;
+//   d = the depth if usable by the depth feature (mask nonzero, depth > 0), else 0.
+// A probe that hits the buffers then hits exactly when |n|^2 >= 0.25 (normal) or d > 0
+// (depth), and reads the same values, so features computed from texels equal the ones above.
+inline void probe_texel(const FeatureContext& c, std::size_t i, float* t) {
+  const bool usable = c.mask == nullptr || c.mask[i] != 0;
+  float n0 = 0.f, n1 = 0.f, n2 = 0.f;
+  if (c.normals != nullptr) {
+    n0 = c.normals[3 * i];
+    n1 = c.normals[3 * i + 1];
+    n2 = c.normals[3 * i + 2];
+  }
+  const bool normal_ok = usable && n0 * n0 + n1 * n1 + n2 * n2 >= 0.25f;
+  const float d = c.depth != nullptr ? c.depth[i] : 0.f;
+  t[0] = normal_ok ? n0 : 0.f;
+  t[1] = normal_ok ? n1 : 0.f;
+  t[2] = normal_ok ? n2 : 0.f;
+  t[3] = usable && d > 0.f ? d : 0.f;
+}
+
+// Every pixel's probe texel into texels (4 * width * height floats).
+void fill_probe_texels(const FeatureContext& c, float* texels);
 
 }  // namespace palmtree

@@ -114,18 +114,28 @@ int add_votes(const FlatForestView& forest, const FeatureContext& ctx, const Eig
               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight = 1.f,
               float min_weight = 0.f);
 
+// How evaluate_batch runs (every choice gives the same leaves):
+//  kAuto: kSimd when ctx.texels is set, else kLanes;
+//  kLanes: up to flat::kLanes (point, tree) lanes in lock-step, scalar arithmetic, with the
+//    next nodes, features and probed pixels prefetched; reads ctx's normals/depth/mask;
+//  kSimd: four lanes in the vectors of simd.h's native backend (SSE2 / NEON), a lane taking
+//    the next (point, tree) job as soon as it reaches a leaf; reads ctx.texels (one 16-byte
+//    gather per probe) and needs them (falls back to kLanes without);
+//  kSimdScalar: the same kernel on simd.h's scalar reference backend (tests, benchmarks).
+enum class Traversal : std::uint8_t { kAuto, kLanes, kSimd, kSimdScalar };
+
 // Leaf indices of n points: leaf_out[i * num_trees + t]. Point i has frame R[i * r_stride]
-// (r_stride 0: one shared frame). Points and trees go through the forest together, up to
-// flat::kLanes (point, tree) lanes in lock-step, with the next nodes, features and probed
-// pixels prefetched. Results identical to evaluate_tree.
+// (r_stride 0: one shared frame). Points and trees go through the forest together (see
+// Traversal). Results identical to evaluate_tree.
 void evaluate_batch(const FlatForestView& forest, const FeatureContext& ctx,
                     const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride, int n,
-                    std::uint32_t* leaf_out);
+                    std::uint32_t* leaf_out, Traversal how = Traversal::kAuto);
 
 // add_votes for n points (frames as in evaluate_batch), evaluated in lock-step batches; the
 // votes are pushed in the order of n successive add_votes calls, so the result is identical.
 int add_votes_batch(const FlatForestView& forest, const FeatureContext& ctx,
                     const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride, int n,
-                    VoteBuffer* per_joint, float point_weight = 1.f, float min_weight = 0.f);
+                    VoteBuffer* per_joint, float point_weight = 1.f, float min_weight = 0.f,
+                    Traversal how = Traversal::kAuto);
 
 }  // namespace palmtree

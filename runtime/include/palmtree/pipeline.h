@@ -128,8 +128,17 @@ struct StageScratch {
   Buffer<Vote> votes;
   Buffer<VoteBuffer> buffers;
   Buffer<int> indices;
+  Buffer<Eigen::Vector3f> p;  // the selected points and their frames (max_points each)
+  Buffer<Eigen::Matrix3f> R;
   void reserve(int joints, int capacity, int max_points);
 };
+
+// The votes of n points (p[i], frame R[i * r_stride]; r_stride 0: one shared frame) into
+// buffers (one per joint of f): flat forests go through add_votes_batch (lock-step, SIMD over
+// ctx.texels when set), training-side ones one point at a time; the same votes, in the same
+// order, either way.
+void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
+                const Eigen::Matrix3f* R, int r_stride, int n, VoteBuffer* buffers);
 
 struct JointEstimate {
   Eigen::Vector3f pos = Eigen::Vector3f::Zero();
@@ -140,6 +149,10 @@ struct JointEstimate {
 // The frame of a point for a stage. wrist: eq. (9) from the silhouette normal; mcp: eq. (10).
 LocalFrame wrist_point_frame(const HandPoint& h);
 LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist);
+// The points pts[idx[i]], i in [lo, hi), that have a valid MCP frame, with their frames, into
+// p[0..k) and R[0..k); returns k.
+int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen::Vector3f& wrist,
+               Eigen::Vector3f* p, Eigen::Matrix3f* R);
 
 // Runs one forest over the selected points with per-point frames (frame_of(point) -> R) or one
 // shared frame, and mean-shifts each joint's votes. out: forest.num_joints estimates.
@@ -208,6 +221,9 @@ class FramePrep {
   NormalTree tree_;
   Buffer<std::uint8_t> mask_, edge_;
   Buffer<float> normals_;
+  Buffer<float> texels_;           // probe texels (features.h): zero off the mask
+  Buffer<std::int32_t> texel_px_;  // the pixels whose texels are set (to clear next frame)
+  int num_texels_ = 0;
   Buffer<HandPoint> points_;
   int num_points_ = 0;
   SegmentResult seg_{};

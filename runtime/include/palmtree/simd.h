@@ -140,6 +140,66 @@ struct Scalar {
     std::memcpy(r.v, a.v, sizeof r.v);
     return r;
   }
+  static i4 as_int(f4 a) {
+    i4 r;
+    std::memcpy(r.v, a.v, sizeof r.v);
+    return r;
+  }
+  // Arithmetic shift right by a constant (sign-extending).
+  template <int S>
+  static i4 sra(i4 a) {
+    i4 r;
+    for (int l = 0; l < 4; ++l) r.v[l] = a.v[l] >> S;
+    return r;
+  }
+  static void store_i(std::int32_t* p, i4 a) {
+    for (int l = 0; l < 4; ++l) p[l] = a.v[l];
+  }
+  static i4 load_i(const std::int32_t* p) { return {{p[0], p[1], p[2], p[3]}}; }
+  // Lane-wise integer add (wrapping) and bitwise and.
+  static i4 iadd(i4 a, i4 b) {
+    i4 r;
+    for (int l = 0; l < 4; ++l)
+      r.v[l] = static_cast<std::int32_t>(static_cast<std::uint32_t>(a.v[l]) +
+                                         static_cast<std::uint32_t>(b.v[l]));
+    return r;
+  }
+  static i4 iand(i4 a, i4 b) {
+    return {{a.v[0] & b.v[0], a.v[1] & b.v[1], a.v[2] & b.v[2], a.v[3] & b.v[3]}};
+  }
+  // m ? a : +0.0f (one AND on the SIMD backends).
+  static f4 keep(m4 m, f4 a) {
+    f4 r;
+    for (int l = 0; l < 4; ++l) r.v[l] = m.v[l] ? a.v[l] : 0.0f;
+    return r;
+  }
+  // m ? a : b on integer lanes.
+  static i4 select_i(m4 m, i4 a, i4 b) {
+    i4 r;
+    for (int l = 0; l < 4; ++l) r.v[l] = m.v[l] ? a.v[l] : b.v[l];
+    return r;
+  }
+  static m4 ieq(i4 a, i4 b) {
+    return {{a.v[0] == b.v[0], a.v[1] == b.v[1], a.v[2] == b.v[2], a.v[3] == b.v[3]}};
+  }
+  static i4 set1_i(std::int32_t x) { return {{x, x, x, x}}; }
+  // Lane l's mask as bit l of the result.
+  static int bits(m4 m) {
+    return (m.v[0] ? 1 : 0) | (m.v[1] ? 2 : 0) | (m.v[2] ? 4 : 0) | (m.v[3] ? 8 : 0);
+  }
+  // Four 16-byte records of four floats at four addresses -> their fields as lanes.
+  // The records may hold other data than floats (the 16-byte quantised features): every
+  // backend reads their bytes (memcpy here; the SIMD loads alias anything).
+  static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
+                      f4& b, f4& c, f4& d) {
+    const float* p[4] = {p0, p1, p2, p3};
+    for (int l = 0; l < 4; ++l) {
+      std::memcpy(&a.v[l], p[l], 4);
+      std::memcpy(&b.v[l], p[l] + 1, 4);
+      std::memcpy(&c.v[l], p[l] + 2, 4);
+      std::memcpy(&d.v[l], p[l] + 3, 4);
+    }
+  }
 };
 
 #if defined(PALMTREE_SIMD_SSE2)
@@ -205,6 +265,37 @@ struct Sse2 {
     return {_mm_slli_epi32(a.v, S)};
   }
   static f4 as_float(i4 a) { return {_mm_castsi128_ps(a.v)}; }
+  static i4 as_int(f4 a) { return {_mm_castps_si128(a.v)}; }
+  template <int S>
+  static i4 sra(i4 a) {
+    return {_mm_srai_epi32(a.v, S)};
+  }
+  static void store_i(std::int32_t* p, i4 a) {
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(p), a.v);
+  }
+  static i4 load_i(const std::int32_t* p) {
+    return {_mm_loadu_si128(reinterpret_cast<const __m128i*>(p))};
+  }
+  static i4 iadd(i4 a, i4 b) { return {_mm_add_epi32(a.v, b.v)}; }
+  static i4 iand(i4 a, i4 b) { return {_mm_and_si128(a.v, b.v)}; }
+  static f4 keep(m4 m, f4 a) { return {_mm_and_ps(m.v, a.v)}; }
+  static i4 select_i(m4 m, i4 a, i4 b) {
+    const __m128i k = _mm_castps_si128(m.v);
+    return {_mm_or_si128(_mm_and_si128(k, a.v), _mm_andnot_si128(k, b.v))};
+  }
+  static m4 ieq(i4 a, i4 b) { return {_mm_castsi128_ps(_mm_cmpeq_epi32(a.v, b.v))}; }
+  static i4 set1_i(std::int32_t x) { return {_mm_set1_epi32(x)}; }
+  static int bits(m4 m) { return _mm_movemask_ps(m.v); }
+  static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
+                      f4& b, f4& c, f4& d) {
+    __m128 r0 = _mm_loadu_ps(p0), r1 = _mm_loadu_ps(p1), r2 = _mm_loadu_ps(p2),
+           r3 = _mm_loadu_ps(p3);
+    _MM_TRANSPOSE4_PS(r0, r1, r2, r3);
+    a.v = r0;
+    b.v = r1;
+    c.v = r2;
+    d.v = r3;
+  }
 };
 using Native = Sse2;
 
@@ -288,6 +379,37 @@ struct Neon {
     return {vshlq_n_s32(a.v, S)};
   }
   static f4 as_float(i4 a) { return {vreinterpretq_f32_s32(a.v)}; }
+  static i4 as_int(f4 a) { return {vreinterpretq_s32_f32(a.v)}; }
+  template <int S>
+  static i4 sra(i4 a) {
+    return {vshrq_n_s32(a.v, S)};
+  }
+  static void store_i(std::int32_t* p, i4 a) { vst1q_s32(p, a.v); }
+  static i4 load_i(const std::int32_t* p) { return {vld1q_s32(p)}; }
+  static i4 iadd(i4 a, i4 b) { return {vaddq_s32(a.v, b.v)}; }
+  static i4 iand(i4 a, i4 b) { return {vandq_s32(a.v, b.v)}; }
+  static f4 keep(m4 m, f4 a) {
+    return {vreinterpretq_f32_u32(vandq_u32(m.v, vreinterpretq_u32_f32(a.v)))};
+  }
+  static i4 select_i(m4 m, i4 a, i4 b) { return {vbslq_s32(m.v, a.v, b.v)}; }
+  static m4 ieq(i4 a, i4 b) { return {vceqq_s32(a.v, b.v)}; }
+  static i4 set1_i(std::int32_t x) { return {vdupq_n_s32(x)}; }
+  static int bits(m4 m) {
+    static const std::uint32_t kBit[4] = {1u, 2u, 4u, 8u};
+    const uint32x4_t b = vandq_u32(m.v, vld1q_u32(kBit));
+    const uint32x2_t s = vadd_u32(vget_low_u32(b), vget_high_u32(b));
+    return static_cast<int>(vget_lane_u32(s, 0) + vget_lane_u32(s, 1));
+  }
+  static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
+                      f4& b, f4& c, f4& d) {
+    // rows r0..r3 -> columns: zip pairs of rows, then combine halves.
+    const float32x4x2_t t01 = vzipq_f32(vld1q_f32(p0), vld1q_f32(p1));  // a0 a1 b0 b1 | c0 c1 d0 d1
+    const float32x4x2_t t23 = vzipq_f32(vld1q_f32(p2), vld1q_f32(p3));  // a2 a3 b2 b3 | c2 c3 d2 d3
+    a.v = vcombine_f32(vget_low_f32(t01.val[0]), vget_low_f32(t23.val[0]));
+    b.v = vcombine_f32(vget_high_f32(t01.val[0]), vget_high_f32(t23.val[0]));
+    c.v = vcombine_f32(vget_low_f32(t01.val[1]), vget_low_f32(t23.val[1]));
+    d.v = vcombine_f32(vget_high_f32(t01.val[1]), vget_high_f32(t23.val[1]));
+  }
 };
 using Native = Neon;
 
