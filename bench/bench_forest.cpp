@@ -182,7 +182,9 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
     const FeatureContext c = s.ctx();
     const int n = static_cast<int>(s.pts.p.size());
     leaves.resize(static_cast<std::size_t>(n) * flat.num_trees);
-    for (Traversal how : {Traversal::kLanes, Traversal::kSimd}) {
+    for (Traversal how :
+         {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
+      std::fill(leaves.begin(), leaves.end(), 0xFFFFFFFFu);  // every leaf must be written
       evaluate_batch(flat, c, s.pts.p.data(), s.pts.R.data(), 1, n, leaves.data(), how);
       for (std::size_t i = 0; i < s.pts.p.size(); ++i)
         for (std::uint32_t t = 0; t < tree.num_trees; ++t) {
@@ -190,9 +192,9 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
           if (how == Traversal::kLanes) splits += depth_of[ta];
           const LeafVote* a = tree.leaf(ta);
           const LeafVote* b = flat.leaf(flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
-          const LeafVote* d = flat.leaf(leaves[i * flat.num_trees + t]);
-          if (std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0 ||
-              std::memcmp(a, d, sizeof(LeafVote) * tree.num_joints) != 0)
+          const std::uint32_t ld = leaves[i * flat.num_trees + t];
+          if (ld >= flat.num_leaves || std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0 ||
+              std::memcmp(a, flat.leaf(ld), sizeof(LeafVote) * tree.num_joints) != 0)
             ++mismatches;
         }
     }
@@ -232,8 +234,9 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
     }
     g_sink = g_sink + acc;
   });
-  for (Traversal how : {Traversal::kLanes, Traversal::kSimd, Traversal::kSimdScalar})
-    bodies.push_back([&, how] {  // 3, 4, 5: batches
+  for (Traversal how :
+       {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar})
+    bodies.push_back([&, how] {  // 3, 4, 5, 6: batches
       std::uint64_t acc = 0;
       for (const BenchScene& s : scenes) {
         const FeatureContext c = s.ctx();
@@ -246,7 +249,7 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
     });
   const std::vector<double> med = interleaved_medians(runs, bodies);
   const double t_tree = med[0], t_flat1 = med[1], t_trees = med[2], t_batch = med[3],
-               t_simd = med[4], t_simd_scalar = med[5];
+               t_simd = med[4], t_simd4 = med[5], t_simd_scalar = med[6];
   std::printf("\n%s: %u trees, %u nodes, %zu pixels x %u trees, %d runs (median)%s\n", label,
               tree.num_trees, tree.num_nodes, pixels, tree.num_trees, runs,
               mismatches ? "  ** LAYOUTS DISAGREE **" : "  (identical leaves)");
@@ -261,8 +264,11 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
   std::printf("  %-52s %9.1f %7.2fx\n", "flat, 16 (pixel, tree) lanes lock-step + prefetch",
               t_batch / per, t_tree / t_batch);
   const std::string simd_row =
-      std::string("flat, SIMD 4 lanes over texels (") + simd::kNativeName + ", the runtime's)";
+      std::string("flat, SIMD lanes over texels (") + simd_traversal_name() + ", the runtime's)";
   std::printf("  %-52s %9.1f %7.2fx\n", simd_row.c_str(), t_simd / per, t_tree / t_simd);
+  const std::string simd4_row =
+      std::string("flat, the same kernel on 4 lanes (") + simd::kNativeName + ")";
+  std::printf("  %-52s %9.1f %7.2fx\n", simd4_row.c_str(), t_simd4 / per, t_tree / t_simd4);
   std::printf("  %-52s %9.1f %7.2fx\n", "flat, the same kernel on the scalar backend",
               t_simd_scalar / per, t_tree / t_simd_scalar);
   if (mismatches) std::printf("  %zu (pixel, tree) pairs disagree\n", mismatches);

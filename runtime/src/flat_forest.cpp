@@ -1,6 +1,8 @@
 #include <palmtree/flat_forest.h>
 #include <palmtree/simd.h>
 
+#include "traversal_kernel.h"
+
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -144,226 +146,50 @@ void run_lanes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::
     run_lanes_with(f, QuantisedFeatures{f.features, f.offset_step}, ctx, pt, fr, cur, count);
 }
 
-// ---- SIMD lock-step traversal over probe texels -------------------------------------------
-// kGroups x 4 (point, tree) jobs ride in the four lanes of kGroups vectors of a backend. Each
-// step runs three passes over the groups, so that one group's memory accesses overlap with
-// the others' arithmetic: (1) read the lanes' nodes (scalar; a lane at a leaf writes its
-// result and takes the next job, so lanes stay busy) and prefetch their features; (2) gather
-// the features (one or two 16-byte loads per lane, transposed), compute both probes of every
-// lane with vector arithmetic in exactly features.h's order, prefetch the probed texels; (3)
-// gather one 16-byte texel per probe, decide, step, prefetch the next nodes. Idle lanes (no
-// jobs left) compute on feature 0 and are ignored. Every operation is one the SIMD header
-// gives bit for bit on every backend, so the leaves equal evaluate_tree's.
-inline constexpr int kGroups = 4;  // measured: 2 groups 1.5x slower, 8 no faster (bench_forest)
+// ---- SIMD lock-step traversal over probe texels (traversal_kernel.h) -----------------------
+static_assert(kTkLeafBit == flat::kLeafBit && kTkKindMask == flat::kKindMask &&
+              kTkOffsetMask == flat::kOffsetMask);
+static_assert(kTkDepthKind == static_cast<std::uint32_t>(FeatureKind::kDepthDifference)
+                                  << flat::kKindShift);
+static_assert(kTkNormalMiss == kNormalMiss && kTkMinProbeDepth == kMinProbeDepth &&
+              kTkBackground == kDepthBackgroundOffset);
+static_assert(sizeof(FlatNode) == 8 && sizeof(Eigen::Vector3f) == 12 &&
+              sizeof(Eigen::Matrix3f) == 36);
 
-template <class B>
-struct SimdGroup {
-  alignas(16) float st[12][4];        // per lane: p (3), then R row-major (9)
-  alignas(16) std::int32_t cur[4];    // node index
-  alignas(16) std::int32_t link[4];   // the current node's link word (kind, right offset)
-  alignas(16) std::int32_t alive[4];  // -1: the lane holds a job, 0: idle
-  alignas(16) std::int32_t at_a[4];   // byte offsets of the probed texels
-  alignas(16) std::int32_t at_b[4];
-  std::size_t job[4];
-  const float* fp[4];
-  typename B::m4 in_a, in_b;
-  typename B::f4 thr;
-  std::int32_t kinds;  // OR of the four link words: any depth-difference split among them?
-};
-
-template <class B, bool kQuantised>
-void run_simd(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
-              const Eigen::Matrix3f* R, int r_stride, int n, std::uint32_t* leaf_out) {
-  using f4 = typename B::f4;
-  using i4 = typename B::i4;
-  using m4 = typename B::m4;
-  using Group = SimdGroup<B>;
-  const std::uint32_t trees = f.num_trees;
-  const std::size_t total = static_cast<std::size_t>(n) * trees;
-  std::size_t next = 0;  // the next job: point next_i, tree next_t
-  std::size_t next_i = 0;
-  std::uint32_t next_t = 0;
-  int alive_lanes = 0;
-  // Idle lanes and lanes at a leaf read feature 0, or this record when there is none.
-  alignas(16) static constexpr float kNoFeature[8] = {};
-  const float* ftab = kQuantised ? reinterpret_cast<const float*>(f.features)
-                                 : reinterpret_cast<const float*>(f.features_f32);
-  constexpr std::size_t kStride = kQuantised ? 4 : 8;  // floats per feature record
-  const float* feat0 = f.num_features > 0 ? ftab : kNoFeature;
-  Group groups[kGroups];
-  // Lane l of g takes the next job, or goes idle (stays where it is, never steps again).
-  auto assign = [&](Group& g, int l) {
-    if (next >= total) {
-      if (g.alive[l] != 0) --alive_lanes;
-      g.alive[l] = 0;
-      return false;
-    }
-    if (g.alive[l] == 0) ++alive_lanes;
-    g.alive[l] = -1;
-    const std::size_t i = next_i;
-    g.job[l] = next++;
-    g.cur[l] = static_cast<std::int32_t>(f.tree_begin[next_t]);
-    if (++next_t == trees) {
-      next_t = 0;
-      ++next_i;
-    }
-    const Eigen::Vector3f& pp = p[i];
-    const Eigen::Matrix3f& RR = R[i * static_cast<std::size_t>(r_stride)];
-    for (int c = 0; c < 3; ++c) g.st[c][l] = pp[c];
-    for (int r = 0; r < 3; ++r)
-      for (int c = 0; c < 3; ++c) g.st[3 + 3 * r + c][l] = RR(r, c);
-    return true;
-  };
-  for (Group& g : groups) {
-    for (auto& row : g.st)
-      for (float& x : row) x = 0.f;
-    for (int l = 0; l < 4; ++l) {
-      g.cur[l] = g.link[l] = g.alive[l] = g.at_a[l] = g.at_b[l] = 0;
-      g.job[l] = 0;
-      g.fp[l] = feat0;
-    }
-    g.kinds = 0;
-    for (int l = 0; l < 4; ++l) assign(g, l);
-  }
-
-  const f4 fx = B::set1(ctx.K.fx), fy = B::set1(ctx.K.fy), cx = B::set1(ctx.K.cx),
-           cy = B::set1(ctx.K.cy), u0 = B::set1(static_cast<float>(ctx.u0)),
-           v0 = B::set1(static_cast<float>(ctx.v0)), half = B::set1(0.5f),
-           wd = B::set1(static_cast<float>(ctx.width)),
-           ht = B::set1(static_cast<float>(ctx.height)), zero = B::set1(0.f), one = B::set1(1.f),
-           min_depth = B::set1(kMinProbeDepth), quarter = B::set1(0.25f),
-           miss = B::set1(kNormalMiss), bg_off = B::set1(kDepthBackgroundOffset),
-           step = B::set1(f.offset_step);
-  alignas(16) static constexpr std::int32_t kOnes[4] = {1, 1, 1, 1};
-  const i4 ones = B::load_i(kOnes);
-  const i4 offset_mask = B::set1_i(static_cast<std::int32_t>(flat::kOffsetMask));
-  const i4 kind_mask = B::set1_i(static_cast<std::int32_t>(flat::kKindMask));
-  const i4 depth_kind = B::set1_i(static_cast<std::int32_t>(
-      static_cast<std::uint32_t>(FeatureKind::kDepthDifference) << flat::kKindShift));
-  const char* tex = reinterpret_cast<const char*>(ctx.texels);
-
-  while (alive_lanes > 0) {
-    // (1) nodes; a lane at a leaf finishes its job and takes the next one.
-    for (Group& g : groups) {
-      std::uint32_t kinds = 0;
-      auto lane = [&](int l) {
-        FlatNode nd = f.nodes[g.cur[l]];
-        if (nd.is_leaf()) [[unlikely]] {
-          bool live = g.alive[l] != 0;
-          while (live && nd.is_leaf()) {
-            leaf_out[g.job[l]] = nd.index;
-            live = assign(g, l);
-            nd = f.nodes[g.cur[l]];
-          }
-          if (!live || nd.is_leaf()) {
-            g.fp[l] = feat0;
-            g.link[l] = 0;
-            return;
-          }
-        }
-        g.fp[l] = ftab + kStride * nd.index;
-        g.link[l] = static_cast<std::int32_t>(nd.link);
-        kinds |= nd.link;
-      };
-      lane(0);
-      lane(1);
-      lane(2);
-      lane(3);
-      g.kinds = static_cast<std::int32_t>(kinds & flat::kKindMask);
-    }
-    if (alive_lanes == 0) break;
-
-    // (2) features and probes.
-    for (Group& g : groups) {
-      f4 d1x, d1y, d1z, d2x, d2y, d2z, thr;
-      if constexpr (kQuantised) {
-        f4 w0, w1, w2, w3;
-        B::gather4(g.fp[0], g.fp[1], g.fp[2], g.fp[3], w0, w1, w2, w3);
-        auto lo = [&](f4 w) {
-          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w)))), step);
-        };
-        auto hi = [&](f4 w) {
-          return B::mul(B::to_float(B::template sra<16>(B::as_int(w))), step);
-        };
-        d1x = lo(w0);
-        d1y = hi(w0);
-        d1z = lo(w1);
-        d2x = hi(w1);
-        d2y = lo(w2);
-        d2z = hi(w2);
-        thr = w3;
-      } else {
-        f4 unused;
-        B::gather4(g.fp[0], g.fp[1], g.fp[2], g.fp[3], d1x, d1y, d1z, d2x);
-        B::gather4(g.fp[0] + 4, g.fp[1] + 4, g.fp[2] + 4, g.fp[3] + 4, d2y, d2z, thr, unused);
-      }
-      g.thr = thr;
-      const f4 px = B::load(g.st[0]), py = B::load(g.st[1]), pz = B::load(g.st[2]);
-      const f4 r00 = B::load(g.st[3]), r01 = B::load(g.st[4]), r02 = B::load(g.st[5]);
-      const f4 r10 = B::load(g.st[6]), r11 = B::load(g.st[7]), r12 = B::load(g.st[8]);
-      const f4 r20 = B::load(g.st[9]), r21 = B::load(g.st[10]), r22 = B::load(g.st[11]);
-      // features.h's probe_point and probe_pixel, lane by lane. Lanes not in front of the
-      // camera compute with depth 1 and are then selected away, as the scalar code's iz = 0.
-      auto probe = [&](f4 dx, f4 dy, f4 dz, m4& inside, std::int32_t* at) {
-        const f4 qx = B::add(px, B::add(B::mul(r00, dx), B::add(B::mul(r01, dy), B::mul(r02, dz))));
-        const f4 qy = B::add(py, B::add(B::mul(r10, dx), B::add(B::mul(r11, dy), B::mul(r12, dz))));
-        const f4 qz = B::add(pz, B::add(B::mul(r20, dx), B::add(B::mul(r21, dy), B::mul(r22, dz))));
-        const m4 front = B::ge(qz, min_depth);
-        const f4 iz = B::div(one, B::max(qz, min_depth));
-        const f4 fu = B::add(B::sub(B::add(B::mul(B::mul(fx, qx), iz), cx), u0), half);
-        const f4 fv = B::add(B::sub(B::add(B::mul(B::mul(fy, qy), iz), cy), v0), half);
-        inside = B::mand(B::mand(front, B::mand(B::ge(fu, zero), B::ge(fv, zero))),
-                         B::mand(B::lt(fu, wd), B::lt(fv, ht)));
-        // Pixel index iv * width + iu in float arithmetic, exact below 2^24 pixels (checked
-        // by the caller), then the texel's byte offset (16 bytes a texel).
-        const f4 iu = B::to_float(B::trunc(B::keep(inside, fu)));
-        const f4 iv = B::to_float(B::trunc(B::keep(inside, fv)));
-        B::store_i(at, B::template shl<4>(B::trunc(B::add(B::mul(iv, wd), iu))));
-      };
-      probe(d1x, d1y, d1z, g.in_a, g.at_a);
-      probe(d2x, d2y, d2z, g.in_b, g.at_b);
-    }
-
-    // (3) texels, decisions, steps.
-    for (Group& g : groups) {
-      f4 ax, ay, az, ad, bx, by, bz, bd;
-      B::gather4(reinterpret_cast<const float*>(tex + g.at_a[0]),
-                 reinterpret_cast<const float*>(tex + g.at_a[1]),
-                 reinterpret_cast<const float*>(tex + g.at_a[2]),
-                 reinterpret_cast<const float*>(tex + g.at_a[3]), ax, ay, az, ad);
-      B::gather4(reinterpret_cast<const float*>(tex + g.at_b[0]),
-                 reinterpret_cast<const float*>(tex + g.at_b[1]),
-                 reinterpret_cast<const float*>(tex + g.at_b[2]),
-                 reinterpret_cast<const float*>(tex + g.at_b[3]), bx, by, bz, bd);
-      // features.h's normal_difference on texels (the mask is folded into them).
-      const f4 aa = B::add(B::add(B::mul(ax, ax), B::mul(ay, ay)), B::mul(az, az));
-      const f4 bb = B::add(B::add(B::mul(bx, bx), B::mul(by, by)), B::mul(bz, bz));
-      const m4 hit =
-          B::mand(B::mand(g.in_a, g.in_b), B::mand(B::ge(aa, quarter), B::ge(bb, quarter)));
-      const f4 dot = B::add(B::add(B::mul(ax, bx), B::mul(ay, by)), B::mul(az, bz));
-      f4 v = B::select(hit, dot, miss);
-      const i4 link = B::load_i(g.link);
-      if (g.kinds != 0) {
-        // depth_difference: misses read the background p.z + 1000 mm.
-        const f4 bg = B::add(B::load(g.st[2]), bg_off);
-        const f4 da = B::select(B::mand(g.in_a, B::gt(ad, zero)), ad, bg);
-        const f4 db = B::select(B::mand(g.in_b, B::gt(bd, zero)), bd, bg);
-        v = B::select(B::ieq(B::iand(link, kind_mask), depth_kind), B::sub(da, db), v);
-      }
-      // Left child i + 1 when v < threshold, else i + offset; idle lanes stay.
-      const i4 stride = B::select_i(B::lt(v, g.thr), ones, B::iand(link, offset_mask));
-      B::store_i(g.cur, B::iadd(B::load_i(g.cur), B::iand(stride, B::load_i(g.alive))));
-    }
-  }
+TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ctx,
+                               const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride,
+                               int n, std::uint32_t* leaf_out) {
+  TraversalInput in{};
+  in.nodes = reinterpret_cast<const std::uint32_t*>(f.nodes);
+  in.tree_begin = f.tree_begin;
+  in.trees = f.num_trees;
+  in.features = f.exact() ? reinterpret_cast<const float*>(f.features_f32)
+                          : reinterpret_cast<const float*>(f.features);
+  in.num_features = f.num_features;
+  in.offset_step = f.offset_step;
+  in.p = p->data();
+  in.R = R->data();
+  in.r_stride = r_stride;
+  in.n = n;
+  in.fx = ctx.K.fx;
+  in.fy = ctx.K.fy;
+  in.cx = ctx.K.cx;
+  in.cy = ctx.K.cy;
+  in.u0 = ctx.u0;
+  in.v0 = ctx.v0;
+  in.width = ctx.width;
+  in.height = ctx.height;
+  in.texels = ctx.texels;
+  in.leaf_out = leaf_out;
+  return in;
 }
 
 template <class B>
-void run_simd_any(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
-                  const Eigen::Matrix3f* R, int r_stride, int n, std::uint32_t* leaf_out) {
-  if (f.exact())
-    run_simd<B, false>(f, ctx, p, R, r_stride, n, leaf_out);
+void run_simd(const TraversalInput& in, bool quantised) {
+  if (quantised)
+    run_traversal<B, true>(in);
   else
-    run_simd<B, true>(f, ctx, p, R, r_stride, n, leaf_out);
+    run_traversal<B, false>(in);
 }
 
 // One pixel down tree t, the encoding fixed at compile time (no per-node dispatch).
@@ -395,6 +221,22 @@ int push_votes(const FlatForestView& f, std::uint32_t leaf, const Eigen::Vector3
 }
 
 }  // namespace
+
+namespace detail {
+#if defined(PALMTREE_HAVE_AVX2_KERNEL)
+bool cpu_has_avx2() {
+  static const bool has = __builtin_cpu_supports("avx2") != 0;
+  return has;
+}
+#endif
+}  // namespace detail
+
+const char* simd_traversal_name() {
+#if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
+  if (detail::cpu_has_avx2()) return "avx2";
+#endif
+  return simd::kNativeName;
+}
 
 const char* FlatForestView::check(std::uint32_t* where) const {
   std::uint32_t dummy = 0;
@@ -528,14 +370,19 @@ void evaluate_batch(const FlatForestView& f, const FeatureContext& ctx, const Ei
                     Traversal how) {
   if (n <= 0) return;
   if (how == Traversal::kAuto) how = ctx.texels != nullptr ? Traversal::kSimd : Traversal::kLanes;
-  // The SIMD kernel computes pixel indices in float arithmetic: exact below 2^24 pixels.
+  // The SIMD kernels compute pixel indices in float arithmetic: exact below 2^24 pixels.
   const bool simd_ok = ctx.texels != nullptr &&
                        static_cast<std::int64_t>(ctx.width) * ctx.height < (std::int64_t{1} << 24);
-  if (!simd_ok && how != Traversal::kLanes) how = Traversal::kLanes;
-  if (how == Traversal::kSimd)
-    return run_simd_any<simd::Native>(f, ctx, p, R, r_stride, n, leaf_out);
-  if (how == Traversal::kSimdScalar)
-    return run_simd_any<simd::Scalar>(f, ctx, p, R, r_stride, n, leaf_out);
+  if (!simd_ok) how = Traversal::kLanes;
+  if (how != Traversal::kLanes) {
+    const TraversalInput in = traversal_input(f, ctx, p, R, r_stride, n, leaf_out);
+    const bool q = !f.exact();
+#if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
+    if (how == Traversal::kSimd && detail::cpu_has_avx2()) return detail::run_traversal_avx2(in, q);
+#endif
+    if (how == Traversal::kSimdScalar) return run_simd<simd::Scalar>(in, q);
+    return run_simd<simd::Native>(in, q);  // kSimd without AVX2, kSimd4
+  }
   const Eigen::Vector3f* pt[flat::kLanes];
   const Eigen::Matrix3f* fr[flat::kLanes];
   std::uint32_t cur[flat::kLanes];

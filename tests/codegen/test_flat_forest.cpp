@@ -371,11 +371,13 @@ void check_traversals(const FlatForestView& fv, const FeatureContext& ctx,
                       std::size_t* compared) {
   const int n = static_cast<int>(p.size());
   for (const int r_stride : {1, 0}) {
-    for (const Traversal how :
-         {Traversal::kAuto, Traversal::kLanes, Traversal::kSimd, Traversal::kSimdScalar}) {
+    for (const Traversal how : {Traversal::kAuto, Traversal::kLanes, Traversal::kSimd,
+                                Traversal::kSimd4, Traversal::kSimdScalar}) {
       // All points, and short batches that leave lanes idle.
       for (const int m : {n, 1, 3, 17}) {
         if (m > n) continue;
+        INFO("traversal " << static_cast<int>(how) << ", " << m << " points, r_stride "
+                          << r_stride);
         std::vector<std::uint32_t> got(static_cast<std::size_t>(m) * fv.num_trees, 0xFFFFFFFFu);
         evaluate_batch(fv, ctx, p.data(), R.data(), r_stride, m, got.data(), how);
         for (int i = 0; i < m; ++i)
@@ -456,6 +458,7 @@ TEST_CASE("flat forest: the SIMD traversal over probe texels gives evaluate_tree
     }
   }
   CHECK(compared > 100000);
+  WARN("SIMD traversal backend: " << simd_traversal_name());
 }
 
 TEST_CASE("flat forest: FramePrep's probe texels are the frame's, cleared between frames",

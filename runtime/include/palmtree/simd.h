@@ -37,6 +37,7 @@ namespace palmtree::simd {
 // ---- the scalar reference -----------------------------------------------------------------
 struct Scalar {
   static constexpr const char* name = "scalar";
+  static constexpr int kLanes = 4;
   struct f4 {
     float v[4];
   };
@@ -46,6 +47,9 @@ struct Scalar {
   struct m4 {
     bool v[4];
   };
+  using f = f4;  // the names the lane-generic kernels use (traversal_kernel.h)
+  using i = i4;
+  using m = m4;
 
   static f4 load(const float* p) { return {{p[0], p[1], p[2], p[3]}}; }
   static void store(float* p, f4 a) {
@@ -190,6 +194,10 @@ struct Scalar {
   // Four 16-byte records of four floats at four addresses -> their fields as lanes.
   // The records may hold other data than floats (the 16-byte quantised features): every
   // backend reads their bytes (memcpy here; the SIMD loads alias anything).
+  // gather4 of p[l] + off, l = 0..3.
+  static void gather(const float* const* p, int off, f4& a, f4& b, f4& c, f4& d) {
+    gather4(p[0] + off, p[1] + off, p[2] + off, p[3] + off, a, b, c, d);
+  }
   static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
                       f4& b, f4& c, f4& d) {
     const float* p[4] = {p0, p1, p2, p3};
@@ -206,6 +214,7 @@ struct Scalar {
 // ---- SSE2 -----------------------------------------------------------------------------------
 struct Sse2 {
   static constexpr const char* name = "sse2";
+  static constexpr int kLanes = 4;
   struct f4 {
     __m128 v;
   };
@@ -215,6 +224,9 @@ struct Sse2 {
   struct m4 {
     __m128 v;
   };
+  using f = f4;  // the names the lane-generic kernels use (traversal_kernel.h)
+  using i = i4;
+  using m = m4;
 
   static f4 load(const float* p) { return {_mm_loadu_ps(p)}; }
   static void store(float* p, f4 a) { _mm_storeu_ps(p, a.v); }
@@ -286,6 +298,10 @@ struct Sse2 {
   static m4 ieq(i4 a, i4 b) { return {_mm_castsi128_ps(_mm_cmpeq_epi32(a.v, b.v))}; }
   static i4 set1_i(std::int32_t x) { return {_mm_set1_epi32(x)}; }
   static int bits(m4 m) { return _mm_movemask_ps(m.v); }
+  // gather4 of p[l] + off, l = 0..3.
+  static void gather(const float* const* p, int off, f4& a, f4& b, f4& c, f4& d) {
+    gather4(p[0] + off, p[1] + off, p[2] + off, p[3] + off, a, b, c, d);
+  }
   static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
                       f4& b, f4& c, f4& d) {
     __m128 r0 = _mm_loadu_ps(p0), r1 = _mm_loadu_ps(p1), r2 = _mm_loadu_ps(p2),
@@ -303,6 +319,7 @@ using Native = Sse2;
 // ---- NEON -----------------------------------------------------------------------------------
 struct Neon {
   static constexpr const char* name = "neon";
+  static constexpr int kLanes = 4;
   struct f4 {
     float32x4_t v;
   };
@@ -312,6 +329,9 @@ struct Neon {
   struct m4 {
     uint32x4_t v;
   };
+  using f = f4;  // the names the lane-generic kernels use (traversal_kernel.h)
+  using i = i4;
+  using m = m4;
 
   static f4 load(const float* p) { return {vld1q_f32(p)}; }
   static void store(float* p, f4 a) { vst1q_f32(p, a.v); }
@@ -399,6 +419,10 @@ struct Neon {
     const uint32x4_t b = vandq_u32(m.v, vld1q_u32(kBit));
     const uint32x2_t s = vadd_u32(vget_low_u32(b), vget_high_u32(b));
     return static_cast<int>(vget_lane_u32(s, 0) + vget_lane_u32(s, 1));
+  }
+  // gather4 of p[l] + off, l = 0..3.
+  static void gather(const float* const* p, int off, f4& a, f4& b, f4& c, f4& d) {
+    gather4(p[0] + off, p[1] + off, p[2] + off, p[3] + off, a, b, c, d);
   }
   static void gather4(const float* p0, const float* p1, const float* p2, const float* p3, f4& a,
                       f4& b, f4& c, f4& d) {

@@ -1,0 +1,271 @@
+// The SIMD lock-step traversal of a flat forest over probe texels (flat_forest.h, Traversal::
+// kSimd), as a template over a SIMD backend of L lanes (simd.h's 4-lane ones; an 8-lane AVX2
+// one in flat_forest_avx2.cpp). Private to runtime/src.
+//
+// Everything here has internal linkage (anonymous namespace) and touches raw arrays and
+// builtins only, never an inline function of another header: the AVX2 translation unit is
+// compiled with -mavx2, and a shared inline function compiled there could be the copy the
+// linker keeps for every caller (running AVX2 code on a CPU without it).
+//
+// kGroups x L (point, tree) jobs ride in the lanes of kGroups vectors. Each step runs three
+// passes over the groups, so one group's memory accesses overlap with the others' arithmetic:
+// (1) read the lanes' nodes (scalar; a lane at a leaf writes its result and takes the next job,
+// so lanes stay busy); (2) gather the features (one or two 16-byte records per lane,
+// transposed), compute both probes of every lane in exactly features.h's order (probe_point,
+// probe_pixel); (3) gather one 16-byte texel per probe, decide, step. Idle lanes (no jobs
+// left) compute on feature 0 and never step. Only operations the backends give bit for bit
+// (simd.h) are used, so the leaves equal FlatForestView::evaluate_tree's.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+namespace palmtree {
+namespace detail {
+
+// What the kernel reads and writes (a plain aggregate: shared by the translation units).
+struct TraversalInput {
+  const std::uint32_t* nodes;       // 2 words per node: index, link (FlatNode)
+  const std::uint32_t* tree_begin;  // trees + 1
+  std::uint32_t trees;
+  const float* features;  // the feature records (4 floats quantised, 8 exact); null if none
+  std::uint32_t num_features;
+  float offset_step;          // quantised encoding
+  const float* p;             // point i: p[3 i .. 3 i + 2], mm
+  const float* R;             // frame of point i: R[9 i r_stride ..], column-major
+  int r_stride;               // 0: one shared frame
+  int n;                      // points
+  float fx, fy, cx, cy;       // full-image intrinsics
+  int u0, v0, width, height;  // buffer crop; width * height < 2^24
+  const float* texels;        // 4 floats per buffer pixel
+  std::uint32_t* leaf_out;    // n * trees: point i, tree t at i * trees + t
+};
+
+// The AVX2 kernel (8 lanes), in flat_forest_avx2.cpp, built on x86-64 only
+// (PALMTREE_HAVE_AVX2_KERNEL); call only when the CPU has AVX2 (cpu_has_avx2()).
+void run_traversal_avx2(const TraversalInput& in, bool quantised);
+bool cpu_has_avx2();
+
+}  // namespace detail
+
+namespace {
+
+using detail::TraversalInput;
+
+// The link word's fields (flat_forest.h's flat:: constants, repeated as plain values so that
+// this header stays self-contained; flat_forest.cpp static_asserts they agree).
+inline constexpr std::uint32_t kTkLeafBit = 1u << 31;
+inline constexpr std::uint32_t kTkKindMask = 3u << 29;
+inline constexpr std::uint32_t kTkOffsetMask = (1u << 29) - 1;
+inline constexpr std::uint32_t kTkDepthKind = 1u << 29;  // FeatureKind::kDepthDifference << 29
+inline constexpr float kTkNormalMiss = 2.0f;             // features.h kNormalMiss
+inline constexpr float kTkMinProbeDepth = 1.0f;          // features.h kMinProbeDepth
+inline constexpr float kTkBackground = 1000.0f;          // features.h kDepthBackgroundOffset
+// Groups in flight: measured (bench_forest) 2 groups 1.5x slower than 4, 8 no faster; a
+// software prefetch of the next features slower.
+inline constexpr int kTkGroups = 4;
+
+template <class B>
+struct TraversalGroup {
+  static constexpr int L = B::kLanes;
+  alignas(32) float st[12][L];        // per lane: p (3), then R row-major (9)
+  alignas(32) std::int32_t cur[L];    // node index
+  alignas(32) std::int32_t link[L];   // the current node's link word (kind, right offset)
+  alignas(32) std::int32_t alive[L];  // -1: the lane holds a job, 0: idle
+  alignas(32) std::int32_t at_a[L];   // byte offsets of the probed texels
+  alignas(32) std::int32_t at_b[L];
+  std::size_t job[L];
+  const float* fp[L];
+  typename B::m in_a, in_b;
+  typename B::f thr;
+  std::uint32_t kinds;  // OR of the lanes' link words' kind bits: any depth split?
+};
+
+// GCC 12 at -O3 removed calls to this kernel outright for some backends (its interprocedural
+// analysis took them for side-effect free: the results go out through in.leaf_out, a pointer
+// in a struct the caller builds on its stack). noipa keeps every caller from drawing such
+// conclusions; the tests compare every backend's leaves with evaluate_tree's.
+#if defined(__GNUC__) && !defined(__clang__)
+#define PALMTREE_TRAVERSAL_NOIPA __attribute__((noipa))
+#else
+#define PALMTREE_TRAVERSAL_NOIPA
+#endif
+
+template <class B, bool kQuantised>
+PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
+  using f = typename B::f;
+  using iv = typename B::i;
+  using m = typename B::m;
+  constexpr int L = B::kLanes;
+  using Group = TraversalGroup<B>;
+  const std::uint32_t trees = in.trees;
+  const std::size_t total = static_cast<std::size_t>(in.n) * trees;
+  std::size_t next = 0;  // the next job: point next_i, tree next_t
+  std::size_t next_i = 0;
+  std::uint32_t next_t = 0;
+  int alive_lanes = 0;
+  // Idle lanes and lanes at a leaf read feature 0, or this record when there is none.
+  alignas(16) static constexpr float kNoFeature[8] = {};
+  constexpr std::size_t kStride = kQuantised ? 4 : 8;  // floats per feature record
+  const float* feat0 = in.num_features > 0 ? in.features : kNoFeature;
+  Group groups[kTkGroups];
+  // Lane l of g takes the next job, or goes idle (stays where it is, never steps again).
+  auto assign = [&](Group& g, int l) {
+    if (next >= total) {
+      if (g.alive[l] != 0) --alive_lanes;
+      g.alive[l] = 0;
+      return false;
+    }
+    if (g.alive[l] == 0) ++alive_lanes;
+    g.alive[l] = -1;
+    const std::size_t i = next_i;
+    g.job[l] = next++;
+    g.cur[l] = static_cast<std::int32_t>(in.tree_begin[next_t]);
+    if (++next_t == trees) {
+      next_t = 0;
+      ++next_i;
+    }
+    const float* pp = in.p + 3 * i;
+    const float* RR = in.R + 9 * i * static_cast<std::size_t>(in.r_stride);
+    for (int c = 0; c < 3; ++c) g.st[c][l] = pp[c];
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) g.st[3 + 3 * r + c][l] = RR[r + 3 * c];
+    return true;
+  };
+  for (Group& g : groups) {
+    for (auto& row : g.st)
+      for (float& x : row) x = 0.f;
+    for (int l = 0; l < L; ++l) {
+      g.cur[l] = g.link[l] = g.alive[l] = g.at_a[l] = g.at_b[l] = 0;
+      g.job[l] = 0;
+      g.fp[l] = feat0;
+    }
+    g.kinds = 0;
+    for (int l = 0; l < L; ++l) assign(g, l);
+  }
+
+  const f fx = B::set1(in.fx), fy = B::set1(in.fy), cx = B::set1(in.cx), cy = B::set1(in.cy),
+          u0 = B::set1(static_cast<float>(in.u0)), v0 = B::set1(static_cast<float>(in.v0)),
+          half = B::set1(0.5f), wd = B::set1(static_cast<float>(in.width)),
+          ht = B::set1(static_cast<float>(in.height)), zero = B::set1(0.f), one = B::set1(1.f),
+          min_depth = B::set1(kTkMinProbeDepth), quarter = B::set1(0.25f),
+          miss = B::set1(kTkNormalMiss), bg_off = B::set1(kTkBackground),
+          step = B::set1(in.offset_step);
+  const iv ones = B::set1_i(1);
+  const iv offset_mask = B::set1_i(static_cast<std::int32_t>(kTkOffsetMask));
+  const iv kind_mask = B::set1_i(static_cast<std::int32_t>(kTkKindMask));
+  const iv depth_kind = B::set1_i(static_cast<std::int32_t>(kTkDepthKind));
+  const char* tex = reinterpret_cast<const char*>(in.texels);
+  const std::uint32_t* nodes = in.nodes;
+
+  while (alive_lanes > 0) {
+    // (1) nodes; a lane at a leaf finishes its job and takes the next one.
+    for (Group& g : groups) {
+      std::uint32_t kinds = 0;
+      for (int l = 0; l < L; ++l) {
+        const std::uint32_t* nd = nodes + 2 * static_cast<std::size_t>(g.cur[l]);
+        if ((nd[1] & kTkLeafBit) != 0) [[unlikely]] {
+          bool live = g.alive[l] != 0;
+          while (live && (nd[1] & kTkLeafBit) != 0) {
+            in.leaf_out[g.job[l]] = nd[0];
+            live = assign(g, l);
+            nd = nodes + 2 * static_cast<std::size_t>(g.cur[l]);
+          }
+          if (!live || (nd[1] & kTkLeafBit) != 0) {
+            g.fp[l] = feat0;
+            g.link[l] = 0;
+            continue;
+          }
+        }
+        g.fp[l] = in.features + kStride * nd[0];
+        g.link[l] = static_cast<std::int32_t>(nd[1]);
+        kinds |= nd[1];
+      }
+      g.kinds = kinds & kTkKindMask;
+    }
+    if (alive_lanes == 0) break;
+
+    // (2) features and probes.
+    for (Group& g : groups) {
+      f d1x, d1y, d1z, d2x, d2y, d2z, thr;
+      if constexpr (kQuantised) {
+        f w0, w1, w2, w3;
+        B::gather(g.fp, 0, w0, w1, w2, w3);
+        auto lo = [&](f w) {
+          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w)))), step);
+        };
+        auto hi = [&](f w) { return B::mul(B::to_float(B::template sra<16>(B::as_int(w))), step); };
+        d1x = lo(w0);
+        d1y = hi(w0);
+        d1z = lo(w1);
+        d2x = hi(w1);
+        d2y = lo(w2);
+        d2z = hi(w2);
+        thr = w3;
+      } else {
+        f unused;
+        B::gather(g.fp, 0, d1x, d1y, d1z, d2x);
+        B::gather(g.fp, 4, d2y, d2z, thr, unused);
+      }
+      g.thr = thr;
+      const f px = B::load(g.st[0]), py = B::load(g.st[1]), pz = B::load(g.st[2]);
+      const f r00 = B::load(g.st[3]), r01 = B::load(g.st[4]), r02 = B::load(g.st[5]);
+      const f r10 = B::load(g.st[6]), r11 = B::load(g.st[7]), r12 = B::load(g.st[8]);
+      const f r20 = B::load(g.st[9]), r21 = B::load(g.st[10]), r22 = B::load(g.st[11]);
+      // probe_point and probe_pixel, lane by lane. Lanes not in front of the camera compute
+      // with depth 1 and are then selected away, as the scalar code's iz = 0.
+      auto probe = [&](f dx, f dy, f dz, m& inside, std::int32_t* at) {
+        const f qx = B::add(px, B::add(B::mul(r00, dx), B::add(B::mul(r01, dy), B::mul(r02, dz))));
+        const f qy = B::add(py, B::add(B::mul(r10, dx), B::add(B::mul(r11, dy), B::mul(r12, dz))));
+        const f qz = B::add(pz, B::add(B::mul(r20, dx), B::add(B::mul(r21, dy), B::mul(r22, dz))));
+        const m front = B::ge(qz, min_depth);
+        const f iz = B::div(one, B::max(qz, min_depth));
+        const f fu = B::add(B::sub(B::add(B::mul(B::mul(fx, qx), iz), cx), u0), half);
+        const f fv = B::add(B::sub(B::add(B::mul(B::mul(fy, qy), iz), cy), v0), half);
+        inside = B::mand(B::mand(front, B::mand(B::ge(fu, zero), B::ge(fv, zero))),
+                         B::mand(B::lt(fu, wd), B::lt(fv, ht)));
+        // Pixel index iv * width + iu in float arithmetic, exact below 2^24 pixels, then the
+        // texel's byte offset (16 bytes a texel).
+        const f iu = B::to_float(B::trunc(B::keep(inside, fu)));
+        const f ivf = B::to_float(B::trunc(B::keep(inside, fv)));
+        B::store_i(at, B::template shl<4>(B::trunc(B::add(B::mul(ivf, wd), iu))));
+      };
+      probe(d1x, d1y, d1z, g.in_a, g.at_a);
+      probe(d2x, d2y, d2z, g.in_b, g.at_b);
+    }
+
+    // (3) texels, decisions, steps.
+    for (Group& g : groups) {
+      const float* ta[L];
+      const float* tb[L];
+      for (int l = 0; l < L; ++l) {
+        ta[l] = reinterpret_cast<const float*>(tex + g.at_a[l]);
+        tb[l] = reinterpret_cast<const float*>(tex + g.at_b[l]);
+      }
+      f ax, ay, az, ad, bx, by, bz, bd;
+      B::gather(ta, 0, ax, ay, az, ad);
+      B::gather(tb, 0, bx, by, bz, bd);
+      // normal_difference on texels (the mask is folded into them).
+      const f aa = B::add(B::add(B::mul(ax, ax), B::mul(ay, ay)), B::mul(az, az));
+      const f bb = B::add(B::add(B::mul(bx, bx), B::mul(by, by)), B::mul(bz, bz));
+      const m hit =
+          B::mand(B::mand(g.in_a, g.in_b), B::mand(B::ge(aa, quarter), B::ge(bb, quarter)));
+      const f dot = B::add(B::add(B::mul(ax, bx), B::mul(ay, by)), B::mul(az, bz));
+      f v = B::select(hit, dot, miss);
+      const iv link = B::load_i(g.link);
+      if (g.kinds != 0) {
+        // depth_difference: misses read the background p.z + 1000 mm.
+        const f bg = B::add(B::load(g.st[2]), bg_off);
+        const f da = B::select(B::mand(g.in_a, B::gt(ad, zero)), ad, bg);
+        const f db = B::select(B::mand(g.in_b, B::gt(bd, zero)), bd, bg);
+        v = B::select(B::ieq(B::iand(link, kind_mask), depth_kind), B::sub(da, db), v);
+      }
+      // Left child i + 1 when v < threshold, else i + offset; idle lanes stay.
+      const iv stride = B::select_i(B::lt(v, g.thr), ones, B::iand(link, offset_mask));
+      B::store_i(g.cur, B::iadd(B::load_i(g.cur), B::iand(stride, B::load_i(g.alive))));
+    }
+  }
+}
+
+}  // namespace
+}  // namespace palmtree
