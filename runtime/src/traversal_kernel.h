@@ -62,7 +62,7 @@ inline constexpr float kTkNormalMiss = 2.0f;             // features.h kNormalMi
 inline constexpr float kTkMinProbeDepth = 1.0f;          // features.h kMinProbeDepth
 inline constexpr float kTkBackground = 1000.0f;          // features.h kDepthBackgroundOffset
 // Groups in flight: measured (bench_forest) 2 groups 1.5x slower than 4, 8 no faster; a
-// software prefetch of the next features slower.
+// software prefetch of the next features slower, of the probed texels no faster.
 inline constexpr int kTkGroups = 4;
 
 template <class B>
