@@ -61,9 +61,10 @@ inline constexpr std::uint32_t kTkDepthKind = 1u << 29;  // FeatureKind::kDepthD
 inline constexpr float kTkNormalMiss = 2.0f;             // features.h kNormalMiss
 inline constexpr float kTkMinProbeDepth = 1.0f;          // features.h kMinProbeDepth
 inline constexpr float kTkBackground = 1000.0f;          // features.h kDepthBackgroundOffset
-// Groups in flight: measured (bench_forest) 2 groups 1.5x slower than 4, 8 no faster; a
-// software prefetch of the next features slower, of the probed texels no faster.
-inline constexpr int kTkGroups = 4;
+// Groups in flight, measured with bench_forest (mcp / wrist forest, AVX2): 3 groups 2.6x / 2.9x
+// the training layout, 4 2.9x / 3.2x, 6 3.0x / 3.3x, 8 2.9x / 3.3x; prefetching the next
+// features or the probed texels was no faster. About 5 KB of stack with 8 lanes.
+inline constexpr int kTkGroups = 6;
 
 template <class B>
 struct TraversalGroup {
