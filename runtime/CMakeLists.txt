@@ -29,7 +29,9 @@ target_include_directories(palmtree_runtime SYSTEM PUBLIC
 target_link_libraries(palmtree_runtime PUBLIC Eigen3::Eigen)
 # x86-64: the forest traversal also has an 8-lane AVX2 kernel, in its own translation unit
 # (the only one built with -mavx2), chosen at run time when the CPU has AVX2.
-if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-mavx2 PALMTREE_CXX_HAS_MAVX2)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND PALMTREE_CXX_HAS_MAVX2)
   set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/flat_forest_avx2.cpp
                               PROPERTIES COMPILE_OPTIONS "-mavx2")
   target_compile_definitions(palmtree_runtime PRIVATE PALMTREE_HAVE_AVX2_KERNEL)

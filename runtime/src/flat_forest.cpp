@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 
 namespace palmtree {
 
@@ -154,7 +155,7 @@ static_assert(kTkDepthKind == static_cast<std::uint32_t>(FeatureKind::kDepthDiff
 static_assert(kTkNormalMiss == kNormalMiss && kTkMinProbeDepth == kMinProbeDepth &&
               kTkBackground == kDepthBackgroundOffset);
 static_assert(sizeof(FlatNode) == 8 && sizeof(Eigen::Vector3f) == 12 &&
-              sizeof(Eigen::Matrix3f) == 36);
+              sizeof(Eigen::Matrix3f) == 36 && !Eigen::Matrix3f::IsRowMajor);
 
 TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ctx,
                                const Eigen::Vector3f* p, const Eigen::Matrix3f* R, int r_stride,
@@ -261,9 +262,9 @@ const char* FlatForestView::check(std::uint32_t* where) const {
   if (exact()) {
     if (offset_step != 0.0f) return "forest: offset_step must be 0 with exact features";
   } else if (features != nullptr &&
-             (!std::isfinite(offset_step) || !(offset_step > 0.0f) ||
+             (!std::isfinite(offset_step) || !(offset_step >= std::numeric_limits<float>::min()) ||
               offset_step * static_cast<float>(flat::kOffsetSteps) > flat::kMaxOffsetMm)) {
-    return "forest: offset_step not in (0, 1000 / 32767] mm";
+    return "forest: offset_step not in [FLT_MIN, 1000 / 32767] mm (normal, positive)";
   }
   if (tree_begin[0] != 0 || tree_begin[num_trees] != num_nodes)
     return "forest: tree_begin must start at 0 and end at the node count";
@@ -371,7 +372,7 @@ void evaluate_batch(const FlatForestView& f, const FeatureContext& ctx, const Ei
   if (n <= 0) return;
   if (how == Traversal::kAuto) how = ctx.texels != nullptr ? Traversal::kSimd : Traversal::kLanes;
   // The SIMD kernels compute pixel indices in float arithmetic: exact below 2^24 pixels.
-  const bool simd_ok = ctx.texels != nullptr &&
+  const bool simd_ok = ctx.texels != nullptr && ctx.width > 0 && ctx.height > 0 &&
                        static_cast<std::int64_t>(ctx.width) * ctx.height < (std::int64_t{1} << 24);
   if (!simd_ok) how = Traversal::kLanes;
   if (how != Traversal::kLanes) {

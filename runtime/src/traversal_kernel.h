@@ -7,13 +7,14 @@
 // compiled with -mavx2, and a shared inline function compiled there could be the copy the
 // linker keeps for every caller (running AVX2 code on a CPU without it).
 //
-// kGroups x L (point, tree) jobs ride in the lanes of kGroups vectors. Each step runs three
+// kTkGroups x L (point, tree) jobs ride in the lanes of kTkGroups vectors. Each step runs three
 // passes over the groups, so one group's memory accesses overlap with the others' arithmetic:
 // (1) read the lanes' nodes (scalar; a lane at a leaf writes its result and takes the next job,
 // so lanes stay busy); (2) gather the features (one or two 16-byte records per lane,
 // transposed), compute both probes of every lane in exactly features.h's order (probe_point,
 // probe_pixel); (3) gather one 16-byte texel per probe, decide, step. Idle lanes (no jobs
-// left) compute on feature 0 and never step. Only operations the backends give bit for bit
+// left) compute on feature 0 (lanes that never got a job, on node 0's) and never step; their
+// values are ignored. Only operations the backends give bit for bit
 // (simd.h) are used, so the leaves equal FlatForestView::evaluate_tree's.
 #pragma once
 
@@ -105,7 +106,7 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   std::size_t next_i = 0;
   std::uint32_t next_t = 0;
   int alive_lanes = 0;
-  // Idle lanes and lanes at a leaf read feature 0, or this record when there is none.
+  // Lanes whose job is done read feature 0, or this record when there is none.
   alignas(16) static constexpr float kNoFeature[8] = {};
   constexpr std::size_t kStride = kQuantised ? 4 : 8;  // floats per feature record
   const float* feat0 = in.num_features > 0 ? in.features : kNoFeature;

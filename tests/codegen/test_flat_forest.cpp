@@ -274,6 +274,9 @@ TEST_CASE("flat forest: hostile flat forests are rejected with a reason", "[code
   REQUIRE(gq.view().check() == nullptr);
   CHECK_THAT(reason(gq, [](FlatForest& f) { f.offset_step = 1.0f; }),
              Catch::Contains("offset_step not in"));
+  // A subnormal step (armv7 NEON would flush the dequantised offsets to zero).
+  CHECK_THAT(reason(gq, [](FlatForest& f) { f.offset_step = 1e-40f; }),
+             Catch::Contains("offset_step not in"));
   CHECK_THAT(reason(gq, [](FlatForest& f) { f.features[0].d1[0] = -32768; }),
              Catch::Contains("-32768"));
   CHECK_THAT(reason(good, [](FlatForest& f) { f.tree_begin[1] = 2; }),

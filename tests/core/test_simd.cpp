@@ -192,7 +192,7 @@ TEST_CASE("simd: the integer, mask and gather operations of the traversal kernel
   float recs[7][4];
   for (int r = 0; r < 7; ++r)
     for (int c = 0; c < 4; ++c) recs[r][c] = static_cast<float>(10 * r + c);
-  const std::int16_t packed[8] = {-32767, 32767, -1, 2, 3, -4, 5, 6};
+  alignas(16) const std::int16_t packed[8] = {-32767, 32767, -1, 2, 3, -4, 5, 6};
   const float* pk = reinterpret_cast<const float*>(packed);
   const float* ptrs[][4] = {{recs[3], recs[0], recs[6], recs[3]}, {pk, recs[1], pk, recs[2]}};
   for (const auto& pp : ptrs) {

@@ -47,7 +47,8 @@ struct FeatureContext {
   const float* depth = nullptr;        // width * height, mm, 0 = none (depth feature)
   const float* normals = nullptr;      // 3 * width * height, unit, toward the camera, 0 = none
   const std::uint8_t* mask = nullptr;  // optional, width * height, nonzero = usable pixel
-  // Optional: the probe texels of these buffers (see probe_texel), 4 floats per pixel. When
+  // Optional: the probe texels of these buffers (see probe_texel), 4 floats per pixel of this
+  // (possibly cropped) buffer, width * height texels, made from these same buffers. When
   // set, flat_forest.h's batch traversal reads them (one 16-byte load per probe, SIMD lanes);
   // the single-point functions here ignore them. Both give the same values.
   const float* texels = nullptr;
@@ -67,7 +68,7 @@ struct ProbePixel {
 
 // q = p + R delta, component i as p_i + (R_i0 d_0 + (R_i1 d_1 + R_i2 d_2)): the order of
 // Eigen's fixed-size product (measured bit for bit), written out so that the SIMD traversal
-// (flat_forest.cpp) repeats it exactly, lane by lane, on every architecture.
+// (runtime/src/traversal_kernel.h) repeats it exactly, lane by lane, on every architecture.
 inline Eigen::Vector3f probe_point(const Eigen::Vector3f& p, const Eigen::Matrix3f& R,
                                    const float* d) {
   Eigen::Vector3f q;

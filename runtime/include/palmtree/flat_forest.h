@@ -120,7 +120,8 @@ int add_votes(const FlatForestView& forest, const FeatureContext& ctx, const Eig
 //    next nodes, features and probed pixels prefetched; reads ctx's normals/depth/mask;
 //  kSimd: (point, tree) jobs in SIMD lanes, a lane taking the next job as soon as it reaches
 //    a leaf; reads ctx.texels (one 16-byte gather per probe) and needs them (falls back to
-//    kLanes without). 8 AVX2 lanes on x86-64 CPUs that have AVX2, else as kSimd4;
+//    kLanes without them, and for buffers of 2^24 pixels or more). 8 AVX2 lanes on x86-64 CPUs that
+//    have AVX2, else as kSimd4;
 //  kSimd4: the same kernel on simd.h's 4-lane native backend (SSE2 / NEON);
 //  kSimdScalar: the same kernel on simd.h's scalar reference backend (tests, benchmarks).
 enum class Traversal : std::uint8_t { kAuto, kLanes, kSimd, kSimd4, kSimdScalar };
