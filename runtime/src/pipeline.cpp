@@ -140,17 +140,28 @@ LocalFrame mcp_point_frame(const HandPoint& h, const Eigen::Vector3f& wrist) {
   return mcp_frame(h.n, h.p, wrist);
 }
 
-int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen::Vector3f& wrist,
-               Eigen::Vector3f* p, Eigen::Matrix3f* R) {
+namespace {
+// The points pts[idx[i]], i in [lo, hi), whose frame_of(point) is valid, with those frames,
+// into p[0..k) and R[0..k); returns k.
+template <class FrameOf>
+int collect_frames(const HandPoint* pts, const int* idx, int lo, int hi, FrameOf frame_of,
+                   Eigen::Vector3f* p, Eigen::Matrix3f* R) {
   int k = 0;
   for (int i = lo; i < hi; ++i) {
     const HandPoint& h = pts[idx[i]];
-    const LocalFrame fr = mcp_point_frame(h, wrist);
+    const LocalFrame fr = frame_of(h);
     if (!fr.valid) continue;
     p[k] = h.p;
     R[k++] = fr.R;
   }
   return k;
+}
+}  // namespace
+
+int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen::Vector3f& wrist,
+               Eigen::Vector3f* p, Eigen::Matrix3f* R) {
+  return collect_frames(
+      pts, idx, lo, hi, [&](const HandPoint& h) { return mcp_point_frame(h, wrist); }, p, R);
 }
 
 int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
@@ -159,14 +170,8 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
   const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
                               sc.indices.data());
   clear_votes(sc, f.num_joints());
-  int k = 0;
-  for (int i = 0; i < m; ++i) {
-    const HandPoint& h = pts[sc.indices[i]];
-    const LocalFrame fr = wrist_point_frame(h);
-    if (!fr.valid) continue;
-    sc.p[k] = h.p;
-    sc.R[k++] = fr.R;
-  }
+  const int k =
+      collect_frames(pts, sc.indices.data(), 0, m, wrist_point_frame, sc.p.data(), sc.R.data());
   cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
   shift_votes(f, s, sc, out);
   return m;
