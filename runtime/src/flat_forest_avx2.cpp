@@ -1,9 +1,11 @@
-// The SIMD traversal (traversal_kernel.h) on 8 AVX2 lanes. This file alone is compiled with
+// The SIMD traversals (traversal_kernel.h: the FCRF forests; normal_tree_kernel.h: the normal
+// tree) on 8 AVX2 lanes. This file alone is compiled with
 // -mavx2 (runtime/CMakeLists.txt, x86-64 only) and is called only when the CPU has AVX2, so
 // it includes nothing with shared inline functions (see traversal_kernel.h): the backend
 // below has internal linkage. Same operations as simd.h's SSE2 backend, twice as wide: no
 // FMA (the project builds with -ffp-contract=off and this file calls no FMA intrinsic),
 // min/max as compare + select semantics, ordered comparisons.
+#include "normal_tree_kernel.h"
 #include "traversal_kernel.h"
 
 #if defined(__AVX2__)
@@ -93,6 +95,8 @@ void run_traversal_avx2(const TraversalInput& in, bool quantised) {
   else
     run_traversal<Avx2, false>(in);
 }
+
+void run_normal_tree_avx2(const NormalTreeInput& in) { run_normal_tree<Avx2>(in); }
 
 }  // namespace detail
 }  // namespace palmtree

@@ -1,9 +1,12 @@
 #include <palmtree/crc32c.h>
 #include <palmtree/normal_tree.h>
 #include <palmtree/normals.h>
+#include <palmtree/simd.h>
 
 #include <cmath>
 #include <cstring>
+
+#include "normal_tree_kernel.h"
 
 namespace palmtree {
 namespace {
@@ -205,11 +208,21 @@ NormalTreeCheck NormalTree::load(const void* data, std::size_t size) {
   return c;
 }
 
-bool NormalTree::init(int max_w, int max_h, const NormalTreeParams&) {
+bool NormalTree::init(int max_w, int max_h, const NormalTreeParams& params) {
   if (!loaded() || max_w < 1 || max_h < 1 || max_w > 8192 || max_h > 8192) return false;
   max_w_ = max_w;
   max_h_ = max_h;
-  probe_.assign(static_cast<std::size_t>(max_w) * static_cast<std::size_t>(max_h) + 1, 0.0f);
+  params_ = params;
+  const std::size_t npix = static_cast<std::size_t>(max_w) * static_cast<std::size_t>(max_h);
+  probe_.assign(npix + 1, 0.0f);
+  const bool lists = params.traversal != Traversal::kLanes;
+  const std::size_t nl = lists ? npix : 0;
+  pu_.assign(nl, 0);
+  pv_.assign(nl, 0);
+  psx_.assign(nl, 0.0f);
+  psy_.assign(nl, 0.0f);
+  where_.assign(nl, 0u);
+  leaf_.assign(nl, 0u);
   return true;
 }
 
@@ -311,33 +324,53 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
   const float* Z = depth.depth;
   const float bg = info_.background_mm;
 
-  // 1. Bounding box of the mask pixels that can be probed (P(q) != background).
+  // 1. Bounding box of the mask pixels that can be probed (P(q) != background): per row, the
+  // first and last non-zero byte (rows without any are skipped word by word).
   const NormalTreeImage ref{Z, mask, w, h, bg};
   int u0 = w, u1 = -1, v0 = h, v1 = -1;
   for (int v = 0; v < h; ++v) {
     const std::uint8_t* row = mask + static_cast<std::size_t>(v) * w;
-    for (int u = 0; u < w; ++u) {
-      if (!row[u]) continue;
-      u0 = u < u0 ? u : u0;
-      u1 = u > u1 ? u : u1;
-      v0 = v < v0 ? v : v0;
-      v1 = v > v1 ? v : v1;
+    int a = 0;
+    while (a + 8 <= w) {
+      std::uint64_t word;
+      std::memcpy(&word, row + a, 8);
+      if (word != 0) break;
+      a += 8;
     }
+    while (a < w && row[a] == 0) ++a;
+    if (a == w) continue;
+    int b = w - 1;
+    while (row[b] == 0) --b;
+    u0 = a < u0 ? a : u0;
+    u1 = b > u1 ? b : u1;
+    v0 = v < v0 ? v : v0;
+    v1 = v;
   }
   if (u1 < 0) return 0;
-  // 2. P(q) over the box.
+  // 2. P(q) over the box (NormalTreeImage::probe's rule, row by row).
   const int bw = u1 - u0 + 1, bh = v1 - v0 + 1;
   probe_[0] = bg;
-  for (int v = 0; v < bh; ++v)
-    for (int u = 0; u < bw; ++u)
-      probe_[1 + static_cast<std::size_t>(v) * bw + u] = ref.probe(u0 + u, v0 + v);
+  for (int v = 0; v < bh; ++v) {
+    const std::size_t src = static_cast<std::size_t>(v0 + v) * static_cast<std::size_t>(w) +
+                            static_cast<std::size_t>(u0);
+    const float* zr = Z + src;
+    const std::uint8_t* mr = mask + src;
+    float* out = probe_.data() + 1 + static_cast<std::size_t>(v) * static_cast<std::size_t>(bw);
+    for (int u = 0; u < bw; ++u) {
+      const float d = zr[u];
+      out[u] = (mr[u] != 0 && d > 0.0f && d < bg) ? d : bg;
+    }
+  }
   const BoxImage box{probe_.data(), bw, bh};
 
-  // 3. Per hand pixel: silhouette normal, or the tree's.
+  const bool simd = params_.traversal != Traversal::kLanes &&
+                    static_cast<std::int64_t>(bw) * bh < (std::int64_t{1} << 24);
+  // 3. Per hand pixel: silhouette normal, or the tree's (in batches of kLanes, or listed for
+  // the SIMD kernel).
   NormalTreePixel px[kLanes];
   std::size_t where[kLanes];
   float out[kLanes * 3];
-  int n = 0, count = 0;
+  int n = 0, count = 0, listed = 0;
   auto flush = [&]() {
     predict_batch(box, px, n, out);
     for (int l = 0; l < n; ++l)
@@ -369,12 +402,89 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
       if (!normal_tree_pixel(ref, depth.K.fx, depth.K.fy, step_mm_, u, v, &px[n])) continue;
       px[n].u -= u0;  // box coordinates
       px[n].v -= v0;
+      if (simd) {
+        pu_[static_cast<std::size_t>(listed)] = px[n].u;
+        pv_[static_cast<std::size_t>(listed)] = px[n].v;
+        psx_[static_cast<std::size_t>(listed)] = px[n].sx;
+        psy_[static_cast<std::size_t>(listed)] = px[n].sy;
+        where_[static_cast<std::size_t>(listed++)] = static_cast<std::uint32_t>(i);
+        continue;
+      }
       where[n++] = i;
       if (n == kLanes) flush();
     }
   }
   if (n > 0) flush();
+  if (listed > 0) count += predict_listed(box.p, bw, bh, listed, normals_out);
   return count;
+}
+
+int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float* normals_out) {
+  detail::NormalTreeInput in{};
+  in.probe = probe;
+  in.width = bw;
+  in.height = bh;
+  in.u = pu_.data();
+  in.v = pv_.data();
+  in.sx = psx_.data();
+  in.sy = psy_.data();
+  in.n = n;
+  in.leaf_out = leaf_.data();
+  const std::size_t nn = static_cast<std::size_t>(n);
+  for (std::uint32_t t = 0; t < info_.tree_count; ++t) {
+    in.nodes = reinterpret_cast<const std::uint32_t*>(nodes_ + trees_[2 * t]);
+    switch (params_.traversal) {
+      case Traversal::kSimdScalar:
+        run_normal_tree<simd::Scalar>(in);
+        break;
+      case Traversal::kSimd4:
+        run_normal_tree<simd::Native>(in);
+        break;
+      default:
+#if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
+        if (detail::cpu_has_avx2()) {
+          detail::run_normal_tree_avx2(in);
+          break;
+        }
+#endif
+        run_normal_tree<simd::Native>(in);
+        break;
+    }
+    // Sum the trees' leaves in tree order, as predict_batch.
+    for (std::size_t k = 0; k < nn; ++k) {
+      const float* leaf = leaves_ + 3 * static_cast<std::size_t>(leaf_[k]);
+      float* o = normals_out + 3 * static_cast<std::size_t>(where_[k]);
+      if (t == 0) {  // 0 + leaf, as predict_batch's sums (a -0 leaf gives +0)
+        o[0] = 0.0f + leaf[0];
+        o[1] = 0.0f + leaf[1];
+        o[2] = 0.0f + leaf[2];
+      } else {
+        o[0] += leaf[0];
+        o[1] += leaf[1];
+        o[2] += leaf[2];
+      }
+    }
+  }
+  if (info_.tree_count > 1) {
+    for (std::size_t k = 0; k < nn; ++k) {
+      float* o = normals_out + 3 * static_cast<std::size_t>(where_[k]);
+      float x = o[0], y = o[1], z = o[2];
+      const float len = std::sqrt(x * x + y * y + z * z);
+      if (len > 1e-6f) {
+        x /= len;
+        y /= len;
+        z /= len;
+      } else {  // opposite leaves cancelled: fall back to facing the camera, as predict_batch
+        x = 0.0f;
+        y = 0.0f;
+        z = -1.0f;
+      }
+      o[0] = x;
+      o[1] = y;
+      o[2] = z;
+    }
+  }
+  return n;
 }
 
 }  // namespace palmtree

@@ -268,20 +268,62 @@ TEST_CASE("runtime evaluation matches a reference traversal", "[normal_tree][tra
   CHECK(unloaded.compute(f.view(), mask.data(), normals.data()) == -1);
 }
 
+constexpr Traversal kAllTraversals[] = {Traversal::kAuto, Traversal::kLanes, Traversal::kSimd,
+                                        Traversal::kSimd4, Traversal::kSimdScalar};
+
 TEST_CASE("hostile depth values never crash the evaluation", "[normal_tree][train]") {
   const NormalTreeModel m = train_normal_tree(analytic_set(10, 200), small_options());
   NormalTreeHandle h(m);
-  REQUIRE(h.tree().init(64, 48));
   Intrinsics K{40.0f, 40.0f, 32.0f, 24.0f, 64, 48};
   std::vector<float> depth(64 * 48);
   std::vector<std::uint8_t> mask(64 * 48, 1);
   const float odd[] = {0.0f, -5.0f,    1e-30f,    0.5f, 1.0f,   2.0f,
                        1e9f, INFINITY, -INFINITY, NAN,  300.0f, 1e-3f};
   for (std::size_t i = 0; i < depth.size(); ++i) depth[i] = odd[(i * 7) % 12];
-  std::vector<float> normals(64 * 48 * 3);
-  const int got = h.tree().compute(DepthView{depth.data(), K}, mask.data(), normals.data());
-  CHECK(got >= 0);
-  for (float x : normals) CHECK(std::isfinite(x));
+  std::vector<float> first;
+  for (Traversal how : kAllTraversals) {
+    REQUIRE(h.tree().init(64, 48, NormalTreeParams{how}));
+    std::vector<float> normals(64 * 48 * 3);
+    const int got = h.tree().compute(DepthView{depth.data(), K}, mask.data(), normals.data());
+    CHECK(got >= 0);
+    for (float x : normals) CHECK(std::isfinite(x));
+    if (first.empty()) first = normals;
+    CHECK(std::memcmp(first.data(), normals.data(), normals.size() * sizeof(float)) == 0);
+  }
+}
+
+TEST_CASE("every traversal kernel gives the same normals, bit for bit", "[normal_tree][train]") {
+  // 1 and 3 trees, on analytic frames whose depths give step scales from a fraction of a
+  // pixel to the 2048-pixel clamp (probes far outside the box), and a frame of hostile depths.
+  std::printf("normal tree SIMD backend here: %s\n", simd_traversal_name());
+  for (int trees : {1, 3}) {
+    NormalTreeTrainOptions o = small_options();
+    o.trees = trees;
+    const NormalTreeModel m = train_normal_tree(analytic_set(12, 250), o);
+    NormalTreeHandle h(m);
+    for (std::uint64_t seed : {3u, 9u, 17u}) {
+      Frame f = analytic_frame(seed);
+      std::vector<std::uint8_t> mask = training_hand_mask(f);
+      if (seed == 17u)  // near depths: large pixel offsets
+        for (float& z : f.depth)
+          if (z > 0.0f) z = 1.0f + std::fmod(z, 40.0f);
+      std::vector<float> ref;
+      int ref_got = -2;
+      for (Traversal how : kAllTraversals) {
+        REQUIRE(h.tree().init(320, 240, NormalTreeParams{how}));
+        std::vector<float> normals(320 * 240 * 3, 9.0f);
+        const int got = h.tree().compute(f.view(), mask.data(), normals.data());
+        REQUIRE(got > 100);
+        if (ref.empty()) {
+          ref = normals;
+          ref_got = got;
+          continue;
+        }
+        CHECK(got == ref_got);
+        CHECK(std::memcmp(ref.data(), normals.data(), normals.size() * sizeof(float)) == 0);
+      }
+    }
+  }
 }
 
 TEST_CASE("training is deterministic and independent of the thread count", "[normal_tree][train]") {

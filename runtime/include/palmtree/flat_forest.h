@@ -24,6 +24,7 @@
 #include <palmtree/features.h>
 #include <palmtree/forest.h>
 #include <palmtree/meanshift.h>
+#include <palmtree/traversal.h>
 
 #include <Eigen/Core>
 #include <cstddef>
@@ -114,20 +115,7 @@ int add_votes(const FlatForestView& forest, const FeatureContext& ctx, const Eig
               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight = 1.f,
               float min_weight = 0.f);
 
-// How evaluate_batch runs (every choice gives the same leaves):
-//  kAuto: kSimd when ctx.texels is set, else kLanes;
-//  kLanes: up to flat::kLanes (point, tree) lanes in lock-step, scalar arithmetic, with the
-//    next nodes, features and probed pixels prefetched; reads ctx's normals/depth/mask;
-//  kSimd: (point, tree) jobs in SIMD lanes, a lane taking the next job as soon as it reaches
-//    a leaf; reads ctx.texels (one 16-byte gather per probe) and needs them (falls back to
-//    kLanes without them, and for buffers of 2^24 pixels or more). 8 AVX2 lanes on x86-64 CPUs that
-//    have AVX2, else as kSimd4;
-//  kSimd4: the same kernel on simd.h's 4-lane native backend (SSE2 / NEON);
-//  kSimdScalar: the same kernel on simd.h's scalar reference backend (tests, benchmarks).
-enum class Traversal : std::uint8_t { kAuto, kLanes, kSimd, kSimd4, kSimdScalar };
-
-// The backend kSimd runs on this machine: "avx2", "sse2", "neon" or "scalar".
-const char* simd_traversal_name();
+// How evaluate_batch runs: see palmtree/traversal.h (every choice gives the same leaves).
 
 // Leaf indices of n points: leaf_out[i * num_trees + t]. Point i has frame R[i * r_stride]
 // (r_stride 0: one shared frame). Points and trees go through the forest together (see

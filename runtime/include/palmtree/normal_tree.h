@@ -11,6 +11,7 @@
 #pragma once
 
 #include <palmtree/arena.h>
+#include <palmtree/traversal.h>
 #include <palmtree/types.h>
 
 #include <bit>
@@ -168,9 +169,13 @@ struct NormalTreeInfo {
 NormalTreeCheck verify_normal_tree(const void* data, std::size_t size,
                                    NormalTreeInfo* info = nullptr);
 
-// Evaluation settings. Radius, depth and tree count come from the model; nothing to tune yet,
-// the struct keeps init() shaped like the PCA normals'.
-struct NormalTreeParams {};
+// Evaluation settings (radius, depth and tree count come from the model). `traversal` picks
+// the kernel compute() runs (traversal.h; every choice gives the same normals): kAuto and kSimd
+// the SIMD kernel with lane refill (8 AVX2 lanes where the CPU has them, else SSE2 / NEON),
+// kSimd4 its 4-lane backend, kSimdScalar its scalar reference, kLanes the 16-lane scalar loop.
+struct NormalTreeParams {
+  Traversal traversal = Traversal::kAuto;
+};
 
 class NormalTree {
  public:
@@ -180,8 +185,9 @@ class NormalTree {
   bool loaded() const { return nodes_ != nullptr; }
   const NormalTreeInfo& info() const { return info_; }
 
-  // Mirrors the PCA normals: fixes the largest frame and allocates the probe scratch image
-  // (max_w x max_h + 1 floats) once; false if the sizes are not in [1, 8192] or no model is loaded.
+  // Mirrors the PCA normals: fixes the largest frame and allocates the scratch once (the probe
+  // image, max_w x max_h + 1 floats, and 24 bytes per pixel of pixel lists for the SIMD
+  // kernel); false if the sizes are not in [1, 8192] or no model is loaded.
   bool init(int max_w, int max_h, const NormalTreeParams& params = {});
 
   // Same contract as PcaNormals::compute: hand pixels are mask pixels with a measured depth
@@ -200,6 +206,8 @@ class NormalTree {
   bool predict(const DepthView& depth, const std::uint8_t* mask, int u, int v, float out[3]) const;
 
  private:
+  // The SIMD kernel over the listed pixels (pu_ ...), tree by tree; returns n.
+  int predict_listed(const float* probe, int bw, int bh, int n, float* normals_out);
   template <class Image>
   void predict_batch(const Image& im, const NormalTreePixel* px, int n, float* out) const;
 
@@ -210,8 +218,13 @@ class NormalTree {
   float step_mm_ = 0.0f;
   int max_w_ = 0;
   int max_h_ = 0;
+  NormalTreeParams params_{};
   // P(q) over the mask's bounding box of the current frame (background elsewhere).
   Buffer<float> probe_;
+  // The frame's tree pixels (SIMD kernel): box coordinates, step scales, image index, leaf.
+  Buffer<std::int32_t> pu_, pv_;
+  Buffer<float> psx_, psy_;
+  Buffer<std::uint32_t> where_, leaf_;
 };
 
 }  // namespace palmtree
