@@ -14,10 +14,11 @@ option(PALMTREE_SANITIZE "Build with ASan + UBSan" OFF)
 option(PALMTREE_BUILD_TESTS "Build the tests" ON)
 option(PALMTREE_BUILD_BENCH "Build the benchmarks" ON)
 option(PALMTREE_NATIVE "Tune for the build machine (-march=native)" OFF)
-# Precompiled headers for the host programs that include the heavy header-only libraries
-# (CLI11 and nlohmann_json in the CLI, Catch2 in the tests): each is parsed once per target
-# instead of once per source file. The runtime has none.
-option(PALMTREE_PCH "Precompile CLI11, nlohmann_json and Catch2 headers" ON)
+# A precompiled header for the CLI, whose every subcommand file includes the heavy
+# header-only CLI11 (and most nlohmann_json): parsed once instead of once per file. Not for the
+# tests: with Catch2 precompiled, GCC 12 raises a false -Warray-bounds on std::string
+# concatenation at -O3 in test code (an -Werror failure), which it does not without it.
+option(PALMTREE_PCH "Precompile CLI11 and nlohmann_json for the CLI" ON)
 
 add_compile_options(-Wall -Wextra -Wpedantic -Wno-psabi)
 # No fused multiply-add contraction: every architecture rounds each operation the same way, so
