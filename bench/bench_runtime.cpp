@@ -33,6 +33,7 @@ struct Config {
   const char* name;
   int threads;
   Parallelism mode;
+  int slots;  // kAcrossFrames: frames in flight (0: threads)
   Estimator est;
   std::vector<double> p50_ms, fps, cpu_ms;     // per run
   std::vector<std::vector<double>> stage_p50;  // per stage, per run
@@ -133,13 +134,17 @@ int main(int argc, char** argv) {
   std::vector<train::Frame> frames;
   for (int i = 0; i < frames_n; ++i) frames.push_back(gen.render(static_cast<std::uint64_t>(i)));
 
-  Config cfgs[3] = {{"1 thread", 1, Parallelism::kWithinFrame, {}, {}, {}, {}, {}},
-                    {"split frame", threads, Parallelism::kWithinFrame, {}, {}, {}, {}, {}},
-                    {"pipelined", threads, Parallelism::kAcrossFrames, {}, {}, {}, {}, {}}};
+  char extra[48];
+  std::snprintf(extra, sizeof extra, "pipelined, %d slots", threads + 1);
+  Config cfgs[4] = {{"1 thread", 1, Parallelism::kWithinFrame, 0, {}, {}, {}, {}, {}},
+                    {"split frame", threads, Parallelism::kWithinFrame, 0, {}, {}, {}, {}, {}},
+                    {"pipelined", threads, Parallelism::kAcrossFrames, 0, {}, {}, {}, {}, {}},
+                    {extra, threads, Parallelism::kAcrossFrames, threads + 1, {}, {}, {}, {}, {}}};
   for (Config& c : cfgs) {
     EstimatorConfig ec;
     ec.threads = c.threads;
     ec.parallelism = c.mode;
+    ec.slots = c.slots;
     ec.profile_frames = frames_n;
     if (c.est.create(model.view(), ec) != Status::kOk) {
       std::fprintf(stderr, "bench_runtime: %s\n", c.est.error());
@@ -164,12 +169,19 @@ int main(int argc, char** argv) {
       "fps = frames / wall time of the run\n\n",
       runs);
   const double base_lat = median(cfgs[0].p50_ms), base_fps = median(cfgs[0].fps);
-  std::printf("%-24s %8s %12s %10s %10s %10s\n", "row", "threads", "latency ms", "fps", "speed-up",
-              "lat. gain");
+  std::printf("%-24s %8s %12s %10s %10s %10s %10s %16s\n", "row", "threads", "latency ms", "fps",
+              "speed-up", "lat. gain", "cpu ms", "per-run speed-up");
   for (Config& c : cfgs) {
     const double lat = median(c.p50_ms), fps = median(c.fps);
-    std::printf("%-24s %8d %12.2f %10.1f %9.2fx %9.2fx %12.2f\n", c.name, c.threads, lat, fps,
-                fps / base_fps, base_lat / lat, median(c.cpu_ms));
+    // The speed-up of each run against the 1-thread row of the same run (interleaved).
+    double lo = 1e30, hi = 0;
+    for (std::size_t r = 0; r < c.fps.size() && r < cfgs[0].fps.size(); ++r) {
+      const double x = c.fps[r] / cfgs[0].fps[r];
+      lo = std::min(lo, x);
+      hi = std::max(hi, x);
+    }
+    std::printf("%-24s %8d %12.2f %10.1f %9.2fx %9.2fx %10.2f %8.2f-%.2fx\n", c.name, c.threads,
+                lat, fps, fps / base_fps, base_lat / lat, median(c.cpu_ms), lo, hi);
   }
   std::printf("\nper-stage p50 ms (%s vs %s, %d threads)\n%-10s %10s %12s\n", cfgs[0].name,
               cfgs[1].name, threads, "stage", "1 thread", "split frame");
@@ -181,6 +193,7 @@ int main(int argc, char** argv) {
     EstimatorConfig ec;
     ec.threads = c.threads;
     ec.parallelism = c.mode;
+    ec.slots = c.slots;
     ec.profile_frames = 1024;
     std::printf("%-24s %10.2f MiB\n", c.name,
                 static_cast<double>(Estimator::bytes_needed(model.view(), ec)) / (1 << 20));

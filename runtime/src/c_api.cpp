@@ -63,6 +63,7 @@ bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
     cfg.parallelism =
         c->pipelined ? palmtree::Parallelism::kAcrossFrames : palmtree::Parallelism::kWithinFrame;
     cfg.profile_frames = c->profile_frames;
+    cfg.slots = c->slots;
   }
   *out = cfg;
   return true;
@@ -112,6 +113,7 @@ void palmtree_config_default(palmtree_config* cfg) {
   cfg->threads = d.threads;
   cfg->pipelined = 0;
   cfg->profile_frames = d.profile_frames;
+  cfg->slots = d.slots;
 }
 
 palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,

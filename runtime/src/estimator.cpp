@@ -1,6 +1,8 @@
 #include <palmtree/estimator.h>
+
 #include <palmtree/flat_forest.h>
 #include <palmtree/model.h>
+#include <atomic>
 
 #include <algorithm>
 #include <chrono>
@@ -78,6 +80,10 @@ const char* status_name(Status s) {
   return "unknown status";
 }
 
+namespace {
+enum LaneState : int { kFree = 0, kQueued, kRunning, kDone };
+}  // namespace
+
 // One frame's worth of buffers: preprocessing, the serial stages' scratch, a frame copy.
 struct Estimator::Lane {
   Estimator* owner = nullptr;
@@ -86,7 +92,10 @@ struct Estimator::Lane {
   StageScratch scratch;
   Buffer<float> depth;  // submit's copy / 16-bit conversion (max_w x max_h)
   DepthView view{};
-  bool pending = false;  // loaded, not yet run (slot 0 runs inside collect)
+  // kFree -> (submit) kQueued -> (claim, by a worker or the caller) kRunning -> kDone ->
+  // (collect) kFree. seq orders the queued lanes (submission order).
+  std::atomic<int> state{kFree};
+  std::atomic<std::uint64_t> seq{0};
   bool parallel = false;
   Estimate result{};
   std::uint64_t tag = 0;
@@ -116,6 +125,7 @@ void Estimator::destroy() {
   profiler_ = Profiler();
   m_ = nullptr;
   head_ = in_flight_ = 0;
+  next_seq_ = 0;
 }
 
 std::size_t Estimator::bytes_needed(const PoseModelView& model, const EstimatorConfig& cfg) {
@@ -142,6 +152,10 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
                 ThreadPool::kMaxThreads);
   if (cfg.profile_frames < 0 || cfg.profile_frames > (1 << 24))
     return fail(Status::kBadArgument, "profile_frames %d not in [0, 2^24]", cfg.profile_frames);
+  if (cfg.parallelism == Parallelism::kAcrossFrames &&
+      (cfg.slots < 0 || (cfg.slots > 0 && cfg.slots < cfg.threads) || cfg.slots > 64))
+    return fail(Status::kBadArgument, "slots %d not in [threads = %d, 64] (or 0)", cfg.slots,
+                cfg.threads);
   if (!model.validate()) return fail(Status::kBadModel, "the model does not validate");
 
   Arena arena(arena_mem, arena_bytes);
@@ -154,7 +168,7 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
     budget_ = max_budget(model);
     trees_ = static_cast<int>(max_trees(model));
     const bool across = cfg.parallelism == Parallelism::kAcrossFrames;
-    num_lanes_ = across ? cfg.threads : 1;
+    num_lanes_ = across ? (cfg.slots > 0 ? cfg.slots : cfg.threads) : 1;
     parts_ = across ? 1 : cfg.threads;
     lane_store_.assign(sizeof(Lane) * static_cast<std::size_t>(num_lanes_), 0);
     lanes_ = reinterpret_cast<Lane*>(lane_store_.data());
@@ -405,9 +419,43 @@ Status Estimator::estimate(const std::uint16_t* depth, float mm_per_unit, const 
   return out->status;
 }
 
-void Estimator::lane_job(void* ctx) {
-  Lane& lane = *static_cast<Lane*>(ctx);
-  lane.owner->run_lane(lane, false);
+Estimator::Lane* Estimator::claim() {
+  for (;;) {
+    Lane* best = nullptr;
+    std::uint64_t best_seq = 0;
+    for (int i = 0; i < num_lanes_; ++i) {
+      Lane& l = lanes_[i];
+      if (l.state.load(std::memory_order_acquire) != kQueued) continue;
+      const std::uint64_t q = l.seq.load(std::memory_order_relaxed);
+      if (best == nullptr || q < best_seq) {
+        best = &l;
+        best_seq = q;
+      }
+    }
+    if (best == nullptr) return nullptr;
+    int expect = kQueued;
+    if (best->state.compare_exchange_strong(expect, kRunning, std::memory_order_acq_rel))
+      return best;
+    // Another thread took it first: look again.
+  }
+}
+
+void Estimator::run_claimed(Lane& lane) {
+  run_lane(lane, false);
+  lane.state.store(kDone, std::memory_order_release);
+  lane.state.notify_all();
+}
+
+void Estimator::drain_job(void* ctx) {
+  Estimator& e = *static_cast<Estimator*>(ctx);
+  while (Lane* l = e.claim()) e.run_claimed(*l);
+}
+
+// Starts an idle worker on the queue (post refuses busy ones; a busy worker looks at the queue
+// again before its job ends, and collect() runs whatever is still queued).
+void Estimator::kick() {
+  for (int w = 1; w < pool_.size(); ++w)
+    if (pool_.post(w, &Estimator::drain_job, this)) return;
 }
 
 Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
@@ -419,12 +467,10 @@ Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
   if (s != Status::kOk) return s;
   lane.tag = tag;
   lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
-  lane.pending = true;
-  if (lane.index > 0) {
-    lane.pending = false;
-    pool_.post(lane.index, &Estimator::lane_job, &lane);
-  }
+  lane.seq.store(next_seq_++, std::memory_order_relaxed);
+  lane.state.store(kQueued, std::memory_order_release);
   ++in_flight_;
+  if (!lane.parallel) kick();
   return Status::kOk;
 }
 
@@ -438,12 +484,10 @@ Status Estimator::submit(const std::uint16_t* depth, float mm_per_unit, const In
   if (s != Status::kOk) return s;
   lane.tag = tag;
   lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
-  lane.pending = true;
-  if (lane.index > 0) {
-    lane.pending = false;
-    pool_.post(lane.index, &Estimator::lane_job, &lane);
-  }
+  lane.seq.store(next_seq_++, std::memory_order_relaxed);
+  lane.state.store(kQueued, std::memory_order_release);
   ++in_flight_;
+  if (!lane.parallel) kick();
   return Status::kOk;
 }
 
@@ -454,12 +498,23 @@ Status Estimator::collect(Estimate* out) {
   if (in_flight_ == 0)
     return out->status = fail(Status::kNothingPending, "no submitted frame to collect");
   Lane& lane = lanes_[head_];
-  if (lane.index == 0) {
-    if (lane.pending) run_lane(lane, lane.parallel);
-    lane.pending = false;
+  if (lane.parallel) {
+    // kWithinFrame: the one lane runs here, its work spread over the pool.
+    run_lane(lane, true);
   } else {
-    pool_.wait(lane.index);
+    // Run queued frames (the oldest first) while the oldest frame is not done; then sleep on
+    // its state until the worker running it is done.
+    for (;;) {
+      const int st = lane.state.load(std::memory_order_acquire);
+      if (st == kDone) break;
+      if (Lane* l = claim()) {
+        run_claimed(*l);
+        continue;
+      }
+      lane.state.wait(st, std::memory_order_acquire);
+    }
   }
+  lane.state.store(kFree, std::memory_order_relaxed);
   head_ = (head_ + 1) % num_lanes_;
   --in_flight_;
   finish(lane, out);

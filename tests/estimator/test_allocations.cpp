@@ -166,8 +166,9 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
       cfg.threads = threads;
       cfg.parallelism = mode;
       cfg.profile_frames = 256;  // the ring wraps during the run
-      REQUIRE(est.create(model.view(), cfg) == Status::kOk);
       const bool pipelined = mode == Parallelism::kAcrossFrames;
+      cfg.slots = pipelined ? threads + 1 : 0;  // more frames in flight than threads
+      REQUIRE(est.create(model.view(), cfg) == Status::kOk);
       // 600 frames per configuration (2400 in all); under qemu (cross builds) 150.
 #ifdef PALMTREE_EMULATED
       constexpr int kPerRun = 150;

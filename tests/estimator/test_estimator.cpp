@@ -77,7 +77,7 @@ TEST_CASE("profiler: nearest-rank percentiles and fps over the ring", "[estimato
 
 TEST_CASE(
     "estimator: the same joints as PosePipeline, bitwise, for 1, 2 and 3 threads and "
-    "both modes",
+    "both modes (pipelined with threads, threads + 1 and 5 slots)",
     "[estimator]") {
   const auto& model = default_model();
   std::vector<train::Frame> frames = hand_frames(12);
@@ -88,14 +88,32 @@ TEST_CASE(
   for (const auto& f : frames) want.push_back(ref.estimate(f.view()));
 
   int found = 0;
-  for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
-    for (int threads : {1, 2, 3}) {
+  struct Run {
+    Parallelism mode;
+    int threads, slots;
+  };
+  std::vector<Run> runs;
+  for (int threads : {1, 2, 3}) {
+    runs.push_back({Parallelism::kWithinFrame, threads, 0});
+    for (int slots : {0, threads + 1, 5})
+      runs.push_back({Parallelism::kAcrossFrames, threads, slots});
+  }
+  for (const Run& run : runs) {
+    {
+      const Parallelism mode = run.mode;
+      const int threads = run.threads;
+      INFO("threads " << threads << ", slots " << run.slots
+                      << (mode == Parallelism::kAcrossFrames ? ", pipelined" : ", split"));
       Estimator est;
       EstimatorConfig cfg;
       cfg.threads = threads;
       cfg.parallelism = mode;
+      cfg.slots = run.slots;
       REQUIRE(est.create(model.view(), cfg) == Status::kOk);
       REQUIRE(est.threads() == threads);
+      REQUIRE(est.slots() == (mode == Parallelism::kWithinFrame ? 1
+                              : run.slots > 0                   ? run.slots
+                                                                : threads));
       for (std::size_t i = 0; i < frames.size(); ++i) {
         Estimate e;
         const Status s = est.estimate(frames[i].view(), &e);
@@ -134,7 +152,7 @@ TEST_CASE(
       CHECK(est.collect(&e) == Status::kNothingPending);
     }
   }
-  CHECK(found >= 6 * 9);  // most rendered hands are found
+  CHECK(found >= 12 * 9);  // most rendered hands are found
 }
 
 TEST_CASE("estimator: statuses for bad, oversized, odd and handless frames", "[estimator]") {
@@ -218,6 +236,20 @@ TEST_CASE("estimator: bad configurations and models are refused with a message",
   cfg.threads = 2;
   cfg.max_width = 0;
   CHECK(est.create(model.view(), cfg) == Status::kBadArgument);
+  cfg.max_width = 320;
+  cfg.parallelism = Parallelism::kAcrossFrames;
+  for (int slots : {-1, 1, 65}) {
+    cfg.slots = slots;
+    CHECK(est.create(model.view(), cfg) == Status::kBadArgument);
+    CHECK(std::string(est.error()).find("slots") != std::string::npos);
+  }
+  cfg.slots = 3;
+  CHECK(est.create(model.view(), cfg) == Status::kOk);
+  CHECK(est.slots() == 3);
+  cfg.parallelism = Parallelism::kWithinFrame;  // slots are ignored when frames are split
+  cfg.slots = 1;
+  CHECK(est.create(model.view(), cfg) == Status::kOk);
+  CHECK(est.slots() == 1);
   PoseModelView broken = model.view();
   broken.mcp = StageForest{};
   CHECK(est.create(broken, EstimatorConfig{}) == Status::kBadModel);

@@ -16,7 +16,7 @@ namespace {
 
 struct ProfileArgs {
   std::string dataset, model, json;
-  int synth = 0, threads = 2, limit = 1000, repeat = 1;
+  int synth = 0, threads = 2, limit = 1000, repeat = 1, slots = 0;
   std::uint64_t seed = 1000;
   bool pipelined = false;
 };
@@ -77,6 +77,7 @@ int run_profile(const ProfileArgs& a) {
   cfg.max_height = max_h;
   cfg.threads = a.threads;
   cfg.parallelism = a.pipelined ? Parallelism::kAcrossFrames : Parallelism::kWithinFrame;
+  cfg.slots = a.pipelined ? a.slots : 0;
   const std::size_t total = frames.size() * static_cast<std::size_t>(a.repeat);
   cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
   Estimator est;
@@ -140,6 +141,9 @@ Registrar reg("profile", "Per-stage p50/p95/p99 and frames per second of the run
                 sub.add_flag("--pipelined", a->pipelined,
                              "Pipeline frames over the threads (throughput) instead of "
                              "splitting each frame (latency)");
+                sub.add_option("--slots", a->slots,
+                               "With --pipelined: frames in flight, threads .. 64 (default: "
+                               "threads; threads + 1 keeps the threads busy)");
                 sub.add_option("--model", a->model,
                                "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
                 sub.add_option("--json", a->json,

@@ -15,8 +15,10 @@
 //  * Parallelism::kWithinFrame (default): one frame at a time, its work spread over the threads
 //    (the MCP stage's points in contiguous parts with per-part vote buffers merged in point
 //    order, its five joints' mean shifts, the five fingers) -- lower latency.
-//  * Parallelism::kAcrossFrames: up to cfg.threads frames in flight (submit/collect), each on
-//    its own thread with its own buffers -- higher throughput.
+//  * Parallelism::kAcrossFrames: up to slots() frames in flight (submit/collect), each with its
+//    own buffers, run by whichever thread is free (the workers, and the caller inside
+//    collect()) in submission order -- higher throughput. cfg.slots > threads (e.g. threads + 1)
+//    keeps every thread busy when frames take unequal times, for one more frame's buffers.
 // The joints and confidences are bit-identical whatever the thread count and mode, and equal to
 // PosePipeline's (the same stage functions, the votes in the same order).
 #pragma once
@@ -57,6 +59,9 @@ struct EstimatorConfig {
   int max_height = 240;
   int threads = 2;  // in [1, ThreadPool::kMaxThreads]; 1: no worker thread
   Parallelism parallelism = Parallelism::kWithinFrame;
+  // kAcrossFrames: frames in flight, in [threads, 64] (0: threads). Each slot holds one frame's
+  // buffers (Estimator::bytes_needed grows by one lane each).
+  int slots = 0;
   int profile_frames = 1024;  // profiler ring (0: no profiling)
 };
 
@@ -111,8 +116,9 @@ class Estimator {
                   Estimate* out);
 
   // Pipelining: submit copies the frame into a free slot (the caller may reuse its buffer at
-  // once) and starts it on a worker thread (slot 0 runs on the caller, inside collect());
-  // collect returns the oldest frame's estimate. At most slots() frames in flight.
+  // once) and queues it; an idle worker thread takes it at once, and collect() runs queued
+  // frames on the caller while the oldest one is not done. collect returns the oldest frame's
+  // estimate. At most slots() frames in flight.
   Status submit(const DepthView& depth, std::uint64_t tag = 0);
   Status submit(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
                 std::uint64_t tag = 0);
@@ -139,7 +145,12 @@ class Estimator {
   void run_lane(Lane& lane, bool parallel);
   void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
-  static void lane_job(void* ctx);
+  // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if
+  // none); a worker's job runs claimed lanes until none is queued.
+  Lane* claim();
+  void run_claimed(Lane& lane);
+  static void drain_job(void* ctx);
+  void kick();
   void finish(Lane& lane, Estimate* out);
 
   const PoseModelView* m_ = nullptr;
@@ -155,6 +166,7 @@ class Estimator {
   Buffer<VoteBuffer> part_buffers_;
   // Pipelining ring.
   int head_ = 0, in_flight_ = 0;
+  std::uint64_t next_seq_ = 0;
   Profiler profiler_;
   char error_[256] = {};
 };

@@ -56,8 +56,11 @@ typedef struct palmtree_config {
   int max_width, max_height; /* largest frame accepted (default 320 x 240) */
   int threads;               /* 1 .. 16 (default 2); 1 = no worker thread */
   int pipelined;             /* 0: split each frame over the threads (latency, default);
-                                1: up to `threads` frames in flight (submit/collect) */
+                                1: up to `slots` frames in flight (submit/collect) */
   int profile_frames;        /* profiler ring size (default 1024; 0 = off) */
+  int slots;                 /* pipelined: frames in flight, threads .. 64 (0 = threads, the
+                                default); threads + 1 keeps the threads busy when frames take
+                                unequal times, for one more frame's buffers */
 } palmtree_config;
 
 typedef struct palmtree_estimator palmtree_estimator;
