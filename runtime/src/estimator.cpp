@@ -2,9 +2,9 @@
 
 #include <palmtree/flat_forest.h>
 #include <palmtree/model.h>
-#include <atomic>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdarg>
@@ -86,8 +86,6 @@ enum LaneState : int { kFree = 0, kQueued, kRunning, kDone };
 
 // One frame's worth of buffers: preprocessing, the serial stages' scratch, a frame copy.
 struct Estimator::Lane {
-  Estimator* owner = nullptr;
-  int index = 0;
   FramePrep prep;
   StageScratch scratch;
   Buffer<float> depth;  // submit's copy / 16-bit conversion (max_w x max_h)
@@ -175,8 +173,6 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
     const std::size_t px = static_cast<std::size_t>(cfg.max_width) * cfg.max_height;
     for (int i = 0; i < num_lanes_; ++i) {
       Lane* l = new (&lanes_[i]) Lane();
-      l->owner = this;
-      l->index = i;
       ok = ok && l->prep.init(cfg.max_width, cfg.max_height, model);
       l->scratch.reserve(kMcpJoints, budget_ * trees_, budget_);
       l->depth.assign(px, 0.f);
@@ -458,6 +454,15 @@ void Estimator::kick() {
     if (pool_.post(w, &Estimator::drain_job, this)) return;
 }
 
+void Estimator::queue(Lane& lane, std::uint64_t tag) {
+  lane.tag = tag;
+  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
+  lane.seq.store(next_seq_++, std::memory_order_relaxed);
+  lane.state.store(kQueued, std::memory_order_release);
+  ++in_flight_;
+  if (!lane.parallel) kick();
+}
+
 Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
   if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
   if (in_flight_ >= num_lanes_)
@@ -465,12 +470,7 @@ Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
   Lane& lane = lanes_[(head_ + in_flight_) % num_lanes_];
   const Status s = load_lane(lane, &depth, nullptr, 0.f, depth.K, true);
   if (s != Status::kOk) return s;
-  lane.tag = tag;
-  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
-  lane.seq.store(next_seq_++, std::memory_order_relaxed);
-  lane.state.store(kQueued, std::memory_order_release);
-  ++in_flight_;
-  if (!lane.parallel) kick();
+  queue(lane, tag);
   return Status::kOk;
 }
 
@@ -482,12 +482,7 @@ Status Estimator::submit(const std::uint16_t* depth, float mm_per_unit, const In
   Lane& lane = lanes_[(head_ + in_flight_) % num_lanes_];
   const Status s = load_lane(lane, nullptr, depth, mm_per_unit, K, true);
   if (s != Status::kOk) return s;
-  lane.tag = tag;
-  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
-  lane.seq.store(next_seq_++, std::memory_order_relaxed);
-  lane.state.store(kQueued, std::memory_order_release);
-  ++in_flight_;
-  if (!lane.parallel) kick();
+  queue(lane, tag);
   return Status::kOk;
 }
 

@@ -151,6 +151,8 @@ class Estimator {
   void run_claimed(Lane& lane);
   static void drain_job(void* ctx);
   void kick();
+  // submit's common tail: the lane (loaded) joins the queue and an idle worker is woken.
+  void queue(Lane& lane, std::uint64_t tag);
   void finish(Lane& lane, Estimate* out);
 
   const PoseModelView* m_ = nullptr;
