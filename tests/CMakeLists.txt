@@ -11,6 +11,11 @@ target_link_libraries(palmtree_test_main PUBLIC Catch2::Catch2)
 # Catch2's main pulls in std::regex, which GCC 12 falsely flags (-Wmaybe-uninitialized) at
 # the optimisation levels of the sanitizer build.
 target_compile_options(palmtree_test_main PRIVATE -Wno-maybe-uninitialized)
+# Catch2's implementation is the single largest unit of every build (50 s under ASan at -O1):
+# it is compiled at -O0 and, in the sanitizer build, without instrumentation (the test code
+# and the code under test keep theirs).
+target_compile_options(palmtree_test_main PRIVATE -O0
+                       $<$<BOOL:${PALMTREE_SANITIZE}>:-fno-sanitize=all>)
 
 # One test executable per area: tests/<area>/*.cpp -> test_<area>, unless the area has its
 # own CMakeLists.txt.

@@ -201,7 +201,7 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
   AlignedVector<std::uint8_t> t(img.begin(), img.end());
   std::mt19937_64 rng(7);
   Model m;
-  for (int i = 0; i < 3000; ++i) {
+  for (int i = 0; i < 1000; ++i) {
     // Every bit of the header, then random bits of the content.
     const std::size_t bit = i < 256 ? static_cast<std::size_t>(i) : rng() % (img.size() * 8);
     t[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));

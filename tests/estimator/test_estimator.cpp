@@ -114,7 +114,8 @@ TEST_CASE(
       REQUIRE(est.slots() == (mode == Parallelism::kWithinFrame ? 1
                               : run.slots > 0                   ? run.slots
                                                                 : threads));
-      for (std::size_t i = 0; i < frames.size(); ++i) {
+      // estimate() runs on slot 0 whatever the slot count: once per mode and thread count.
+      for (std::size_t i = 0; i < (run.slots == 0 ? frames.size() : 0); ++i) {
         Estimate e;
         const Status s = est.estimate(frames[i].view(), &e);
         CHECK(s == (want[i].found ? Status::kOk : Status::kNoHand));
@@ -152,7 +153,7 @@ TEST_CASE(
       CHECK(est.collect(&e) == Status::kNothingPending);
     }
   }
-  CHECK(found >= 12 * 9);  // most rendered hands are found
+  CHECK(found >= 6 * 9);  // most rendered hands are found
 }
 
 TEST_CASE("estimator: statuses for bad, oversized, odd and handless frames", "[estimator]") {

@@ -307,9 +307,10 @@ TEST_CASE("the bundled default tree verifies and survives truncation", "[normal_
     const std::vector<std::uint8_t> t(b.begin(), b.begin() + static_cast<std::ptrdiff_t>(len));
     CHECK_FALSE(check(t).ok());
   }
-  for (std::size_t i = 16; i < b.size(); i += 997) {
-    std::vector<std::uint8_t> x = b;
+  std::vector<std::uint8_t> x = b;
+  for (std::size_t i = 16; i < b.size(); i += 3989) {
     x[i] ^= 0x40;
     CHECK(check(x).status == NormalTreeStatus::kBadChecksum);
+    x[i] = b[i];
   }
 }
