@@ -169,9 +169,9 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
       const bool pipelined = mode == Parallelism::kAcrossFrames;
       cfg.slots = pipelined ? threads + 1 : 0;  // more frames in flight than threads
       REQUIRE(est.create(model.view(), cfg) == Status::kOk);
-      // 600 frames per configuration (2400 in all); under qemu (cross builds) 100.
+      // 600 frames per configuration (2400 in all); under qemu (cross builds) 150.
 #ifdef PALMTREE_EMULATED
-      constexpr int kPerRun = 100;
+      constexpr int kPerRun = 150;
 #else
       constexpr int kPerRun = 600;
 #endif
