@@ -228,6 +228,20 @@ bool NormalTree::init(int max_w, int max_h, const NormalTreeParams& params) {
 
 namespace {
 constexpr int kLanes = 16;
+// The trees' summed leaves -> their mean direction (both traversal paths).
+void normalise_tree_sum(float* n) {
+  const float x = n[0], y = n[1], z = n[2];
+  const float len = std::sqrt(x * x + y * y + z * z);
+  if (len > 1e-6f) {
+    n[0] = x / len;
+    n[1] = y / len;
+    n[2] = z / len;
+  } else {  // opposite leaves cancelled: fall back to facing the camera
+    n[0] = 0.0f;
+    n[1] = 0.0f;
+    n[2] = -1.0f;
+  }
+}
 // A hand pixel is a mask pixel with a measured depth, as in the PCA normals.
 inline bool hand_depth(float z) { return z > 0.0f && z < 1e30f; }
 
@@ -282,22 +296,10 @@ void NormalTree::predict_batch(const Image& im, const NormalTreePixel* px, int n
     }
   }
   for (int l = 0; l < n; ++l) {
-    float x = acc[l][0], y = acc[l][1], z = acc[l][2];
-    if (info_.tree_count > 1) {
-      const float len = std::sqrt(x * x + y * y + z * z);
-      if (len > 1e-6f) {
-        x /= len;
-        y /= len;
-        z /= len;
-      } else {  // opposite leaves cancelled: fall back to facing the camera
-        x = 0.0f;
-        y = 0.0f;
-        z = -1.0f;
-      }
-    }
-    out[3 * l] = x;
-    out[3 * l + 1] = y;
-    out[3 * l + 2] = z;
+    out[3 * l] = acc[l][0];
+    out[3 * l + 1] = acc[l][1];
+    out[3 * l + 2] = acc[l][2];
+    if (info_.tree_count > 1) normalise_tree_sum(out + 3 * l);
   }
 }
 
@@ -465,25 +467,9 @@ int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float*
       }
     }
   }
-  if (info_.tree_count > 1) {
-    for (std::size_t k = 0; k < nn; ++k) {
-      float* o = normals_out + 3 * static_cast<std::size_t>(where_[k]);
-      float x = o[0], y = o[1], z = o[2];
-      const float len = std::sqrt(x * x + y * y + z * z);
-      if (len > 1e-6f) {
-        x /= len;
-        y /= len;
-        z /= len;
-      } else {  // opposite leaves cancelled: fall back to facing the camera, as predict_batch
-        x = 0.0f;
-        y = 0.0f;
-        z = -1.0f;
-      }
-      o[0] = x;
-      o[1] = y;
-      o[2] = z;
-    }
-  }
+  if (info_.tree_count > 1)
+    for (std::size_t k = 0; k < nn; ++k)
+      normalise_tree_sum(normals_out + 3 * static_cast<std::size_t>(where_[k]));
   return n;
 }
 

@@ -48,6 +48,8 @@ namespace {
 using detail::NormalTreeInput;
 
 inline constexpr std::uint32_t kNtLeafFlag = 0x80000000u;  // ntree::kLeafFlag
+// Groups in flight: 2, 4 and 8 measured alike with bench_normals (AVX2); AVX2 hardware gathers
+// for the nodes and probes were slower on the development CPU than these scalar loads.
 inline constexpr int kNtGroups = 4;
 
 template <class B>
