@@ -94,7 +94,6 @@ struct Estimator::Lane {
   // (collect) kFree. seq orders the queued lanes (submission order).
   std::atomic<int> state{kFree};
   std::atomic<std::uint64_t> seq{0};
-  bool parallel = false;
   Estimate result{};
   std::uint64_t tag = 0;
 };
@@ -456,11 +455,10 @@ void Estimator::kick() {
 
 void Estimator::queue(Lane& lane, std::uint64_t tag) {
   lane.tag = tag;
-  lane.parallel = cfg_.parallelism == Parallelism::kWithinFrame;
   lane.seq.store(next_seq_++, std::memory_order_relaxed);
   lane.state.store(kQueued, std::memory_order_release);
   ++in_flight_;
-  if (!lane.parallel) kick();
+  if (cfg_.parallelism == Parallelism::kAcrossFrames) kick();
 }
 
 Status Estimator::submit(const DepthView& depth, std::uint64_t tag) {
@@ -493,7 +491,7 @@ Status Estimator::collect(Estimate* out) {
   if (in_flight_ == 0)
     return out->status = fail(Status::kNothingPending, "no submitted frame to collect");
   Lane& lane = lanes_[head_];
-  if (lane.parallel) {
+  if (cfg_.parallelism == Parallelism::kWithinFrame) {
     // kWithinFrame: the one lane runs here, its work spread over the pool.
     run_lane(lane, true);
   } else {

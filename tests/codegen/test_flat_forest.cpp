@@ -7,6 +7,8 @@
 #include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
 
+#include "../full_tree.h"
+
 #include <cstring>
 #include <memory>
 #include <random>
@@ -332,18 +334,15 @@ Forest random_mixed_forest(int trees, int depth, std::uint64_t seed) {
   for (int t = 0; t < trees; ++t) {
     const std::uint32_t base = static_cast<std::uint32_t>(f.nodes.size());
     f.nodes.resize(base + (2u << depth) - 1);
-    std::vector<std::pair<std::uint32_t, int>> stack{{base, 0}};
-    while (!stack.empty()) {
-      const auto [i, level] = stack.back();
-      stack.pop_back();
+    palmtree::test::for_each_full_tree_node(base, depth, [&](std::uint32_t i, std::uint32_t right) {
       ForestNode& n = f.nodes[i];
       n = ForestNode{};
-      if (level == depth) {
+      if (right == 0) {
         n.kind = kLeafNode;
         n.right = static_cast<std::uint32_t>(f.leaves.size() / 2);
         f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
         f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
-        continue;
+        return;
       }
       const bool depth_kind = coin(rng) < 0.4f;
       // Offsets at any scale: some stay near the point, some reach far off the hand.
@@ -359,10 +358,8 @@ Forest random_mixed_forest(int trees, int depth, std::uint64_t seed) {
       n.threshold = !depth_kind        ? thr_n(rng)
                     : coin(rng) < 0.5f ? thr_d(rng)
                                        : -1000.f + 0.05f * thr_d(rng);
-      n.right = i + 1 + ((2u << (depth - level - 1)) - 1);
-      stack.push_back({n.right, level + 1});
-      stack.push_back({i + 1, level + 1});
-    }
+      n.right = i + right;
+    });
     f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
   }
   return f;

@@ -6,9 +6,12 @@
 
 #include <Eigen/Geometry>
 #include <catch2/catch.hpp>
+
 #include <cstdint>
 #include <random>
 #include <vector>
+
+#include "../full_tree.h"
 
 using namespace palmtree;
 
@@ -51,14 +54,11 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
   for (int t = 0; t < trees; ++t) {
     const std::uint32_t base = static_cast<std::uint32_t>(f.nodes.size());
     f.nodes.resize(base + (2u << depth) - 1);
-    std::vector<std::pair<std::uint32_t, int>> stack{{base, 0}};
-    while (!stack.empty()) {
-      const auto [i, level] = stack.back();
-      stack.pop_back();
-      if (level == depth) {
+    palmtree::test::for_each_full_tree_node(base, depth, [&](std::uint32_t i, std::uint32_t right) {
+      if (right == 0) {
         f.nodes[i] = FlatNode{static_cast<std::uint32_t>(f.leaves.size()), flat::kLeafBit};
         f.leaves.push_back(LeafVote{{u01(rng), u01(rng), u01(rng)}, u01(rng)});
-        continue;
+        return;
       }
       const bool depth_kind = u01(rng) < 0.4f;
       // Offsets of up to 300 mm (quantised steps of 0.01 mm), half of them within 15 mm.
@@ -76,14 +76,11 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
                                                       : -1000.f + 0.05f * thr_d(rng);
       const std::uint32_t kind = static_cast<std::uint32_t>(
           depth_kind ? FeatureKind::kDepthDifference : FeatureKind::kNormalDifference);
-      const std::uint32_t right = 1 + ((2u << (depth - level - 1)) - 1);
       f.nodes[i] =
           FlatNode{static_cast<std::uint32_t>(f.exact.size()), (kind << flat::kKindShift) | right};
       f.exact.push_back(fe);
       f.quant.push_back(fq);
-      stack.push_back({i + right, level + 1});
-      stack.push_back({i + 1, level + 1});
-    }
+    });
     f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
   }
   return f;
