@@ -1,5 +1,6 @@
 // Pose accuracy benchmark: the normal difference feature against the depth difference baseline
-// (the paper's central claim), trained on the same synthetic frames with the same budget and
+// (the paper's central claim), and forests that may split on either kind (--feature mixed),
+// trained on the same synthetic frames with the same budget and
 // evaluated on the same held-out frames (other seed: other hands, poses and views), side by
 // side; and the in-plane rotation test (frames rotated by 0, 90, 180, 270 deg, no rotation
 // augmentation in training). Optionally evaluates saved models instead of training.
@@ -70,7 +71,7 @@ int main(int argc, char** argv) {
   std::vector<Row> rows;
   std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
   if (models.empty()) {
-    for (FeatureKind kind : {FeatureKind::kNormalDifference, FeatureKind::kDepthDifference}) {
+    for (SplitFeatures kind : {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed}) {
       PoseTrainConfig cfg;
       cfg.feature = kind;
       cfg.forest.num_trees = trees;
@@ -84,7 +85,9 @@ int main(int argc, char** argv) {
       const auto t0 = std::chrono::steady_clock::now();
       loaded.push_back(std::make_unique<LoadedPoseModel>(train_pose_model(cfg, src)));
       Row r;
-      r.name = kind == FeatureKind::kNormalDifference ? "normal difference" : "depth difference";
+      r.name = kind == SplitFeatures::kNormal  ? "normal difference"
+               : kind == SplitFeatures::kDepth ? "depth difference"
+                                               : "mixed (both kinds)";
       r.train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       rows.push_back(std::move(r));
     }
@@ -103,7 +106,7 @@ int main(int argc, char** argv) {
   std::printf("held-out synthetic frames: %d (seed %llu), MSRA-like viewpoints\n", test_frames,
               static_cast<unsigned long long>(test_seed));
   if (models.empty())
-    std::printf("training: %d frames (seed %llu), %d trees, depth %d, same for both\n\n",
+    std::printf("training: %d frames (seed %llu), %d trees, depth %d, same for all\n\n",
                 train_frames, static_cast<unsigned long long>(seed), trees, depth);
   std::printf("%-22s %10s %10s %10s %10s %10s %10s\n", "model", "mean mm", "<=40mm", "<=20mm",
               "ms/frame", "train s", "");

@@ -170,12 +170,12 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
                 m->schema_version(), ptm::kSchemaVersion);
 
   PoseModelView& v = view_;
-  if (m->feature() > 1) return fail("model field feature: unknown value %u", m->feature());
+  if (m->feature() > 2) return fail("model field feature: unknown value %u", m->feature());
   if (m->normal_method() > 1)
     return fail("model field normal_method: unknown value %u", m->normal_method());
   if (m->finger_mode() > 1)
     return fail("model field finger_mode: unknown value %u", m->finger_mode());
-  v.feature = static_cast<FeatureKind>(m->feature());
+  v.feature = static_cast<SplitFeatures>(m->feature());
   v.normal_method = static_cast<NormalMethod>(m->normal_method());
   v.finger_mode = static_cast<FingerMode>(m->finger_mode());
 

@@ -104,6 +104,28 @@ TEST_CASE("model: round trip keeps every field and forest", "[codegen]") {
   CHECK(qi.size() < img.size());
 }
 
+TEST_CASE("model: the split-feature byte round-trips (mixed) and unknown values are refused",
+          "[codegen]") {
+  PoseModel p = PoseModel::deserialize(trained().model().serialize().data(),
+                                       trained().model().serialize().size(), "copy");
+  p.feature = SplitFeatures::kMixed;
+  const std::vector<std::uint8_t> bytes = p.serialize();
+  CHECK(PoseModel::deserialize(bytes.data(), bytes.size(), "mixed").feature ==
+        SplitFeatures::kMixed);
+  const FlatPoseModel flat(p);
+  const AlignedVector<std::uint8_t> img = write_ptm(p, flat, Intrinsics::nyu());
+  Model m;
+  REQUIRE(m.load(img.data(), img.size()));
+  CHECK(m.view().feature == SplitFeatures::kMixed);
+  CHECK(std::string(split_features_name(m.view().feature)) == "mixed");
+  p.feature = static_cast<SplitFeatures>(3);
+  const AlignedVector<std::uint8_t> bad = write_ptm(p, flat, Intrinsics::nyu());
+  CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 3"));
+  const std::vector<std::uint8_t> bad_ptpm = p.serialize();
+  CHECK_THROWS_WITH(PoseModel::deserialize(bad_ptpm.data(), bad_ptpm.size(), "bad.ptpm"),
+                    Catch::Contains("bad.ptpm") && Catch::Contains("feature"));
+}
+
 TEST_CASE("model: the flattened model gives the trained model's poses (bound 0 mm)", "[codegen]") {
   Model m;
   REQUIRE(m.load(image().data(), image().size()));

@@ -399,6 +399,71 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
 }
 
 // Training speed (not a pass/fail test): run with `test_fcrf "[.speed]"`.
+TEST_CASE("mixed forests split on both kinds, as their fraction says", "[fcrf][forest]") {
+  using palmtree::SplitFeatures;
+  ToyData d = make_toy(12, 200, 9);
+  palmtree::train::ForestTrainParams P;
+  P.num_trees = 2;
+  P.max_depth = 12;
+  P.min_samples_leaf = 5;
+  P.candidate_features = 40;
+  P.seed = 5;
+  P.num_threads = 2;
+  const auto count = [](const palmtree::train::Forest& f, FeatureKind k) {
+    int c = 0;
+    for (const palmtree::ForestNode& n : f.nodes) c += n.kind == static_cast<std::uint8_t>(k);
+    return c;
+  };
+  const auto mixed = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
+  REQUIRE(mixed.view().validate());
+  const int nn = count(mixed, FeatureKind::kNormalDifference);
+  const int nd = count(mixed, FeatureKind::kDepthDifference);
+  INFO("normal splits " << nn << ", depth splits " << nd);
+  CHECK(nn > 0);
+  CHECK(nd > 0);
+  // Deterministic whatever the thread count.
+  P.num_threads = 1;
+  CHECK(palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P).serialize() ==
+        mixed.serialize());
+  // The fraction decides the kinds: 0 -> normal differences only, 1 -> depth differences only.
+  P.mixed_depth_fraction = 0.0f;
+  const auto only_n = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
+  CHECK(count(only_n, FeatureKind::kDepthDifference) == 0);
+  CHECK(count(only_n, FeatureKind::kNormalDifference) > 0);
+  P.mixed_depth_fraction = 1.0f;
+  const auto only_d = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
+  CHECK(count(only_d, FeatureKind::kNormalDifference) == 0);
+  CHECK(count(only_d, FeatureKind::kDepthDifference) > 0);
+  // Leaves reached through the runtime view equal the training-side evaluation for every sample:
+  // the runtime dispatches each node on its own kind.
+  const palmtree::ForestView fv = mixed.view();
+  int agree = 0;
+  for (std::size_t i = 0; i < d.set.size(); ++i) {
+    const palmtree::train::ForestSample& x = d.set.samples[i];
+    const palmtree::FeatureContext& c = d.set.contexts[x.context];
+    std::uint32_t node = fv.tree_begin[0];
+    while (!fv.nodes[node].is_leaf()) {
+      const palmtree::ForestNode& n = fv.nodes[node];
+      const float v = n.kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)
+                          ? palmtree::depth_difference(c, x.p, x.R, n.delta1, n.delta2)
+                          : palmtree::normal_difference(c, x.p, x.R, n.delta1, n.delta2);
+      node = v < n.threshold ? node + 1 : n.right;
+    }
+    agree += fv.evaluate_tree(0, c, x.p, x.R) == fv.nodes[node].right;
+  }
+  CHECK(agree == static_cast<int>(d.set.size()));
+  // Bad fractions, and contexts without normals, are refused for mixed forests.
+  P.mixed_depth_fraction = 1.5f;
+  CHECK_THROWS_AS(palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P),
+                  palmtree::train::Error);
+  P.mixed_depth_fraction = 0.5f;
+  palmtree::train::ForestTrainSet no_normals = d.set;
+  for (auto& c : no_normals.contexts) c.normals = nullptr;
+  CHECK_THROWS_AS(palmtree::train::train_forest(no_normals, SplitFeatures::kMixed, P),
+                  palmtree::train::Error);
+  CHECK(palmtree::train::train_forest(no_normals, SplitFeatures::kDepth, P).view().validate());
+}
+
 TEST_CASE("forest training speed", "[.speed]") {
   const int frames = 50, per = 1000;
   ToyData d = make_toy(frames, per, 21);

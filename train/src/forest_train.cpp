@@ -78,7 +78,7 @@ struct Scratch {
 
 class Trainer {
  public:
-  Trainer(const ForestTrainSet& set, FeatureKind kind, const ForestTrainParams& p,
+  Trainer(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& p,
           const ForestProgress& progress)
       : set_(set),
         kind_(kind),
@@ -179,7 +179,8 @@ class Trainer {
   }
   float feature(std::uint32_t s, const ForestNode& n) const {
     const ForestSample& x = set_.samples[s];
-    return evaluate_feature(set_.contexts[x.context], kind_, x.p, x.R, n.delta1, n.delta2);
+    return evaluate_feature(set_.contexts[x.context], static_cast<FeatureKind>(n.kind), x.p, x.R,
+                            n.delta1, n.delta2);
   }
 
   // Returns the number of child tasks written; `settled` = samples put into a leaf.
@@ -246,7 +247,11 @@ class Trainer {
     const float r = P_.offset_range;
     for (int c = 0; c < P_.candidate_features; ++c) {
       ForestNode cand{};
-      cand.kind = static_cast<std::uint8_t>(kind_);
+      FeatureKind fk = kind_ == SplitFeatures::kDepth ? FeatureKind::kDepthDifference
+                                                      : FeatureKind::kNormalDifference;
+      if (kind_ == SplitFeatures::kMixed && rng.uniform() < P_.mixed_depth_fraction)
+        fk = FeatureKind::kDepthDifference;
+      cand.kind = static_cast<std::uint8_t>(fk);
       const bool zero1 = rng.uniform() < P_.zero_delta_fraction;
       for (int a = 0; a < 3; ++a) cand.delta1[a] = zero1 ? 0.0f : rng.uniform(-r, r);
       for (int a = 0; a < 3; ++a) cand.delta2[a] = rng.uniform(-r, r);
@@ -403,7 +408,7 @@ class Trainer {
   }
 
   const ForestTrainSet& set_;
-  FeatureKind kind_;
+  SplitFeatures kind_;
   ForestTrainParams P_;
   const ForestProgress& progress_;
   int K_, D_;
@@ -557,8 +562,13 @@ Forest Forest::load(const std::string& path) {
   }
 }
 
-Forest train_forest(const ForestTrainSet& set, FeatureKind kind, const ForestTrainParams& params,
+Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& params,
                     const ForestProgress& progress, ForestTrainStats* stats) {
+  if (kind != SplitFeatures::kNormal && kind != SplitFeatures::kDepth &&
+      kind != SplitFeatures::kMixed)
+    throw Error("train_forest: unknown split features");
+  if (!(params.mixed_depth_fraction >= 0.0f && params.mixed_depth_fraction <= 1.0f))
+    throw Error("train_forest: mixed_depth_fraction must be in [0, 1]");
   if (set.samples.empty()) throw Error("train_forest: no samples");
   if (set.num_joints < 1 || set.num_joints > 64)
     throw Error("train_forest: num_joints out of [1, 64]");
@@ -572,8 +582,13 @@ Forest train_forest(const ForestTrainSet& set, FeatureKind kind, const ForestTra
   if (params.candidate_features < 1) throw Error("train_forest: candidate_features must be >= 1");
   if (!(params.leaf_bandwidth > 0.0f)) throw Error("train_forest: leaf_bandwidth must be > 0");
   for (std::size_t c = 0; c < set.contexts.size(); ++c) {
-    if (!set.contexts[c].ok(kind)) {
-      throw Error("train_forest: context " + std::to_string(c) + " unusable for the feature kind");
+    const bool normal_ok = kind == SplitFeatures::kDepth ||
+                           set.contexts[c].ok(FeatureKind::kNormalDifference);
+    const bool depth_ok = kind == SplitFeatures::kNormal ||
+                          set.contexts[c].ok(FeatureKind::kDepthDifference);
+    if (!normal_ok || !depth_ok) {
+      throw Error("train_forest: context " + std::to_string(c) + " unusable for the " +
+                  split_features_name(kind) + " features");
     }
   }
   for (std::size_t i = 0; i < set.samples.size(); ++i) {

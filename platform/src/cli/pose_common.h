@@ -73,10 +73,11 @@ inline FrameSet open_frames(const std::string& dataset, int synth_frames, std::u
   return s;
 }
 
-inline FeatureKind parse_feature(const std::string& s) {
-  if (s == "normal") return FeatureKind::kNormalDifference;
-  if (s == "depth") return FeatureKind::kDepthDifference;
-  throw train::Error("--feature must be normal or depth, not '" + s + "'");
+inline SplitFeatures parse_feature(const std::string& s) {
+  if (s == "normal") return SplitFeatures::kNormal;
+  if (s == "depth") return SplitFeatures::kDepth;
+  if (s == "mixed") return SplitFeatures::kMixed;
+  throw train::Error("--feature must be normal, depth or mixed, not '" + s + "'");
 }
 
 }  // namespace palmtree::cli

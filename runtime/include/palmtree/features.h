@@ -34,6 +34,24 @@ enum class FeatureKind : std::uint8_t {
   kDepthDifference = 1,
 };
 
+// The split features a forest or a pose model was trained with: one kind, or both (kMixed:
+// every candidate split draws its kind, each node still holds one FeatureKind). The values of
+// kNormal and kDepth equal the FeatureKind they stand for (model files store this byte).
+enum class SplitFeatures : std::uint8_t {
+  kNormal = 0,
+  kDepth = 1,
+  kMixed = 2,
+};
+inline constexpr SplitFeatures split_features(FeatureKind k) {
+  return k == FeatureKind::kDepthDifference ? SplitFeatures::kDepth : SplitFeatures::kNormal;
+}
+inline constexpr const char* split_features_name(SplitFeatures f) {
+  return f == SplitFeatures::kNormal  ? "normal"
+         : f == SplitFeatures::kDepth ? "depth"
+         : f == SplitFeatures::kMixed ? "mixed"
+                                      : "unknown";
+}
+
 inline constexpr float kNormalMiss = 2.0f;
 inline constexpr float kDepthBackgroundOffset = 1000.0f;  // mm behind the input point
 inline constexpr float kMinProbeDepth = 1.0f;             // mm

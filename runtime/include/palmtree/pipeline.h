@@ -81,7 +81,7 @@ struct StageForest {
 
 // Non-owning view of a trained pose model (the forests of every stage and the palm template).
 struct PoseModelView {
-  FeatureKind feature = FeatureKind::kNormalDifference;
+  SplitFeatures feature = SplitFeatures::kNormal;
   NormalMethod normal_method = NormalMethod::kPca;
   PcaNormalParams pca{};
   // The .ptn image of the normal tree when normal_method == kTree (4-byte aligned; each

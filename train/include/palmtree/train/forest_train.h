@@ -64,6 +64,7 @@ struct ForestTrainParams {
   int thresholds_per_feature = 10;    // thresholds drawn from the node's feature values
   float offset_range = 100.0f;        // mm: probe offsets uniform in [-r, r]^3 (local frame)
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
+  float mixed_depth_fraction = 0.5f;  // SplitFeatures::kMixed: share of depth candidates
   int max_split_samples = 2048;       // split search on at most this many random node samples
   float sample_fraction = 1.0f;       // per tree, a random subset of this fraction of samples
   float leaf_bandwidth = 15.0f;       // mm, Gaussian sigma of the leaf mean shift
@@ -115,7 +116,15 @@ struct Forest {
 
 // Trains a forest. Throws Error on inconsistent input (no samples, bad context index, a
 // context unusable for the feature kind, wrong target count, non-finite targets).
-Forest train_forest(const ForestTrainSet& set, FeatureKind kind, const ForestTrainParams& params,
-                    const ForestProgress& progress = {}, ForestTrainStats* stats = nullptr);
+// With SplitFeatures::kMixed each candidate split is a depth difference with probability
+// params.mixed_depth_fraction, else a normal difference; the contexts must allow both.
+Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
+                    const ForestTrainParams& params, const ForestProgress& progress = {},
+                    ForestTrainStats* stats = nullptr);
+inline Forest train_forest(const ForestTrainSet& set, FeatureKind kind,
+                           const ForestTrainParams& params, const ForestProgress& progress = {},
+                           ForestTrainStats* stats = nullptr) {
+  return train_forest(set, split_features(kind), params, progress, stats);
+}
 
 }  // namespace palmtree::train

@@ -18,7 +18,7 @@
 namespace palmtree::train {
 
 struct PoseModel {
-  FeatureKind feature = FeatureKind::kNormalDifference;
+  SplitFeatures feature = SplitFeatures::kNormal;
   NormalMethod normal_method = NormalMethod::kPca;
   PcaNormalParams pca{};
   SegmentParams segment{};
@@ -65,7 +65,7 @@ class LoadedPoseModel {
 
 // ---- training --------------------------------------------------------------------------------
 struct PoseTrainConfig {
-  FeatureKind feature = FeatureKind::kNormalDifference;
+  SplitFeatures feature = SplitFeatures::kNormal;
   NormalMethod normal_method = NormalMethod::kPca;
   std::string normal_tree_path;  // .ptn used when normal_method == kTree
   FingerMode finger_mode = FingerMode::kProgressive;
