@@ -408,6 +408,16 @@ bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
 }
 
 PoseResult PosePipeline::estimate(const DepthView& depth, const std::uint8_t* mask) {
+  return run(depth, mask, nullptr);
+}
+
+PoseResult PosePipeline::estimate_given_palm(const DepthView& depth, const Joints& given,
+                                             const std::uint8_t* mask) {
+  return run(depth, mask, &given);
+}
+
+PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
+                             const Joints* given) {
   PoseResult r;
   for (auto& j : r.joints) j.setZero();  // Eigen does not zero on value-initialisation
   if (m_ == nullptr) return r;
@@ -427,15 +437,23 @@ PoseResult PosePipeline::estimate(const DepthView& depth, const std::uint8_t* ma
 
   auto t0 = Clock::now();
   JointEstimate wrist;
-  run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
-  if (!wrist.valid) wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
+  if (given != nullptr) {
+    wrist = {(*given)[kWrist], 1.f, true};
+  } else {
+    run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
+    if (!wrist.valid) wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
+  }
   r.joints[kWrist] = wrist.pos;
   r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
   r.stage_us[kStageWrist] = micros_since(t0);
 
   t0 = Clock::now();
   JointEstimate mcp[5];
-  run_mcp_stage(m.mcp, ctx, pts, n, wrist.pos, m.mcp_s, scratch_, mcp);
+  if (given != nullptr) {
+    for (int k = 0; k < 5; ++k) mcp[k] = {(*given)[finger_joint(k, 0)], 1.f, true};
+  } else {
+    run_mcp_stage(m.mcp, ctx, pts, n, wrist.pos, m.mcp_s, scratch_, mcp);
+  }
   r.stage_us[kStageMcp] = micros_since(t0);
 
   t0 = Clock::now();

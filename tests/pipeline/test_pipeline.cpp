@@ -5,6 +5,7 @@
 #include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -188,7 +189,39 @@ TEST_CASE("pipeline: the bundled default model loads and lands on held-out hands
     m.add(r.joints, f.joints, 0);
   }
   INFO("mean joint error " << m.mean_error_mm() << " mm");
-  // A regression guard for the bundled model (measured ~24 mm on 200 frames): a broken model,
+  // A regression guard for the bundled model (measured ~14 mm on 200 frames): a broken model,
   // loader or pipeline lands far off (the mean pose at the centroid is ~40 mm).
   CHECK(m.mean_error_mm() < 35.0);
+}
+
+TEST_CASE("pipeline: given the true palm, only the finger stages err", "[pipeline]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PosePipeline pipe;
+  REQUIRE(pipe.init(model.view(), 320, 240));
+  SynthGenerator gen(SynthConfig{}, 4711);
+  PoseMetrics full, given;
+  double mcp_err = 0;
+  int frames = 0;
+  for (int i = 0; i < 12; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult a = pipe.estimate(f.view());
+    const PoseResult b = pipe.estimate_given_palm(f.view(), f.joints);
+    if (!a.found || !b.found) continue;
+    ++frames;
+    full.add(a.joints, f.joints, 0);
+    given.add(b.joints, f.joints, 0);
+    CHECK(b.joints[kWrist] == f.joints[kWrist]);
+    for (int k = 0; k < 5; ++k)
+      mcp_err += (b.joints[finger_joint(k, 0)] - f.joints[finger_joint(k, 0)]).norm() / 5;
+  }
+  REQUIRE(frames >= 10);
+  mcp_err /= frames;
+  INFO("given palm: MCPs " << mcp_err << " mm (template fit), mean " << given.mean_error_mm()
+                           << " mm; full pipeline " << full.mean_error_mm() << " mm");
+  CHECK(mcp_err < 4.0);  // the template fitted to the true joints: its residual only
+  CHECK(given.mean_error_mm() < full.mean_error_mm());
+  // A frame without a hand finds none, given palm or not.
+  Frame empty = gen.render(0);
+  std::fill(empty.depth.begin(), empty.depth.end(), 0.0f);
+  CHECK_FALSE(pipe.estimate_given_palm(empty.view(), empty.joints).found);
 }

@@ -19,6 +19,7 @@ struct EvalArgs {
   float roll = -1.f;
   bool no_noise = false;
   bool oracle_mask = false;
+  bool oracle_palm = false;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -42,17 +43,17 @@ int run_eval(const EvalArgs& a) {
       pipe_w = f.width();
       pipe_h = f.height();
     }
-    PoseResult r;
+    std::vector<std::uint8_t> mask;
     if (a.oracle_mask) {
       if (f.labels.size() != f.depth.size())
         throw train::Error(f.source + ": --oracle-mask needs part labels (synthetic frames)");
-      std::vector<std::uint8_t> mask(f.depth.size());
+      mask.resize(f.depth.size());
       for (std::size_t p = 0; p < mask.size(); ++p)
         mask[p] = f.depth[p] > 0 && part::is_hand(f.labels[p]) ? 1 : 0;
-      r = pipe.estimate(f.view(), mask.data());
-    } else {
-      r = pipe.estimate(f.view());
     }
+    const std::uint8_t* m = a.oracle_mask ? mask.data() : nullptr;
+    const PoseResult r = a.oracle_palm ? pipe.estimate_given_palm(f.view(), f.joints, m)
+                                       : pipe.estimate(f.view(), m);
     if (!r.found) ++missed;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
   }
@@ -64,6 +65,8 @@ int run_eval(const EvalArgs& a) {
     j["no_hand_frames"] = missed;
     j["model"] = model_path;
     j["rotate_deg"] = a.rotate;
+    j["oracle_mask"] = a.oracle_mask;
+    j["oracle_palm"] = a.oracle_palm;
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {
@@ -86,6 +89,8 @@ Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed"
                 sub.add_option("--limit", a->limit, "At most this many frames");
                 sub.add_flag("--oracle-mask", a->oracle_mask,
                              "Diagnostic: use the renderer's hand labels instead of segmenting");
+                sub.add_flag("--oracle-palm", a->oracle_palm,
+                             "Diagnostic: the finger stages from the true wrist and MCPs");
                 sub.add_option("--model", a->model,
                                "Pose model (.ptm or .ptpm); default: models/default.ptm");
                 sub.add_option("--json", a->json, "Write the figures as JSON");

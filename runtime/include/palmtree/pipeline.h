@@ -247,9 +247,16 @@ class PosePipeline {
   bool init(const PoseModelView& model, int max_w, int max_h);
   // Estimates the pose. mask: optional hand mask (skips segmentation). Never allocates.
   PoseResult estimate(const DepthView& depth, const std::uint8_t* mask = nullptr);
+  // Diagnostic: the finger stages only, from a given wrist and MCPs (joints 0, 1, 5, 9, 13 and
+  // 17 of `given`, e.g. the ground truth): the palm template is fitted to them as to the
+  // stages' estimates (all weights 1) and the fingers follow. The wrist and MCP stages do not
+  // run. Measures how much of the error is the fingers' own. Never allocates.
+  PoseResult estimate_given_palm(const DepthView& depth, const Joints& given,
+                                 const std::uint8_t* mask = nullptr);
   const FramePrep& prep() const { return prep_; }
 
  private:
+  PoseResult run(const DepthView& depth, const std::uint8_t* mask, const Joints* given);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;
