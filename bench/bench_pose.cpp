@@ -71,7 +71,8 @@ int main(int argc, char** argv) {
   std::vector<Row> rows;
   std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
   if (models.empty()) {
-    for (SplitFeatures kind : {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed}) {
+    for (SplitFeatures kind :
+         {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed}) {
       PoseTrainConfig cfg;
       cfg.feature = kind;
       cfg.forest.num_trees = trees;

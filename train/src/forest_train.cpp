@@ -582,10 +582,10 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
   if (params.candidate_features < 1) throw Error("train_forest: candidate_features must be >= 1");
   if (!(params.leaf_bandwidth > 0.0f)) throw Error("train_forest: leaf_bandwidth must be > 0");
   for (std::size_t c = 0; c < set.contexts.size(); ++c) {
-    const bool normal_ok = kind == SplitFeatures::kDepth ||
-                           set.contexts[c].ok(FeatureKind::kNormalDifference);
-    const bool depth_ok = kind == SplitFeatures::kNormal ||
-                          set.contexts[c].ok(FeatureKind::kDepthDifference);
+    const bool normal_ok =
+        kind == SplitFeatures::kDepth || set.contexts[c].ok(FeatureKind::kNormalDifference);
+    const bool depth_ok =
+        kind == SplitFeatures::kNormal || set.contexts[c].ok(FeatureKind::kDepthDifference);
     if (!normal_ok || !depth_ok) {
       throw Error("train_forest: context " + std::to_string(c) + " unusable for the " +
                   split_features_name(kind) + " features");
