@@ -189,7 +189,7 @@ TEST_CASE("pipeline: the bundled default model loads and lands on held-out hands
     m.add(r.joints, f.joints, 0);
   }
   INFO("mean joint error " << m.mean_error_mm() << " mm");
-  // A regression guard for the bundled model (measured ~14 mm on 200 frames): a broken model,
+  // A regression guard for the bundled model (measured ~20 mm on 200 frames): a broken model,
   // loader or pipeline lands far off (the mean pose at the centroid is ~40 mm).
   CHECK(m.mean_error_mm() < 35.0);
 }
