@@ -372,14 +372,48 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
                   palmtree::train::Error);
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(b1.data(), b1.size() - 1),
                   palmtree::train::Error);
-  // A right-child index pointing backwards (node 0 is a split: its `right` field at 24 + 4*(T+1) +
-  // 28).
+  // A right-child index pointing backwards (node 0 is a split: its kind byte, 7 f32, then its
+  // `right` field at 24 + 4*(T+1) + 29).
   bad = b1;
   const std::size_t node0 = 24 + 4 * (f1.num_trees() + 1);
   REQUIRE(f1.nodes[0].kind != palmtree::kLeafNode);
-  bad[node0 + 28] = 0;
-  bad[node0 + 29] = bad[node0 + 30] = bad[node0 + 31] = 0;
+  bad[node0 + 29] = 0;
+  bad[node0 + 30] = bad[node0 + 31] = bad[node0 + 32] = 0;
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
+  // Version 2 stores a leaf in 5 bytes and a split in 33.
+  std::size_t leaves = 0;
+  for (const auto& n : f1.nodes) leaves += n.is_leaf() ? 1 : 0;
+  CHECK(b1.size() == node0 + 5 * leaves + 33 * (f1.nodes.size() - leaves) + 16 * f1.leaves.size());
+  // A leaf's kind byte turned into a split kind: the nodes no longer fit the header's counts.
+  std::size_t at = node0, first_leaf = 0;
+  while (!f1.nodes[first_leaf].is_leaf()) {
+    at += 33;
+    ++first_leaf;
+  }
+  bad = b1;
+  bad[at] = static_cast<std::uint8_t>(FeatureKind::kNormalDifference);
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
+  // Version 1 blobs (36 bytes per node, written before 14 Dec 2026) still load, to the same nodes.
+  std::vector<std::uint8_t> v1(b1.begin(), b1.begin() + static_cast<std::ptrdiff_t>(node0));
+  v1[4] = 1;
+  const auto put = [&v1](const void* p, std::size_t n) {
+    const auto* c = static_cast<const std::uint8_t*>(p);
+    v1.insert(v1.end(), c, c + n);
+  };
+  for (const auto& n : f1.nodes) {
+    put(n.delta1, 12);
+    put(n.delta2, 12);
+    put(&n.threshold, 4);
+    put(&n.right, 4);
+    const std::uint32_t kind = n.kind;
+    put(&kind, 4);
+  }
+  put(f1.leaves.data(), 16 * f1.leaves.size());
+  const palmtree::train::Forest old = palmtree::train::Forest::deserialize(v1.data(), v1.size());
+  CHECK(old.serialize() == b1);
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(v1.data(), v1.size() - 16),
                   palmtree::train::Error);
 
   // Depth difference forests train too.

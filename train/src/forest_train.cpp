@@ -450,9 +450,17 @@ struct Reader {
     std::memcpy(&f, &v, 4);
     return f;
   }
+  std::uint8_t u8() {
+    if (left < 1) throw Error("forest blob: truncated");
+    --left;
+    return *p++;
+  }
 };
 
-constexpr std::uint32_t kBlobVersion = 1;
+// Version 1 stored every node as 36 bytes; version 2 (written since 14 Dec 2026) stores a
+// leaf as its kind byte and leaf index (5 bytes) and a split as its kind byte, 7 f32 and the
+// right child (33 bytes): about 40 % less for a forest, the same nodes once read back.
+constexpr std::uint32_t kBlobVersion = 2;
 
 }  // namespace
 
@@ -485,7 +493,7 @@ ForestView Forest::view() const {
 
 std::vector<std::uint8_t> Forest::serialize() const {
   std::vector<std::uint8_t> b;
-  b.reserve(28 + 4 * tree_begin.size() + 36 * nodes.size() + 16 * leaves.size());
+  b.reserve(24 + 4 * tree_begin.size() + 33 * nodes.size() + 16 * leaves.size());
   for (char c : {'P', 'T', 'F', 'R'}) b.push_back(static_cast<std::uint8_t>(c));
   put_u32(b, kBlobVersion);
   put_u32(b, num_trees());
@@ -494,11 +502,13 @@ std::vector<std::uint8_t> Forest::serialize() const {
   put_u32(b, num_joints);
   for (std::uint32_t t : tree_begin) put_u32(b, t);
   for (const ForestNode& n : nodes) {
-    for (float f : n.delta1) put_f32(b, f);
-    for (float f : n.delta2) put_f32(b, f);
-    put_f32(b, n.threshold);
+    b.push_back(n.kind);
+    if (!n.is_leaf()) {
+      for (float f : n.delta1) put_f32(b, f);
+      for (float f : n.delta2) put_f32(b, f);
+      put_f32(b, n.threshold);
+    }
     put_u32(b, n.right);
-    put_u32(b, n.kind);
   }
   for (const LeafVote& l : leaves) {
     for (float f : l.offset) put_f32(b, f);
@@ -513,26 +523,39 @@ Forest Forest::deserialize(const std::uint8_t* data, std::size_t size) {
   }
   Reader r{data + 4, size - 4};
   const std::uint32_t version = r.u32();
-  if (version != kBlobVersion)
+  if (version != 1 && version != kBlobVersion)
     throw Error("forest blob: unsupported version " + std::to_string(version));
   const std::uint32_t nt = r.u32(), nn = r.u32(), nl = r.u32(), nj = r.u32();
   if (nt == 0 || nj == 0 || nj > 64) throw Error("forest blob: bad tree or joint count");
-  const std::uint64_t need = 4ull * (nt + 1) + 36ull * nn + 16ull * nl * nj;
-  if (need != r.left) throw Error("forest blob: size does not match its header");
+  const std::uint64_t votes = 16ull * nl * nj;
+  const std::uint64_t fixed = 4ull * (nt + 1) + votes;
+  if (version == 1 ? fixed + 36ull * nn != r.left
+                   : fixed + 5ull * nn > r.left || fixed + 33ull * nn < r.left)
+    throw Error("forest blob: size does not match its header");
   Forest f;
   f.num_joints = nj;
   f.tree_begin.resize(nt + 1);
   for (auto& t : f.tree_begin) t = r.u32();
   f.nodes.resize(nn);
   for (ForestNode& n : f.nodes) {
-    for (float& x : n.delta1) x = r.f32();
-    for (float& x : n.delta2) x = r.f32();
-    n.threshold = r.f32();
+    n = ForestNode{};
+    if (version == 1) {
+      for (float& x : n.delta1) x = r.f32();
+      for (float& x : n.delta2) x = r.f32();
+      n.threshold = r.f32();
+      n.right = r.u32();
+      n.kind = static_cast<std::uint8_t>(r.u32() & 0xFF);
+      continue;
+    }
+    n.kind = r.u8();
+    if (!n.is_leaf()) {
+      for (float& x : n.delta1) x = r.f32();
+      for (float& x : n.delta2) x = r.f32();
+      n.threshold = r.f32();
+    }
     n.right = r.u32();
-    const std::uint32_t kp = r.u32();
-    n.kind = static_cast<std::uint8_t>(kp & 0xFF);
-    n.pad[0] = n.pad[1] = n.pad[2] = 0;
   }
+  if (r.left != votes) throw Error("forest blob: size does not match its nodes");
   f.leaves.resize(static_cast<std::size_t>(nl) * nj);
   for (LeafVote& l : f.leaves) {
     for (float& x : l.offset) x = r.f32();
