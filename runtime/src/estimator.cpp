@@ -25,19 +25,6 @@ double seconds_now() {
 
 constexpr int kMcpJoints = 5;
 
-std::uint32_t max_trees(const PoseModelView& m) {
-  std::uint32_t t = std::max(m.wrist.num_trees(), m.mcp.num_trees());
-  for (int k = 0; k < kNumFingers; ++k)
-    t = std::max({t, m.pip[k].num_trees(), m.dip[k].num_trees(), m.tip[k].num_trees(),
-                  m.finger[k].num_trees()});
-  return t;
-}
-
-int max_budget(const PoseModelView& m) {
-  return std::max({m.wrist_s.max_points, m.mcp_s.max_points, m.pip_s.max_points, m.dip_s.max_points,
-                   m.tip_s.max_points, m.finger_s.max_points, 1});
-}
-
 bool intrinsics_ok(const Intrinsics& K) {
   return std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy) &&
          K.fx > 0.f && K.fy > 0.f && K.width > 0 && K.height > 0;
@@ -162,8 +149,8 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
     // counting one in bytes_needed) or the heap.
     ArenaScope scope(arena_mem != nullptr ? &arena : current_arena());
     cfg_ = cfg;
-    budget_ = max_budget(model);
-    trees_ = static_cast<int>(max_trees(model));
+    budget_ = model.max_points();
+    trees_ = static_cast<int>(model.max_trees());
     const bool across = cfg.parallelism == Parallelism::kAcrossFrames;
     num_lanes_ = across ? (cfg.slots > 0 ? cfg.slots : cfg.threads) : 1;
     parts_ = across ? 1 : cfg.threads;
@@ -342,7 +329,12 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
   r.stage_us[kStageMcp] = micros_since(t0);
 
   t0 = Clock::now();
-  const PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  if (m.has_refine()) {
+    palm = refine_palm(m, ctx, pts, n, palm, lane.scratch, wrist, mcp);
+    r.joints[kWrist] = wrist.pos;
+    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  }
   for (int k = 0; k < kNumFingers; ++k) {
     r.joints[finger_joint(k, 0)] = palm.mcp[k];
     r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;

@@ -310,7 +310,8 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
       return fail("model field %s (forest): %s (index %u)", label, bare(why), where);
     if (!present) {
       if (required)
-        return fail("model field %s: forest missing (required by the finger mode)", label);
+        return fail("model field %s: forest missing (the finger mode or the refinement needs it)",
+                    label);
       *stage = StageForest{};
       return true;
     }
@@ -328,6 +329,22 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
     if (!map(dips->Get(u), &v.dip[k], "dip", k, 1, progressive)) return false;
     if (!map(tips->Get(u), &v.tip[k], "tip", k, 1, progressive)) return false;
     if (!map(fingers->Get(u), &v.finger[k], "finger", k, 3, !progressive)) return false;
+  }
+  // Palm refinement: absent (older files, or trained without it), or 6 forests and settings.
+  if (const auto* refine = m->refine()) {
+    if (refine->size() != 6)
+      return fail("model field refine: not 6 forests (the wrist and the 5 MCPs)");
+    if (m->refine_settings() == nullptr)
+      return fail("model field refine_settings: missing (required by refine)");
+    v.refine_s = settings(*m->refine_settings());
+    if (!settings_ok(v.refine_s))
+      return fail(
+          "model field refine_settings: max_points not in [1, 65536], bandwidth_mm not in "
+          "[0.01, 1000] or radius_mm not in [0, 1000]");
+    for (int j = 0; j < 6; ++j)
+      if (!map(refine->Get(static_cast<flatbuffers::uoffset_t>(j)),
+               &v.refine[static_cast<std::size_t>(j)], "refine", j, 1, true))
+        return false;
   }
 
   const auto* nt = m->normal_tree();

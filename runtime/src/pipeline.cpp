@@ -16,19 +16,6 @@ float micros_since(Clock::time_point t0) {
 
 bool forest_ok(const StageForest& f, std::uint32_t joints) { return f.validate(joints); }
 
-std::uint32_t max_trees(const PoseModelView& m) {
-  std::uint32_t t = std::max(m.wrist.num_trees(), m.mcp.num_trees());
-  for (int k = 0; k < kNumFingers; ++k)
-    t = std::max({t, m.pip[k].num_trees(), m.dip[k].num_trees(), m.tip[k].num_trees(),
-                  m.finger[k].num_trees()});
-  return t;
-}
-
-int max_budget(const PoseModelView& m) {
-  return std::max({m.wrist_s.max_points, m.mcp_s.max_points, m.pip_s.max_points, m.dip_s.max_points,
-                   m.tip_s.max_points, m.finger_s.max_points, 1});
-}
-
 bool finite3(const Eigen::Vector3f& v) { return v.allFinite(); }
 
 // Mean-shifts the votes of each joint of the forest.
@@ -73,8 +60,26 @@ bool StageForest::validate(std::uint32_t joints) const {
          tree.validate();
 }
 
+std::uint32_t PoseModelView::max_trees() const {
+  std::uint32_t t = std::max(wrist.num_trees(), mcp.num_trees());
+  for (int k = 0; k < kNumFingers; ++k)
+    t = std::max(
+        {t, pip[k].num_trees(), dip[k].num_trees(), tip[k].num_trees(), finger[k].num_trees()});
+  for (const StageForest& f : refine) t = std::max(t, f.num_trees());
+  return t;
+}
+
+int PoseModelView::max_points() const {
+  return std::max({wrist_s.max_points, mcp_s.max_points, pip_s.max_points, dip_s.max_points,
+                   tip_s.max_points, finger_s.max_points, has_refine() ? refine_s.max_points : 1,
+                   1});
+}
+
 bool PoseModelView::validate() const {
   if (!forest_ok(wrist, 1) || !forest_ok(mcp, 5)) return false;
+  // Refinement: all six forests or none.
+  for (const StageForest& f : refine)
+    if (has_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
   for (int k = 0; k < kNumFingers; ++k) {
     if (finger_mode == FingerMode::kProgressive) {
       if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
@@ -90,7 +95,7 @@ bool PoseModelView::validate() const {
   if (normal_method == NormalMethod::kTree &&
       (normal_tree == nullptr || !verify_normal_tree(normal_tree, normal_tree_bytes).ok()))
     return false;
-  const StageSettings* all[] = {&wrist_s, &pip_s, &mcp_s, &dip_s, &tip_s, &finger_s};
+  const StageSettings* all[] = {&wrist_s, &pip_s, &mcp_s, &dip_s, &tip_s, &finger_s, &refine_s};
   for (const StageSettings* s : all)
     if (s->max_points < 1 || s->max_points > (1 << 16) || !(s->bandwidth_mm > 0.f) ||
         !(s->radius_mm >= 0.f))
@@ -227,12 +232,26 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const Jo
     fit.t = wrist - fit.R * m.palm_template[0];
   }
   for (int k = 0; k < 5; ++k) out.mcp[k] = fit.apply(m.palm_template[k + 1]);
-  const Eigen::Vector3f fitted_wrist = fit.apply(m.palm_template[0]);
-  out.frame = palm_frame(fitted_wrist, out.mcp[kMiddle], fit.R.col(2));
+  out.wrist = fit.apply(m.palm_template[0]);
+  out.frame = palm_frame(out.wrist, out.mcp[kMiddle], fit.R.col(2));
   out.frame.valid = out.frame.valid && fit.valid;
   out.scale = fit.s;
   out.rms = fit.rms;
   return out;
+}
+
+PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                     const PalmPose& palm, StageScratch& sc, JointEstimate& wrist,
+                     JointEstimate* mcp) {
+  JointEstimate e;
+  run_shared_frame_stage(m.refine[0], ctx, pts, n, palm.wrist, palm.frame.R, m.refine_s, sc, &e);
+  if (e.valid) wrist = e;
+  for (int k = 0; k < kNumFingers; ++k) {
+    const Eigen::Matrix3f R = pip_frame(palm.frame.R, m.finger_angle[k]).R;
+    run_shared_frame_stage(m.refine[1 + k], ctx, pts, n, palm.mcp[k], R, m.refine_s, sc, &e);
+    if (e.valid) mcp[k] = e;
+  }
+  return fit_palm(m, wrist.pos, mcp);
 }
 
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
@@ -401,8 +420,8 @@ bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
   m_ = nullptr;
   if (!model.validate()) return false;
   if (!prep_.init(max_w, max_h, model)) return false;
-  const int budget = max_budget(model);
-  scratch_.reserve(5, budget * static_cast<int>(max_trees(model)), budget);
+  const int budget = model.max_points();
+  scratch_.reserve(5, budget * static_cast<int>(model.max_trees()), budget);
   m_ = &model;
   return true;
 }
@@ -457,7 +476,12 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   r.stage_us[kStageMcp] = micros_since(t0);
 
   t0 = Clock::now();
-  const PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  if (m.has_refine() && given == nullptr) {
+    palm = refine_palm(m, ctx, pts, n, palm, scratch_, wrist, mcp);
+    r.joints[kWrist] = wrist.pos;
+    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  }
   for (int k = 0; k < 5; ++k) {
     r.joints[finger_joint(k, 0)] = palm.mcp[k];
     r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;

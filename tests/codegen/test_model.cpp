@@ -74,6 +74,12 @@ TEST_CASE("model: round trip keeps every field and forest", "[codegen]") {
     for (int l = 0; l < 3; ++l) CHECK(v.fallback[k][l] == p.fallback[k][l]);
   }
   CHECK(v.pip_lateral_limit == p.pip_lateral_limit);
+  CHECK(v.has_refine() == (p.refine[0].num_trees() > 0));
+  if (v.has_refine()) {
+    CHECK(v.refine_s.max_points == p.refine_s.max_points);
+    CHECK(v.refine_s.bandwidth_mm == p.refine_s.bandwidth_mm);
+    CHECK(v.refine_s.radius_mm == p.refine_s.radius_mm);
+  }
   CHECK(std::string(m.info(), m.info_bytes()) == p.info);
   // The forests are the flattener's arrays, byte for byte, mapped in place.
   const FlatPoseModel flat(p);
@@ -134,6 +140,43 @@ TEST_CASE("model: the flattened model gives the trained model's poses (bound 0 m
   CHECK(c.found_mismatch == 0);
   CHECK(c.max_move_mm == 0.f);
   CHECK(c.within(0.f));
+}
+
+TEST_CASE("model: the palm refinement is written, loaded and run only when the model has it",
+          "[codegen]") {
+  const std::vector<std::uint8_t> bytes = trained().model().serialize();
+  PoseModel p = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+  for (Forest& f : p.refine) f = Forest{};
+  const AlignedVector<std::uint8_t> none = write_ptm(p, FlatPoseModel(p));
+  Model a;
+  REQUIRE(a.load(none.data(), none.size()));
+  CHECK_FALSE(a.view().has_refine());
+  // Any six one-joint forests stand in for a refinement here: the wrist's and the tips'.
+  p.refine[0] = p.wrist;
+  for (int k = 0; k < 5; ++k) p.refine[static_cast<std::size_t>(1 + k)] = p.tip[k];
+  p.refine_s = StageSettings{80, 9.f, 28.f};
+  const FlatPoseModel flat(p);
+  const AlignedVector<std::uint8_t> img = write_ptm(p, flat);
+  CHECK(img.size() > none.size());
+  Model b;
+  INFO(b.error());
+  REQUIRE(b.load(img.data(), img.size()));
+  const PoseModelView& v = b.view();
+  REQUIRE(v.has_refine());
+  CHECK(v.refine_s.max_points == 80);
+  CHECK(v.refine_s.bandwidth_mm == 9.f);
+  CHECK(v.refine_s.radius_mm == 28.f);
+  for (int j = 0; j < 6; ++j) {
+    REQUIRE(v.refine[static_cast<std::size_t>(j)].flat != nullptr);
+    CHECK(v.refine[static_cast<std::size_t>(j)].flat->num_nodes ==
+          p.refine[static_cast<std::size_t>(j)].nodes.size());
+  }
+  // The loaded refinement runs as the trained one does, and it changes the palm.
+  const PoseComparison same = compare_pipelines(p.view(), v, 6, 19);
+  CHECK(same.found >= 4);
+  CHECK(same.within(0.f));
+  const PoseComparison other = compare_pipelines(a.view(), v, 6, 19);
+  CHECK(other.max_move_mm > 0.f);
 }
 
 TEST_CASE("model: the bundled .ptm models load and match their .ptpm", "[codegen]") {

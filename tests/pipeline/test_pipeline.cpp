@@ -1,3 +1,4 @@
+#include <palmtree/crc32c.h>
 #include <palmtree/pipeline.h>
 #include <palmtree/train/frame_ops.h>
 #include <palmtree/train/metrics.h>
@@ -8,7 +9,9 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <memory>
+#include <string>
 
 using namespace palmtree;
 using namespace palmtree::train;
@@ -224,4 +227,90 @@ TEST_CASE("pipeline: given the true palm, only the finger stages err", "[pipelin
   Frame empty = gen.render(0);
   std::fill(empty.depth.begin(), empty.depth.end(), 0.0f);
   CHECK_FALSE(pipe.estimate_given_palm(empty.view(), empty.joints).found);
+}
+
+TEST_CASE("pipeline: the palm refinement trains, round-trips and is optional", "[pipeline]") {
+  const LoadedPoseModel& model = tiny_model();
+  const PoseModel& m = model.model();
+  for (const Forest& f : m.refine) {
+    CHECK(f.num_trees() == 1);
+    CHECK(f.num_joints == 1);
+  }
+  REQUIRE(model.view().has_refine());
+  // On its training frames the refinement moves the MCPs closer than the first fit.
+  const std::string& info = m.info;
+  const std::size_t errors = info.find("\"train_error_mm\":");
+  REQUIRE(errors != std::string::npos);
+  const auto number_after = [&info, errors](const std::string& key) {
+    const std::size_t at = info.find("\"" + key + "\":", errors);
+    REQUIRE(at != std::string::npos);
+    return std::stod(info.substr(at + key.size() + 3));
+  };
+  CHECK(number_after("refine") < number_after("mcp"));
+
+  // The file keeps the refinement.
+  const std::vector<std::uint8_t> bytes = m.serialize();
+  const PoseModel back = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+  CHECK(back.refine[3].serialize() == m.refine[3].serialize());
+  CHECK(back.refine_s.radius_mm == m.refine_s.radius_mm);
+
+  // Without it (a model trained with --no-refine, or before it existed) the pipeline runs the
+  // other stages alone, and the wrist is the wrist stage's own.
+  PoseModel plain = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+  for (Forest& f : plain.refine) f = Forest{};
+  const LoadedPoseModel without(std::move(plain));
+  REQUIRE_FALSE(without.view().has_refine());
+  PosePipeline a, b;
+  REQUIRE(a.init(model.view(), 320, 240));
+  REQUIRE(b.init(without.view(), 320, 240));
+  SynthGenerator gen(narrow_views(), 999);
+  int moved = 0, frames = 0;
+  for (int i = 0; i < 6; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult ra = a.estimate(f.view()), rb = b.estimate(f.view());
+    if (!ra.found || !rb.found) continue;
+    ++frames;
+    for (int k = 0; k < 5; ++k)
+      moved += (ra.joints[finger_joint(k, 0)] - rb.joints[finger_joint(k, 0)]).norm() > 0.01f;
+  }
+  REQUIRE(frames >= 4);
+  CHECK(moved > 0);
+
+  // All six forests or none: a view missing one does not validate.
+  PoseModelView partial = model.view();
+  partial.refine[4] = StageForest{};
+  CHECK_FALSE(partial.validate());
+  PoseModelView wrong = model.view();
+  wrong.refine[2] = wrong.mcp;  // 5 joints where the stage needs 1
+  CHECK_FALSE(wrong.validate());
+}
+
+TEST_CASE("pipeline: version 1 pose model files (before the refinement) still load", "[pipeline]") {
+  // A version 1 file is a version 2 one without refine_settings (12 bytes after the six stage
+  // settings) and without the six refine forest blobs (before the normal tree and info blobs).
+  const std::vector<std::uint8_t> v2 = tiny_model().model().serialize();
+  PoseModel m = PoseModel::deserialize(v2.data(), v2.size(), "mem");
+  for (Forest& f : m.refine) f = Forest{};
+  std::vector<std::uint8_t> v1 = m.serialize();
+  const std::size_t tail = 4 + m.normal_tree.size() + 4 + m.info.size();
+  const std::size_t forests_end = v1.size() - tail;
+  v1.erase(v1.begin() + static_cast<std::ptrdiff_t>(forests_end - 24),
+           v1.begin() + static_cast<std::ptrdiff_t>(forests_end));
+  const std::size_t settings = 20 + 3 + 12 + 7 * 4 + 4 + 1 + 4;  // header, enums, pca, segment
+  v1.erase(v1.begin() + static_cast<std::ptrdiff_t>(settings + 6 * 12),
+           v1.begin() + static_cast<std::ptrdiff_t>(settings + 7 * 12));
+  const std::uint32_t version = 1;
+  const std::uint64_t len = v1.size();
+  std::memcpy(v1.data() + 4, &version, 4);
+  std::memcpy(v1.data() + 8, &len, 8);
+  const std::uint32_t crc = crc32c(v1.data() + 20, v1.size() - 20);
+  std::memcpy(v1.data() + 16, &crc, 4);
+  const PoseModel old = PoseModel::deserialize(v1.data(), v1.size(), "v1.ptpm");
+  CHECK(old.serialize() == m.serialize());  // read back, it is the same model
+  CHECK(old.refine[0].num_trees() == 0);
+  // Version 3 is not one this build knows.
+  std::vector<std::uint8_t> v3 = m.serialize();
+  v3[4] = 3;
+  CHECK_THROWS_WITH(PoseModel::deserialize(v3.data(), v3.size(), "v3.ptpm"),
+                    Catch::Contains("v3.ptpm") && Catch::Contains("version 3"));
 }

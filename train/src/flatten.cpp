@@ -239,6 +239,8 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
     one(m.tip[k], tip_[k], view_.tip[k], "tip" + d);
     one(m.finger[k], finger_[k], view_.finger[k], "finger" + d);
   }
+  for (int j = 0; j < 6; ++j)
+    one(m.refine[j], refine_[j], view_.refine[j], "refine" + std::to_string(j));
 }
 
 namespace {
@@ -287,6 +289,14 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
   }
   const auto pipv = b.CreateVector(pip), dipv = b.CreateVector(dip), tipv = b.CreateVector(tip),
              fingerv = b.CreateVector(finger);
+  // The refinement's fields only when the model has it (a model without it: the same bytes as
+  // before the fields existed).
+  flatbuffers::Offset<flatbuffers::Vector<flatbuffers::Offset<fb::Forest>>> refinev = 0;
+  if (flat.refine(0) != nullptr) {
+    std::vector<flatbuffers::Offset<fb::Forest>> refine;
+    for (int j = 0; j < 6; ++j) refine.push_back(write_forest(b, flat.refine(j)));
+    refinev = b.CreateVector(refine);
+  }
   flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
   if (!m.normal_tree.empty()) {
     b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
@@ -306,13 +316,14 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
                               s.min_pixels, s.trim_forearm, s.hand_length, s.end_slice,
                               s.border_margin);
   const fb::StageSettings ws = settings(m.wrist_s), ms = settings(m.mcp_s), ps = settings(m.pip_s),
-                          ds = settings(m.dip_s), ts = settings(m.tip_s), fs = settings(m.finger_s);
+                          ds = settings(m.dip_s), ts = settings(m.tip_s), fs = settings(m.finger_s),
+                          rs = settings(m.refine_s);
   const fb::CameraIntrinsics cam(K.fx, K.fy, K.cx, K.cy, K.width, K.height);
   const auto root = fb::CreateModel(
       b, ptm::kSchemaVersion, static_cast<std::uint8_t>(m.feature),
       static_cast<std::uint8_t>(m.normal_method), static_cast<std::uint8_t>(m.finger_mode), &pca,
       &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
-      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info);
+      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info, refinev.IsNull() ? nullptr : &rs, refinev);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

@@ -10,7 +10,9 @@ namespace palmtree::train {
 namespace {
 
 constexpr char kMagic[4] = {'P', 'T', 'P', 'M'};
-constexpr std::uint32_t kVersion = 1;
+// Version 2 (14 Dec 2026) adds the palm refinement: refine_settings after finger_settings and
+// six refine forests after the finger forests. Version 1 files load with no refinement.
+constexpr std::uint32_t kVersion = 2;
 constexpr std::size_t kHeader = 20;  // magic, version, u64 length, u32 crc
 constexpr std::uint32_t kMaxBlob = 1u << 30;
 
@@ -129,6 +131,7 @@ std::size_t PoseModel::total_nodes() const {
   std::size_t n = wrist.nodes.size() + mcp.nodes.size();
   for (int k = 0; k < 5; ++k)
     n += pip[k].nodes.size() + dip[k].nodes.size() + tip[k].nodes.size() + finger[k].nodes.size();
+  for (const Forest& f : refine) n += f.nodes.size();
   return n;
 }
 
@@ -151,7 +154,7 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
   w.u32(static_cast<std::uint32_t>(s.min_pixels));
   w.u8(s.trim_forearm ? 1 : 0);
   w.u32(static_cast<std::uint32_t>(s.border_margin));
-  for (const StageSettings* st : {&wrist_s, &mcp_s, &pip_s, &dip_s, &tip_s, &finger_s})
+  for (const StageSettings* st : {&wrist_s, &mcp_s, &pip_s, &dip_s, &tip_s, &finger_s, &refine_s})
     w.settings(*st);
   for (const auto& t : palm_template) w.vec3(t);
   for (float a : finger_angle) w.f32(a);
@@ -166,6 +169,7 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
     write_forest(w, tip[k]);
     write_forest(w, finger[k]);
   }
+  for (const Forest& f : refine) write_forest(w, f);
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
   const std::uint64_t len = w.out.size();
@@ -185,7 +189,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   std::memcpy(&version, data + 4, 4);
   std::memcpy(&len, data + 8, 8);
   std::memcpy(&crc, data + 16, 4);
-  if (version != kVersion)
+  if (version != 1 && version != kVersion)
     throw Error(name + ": unsupported pose model version " + std::to_string(version));
   if (len != size)
     throw Error(name + ": length field says " + std::to_string(len) + " bytes, file has " +
@@ -222,6 +226,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   m.dip_s = r.settings("dip_settings");
   m.tip_s = r.settings("tip_settings");
   m.finger_s = r.settings("finger_settings");
+  if (version >= 2) m.refine_s = r.settings("refine_settings");
   for (auto& t : m.palm_template) t = r.vec3("palm_template", 500.f);
   for (float& a : m.finger_angle) a = r.f32("finger_angle", -7.f, 7.f);
   for (auto& f : m.fallback)
@@ -235,6 +240,8 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
     m.tip[k] = read_forest(r, name, "tip_forest");
     m.finger[k] = read_forest(r, name, "finger_forest");
   }
+  if (version >= 2)
+    for (Forest& f : m.refine) f = read_forest(r, name, "refine_forest");
   m.normal_tree = r.blob("normal_tree");
   const auto info = r.blob("info");
   m.info.assign(info.begin(), info.end());
@@ -288,6 +295,9 @@ PoseModelView PoseModel::view() const {
   v.dip_s = p.dip_s;
   v.tip_s = p.tip_s;
   v.finger_s = p.finger_s;
+  for (int j = 0; j < 6; ++j)
+    if (p.refine[j].num_trees()) v.refine[j] = p.refine[j].view();
+  v.refine_s = p.refine_s;
   return v;
 }
 

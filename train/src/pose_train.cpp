@@ -375,11 +375,22 @@ PoseModel Trainer::run() {
     m_.mcp = train_stage("mcp", set, 2);
   }
   std::vector<PalmPose> palm(F);
+  std::vector<std::array<JointEstimate, 5>> mcp_est(F);
+  // Mean MCP error of the palms on the training frames (after the fit, as the fingers see it).
+  auto palm_error = [&](const char* key, const std::string& what) {
+    double err = 0;
+    for (std::size_t i = 0; i < F; ++i)
+      for (int k = 0; k < 5; ++k)
+        err += (palm[i].mcp[k] - frames_[i].gt[finger_joint(k, 0)]).norm();
+    info_["train_error_mm"][key] = err / (5.0 * static_cast<double>(F));
+    say(what + ": mean MCP error on the training frames " + std::to_string(err / (5.0 * F)) +
+        " mm");
+  };
   {
     const PoseModelView v = view();
     parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
       frames_[i].points(pts_buf[t]);
-      JointEstimate e[5];
+      JointEstimate* e = mcp_est[i].data();
       run_mcp_stage(v.mcp, frames_[i].context(), pts_buf[t].data(),
                     static_cast<int>(pts_buf[t].size()), wrist[i], v.mcp_s, scratch[t], e);
       if (!est) {
@@ -387,13 +398,44 @@ PoseModel Trainer::run() {
       }
       palm[i] = fit_palm(v, wrist[i], e);
     });
-    double err = 0;
-    for (std::size_t i = 0; i < F; ++i)
-      for (int k = 0; k < 5; ++k)
-        err += (palm[i].mcp[k] - frames_[i].gt[finger_joint(k, 0)]).norm();
-    info_["train_error_mm"]["mcp"] = err / (5.0 * static_cast<double>(F));
-    say("mcp (palm fit): mean error on the training frames " + std::to_string(err / (5.0 * F)) +
-        " mm");
+    palm_error("mcp", "mcp (palm fit)");
+  }
+  auto finger_name = [](int k) {
+    const std::string j = kJointNames[finger_joint(k, 0)];
+    return j.substr(0, j.find('_'));
+  };
+
+  // --- palm refinement: the wrist and each MCP again, near their fitted positions ---
+  if (cfg_.refine_palm) {
+    for (int j = 0; j < 6; ++j) {
+      const std::string name =
+          j == 0 ? std::string("wrist_refine") : finger_name(j - 1) + "_refine";
+      const int target = j == 0 ? kWrist : finger_joint(j - 1, 0);
+      ForestTrainSet set = build(
+          name, 1, 200 + j,
+          [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+            const PalmPose& pa = palm[i];
+            const Eigen::Vector3f centre = j == 0 ? pa.wrist : pa.mcp[j - 1];
+            const Eigen::Matrix3f R =
+                j == 0 ? pa.frame.R : pip_frame(pa.frame.R, m_.finger_angle[j - 1]).R;
+            std::vector<int> idx;
+            sample_points(pts, PointFilter::kAll, centre, m_.refine_s.radius_mm,
+                          cfg_.finger_samples, rng, idx);
+            for (int q : idx) push(p, pts[q], R, {frames_[i].gt[target]});
+          });
+      m_.refine[j] = train_stage(name, set, 200 + j);
+    }
+    const PoseModelView v = view();
+    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+      frames_[i].points(pts_buf[t]);
+      JointEstimate w{wrist[i], 1.f, true};
+      std::array<JointEstimate, 5> e = mcp_est[i];
+      const PalmPose refined =
+          refine_palm(v, frames_[i].context(), pts_buf[t].data(),
+                      static_cast<int>(pts_buf[t].size()), palm[i], scratch[t], w, e.data());
+      if (est) palm[i] = refined;
+    });
+    palm_error("refine", "palm refinement");
   }
 
   // --- fingers ---
@@ -408,9 +450,7 @@ PoseModel Trainer::run() {
   };
   const char* level_name[4] = {"mcp", "pip", "dip", "tip"};
   for (int k = 0; k < 5; ++k) {
-    const std::string fname =
-        std::string(kJointNames[finger_joint(k, 0)])
-            .substr(0, std::string(kJointNames[finger_joint(k, 0)]).find('_'));
+    const std::string fname = finger_name(k);
     if (m_.finger_mode == FingerMode::kWhole) {
       const std::string name = fname + "_finger";
       ForestTrainSet set = build(

@@ -20,7 +20,7 @@ struct TrainArgs {
   int min_leaf = 20;
   float dist_min = -1.f, dist_max = -1.f;
   std::uint64_t seed = 1;
-  bool quiet = false;
+  bool quiet = false, no_refine = false;
 };
 
 int run_train(const TrainArgs& a) {
@@ -52,6 +52,7 @@ int run_train(const TrainArgs& a) {
   cfg.wrist_samples = a.wrist_samples;
   cfg.mcp_samples = a.mcp_samples;
   cfg.finger_samples = a.finger_samples;
+  cfg.refine_palm = !a.no_refine;
   cfg.work_dir = a.work_dir;
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
@@ -107,6 +108,8 @@ Registrar reg("train", "Train the normal tree choice and every pose stage", [](C
   sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
   sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
   sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
+  sub.add_flag("--no-refine", a->no_refine,
+               "No palm refinement stage (the wrist and MCPs regressed again after the palm fit)");
   sub.add_option("--threads", a->threads, "Training threads");
   sub.add_option("--dist-min", a->dist_min, "Synthetic: nearest hand distance (mm, default 200)");
   sub.add_option("--dist-max", a->dist_max, "Synthetic: farthest hand distance (mm, default 600)");

@@ -111,7 +111,18 @@ struct PoseModelView {
   StageSettings wrist_s{256, 15.f, 0.f}, mcp_s{384, 15.f, 0.f}, pip_s{96, 10.f, 30.f},
       dip_s{64, 8.f, 22.f}, tip_s{64, 8.f, 22.f}, finger_s{128, 10.f, 45.f};
 
-  bool validate() const;  // every forest it needs validates and has the right joint count
+  // Palm refinement (optional: all six empty, as in models trained before 14 Dec 2026, skips
+  // it). After the template fit, the wrist and each MCP are regressed again from the points
+  // near their fitted positions, in the palm frame (the wrist) or the palm frame turned to the
+  // finger (finger k's MCP), and the template is fitted again to the refined joints.
+  // refine[0]: the wrist, refine[1 + k]: finger k's MCP; 1 joint each.
+  std::array<StageForest, 6> refine;
+  StageSettings refine_s{96, 10.f, 30.f};
+  bool has_refine() const { return !refine[0].empty(); }
+
+  bool validate() const;            // every forest it needs validates and has the right joint count
+  std::uint32_t max_trees() const;  // the most trees of any stage's forest
+  int max_points() const;           // the largest input budget of any stage (>= 1)
 };
 
 // ---- stage building blocks (shared by runtime and training) ---------------------------------
@@ -170,13 +181,22 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
 // Palm: fits the template to the wrist and MCP estimates (weighted Umeyama with scale clamped
 // to [0.8, 1.25]); replaces the MCPs by the fitted template and returns the palm frame.
 struct PalmPose {
-  LocalFrame frame;                    // y: wrist -> middle MCP, z: palm normal
-  std::array<Eigen::Vector3f, 5> mcp;  // fitted MCPs
+  LocalFrame frame;                                 // y: wrist -> middle MCP, z: palm normal
+  std::array<Eigen::Vector3f, 5> mcp;               // fitted MCPs
+  Eigen::Vector3f wrist = Eigen::Vector3f::Zero();  // fitted wrist
   float scale = 1.f;
   float rms = 0.f;
 };
 PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist,
                   const JointEstimate* mcp /*5*/);
+
+// Palm refinement (PoseModelView::refine; call only when m.has_refine()): runs the six refine
+// forests from `palm` (wrist near palm.wrist in the palm frame, MCP k near palm.mcp[k] in
+// pip_frame of finger k), replaces `wrist` and `mcp` by the estimates that are valid (the others
+// keep their values), and returns the template fitted to them.
+PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                     const PalmPose& palm, StageScratch& scratch, JointEstimate& wrist,
+                     JointEstimate* mcp /*5*/);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
 // pose and the hand points. Uses m.finger_mode.

@@ -112,7 +112,8 @@ class FlatPoseModel {
     const FlatForest* forest;
     FlattenStats stats;
   };
-  // The non-empty forests in file order (wrist, mcp, then per finger pip, dip, tip, finger).
+  // The non-empty forests in file order (wrist, mcp, then per finger pip, dip, tip, finger,
+  // then the refinement's).
   const std::vector<Entry>& entries() const { return entries_; }
   // A stage's flat forest, nullptr when the stage has none (finger: 0..4).
   const FlatForest* wrist() const { return nonempty(wrist_); }
@@ -121,6 +122,7 @@ class FlatPoseModel {
   const FlatForest* dip(int k) const { return nonempty(dip_[static_cast<std::size_t>(k)]); }
   const FlatForest* tip(int k) const { return nonempty(tip_[static_cast<std::size_t>(k)]); }
   const FlatForest* finger(int k) const { return nonempty(finger_[static_cast<std::size_t>(k)]); }
+  const FlatForest* refine(int j) const { return nonempty(refine_[static_cast<std::size_t>(j)]); }
 
  private:
   static const FlatForest* nonempty(const FlatForest& f) {
@@ -128,7 +130,8 @@ class FlatPoseModel {
   }
   FlatForest wrist_, mcp_;
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
-  std::array<FlatForestView, 22> views_{};
+  std::array<FlatForest, 6> refine_;
+  std::array<FlatForestView, 28> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };
