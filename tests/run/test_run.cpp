@@ -276,3 +276,26 @@ TEST_CASE("run: bad sources and options fail with a clear message", "[run]") {
   CHECK(r.code == 1);
   CHECK(contains(r.err, "libcamera"));
 }
+
+TEST_CASE("estimate: the bundled model on the real NYU frame, against its labels", "[run]") {
+  const std::string frame = std::string(PALMTREE_TEST_DATA_DIR) + "/real/depth_1_0000001.png";
+  const Result r = run_cli({"estimate", "--input", frame, "--json"});
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  REQUIRE(r.lines.size() == 1);
+  const json& e = r.lines[0].at("label_error");
+  CHECK(e.at("labels") == "nyu");
+  // The 11 NYU labels with an MSRA counterpart (the 3 palm points have none).
+  CHECK(e.at("per_label_mm").size() == 11);
+  const double tips = e.at("fingertips_mean_mm").get<double>();
+  INFO("fingertips " << tips << " mm");
+  // On the fingers: a wrong blob, a flipped palm or a hand turned in the image plane puts the
+  // tips 60-200 mm off (measured on earlier models). The FCRF issue's target for this frame is
+  // 20 mm; the bundled model's figure is in docs/pipeline.md (24.3 mm: not met).
+  CHECK(tips < 40.0);
+  CHECK(tips > 0.0);
+  // A label file that does not exist is named in the error.
+  const Result bad = run_cli({"estimate", "--input", frame, "--labels", "/no/such/labels.txt"});
+  CHECK(bad.code == 1);
+  CHECK(contains(bad.err, "/no/such/labels.txt"));
+}

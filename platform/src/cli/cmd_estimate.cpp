@@ -9,7 +9,7 @@ namespace palmtree::cli {
 namespace {
 
 struct EstimateArgs {
-  std::string input, format = "auto", model, png, intrinsics;
+  std::string input, format = "auto", model, png, intrinsics, labels;
   float unit = 0.f;
   bool json = false;
 };
@@ -29,13 +29,53 @@ nlohmann::json pose_json(const PoseResult& r) {
   return j;
 }
 
+// The estimate against the frame's labels: ICVL/NYU keypoints through their nearest MSRA joint
+// (only the fingertips map exactly in both sets, so they are reported apart), or an MSRA
+// frame's 21 joints. Empty when the frame has neither.
+nlohmann::json label_errors(const train::LoadedFrame& lf, const PoseResult& r) {
+  nlohmann::json j;
+  if (lf.keypoints) {
+    const train::Keypoints& k = *lf.keypoints;
+    double tips = 0, all = 0;
+    int n_tips = 0, n_all = 0;
+    nlohmann::json per = nlohmann::json::object();
+    for (std::size_t i = 0; i < k.size(); ++i) {
+      const int m = k.to_msra[i];
+      if (m < 0) continue;
+      const double e = (r.joints[static_cast<std::size_t>(m)] - k.xyz[i]).norm();
+      per[k.names[i]] = e;
+      all += e;
+      ++n_all;
+      if (m > 0 && (m - 1) % 4 == 3) {  // a fingertip (finger_joint(f, 3))
+        tips += e;
+        ++n_tips;
+      }
+    }
+    j["labels"] = k.dataset;
+    j["per_label_mm"] = per;
+    j["fingertips_mean_mm"] = n_tips ? tips / n_tips : 0.0;
+    j["mapped_mean_mm"] = n_all ? all / n_all : 0.0;
+  } else if (lf.frame.has_joints) {
+    double all = 0;
+    for (int i = 0; i < kNumJoints; ++i) all += (r.joints[i] - lf.frame.joints[i]).norm();
+    j["labels"] = "msra";
+    j["mean_joint_error_mm"] = all / kNumJoints;
+  }
+  return j;
+}
+
 int run_estimate(const EstimateArgs& a) {
   train::LoadOptions lo;
   if (a.unit != 0.f) {
     if (!(a.unit > 0.f)) throw train::Error("--unit must be > 0 mm");
     lo.unit_mm = a.unit;
   }
-  const train::Frame f = train::load_frame(a.input, train::parse_format(a.format), lo);
+  lo.labels_path = a.labels;
+  const train::LoadedFrame lf =
+      train::load_frame_labelled(a.input, train::parse_format(a.format), lo);
+  if (!a.labels.empty() && !lf.keypoints)
+    throw train::Error(a.labels + ": labels given, but the frame is not an ICVL or NYU frame");
+  const train::Frame& f = lf.frame;
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const PoseModelFile model(model_path);
   PosePipeline pipe;
@@ -48,14 +88,28 @@ int run_estimate(const EstimateArgs& a) {
     if (r.found) platform::draw_joints(img, f.K, r.joints);
     platform::write_png(a.png, img);
   }
+  const nlohmann::json errors = r.found ? label_errors(lf, r) : nlohmann::json();
   if (a.json) {
-    std::printf("%s\n", pose_json(r).dump().c_str());
+    nlohmann::json j = pose_json(r);
+    if (!errors.empty()) j["label_error"] = errors;
+    std::printf("%s\n", j.dump().c_str());
   } else if (r.found) {
     std::printf("%s: %d hand points, %.2f ms, confidence %.2f\n", a.input.c_str(), r.hand_points,
                 r.total_us / 1000.0, r.mean_confidence());
     for (int j = 0; j < kNumJoints; ++j)
       std::printf("  %-11s %8.1f %8.1f %8.1f\n", kJointNames[j], r.joints[j].x(), r.joints[j].y(),
                   r.joints[j].z());
+    if (errors.contains("fingertips_mean_mm")) {
+      std::printf(
+          "against the %s labels: fingertips %.1f mm on average, every mapped label %.1f mm\n",
+          errors["labels"].get<std::string>().c_str(), errors["fingertips_mean_mm"].get<double>(),
+          errors["mapped_mean_mm"].get<double>());
+      for (const auto& [name, e] : errors["per_label_mm"].items())
+        std::printf("  %-11s %6.1f mm\n", name.c_str(), e.get<double>());
+    } else if (errors.contains("mean_joint_error_mm")) {
+      std::printf("against the frame's joints: %.1f mm mean joint error\n",
+                  errors["mean_joint_error_mm"].get<double>());
+    }
   }
   if (!r.found) {
     std::fprintf(stderr, "palmtree estimate: %s: no hand found\n", a.input.c_str());
@@ -72,6 +126,9 @@ Registrar reg("estimate", "Estimate the 21 joints of one depth frame", [](CLI::A
   sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: models/default.ptm");
   sub.add_flag("--json", a->json, "Print {\"joints\": [[x, y, z] x 21], ...} (camera frame, mm)");
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");
+  sub.add_option("--labels", a->labels,
+                 "ICVL or NYU label file of the frame (NYU: found next to the image by default); "
+                 "prints the error against the labels");
   return [a] { return run_estimate(*a); };
 });
 
