@@ -203,7 +203,8 @@ TEST_CASE("flat forest: the exact flat layout gives the trained model's poses", 
   const LoadedPoseModel& tm = default_model();
   const FlatPoseModel fm(tm.model());
   REQUIRE(fm.view().validate());
-  REQUIRE(fm.entries().size() == 2 + 5 * 3);
+  // wrist, mcp, 5 x (pip, dip, tip), and the palm refinement's 6 when the model has it.
+  REQUIRE(fm.entries().size() == 2 + 5 * 3 + (tm.view().has_refine() ? 6 : 0));
   int found = 0;
   CHECK(worst_move(tm.view(), fm.view(), 10, &found) == 0.f);  // bound 0: bit-identical
   CHECK(found >= 7);
@@ -224,10 +225,11 @@ TEST_CASE("flat forest: quantised layout = the training layout with dequantised 
   for (std::size_t e = 2; e < fm.entries().size(); ++e) {
     const std::string& n = fm.entries()[e].name;
     const int k = n.back() - '0';
-    Forest& f = n.rfind("pip", 0) == 0   ? dq.pip[k]
-                : n.rfind("dip", 0) == 0 ? dq.dip[k]
-                : n.rfind("tip", 0) == 0 ? dq.tip[k]
-                                         : dq.finger[k];
+    Forest& f = n.rfind("pip", 0) == 0      ? dq.pip[k]
+                : n.rfind("dip", 0) == 0    ? dq.dip[k]
+                : n.rfind("tip", 0) == 0    ? dq.tip[k]
+                : n.rfind("refine", 0) == 0 ? dq.refine[static_cast<std::size_t>(k)]
+                                            : dq.finger.at(static_cast<std::size_t>(k));
     f = dequantised_forest(*fm.entries()[e].forest);
   }
   const LoadedPoseModel dqm(std::move(dq));
