@@ -330,7 +330,18 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
 
   t0 = Clock::now();
   PalmPose palm = fit_palm(m, wrist.pos, mcp);
-  if (m.has_refine()) {
+  if (m.has_refine() && parallel && pool_.size() > 1) {
+    // The six refinement forests are independent given the palm: one task each, as the fingers.
+    JointEstimate refined[6];
+    auto refine = [&](int j, int thread) {
+      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
+      refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
+    };
+    for_each_task(pool_, 6, refine);
+    palm = refit_palm(m, refined, wrist, mcp);
+    r.joints[kWrist] = wrist.pos;
+    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  } else if (m.has_refine()) {
     palm = refine_palm(m, ctx, pts, n, palm, lane.scratch, wrist, mcp);
     r.joints[kWrist] = wrist.pos;
     r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;

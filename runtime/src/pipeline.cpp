@@ -240,18 +240,32 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const Jo
   return out;
 }
 
+void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                       int n, const PalmPose& palm, int j, StageScratch& sc, JointEstimate* out) {
+  if (j == 0) {
+    run_shared_frame_stage(m.refine[0], ctx, pts, n, palm.wrist, palm.frame.R, m.refine_s, sc, out);
+    return;
+  }
+  const int k = j - 1;
+  const Eigen::Matrix3f R = pip_frame(palm.frame.R, m.finger_angle[k]).R;
+  run_shared_frame_stage(m.refine[static_cast<std::size_t>(j)], ctx, pts, n, palm.mcp[k], R,
+                         m.refine_s, sc, out);
+}
+
+PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined, JointEstimate& wrist,
+                    JointEstimate* mcp) {
+  if (refined[0].valid) wrist = refined[0];
+  for (int k = 0; k < kNumFingers; ++k)
+    if (refined[1 + k].valid) mcp[k] = refined[1 + k];
+  return fit_palm(m, wrist.pos, mcp);
+}
+
 PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, StageScratch& sc, JointEstimate& wrist,
                      JointEstimate* mcp) {
-  JointEstimate e;
-  run_shared_frame_stage(m.refine[0], ctx, pts, n, palm.wrist, palm.frame.R, m.refine_s, sc, &e);
-  if (e.valid) wrist = e;
-  for (int k = 0; k < kNumFingers; ++k) {
-    const Eigen::Matrix3f R = pip_frame(palm.frame.R, m.finger_angle[k]).R;
-    run_shared_frame_stage(m.refine[1 + k], ctx, pts, n, palm.mcp[k], R, m.refine_s, sc, &e);
-    if (e.valid) mcp[k] = e;
-  }
-  return fit_palm(m, wrist.pos, mcp);
+  JointEstimate refined[6];
+  for (int j = 0; j < 6; ++j) refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
+  return refit_palm(m, refined, wrist, mcp);
 }
 
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,

@@ -197,6 +197,14 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist,
 PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, StageScratch& scratch, JointEstimate& wrist,
                      JointEstimate* mcp /*5*/);
+// refine_palm in two parts, for callers that run the six forests on several threads (each with
+// its own scratch): one forest (j = 0 the wrist, 1 + k finger k's MCP) into *out, then the
+// valid estimates of all six into `wrist` and `mcp` and the template fitted to them.
+void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                       int n, const PalmPose& palm, int j, StageScratch& scratch,
+                       JointEstimate* out);
+PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined /*6*/,
+                    JointEstimate& wrist, JointEstimate* mcp /*5*/);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
 // pose and the hand points. Uses m.finger_mode.
