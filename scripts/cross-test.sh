@@ -95,10 +95,12 @@ cross() {
   local exclude="$SPAWNING_TESTS"
   if [[ $areas == all ]]; then
     # Every target (benchmarks are off) and every test but the v4l2 area's, which preload a
-    # fake camera library into the process (not done under qemu-user).
+    # fake camera library into the process (not done under qemu-user), and two host-side
+    # training tests (forest and normal-tree learning; training is a host tool) that take
+    # 15-20 s each under qemu and test no architecture-dependent code the others do not.
     targets=(all)
     regex="."
-    exclude="^v4l2:"
+    exclude="^v4l2:|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
   else
     for a in $areas; do
       targets+=("test_$a")

@@ -6,7 +6,7 @@
 #   4. cross builds: aarch64 (runtime, CLI and every test, run under qemu-aarch64) and armhf
 #      (the runtime's tests under qemu-arm), scripts/cross-test.sh;
 #   5. the libFuzzer targets (model loader, frame readers) for a bounded time each,
-#      scripts/fuzz.sh (FUZZ_SECONDS per target, default 15).
+#      scripts/fuzz.sh (FUZZ_SECONDS per target, default 5: CI's 30 minutes are nearly spent).
 # Usage: scripts/test.sh [--quick]   (--quick: steps 1 and 2 only)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,7 +27,7 @@ if [[ "${1:-}" != "--quick" ]]; then
   ctest --preset asan -j "$jobs"
   step "cross builds (aarch64, armhf) under qemu"
   scripts/cross-test.sh all
-  step "fuzzing, ${FUZZ_SECONDS:-15} s per target"
-  scripts/fuzz.sh "${FUZZ_SECONDS:-15}"
+  step "fuzzing, ${FUZZ_SECONDS:-5} s per target"
+  scripts/fuzz.sh "${FUZZ_SECONDS:-5}"
 fi
 echo "== all tests passed in $((SECONDS - t0)) s"

@@ -288,9 +288,14 @@ TEST_CASE("pipeline: the palm refinement trains, round-trips and is optional", "
 TEST_CASE("pipeline: version 1 pose model files (before the refinement) still load", "[pipeline]") {
   // A version 1 file is a version 2 one without refine_settings (12 bytes after the six stage
   // settings) and without the six refine forest blobs (before the normal tree and info blobs).
-  const std::vector<std::uint8_t> v2 = tiny_model().model().serialize();
-  PoseModel m = PoseModel::deserialize(v2.data(), v2.size(), "mem");
-  for (Forest& f : m.refine) f = Forest{};
+  // Any model will do (the file format does not need trained stages): no training here, so
+  // this test costs little under the sanitizers and qemu.
+  PoseModel m;
+  m.info = "{\"note\": \"hand-made\"}";
+  m.finger_angle = {0.1f, 0.f, -0.1f, -0.2f, 0.5f};
+  for (auto& t : m.palm_template) t = Eigen::Vector3f(1.f, 2.f, 3.f);  // Eigen does not zero
+  for (auto& f : m.fallback)
+    for (auto& v : f) v = Eigen::Vector3f(0.f, 20.f, -5.f);
   std::vector<std::uint8_t> v1 = m.serialize();
   const std::size_t tail = 4 + m.normal_tree.size() + 4 + m.info.size();
   const std::size_t forests_end = v1.size() - tail;
