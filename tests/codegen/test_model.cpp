@@ -38,6 +38,14 @@ std::string load_error(const AlignedVector<std::uint8_t>& img) {
   return m.error();
 }
 
+// Under qemu (cross builds) every load's CRC over the 5 MB image is slow: the randomised loops
+// below run a third of their trials there (the native and sanitizer builds run them all).
+#ifdef PALMTREE_EMULATED
+constexpr int kTrialDivisor = 3;
+#else
+constexpr int kTrialDivisor = 1;
+#endif
+
 // Byte offset of a pointer into the image of a loaded model.
 std::size_t offset_of(const AlignedVector<std::uint8_t>& img, const void* p) {
   return static_cast<std::size_t>(static_cast<const std::uint8_t*>(p) - img.data());
@@ -249,7 +257,8 @@ TEST_CASE("model: every truncation is rejected", "[codegen]") {
   // catch them, never reading past the end (run under ASan in the sanitizer build).
   std::mt19937 rng(1);
   int rejected = 0;
-  for (int i = 0; i < 300; ++i) {
+  const int trials = 100 + 200 / kTrialDivisor;
+  for (int i = 0; i < trials; ++i) {
     const std::size_t n =
         i < 100 ? static_cast<std::size_t>(32 + i) : 32 + rng() % (img.size() - 32);
     AlignedVector<std::uint8_t> t(img.begin(), img.begin() + static_cast<std::ptrdiff_t>(n));
@@ -258,7 +267,7 @@ TEST_CASE("model: every truncation is rejected", "[codegen]") {
     if (!mt.load(t.data(), t.size())) ++rejected;
     CHECK(std::strlen(mt.error()) > 0);
   }
-  CHECK(rejected == 300);
+  CHECK(rejected == trials);
 }
 
 TEST_CASE("model: flipped bits are rejected", "[codegen]") {
@@ -266,7 +275,7 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
   AlignedVector<std::uint8_t> t(img.begin(), img.end());
   std::mt19937_64 rng(7);
   Model m;
-  for (int i = 0; i < 1000; ++i) {
+  for (int i = 0; i < 256 + 744 / kTrialDivisor; ++i) {
     // Every bit of the header, then random bits of the content.
     const std::size_t bit = i < 256 ? static_cast<std::size_t>(i) : rng() % (img.size() * 8);
     t[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));
@@ -276,7 +285,8 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
   // Behind the checksum (header re-sealed): flips either load or fail with a reason, never
   // crash or read out of bounds.
   int loaded = 0;
-  for (int i = 0; i < 300; ++i) {
+  const int resealed = 300 / kTrialDivisor;
+  for (int i = 0; i < resealed; ++i) {
     const std::size_t bit = (32 * 8) + rng() % ((img.size() - 32) * 8);
     t[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));
     seal_ptm(t);
@@ -290,7 +300,8 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
   }
   seal_ptm(t);
   CHECK(m.load(t.data(), t.size()));
-  WARN("re-sealed single-bit flips that still load (values within range): " << loaded << " / 300");
+  WARN("re-sealed single-bit flips that still load (values within range): " << loaded << " / "
+                                                                            << resealed);
 }
 
 TEST_CASE("model: hostile values behind a valid checksum are rejected with the field",
