@@ -240,15 +240,15 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const Jo
   return out;
 }
 
+RefineInput refine_input(const PoseModelView& m, const PalmPose& palm, int j) {
+  if (j == 0) return {palm.wrist, palm.frame.R};
+  return {palm.mcp[j - 1], pip_frame(palm.frame.R, m.finger_angle[j - 1]).R};
+}
+
 void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, int j, StageScratch& sc, JointEstimate* out) {
-  if (j == 0) {
-    run_shared_frame_stage(m.refine[0], ctx, pts, n, palm.wrist, palm.frame.R, m.refine_s, sc, out);
-    return;
-  }
-  const int k = j - 1;
-  const Eigen::Matrix3f R = pip_frame(palm.frame.R, m.finger_angle[k]).R;
-  run_shared_frame_stage(m.refine[static_cast<std::size_t>(j)], ctx, pts, n, palm.mcp[k], R,
+  const RefineInput in = refine_input(m, palm, j);
+  run_shared_frame_stage(m.refine[static_cast<std::size_t>(j)], ctx, pts, n, in.centre, in.R,
                          m.refine_s, sc, out);
 }
 

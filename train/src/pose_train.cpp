@@ -407,6 +407,7 @@ PoseModel Trainer::run() {
 
   // --- palm refinement: the wrist and each MCP again, near their fitted positions ---
   if (cfg_.refine_palm) {
+    const PoseModelView statics_view = view();  // finger angles and refine settings
     for (int j = 0; j < 6; ++j) {
       const std::string name =
           j == 0 ? std::string("wrist_refine") : finger_name(j - 1) + "_refine";
@@ -414,14 +415,11 @@ PoseModel Trainer::run() {
       ForestTrainSet set = build(
           name, 1, 200 + j,
           [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
-            const PalmPose& pa = palm[i];
-            const Eigen::Vector3f centre = j == 0 ? pa.wrist : pa.mcp[j - 1];
-            const Eigen::Matrix3f R =
-                j == 0 ? pa.frame.R : pip_frame(pa.frame.R, m_.finger_angle[j - 1]).R;
+            const RefineInput in = refine_input(statics_view, palm[i], j);
             std::vector<int> idx;
-            sample_points(pts, PointFilter::kAll, centre, m_.refine_s.radius_mm,
+            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm,
                           cfg_.finger_samples, rng, idx);
-            for (int q : idx) push(p, pts[q], R, {frames_[i].gt[target]});
+            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[target]});
           });
       m_.refine[j] = train_stage(name, set, 200 + j);
     }

@@ -200,6 +200,14 @@ PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const Ha
 // refine_palm in two parts, for callers that run the six forests on several threads (each with
 // its own scratch): one forest (j = 0 the wrist, 1 + k finger k's MCP) into *out, then the
 // valid estimates of all six into `wrist` and `mcp` and the template fitted to them.
+// Where refinement forest j looks: the fitted joint it starts from and the shared frame of its
+// points (the palm frame for the wrist, pip_frame of the finger for an MCP). Training samples
+// its points the same way.
+struct RefineInput {
+  Eigen::Vector3f centre;
+  Eigen::Matrix3f R;
+};
+RefineInput refine_input(const PoseModelView& m, const PalmPose& palm, int j);
 void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, int j, StageScratch& scratch,
                        JointEstimate* out);
