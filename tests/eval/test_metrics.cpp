@@ -38,9 +38,26 @@ TEST_CASE("metrics: errors, success rate and JSON keys", "[eval]") {
   CHECK(m.success_rate(20) == Approx(0.5));
   CHECK(m.success_rate(21) == Approx(1.0));
   CHECK(m.median_ms() == Approx(3.0));
+  // Each frame's worst joint, and which joints decide the failures.
+  CHECK(m.worst_joint(1) == kIndexTip);
+  CHECK(m.worst_mm(1) == Approx(21.0));
+  CHECK(m.worst_mm(0) == 0.0);
+  est = gt;
+  est[kRingDip] += Eigen::Vector3f(50, 0, 0);
+  est[kThumbTip] += Eigen::Vector3f(0, 45, 0);
+  m.add(est, gt, 2.0);
+  CHECK(m.worst_joint(2) == kRingDip);
+  const auto fails = m.failures_by_joint(40);
+  CHECK(fails[kRingDip] == 1);
+  CHECK(fails[kThumbTip] == 0);  // beyond 40 mm too, but not the frame's worst
+  CHECK(fails[kIndexTip] == 0);  // within 40 mm
+  CHECK(m.failures_by_joint(20)[kIndexTip] == 1);
+  CHECK(m.to_text().find("worst joint of the 1 frames beyond 40 mm: ring_dip 1") !=
+        std::string::npos);
   const std::string js = m.to_json();
-  for (const char* key : {"\"frames\"", "\"mean_error_mm\"", "\"per_joint_mm\"", "\"success_rate\"",
-                          "\"80\"", "\"ms_per_frame\""})
+  for (const char* key :
+       {"\"frames\"", "\"mean_error_mm\"", "\"per_joint_mm\"", "\"success_rate\"", "\"80\"",
+        "\"ms_per_frame\"", "\"failures_40mm\"", "\"per_frame\"", "\"worst_joint\""})
     CHECK(js.find(key) != std::string::npos);
 }
 

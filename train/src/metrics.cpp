@@ -37,16 +37,28 @@ PalmAngles palm_viewpoint(const Joints& gt) {
 
 void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   double worst = 0, sum = 0;
+  int worst_j = 0;
   for (int j = 0; j < kNumJoints; ++j) {
     const double e = (estimate[j] - gt[j]).norm();
     joint_sum_[j] += e;
     sum += e;
-    worst = std::max(worst, e);
+    if (e > worst) {
+      worst = e;
+      worst_j = j;
+    }
   }
   worst_.push_back(worst);
+  worst_joint_.push_back(worst_j);
   mean_.push_back(sum / kNumJoints);
   ms_.push_back(ms);
   view_.push_back(palm_viewpoint(gt));
+}
+
+std::array<int, kNumJoints> PoseMetrics::failures_by_joint(double threshold_mm) const {
+  std::array<int, kNumJoints> r{};
+  for (std::size_t i = 0; i < worst_.size(); ++i)
+    if (worst_[i] > threshold_mm) ++r[static_cast<std::size_t>(worst_joint_[i])];
+  return r;
 }
 
 double PoseMetrics::mean_error_mm() const {
@@ -115,6 +127,13 @@ std::string PoseMetrics::to_json() const {
   };
   j["error_by_yaw"] = bins_json(error_by_yaw());
   j["error_by_pitch"] = bins_json(error_by_pitch());
+  const auto fails = failures_by_joint(40);
+  j["failures_40mm"] = std::vector<int>(fails.begin(), fails.end());
+  nlohmann::json frames_json = nlohmann::json::array();
+  for (std::size_t i = 0; i < worst_.size(); ++i)
+    frames_json.push_back(
+        {{"mean_mm", mean_[i]}, {"worst_mm", worst_[i]}, {"worst_joint", worst_joint_[i]}});
+  j["per_frame"] = frames_json;
   return j.dump(2);
 }
 
@@ -145,6 +164,19 @@ std::string PoseMetrics::to_text() const {
   };
   print_bins("error by yaw (deg:mm(frames))", error_by_yaw());
   print_bins("error by pitch", error_by_pitch());
+  const auto fails = failures_by_joint(40);
+  int failed = 0;
+  for (int c : fails) failed += c;
+  if (failed > 0) {
+    std::snprintf(buf, sizeof buf, "worst joint of the %d frames beyond 40 mm:", failed);
+    o << buf;
+    for (int j = 0; j < kNumJoints; ++j) {
+      if (fails[j] == 0) continue;
+      std::snprintf(buf, sizeof buf, " %s %d", kJointNames[j], fails[j]);
+      o << buf;
+    }
+    o << "\n";
+  }
   return o.str();
 }
 

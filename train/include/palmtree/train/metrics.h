@@ -34,6 +34,12 @@ class PoseMetrics {
   std::array<double, kNumJoints> per_joint_mm() const;
   double success_rate(double threshold_mm) const;  // fraction of frames with worst joint <= D
   double median_ms() const;
+  // Frame i's worst joint (index in DESIGN.md order) and its error, mm.
+  int worst_joint(int i) const { return worst_joint_[static_cast<std::size_t>(i)]; }
+  double worst_mm(int i) const { return worst_[static_cast<std::size_t>(i)]; }
+  // Over the frames whose worst joint is beyond `threshold_mm`: how often each joint is the
+  // worst one (which joints decide the failures of the success rate).
+  std::array<int, kNumJoints> failures_by_joint(double threshold_mm) const;
   // Mean error per viewpoint bin of `bin_deg` degrees: (bin centre, mean error, frames).
   struct Bin {
     float centre_deg;
@@ -44,7 +50,8 @@ class PoseMetrics {
   std::vector<Bin> error_by_pitch(float bin_deg = 10) const;
 
   // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
-  // ms_per_frame, error_by_yaw and error_by_pitch.
+  // ms_per_frame, error_by_yaw, error_by_pitch, failures_40mm (per joint: frames beyond
+  // 40 mm whose worst joint it is) and per_frame ([{mean_mm, worst_mm, worst_joint}]).
   std::string to_json() const;
   // Human-readable summary.
   std::string to_text() const;
@@ -55,6 +62,7 @@ class PoseMetrics {
 
  private:
   std::vector<double> worst_, mean_, ms_;
+  std::vector<int> worst_joint_;
   std::vector<PalmAngles> view_;
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;
