@@ -98,7 +98,7 @@ int run(const Args& a) {
   FlattenOptions opts;
   opts.quantise = a.quantise;
   const FlatPoseModel flat(trained.model(), opts);
-  std::size_t nodes = 0, bytes = 0;
+  std::size_t nodes = 0, bytes = 0, on_grid = 0;
   std::printf("%-8s %6s %8s %8s %8s %6s %10s %10s\n", "forest", "trees", "nodes", "leaves", "dedup",
               "depth", "step_mm", "bytes");
   for (const auto& e : flat.entries()) {
@@ -107,11 +107,17 @@ int run(const Args& a) {
                 e.stats.offset_step, e.forest->bytes());
     nodes += e.stats.nodes;
     bytes += e.forest->bytes();
+    on_grid += e.forest->exact ? 0 : 1;
   }
+  const char* encoding = opts.quantise ? "quantised int16 offsets"
+                         : on_grid == flat.entries().size()
+                             ? "exact: int16 offsets on the training grid"
+                         : on_grid == 0 ? "exact float32 offsets"
+                                        : "exact: float32 and training-grid int16 offsets";
   const AlignedVector<std::uint8_t> img = write_ptm(trained.model(), flat, Intrinsics::msra());
   std::printf("%zu nodes, forests %zu bytes (%.2f bytes per node), model image %zu bytes (%s)\n",
               nodes, bytes, nodes ? static_cast<double>(bytes) / static_cast<double>(nodes) : 0.0,
-              img.size(), opts.quantise ? "quantised int16 offsets" : "exact float32 offsets");
+              img.size(), encoding);
   Model rt;
   if (!rt.load(img.data(), img.size()))
     throw Error(std::string("the written model does not load: ") + rt.error());

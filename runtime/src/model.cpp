@@ -330,20 +330,33 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
     if (!map(tips->Get(u), &v.tip[k], "tip", k, 1, progressive)) return false;
     if (!map(fingers->Get(u), &v.finger[k], "finger", k, 3, !progressive)) return false;
   }
-  // Palm refinement: absent (older files, or trained without it), or 6 forests and settings.
-  if (const auto* refine = m->refine()) {
-    if (refine->size() != 6)
-      return fail("model field refine: not 6 forests (the wrist and the 5 MCPs)");
+  // Refinements: each absent (older files, or trained without it), or all its forests (6 for
+  // the palm, 5 for the fingertips); their settings are required when either is present.
+  const auto* refine = m->refine();
+  const auto* tip_refine = m->tip_refine();
+  if (refine != nullptr || tip_refine != nullptr) {
     if (m->refine_settings() == nullptr)
-      return fail("model field refine_settings: missing (required by refine)");
+      return fail("model field refine_settings: missing (required by refine and tip_refine)");
     v.refine_s = settings(*m->refine_settings());
     if (!settings_ok(v.refine_s))
       return fail(
           "model field refine_settings: max_points not in [1, 65536], bandwidth_mm not in "
           "[0.01, 1000] or radius_mm not in [0, 1000]");
+  }
+  if (refine != nullptr) {
+    if (refine->size() != 6)
+      return fail("model field refine: not 6 forests (the wrist and the 5 MCPs)");
     for (int j = 0; j < 6; ++j)
       if (!map(refine->Get(static_cast<flatbuffers::uoffset_t>(j)),
                &v.refine[static_cast<std::size_t>(j)], "refine", j, 1, true))
+        return false;
+  }
+  if (tip_refine != nullptr) {
+    if (tip_refine->size() != 5)
+      return fail("model field tip_refine: not 5 forests (one per finger)");
+    for (int k = 0; k < 5; ++k)
+      if (!map(tip_refine->Get(static_cast<flatbuffers::uoffset_t>(k)),
+               &v.tip_refine[static_cast<std::size_t>(k)], "tip_refine", k, 1, true))
         return false;
   }
 

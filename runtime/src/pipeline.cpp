@@ -66,13 +66,14 @@ std::uint32_t PoseModelView::max_trees() const {
     t = std::max(
         {t, pip[k].num_trees(), dip[k].num_trees(), tip[k].num_trees(), finger[k].num_trees()});
   for (const StageForest& f : refine) t = std::max(t, f.num_trees());
+  for (const StageForest& f : tip_refine) t = std::max(t, f.num_trees());
   return t;
 }
 
 int PoseModelView::max_points() const {
   return std::max({wrist_s.max_points, mcp_s.max_points, pip_s.max_points, dip_s.max_points,
-                   tip_s.max_points, finger_s.max_points, has_refine() ? refine_s.max_points : 1,
-                   1});
+                   tip_s.max_points, finger_s.max_points,
+                   has_refine() || has_tip_refine() ? refine_s.max_points : 1, 1});
 }
 
 bool PoseModelView::validate() const {
@@ -80,6 +81,8 @@ bool PoseModelView::validate() const {
   // Refinement: all six forests or none.
   for (const StageForest& f : refine)
     if (has_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
+  for (const StageForest& f : tip_refine)  // and all five fingertip forests or none
+    if (has_tip_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
   for (int k = 0; k < kNumFingers; ++k) {
     if (finger_mode == FingerMode::kProgressive) {
       if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
@@ -252,6 +255,11 @@ void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const 
                          m.refine_s, sc, out);
 }
 
+RefineInput tip_refine_input(const PalmPose& palm, const Eigen::Vector3f& dip,
+                             const Eigen::Vector3f& tip) {
+  return {tip, chain_frame(tip, dip, palm.frame.R.col(2)).R};
+}
+
 PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined, JointEstimate& wrist,
                     JointEstimate* mcp) {
   if (refined[0].valid) wrist = refined[0];
@@ -277,6 +285,27 @@ Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose
   return mcp + R * d;
 }
 
+namespace {
+// Fingertip refinement of finger k (when the model has it): the TIP again from the points near
+// its estimate; an invalid estimate (no point near) keeps the first one. Timed with the TIPs.
+void refine_tip(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
+                float* stage_us) {
+  if (!m.has_tip_refine()) return;
+  const auto t0 = Clock::now();
+  const int j_dip = finger_joint(k, 2), j_tip = finger_joint(k, 3);
+  const RefineInput in = tip_refine_input(palm, joints[j_dip], joints[j_tip]);
+  JointEstimate e;
+  run_shared_frame_stage(m.tip_refine[static_cast<std::size_t>(k)], ctx, pts, n, in.centre, in.R,
+                         m.refine_s, sc, &e);
+  if (e.valid) {
+    joints[j_tip] = e.pos;
+    confidence[j_tip] = e.confidence;
+  }
+  stage_us[2] += micros_since(t0);
+}
+}  // namespace
+
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
                 float* stage_us) {
@@ -296,6 +325,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       }
       joints[j_pip] = constrain_pip(m, k, palm, mcp, joints[j_pip]);
       stage_us[0] += micros_since(t0);
+      refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
       return;
     }
     auto t0 = Clock::now();
@@ -322,6 +352,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     joints[j_tip] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
     confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
     stage_us[2] += micros_since(t0);
+    refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
   }
 }
 

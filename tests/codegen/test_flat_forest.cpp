@@ -60,7 +60,7 @@ Forest tiny_forest() {
   Forest f;
   f.num_joints = 1;
   ForestNode split{};
-  split.delta1[0] = 10.f;
+  split.delta1[0] = 10.3f;  // off the training grid: flattens to float32 features
   split.delta2[1] = -20.f;
   split.threshold = 0.5f;
   split.right = 2;
@@ -94,7 +94,15 @@ TEST_CASE("flat forest: evaluates exactly like the dequantised training layout",
       const FlatForest ff = flatten_forest(src->view(), "test forest", &st, opts);
       const FlatForestView fv = ff.view();
       REQUIRE(fv.validate());
-      REQUIRE(fv.exact() == !quantise);
+      // Float32 features unless quantised, or the offsets are on the training grid (then int16
+      // on that grid, exact as well: max_offset_error_mm 0 below).
+      bool grid = true;
+      for (const ForestNode& n : src->nodes) {
+        std::int16_t q[6];
+        grid = grid && (n.is_leaf() || offsets_on_grid(n, q));
+      }
+      REQUIRE(fv.exact() == (!quantise && !grid));
+      if (!quantise && grid) CHECK(st.offset_step == kOffsetGridMm);
       CHECK(st.max_offset_error_mm <= 0.5f * st.offset_step + 2.4e-7f * st.max_offset_abs);
       if (!quantise) CHECK(st.max_offset_error_mm == 0.f);
       CHECK(st.leaves_out <= st.leaves_in);
@@ -203,8 +211,11 @@ TEST_CASE("flat forest: the exact flat layout gives the trained model's poses", 
   const LoadedPoseModel& tm = default_model();
   const FlatPoseModel fm(tm.model());
   REQUIRE(fm.view().validate());
-  // wrist, mcp, 5 x (pip, dip, tip), and the palm refinement's 6 when the model has it.
-  REQUIRE(fm.entries().size() == 2 + 5 * 3 + (tm.view().has_refine() ? 6 : 0));
+  // wrist, mcp, 5 x (pip, dip, tip), the palm refinement's 6 and the fingertip refinement's 5
+  // when the model has them.
+  const std::size_t forests =
+      2 + 5 * 3 + (tm.view().has_refine() ? 6u : 0u) + (tm.view().has_tip_refine() ? 5u : 0u);
+  REQUIRE(fm.entries().size() == forests);
   int found = 0;
   CHECK(worst_move(tm.view(), fm.view(), 10, &found) == 0.f);  // bound 0: bit-identical
   CHECK(found >= 7);
@@ -225,11 +236,12 @@ TEST_CASE("flat forest: quantised layout = the training layout with dequantised 
   for (std::size_t e = 2; e < fm.entries().size(); ++e) {
     const std::string& n = fm.entries()[e].name;
     const int k = n.back() - '0';
-    Forest& f = n.rfind("pip", 0) == 0      ? dq.pip[k]
-                : n.rfind("dip", 0) == 0    ? dq.dip[k]
-                : n.rfind("tip", 0) == 0    ? dq.tip[k]
-                : n.rfind("refine", 0) == 0 ? dq.refine[static_cast<std::size_t>(k)]
-                                            : dq.finger.at(static_cast<std::size_t>(k));
+    Forest& f = n.rfind("tip_refine", 0) == 0 ? dq.tip_refine[static_cast<std::size_t>(k)]
+                : n.rfind("pip", 0) == 0      ? dq.pip[k]
+                : n.rfind("dip", 0) == 0      ? dq.dip[k]
+                : n.rfind("tip", 0) == 0      ? dq.tip[k]
+                : n.rfind("refine", 0) == 0   ? dq.refine[static_cast<std::size_t>(k)]
+                                              : dq.finger.at(static_cast<std::size_t>(k));
     f = dequantised_forest(*fm.entries()[e].forest);
   }
   const LoadedPoseModel dqm(std::move(dq));
@@ -283,6 +295,19 @@ TEST_CASE("flat forest: hostile flat forests are rejected with a reason", "[code
              Catch::Contains("offset_step not in"));
   CHECK_THAT(reason(gq, [](FlatForest& f) { f.features[0].d1[0] = -32768; }),
              Catch::Contains("-32768"));
+  // A forest whose offsets are on the training grid flattens losslessly to int16 features.
+  Forest on = tiny_forest();
+  on.nodes[0].delta1[0] = 10.25f;  // 656 steps of 1/64 mm
+  FlattenStats gs;
+  const FlatForest gg = flatten_forest(on.view(), "grid", &gs);
+  REQUIRE(gg.view().check() == nullptr);
+  CHECK_FALSE(gg.exact);
+  CHECK(gs.offset_step == kOffsetGridMm);
+  CHECK(gs.max_offset_error_mm == 0.f);
+  REQUIRE(gg.features.size() == 1);
+  CHECK(gg.features[0].d1[0] == 656);
+  CHECK(gg.features[0].d2[1] == -1280);
+  CHECK(dequantised_forest(gg).nodes[0].delta1[0] == 10.25f);
   CHECK_THAT(reason(good, [](FlatForest& f) { f.tree_begin[1] = 2; }),
              Catch::Contains("beyond the end"));
   CHECK_THAT(reason(good,

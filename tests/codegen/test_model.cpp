@@ -88,6 +88,7 @@ TEST_CASE("model: round trip keeps every field and forest", "[codegen]") {
     CHECK(v.refine_s.bandwidth_mm == p.refine_s.bandwidth_mm);
     CHECK(v.refine_s.radius_mm == p.refine_s.radius_mm);
   }
+  CHECK(v.has_tip_refine() == (p.tip_refine[0].num_trees() > 0));
   CHECK(std::string(m.info(), m.info_bytes()) == p.info);
   // The forests are the flattener's arrays, byte for byte, mapped in place.
   const FlatPoseModel flat(p);
@@ -98,8 +99,12 @@ TEST_CASE("model: round trip keeps every field and forest", "[codegen]") {
   REQUIRE(fv.num_leaves == ref.num_leaves);
   REQUIRE(fv.num_features == ref.num_features);
   CHECK(std::memcmp(fv.nodes, ref.nodes, sizeof(FlatNode) * fv.num_nodes) == 0);
-  CHECK(std::memcmp(fv.features_f32, ref.features_f32, sizeof(FlatFeatureF32) * fv.num_features) ==
-        0);
+  REQUIRE(fv.exact() == ref.exact());
+  if (fv.exact())
+    CHECK(std::memcmp(fv.features_f32, ref.features_f32,
+                      sizeof(FlatFeatureF32) * fv.num_features) == 0);
+  else
+    CHECK(std::memcmp(fv.features, ref.features, sizeof(FlatFeature) * fv.num_features) == 0);
   CHECK(std::memcmp(fv.leaves, ref.leaves, sizeof(LeafVote) * fv.num_leaves * fv.num_joints) == 0);
   const auto* lo = img.data();
   const auto* hi = img.data() + img.size();
@@ -150,15 +155,17 @@ TEST_CASE("model: the flattened model gives the trained model's poses (bound 0 m
   CHECK(c.within(0.f));
 }
 
-TEST_CASE("model: the palm refinement is written, loaded and run only when the model has it",
+TEST_CASE("model: the refinements are written, loaded and run only when the model has them",
           "[codegen]") {
   const std::vector<std::uint8_t> bytes = trained().model().serialize();
   PoseModel p = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
   for (Forest& f : p.refine) f = Forest{};
+  for (Forest& f : p.tip_refine) f = Forest{};
   const AlignedVector<std::uint8_t> none = write_ptm(p, FlatPoseModel(p));
   Model a;
   REQUIRE(a.load(none.data(), none.size()));
   CHECK_FALSE(a.view().has_refine());
+  CHECK_FALSE(a.view().has_tip_refine());
   // Any six one-joint forests stand in for a refinement here: the wrist's and the tips'.
   p.refine[0] = p.wrist;
   for (int k = 0; k < 5; ++k) p.refine[static_cast<std::size_t>(1 + k)] = p.tip[k];
@@ -185,6 +192,35 @@ TEST_CASE("model: the palm refinement is written, loaded and run only when the m
   CHECK(same.within(0.f));
   const PoseComparison other = compare_pipelines(a.view(), v, 6, 19);
   CHECK(other.max_move_mm > 0.f);
+
+  // The fingertip refinement alone (any five one-joint forests stand in: the DIPs'), then both.
+  PoseModel q = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+  for (Forest& f : q.refine) f = Forest{};
+  for (int k = 0; k < 5; ++k) q.tip_refine[static_cast<std::size_t>(k)] = q.dip[k];
+  q.refine_s = StageSettings{70, 8.f, 26.f};
+  const AlignedVector<std::uint8_t> tips = write_ptm(q, FlatPoseModel(q));
+  Model c;
+  INFO(c.error());
+  REQUIRE(c.load(tips.data(), tips.size()));
+  REQUIRE(c.view().has_tip_refine());
+  CHECK_FALSE(c.view().has_refine());
+  CHECK(c.view().refine_s.max_points == 70);
+  for (int k = 0; k < 5; ++k) {
+    REQUIRE(c.view().tip_refine[static_cast<std::size_t>(k)].flat != nullptr);
+    CHECK(c.view().tip_refine[static_cast<std::size_t>(k)].flat->num_nodes ==
+          q.dip[k].nodes.size());
+  }
+  const PoseComparison same_tips = compare_pipelines(q.view(), c.view(), 6, 19);
+  CHECK(same_tips.found >= 4);
+  CHECK(same_tips.within(0.f));
+  CHECK(compare_pipelines(a.view(), c.view(), 6, 19).max_move_mm > 0.f);
+  p.tip_refine = q.tip_refine;
+  const AlignedVector<std::uint8_t> both = write_ptm(p, FlatPoseModel(p));
+  Model d;
+  REQUIRE(d.load(both.data(), both.size()));
+  CHECK(d.view().has_refine());
+  CHECK(d.view().has_tip_refine());
+  CHECK(both.size() > img.size());
 }
 
 TEST_CASE("model: the bundled .ptm models load and match their .ptpm", "[codegen]") {
@@ -317,7 +353,12 @@ TEST_CASE("model: hostile values behind a valid checksum are rejected with the f
   while (!mcp.nodes[leaf].is_leaf()) ++leaf;
   const std::size_t node_at = offset_of(img, mcp.nodes + split);
   const std::size_t leaf_at = offset_of(img, mcp.nodes + leaf);
-  const std::size_t feat_at = offset_of(img, mcp.features_f32 + mcp.nodes[split].index);
+  // Float32 features (offsets, then the threshold at byte 24) or int16 ones on the training
+  // grid (threshold at byte 12; their offsets are bounded by the int16 range).
+  const bool f32 = mcp.exact();
+  const std::size_t feat_at = f32 ? offset_of(img, mcp.features_f32 + mcp.nodes[split].index)
+                                  : offset_of(img, mcp.features + mcp.nodes[split].index);
+  const std::size_t thr_at = feat_at + (f32 ? 24 : 12);
   const std::size_t vote_at = offset_of(img, pip2.leaves);
 
   auto patched = [&](std::size_t at, const void* bytes, std::size_t n) {
@@ -338,11 +379,16 @@ TEST_CASE("model: hostile values behind a valid checksum are rejected with the f
   CHECK_THAT(patched(node_at, &bad_feature, 4), Catch::Contains("feature index out of range"));
   const std::uint32_t kind3 = (3u << flat::kKindShift) | mcp.nodes[split].right_offset();
   CHECK_THAT(patched(node_at + 4, &kind3, 4), Catch::Contains("unknown feature kind"));
-  const float huge = 1e9f;
-  CHECK_THAT(patched(feat_at, &huge, 4),
-             Catch::Contains("mcp") && Catch::Contains("feature offset"));
+  if (f32) {
+    const float huge = 1e9f;
+    CHECK_THAT(patched(feat_at, &huge, 4),
+               Catch::Contains("mcp") && Catch::Contains("feature offset"));
+  } else {
+    const std::int16_t lowest = -32768;
+    CHECK_THAT(patched(feat_at, &lowest, 2), Catch::Contains("mcp") && Catch::Contains("-32768"));
+  }
   const float nan = std::numeric_limits<float>::quiet_NaN();
-  CHECK_THAT(patched(feat_at + 24, &nan, 4), Catch::Contains("threshold"));
+  CHECK_THAT(patched(thr_at, &nan, 4), Catch::Contains("threshold"));
   const float heavy = 2.f;
   CHECK_THAT(patched(vote_at + 12, &heavy, 4),
              Catch::Contains("pip[2]") && Catch::Contains("weight"));

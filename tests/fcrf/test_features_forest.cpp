@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <random>
 #include <vector>
 
@@ -348,6 +349,7 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
   P.sample_fraction = 0.8f;
   P.seed = 77;
   P.num_threads = 1;
+  P.offset_grid = 0.f;  // continuous offsets: every split in the float layout (33 bytes)
   const auto f1 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
   P.num_threads = 2;
   const auto f2 = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
@@ -415,6 +417,37 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
   CHECK(old.serialize() == b1);
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(v1.data(), v1.size() - 16),
                   palmtree::train::Error);
+  // On the default offset grid every split's offsets are int16 steps, and version 3 stores
+  // such a split in 21 bytes; read back, the nodes are the same bit for bit.
+  P.offset_grid = palmtree::train::kOffsetGridMm;
+  const auto g = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
+  std::size_t g_leaves = 0;
+  for (const auto& n : g.nodes) {
+    std::int16_t q[6];
+    if (n.is_leaf())
+      ++g_leaves;
+    else
+      CHECK(palmtree::train::offsets_on_grid(n, q));
+  }
+  const std::vector<std::uint8_t> bg = g.serialize();
+  const std::size_t g0 = 24 + 4 * (g.num_trees() + 1);
+  CHECK(bg.size() == g0 + 5 * g_leaves + 21 * (g.nodes.size() - g_leaves) + 16 * g.leaves.size());
+  const palmtree::train::Forest gr = palmtree::train::Forest::deserialize(bg.data(), bg.size());
+  REQUIRE(gr.nodes.size() == g.nodes.size());
+  CHECK(std::memcmp(gr.nodes.data(), g.nodes.data(),
+                    sizeof(palmtree::ForestNode) * g.nodes.size()) == 0);
+  CHECK(gr.serialize() == bg);
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bg.data(), bg.size() - 1),
+                  palmtree::train::Error);
+  // A split off the grid (here a -0 offset, which would read back as +0) keeps the float layout.
+  palmtree::train::Forest mixed_layout = g;
+  std::size_t first_split = 0;
+  while (mixed_layout.nodes[first_split].is_leaf()) ++first_split;
+  mixed_layout.nodes[first_split].delta2[0] = -0.0f;
+  const std::vector<std::uint8_t> bm = mixed_layout.serialize();
+  CHECK(bm.size() == bg.size() + 12);
+  const palmtree::train::Forest mr = palmtree::train::Forest::deserialize(bm.data(), bm.size());
+  CHECK(std::signbit(mr.nodes[first_split].delta2[0]));
 
   // Depth difference forests train too.
   P.num_trees = 1;

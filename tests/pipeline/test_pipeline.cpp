@@ -29,6 +29,7 @@ PoseTrainConfig tiny_config() {
   c.finger_samples = 12;
   c.threads = 2;
   c.seed = 3;
+  c.refine_tips = true;  // tested here (off by default)
   return c;
 }
 
@@ -229,14 +230,21 @@ TEST_CASE("pipeline: given the true palm, only the finger stages err", "[pipelin
   CHECK_FALSE(pipe.estimate_given_palm(empty.view(), empty.joints).found);
 }
 
-TEST_CASE("pipeline: the palm refinement trains, round-trips and is optional", "[pipeline]") {
+// One test case for both refinements: each case retrains the tiny model in its own process.
+TEST_CASE("pipeline: the palm and fingertip refinements train, round-trip and are optional",
+          "[pipeline]") {
   const LoadedPoseModel& model = tiny_model();
   const PoseModel& m = model.model();
   for (const Forest& f : m.refine) {
     CHECK(f.num_trees() == 1);
     CHECK(f.num_joints == 1);
   }
+  for (const Forest& f : m.tip_refine) {
+    CHECK(f.num_trees() == 1);
+    CHECK(f.num_joints == 1);
+  }
   REQUIRE(model.view().has_refine());
+  REQUIRE(model.view().has_tip_refine());
   // On its training frames the refinement moves the MCPs closer than the first fit.
   const std::string& info = m.info;
   const std::size_t errors = info.find("\"train_error_mm\":");
@@ -247,12 +255,48 @@ TEST_CASE("pipeline: the palm refinement trains, round-trips and is optional", "
     return std::stod(info.substr(at + key.size() + 3));
   };
   CHECK(number_after("refine") < number_after("mcp"));
+  // And the fingertip refinement moves the TIPs closer than the TIP stages, over the fingers.
+  double tips = 0, refined_tips = 0;
+  for (const char* finger : {"index", "middle", "ring", "little", "thumb"}) {
+    tips += number_after(std::string(finger) + "_tip");
+    refined_tips += number_after(std::string(finger) + "_tip_refine");
+  }
+  CHECK(refined_tips < tips);
 
-  // The file keeps the refinement.
+  // The file keeps both refinements.
   const std::vector<std::uint8_t> bytes = m.serialize();
   const PoseModel back = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
   CHECK(back.refine[3].serialize() == m.refine[3].serialize());
+  CHECK(back.tip_refine[2].serialize() == m.tip_refine[2].serialize());
   CHECK(back.refine_s.radius_mm == m.refine_s.radius_mm);
+
+  // Without the fingertip refinement only the TIPs change, and some do.
+  {
+    PoseModel no_tips = PoseModel::deserialize(bytes.data(), bytes.size(), "mem");
+    for (Forest& f : no_tips.tip_refine) f = Forest{};
+    const LoadedPoseModel plain_tips(std::move(no_tips));
+    REQUIRE_FALSE(plain_tips.view().has_tip_refine());
+    REQUIRE(plain_tips.view().has_refine());
+    PosePipeline a, b;
+    REQUIRE(a.init(model.view(), 320, 240));
+    REQUIRE(b.init(plain_tips.view(), 320, 240));
+    SynthGenerator gen(narrow_views(), 998);
+    int tips_moved = 0, others_moved = 0, frames = 0;
+    for (int i = 0; i < 6; ++i) {
+      const Frame f = gen.render(static_cast<std::uint64_t>(i));
+      const PoseResult ra = a.estimate(f.view()), rb = b.estimate(f.view());
+      if (!ra.found || !rb.found) continue;
+      ++frames;
+      for (int j = 0; j < kNumJoints; ++j) {
+        const bool moved = (ra.joints[j] - rb.joints[j]).norm() > 0.01f;
+        const bool tip = j > 0 && (j - 1) % 4 == 3;
+        (tip ? tips_moved : others_moved) += moved;
+      }
+    }
+    REQUIRE(frames >= 4);
+    CHECK(tips_moved > 0);
+    CHECK(others_moved == 0);
+  }
 
   // Without it (a model trained with --no-refine, or before it existed) the pipeline runs the
   // other stages alone, and the wrist is the wrist stage's own.
@@ -283,11 +327,24 @@ TEST_CASE("pipeline: the palm refinement trains, round-trips and is optional", "
   PoseModelView wrong = model.view();
   wrong.refine[2] = wrong.mcp;  // 5 joints where the stage needs 1
   CHECK_FALSE(wrong.validate());
+  // Likewise all five fingertip forests or none.
+  PoseModelView partial_tips = model.view();
+  partial_tips.tip_refine[1] = StageForest{};
+  CHECK_FALSE(partial_tips.validate());
+  PoseModelView wrong_tips = model.view();
+  wrong_tips.tip_refine[0] = wrong_tips.mcp;
+  CHECK_FALSE(wrong_tips.validate());
+  PoseModelView no_tips = model.view();
+  no_tips.tip_refine = {};
+  CHECK(no_tips.validate());
 }
 
-TEST_CASE("pipeline: version 1 pose model files (before the refinement) still load", "[pipeline]") {
-  // A version 1 file is a version 2 one without refine_settings (12 bytes after the six stage
-  // settings) and without the six refine forest blobs (before the normal tree and info blobs).
+TEST_CASE("pipeline: version 1 and 2 pose model files (before the refinements) still load",
+          "[pipeline]") {
+  // A version 2 file is a version 3 one without the five tip_refine forest blobs (the last
+  // forests, before the normal tree and info blobs); a version 1 file is a version 2 one
+  // without refine_settings (12 bytes after the six stage settings) and without the six refine
+  // forest blobs (the forests before those).
   // Any model will do (the file format does not need trained stages): no training here, so
   // this test costs little under the sanitizers and qemu.
   PoseModel m;
@@ -296,26 +353,36 @@ TEST_CASE("pipeline: version 1 pose model files (before the refinement) still lo
   for (auto& t : m.palm_template) t = Eigen::Vector3f(1.f, 2.f, 3.f);  // Eigen does not zero
   for (auto& f : m.fallback)
     for (auto& v : f) v = Eigen::Vector3f(0.f, 20.f, -5.f);
-  std::vector<std::uint8_t> v1 = m.serialize();
   const std::size_t tail = 4 + m.normal_tree.size() + 4 + m.info.size();
-  const std::size_t forests_end = v1.size() - tail;
-  v1.erase(v1.begin() + static_cast<std::ptrdiff_t>(forests_end - 24),
-           v1.begin() + static_cast<std::ptrdiff_t>(forests_end));
-  const std::size_t settings = 20 + 3 + 12 + 7 * 4 + 4 + 1 + 4;  // header, enums, pca, segment
-  v1.erase(v1.begin() + static_cast<std::ptrdiff_t>(settings + 6 * 12),
-           v1.begin() + static_cast<std::ptrdiff_t>(settings + 7 * 12));
-  const std::uint32_t version = 1;
-  const std::uint64_t len = v1.size();
-  std::memcpy(v1.data() + 4, &version, 4);
-  std::memcpy(v1.data() + 8, &len, 8);
-  const std::uint32_t crc = crc32c(v1.data() + 20, v1.size() - 20);
-  std::memcpy(v1.data() + 16, &crc, 4);
-  const PoseModel old = PoseModel::deserialize(v1.data(), v1.size(), "v1.ptpm");
-  CHECK(old.serialize() == m.serialize());  // read back, it is the same model
-  CHECK(old.refine[0].num_trees() == 0);
-  // Version 3 is not one this build knows.
-  std::vector<std::uint8_t> v3 = m.serialize();
-  v3[4] = 3;
-  CHECK_THROWS_WITH(PoseModel::deserialize(v3.data(), v3.size(), "v3.ptpm"),
-                    Catch::Contains("v3.ptpm") && Catch::Contains("version 3"));
+  const std::size_t empty_forest = 4;  // an empty forest blob: its u32 length
+  auto older = [&](std::uint32_t version) {
+    std::vector<std::uint8_t> b = m.serialize();
+    const std::size_t forests_end = b.size() - tail;
+    const std::size_t cut = (version <= 1 ? 11 : 5) * empty_forest;
+    b.erase(b.begin() + static_cast<std::ptrdiff_t>(forests_end - cut),
+            b.begin() + static_cast<std::ptrdiff_t>(forests_end));
+    if (version <= 1) {
+      const std::size_t settings = 20 + 3 + 12 + 7 * 4 + 4 + 1 + 4;  // header, enums, pca, seg.
+      b.erase(b.begin() + static_cast<std::ptrdiff_t>(settings + 6 * 12),
+              b.begin() + static_cast<std::ptrdiff_t>(settings + 7 * 12));
+    }
+    const std::uint64_t len = b.size();
+    std::memcpy(b.data() + 4, &version, 4);
+    std::memcpy(b.data() + 8, &len, 8);
+    const std::uint32_t crc = crc32c(b.data() + 20, b.size() - 20);
+    std::memcpy(b.data() + 16, &crc, 4);
+    return b;
+  };
+  for (std::uint32_t version : {1u, 2u}) {
+    const std::vector<std::uint8_t> b = older(version);
+    const PoseModel old = PoseModel::deserialize(b.data(), b.size(), "old.ptpm");
+    CHECK(old.serialize() == m.serialize());  // read back, it is the same model
+    CHECK(old.refine[0].num_trees() == 0);
+    CHECK(old.tip_refine[0].num_trees() == 0);
+  }
+  // Version 4 is not one this build knows.
+  std::vector<std::uint8_t> v4 = m.serialize();
+  v4[4] = 4;
+  CHECK_THROWS_WITH(PoseModel::deserialize(v4.data(), v4.size(), "v4.ptpm"),
+                    Catch::Contains("v4.ptpm") && Catch::Contains("version 4"));
 }

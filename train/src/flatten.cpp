@@ -79,9 +79,17 @@ FlatForest flatten_forest(const ForestView& in, const std::string& name, Flatten
   if (max_abs > flat::kMaxOffsetMm)
     fail(name, "probe offset " + std::to_string(max_abs) + " mm exceeds the limit of " +
                    std::to_string(flat::kMaxOffsetMm) + " mm");
-  const float step =
-      max_abs > 0.0f ? max_abs / static_cast<float>(flat::kOffsetSteps) : 1.0f / flat::kOffsetSteps;
-  const bool exact = !opts.quantise;
+  // Offsets all on the training grid (forest_train.h, kOffsetGridMm): the int16 layout on
+  // that grid is exact, so it is used unless the caller asks for the lossy one.
+  bool on_grid = !opts.quantise;
+  for (std::uint32_t i = 0; on_grid && i < in.num_nodes; ++i) {
+    std::int16_t q[6];
+    on_grid = in.nodes[i].is_leaf() || offsets_on_grid(in.nodes[i], q);
+  }
+  const float step = on_grid          ? kOffsetGridMm
+                     : max_abs > 0.0f ? max_abs / static_cast<float>(flat::kOffsetSteps)
+                                      : 1.0f / flat::kOffsetSteps;
+  const bool exact = !opts.quantise && !on_grid;
   st.offset_step = exact ? 0.0f : step;
   st.max_offset_abs = max_abs;
 
@@ -241,6 +249,8 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
   }
   for (int j = 0; j < 6; ++j)
     one(m.refine[j], refine_[j], view_.refine[j], "refine" + std::to_string(j));
+  for (int k = 0; k < 5; ++k)
+    one(m.tip_refine[k], tip_refine_[k], view_.tip_refine[k], "tip_refine" + std::to_string(k));
 }
 
 namespace {
@@ -297,6 +307,12 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
     for (int j = 0; j < 6; ++j) refine.push_back(write_forest(b, flat.refine(j)));
     refinev = b.CreateVector(refine);
   }
+  flatbuffers::Offset<flatbuffers::Vector<flatbuffers::Offset<fb::Forest>>> tiprefinev = 0;
+  if (flat.tip_refine(0) != nullptr) {
+    std::vector<flatbuffers::Offset<fb::Forest>> tips;
+    for (int k = 0; k < 5; ++k) tips.push_back(write_forest(b, flat.tip_refine(k)));
+    tiprefinev = b.CreateVector(tips);
+  }
   flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
   if (!m.normal_tree.empty()) {
     b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
@@ -323,7 +339,8 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
       b, ptm::kSchemaVersion, static_cast<std::uint8_t>(m.feature),
       static_cast<std::uint8_t>(m.normal_method), static_cast<std::uint8_t>(m.finger_mode), &pca,
       &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
-      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info, refinev.IsNull() ? nullptr : &rs, refinev);
+      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
+      refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

@@ -245,6 +245,11 @@ class Trainer {
     ForestNode best{};
     bool have = false;
     const float r = P_.offset_range;
+    const float grid = P_.offset_grid;
+    // The nearest grid point (q * grid, exact in float for a power-of-two grid).
+    auto on_grid = [grid](float d) {
+      return grid > 0.0f ? std::nearbyint(d / grid) * grid + 0.0f : d;  // + 0: no -0
+    };
     for (int c = 0; c < P_.candidate_features; ++c) {
       ForestNode cand{};
       FeatureKind fk = kind_ == SplitFeatures::kDepth ? FeatureKind::kDepthDifference
@@ -253,8 +258,8 @@ class Trainer {
         fk = FeatureKind::kDepthDifference;
       cand.kind = static_cast<std::uint8_t>(fk);
       const bool zero1 = rng.uniform() < P_.zero_delta_fraction;
-      for (int a = 0; a < 3; ++a) cand.delta1[a] = zero1 ? 0.0f : rng.uniform(-r, r);
-      for (int a = 0; a < 3; ++a) cand.delta2[a] = rng.uniform(-r, r);
+      for (int a = 0; a < 3; ++a) cand.delta1[a] = zero1 ? 0.0f : on_grid(rng.uniform(-r, r));
+      for (int a = 0; a < 3; ++a) cand.delta2[a] = on_grid(rng.uniform(-r, r));
       float* v = sc.values.data();
       for (std::uint32_t i = 0; i < m; ++i) v[i] = feature(idx[i], cand);
       // Thresholds: values of random samples, sorted, distinct.
@@ -455,14 +460,35 @@ struct Reader {
     --left;
     return *p++;
   }
+  std::int16_t i16() {
+    const std::uint8_t lo = u8(), hi = u8();
+    return static_cast<std::int16_t>(static_cast<std::uint16_t>(lo | (hi << 8)));
+  }
 };
 
 // Version 1 stored every node as 36 bytes; version 2 (written since 14 Dec 2026) stores a
 // leaf as its kind byte and leaf index (5 bytes) and a split as its kind byte, 7 f32 and the
 // right child (33 bytes): about 40 % less for a forest, the same nodes once read back.
-constexpr std::uint32_t kBlobVersion = 2;
-
+// Version 3: a split node whose six offsets lie on the kOffsetGridMm grid (|q| <= 32767) is
+// stored with its kind byte's bit 7 set and the offsets as int16 steps (21 bytes instead of
+// 33); any other split as in version 2. Versions 1 and 2 still load.
+constexpr std::uint32_t kBlobVersion = 3;
+constexpr std::uint8_t kGridBit = 0x80;
 }  // namespace
+
+bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]) {
+  if (n.is_leaf()) return false;
+  const float d[6] = {n.delta1[0], n.delta1[1], n.delta1[2], n.delta2[0], n.delta2[1], n.delta2[2]};
+  for (int c = 0; c < 6; ++c) {
+    const float x = d[c] / kOffsetGridMm;
+    if (!(std::fabs(x) <= 32767.0f) || std::nearbyint(x) != x) return false;
+    // Bit for bit (a -0 offset is not stored as a step: it would read back as +0).
+    const float back = static_cast<float>(static_cast<int>(x)) * kOffsetGridMm;
+    if (std::memcmp(&back, &d[c], sizeof(float)) != 0) return false;
+    q[c] = static_cast<std::int16_t>(x);
+  }
+  return true;
+}
 
 void ForestTrainSet::add(std::uint32_t context, const Eigen::Vector3f& p, const Eigen::Matrix3f& R,
                          const Eigen::Vector3f* joints) {
@@ -502,8 +528,17 @@ std::vector<std::uint8_t> Forest::serialize() const {
   put_u32(b, num_joints);
   for (std::uint32_t t : tree_begin) put_u32(b, t);
   for (const ForestNode& n : nodes) {
-    b.push_back(n.kind);
-    if (!n.is_leaf()) {
+    std::int16_t q[6];
+    const bool grid = offsets_on_grid(n, q);
+    b.push_back(grid ? static_cast<std::uint8_t>(n.kind | kGridBit) : n.kind);
+    if (grid) {
+      for (std::int16_t x : q) {
+        const auto u = static_cast<std::uint16_t>(x);
+        b.push_back(static_cast<std::uint8_t>(u & 0xFF));
+        b.push_back(static_cast<std::uint8_t>(u >> 8));
+      }
+      put_f32(b, n.threshold);
+    } else if (!n.is_leaf()) {
       for (float f : n.delta1) put_f32(b, f);
       for (float f : n.delta2) put_f32(b, f);
       put_f32(b, n.threshold);
@@ -523,7 +558,7 @@ Forest Forest::deserialize(const std::uint8_t* data, std::size_t size) {
   }
   Reader r{data + 4, size - 4};
   const std::uint32_t version = r.u32();
-  if (version != 1 && version != kBlobVersion)
+  if (version < 1 || version > kBlobVersion)
     throw Error("forest blob: unsupported version " + std::to_string(version));
   const std::uint32_t nt = r.u32(), nn = r.u32(), nl = r.u32(), nj = r.u32();
   if (nt == 0 || nj == 0 || nj > 64) throw Error("forest blob: bad tree or joint count");
@@ -548,7 +583,13 @@ Forest Forest::deserialize(const std::uint8_t* data, std::size_t size) {
       continue;
     }
     n.kind = r.u8();
-    if (!n.is_leaf()) {
+    if (version >= 3 && !n.is_leaf() && (n.kind & kGridBit) != 0) {
+      n.kind = static_cast<std::uint8_t>(n.kind & ~kGridBit);
+      float* d[6] = {&n.delta1[0], &n.delta1[1], &n.delta1[2],
+                     &n.delta2[0], &n.delta2[1], &n.delta2[2]};
+      for (float* x : d) *x = static_cast<float>(r.i16()) * kOffsetGridMm;
+      n.threshold = r.f32();
+    } else if (!n.is_leaf()) {
       for (float& x : n.delta1) x = r.f32();
       for (float& x : n.delta2) x = r.f32();
       n.threshold = r.f32();
@@ -592,6 +633,8 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
     throw Error("train_forest: unknown split features");
   if (!(params.mixed_depth_fraction >= 0.0f && params.mixed_depth_fraction <= 1.0f))
     throw Error("train_forest: mixed_depth_fraction must be in [0, 1]");
+  if (!(params.offset_grid >= 0.0f && params.offset_grid <= params.offset_range))
+    throw Error("train_forest: offset_grid must be in [0, offset_range]");
   if (set.samples.empty()) throw Error("train_forest: no samples");
   if (set.num_joints < 1 || set.num_joints > 64)
     throw Error("train_forest: num_joints out of [1, 64]");

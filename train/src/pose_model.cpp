@@ -11,8 +11,10 @@ namespace {
 
 constexpr char kMagic[4] = {'P', 'T', 'P', 'M'};
 // Version 2 (14 Dec 2026) adds the palm refinement: refine_settings after finger_settings and
-// six refine forests after the finger forests. Version 1 files load with no refinement.
-constexpr std::uint32_t kVersion = 2;
+// six refine forests after the finger forests. Version 3 (17 Dec 2026) adds the fingertip
+// refinement: five tip_refine forests after those. Version 1 files load with no refinement,
+// version 2 files with no fingertip refinement.
+constexpr std::uint32_t kVersion = 3;
 constexpr std::size_t kHeader = 20;  // magic, version, u64 length, u32 crc
 constexpr std::uint32_t kMaxBlob = 1u << 30;
 
@@ -132,6 +134,7 @@ std::size_t PoseModel::total_nodes() const {
   for (int k = 0; k < 5; ++k)
     n += pip[k].nodes.size() + dip[k].nodes.size() + tip[k].nodes.size() + finger[k].nodes.size();
   for (const Forest& f : refine) n += f.nodes.size();
+  for (const Forest& f : tip_refine) n += f.nodes.size();
   return n;
 }
 
@@ -170,6 +173,7 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
     write_forest(w, finger[k]);
   }
   for (const Forest& f : refine) write_forest(w, f);
+  for (const Forest& f : tip_refine) write_forest(w, f);
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
   const std::uint64_t len = w.out.size();
@@ -189,7 +193,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   std::memcpy(&version, data + 4, 4);
   std::memcpy(&len, data + 8, 8);
   std::memcpy(&crc, data + 16, 4);
-  if (version != 1 && version != kVersion)
+  if (version < 1 || version > kVersion)
     throw Error(name + ": unsupported pose model version " + std::to_string(version));
   if (len != size)
     throw Error(name + ": length field says " + std::to_string(len) + " bytes, file has " +
@@ -242,6 +246,8 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   }
   if (version >= 2)
     for (Forest& f : m.refine) f = read_forest(r, name, "refine_forest");
+  if (version >= 3)
+    for (Forest& f : m.tip_refine) f = read_forest(r, name, "tip_refine_forest");
   m.normal_tree = r.blob("normal_tree");
   const auto info = r.blob("info");
   m.info.assign(info.begin(), info.end());
@@ -297,6 +303,8 @@ PoseModelView PoseModel::view() const {
   v.finger_s = p.finger_s;
   for (int j = 0; j < 6; ++j)
     if (p.refine[j].num_trees()) v.refine[j] = p.refine[j].view();
+  for (int k = 0; k < 5; ++k)
+    if (p.tip_refine[k].num_trees()) v.tip_refine[k] = p.tip_refine[k].view();
   v.refine_s = p.refine_s;
   return v;
 }

@@ -471,6 +471,21 @@ PoseModel Trainer::run() {
                   (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]);
         m_.fallback[k][l] = mean / static_cast<float>(F);
       }
+      // Its estimates on the training frames, for the fingertip refinement.
+      const PoseModelView v = view();
+      parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+        frames_[i].points(pts_buf[t]);
+        const Eigen::Matrix3f R = stage_frame(i, k, 1);
+        JointEstimate e[3];
+        run_shared_frame_stage(v.finger[k], frames_[i].context(), pts_buf[t].data(),
+                               static_cast<int>(pts_buf[t].size()), cur[i][k][0], R, v.finger_s,
+                               scratch[t], e);
+        for (int l = 0; l < 3; ++l) {
+          const Eigen::Vector3f pos =
+              e[l].valid ? e[l].pos : Eigen::Vector3f(cur[i][k][0] + R * m_.fallback[k][l]);
+          cur[i][k][l + 1] = est ? pos : frames_[i].gt[finger_joint(k, l + 1)];
+        }
+      });
       continue;
     }
     for (int level = 1; level <= 3; ++level) {
@@ -513,6 +528,45 @@ PoseModel Trainer::run() {
       });
       info_["train_error_mm"][name] = err / static_cast<double>(F);
       say(name + ": mean error on the training frames " + std::to_string(err / F) + " mm");
+    }
+  }
+
+  // --- fingertip refinement: each TIP again, near its estimate ---
+  if (cfg_.refine_tips) {
+    auto tip_input = [&](std::size_t i, int k) {
+      return tip_refine_input(palm[i], cur[i][k][2], cur[i][k][3]);
+    };
+    for (int k = 0; k < 5; ++k) {
+      const std::string name = finger_name(k) + "_tip_refine";
+      const int jt = finger_joint(k, 3);
+      ForestTrainSet set = build(
+          name, 1, 300 + k,
+          [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+            const RefineInput in = tip_input(i, k);
+            std::vector<int> idx;
+            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm,
+                          cfg_.finger_samples, rng, idx);
+            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[jt]});
+          });
+      m_.tip_refine[k] = train_stage(name, set, 300 + k);
+      const ForestView fv = m_.tip_refine[k].view();
+      double before = 0, after = 0;
+      std::mutex mu;
+      parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+        frames_[i].points(pts_buf[t]);
+        const RefineInput in = tip_input(i, k);
+        JointEstimate e;
+        run_shared_frame_stage(fv, frames_[i].context(), pts_buf[t].data(),
+                               static_cast<int>(pts_buf[t].size()), in.centre, in.R, m_.refine_s,
+                               scratch[t], &e);
+        const Eigen::Vector3f pos = e.valid ? e.pos : in.centre;
+        std::lock_guard<std::mutex> l(mu);
+        before += (in.centre - frames_[i].gt[jt]).norm();
+        after += (pos - frames_[i].gt[jt]).norm();
+      });
+      info_["train_error_mm"][name] = after / static_cast<double>(F);
+      say(name + ": mean TIP error on the training frames " + std::to_string(before / F) + " -> " +
+          std::to_string(after / F) + " mm");
     }
   }
   info_["seconds"] = std::chrono::duration<double>(Clock::now() - t_start).count();

@@ -20,6 +20,7 @@ struct EvalArgs {
   bool no_noise = false;
   bool oracle_mask = false;
   bool oracle_palm = false;
+  bool no_tip_refine = false;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -30,6 +31,8 @@ int run_eval(const EvalArgs& a) {
   FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const PoseModelFile model(model_path);
+  PoseModelView view = model.view();
+  if (a.no_tip_refine) view.tip_refine = {};
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0;
@@ -38,7 +41,7 @@ int run_eval(const EvalArgs& a) {
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
     if (a.rotate) f = train::rotate_frame_90(f, a.rotate / 90);
     if (f.width() != pipe_w || f.height() != pipe_h) {
-      if (!pipe.init(model.view(), f.width(), f.height()))
+      if (!pipe.init(view, f.width(), f.height()))
         throw train::Error(model_path + ": cannot initialise the pipeline");
       pipe_w = f.width();
       pipe_h = f.height();
@@ -91,6 +94,8 @@ Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed"
                              "Diagnostic: use the renderer's hand labels instead of segmenting");
                 sub.add_flag("--oracle-palm", a->oracle_palm,
                              "Diagnostic: the finger stages from the true wrist and MCPs");
+                sub.add_flag("--no-tip-refine", a->no_tip_refine,
+                             "Diagnostic: skip the model's fingertip refinement");
                 sub.add_option("--model", a->model,
                                "Pose model (.ptm or .ptpm); default: models/default.ptm");
                 sub.add_option("--json", a->json, "Write the figures as JSON");

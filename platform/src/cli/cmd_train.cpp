@@ -20,7 +20,7 @@ struct TrainArgs {
   int min_leaf = 20;
   float dist_min = -1.f, dist_max = -1.f;
   std::uint64_t seed = 1;
-  bool quiet = false, no_refine = false;
+  bool quiet = false, no_refine = false, tip_refine = false;
 };
 
 int run_train(const TrainArgs& a) {
@@ -53,6 +53,7 @@ int run_train(const TrainArgs& a) {
   cfg.mcp_samples = a.mcp_samples;
   cfg.finger_samples = a.finger_samples;
   cfg.refine_palm = !a.no_refine;
+  cfg.refine_tips = a.tip_refine;
   cfg.work_dir = a.work_dir;
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
@@ -110,6 +111,8 @@ Registrar reg("train", "Train the normal tree choice and every pose stage", [](C
   sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
   sub.add_flag("--no-refine", a->no_refine,
                "No palm refinement stage (the wrist and MCPs regressed again after the palm fit)");
+  sub.add_flag("--tip-refine", a->tip_refine,
+               "Add the fingertip refinement stage (each TIP regressed again near its estimate)");
   sub.add_option("--threads", a->threads, "Training threads");
   sub.add_option("--dist-min", a->dist_min, "Synthetic: nearest hand distance (mm, default 200)");
   sub.add_option("--dist-max", a->dist_max, "Synthetic: farthest hand distance (mm, default 600)");

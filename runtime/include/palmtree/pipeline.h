@@ -117,8 +117,15 @@ struct PoseModelView {
   // finger (finger k's MCP), and the template is fitted again to the refined joints.
   // refine[0]: the wrist, refine[1 + k]: finger k's MCP; 1 joint each.
   std::array<StageForest, 6> refine;
+  // Fingertip refinement (optional: all five empty, as in models trained before 17 Dec 2026,
+  // skips it). After a finger's TIP estimate (either finger mode), the TIP is regressed again
+  // from the points near it, in the frame of eq. (12) along the estimated DIP -> TIP direction
+  // (tip_refine_input). tip_refine[k]: finger k's TIP; 1 joint each. Both refinements use
+  // refine_s.
+  std::array<StageForest, 5> tip_refine;
   StageSettings refine_s{96, 10.f, 30.f};
   bool has_refine() const { return !refine[0].empty(); }
+  bool has_tip_refine() const { return !tip_refine[0].empty(); }
 
   bool validate() const;            // every forest it needs validates and has the right joint count
   std::uint32_t max_trees() const;  // the most trees of any stage's forest
@@ -213,6 +220,12 @@ void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const 
                        JointEstimate* out);
 PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined /*6*/,
                     JointEstimate& wrist, JointEstimate* mcp /*5*/);
+
+// Where finger k's fingertip refinement looks (PoseModelView::tip_refine): the TIP estimate and
+// the chain frame of eq. (12) along dip -> tip with the palm normal. Training samples its points
+// the same way.
+RefineInput tip_refine_input(const PalmPose& palm, const Eigen::Vector3f& dip,
+                             const Eigen::Vector3f& tip);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
 // pose and the hand points. Uses m.finger_mode.

@@ -74,7 +74,11 @@ struct FlatForest {
 };
 
 struct FlattenOptions {
-  bool quantise = false;  // int16 offsets (16-byte features) instead of exact float32 (32 bytes)
+  // int16 offsets (16-byte features) instead of exact float32 (32 bytes), rounded to a step of
+  // max |offset| / 32767. Without it a forest whose offsets all lie on the training grid
+  // (kOffsetGridMm, as trained since 17 Dec 2026) is still written with int16 features, on
+  // that grid: exact; any other forest with float32 features.
+  bool quantise = false;
 };
 
 struct FlattenStats {
@@ -113,7 +117,7 @@ class FlatPoseModel {
     FlattenStats stats;
   };
   // The non-empty forests in file order (wrist, mcp, then per finger pip, dip, tip, finger,
-  // then the refinement's).
+  // then the refinements': palm, fingertips).
   const std::vector<Entry>& entries() const { return entries_; }
   // A stage's flat forest, nullptr when the stage has none (finger: 0..4).
   const FlatForest* wrist() const { return nonempty(wrist_); }
@@ -123,6 +127,9 @@ class FlatPoseModel {
   const FlatForest* tip(int k) const { return nonempty(tip_[static_cast<std::size_t>(k)]); }
   const FlatForest* finger(int k) const { return nonempty(finger_[static_cast<std::size_t>(k)]); }
   const FlatForest* refine(int j) const { return nonempty(refine_[static_cast<std::size_t>(j)]); }
+  const FlatForest* tip_refine(int k) const {
+    return nonempty(tip_refine_[static_cast<std::size_t>(k)]);
+  }
 
  private:
   static const FlatForest* nonempty(const FlatForest& f) {
@@ -131,7 +138,8 @@ class FlatPoseModel {
   FlatForest wrist_, mcp_;
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
   std::array<FlatForest, 6> refine_;
-  std::array<FlatForestView, 28> views_{};
+  std::array<FlatForest, 5> tip_refine_;
+  std::array<FlatForestView, 33> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };

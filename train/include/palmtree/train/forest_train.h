@@ -56,13 +56,20 @@ struct ForestTrainSet {
   std::size_t size() const { return samples.size(); }
 };
 
+// The default probe-offset grid: 1/64 mm (int16 steps cover +-512 mm).
+inline constexpr float kOffsetGridMm = 1.0f / 64.0f;
+
 struct ForestTrainParams {
   int num_trees = 3;
-  int max_depth = 20;                 // root has depth 0; nodes at max_depth become leaves
-  int min_samples_leaf = 20;          // nodes with fewer than 2x this many samples become leaves
-  int candidate_features = 300;       // random (delta1, delta2) pairs tried per node
-  int thresholds_per_feature = 10;    // thresholds drawn from the node's feature values
-  float offset_range = 100.0f;        // mm: probe offsets uniform in [-r, r]^3 (local frame)
+  int max_depth = 20;               // root has depth 0; nodes at max_depth become leaves
+  int min_samples_leaf = 20;        // nodes with fewer than 2x this many samples become leaves
+  int candidate_features = 300;     // random (delta1, delta2) pairs tried per node
+  int thresholds_per_feature = 10;  // thresholds drawn from the node's feature values
+  float offset_range = 100.0f;      // mm: probe offsets uniform in [-r, r]^3 (local frame)
+  // Probe offsets are drawn on a grid of this step (mm; 0: continuous). On the default grid
+  // (kOffsetGridMm, a power of two) every offset is q * step exactly with |q| <= 32767, so the
+  // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md).
+  float offset_grid = kOffsetGridMm;
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
   float mixed_depth_fraction = 0.5f;  // SplitFeatures::kMixed: share of depth candidates
   int max_split_samples = 2048;       // split search on at most this many random node samples
@@ -113,6 +120,11 @@ struct Forest {
   void save(const std::string& path) const;
   static Forest load(const std::string& path);
 };
+
+// A split node's six offsets as kOffsetGridMm steps: true when every one is q * kOffsetGridMm
+// bit for bit with |q| <= 32767 (then q holds them: delta1, delta2); false for a leaf or an
+// offset off the grid. The forest blob and the flat layout store such nodes as int16.
+bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 
 // Trains a forest. Throws Error on inconsistent input (no samples, bad context index, a
 // context unusable for the feature kind, wrong target count, non-finite targets).

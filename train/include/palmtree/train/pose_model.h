@@ -31,7 +31,8 @@ struct PoseModel {
   float pip_lateral_limit = 0.45f;
   StageSettings wrist_s{256, 15.f, 0.f}, mcp_s{384, 15.f, 0.f}, pip_s{96, 10.f, 30.f},
       dip_s{64, 8.f, 22.f}, tip_s{64, 8.f, 22.f}, finger_s{128, 10.f, 45.f};
-  std::array<Forest, 6> refine;  // palm refinement (PoseModelView::refine); all empty: none
+  std::array<Forest, 6> refine;      // palm refinement (PoseModelView::refine); all empty: none
+  std::array<Forest, 5> tip_refine;  // fingertip refinement (PoseModelView::tip_refine); ditto
   StageSettings refine_s{96, 10.f, 30.f};
   std::vector<std::uint8_t> normal_tree;  // .ptn image when normal_method == kTree
   std::string info;                       // training summary (JSON text)
@@ -78,6 +79,10 @@ struct PoseTrainConfig {
   // Palm refinement (PoseModelView::refine): six more forests after the palm fit, trained on
   // the fitted palms of the training frames, finger_samples points per frame each.
   bool refine_palm = true;
+  // Fingertip refinement (PoseModelView::tip_refine): five more forests after the fingers,
+  // trained on the TIP estimates of the training frames, finger_samples points per frame each.
+  // Off by default: on 5k frames it gained 0.1 mm for 5 more forests (docs/pipeline.md).
+  bool refine_tips = false;
   int threads = 2;
   std::uint64_t seed = 1;
   std::string work_dir;  // per-stage checkpoints (resume); empty: none
