@@ -95,12 +95,15 @@ cross() {
   local exclude="$SPAWNING_TESTS"
   if [[ $areas == all ]]; then
     # Every target (benchmarks are off) and every test but the v4l2 area's, which preload a
-    # fake camera library into the process (not done under qemu-user), and two host-side
-    # training tests (forest and normal-tree learning; training is a host tool) that take
-    # 15-20 s each under qemu and test no architecture-dependent code the others do not.
+    # fake camera library into the process (not done under qemu-user), and four host-side
+    # training tests (forest, normal-tree and pose-model learning and their accuracy; training
+    # is a host tool) that take 15-60 s each under qemu and test no architecture-dependent code
+    # the others do not (the pipeline's own bits on aarch64: the crossarch reference test). They
+    # all run natively and under the sanitizers.
     targets=(all)
     regex="."
     exclude="^v4l2:|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
+    exclude+="|^pipeline:pipeline: a tiny trained model beats the mean pose|^normal_tree:training is deterministic"
   else
     for a in $areas; do
       targets+=("test_$a")
