@@ -432,6 +432,11 @@ class Trainer {
 void put_u32(std::vector<std::uint8_t>& b, std::uint32_t v) {
   for (int i = 0; i < 4; ++i) b.push_back(static_cast<std::uint8_t>(v >> (8 * i)));
 }
+void put_i16(std::vector<std::uint8_t>& b, std::int16_t v) {
+  const auto u = static_cast<std::uint16_t>(v);
+  b.push_back(static_cast<std::uint8_t>(u & 0xFF));
+  b.push_back(static_cast<std::uint8_t>(u >> 8));
+}
 void put_f32(std::vector<std::uint8_t>& b, float f) {
   std::uint32_t v;
   std::memcpy(&v, &f, 4);
@@ -532,11 +537,7 @@ std::vector<std::uint8_t> Forest::serialize() const {
     const bool grid = offsets_on_grid(n, q);
     b.push_back(grid ? static_cast<std::uint8_t>(n.kind | kGridBit) : n.kind);
     if (grid) {
-      for (std::int16_t x : q) {
-        const auto u = static_cast<std::uint16_t>(x);
-        b.push_back(static_cast<std::uint8_t>(u & 0xFF));
-        b.push_back(static_cast<std::uint8_t>(u >> 8));
-      }
+      for (std::int16_t x : q) put_i16(b, x);
       put_f32(b, n.threshold);
     } else if (!n.is_leaf()) {
       for (float f : n.delta1) put_f32(b, f);

@@ -471,7 +471,8 @@ PoseModel Trainer::run() {
                   (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]);
         m_.fallback[k][l] = mean / static_cast<float>(F);
       }
-      // Its estimates on the training frames, for the fingertip refinement.
+      // Its estimates on the training frames, which only the fingertip refinement uses.
+      if (!cfg_.refine_tips) continue;
       const PoseModelView v = view();
       parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
         frames_[i].points(pts_buf[t]);
