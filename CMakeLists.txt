@@ -19,6 +19,17 @@ option(PALMTREE_NATIVE "Tune for the build machine (-march=native)" OFF)
 # tests: with Catch2 precompiled, GCC 12 raises a false -Warray-bounds on std::string
 # concatenation at -O3 in test code (an -Werror failure), which it does not without it.
 option(PALMTREE_PCH "Precompile CLI11 and nlohmann_json for the CLI" ON)
+# Unity builds: each target's sources are compiled in batches of up to 8 files per unit, so the
+# heavy headers (Eigen, Catch2, CLI11, nlohmann_json) are parsed and their inline code generated
+# once per batch instead of once per file: the tests' and the CLI's compile time falls to about
+# a third, which is what keeps CI's three builds (release, ASan, aarch64) inside its time. A
+# file's internal names must then be unique within its target. palmtree_train opts out (its
+# files each keep their own Rng and mix helpers).
+option(PALMTREE_UNITY "Unity builds (batches of 8 files per compile unit)" ON)
+if(PALMTREE_UNITY)
+  set(CMAKE_UNITY_BUILD ON)
+  set(CMAKE_UNITY_BUILD_BATCH_SIZE 8)
+endif()
 
 add_compile_options(-Wall -Wextra -Wpedantic -Wno-psabi)
 # No fused multiply-add contraction: every architecture rounds each operation the same way, so

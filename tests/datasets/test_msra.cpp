@@ -9,29 +9,14 @@
 #include <fstream>
 #include <limits>
 #include <random>
+#include "../test_util.h"
 
 using namespace palmtree;
 using namespace palmtree::train;
 namespace fs = std::filesystem;
+using palmtree::test::TempDir;
 
 namespace {
-
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const char* tag) {
-    static int counter = 0;
-    path =
-        fs::temp_directory_path() / ("palmtree_ds_" + std::string(tag) + "_" +
-                                     std::to_string(::getpid()) + "_" + std::to_string(counter++));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string str() const { return path.string(); }
-};
 
 Frame make_frame(std::mt19937& rng, bool extras, int box_l, int box_t, int box_r, int box_b) {
   Frame f;

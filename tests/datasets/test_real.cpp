@@ -11,28 +11,16 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include "../test_util.h"
 
 using namespace palmtree;
 using namespace palmtree::train;
 namespace fs = std::filesystem;
+using palmtree::test::TempDir;
 
 namespace {
 
 const std::string kReal = std::string(PALMTREE_TEST_DATA_DIR) + "/real/";
-
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const char* tag) {
-    path = fs::temp_directory_path() /
-           ("palmtree_ds_" + std::string(tag) + "_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-};
 
 std::size_t count_in(const Frame& f, float lo, float hi) {
   std::size_t n = 0;

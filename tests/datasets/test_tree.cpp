@@ -5,25 +5,14 @@
 
 #include <filesystem>
 #include <set>
+#include "../test_util.h"
 
 using namespace palmtree;
 using namespace palmtree::train;
 namespace fs = std::filesystem;
+using palmtree::test::TempDir;
 
 namespace {
-
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    path = fs::temp_directory_path() / ("palmtree_ds_tree_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-};
 
 // Writes a gesture folder whose frames encode (subject, gesture, index) in their depth/joints.
 void write_gesture(const fs::path& dir, int subject, int gesture, int frames) {

@@ -10,8 +10,11 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <memory>
 #include <string>
+
+#include <unistd.h>
 
 using namespace palmtree;
 using namespace palmtree::train;
@@ -44,12 +47,38 @@ SynthConfig narrow_views() {
   return s;
 }
 
-// One tiny model shared by the test cases of this file (trained once).
+// One tiny model shared by the test cases of this file. ctest runs each test case in a process
+// of its own and training takes 20-40 s under ASan or qemu, so the first process to need it saves
+// it next to the test binary, under a name keyed by the binary's size and time (a rebuilt binary
+// trains afresh), and the others load it: the file round trip is exact (tested below).
 const LoadedPoseModel& tiny_model() {
   static std::unique_ptr<LoadedPoseModel> m = [] {
+    namespace fs = std::filesystem;
+    std::error_code ec;
+    const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+    std::string cache;
+    if (!ec) {
+      const auto size = fs::file_size(exe, ec);
+      const auto time = fs::last_write_time(exe, ec).time_since_epoch().count();
+      if (!ec)
+        cache = (exe.parent_path() /
+                 ("tiny_model_" + std::to_string(size) + "_" + std::to_string(time) + ".ptpm"))
+                    .string();
+    }
+    if (!cache.empty() && fs::exists(cache, ec)) return std::make_unique<LoadedPoseModel>(cache);
     SynthGenerator gen(narrow_views(), 11);
     FrameSource src{80, [&](std::size_t i) { return gen.render(i); }};
-    return std::make_unique<LoadedPoseModel>(train_pose_model(tiny_config(), src));
+    PoseModel trained = train_pose_model(tiny_config(), src);
+    if (!cache.empty()) {  // written whole under a temporary name, then renamed into place
+      const std::string tmp = cache + "." + std::to_string(::getpid());
+      try {
+        trained.save(tmp);
+        fs::rename(tmp, cache, ec);
+      } catch (const std::exception&) {  // no cache then: the next process trains too
+        fs::remove(tmp, ec);
+      }
+    }
+    return std::make_unique<LoadedPoseModel>(std::move(trained));
   }();
   return *m;
 }

@@ -19,6 +19,9 @@
 #include <string>
 #include <thread>
 #include <vector>
+#include "../test_util.h"
+
+using palmtree::test::contains;
 
 extern char** environ;
 
@@ -26,34 +29,15 @@ using namespace palmtree;
 using namespace palmtree::platform;
 namespace fs = std::filesystem;
 using nlohmann::json;
+using palmtree::test::TempDir;
 
 namespace {
-
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    static int counter = 0;
-    path = fs::temp_directory_path() /
-           ("palmtree_run_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& n) const { return (path / n).string(); }
-};
 
 std::string slurp(const std::string& p) {
   std::ifstream f(p, std::ios::binary);
   std::stringstream ss;
   ss << f.rdbuf();
   return ss.str();
-}
-
-bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
 }
 
 struct Child {

@@ -4,14 +4,13 @@
 
 #include <catch2/catch.hpp>
 #include <vector>
+#include "../test_util.h"
+
+using palmtree::test::contains;
 
 using namespace palmtree::platform;
 
 namespace {
-
-[[maybe_unused]] bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
-}
 
 LibcameraFormat fmt(const char* f, std::uint64_t mod = 0) {
   return {static_cast<std::uint32_t>(f[0]) | (static_cast<std::uint32_t>(f[1]) << 8) |

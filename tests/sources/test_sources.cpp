@@ -15,33 +15,16 @@
 #include <filesystem>
 #include <fstream>
 #include <vector>
+#include "../test_util.h"
+
+using palmtree::test::contains;
 
 using namespace palmtree;
 using namespace palmtree::platform;
 namespace fs = std::filesystem;
+using palmtree::test::TempDir;
 
 namespace {
-
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const char* tag) {
-    static int counter = 0;
-    path =
-        fs::temp_directory_path() / ("palmtree_src_" + std::string(tag) + "_" +
-                                     std::to_string(::getpid()) + "_" + std::to_string(counter++));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
-};
-
-bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
-}
 
 std::string spec_error(const std::string& spec) {
   try {

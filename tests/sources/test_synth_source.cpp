@@ -6,6 +6,9 @@
 #include <chrono>
 #include <cmath>
 #include <thread>
+#include "../test_util.h"
+
+using palmtree::test::contains;
 
 using namespace palmtree;
 using namespace palmtree::platform;
@@ -23,10 +26,6 @@ std::string options_error(const std::string& spec) {
     return e.what();
   }
   return "";
-}
-
-bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
 }
 
 float max_joint_step(const Joints& a, const Joints& b) {

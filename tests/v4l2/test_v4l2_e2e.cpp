@@ -14,7 +14,10 @@
 #include <string>
 #include <vector>
 
+#include "../test_util.h"
 #include "fake_v4l2_device.h"
+
+using palmtree::test::contains;
 
 extern char** environ;
 
@@ -86,10 +89,6 @@ int count(const std::string& s, const std::string& part) {
   int n = 0;
   for (std::size_t p = s.find(part); p != std::string::npos; p = s.find(part, p + 1)) ++n;
   return n;
-}
-
-bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
 }
 
 // Checks every frame of a recording against the fake camera's pattern.

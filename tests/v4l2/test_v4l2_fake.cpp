@@ -7,7 +7,10 @@
 #include <cerrno>
 #include <cstring>
 
+#include "../test_util.h"
 #include "fake_v4l2_device.h"
+
+using palmtree::test::contains;
 
 using namespace palmtree::platform;
 
@@ -105,10 +108,6 @@ bool content_ok(const RawDepthFrame& f) {
                                          static_cast<std::uint32_t>(f.height)))
         return false;
   return true;
-}
-
-bool contains(const std::string& s, const std::string& part) {
-  return s.find(part) != std::string::npos;
 }
 
 SourceStatus open_and_start(V4l2Source& src) {

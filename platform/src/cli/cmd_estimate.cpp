@@ -118,7 +118,7 @@ int run_estimate(const EstimateArgs& a) {
   return 0;
 }
 
-Registrar reg("estimate", "Estimate the 21 joints of one depth frame", [](CLI::App& sub) {
+Registrar reg_estimate("estimate", "Estimate the 21 joints of one depth frame", [](CLI::App& sub) {
   auto a = std::make_shared<EstimateArgs>();
   sub.add_option("--input", a->input, "Depth frame (MSRA .bin, ICVL/NYU/16-bit PNG)")->required();
   sub.add_option("--format", a->format, "auto, msra, icvl, nyu or png");

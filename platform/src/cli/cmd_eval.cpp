@@ -79,29 +79,29 @@ int run_eval(const EvalArgs& a) {
   return 0;
 }
 
-Registrar reg("eval", "Evaluate a pose model: joint errors, success rate, speed",
-              [](CLI::App& sub) {
-                auto a = std::make_shared<EvalArgs>();
-                sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
-                sub.add_option("--synth", a->synth, "Evaluate on N synthetic frames instead");
-                sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
-                sub.add_option("--roll", a->roll, "Synthetic: fixed in-plane roll (deg)");
-                sub.add_flag("--no-noise", a->no_noise, "Synthetic: no sensor noise");
-                sub.add_option("--rotate", a->rotate,
-                               "Rotate every frame by 0, 90, 180 or 270 deg in the image");
-                sub.add_option("--limit", a->limit, "At most this many frames");
-                sub.add_flag("--oracle-mask", a->oracle_mask,
-                             "Diagnostic: use the renderer's hand labels instead of segmenting");
-                sub.add_flag("--oracle-palm", a->oracle_palm,
-                             "Diagnostic: the finger stages from the true wrist and MCPs");
-                sub.add_flag("--no-tip-refine", a->no_tip_refine,
-                             "Diagnostic: skip the model's fingertip refinement");
-                sub.add_option("--model", a->model,
-                               "Pose model (.ptm or .ptpm); default: models/default.ptm");
-                sub.add_option("--json", a->json, "Write the figures as JSON");
-                sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
-                return [a] { return run_eval(*a); };
-              });
+Registrar reg_eval(
+    "eval", "Evaluate a pose model: joint errors, success rate, speed", [](CLI::App& sub) {
+      auto a = std::make_shared<EvalArgs>();
+      sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
+      sub.add_option("--synth", a->synth, "Evaluate on N synthetic frames instead");
+      sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
+      sub.add_option("--roll", a->roll, "Synthetic: fixed in-plane roll (deg)");
+      sub.add_flag("--no-noise", a->no_noise, "Synthetic: no sensor noise");
+      sub.add_option("--rotate", a->rotate,
+                     "Rotate every frame by 0, 90, 180 or 270 deg in the image");
+      sub.add_option("--limit", a->limit, "At most this many frames");
+      sub.add_flag("--oracle-mask", a->oracle_mask,
+                   "Diagnostic: use the renderer's hand labels instead of segmenting");
+      sub.add_flag("--oracle-palm", a->oracle_palm,
+                   "Diagnostic: the finger stages from the true wrist and MCPs");
+      sub.add_flag("--no-tip-refine", a->no_tip_refine,
+                   "Diagnostic: skip the model's fingertip refinement");
+      sub.add_option("--model", a->model,
+                     "Pose model (.ptm or .ptpm); default: models/default.ptm");
+      sub.add_option("--json", a->json, "Write the figures as JSON");
+      sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
+      return [a] { return run_eval(*a); };
+    });
 
 }  // namespace
 }  // namespace palmtree::cli

@@ -39,13 +39,13 @@ double median(std::vector<double> v) {
   return m;
 }
 
-struct EvalArgs {
+struct NormalsEvalArgs {
   std::string dataset, json;
   MethodArgs method;
   std::size_t frames = 0;  // 0 = all
 };
 
-int run_eval(const EvalArgs& a) {
+int run_eval(const NormalsEvalArgs& a) {
   const train::Dataset ds(a.dataset);
   const std::size_t n = a.frames ? std::min(a.frames, ds.size()) : ds.size();
   if (n == 0) throw train::Error(a.dataset + ": no frames");
@@ -124,12 +124,12 @@ int run_eval(const EvalArgs& a) {
   return 0;
 }
 
-const Registrar reg(
+const Registrar reg_eval_normals(
     "eval-normals",
     "Angular error (deg), missing fraction and speed of a normal estimator on a dataset with "
     "exact normals",
     [](CLI::App& sub) -> std::function<int()> {
-      auto a = std::make_shared<EvalArgs>();
+      auto a = std::make_shared<NormalsEvalArgs>();
       sub.add_option(
              "--dataset", a->dataset,
              "MSRA-layout folder or root with NNNNNN_normals.bin (e.g. from palmtree synth)")

@@ -62,7 +62,7 @@ int run_normals(const NormalsArgs& a) {
   return 0;
 }
 
-const Registrar reg(
+const Registrar reg_normals(
     "normals", "Per-pixel surface normals of one depth frame (float32 H x W x 3, camera frame)",
     [](CLI::App& sub) -> std::function<int()> {
       auto a = std::make_shared<NormalsArgs>();

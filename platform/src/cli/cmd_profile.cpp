@@ -129,27 +129,27 @@ int run_profile(const ProfileArgs& a) {
   return 0;
 }
 
-Registrar reg("profile", "Per-stage p50/p95/p99 and frames per second of the runtime",
-              [](CLI::App& sub) {
-                auto a = std::make_shared<ProfileArgs>();
-                sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
-                sub.add_option("--synth", a->synth, "Profile N synthetic frames instead");
-                sub.add_option("--seed", a->seed, "Seed of the synthetic frames (default 1000)");
-                sub.add_option("--limit", a->limit, "At most this many frames (default 1000)");
-                sub.add_option("--repeat", a->repeat, "Passes over the frames (default 1)");
-                sub.add_option("--threads", a->threads, "Runtime threads (default 2)");
-                sub.add_flag("--pipelined", a->pipelined,
-                             "Pipeline frames over the threads (throughput) instead of "
-                             "splitting each frame (latency)");
-                sub.add_option("--slots", a->slots,
-                               "With --pipelined: frames in flight, threads .. 64 (default: "
-                               "threads; threads + 1 keeps the threads busy)");
-                sub.add_option("--model", a->model,
-                               "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
-                sub.add_option("--json", a->json,
-                               "Write threads, frames, fps, total_ms and stages (ms) as JSON");
-                return [a] { return run_profile(*a); };
-              });
+Registrar reg_profile(
+    "profile", "Per-stage p50/p95/p99 and frames per second of the runtime", [](CLI::App& sub) {
+      auto a = std::make_shared<ProfileArgs>();
+      sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
+      sub.add_option("--synth", a->synth, "Profile N synthetic frames instead");
+      sub.add_option("--seed", a->seed, "Seed of the synthetic frames (default 1000)");
+      sub.add_option("--limit", a->limit, "At most this many frames (default 1000)");
+      sub.add_option("--repeat", a->repeat, "Passes over the frames (default 1)");
+      sub.add_option("--threads", a->threads, "Runtime threads (default 2)");
+      sub.add_flag("--pipelined", a->pipelined,
+                   "Pipeline frames over the threads (throughput) instead of "
+                   "splitting each frame (latency)");
+      sub.add_option("--slots", a->slots,
+                     "With --pipelined: frames in flight, threads .. 64 (default: "
+                     "threads; threads + 1 keeps the threads busy)");
+      sub.add_option("--model", a->model,
+                     "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
+      sub.add_option("--json", a->json,
+                     "Write threads, frames, fps, total_ms and stages (ms) as JSON");
+      return [a] { return run_profile(*a); };
+    });
 
 }  // namespace
 }  // namespace palmtree::cli

@@ -17,8 +17,8 @@
 namespace palmtree::cli {
 namespace {
 
-volatile std::sig_atomic_t g_stop = 0;
-void on_signal(int) { g_stop = 1; }
+volatile std::sig_atomic_t g_record_stop = 0;
+void on_record_signal(int) { g_record_stop = 1; }
 
 struct RecordArgs {
   std::string source, out;
@@ -54,14 +54,14 @@ int run_record(const RecordArgs& a) {
     std::fprintf(stderr, "recording %s -> %s\n", src->description().c_str(), a.out.c_str());
 
   struct sigaction sa {};
-  sa.sa_handler = on_signal;
+  sa.sa_handler = on_record_signal;
   sigemptyset(&sa.sa_mask);
   sa.sa_flags = 0;  // no SA_RESTART: blocking calls return early
   struct sigaction old_int {
   }, old_term{};
   sigaction(SIGINT, &sa, &old_int);
   sigaction(SIGTERM, &sa, &old_term);
-  g_stop = 0;
+  g_record_stop = 0;
 
   platform::RawDepthFrame frame;
   frame.reserve(info.width, info.height);
@@ -74,7 +74,7 @@ int run_record(const RecordArgs& a) {
   int rc = 0;
   std::string reason = "interrupted";
   for (;;) {
-    if (g_stop) break;
+    if (g_record_stop) break;
     if (a.frames != 0 && writer.frames() >= a.frames) {
       reason = "frame limit reached";
       break;
@@ -123,7 +123,7 @@ int run_record(const RecordArgs& a) {
       bool back = false;
       const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
                                             std::chrono::duration<double>(a.reconnect_s));
-      while (a.reconnect_s > 0.0 && !g_stop && Clock::now() < until) {
+      while (a.reconnect_s > 0.0 && !g_record_stop && Clock::now() < until) {
         std::this_thread::sleep_for(std::chrono::milliseconds(100));
         platform::SourceStatus r = src->reopen();
         if (r.ok()) {
@@ -179,29 +179,28 @@ int run_record(const RecordArgs& a) {
   return rc;
 }
 
-const Registrar reg("record", "Record a depth source (V4L2 camera, replay) into a .ptrec file",
-                    [](CLI::App& sub) -> std::function<int()> {
-                      auto a = std::make_shared<RecordArgs>();
-                      sub.add_option(
-                             "--source", a->source,
-                             "Source spec: v4l2:/dev/video0[?unit=MM&width=W&height=H&fps=F], "
-                             "replay:PATH[?speed=recorded|fast|loop] (see docs/sources.md)")
-                          ->required();
-                      sub.add_option("--out", a->out, "Output recording (.ptrec)")->required();
-                      sub.add_option("--frames", a->frames, "Stop after N frames (0 = no limit)");
-                      sub.add_option("--seconds", a->seconds, "Stop after S seconds (0 = no limit)")
-                          ->check(CLI::NonNegativeNumber);
-                      sub.add_option("--timeout-ms", a->timeout_ms,
-                                     "Wait this long for a frame before counting a timeout")
-                          ->capture_default_str();
-                      sub.add_option(
-                             "--reconnect", a->reconnect_s,
-                             "After a disconnect keep reopening the device for up to S seconds "
-                             "(0 = stop recording)")
-                          ->check(CLI::NonNegativeNumber);
-                      sub.add_flag("--quiet", a->quiet, "Print only the summary");
-                      return [a] { return run_record(*a); };
-                    });
+const Registrar reg_record(
+    "record", "Record a depth source (V4L2 camera, replay) into a .ptrec file",
+    [](CLI::App& sub) -> std::function<int()> {
+      auto a = std::make_shared<RecordArgs>();
+      sub.add_option("--source", a->source,
+                     "Source spec: v4l2:/dev/video0[?unit=MM&width=W&height=H&fps=F], "
+                     "replay:PATH[?speed=recorded|fast|loop] (see docs/sources.md)")
+          ->required();
+      sub.add_option("--out", a->out, "Output recording (.ptrec)")->required();
+      sub.add_option("--frames", a->frames, "Stop after N frames (0 = no limit)");
+      sub.add_option("--seconds", a->seconds, "Stop after S seconds (0 = no limit)")
+          ->check(CLI::NonNegativeNumber);
+      sub.add_option("--timeout-ms", a->timeout_ms,
+                     "Wait this long for a frame before counting a timeout")
+          ->capture_default_str();
+      sub.add_option("--reconnect", a->reconnect_s,
+                     "After a disconnect keep reopening the device for up to S seconds "
+                     "(0 = stop recording)")
+          ->check(CLI::NonNegativeNumber);
+      sub.add_flag("--quiet", a->quiet, "Print only the summary");
+      return [a] { return run_record(*a); };
+    });
 
 }  // namespace
 }  // namespace palmtree::cli

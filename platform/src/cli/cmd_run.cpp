@@ -406,7 +406,7 @@ int run_live(const RunArgs& a) {
   return rc;
 }
 
-const Registrar reg(
+const Registrar reg_run(
     "run", "Estimate the hand pose of every frame of a live source (camera, replay, synthetic)",
     [](CLI::App& sub) -> std::function<int()> {
       auto a = std::make_shared<RunArgs>();

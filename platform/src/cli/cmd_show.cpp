@@ -89,7 +89,7 @@ int run_show(const ShowArgs& a) {
   return 0;
 }
 
-const Registrar reg(
+const Registrar reg_show(
     "show", "Draw a depth frame (colour-mapped) with its joints and bones into a PNG",
     [](CLI::App& sub) -> std::function<int()> {
       auto a = std::make_shared<ShowArgs>();

@@ -183,7 +183,7 @@ int run_synth(const SynthArgs& a) {
   return 0;
 }
 
-const Registrar reg(
+const Registrar reg_synth(
     "synth",
     "Render synthetic right-hand depth frames (joints, exact normals, part labels) into an "
     "MSRA-layout folder",

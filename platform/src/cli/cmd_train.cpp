@@ -92,36 +92,41 @@ int run_train(const TrainArgs& a) {
   return 0;
 }
 
-Registrar reg("train", "Train the normal tree choice and every pose stage", [](CLI::App& sub) {
-  auto a = std::make_shared<TrainArgs>();
-  sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree with joints");
-  sub.add_option("--synth", a->synth, "Train on N synthetic frames instead");
-  sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
-  sub.add_option("--feature", a->feature,
-                 "Split feature: normal (paper), depth (baseline) or mixed (either per split)");
-  sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
-  sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
-  sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");
-  sub.add_option("--trees", a->trees, "Trees per stage forest");
-  sub.add_option("--depth", a->depth, "Maximum tree depth");
-  sub.add_option("--candidates", a->candidates, "Candidate features per node");
-  sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");
-  sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
-  sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
-  sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
-  sub.add_flag("--no-refine", a->no_refine,
-               "No palm refinement stage (the wrist and MCPs regressed again after the palm fit)");
-  sub.add_flag("--tip-refine", a->tip_refine,
-               "Add the fingertip refinement stage (each TIP regressed again near its estimate)");
-  sub.add_option("--threads", a->threads, "Training threads");
-  sub.add_option("--dist-min", a->dist_min, "Synthetic: nearest hand distance (mm, default 200)");
-  sub.add_option("--dist-max", a->dist_max, "Synthetic: farthest hand distance (mm, default 600)");
-  sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
-  sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
-  sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
-  sub.add_flag("--quiet", a->quiet, "No log or progress bars");
-  return [a] { return run_train(*a); };
-});
+Registrar reg_train(
+    "train", "Train the normal tree choice and every pose stage", [](CLI::App& sub) {
+      auto a = std::make_shared<TrainArgs>();
+      sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree with joints");
+      sub.add_option("--synth", a->synth, "Train on N synthetic frames instead");
+      sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
+      sub.add_option("--feature", a->feature,
+                     "Split feature: normal (paper), depth (baseline) or mixed (either per split)");
+      sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
+      sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
+      sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");
+      sub.add_option("--trees", a->trees, "Trees per stage forest");
+      sub.add_option("--depth", a->depth, "Maximum tree depth");
+      sub.add_option("--candidates", a->candidates, "Candidate features per node");
+      sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");
+      sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
+      sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
+      sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");
+      sub.add_flag(
+          "--no-refine", a->no_refine,
+          "No palm refinement stage (the wrist and MCPs regressed again after the palm fit)");
+      sub.add_flag(
+          "--tip-refine", a->tip_refine,
+          "Add the fingertip refinement stage (each TIP regressed again near its estimate)");
+      sub.add_option("--threads", a->threads, "Training threads");
+      sub.add_option("--dist-min", a->dist_min,
+                     "Synthetic: nearest hand distance (mm, default 200)");
+      sub.add_option("--dist-max", a->dist_max,
+                     "Synthetic: farthest hand distance (mm, default 600)");
+      sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
+      sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
+      sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
+      sub.add_flag("--quiet", a->quiet, "No log or progress bars");
+      return [a] { return run_train(*a); };
+    });
 
 }  // namespace
 }  // namespace palmtree::cli

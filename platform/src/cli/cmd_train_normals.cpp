@@ -205,7 +205,7 @@ int run(Args& a) {
   return 0;
 }
 
-const Registrar reg{
+const Registrar reg_train_normals{
     "train-normals", "Train the von Mises normal regression tree (.ptn)", [](CLI::App& sub) {
       auto a = std::make_shared<Args>();
       auto* src = sub.add_option_group("source", "training frames");
