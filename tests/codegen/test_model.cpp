@@ -120,7 +120,14 @@ TEST_CASE("model: round trip keeps every field and forest", "[codegen]") {
   Model mq;
   REQUIRE(mq.load(qi.data(), qi.size()));
   CHECK(!mq.view().wrist.flat->exact());
-  CHECK(qi.size() < img.size());
+  // Quantising never makes the image larger, and makes it smaller unless the exact image already
+  // uses the int16 encoding (every offset on the training grid, as in the bundled model).
+  bool all_exact = true;
+  for (const FlatForestView* f : {v.wrist.flat, v.mcp.flat}) all_exact = all_exact && f->exact();
+  if (all_exact)
+    CHECK(qi.size() < img.size());
+  else
+    CHECK(qi.size() <= img.size());
 }
 
 TEST_CASE("model: the split-feature byte round-trips (mixed) and unknown values are refused",
