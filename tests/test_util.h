@@ -17,8 +17,7 @@ struct TempDir {
   explicit TempDir(const std::string& tag = "tmp") {
     static int counter = 0;
     path = std::filesystem::temp_directory_path() /
-           ("palmtree_" + tag + "_" + std::to_string(::getpid()) + "_" +
-            std::to_string(counter++));
+           ("palmtree_" + tag + "_" + std::to_string(::getpid()) + "_" + std::to_string(counter++));
     std::filesystem::remove_all(path);
     std::filesystem::create_directories(path);
   }
