@@ -21,10 +21,8 @@ option(PALMTREE_NATIVE "Tune for the build machine (-march=native)" OFF)
 option(PALMTREE_PCH "Precompile CLI11 and nlohmann_json for the CLI" ON)
 # Unity builds: each target's sources are compiled in batches of up to 8 files per unit, so the
 # heavy headers (Eigen, Catch2, CLI11, nlohmann_json) are parsed and their inline code generated
-# once per batch instead of once per file: the tests' and the CLI's compile time falls to about
-# a third, which is what keeps CI's three builds (release, ASan, aarch64) inside its time. A
-# file's internal names must then be unique within its target. palmtree_train opts out (its
-# files each keep their own Rng and mix helpers).
+# once per batch instead of once per file, which keeps CI's three full builds (release, ASan,
+# aarch64) inside its time. A file's internal names must then be unique within its target.
 option(PALMTREE_UNITY "Unity builds (batches of 8 files per compile unit)" ON)
 if(PALMTREE_UNITY)
   set(CMAKE_UNITY_BUILD ON)

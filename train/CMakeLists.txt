@@ -3,8 +3,6 @@ find_package(PNG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 file(GLOB PALMTREE_TRAIN_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(palmtree_train STATIC ${PALMTREE_TRAIN_SOURCES})
-# Not a unity build: several files keep file-local helpers of the same name (Rng, mix).
-set_target_properties(palmtree_train PROPERTIES UNITY_BUILD OFF)
 add_library(palmtree::train ALIAS palmtree_train)
 target_include_directories(palmtree_train PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(palmtree_train PUBLIC palmtree_runtime PNG::PNG nlohmann_json::nlohmann_json

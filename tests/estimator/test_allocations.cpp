@@ -165,16 +165,18 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
       EstimatorConfig cfg;
       cfg.threads = threads;
       cfg.parallelism = mode;
-      cfg.profile_frames = 256;  // the ring wraps during the run
+      // 600 frames per configuration (2400 in all); under qemu (cross builds) 72, two passes
+      // over the 36 frames. The profiler's ring is smaller than a run, so it wraps.
+#ifdef PALMTREE_EMULATED
+      constexpr int kPerRun = 72;
+      cfg.profile_frames = 64;
+#else
+      constexpr int kPerRun = 600;
+      cfg.profile_frames = 256;
+#endif
       const bool pipelined = mode == Parallelism::kAcrossFrames;
       cfg.slots = pipelined ? threads + 1 : 0;  // more frames in flight than threads
       REQUIRE(est.create(model.view(), cfg) == Status::kOk);
-      // 600 frames per configuration (2400 in all); under qemu (cross builds) 150.
-#ifdef PALMTREE_EMULATED
-      constexpr int kPerRun = 150;
-#else
-      constexpr int kPerRun = 600;
-#endif
       const Counted c = run_counted(est, frames, u16, kPerRun, pipelined);
       INFO("threads " << threads << (pipelined ? " pipelined" : " within-frame") << ": " << c.frames
                       << " frames, " << c.ok << " ok, " << c.no_hand << " no hand, " << c.too_large

@@ -14,6 +14,8 @@
 #include <memory>
 #include <string>
 
+#include <fcntl.h>
+#include <sys/file.h>
 #include <unistd.h>
 
 using namespace palmtree;
@@ -50,7 +52,8 @@ SynthConfig narrow_views() {
 // One tiny model shared by the test cases of this file. ctest runs each test case in a process
 // of its own and training takes 20-40 s under ASan or qemu, so the first process to need it saves
 // it next to the test binary, under a name keyed by the binary's size and time (a rebuilt binary
-// trains afresh), and the others load it: the file round trip is exact (tested below).
+// trains afresh), and the others wait for it and load it: the file round trip is exact (tested
+// below).
 const LoadedPoseModel& tiny_model() {
   static std::unique_ptr<LoadedPoseModel> m = [] {
     namespace fs = std::filesystem;
@@ -64,6 +67,18 @@ const LoadedPoseModel& tiny_model() {
         cache = (exe.parent_path() /
                  ("tiny_model_" + std::to_string(size) + "_" + std::to_string(time) + ".ptpm"))
                     .string();
+    }
+    // One process trains while the others wait on the lock, then load (the lock goes with the
+    // descriptor, closed on return).
+    struct Lock {
+      int fd = -1;
+      ~Lock() {
+        if (fd >= 0) ::close(fd);
+      }
+    } lock;
+    if (!cache.empty()) {
+      lock.fd = ::open((cache + ".lock").c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+      if (lock.fd >= 0) ::flock(lock.fd, LOCK_EX);
     }
     if (!cache.empty() && fs::exists(cache, ec)) return std::make_unique<LoadedPoseModel>(cache);
     SynthGenerator gen(narrow_views(), 11);

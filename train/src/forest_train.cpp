@@ -18,17 +18,19 @@ namespace palmtree::train {
 namespace {
 
 // --- deterministic RNG (splitmix64) ------------------------------------------------------------
-std::uint64_t mix(std::uint64_t x) {
+std::uint64_t split_mix(std::uint64_t x) {
   x += 0x9E3779B97F4A7C15ull;
   x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
   x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
   return x ^ (x >> 31);
 }
-std::uint64_t mix2(std::uint64_t a, std::uint64_t b) { return mix(a ^ mix(b + 0x1234567ull)); }
+std::uint64_t split_mix2(std::uint64_t a, std::uint64_t b) {
+  return split_mix(a ^ split_mix(b + 0x1234567ull));
+}
 
-struct Rng {
+struct SplitRng {
   std::uint64_t s;
-  explicit Rng(std::uint64_t seed) : s(seed) {}
+  explicit SplitRng(std::uint64_t seed) : s(seed) {}
   std::uint64_t next() {
     s += 0x9E3779B97F4A7C15ull;
     std::uint64_t z = s;
@@ -99,7 +101,7 @@ class Trainer {
       std::size_t keep = N;
       if (P_.sample_fraction < 1.0f) {
         keep = std::max<std::size_t>(1, static_cast<std::size_t>(P_.sample_fraction * N));
-        Rng rng(mix2(P_.seed, 0xABCDull + t));
+        SplitRng rng(split_mix2(P_.seed, 0xABCDull + t));
         for (std::size_t i = 0; i < keep; ++i) {
           const std::size_t j = i + rng.below(static_cast<std::uint32_t>(N - i));
           std::swap(idx[i], idx[j]);
@@ -111,7 +113,7 @@ class Trainer {
       tb.nodes.emplace_back();
       total_ += keep;
       stack_.push_back(Task{static_cast<std::uint32_t>(t), 0, 0, static_cast<std::uint32_t>(keep),
-                            0, mix2(P_.seed, 1000003ull * (t + 1))});
+                            0, split_mix2(P_.seed, 1000003ull * (t + 1))});
     }
     // Reverse so that tree 0 is processed first (cosmetic; the result does not depend on it).
     std::reverse(stack_.begin(), stack_.end());
@@ -188,7 +190,7 @@ class Trainer {
     TreeBuild& tb = *trees_[task.tree];
     std::uint32_t* idx = tb.index.data() + task.begin;
     const std::uint32_t n = task.end - task.begin;
-    Rng rng(task.seed);
+    SplitRng rng(task.seed);
     {
       int d = depth_reached_.load();
       while (task.depth > d && !depth_reached_.compare_exchange_weak(d, task.depth)) {
@@ -333,14 +335,15 @@ class Trainer {
       node.left = left_id;
       node.right = right_id;
     }
-    children[0] =
-        Task{task.tree, left_id, task.begin, task.begin + lo, task.depth + 1, mix2(task.seed, 1)};
-    children[1] =
-        Task{task.tree, right_id, task.begin + lo, task.end, task.depth + 1, mix2(task.seed, 2)};
+    children[0] = Task{task.tree,       left_id,        task.begin,
+                       task.begin + lo, task.depth + 1, split_mix2(task.seed, 1)};
+    children[1] = Task{task.tree, right_id,       task.begin + lo,
+                       task.end,  task.depth + 1, split_mix2(task.seed, 2)};
     return 2;
   }
 
-  std::vector<LeafVote> leaf_votes(std::uint32_t* idx, std::uint32_t n, Rng& rng, Scratch& sc) {
+  std::vector<LeafVote> leaf_votes(std::uint32_t* idx, std::uint32_t n, SplitRng& rng,
+                                   Scratch& sc) {
     std::vector<LeafVote> out(K_);
     const std::uint32_t m =
         std::min<std::uint32_t>(n, static_cast<std::uint32_t>(std::max(1, P_.max_leaf_samples)));

@@ -286,9 +286,9 @@ bool best_threshold(const std::vector<float>& values, const std::vector<double>&
 
 namespace {
 
-struct Rng {
+struct TreeRng {
   std::uint64_t s;
-  explicit Rng(std::uint64_t seed) : s(seed) {}
+  explicit TreeRng(std::uint64_t seed) : s(seed) {}
   std::uint64_t next() {
     std::uint64_t z = (s += 0x9E3779B97F4A7C15ull);
     z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
@@ -300,8 +300,8 @@ struct Rng {
   double uniform() { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
 };
 
-std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
-  Rng r(a ^ (b * 0xD6E8FEB86659FD93ull));
+std::uint64_t tree_seed_mix(std::uint64_t a, std::uint64_t b) {
+  TreeRng r(a ^ (b * 0xD6E8FEB86659FD93ull));
   r.next();
   return r.next();
 }
@@ -366,7 +366,7 @@ int NormalTreeTrainSet::add_frame(const Frame& f, int samples, std::uint64_t see
       cand.push_back(static_cast<std::uint32_t>(i));
     }
   if (cand.empty()) return 0;
-  Rng rng(mix(seed, 0x5A3D1E));
+  TreeRng rng(tree_seed_mix(seed, 0x5A3D1E));
   const std::size_t k =
       std::min<std::size_t>(cand.size(), static_cast<std::size_t>(std::max(samples, 0)));
   for (std::size_t j = 0; j < k; ++j) std::swap(cand[j], cand[j + rng.below(cand.size() - j)]);
@@ -478,7 +478,7 @@ class Learner {
     if (progress_ && n) progress_(n, total_);
   }
 
-  void draw_offsets(Rng& rng, std::int8_t off[4]) const {
+  void draw_offsets(TreeRng& rng, std::int8_t off[4]) const {
     auto disc = [&](std::int8_t* p) {
       for (;;) {
         const int x = static_cast<int>(rng.below(255)) - 127;
@@ -563,7 +563,7 @@ class Learner {
           std::min<std::size_t>(n, static_cast<std::size_t>(o_.max_split_samples));
       std::vector<std::uint32_t> sub(m);
       for (std::size_t k = 0; k < m; ++k) sub[k] = idx[(k * n) / m];
-      Rng rng(mix(mix(o_.seed, tree + 1), w.id));
+      TreeRng rng(tree_seed_mix(tree_seed_mix(o_.seed, tree + 1), w.id));
       std::vector<std::array<std::int8_t, 4>> feats(static_cast<std::size_t>(o_.features));
       for (auto& f : feats) draw_offsets(rng, f.data());
       const bool theta = w.depth < static_cast<std::uint32_t>(o_.theta_levels);

@@ -110,7 +110,7 @@ void sample_points(const std::vector<HandPoint>& pts, PointFilter filter,
   out.resize(static_cast<std::size_t>(take));
 }
 
-std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
+std::uint64_t seed_mix(std::uint64_t a, std::uint64_t b) {
   std::uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x632BE59BD9B4E019ull + (a << 6) + (a >> 2));
   x ^= x >> 31;
   x *= 0xBF58476D1CE4E5B9ull;
@@ -238,7 +238,7 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
   }
   if (set.size() == 0) throw Error(name + ": no training sample (no input point near a parent)");
   ForestTrainParams p = cfg_.forest;
-  p.seed = mix(cfg_.seed, salt);
+  p.seed = seed_mix(cfg_.seed, salt);
   p.num_threads = cfg_.threads;
   ForestTrainStats stats;
   say(name + ": training " + std::to_string(p.num_trees) + " trees on " +
@@ -299,7 +299,7 @@ PoseModel Trainer::run() {
     for (const TrainFrame& f : frames_) set.add_context(f.context());
     std::vector<Pending> pend(F);
     parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
-      std::mt19937_64 rng(mix(mix(cfg_.seed, salt), i));
+      std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, salt), i));
       frames_[i].points(pts_buf[t]);
       per_frame(i, pts_buf[t], rng, pend[i]);
     });
