@@ -7,18 +7,15 @@
 
 #include <algorithm>
 #include <chrono>
-#include <csignal>
 #include <cstdio>
 #include <memory>
 #include <thread>
 
 #include "command.h"
+#include "stop_signals.h"
 
 namespace palmtree::cli {
 namespace {
-
-volatile std::sig_atomic_t g_record_stop = 0;
-void on_record_signal(int) { g_record_stop = 1; }
 
 struct RecordArgs {
   std::string source, out;
@@ -53,15 +50,7 @@ int run_record(const RecordArgs& a) {
   if (!a.quiet)
     std::fprintf(stderr, "recording %s -> %s\n", src->description().c_str(), a.out.c_str());
 
-  struct sigaction sa {};
-  sa.sa_handler = on_record_signal;
-  sigemptyset(&sa.sa_mask);
-  sa.sa_flags = 0;  // no SA_RESTART: blocking calls return early
-  struct sigaction old_int {
-  }, old_term{};
-  sigaction(SIGINT, &sa, &old_int);
-  sigaction(SIGTERM, &sa, &old_term);
-  g_record_stop = 0;
+  StopSignals stop;  // Ctrl-C ends the loop, not the process
 
   platform::RawDepthFrame frame;
   frame.reserve(info.width, info.height);
@@ -74,7 +63,7 @@ int run_record(const RecordArgs& a) {
   int rc = 0;
   std::string reason = "interrupted";
   for (;;) {
-    if (g_record_stop) break;
+    if (stop.requested()) break;
     if (a.frames != 0 && writer.frames() >= a.frames) {
       reason = "frame limit reached";
       break;
@@ -123,7 +112,7 @@ int run_record(const RecordArgs& a) {
       bool back = false;
       const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
                                             std::chrono::duration<double>(a.reconnect_s));
-      while (a.reconnect_s > 0.0 && !g_record_stop && Clock::now() < until) {
+      while (a.reconnect_s > 0.0 && !stop.requested() && Clock::now() < until) {
         std::this_thread::sleep_for(std::chrono::milliseconds(100));
         platform::SourceStatus r = src->reopen();
         if (r.ok()) {
@@ -160,8 +149,7 @@ int run_record(const RecordArgs& a) {
       break;
     }
   }
-  sigaction(SIGINT, &old_int, nullptr);
-  sigaction(SIGTERM, &old_term, nullptr);
+  stop.restore();
   const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
   const platform::SourceStats st = src->stats();
   src->stop();

@@ -17,7 +17,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <csignal>
 #include <cstdio>
 #include <fstream>
 #include <iterator>
@@ -30,9 +29,6 @@
 
 namespace palmtree::cli {
 namespace {
-
-volatile std::sig_atomic_t g_stop = 0;
-void on_signal(int) { g_stop = 1; }
 
 using Clock = std::chrono::steady_clock;
 
@@ -193,15 +189,7 @@ int run_live(const RunArgs& a) {
     std::fprintf(stderr, "palmtree run: %s, model %s, %d thread%s\n", src->description().c_str(),
                  model_path.c_str(), a.threads, a.threads == 1 ? "" : "s");
 
-  struct sigaction sa {};
-  sa.sa_handler = on_signal;
-  sigemptyset(&sa.sa_mask);
-  sa.sa_flags = 0;  // no SA_RESTART: blocking calls return early
-  struct sigaction old_int {
-  }, old_term{};
-  sigaction(SIGINT, &sa, &old_int);
-  sigaction(SIGTERM, &sa, &old_term);
-  g_stop = 0;
+  StopSignals stop;  // Ctrl-C ends the loop, not the process
 
   Tally tally;
   for (auto& v : tally.stage) v.reserve(4096);
@@ -291,7 +279,7 @@ int run_live(const RunArgs& a) {
   std::string reason = "interrupted";
   std::size_t last_slot = 0;
   for (;;) {
-    if (g_stop) break;
+    if (stop.requested()) break;
     if (a.frames != 0 && submitted >= a.frames) {
       reason = "frame limit reached";
       break;
@@ -349,7 +337,7 @@ int run_live(const RunArgs& a) {
       bool back = false;
       const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
                                             std::chrono::duration<double>(a.reconnect_s));
-      while (a.reconnect_s > 0.0 && !g_stop && Clock::now() < until) {
+      while (a.reconnect_s > 0.0 && !stop.requested() && Clock::now() < until) {
         std::this_thread::sleep_for(std::chrono::milliseconds(100));
         const platform::SourceStatus r = src->reopen();
         if (r.ok()) {
@@ -387,8 +375,7 @@ int run_live(const RunArgs& a) {
   // Print what is still in flight, oldest first.
   for (std::uint64_t k = 0; k < slots.size(); ++k)
     collect(static_cast<std::size_t>((submitted + k) % slots.size()));
-  sigaction(SIGINT, &old_int, nullptr);
-  sigaction(SIGTERM, &old_term, nullptr);
+  stop.restore();
   if (!a.show.empty() && submitted > 0) write_show(*slots[last_slot]);
   const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
   const platform::SourceStats st = src->stats();
