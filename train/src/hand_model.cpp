@@ -302,7 +302,6 @@ constexpr FingerAngles kExtended{0.0f, 0.0f, 5.0f, 3.0f};
 constexpr FingerAngles kSpread{12.0f, 0.0f, 5.0f, 3.0f};
 constexpr FingerAngles kFist{-2.0f, 85.0f, 100.0f, 65.0f};
 constexpr FingerAngles kHalf{0.0f, 45.0f, 60.0f, 40.0f};
-constexpr FingerAngles kHook{0.0f, 10.0f, 95.0f, 70.0f};
 // Thumb {CMC abduction, CMC flexion, MCP, IP}.
 constexpr FingerAngles kThumbOut{-5.0f, -15.0f, 0.0f, 0.0f};        // extended sideways
 constexpr FingerAngles kThumbOverFist{15.0f, 40.0f, 35.0f, 25.0f};  // lies over the fingers
