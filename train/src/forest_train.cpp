@@ -14,16 +14,13 @@
 #include <mutex>
 #include <thread>
 
+#include "splitmix.h"
+
 namespace palmtree::train {
 namespace {
 
 // --- deterministic RNG (splitmix64) ------------------------------------------------------------
-std::uint64_t split_mix(std::uint64_t x) {
-  x += 0x9E3779B97F4A7C15ull;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
-  return x ^ (x >> 31);
-}
+std::uint64_t split_mix(std::uint64_t x) { return detail::splitmix64(x); }
 std::uint64_t split_mix2(std::uint64_t a, std::uint64_t b) {
   return split_mix(a ^ split_mix(b + 0x1234567ull));
 }
@@ -31,13 +28,7 @@ std::uint64_t split_mix2(std::uint64_t a, std::uint64_t b) {
 struct SplitRng {
   std::uint64_t s;
   explicit SplitRng(std::uint64_t seed) : s(seed) {}
-  std::uint64_t next() {
-    s += 0x9E3779B97F4A7C15ull;
-    std::uint64_t z = s;
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-  }
+  std::uint64_t next() { return detail::splitmix64(s); }
   // Uniform in [0, 1).
   float uniform() { return static_cast<float>(next() >> 40) * (1.0f / 16777216.0f); }
   float uniform(float a, float b) { return a + (b - a) * uniform(); }

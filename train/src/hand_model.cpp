@@ -4,18 +4,13 @@
 #include <algorithm>
 #include <cmath>
 
+#include "splitmix.h"
+
 namespace palmtree::train {
 
 namespace {
 
 constexpr float kDeg = 3.14159265358979f / 180.0f;
-
-std::uint64_t splitmix64(std::uint64_t& x) {
-  std::uint64_t z = (x += 0x9E3779B97F4A7C15ull);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
 
 std::uint64_t rotl(std::uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
 
@@ -43,7 +38,7 @@ constexpr float kThumbTwist = 70.0f;
 
 Rng::Rng(std::uint64_t seed, std::uint64_t stream) {
   std::uint64_t x = seed ^ (0xD1B54A32D192ED03ull * (stream + 1));
-  for (auto& s : s_) s = splitmix64(x);
+  for (auto& s : s_) s = detail::splitmix64(x);
 }
 
 std::uint64_t Rng::next() {

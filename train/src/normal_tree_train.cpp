@@ -13,6 +13,8 @@
 #include <numbers>
 #include <thread>
 
+#include "splitmix.h"
+
 namespace palmtree::train {
 
 // ---- Model I/O ------------------------------------------------------------------------------
@@ -289,12 +291,7 @@ namespace {
 struct TreeRng {
   std::uint64_t s;
   explicit TreeRng(std::uint64_t seed) : s(seed) {}
-  std::uint64_t next() {
-    std::uint64_t z = (s += 0x9E3779B97F4A7C15ull);
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-    return z ^ (z >> 31);
-  }
+  std::uint64_t next() { return detail::splitmix64(s); }
   // Uniform in [0, n).
   std::uint64_t below(std::uint64_t n) { return next() % n; }
   double uniform() { return static_cast<double>(next() >> 11) * 0x1.0p-53; }
