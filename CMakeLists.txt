@@ -53,6 +53,14 @@ set(PALMTREE_TEST_DATA_DIR "${CMAKE_CURRENT_SOURCE_DIR}/tests/data")
 set(PALMTREE_MODELS_DIR "${CMAKE_CURRENT_SOURCE_DIR}/models")
 
 add_subdirectory(runtime)
+if(PALMTREE_SANITIZE)
+  # ASan's use-after-scope instrumentation (poisoning every local whose address escapes, at
+  # each scope's entry and exit) makes the sanitizer build compile about 30 % slower. It stays
+  # on for runtime/, the embedded part, above; the host tools and the tests, added below, keep
+  # every other ASan and UBSan check. Measured on the largest units: 106 s -> 76 s (trainer),
+  # 106 s -> 72 s (test_core).
+  add_compile_options(-fno-sanitize-address-use-after-scope)
+endif()
 add_subdirectory(train)
 add_subdirectory(codegen)
 add_subdirectory(platform)

@@ -12,7 +12,11 @@ seconds="${1:-60}"
 build="${PALMTREE_FUZZ_BUILD:-build/fuzz}"
 jobs="${PALMTREE_FUZZ_JOBS:-2}"
 san="-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer"
+# -O1 with line tables: RelWithDebInfo's -O2 -g would compile about twice as long for a few
+# seconds of fuzzing (stack traces keep their file:line).
 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+  -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only -DNDEBUG" \
+  -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -gline-tables-only -DNDEBUG" \
   -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ \
   -DCMAKE_C_FLAGS="-fsanitize=fuzzer-no-link $san" \
   -DCMAKE_CXX_FLAGS="-fsanitize=fuzzer-no-link $san" \
