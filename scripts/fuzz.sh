@@ -2,7 +2,7 @@
 # Builds the libFuzzer targets (tests/fuzz) with clang, ASan and UBSan in their own build
 # directory and runs each for a bounded time on a copy of its corpus (tests/fuzz/corpus/<target>;
 # new inputs stay in the build directory, the committed corpus is not modified).
-#   scripts/fuzz.sh [SECONDS_PER_TARGET]     default 60 (2 targets: about 2 minutes of fuzzing)
+#   scripts/fuzz.sh [SECONDS_PER_TARGET]     default 60 (4 targets: about 4 minutes of fuzzing)
 # Environment: PALMTREE_FUZZ_BUILD (default build/fuzz), PALMTREE_FUZZ_JOBS (default 2).
 # Exit status: non-zero when a target finds a crash, leak, sanitizer error or timeout (the
 # reproducer is left in the build directory, named crash-*/leak-*/timeout-*).
@@ -22,7 +22,7 @@ cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DCMAKE_CXX_FLAGS="-fsanitize=fuzzer-no-link $san" \
   -DCMAKE_EXE_LINKER_FLAGS="$san" \
   -DPALMTREE_FUZZ=ON -DPALMTREE_WERROR=OFF -DPALMTREE_BUILD_BENCH=OFF >/dev/null
-targets=(fuzz_model fuzz_frame)
+targets=(fuzz_model fuzz_normal_tree fuzz_frame fuzz_recording)
 cmake --build "$build" -j "$jobs" --target "${targets[@]}"
 status=0
 for t in "${targets[@]}"; do

@@ -5,8 +5,9 @@
 #   3. the same under ASan + UBSan;
 #   4. cross builds: aarch64 (runtime, CLI and every test, run under qemu-aarch64) and armhf
 #      (the runtime's tests under qemu-arm), scripts/cross-test.sh;
-#   5. the libFuzzer targets (model loader, frame readers) for a bounded time each,
-#      scripts/fuzz.sh (FUZZ_SECONDS per target, default 5: CI's 30 minutes are nearly spent).
+#   5. the libFuzzer targets (.ptm and .ptn loaders, frame readers, .ptrec reader) for a
+#      bounded time each, scripts/fuzz.sh (FUZZ_SECONDS per target, default 5: CI's 30 minutes
+#      are nearly spent).
 # Usage: scripts/test.sh [--quick]   (--quick: steps 1 and 2 only)
 set -euo pipefail
 cd "$(dirname "$0")/.."

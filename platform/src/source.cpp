@@ -57,19 +57,6 @@ bool to_millimetres(std::span<const std::uint16_t> raw, float unit_mm, std::span
   return true;
 }
 
-Intrinsics default_intrinsics(int w, int h) {
-  Intrinsics K = Intrinsics::msra();
-  if (w <= 0 || h <= 0) return K;
-  const float s = static_cast<float>(w) / 320.0f;
-  K.fx *= s;
-  K.fy *= s;
-  K.cx = 0.5f * static_cast<float>(w);
-  K.cy = 0.5f * static_cast<float>(h);
-  K.width = w;
-  K.height = h;
-  return K;
-}
-
 std::string fourcc_to_string(std::uint32_t f) {
   std::string s(4, ' ');
   for (int i = 0; i < 4; ++i) {

@@ -1,4 +1,5 @@
-# libFuzzer targets (clang -fsanitize=fuzzer): the model loader and the frame readers.
+# libFuzzer targets (clang -fsanitize=fuzzer): the model loaders (.ptm, .ptn), the frame readers
+# and the recording reader (.ptrec).
 # Not part of the default build: scripts/fuzz.sh configures its own build directory with
 # clang and -DPALMTREE_FUZZ=ON (and the sanitizer/coverage flags for every library).
 option(PALMTREE_FUZZ "Build the libFuzzer targets (clang only)" OFF)
@@ -22,10 +23,18 @@ set_target_properties(palmtree_fuzz_readers PROPERTIES UNITY_BUILD OFF)
 target_include_directories(palmtree_fuzz_readers PUBLIC ${PROJECT_SOURCE_DIR}/train/include)
 target_link_libraries(palmtree_fuzz_readers PUBLIC palmtree_runtime PNG::PNG
                                                    nlohmann_json::nlohmann_json)
-foreach(target fuzz_model fuzz_frame)
+# fuzz_recording: the .ptrec reader, compiled alone (it needs no other platform code).
+add_library(palmtree_fuzz_recording STATIC ${PROJECT_SOURCE_DIR}/platform/src/recording.cpp
+                                           ${PROJECT_SOURCE_DIR}/platform/src/default_intrinsics.cpp)
+target_include_directories(palmtree_fuzz_recording PUBLIC ${PROJECT_SOURCE_DIR}/platform/include
+                                                         ${PROJECT_SOURCE_DIR}/train/include)
+target_link_libraries(palmtree_fuzz_recording PUBLIC palmtree_runtime)
+foreach(target fuzz_model fuzz_normal_tree fuzz_frame fuzz_recording)
   add_executable(${target} ${CMAKE_CURRENT_SOURCE_DIR}/${target}.cpp)
   target_compile_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_options(${target} PRIVATE -fsanitize=fuzzer)
 endforeach()
 target_link_libraries(fuzz_model PRIVATE palmtree_runtime)
+target_link_libraries(fuzz_normal_tree PRIVATE palmtree_runtime)
+target_link_libraries(fuzz_recording PRIVATE palmtree_fuzz_recording)
 target_link_libraries(fuzz_frame PRIVATE palmtree_fuzz_readers)
