@@ -82,6 +82,9 @@ int run_eval(const EvalArgs& a) {
 Registrar reg_eval(
     "eval", "Evaluate a pose model: joint errors, success rate, speed", [](CLI::App& sub) {
       auto a = std::make_shared<EvalArgs>();
+      sub.footer(
+          "Speed: the median ms per frame of the pipeline on one thread (PosePipeline); "
+          "`palmtree profile` times the threaded runtime (Estimator) stage by stage.");
       sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
       sub.add_option("--synth", a->synth, "Evaluate on N synthetic frames instead");
       sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
