@@ -52,6 +52,11 @@ find_package(Threads REQUIRED)
 set(PALMTREE_TEST_DATA_DIR "${CMAKE_CURRENT_SOURCE_DIR}/tests/data")
 set(PALMTREE_MODELS_DIR "${CMAKE_CURRENT_SOURCE_DIR}/models")
 
+# Extra compile options of the host-side code only (train/, codegen/, platform/; the runtime,
+# the tests and the examples keep theirs): the cross builds use -O1, which compiles it about a
+# third faster than -O3 (the trainer's larger unit for aarch64: 50 s -> 32 s). There it is built
+# for the tests and the CLI smoke run under qemu; the runtime keeps the build's optimisation.
+set(PALMTREE_HOST_COMPILE_OPTIONS "" CACHE STRING "Extra compile options of train/, codegen/, platform/")
 add_subdirectory(runtime)
 if(PALMTREE_SANITIZE)
   # ASan's use-after-scope instrumentation (poisoning every local whose address escapes, at

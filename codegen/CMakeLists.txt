@@ -1,4 +1,5 @@
 # Host tool: trained forests -> flatbuffer model file or generated C++ arrays (issue: codegen).
+add_compile_options(${PALMTREE_HOST_COMPILE_OPTIONS})
 find_package(CLI11 REQUIRED)
 file(GLOB PALMTREE_CODEGEN_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 if(PALMTREE_CODEGEN_SOURCES)

@@ -1,4 +1,5 @@
 # Host-side platform library (drawing, progress, sources) and the palmtree CLI.
+add_compile_options(${PALMTREE_HOST_COMPILE_OPTIONS})
 find_package(CLI11 REQUIRED)
 file(GLOB PALMTREE_PLATFORM_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(palmtree_platform STATIC ${PALMTREE_PLATFORM_SOURCES})

@@ -85,6 +85,7 @@ cross() {
   cmake -S . -B "$b" -G Ninja -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_TOOLCHAIN_FILE="$PWD/$tc" -DPALMTREE_CROSS_SYSROOT="$sr" \
     -DPALMTREE_BUILD_BENCH=OFF -DPALMTREE_TEST_COMPILE_OPTIONS=-O1 \
+    -DPALMTREE_HOST_COMPILE_OPTIONS=-O1 \
     -DPNG_LIBRARY="$sr/usr/lib/$triple/libpng16.a" -DPNG_PNG_INCLUDE_DIR="$sr/usr/include" \
     -DZLIB_LIBRARY="$sr/usr/lib/$triple/libz.a" -DZLIB_INCLUDE_DIR="$sr/usr/include" \
     ${FIRMWARE_MODEL_DIR:+-DPALMTREE_FIRMWARE_MODEL_DIR="$(realpath "$FIRMWARE_MODEL_DIR")"} \
@@ -94,15 +95,16 @@ cross() {
   local regex="^packaging:"
   local exclude="$SPAWNING_TESTS"
   if [[ $areas == all ]]; then
-    # Every target (benchmarks are off) and every test but the v4l2 area's, which preload a
-    # fake camera library into the process (not done under qemu-user), and four host-side
+    # Every target (benchmarks are off) and every test but the v4l2 area's end-to-end ones
+    # ("v4l2 e2e:", "v4l2 run:"), which preload a fake camera library into a program (not done
+    # under qemu-user; the in-process fake-device tests run), and four host-side
     # training tests (forest, normal-tree and pose-model learning and their accuracy; training
     # is a host tool) that take 15-60 s each under qemu and test no architecture-dependent code
     # the others do not (the pipeline's own bits on aarch64: the crossarch reference test). They
     # all run natively and under the sanitizers.
     targets=(all)
     regex="."
-    exclude="^v4l2:|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
+    exclude="^v4l2: v4l2 (e2e|run):|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
     exclude+="|^pipeline:pipeline: a tiny trained model beats the mean pose|^normal_tree:training is deterministic"
   else
     for a in $areas; do

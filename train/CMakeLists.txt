@@ -1,4 +1,5 @@
 # Host library: synthetic renderer, dataset readers/writers, learners. Exceptions allowed.
+add_compile_options(${PALMTREE_HOST_COMPILE_OPTIONS})
 find_package(PNG REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 file(GLOB PALMTREE_TRAIN_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)

@@ -6,6 +6,7 @@
 #include <palmtree/train/pose_model.h>
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cstring>
 #include <memory>
 #include <random>
@@ -28,6 +29,18 @@ const AlignedVector<std::uint8_t>& image() {
   static const AlignedVector<std::uint8_t> img = [] {
     const FlatPoseModel flat(trained().model());
     return write_ptm(trained().model(), flat, Intrinsics::nyu());
+  }();
+  return img;
+}
+
+// A tiny trained model, 3.8 KB: the fuzzer's seed tests/fuzz/corpus/fuzz_model/tiny_exact
+// without its first byte (the fuzzer's mode byte). Small enough that every prefix and every
+// byte can be tried behind a re-sealed header; the bundled-size image gets a sample.
+const AlignedVector<std::uint8_t>& tiny_image() {
+  static const AlignedVector<std::uint8_t> img = [] {
+    const AlignedVector<std::uint8_t> f = read_aligned_file(
+        std::string(PALMTREE_TEST_DATA_DIR) + "/../fuzz/corpus/fuzz_model/tiny_exact");
+    return AlignedVector<std::uint8_t>(f.begin() + 1, f.end());
   }();
   return img;
 }
@@ -290,27 +303,49 @@ TEST_CASE("model: misaligned, empty and foreign data are rejected clearly", "[co
 
 TEST_CASE("model: every truncation is rejected", "[codegen]") {
   const AlignedVector<std::uint8_t>& img = image();
+  const AlignedVector<std::uint8_t>& tiny = tiny_image();
   Model m;
-  // Every prefix: the length field catches it.
-  for (std::size_t n = 0; n < img.size(); ++n) {
+  // The length field catches a plain prefix: every prefix of the tiny model; of the
+  // bundled-size image every prefix within 64 KiB of either end and 20,000 in between.
+  for (std::size_t n = 0; n < tiny.size(); ++n)
+    if (m.load(tiny.data(), n)) FAIL("a " << n << "-byte prefix of the tiny model loaded");
+  std::mt19937 rng(1);
+  const std::size_t edge = std::min<std::size_t>(img.size(), 65536);
+  for (std::size_t k = 0; k < edge; ++k) {
+    if (m.load(img.data(), k)) FAIL("a " << k << "-byte prefix loaded");
+    if (m.load(img.data(), img.size() - 1 - k))
+      FAIL("a " << img.size() - 1 - k << "-byte prefix loaded");
+  }
+  for (int i = 0; i < 20000; ++i) {
+    const std::size_t n = rng() % img.size();
     if (m.load(img.data(), n)) FAIL("a " << n << "-byte prefix loaded");
   }
   CHECK_THAT(m.error(), Catch::Contains("length"));
   // Prefixes with a consistent header (length and CRC rewritten): the flatbuffer checks
-  // catch them, never reading past the end (run under ASan in the sanitizer build).
-  std::mt19937 rng(1);
-  int rejected = 0;
-  const int trials = 100 + 200 / kTrialDivisor;
-  for (int i = 0; i < trials; ++i) {
-    const std::size_t n =
-        i < 100 ? static_cast<std::size_t>(32 + i) : 32 + rng() % (img.size() - 32);
-    AlignedVector<std::uint8_t> t(img.begin(), img.begin() + static_cast<std::ptrdiff_t>(n));
+  // catch them, never reading past the end (run under ASan in the sanitizer build). Every
+  // prefix of the tiny model, and a sample of the bundled-size image's. Only the flatbuffer's
+  // tail padding (under 16 bytes) may be cut from a model that still loads, and it must then
+  // validate.
+  REQUIRE(m.load(tiny.data(), tiny.size()));
+  int trials = 0, loaded = 0;
+  auto prefix = [&](const AlignedVector<std::uint8_t>& src, std::size_t n) {
+    AlignedVector<std::uint8_t> t(src.begin(), src.begin() + static_cast<std::ptrdiff_t>(n));
     seal_ptm(t);
     Model mt;
-    if (!mt.load(t.data(), t.size())) ++rejected;
-    CHECK(std::strlen(mt.error()) > 0);
-  }
-  CHECK(rejected == trials);
+    ++trials;
+    if (mt.load(t.data(), t.size())) {
+      ++loaded;
+      if (n + 16 <= src.size() || !mt.view().validate())
+        FAIL("a re-sealed " << n << "-byte prefix of a " << src.size() << "-byte image loaded");
+    } else if (std::strlen(mt.error()) == 0) {
+      FAIL("no message for a " << n << "-byte prefix");
+    }
+  };
+  for (std::size_t n = ptm::kHeaderBytes; n < tiny.size(); ++n) prefix(tiny, n);
+  for (int i = 0; i < 60 / kTrialDivisor; ++i)
+    prefix(img, i < 20 ? 32 + static_cast<std::size_t>(i) : 32 + rng() % (img.size() - 32));
+  CHECK(trials > 3000);
+  CHECK(loaded < 16);
 }
 
 TEST_CASE("model: flipped bits are rejected", "[codegen]") {
@@ -318,7 +353,7 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
   AlignedVector<std::uint8_t> t(img.begin(), img.end());
   std::mt19937_64 rng(7);
   Model m;
-  for (int i = 0; i < 256 + 744 / kTrialDivisor; ++i) {
+  for (int i = 0; i < 256 + 244 / kTrialDivisor; ++i) {
     // Every bit of the header, then random bits of the content.
     const std::size_t bit = i < 256 ? static_cast<std::size_t>(i) : rng() % (img.size() * 8);
     t[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));
@@ -326,23 +361,33 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
     t[bit / 8] = img[bit / 8];
   }
   // Behind the checksum (header re-sealed): flips either load or fail with a reason, never
-  // crash or read out of bounds.
-  int loaded = 0;
-  const int resealed = 300 / kTrialDivisor;
-  for (int i = 0; i < resealed; ++i) {
-    const std::size_t bit = (32 * 8) + rng() % ((img.size() - 32) * 8);
-    t[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));
-    seal_ptm(t);
-    if (m.load(t.data(), t.size())) {
+  // crash or read out of bounds. One random bit of every byte of the tiny model, and a
+  // sample of the bundled-size image's.
+  int loaded = 0, resealed = 0;
+  auto flip = [&](AlignedVector<std::uint8_t>& x, const AlignedVector<std::uint8_t>& orig,
+                  std::size_t bit) {
+    x[bit / 8] ^= static_cast<std::uint8_t>(1u << (bit % 8));
+    seal_ptm(x);
+    ++resealed;
+    if (m.load(x.data(), x.size())) {
       ++loaded;
-      CHECK(m.view().validate());
-    } else {
-      CHECK(std::strlen(m.error()) > 0);
+      if (!m.view().validate()) FAIL("bit " << bit << " flipped: loads but does not validate");
+    } else if (std::strlen(m.error()) == 0) {
+      FAIL("bit " << bit << " flipped: rejected without a message");
     }
-    t[bit / 8] = img[bit / 8];
-  }
+    x[bit / 8] = orig[bit / 8];
+  };
+  const AlignedVector<std::uint8_t>& tiny = tiny_image();
+  AlignedVector<std::uint8_t> tt(tiny.begin(), tiny.end());
+  for (std::size_t byte = ptm::kHeaderBytes; byte < tiny.size(); ++byte)
+    flip(tt, tiny, 8 * byte + rng() % 8);
+  for (int i = 0; i < 60 / kTrialDivisor; ++i)
+    flip(t, img, (32 * 8) + rng() % ((img.size() - 32) * 8));
   seal_ptm(t);
   CHECK(m.load(t.data(), t.size()));
+  seal_ptm(tt);
+  CHECK(m.load(tt.data(), tt.size()));
+  CHECK(resealed > 3000);
   WARN("re-sealed single-bit flips that still load (values within range): " << loaded << " / "
                                                                             << resealed);
 }
