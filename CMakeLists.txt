@@ -60,11 +60,13 @@ set(PALMTREE_HOST_COMPILE_OPTIONS "" CACHE STRING "Extra compile options of trai
 add_subdirectory(runtime)
 if(PALMTREE_SANITIZE)
   # ASan's use-after-scope instrumentation (poisoning every local whose address escapes, at
-  # each scope's entry and exit) makes the sanitizer build compile about 30 % slower. It stays
-  # on for runtime/, the embedded part, above; the host tools and the tests, added below, keep
-  # every other ASan and UBSan check. Measured on the largest units: 106 s -> 76 s (trainer),
-  # 106 s -> 72 s (test_core).
-  add_compile_options(-fno-sanitize-address-use-after-scope)
+  # each scope's entry and exit) makes the sanitizer build compile about 30 % slower, and
+  # UBSan's vptr check (dynamic type of every member call on a polymorphic object) another
+  # 5-13 %. Both stay on for runtime/, the embedded part, above (built without RTTI, it has
+  # no vptr checks in any case); the host tools and the tests, added below, keep every other
+  # ASan and UBSan check. Measured on the largest units: 106 s -> 76 s (trainer), 106 s ->
+  # 70 s -> 61 s (test_core).
+  add_compile_options(-fno-sanitize-address-use-after-scope -fno-sanitize=vptr)
 endif()
 add_subdirectory(train)
 add_subdirectory(codegen)

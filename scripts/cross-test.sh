@@ -104,7 +104,7 @@ cross() {
     # all run natively and under the sanitizers.
     targets=(all)
     regex="."
-    exclude="^v4l2: v4l2 (e2e|run):|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
+    exclude="^v4l2: ?v4l2 (e2e|run):|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
     exclude+="|^pipeline:pipeline: a tiny trained model beats the mean pose|^normal_tree:training is deterministic"
   else
     for a in $areas; do
