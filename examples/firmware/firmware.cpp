@@ -150,14 +150,7 @@ int main(int argc, char** argv) {
   }
 
   // 3. The pipeline and the depth buffer, sized for this frame size.
-  palmtree::Intrinsics K = g_model.default_intrinsics();
-  const float s = static_cast<float>(w) / static_cast<float>(K.width > 0 ? K.width : w);
-  K.fx *= s;
-  K.fy *= s;
-  K.cx = 0.5f * static_cast<float>(w);
-  K.cy = 0.5f * static_cast<float>(h);
-  K.width = w;
-  K.height = h;
+  const palmtree::Intrinsics K = g_model.default_intrinsics().scaled_to(w, h);
   if (!g_pipe.init(g_model.view(), w, h)) {
     std::fprintf(stderr, "palmtree_firmware: the pipeline cannot be initialised\n");
     return 1;

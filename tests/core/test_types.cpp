@@ -14,6 +14,20 @@ TEST_CASE("backproject and project are inverse", "[types]") {
   CHECK(p.y() > 0.0f);  // below it: y down
 }
 
+TEST_CASE("intrinsics scaled to another resolution", "[types]") {
+  const Intrinsics K = Intrinsics::nyu().scaled_to(320, 240);
+  CHECK(K.fx == Approx(588.03f / 2));
+  CHECK(K.fy == Approx(587.07f / 2));
+  CHECK(K.cx == 160.0f);
+  CHECK(K.cy == 120.0f);
+  CHECK(K.width == 320);
+  CHECK(K.height == 240);
+  Intrinsics no_size = Intrinsics::msra();
+  no_size.width = 0;  // no reference width: focal lengths kept
+  CHECK(no_size.scaled_to(640, 480).fx == Intrinsics::msra().fx);
+  CHECK(no_size.scaled_to(640, 480).cx == 320.0f);
+}
+
 TEST_CASE("joint tree follows MSRA order", "[types]") {
   for (int f = 0; f < kNumFingers; ++f) {
     CHECK(kJointParent[finger_joint(f, 0)] == kWrist);

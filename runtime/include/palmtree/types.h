@@ -28,6 +28,20 @@ struct Intrinsics {
     return Intrinsics{241.42f, 241.42f, 160.0f, 120.0f, 320, 240};
   }
 
+  // The same camera at a w x h resolution: focal lengths scaled by w / width (unchanged when
+  // width is not positive), principal point at the image centre.
+  constexpr Intrinsics scaled_to(int w, int h) const {
+    Intrinsics K = *this;
+    const float s = static_cast<float>(w) / static_cast<float>(width > 0 ? width : w);
+    K.fx *= s;
+    K.fy *= s;
+    K.cx = 0.5f * static_cast<float>(w);
+    K.cy = 0.5f * static_cast<float>(h);
+    K.width = w;
+    K.height = h;
+    return K;
+  }
+
   // Pixel (u, v) with depth z (mm) -> camera-frame point (mm).
   Eigen::Vector3f backproject(float u, float v, float z) const {
     return {(u - cx) * z / fx, (v - cy) * z / fy, z};
