@@ -26,6 +26,7 @@
 #include <vector>
 
 #include "pose_common.h"
+#include "stop_signals.h"
 
 namespace palmtree::cli {
 namespace {

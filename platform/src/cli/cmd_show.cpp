@@ -13,30 +13,6 @@
 namespace palmtree::cli {
 namespace {
 
-// "fx,fy,cx,cy,w,h" -> Intrinsics.
-Intrinsics parse_intrinsics(const std::string& s) {
-  std::vector<double> v;
-  std::stringstream ss(s);
-  std::string tok;
-  while (std::getline(ss, tok, ',')) {
-    char* end = nullptr;
-    const double x = std::strtod(tok.c_str(), &end);
-    if (tok.empty() || end == tok.c_str() || *end != '\0' || !std::isfinite(x))
-      throw train::Error("--intrinsics: '" + tok + "' is not a number (expected fx,fy,cx,cy,w,h)");
-    v.push_back(x);
-  }
-  if (v.size() != 6)
-    throw train::Error("--intrinsics: expected 6 comma-separated values fx,fy,cx,cy,w,h, got " +
-                       std::to_string(v.size()));
-  Intrinsics K{static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]),
-               static_cast<float>(v[3]), static_cast<int>(v[4]),   static_cast<int>(v[5])};
-  if (!(K.fx > 0 && K.fy > 0) || v[4] != K.width || v[5] != K.height || K.width <= 0 ||
-      K.height <= 0 || K.width > train::kMaxImageSide || K.height > train::kMaxImageSide)
-    throw train::Error("--intrinsics: need fx, fy > 0 and integer 0 < w, h <= " +
-                       std::to_string(train::kMaxImageSide));
-  return K;
-}
-
 struct ShowArgs {
   std::string input, format = "auto", intrinsics, joints, labels, out, normals_out;
   float unit = 0.0f;

@@ -2,6 +2,8 @@
 // registers itself with a static Registrar, so adding one touches no other file.
 #pragma once
 
+#include <palmtree/types.h>
+
 #include <CLI/CLI.hpp>
 #include <functional>
 #include <string>
@@ -29,5 +31,9 @@ struct Registrar {
 
 // Path of the bundled default model directory (models/ of the source tree or installed).
 std::string models_dir();
+
+// "fx,fy,cx,cy,width,height" (--intrinsics of synth and show) -> Intrinsics; throws
+// train::Error naming the option and the bad value.
+Intrinsics parse_intrinsics(const std::string& s);
 
 }  // namespace palmtree::cli
