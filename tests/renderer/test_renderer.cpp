@@ -134,8 +134,9 @@ TEST_CASE("noisy depth is quantised to mm with depth-dependent noise", "[rendere
   }
   const double mean = s / diffs.size(), sd = std::sqrt(s2 / diffs.size() - mean * mean);
   CHECK(std::fabs(mean) < 0.3);
-  CHECK(sd > 1.0);  // ~1-3 mm at 400 mm, plus quantisation
-  CHECK(sd < 3.5);
+  // 0.08-0.5 mm at 400 mm (sigma_scale 0.05-0.3) plus the quantisation's 0.29 mm.
+  CHECK(sd > 0.25);
+  CHECK(sd < 0.8);
   // Some pixels go missing (grazing angles, dropouts) but most survive.
   CHECK(missing > 0);
   CHECK(missing < hand_px / 5);

@@ -625,6 +625,9 @@ SynthGenerator::SynthGenerator(SynthConfig cfg, std::uint64_t seed) : cfg_(cfg),
   if (!(cfg_.dist_min > 0.0f) || cfg_.dist_max < cfg_.dist_min || cfg_.yaw_max < cfg_.yaw_min ||
       cfg_.pitch_max < cfg_.pitch_min || cfg_.roll_max < cfg_.roll_min)
     throw Error("SynthGenerator: invalid viewpoint ranges (need min <= max, dist > 0)");
+  if (!(cfg_.sigma_scale_min >= 0.0f) || !(cfg_.sigma_scale_max >= cfg_.sigma_scale_min) ||
+      !(cfg_.sigma_scale_max <= 100.0f))
+    throw Error("SynthGenerator: invalid sigma_scale range (need 0 <= min <= max <= 100)");
 }
 
 SynthSample SynthGenerator::sample(std::uint64_t index) const {
@@ -656,7 +659,7 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
     if (it >= 2) dist *= 1.06f;
   }
   s.sensor.noise = cfg_.noise;
-  s.sensor.sigma_scale = rng.uniform(0.8f, 1.5f);
+  s.sensor.sigma_scale = rng.uniform(cfg_.sigma_scale_min, cfg_.sigma_scale_max);
   s.sensor.dropout = rng.uniform(0.001f, 0.006f);
   s.sensor.speckles = rng.below(12);
   if (cfg_.clutter) {

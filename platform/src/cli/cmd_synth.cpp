@@ -26,7 +26,8 @@ struct SynthArgs {
   std::uint64_t frames = 0;
   std::uint64_t seed = 1;
   std::pair<float, float> yaw{-70.0f, 70.0f}, pitch{-15.0f, 85.0f}, roll{-30.0f, 30.0f},
-      dist{200.0f, 600.0f};
+      dist{200.0f, 600.0f},
+      sigma{train::SynthConfig{}.sigma_scale_min, train::SynthConfig{}.sigma_scale_max};
   std::string intrinsics;
   bool clutter = false;
   bool no_noise = false;
@@ -48,6 +49,9 @@ int run_synth(const SynthArgs& a) {
   check_range("--roll", a.roll);
   check_range("--dist", a.dist);
   if (!(a.dist.first > 0.0f)) throw train::Error("--dist must be > 0 mm");
+  check_range("--sigma-scale", a.sigma);
+  if (!(a.sigma.first >= 0.0f) || !(a.sigma.second <= 100.0f))
+    throw train::Error("--sigma-scale must lie within 0..100");
   if (a.pitch.first < -90.0f || a.pitch.second > 90.0f)
     throw train::Error("--pitch must lie within -90..90 degrees");
 
@@ -61,6 +65,8 @@ int run_synth(const SynthArgs& a) {
   cfg.roll_max = a.roll.second;
   cfg.dist_min = a.dist.first;
   cfg.dist_max = a.dist.second;
+  cfg.sigma_scale_min = a.sigma.first;
+  cfg.sigma_scale_max = a.sigma.second;
   cfg.noise = !a.no_noise;
   cfg.clutter = a.clutter;
   cfg.poses = a.poses == "random"     ? train::SynthConfig::Poses::kRandom
@@ -78,6 +84,7 @@ int run_synth(const SynthArgs& a) {
   meta["pitch"] = {cfg.pitch_min, cfg.pitch_max};
   meta["roll"] = {cfg.roll_min, cfg.roll_max};
   meta["dist"] = {cfg.dist_min, cfg.dist_max};
+  meta["sigma_scale"] = {cfg.sigma_scale_min, cfg.sigma_scale_max};
   meta["noise"] = cfg.noise;
   meta["clutter"] = cfg.clutter;
   meta["poses"] = a.poses;
@@ -163,6 +170,9 @@ const Registrar reg_synth(
                      "fingers up; > 0 tips the fingers toward the camera");
       sub.add_option("--roll", a->roll, "In-plane roll range, degrees (A B; default -30 30)");
       sub.add_option("--dist", a->dist, "Palm-centre distance range, mm (A B; default 200 600)");
+      sub.add_option("--sigma-scale", a->sigma,
+                     "Depth noise scale range (A B; default 0.05 0.3: sd = scale x (0.4 + 1.2 "
+                     "(z / 400 mm)^2) mm, calibrated on real frames, see palmtree noise)");
       sub.add_option(
           "--intrinsics", a->intrinsics,
           "Camera fx,fy,cx,cy,width,height (default MSRA 241.42,241.42,160,120,320,240)");

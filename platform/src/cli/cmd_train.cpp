@@ -19,6 +19,8 @@ struct TrainArgs {
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
   float dist_min = -1.f, dist_max = -1.f;
+  std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
+                                train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
   bool quiet = false, no_refine = false, tip_refine = false;
 };
@@ -58,6 +60,10 @@ int run_train(const TrainArgs& a) {
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
   if (a.dist_max > 0.f) sc.dist_max = a.dist_max;
+  if (!(a.sigma.first >= 0.f) || !(a.sigma.second >= a.sigma.first) || !(a.sigma.second <= 100.f))
+    throw train::Error("--sigma-scale needs 0 <= A <= B <= 100");
+  sc.sigma_scale_min = a.sigma.first;
+  sc.sigma_scale_max = a.sigma.second;
   if (sc.dist_min > sc.dist_max)
     throw train::Error("--dist-min must not exceed --dist-max (" + std::to_string(sc.dist_min) +
                        " > " + std::to_string(sc.dist_max) + " mm)");
@@ -121,6 +127,9 @@ Registrar reg_train(
                      "Synthetic: nearest hand distance (mm, default 200)");
       sub.add_option("--dist-max", a->dist_max,
                      "Synthetic: farthest hand distance (mm, default 600)");
+      sub.add_option(
+          "--sigma-scale", a->sigma,
+          "Synthetic: depth noise scale range (A B; default 0.05 0.3, docs/renderer.md)");
       sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
       sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
       sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");

@@ -132,6 +132,10 @@ struct SynthConfig {
         roll_max = 30;                   // degrees
   float dist_min = 200, dist_max = 600;  // mm, wrist/palm centre distance
   bool noise = true;
+  // Per-frame SensorModel::sigma_scale, uniform in [sigma_scale_min, sigma_scale_max]: depth
+  // noise sd 0.02-0.14 mm + 0.06-0.36 mm (z / 400 mm)^2, calibrated against the real frames in
+  // tests/data/real (`palmtree noise`, docs/renderer.md).
+  float sigma_scale_min = 0.05f, sigma_scale_max = 0.3f;
   bool clutter = false;
   enum class Poses { kRandom, kGestures, kMixed } poses = Poses::kMixed;
 };
