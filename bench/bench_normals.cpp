@@ -81,11 +81,12 @@ struct Method {
 // ---- palmtree -----------------------------------------------------------------------------
 // One entry per palmtree method.
 void add_palmtree_methods(std::vector<Method>& out, int w, int h, float radius_mm, float ray_noise,
-                          const std::string& tree_model, bool with_tree) {
+                          float jump_mm, const std::string& tree_model, bool with_tree) {
   auto pca = std::make_shared<PcaNormals>();
   PcaNormalParams p;
   p.radius_mm = radius_mm;
   if (ray_noise >= 0.f) p.ray_noise_ratio = ray_noise;
+  if (jump_mm >= 0.f) p.max_depth_jump_mm = jump_mm;
   if (!pca->init(w, h, p)) {
     std::fprintf(stderr, "bench_normals: bad radius %.1f\n", static_cast<double>(radius_mm));
     std::exit(1);
@@ -333,7 +334,7 @@ int main(int argc, char** argv) {
   unsigned long long seed = 1;
   std::string tree_model = default_tree_model();
   bool noise = true;
-  float quantum = -1.f, sigma_scale = -1.f, ray_noise = -1.f;
+  float quantum = -1.f, sigma_scale = -1.f, ray_noise = -1.f, jump = -1.f;
   std::string only;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -364,13 +365,15 @@ int main(int argc, char** argv) {
       sigma_scale = static_cast<float>(std::atof(next()));
     else if (a == "--ray-noise")
       ray_noise = static_cast<float>(std::atof(next()));
+    else if (a == "--jump")
+      jump = static_cast<float>(std::atof(next()));
     else if (a == "--only")
       only = next();
     else {
       std::fprintf(stderr,
                    "usage: bench_normals [--dataset DIR] [--frames N] [--runs R] [--radius MM] "
                    "[--seed S] [--tree-model M] [--noise on|off] [--quantum MM] "
-                   "[--sigma-scale X] [--ray-noise K] [--only palmtree|pca]\n");
+                   "[--sigma-scale X] [--ray-noise K] [--jump MM] [--only palmtree|pca]\n");
       return 2;
     }
   }
@@ -421,7 +424,7 @@ int main(int argc, char** argv) {
   }
 
   std::vector<Method> methods;
-  add_palmtree_methods(methods, w, h, radius, ray_noise, tree_model, only != "pca");
+  add_palmtree_methods(methods, w, h, radius, ray_noise, jump, tree_model, only != "pca");
   const bool peers = only.empty();
   (void)peers;
 #ifdef PALMTREE_BENCH_HAVE_PCL

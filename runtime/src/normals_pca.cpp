@@ -497,7 +497,7 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
     const int u = us[k], v = vs[k];
     const float z = f.depth[static_cast<std::size_t>(v) * f.w + u];
     const int x = u - f.u0, y = v - f.v0;
-    int hu = static_cast<int>(r * K.fx / z + 0.5f), hv = static_cast<int>(r * K.fy / z + 0.5f);
+    int hu = pca_half_window(r, K.fx, z), hv = pca_half_window(r, K.fy, z);
     if (f.any_jump) {
       const int d = dist_[static_cast<std::size_t>(y) * f.bw + x];
       hu = std::min(hu, d);

@@ -392,8 +392,8 @@ TEST_CASE("pca: integral-image boxes equal brute-force windows at every radius")
           const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
           if (!s.mask[i] || d[i] < 2) continue;
           const float z = s.depth[i];
-          const int hu = std::max(1, static_cast<int>(radius * s.K.fx / z + 0.5f));
-          const int hv = std::max(1, static_cast<int>(radius * s.K.fy / z + 0.5f));
+          const int hu = std::max(1, pca_half_window(radius, s.K.fx, z));
+          const int hv = std::max(1, pca_half_window(radius, s.K.fy, z));
           Eigen::Vector3d mean = Eigen::Vector3d::Zero();
           std::vector<Eigen::Vector3d> pts;
           for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)
@@ -476,10 +476,14 @@ TEST_CASE("pca: ray-noise whitening removes the bias of depth noise on oblique p
     Scene s;
     s.plane({0, 0, 450}, tilted(tilt, 15), disc(160, 120, 80));
     s.add_noise(2.f, 5u);
-    PcaNormalParams plain;
+    // 2 mm is four times the real sensors' noise (docs/renderer.md): at that noise the default
+    // 5 mm step rule splits the plane, so both fits use a 10 mm one here.
+    PcaNormalParams whitened;
+    whitened.max_depth_jump_mm = 10.f;
+    PcaNormalParams plain = whitened;
     plain.ray_noise_ratio = 0.f;
     const ErrStats e0 = errors(s, run(s, plain), 3);
-    const ErrStats e1 = errors(s, run(s, PcaNormalParams{}), 3);
+    const ErrStats e1 = errors(s, run(s, whitened), 3);
     INFO("tilt " << tilt << ": plain " << e0.mean << " deg, whitened " << e1.mean << " deg");
     CHECK(e1.mean < 0.75 * e0.mean);
     CHECK(e1.missing == 0);

@@ -10,19 +10,22 @@
 #include <palmtree/arena.h>
 #include <palmtree/types.h>
 
+#include <algorithm>
 #include <cstdint>
 
 namespace palmtree {
 
 struct PcaNormalParams {
-  // Metric neighbourhood radius (mm): the box half-window at depth z is radius * f / z pixels.
-  // Accepted range [2, 30]; the paper uses 10 and finds 5-15 comparable. On noisy synthetic
-  // hands 5 mm errs least (fingers are 15-20 mm wide; see docs/normals.md), hence the default.
+  // Metric neighbourhood radius (mm): the points within this distance, i.e. a disc of radius
+  // R = radius * f / z pixels at depth z, approximated by the square box of the same area
+  // (pca_half_window()). Accepted range [2, 30]; the paper uses 10 and finds 5-15 comparable.
+  // On synthetic hands 5 mm errs least (fingers are 15-20 mm wide; see docs/normals.md).
   float radius_mm = 5.f;
   // Depth discontinuity: two 4-neighbouring hand pixels whose depths differ by more than this
-  // (mm) lie on different surfaces (e.g. a finger in front of the palm). Windows never reach
-  // across such a step (see normals.md). 0 disables the rule (plain mask-restricted windows).
-  float max_depth_jump_mm = 10.f;
+  // (mm), and by as much from the neighbouring steps, lie on different surfaces (e.g. a finger
+  // in front of the palm). Windows never reach across such a step (see normals.md). 0
+  // disables the rule (plain mask-restricted windows). 5 mm: see docs/normals.md.
+  float max_depth_jump_mm = 5.f;
   // Fewer valid points than this in the window (or a degenerate covariance) -> no normal.
   // At least 3.
   int min_neighbours = 4;
@@ -37,6 +40,16 @@ struct PcaNormalParams {
   // tests and benchmarks.
   bool scalar_kernels = false;
 };
+
+// The box half-window (pixels, before the depth-step limit) for a metric radius at depth z
+// with focal length f: the (2h + 1)^2 box has the area of the disc of radius R = radius f / z
+// pixels, h = (sqrt(pi) R - 1) / 2 rounded, i.e. floor(sqrt(pi) / 2 * R); at least 2 (a 5 x 5
+// box, 25 points), so that far hands (R < 2.3 px, e.g. r 5 mm beyond 530 mm at f 241) still
+// get a stable fit. (Rounding R itself gave boxes 1.3-1.8 times the disc's area, reaching
+// 1.4 R in the corners.)
+inline int pca_half_window(float radius_mm, float f, float z) {
+  return std::max(2, static_cast<int>(0.88622693f * (radius_mm * f / z)));
+}
 
 // Counters of the last compute().
 struct NormalStats {
