@@ -7,8 +7,17 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <iterator>
+#include <nlohmann/json.hpp>
+#include <optional>
 #include <random>
 #include <vector>
+
+#include <sys/wait.h>
+
+#include "../test_util.h"
 
 using namespace palmtree;
 using namespace palmtree::train;
@@ -25,7 +34,8 @@ std::vector<float> surface(float sd, unsigned seed, float step_mm = 0.f) {
   for (int v = 0; v < 120; ++v)
     for (int u = 0; u < 160; ++u) {
       const float du = static_cast<float>(u - 80), dv = static_cast<float>(v - 60);
-      float d = 500.f + 0.6f * du - 0.3f * dv + 0.01f * du * du + 0.004f * du * dv + 0.02f * dv * dv;
+      float d =
+          500.f + 0.6f * du - 0.3f * dv + 0.01f * du * du + 0.004f * du * dv + 0.02f * dv * dv;
       if (u >= 100) d += step_mm;  // a depth step down the image
       z[static_cast<std::size_t>(v) * 160 + u] = d + sd * n(rng);
     }
@@ -60,6 +70,18 @@ DepthNoiseEstimate real_frame_noise(const std::string& file, std::optional<float
   return estimate_depth_noise(f.view(), mask.data());
 }
 
+// Runs `palmtree noise ARGS`, stdout and stderr into `out`; the exit code.
+int run_noise(const std::string& args, const std::string& out) {
+  const std::string cmd = std::string(PALMTREE_CLI) + " noise " + args + " > " + out + " 2>&1";
+  const int rc = std::system(cmd.c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+std::string slurp(const std::string& p) {
+  std::ifstream is(p, std::ios::binary);
+  return {std::istreambuf_iterator<char>(is), std::istreambuf_iterator<char>()};
+}
+
 }  // namespace
 
 TEST_CASE("depth noise: iid Gaussian noise on a curved surface reads its sd", "[noise]") {
@@ -78,8 +100,7 @@ TEST_CASE("depth noise: iid Gaussian noise on a curved surface reads its sd", "[
   }
 }
 
-TEST_CASE("depth noise: a smooth surface without noise reads zero, steps do not count",
-          "[noise]") {
+TEST_CASE("depth noise: a smooth surface without noise reads zero, steps do not count", "[noise]") {
   const std::vector<float> smooth = surface(0.f, 1);
   CHECK(estimate_depth_noise(view_of(smooth), nullptr).sd_mm < 1e-3);
   // A 20 mm step inside max_range: the windows across it are a minority, the median ignores
@@ -155,12 +176,40 @@ TEST_CASE("depth noise: the renderer's default noise is calibrated to the real f
     REQUIRE(e.ok());
     const double hi_model = model_total_sd(e.median_depth_mm, cfg.sigma_scale_max);
     const double lo_model = model_total_sd(e.median_depth_mm, cfg.sigma_scale_min);
-    INFO(r.file << ": " << e.windows << " windows at " << e.median_depth_mm << " mm, sd "
-                << e.sd_mm << "; renderer " << lo_model << "-" << hi_model);
+    INFO(r.file << ": " << e.windows << " windows at " << e.median_depth_mm << " mm, sd " << e.sd_mm
+                << "; renderer " << lo_model << "-" << hi_model);
     CHECK(e.windows > 1000u);
     CHECK(e.sd_mm > r.lo);
     CHECK(e.sd_mm < r.hi);
     CHECK(e.sd_mm < hi_model);
     if (e.sd_mm > 0.2) CHECK(hi_model < 4.0 * e.sd_mm);  // the two Kinect-class sensors
   }
+}
+
+TEST_CASE("palmtree noise: real and synthetic frames, JSON, errors", "[noise][cli]") {
+  const test::TempDir dir("noise_cli");
+  const std::string out = dir.file("out.txt");
+  REQUIRE(run_noise("--input " + kReal + "depth_1_0000001.png --json", out) == 0);
+  const nlohmann::json j = nlohmann::json::parse(slurp(out));
+  CHECK(j["mask"] == "segmented hand");
+  CHECK(j["windows"].get<int>() > 1000);
+  CHECK(j["sd_mm"].get<double>() > 0.3);
+  CHECK(j["sd_mm"].get<double>() < 1.0);
+  CHECK(j["renderer_sd_mm"][1].get<double>() > j["sd_mm"].get<double>());
+  CHECK(j["bins"].size() >= 1u);
+  // A synthetic frame: its labels are the mask.
+  const std::string synth = std::string(PALMTREE_CLI) + " synth --out " + dir.file("s") +
+                            " --frames 1 --seed 3 > /dev/null 2>&1";
+  REQUIRE(std::system(synth.c_str()) == 0);
+  REQUIRE(run_noise("--input " + dir.file("s/000000_depth.bin"), out) == 0);
+  CHECK(test::contains(slurp(out), "hand labels"));
+  CHECK(test::contains(slurp(out), "noise sd"));
+  // Errors name the file or the option.
+  CHECK(run_noise("--input " + dir.file("missing.png"), out) != 0);
+  CHECK(test::contains(slurp(out), "missing.png"));
+  CHECK(run_noise("--input " + kReal + "depth_1_0000001.png --half 9", out) != 0);
+  // No hand: an all-background 16-bit PNG would need a writer; an SR305 frame read in metres
+  // puts everything beyond the segmentation's depth range.
+  CHECK(run_noise("--input " + kReal + "sr305_20210326-231615_0.png --unit 100", out) != 0);
+  CHECK(test::contains(slurp(out), "no hand found"));
 }
