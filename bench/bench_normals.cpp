@@ -456,6 +456,11 @@ int main(int argc, char** argv) {
   std::printf("%-40s %8s %8s %8s %7s %9s %7s %7s %8s\n", "method", "ms/frame", "cpu ms", "mean deg",
               "median", "interior", "sil", "band", "coverage");
   std::vector<float> normals;
+  struct Row {
+    std::string name;
+    double ms, mean_deg, coverage;
+  };
+  std::vector<Row> rows;
   for (Method& m : methods) {
     Score s;
     std::vector<double> run_ms, run_cpu;
@@ -481,7 +486,28 @@ int main(int argc, char** argv) {
                 median(run_ms), median(run_cpu), mean(s.errors), median(s.errors),
                 mean(s.errors_inner), mean(s.errors_sil), mean(s.errors_band),
                 100.0 * static_cast<double>(s.covered) / s.pixels);
+    rows.push_back(
+        {m.name, median(run_ms), mean(s.errors), static_cast<double>(s.covered) / s.pixels});
   }
+  // The normals issue's targets, from the rows above (rows 0 and 1 are palmtree PCA and tree).
+  auto verdict = [](bool ok) { return ok ? "met" : "NOT met"; };
+  const Row& pca = rows[0];
+  std::printf("targets:\n  PCA mean error <= 10 deg: %.2f deg, %s\n", pca.mean_deg,
+              verdict(pca.mean_deg <= 10.0));
+  std::printf("  PCA coverage >= 95 %%: %.1f %%, %s\n", 100.0 * pca.coverage,
+              verdict(pca.coverage >= 0.95));
+  std::size_t first_peer = 1;
+  if (rows.size() > 1 && rows[1].name.rfind("palmtree tree", 0) == 0) {
+    const Row& tree = rows[1];
+    first_peer = 2;
+    std::printf("  tree within 4 deg of PCA: %+.2f deg, %s\n", tree.mean_deg - pca.mean_deg,
+                verdict(tree.mean_deg - pca.mean_deg <= 4.0));
+    std::printf("  tree >= 3x faster than PCA: %.2fx, %s\n", pca.ms / tree.ms,
+                verdict(pca.ms >= 3.0 * tree.ms));
+  }
+  for (std::size_t i = first_peer; i < rows.size(); ++i)
+    std::printf("  PCA faster than %s: %.2fx, %s\n", rows[i].name.c_str(), rows[i].ms / pca.ms,
+                verdict(pca.ms < rows[i].ms));
 #ifndef PALMTREE_BENCH_HAVE_PCL
   std::printf("peer PCL skipped: not installed\n");
 #endif
