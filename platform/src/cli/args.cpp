@@ -49,4 +49,10 @@ Intrinsics parse_intrinsics(const std::string& s) {
   return K;
 }
 
+void apply_depth_unit(float unit_mm, train::LoadOptions& lo) {
+  if (unit_mm == 0.f) return;
+  if (!(unit_mm > 0.f)) throw train::Error("--unit must be > 0 mm");
+  lo.unit_mm = unit_mm;
+}
+
 }  // namespace palmtree::cli

@@ -66,10 +66,7 @@ nlohmann::json label_errors(const train::LoadedFrame& lf, const PoseResult& r) {
 
 int run_estimate(const EstimateArgs& a) {
   train::LoadOptions lo;
-  if (a.unit != 0.f) {
-    if (!(a.unit > 0.f)) throw train::Error("--unit must be > 0 mm");
-    lo.unit_mm = a.unit;
-  }
+  apply_depth_unit(a.unit, lo);
   lo.labels_path = a.labels;
   const train::LoadedFrame lf =
       train::load_frame_labelled(a.input, train::parse_format(a.format), lo);

@@ -47,11 +47,9 @@ std::vector<std::uint8_t> noise_mask(const train::Frame& f, const std::string& p
 
 int run_noise(const NoiseArgs& a) {
   train::LoadOptions lo;
-  if (a.unit != 0.f) {
-    if (!(a.unit > 0.f)) throw train::Error("--unit must be > 0 mm");
-    lo.unit_mm = a.unit;
-  }
-  const train::LoadedFrame lf = train::load_frame_labelled(a.input, train::parse_format(a.format), lo);
+  apply_depth_unit(a.unit, lo);
+  const train::LoadedFrame lf =
+      train::load_frame_labelled(a.input, train::parse_format(a.format), lo);
   const train::Frame& f = lf.frame;
   const char* how = "";
   const std::vector<std::uint8_t> mask = noise_mask(f, a.input, &how);
@@ -92,10 +90,11 @@ int run_noise(const NoiseArgs& a) {
   }
   std::printf("%s: %s, %zu windows of %dx%d, median depth %.0f mm: noise sd %.3f mm\n",
               a.input.c_str(), how, e.windows, 2 * a.half + 1, 2 * a.half + 1, z, e.sd_mm);
-  std::printf("  renderer's sensor model at %.0f mm: sd %.3f-%.3f mm (sigma_scale %.2f-%.2f, "
-              "with its %.0f mm quantisation)\n",
-              z, lo_sd, hi_sd, static_cast<double>(cfg.sigma_scale_min),
-              static_cast<double>(cfg.sigma_scale_max), static_cast<double>(sm.quantum));
+  std::printf(
+      "  renderer's sensor model at %.0f mm: sd %.3f-%.3f mm (sigma_scale %.2f-%.2f, "
+      "with its %.0f mm quantisation)\n",
+      z, lo_sd, hi_sd, static_cast<double>(cfg.sigma_scale_min),
+      static_cast<double>(cfg.sigma_scale_max), static_cast<double>(sm.quantum));
   for (const train::DepthNoiseBin& b : e.bins)
     std::printf("  %4.0f-%4.0f mm: %7zu windows, sd %.3f mm\n", static_cast<double>(b.z_lo),
                 static_cast<double>(b.z_hi), b.windows, b.sd_mm);
@@ -123,7 +122,8 @@ const Registrar reg_noise(
                      "Skip windows whose depths span more than this (mm): depth steps")
           ->check(CLI::PositiveNumber)
           ->capture_default_str();
-      sub.add_flag("--json", a->json, "Print JSON: windows, median_depth_mm, sd_mm, renderer_sd_mm, bins");
+      sub.add_flag("--json", a->json,
+                   "Print JSON: windows, median_depth_mm, sd_mm, renderer_sd_mm, bins");
       return [a] { return run_noise(*a); };
     });
 

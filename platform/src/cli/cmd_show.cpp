@@ -23,10 +23,7 @@ struct ShowArgs {
 int run_show(const ShowArgs& a) {
   train::LoadOptions lo;
   if (!a.intrinsics.empty()) lo.K = parse_intrinsics(a.intrinsics);
-  if (a.unit != 0.0f) {
-    if (!(a.unit > 0.0f)) throw train::Error("--unit must be > 0 mm");
-    lo.unit_mm = a.unit;
-  }
+  apply_depth_unit(a.unit, lo);
   lo.labels_path = a.labels;
   const train::Format fmt = train::parse_format(a.format);
   const train::LoadedFrame lf = train::load_frame_labelled(a.input, fmt, lo);

@@ -2,6 +2,7 @@
 // registers itself with a static Registrar, so adding one touches no other file.
 #pragma once
 
+#include <palmtree/train/datasets.h>
 #include <palmtree/types.h>
 
 #include <CLI/CLI.hpp>
@@ -35,5 +36,9 @@ std::string models_dir();
 // "fx,fy,cx,cy,width,height" (--intrinsics of synth and show) -> Intrinsics; throws
 // train::Error naming the option and the bad value.
 Intrinsics parse_intrinsics(const std::string& s);
+
+// --unit MM of the commands that read one frame: 0 (not given) leaves the format's own unit;
+// anything else must be > 0. Applied to the frame loader's options.
+void apply_depth_unit(float unit_mm, train::LoadOptions& lo);
 
 }  // namespace palmtree::cli
