@@ -392,8 +392,8 @@ TEST_CASE("pca: integral-image boxes equal brute-force windows at every radius")
           const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
           if (!s.mask[i] || d[i] < 2) continue;
           const float z = s.depth[i];
-          const int hu = std::max(1, pca_half_window(radius, s.K.fx, z));
-          const int hv = std::max(1, pca_half_window(radius, s.K.fy, z));
+          const int hu = pca_half_window(radius, s.K.fx, z);
+          const int hv = pca_half_window(radius, s.K.fy, z);
           Eigen::Vector3d mean = Eigen::Vector3d::Zero();
           std::vector<Eigen::Vector3d> pts;
           for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)

@@ -46,16 +46,11 @@ DepthView view_of(const std::vector<float>& z) {
   return DepthView{z.data(), Intrinsics{200.f, 200.f, 80.f, 60.f, 160, 120}};
 }
 
-// The renderer's default sensor sd at depth z for the given scale (Gaussian part).
-double model_sd(double z, float scale) {
-  const SensorModel sm;
-  return scale * (sm.sigma_base + sm.sigma_quad * (z / 400.0) * (z / 400.0));
-}
-
-// With the 1 mm quantisation's uniform error (1/12 mm^2) added: what the estimator reads.
+// The renderer's default sensor at depth z for the given scale, as the estimator reads it.
 double model_total_sd(double z, float scale) {
-  const double g = model_sd(z, scale);
-  return std::sqrt(g * g + 1.0 / 12.0);
+  SensorModel sm;
+  sm.sigma_scale = scale;
+  return sm.measured_sd_at(static_cast<float>(z));
 }
 
 DepthNoiseEstimate real_frame_noise(const std::string& file, std::optional<float> unit = {}) {

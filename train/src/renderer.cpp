@@ -463,7 +463,6 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
   }
 
   Rng rng(noise_seed, 0x5e7507);
-  const float inv400sq = 1.0f / (400.0f * 400.0f);
   for (int v = 0; v < H; ++v) {
     for (int u = 0; u < W; ++u) {
       const std::size_t k = static_cast<std::size_t>(v) * W + u;
@@ -491,8 +490,7 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
             rng.uniform() < (sensor.grazing_hi - c) / (sensor.grazing_hi - sensor.grazing_lo))
           continue;
         if (rng.uniform() < sensor.dropout) continue;
-        const float sd =
-            sensor.sigma_scale * (sensor.sigma_base + sensor.sigma_quad * z * z * inv400sq);
+        const float sd = sensor.sigma_at(z);
         z += sd * rng.normal();
         z = std::round(z / sensor.quantum) * sensor.quantum;
         if (z <= 0.0f) continue;

@@ -60,16 +60,15 @@ int run_noise(const NoiseArgs& a) {
   if (!e.ok())
     throw train::Error(a.input + ": no " + std::to_string(2 * a.half + 1) + "x" +
                        std::to_string(2 * a.half + 1) + " window lies wholly on the hand");
-  // The renderer's default sensor at the same depth, for the smallest and largest scale.
+  // The renderer's default sensor at the same depth, for the smallest and largest scale, as
+  // the estimator reads it (quantisation included).
   const train::SynthConfig cfg;
-  const train::SensorModel sm;
-  // Gaussian sd at depth z, with the quantisation's uniform error (q^2 / 12) added, as the
-  // estimator measures it.
-  auto model_sd = [&](double z, float scale) {
-    const double q = z / 400.0;
-    const double g = scale * (sm.sigma_base + sm.sigma_quad * q * q);
-    return std::sqrt(g * g + static_cast<double>(sm.quantum * sm.quantum) / 12.0);
+  auto model_sd = [](double z, float scale) {
+    train::SensorModel sm;
+    sm.sigma_scale = scale;
+    return sm.measured_sd_at(static_cast<float>(z));
   };
+  const train::SensorModel sm;
   const double z = e.median_depth_mm;
   const double lo_sd = model_sd(z, cfg.sigma_scale_min), hi_sd = model_sd(z, cfg.sigma_scale_max);
   if (a.json) {

@@ -9,6 +9,7 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -97,6 +98,17 @@ struct SensorModel {
   float grazing_hi = 0.20f;
   float dropout = 0.003f;  // probability of a random missing pixel
   int speckles = 6;        // isolated outlier pixels on empty background (label kClutter)
+
+  // The Gaussian sd at depth z (mm), as the renderer draws it.
+  float sigma_at(float z) const {
+    return sigma_scale * (sigma_base + sigma_quad * z * z * (1.0f / (400.0f * 400.0f)));
+  }
+  // What a measurement of the depth noise reads (train/depth_noise.h): that sd with the
+  // quantisation's uniform error (quantum^2 / 12) added in quadrature.
+  double measured_sd_at(float z) const {
+    const double g = sigma_at(z), q = quantum;
+    return std::sqrt(g * g + q * q / 12.0);
+  }
 };
 
 // ---- Rendering -----------------------------------------------------------------------------
