@@ -296,6 +296,66 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
   for_each_task(pool_, kMcpJoints, shift_joint);
 }
 
+void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
+                          JointEstimate wrist, bool parallel, Joints& joints,
+                          std::array<float, kNumJoints>& confidence, float* stage_us) {
+  const PoseModelView& m = *m_;
+  joints[kWrist] = wrist.pos;
+  confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+
+  auto t0 = Clock::now();
+  JointEstimate mcp[kMcpJoints];
+  run_mcp(lane, ctx, pts, n, wrist.pos, parallel, mcp);
+  stage_us[kStageMcp] += micros_since(t0);
+
+  t0 = Clock::now();
+  PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  if (m.has_refine() && parallel && pool_.size() > 1) {
+    // The six refinement forests are independent given the palm: one task each, as the fingers.
+    JointEstimate refined[6];
+    auto refine = [&](int j, int thread) {
+      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
+      refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
+    };
+    for_each_task(pool_, 6, refine);
+    palm = refit_palm(m, refined, wrist, mcp);
+    joints[kWrist] = wrist.pos;
+    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  } else if (m.has_refine()) {
+    palm = refine_palm(m, ctx, pts, n, palm, lane.scratch, wrist, mcp);
+    joints[kWrist] = wrist.pos;
+    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  }
+  for (int k = 0; k < kNumFingers; ++k) {
+    joints[finger_joint(k, 0)] = palm.mcp[k];
+    confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
+  }
+  stage_us[kStagePalm] += micros_since(t0);
+
+  if (!parallel || pool_.size() <= 1) {
+    run_finger_stages(m, ctx, pts, n, palm, lane.scratch, joints, confidence.data(),
+                      &stage_us[kStagePip]);
+  } else {
+    // Fingers are independent given the palm: one task per finger, each thread with its own
+    // scratch (no state carries between stages), each finger writing only its own joints.
+    t0 = Clock::now();
+    float finger_us[kNumFingers][3] = {};
+    auto finger = [&](int k, int thread) {
+      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
+      run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k]);
+    };
+    for_each_task(pool_, kNumFingers, finger);
+    // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
+    // proportion to their summed per-finger times.
+    const float wall = micros_since(t0);
+    float sum[3] = {0, 0, 0};
+    for (int k = 0; k < kNumFingers; ++k)
+      for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
+    const float all = sum[0] + sum[1] + sum[2];
+    for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
+  }
+}
+
 void Estimator::run_lane(Lane& lane, bool parallel) {
   Estimate& r = lane.result;
   r = Estimate{};
@@ -316,63 +376,28 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
   const int n = lane.prep.num_points();
 
   auto t0 = Clock::now();
-  JointEstimate wrist;
+  JointEstimate wrist, alt;
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
-  if (!wrist.valid) wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
-  r.joints[kWrist] = wrist.pos;
-  r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  if (!wrist.valid) {
+    wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
+  } else if (m.wrist_retry.enabled) {
+    alt =
+        alternative_wrist(lane.scratch.buffers[0], wrist.pos, m.wrist_s, m.wrist_retry.separation);
+  }
   r.stage_us[kStageWrist] = micros_since(t0);
 
-  t0 = Clock::now();
-  JointEstimate mcp[kMcpJoints];
-  run_mcp(lane, ctx, pts, n, wrist.pos, parallel, mcp);
-  r.stage_us[kStageMcp] = micros_since(t0);
-
-  t0 = Clock::now();
-  PalmPose palm = fit_palm(m, wrist.pos, mcp);
-  if (m.has_refine() && parallel && pool_.size() > 1) {
-    // The six refinement forests are independent given the palm: one task each, as the fingers.
-    JointEstimate refined[6];
-    auto refine = [&](int j, int thread) {
-      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-      refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
-    };
-    for_each_task(pool_, 6, refine);
-    palm = refit_palm(m, refined, wrist, mcp);
-    r.joints[kWrist] = wrist.pos;
-    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-  } else if (m.has_refine()) {
-    palm = refine_palm(m, ctx, pts, n, palm, lane.scratch, wrist, mcp);
-    r.joints[kWrist] = wrist.pos;
-    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-  }
-  for (int k = 0; k < kNumFingers; ++k) {
-    r.joints[finger_joint(k, 0)] = palm.mcp[k];
-    r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
-  }
-  r.stage_us[kStagePalm] = micros_since(t0);
-
-  if (!parallel || pool_.size() <= 1) {
-    run_finger_stages(m, ctx, pts, n, palm, lane.scratch, r.joints, r.confidence.data(),
-                      &r.stage_us[kStagePip]);
-  } else {
-    // Fingers are independent given the palm: one task per finger, each thread with its own
-    // scratch (no state carries between stages), each finger writing only its own joints.
-    t0 = Clock::now();
-    float finger_us[kNumFingers][3] = {};
-    auto finger = [&](int k, int thread) {
-      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-      run_finger(m, ctx, pts, n, palm, k, sc, r.joints, r.confidence.data(), finger_us[k]);
-    };
-    for_each_task(pool_, kNumFingers, finger);
-    // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
-    // proportion to their summed per-finger times.
-    const float wall = micros_since(t0);
-    float sum[3] = {0, 0, 0};
-    for (int k = 0; k < kNumFingers; ++k)
-      for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
-    const float all = sum[0] + sum[1] + sum[2];
-    for (int l = 0; l < 3; ++l) r.stage_us[kStagePip + l] = all > 0.f ? wall * sum[l] / all : 0.f;
+  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data());
+  r.wrist_chains = 1;
+  if (alt.valid && m.wrist_retry.wants(mean_confidence(r.confidence))) {
+    Joints joints = zeroed_joints();
+    std::array<float, kNumJoints> confidence{};
+    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data());
+    r.wrist_chains = 2;
+    if (m.wrist_retry.prefers(mean_confidence(r.confidence), mean_confidence(confidence))) {
+      r.joints = joints;
+      r.confidence = confidence;
+      r.wrist_alternative = true;
+    }
   }
   r.status = Status::kOk;
   r.hand_points = n;

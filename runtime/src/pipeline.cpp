@@ -211,6 +211,35 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
   return m;
 }
 
+JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
+                                const StageSettings& s, float separation) {
+  JointEstimate out;
+  const float min_d2 = (separation * s.bandwidth_mm) * (separation * s.bandwidth_mm);
+  if (!(min_d2 > 0.f) || !std::isfinite(min_d2)) return out;
+  float total = 0.f;
+  int far = 0;
+  for (int i = 0; i < votes.count; ++i) {
+    const Vote v = votes.data[i];
+    if (!(v.weight > 0.f) || !std::isfinite(v.weight)) continue;  // as mean_shift ignores them
+    total += v.weight;
+    if ((v.pos - first).squaredNorm() > min_d2) votes.data[far++] = v;
+  }
+  if (far == 0 || !(total > 0.f)) return out;
+  MeanShiftParams mp;
+  mp.bandwidth = s.bandwidth_mm;
+  const MeanShiftResult r = mean_shift(votes.data, far, mp);
+  out.pos = r.mode;
+  out.confidence = r.valid ? r.support / total : 0.f;
+  out.valid = r.valid;
+  return out;
+}
+
+float mean_confidence(const std::array<float, kNumJoints>& confidence) {
+  float s = 0;
+  for (float c : confidence) s += c;
+  return s / kNumJoints;
+}
+
 PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const JointEstimate* mcp) {
   Eigen::Vector3f src[6], dst[6];
   float w[6];
@@ -455,11 +484,7 @@ FeatureContext FramePrep::context(const DepthView& depth) const {
 
 // ---- PosePipeline -----------------------------------------------------------------------------
 
-float PoseResult::mean_confidence() const {
-  float s = 0;
-  for (float c : confidence) s += c;
-  return s / kNumJoints;
-}
+float PoseResult::mean_confidence() const { return palmtree::mean_confidence(confidence); }
 
 bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
   m_ = nullptr;
@@ -500,44 +525,69 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   const int n = prep_.num_points();
 
   auto t0 = Clock::now();
-  JointEstimate wrist;
+  JointEstimate wrist, alt;
   if (given != nullptr) {
     wrist = {(*given)[kWrist], 1.f, true};
   } else {
     run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
-    if (!wrist.valid) wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
+    if (!wrist.valid) {
+      wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
+    } else if (m.wrist_retry.enabled) {
+      alt = alternative_wrist(scratch_.buffers[0], wrist.pos, m.wrist_s, m.wrist_retry.separation);
+    }
   }
-  r.joints[kWrist] = wrist.pos;
-  r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
   r.stage_us[kStageWrist] = micros_since(t0);
 
-  t0 = Clock::now();
+  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data());
+  r.wrist_chains = 1;
+  if (alt.valid && m.wrist_retry.wants(r.mean_confidence())) {
+    Joints joints;
+    for (auto& j : joints) j.setZero();
+    std::array<float, kNumJoints> confidence{};
+    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data());
+    r.wrist_chains = 2;
+    if (m.wrist_retry.prefers(r.mean_confidence(), palmtree::mean_confidence(confidence))) {
+      r.joints = joints;
+      r.confidence = confidence;
+      r.wrist_alternative = true;
+    }
+  }
+  r.found = true;
+  r.total_us = micros_since(t_all);
+  return r;
+}
+
+void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, int n,
+                             JointEstimate wrist, const Joints* given, Joints& joints,
+                             std::array<float, kNumJoints>& confidence, float* stage_us) {
+  const PoseModelView& m = *m_;
+  joints[kWrist] = wrist.pos;
+  confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+
+  auto t0 = Clock::now();
   JointEstimate mcp[5];
   if (given != nullptr) {
     for (int k = 0; k < 5; ++k) mcp[k] = {(*given)[finger_joint(k, 0)], 1.f, true};
   } else {
     run_mcp_stage(m.mcp, ctx, pts, n, wrist.pos, m.mcp_s, scratch_, mcp);
   }
-  r.stage_us[kStageMcp] = micros_since(t0);
+  stage_us[kStageMcp] += micros_since(t0);
 
   t0 = Clock::now();
   PalmPose palm = fit_palm(m, wrist.pos, mcp);
   if (m.has_refine() && given == nullptr) {
     palm = refine_palm(m, ctx, pts, n, palm, scratch_, wrist, mcp);
-    r.joints[kWrist] = wrist.pos;
-    r.confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+    joints[kWrist] = wrist.pos;
+    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
   }
   for (int k = 0; k < 5; ++k) {
-    r.joints[finger_joint(k, 0)] = palm.mcp[k];
-    r.confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
+    joints[finger_joint(k, 0)] = palm.mcp[k];
+    confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
   }
-  r.stage_us[kStagePalm] = micros_since(t0);
+  stage_us[kStagePalm] += micros_since(t0);
 
-  run_finger_stages(m, ctx, pts, n, palm, scratch_, r.joints, r.confidence.data(),
-                    &r.stage_us[kStagePip]);
-  r.found = true;
-  r.total_us = micros_since(t_all);
-  return r;
+  run_finger_stages(m, ctx, pts, n, palm, scratch_, joints, confidence.data(),
+                    &stage_us[kStagePip]);
 }
 
 }  // namespace palmtree

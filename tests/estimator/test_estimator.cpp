@@ -156,6 +156,40 @@ TEST_CASE(
   CHECK(found >= 6 * 9);  // most rendered hands are found
 }
 
+TEST_CASE("estimator: with the second wrist tried on every frame, PosePipeline's joints bitwise",
+          "[estimator]") {
+  PoseModelView view = default_model().view();
+  view.wrist_retry.retry_below = 2.f;  // every frame with a far wrist mode runs two chains
+  view.wrist_retry.margin = 0.f;
+  const std::vector<train::Frame> frames = hand_frames(6, 320, 240, 77);
+  PosePipeline ref;
+  REQUIRE(ref.init(view, 320, 240));
+  std::vector<PoseResult> want;
+  for (const auto& f : frames) want.push_back(ref.estimate(f.view()));
+  int retried = 0;
+  for (const PoseResult& w : want) retried += w.wrist_chains == 2;
+  CHECK(retried >= 3);
+  for (int threads : {1, 2, 3}) {
+    for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
+      INFO("threads " << threads << (mode == Parallelism::kAcrossFrames ? ", pipelined" : ""));
+      Estimator est;
+      EstimatorConfig cfg;
+      cfg.threads = threads;
+      cfg.parallelism = mode;
+      REQUIRE(est.create(view, cfg) == Status::kOk);
+      for (std::size_t i = 0; i < frames.size(); ++i) {
+        Estimate e;
+        REQUIRE(est.estimate(frames[i].view(), &e) == Status::kOk);
+        CHECK(e.wrist_chains == want[i].wrist_chains);
+        CHECK(e.wrist_alternative == want[i].wrist_alternative);
+        CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
+        CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
+              0);
+      }
+    }
+  }
+}
+
 TEST_CASE("estimator: statuses for bad, oversized, odd and handless frames", "[estimator]") {
   const auto& model = default_model();
   Estimator est;

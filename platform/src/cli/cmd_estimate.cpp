@@ -12,6 +12,7 @@ struct EstimateArgs {
   std::string input, format = "auto", model, png, intrinsics, labels;
   float unit = 0.f;
   bool json = false;
+  bool no_wrist_retry = false;
 };
 
 nlohmann::json pose_json(const PoseResult& r) {
@@ -26,6 +27,8 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["stage_ms"] = st;
   j["total_ms"] = r.total_us / 1000.0;
   j["hand_points"] = r.hand_points;
+  j["wrist_chains"] = r.wrist_chains;
+  j["wrist_alternative"] = r.wrist_alternative;
   return j;
 }
 
@@ -75,8 +78,10 @@ int run_estimate(const EstimateArgs& a) {
   const train::Frame& f = lf.frame;
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const PoseModelFile model(model_path);
+  PoseModelView view = model.view();
+  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
   PosePipeline pipe;
-  if (!pipe.init(model.view(), f.width(), f.height()))
+  if (!pipe.init(view, f.width(), f.height()))
     throw train::Error(model_path + ": the pipeline cannot be initialised for a " +
                        std::to_string(f.width()) + "x" + std::to_string(f.height()) + " frame");
   const PoseResult r = pipe.estimate(f.view());
@@ -91,8 +96,11 @@ int run_estimate(const EstimateArgs& a) {
     if (!errors.empty()) j["label_error"] = errors;
     std::printf("%s\n", j.dump().c_str());
   } else if (r.found) {
-    std::printf("%s: %d hand points, %.2f ms, confidence %.2f\n", a.input.c_str(), r.hand_points,
-                r.total_us / 1000.0, r.mean_confidence());
+    std::printf("%s: %d hand points, %.2f ms, confidence %.2f%s\n", a.input.c_str(), r.hand_points,
+                r.total_us / 1000.0, r.mean_confidence(),
+                r.wrist_alternative  ? " (from the second wrist hypothesis)"
+                : r.wrist_chains > 1 ? " (second wrist hypothesis tried, not taken)"
+                                     : "");
     for (int j = 0; j < kNumJoints; ++j)
       std::printf("  %-11s %8.1f %8.1f %8.1f\n", kJointNames[j], r.joints[j].x(), r.joints[j].y(),
                   r.joints[j].z());
@@ -123,6 +131,8 @@ Registrar reg_estimate("estimate", "Estimate the 21 joints of one depth frame", 
   sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: models/default.ptm");
   sub.add_flag("--json", a->json, "Print {\"joints\": [[x, y, z] x 21], ...} (camera frame, mm)");
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");
+  sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
+               "Never try the second wrist hypothesis (one chain of stages per frame)");
   sub.add_option("--labels", a->labels,
                  "ICVL or NYU label file of the frame (NYU: found next to the image by default); "
                  "prints the error against the labels");

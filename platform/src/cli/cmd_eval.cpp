@@ -21,6 +21,7 @@ struct EvalArgs {
   bool oracle_mask = false;
   bool oracle_palm = false;
   bool no_tip_refine = false;
+  bool no_wrist_retry = false;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -33,9 +34,10 @@ int run_eval(const EvalArgs& a) {
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
   if (a.no_tip_refine) view.tip_refine = {};
+  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
   train::PoseMetrics metrics;
   PosePipeline pipe;
-  int pipe_w = 0, pipe_h = 0, missed = 0;
+  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0;
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
@@ -58,11 +60,15 @@ int run_eval(const EvalArgs& a) {
     const PoseResult r = a.oracle_palm ? pipe.estimate_given_palm(f.view(), f.joints, m)
                                        : pipe.estimate(f.view(), m);
     if (!r.found) ++missed;
+    if (r.wrist_chains > 1) ++retried;
+    if (r.wrist_alternative) ++alternative;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
   }
   std::printf("%s", metrics.to_text().c_str());
   if (missed)
     std::printf("frames without a segmented hand: %d (counted with their error)\n", missed);
+  std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
+              view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
     j["no_hand_frames"] = missed;
@@ -70,6 +76,8 @@ int run_eval(const EvalArgs& a) {
     j["rotate_deg"] = a.rotate;
     j["oracle_mask"] = a.oracle_mask;
     j["oracle_palm"] = a.oracle_palm;
+    j["wrist_retried"] = retried;
+    j["wrist_alternative"] = alternative;
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {
@@ -99,6 +107,8 @@ Registrar reg_eval(
                    "Diagnostic: the finger stages from the true wrist and MCPs");
       sub.add_flag("--no-tip-refine", a->no_tip_refine,
                    "Diagnostic: skip the model's fingertip refinement");
+      sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
+                   "Never try the second wrist hypothesis (one chain of stages per frame)");
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");
       sub.add_option("--json", a->json, "Write the figures as JSON");

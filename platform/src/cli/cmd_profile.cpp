@@ -19,6 +19,7 @@ struct ProfileArgs {
   int synth = 0, threads = 2, limit = 1000, repeat = 1, slots = 0;
   std::uint64_t seed = 1000;
   bool pipelined = false;
+  bool no_wrist_retry = false;
 };
 
 // A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
@@ -80,15 +81,20 @@ int run_profile(const ProfileArgs& a) {
   cfg.slots = a.pipelined ? a.slots : 0;
   const std::size_t total = frames.size() * static_cast<std::size_t>(a.repeat);
   cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
+  PoseModelView view = model.view();  // outlives est (declared first)
+  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
   Estimator est;
-  if (est.create(model.view(), cfg) != Status::kOk)
-    throw train::Error(model_path + ": " + est.error());
+  if (est.create(view, cfg) != Status::kOk) throw train::Error(model_path + ": " + est.error());
 
-  int no_hand = 0;
+  int no_hand = 0, retried = 0;
   Estimate e;
+  auto count = [&](Status st) {
+    no_hand += st == Status::kNoHand;
+    retried += e.wrist_chains > 1;
+  };
   for (int r = 0; r < a.repeat; ++r) {
     if (!a.pipelined) {
-      for (const auto& f : frames) no_hand += est.estimate(f.view(), &e) == Status::kNoHand;
+      for (const auto& f : frames) count(est.estimate(f.view(), &e));
       continue;
     }
     std::size_t next = 0;
@@ -98,7 +104,7 @@ int run_profile(const ProfileArgs& a) {
           throw train::Error(frames[next].source + ": " + est.error());
         ++next;
       }
-      no_hand += est.collect(&e) == Status::kNoHand;
+      count(est.collect(&e));
     }
   }
   const Profiler& p = est.profiler();
@@ -107,6 +113,8 @@ int run_profile(const ProfileArgs& a) {
               a.pipelined ? "frames pipelined" : "within each frame", model_path.c_str());
   if (no_hand)
     std::printf("frames without a hand: %d (their stages after normals are 0)\n", no_hand);
+  std::printf("second wrist hypothesis tried on %d of %zu frames%s\n", retried, total,
+              view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   std::printf("%-10s %9s %9s %9s\n", "stage", "p50 ms", "p95 ms", "p99 ms");
   nlohmann::json stages = nlohmann::json::object();
   for (int s = 0; s < kNumStages; ++s) {
@@ -124,6 +132,7 @@ int run_profile(const ProfileArgs& a) {
     j["fps"] = p.fps();
     j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
     j["stages"] = stages;
+    j["wrist_retried"] = retried;
     train::write_text_file(a.json, j.dump(2));
   }
   return 0;
@@ -146,6 +155,8 @@ Registrar reg_profile(
                      "threads; threads + 1 keeps the threads busy)");
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
+      sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
+                   "Never try the second wrist hypothesis (one chain of stages per frame)");
       sub.add_option("--json", a->json,
                      "Write threads, frames, fps, total_ms and stages (ms) as JSON");
       return [a] { return run_profile(*a); };

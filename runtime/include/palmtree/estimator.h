@@ -80,6 +80,10 @@ struct Estimate {
   float total_us = 0;                        // the whole frame
   int hand_points = 0;
   std::uint64_t tag = 0;  // submit()'s tag (estimate(): 0)
+  // As PoseResult's: chains of stages after the wrist that ran (1, or 2 when WristRetry tried
+  // the alternative wrist; stage times add both), and whether the alternative's pose won.
+  int wrist_chains = 0;
+  bool wrist_alternative = false;
 };
 
 class Estimator {
@@ -143,6 +147,10 @@ class Estimator {
   Status load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16, float mm_per_unit,
                    const Intrinsics& K, bool copy_float);
   void run_lane(Lane& lane, bool parallel);
+  // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
+  void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
+                 JointEstimate wrist, bool parallel, Joints& joints,
+                 std::array<float, kNumJoints>& confidence, float* stage_us);
   void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
   // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if

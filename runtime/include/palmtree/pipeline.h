@@ -59,6 +59,25 @@ struct HandPoint {
   std::uint8_t edge;
 };
 
+// A second wrist hypothesis (a runtime setting: not stored in the model file; an application
+// may change it on the view before init). The wrist stage's votes are often bimodal: the wrist,
+// and a mode on the thumb's side of the palm that turns the whole hand in the image plane when
+// it wins. When the pose built from the wrist stage's mode has a mean confidence (over the 21
+// joints) below `retry_below`, the MCP, palm and finger stages run again from the strongest mode
+// of the wrist votes farther than `separation` wrist bandwidths from the first mode, and that
+// pose is reported when its mean confidence is higher by more than `margin`. A frame then costs
+// up to about twice its stages after the wrist; `enabled = false` bounds it to one chain.
+struct WristRetry {
+  bool enabled = true;
+  float retry_below = 0.5f;
+  float margin = 0.02f;
+  float separation = 3.f;
+  bool wants(float first_confidence) const { return enabled && first_confidence < retry_below; }
+  bool prefers(float first_confidence, float second_confidence) const {
+    return second_confidence > first_confidence + margin;
+  }
+};
+
 struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
 
 // A stage's forest: the training-side layout (ForestView: the trainer's forests and .ptpm
@@ -124,6 +143,7 @@ struct PoseModelView {
   // refine_s.
   std::array<StageForest, 5> tip_refine;
   StageSettings refine_s{96, 10.f, 30.f};
+  WristRetry wrist_retry{};  // runtime setting (see WristRetry), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
 
@@ -184,6 +204,17 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
 int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts,
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
                            const StageSettings& s, StageScratch& scratch, JointEstimate* out);
+
+// The alternative wrist of WristRetry: the weighted mean-shift mode (bandwidth s.bandwidth_mm)
+// of the votes farther than separation * s.bandwidth_mm from `first`; its confidence is its
+// support over the weight of all the votes. The far votes are moved to the front of `votes`
+// (the order changes: call it after the wrist's own mean shift). Invalid when no vote is that
+// far. Never allocates.
+JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
+                                const StageSettings& s, float separation);
+
+// The mean of 21 joint confidences (PoseResult::mean_confidence, WristRetry's score).
+float mean_confidence(const std::array<float, kNumJoints>& confidence);
 
 // Palm: fits the template to the wrist and MCP estimates (weighted Umeyama with scale clamped
 // to [0.8, 1.25]); replaces the MCPs by the fitted template and returns the palm frame.
@@ -287,6 +318,10 @@ struct PoseResult {
   std::array<float, kNumStages> stage_us{};  // wall time per stage, microseconds
   float total_us = 0;
   int hand_points = 0;
+  // Chains of stages after the wrist that ran: 1, or 2 when WristRetry tried the alternative
+  // wrist (the stage times then add both); wrist_alternative: the second chain's pose won.
+  int wrist_chains = 0;
+  bool wrist_alternative = false;
   float mean_confidence() const;
 };
 
@@ -306,6 +341,11 @@ class PosePipeline {
 
  private:
   PoseResult run(const DepthView& depth, const std::uint8_t* mask, const Joints* given);
+  // The stages after the wrist from `wrist` (or the given palm): joints, confidences; adds to
+  // stage_us (mcp, palm, pip, dip, tip).
+  void run_chain(const FeatureContext& ctx, const HandPoint* pts, int n, JointEstimate wrist,
+                 const Joints* given, Joints& joints, std::array<float, kNumJoints>& confidence,
+                 float* stage_us);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;
