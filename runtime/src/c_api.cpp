@@ -13,6 +13,7 @@ static_assert(PALMTREE_NUM_STAGES == palmtree::kNumStages);
 
 struct palmtree_estimator {
   palmtree::Model model;
+  palmtree::PoseModelView view;  // the model's, with the config's runtime settings
   palmtree::Estimator est;
   palmtree::Estimate last{};
   bool in_arena = false;
@@ -57,6 +58,7 @@ bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
   palmtree::EstimatorConfig cfg;
   if (c != nullptr) {
     if (c->pipelined != 0 && c->pipelined != 1) return false;
+    if (c->wrist_retry != 0 && c->wrist_retry != 1) return false;
     cfg.max_width = c->max_width;
     cfg.max_height = c->max_height;
     cfg.threads = c->threads;
@@ -83,10 +85,12 @@ palmtree::Intrinsics to_k(const palmtree_estimator* e, const palmtree_intrinsics
 
 // Loads the model and creates the estimator inside whatever arena is current.
 palmtree_status build(palmtree_estimator* e, const void* model, std::size_t size,
-                      const palmtree::EstimatorConfig& cfg) {
+                      const palmtree::EstimatorConfig& cfg, const palmtree_config* c) {
   if (!e->model.load(static_cast<const std::uint8_t*>(model), size))
     return fail(e, PALMTREE_BAD_MODEL, "model: %s", e->model.error());
-  return from_est(e, e->est.create(e->model.view(), cfg));
+  e->view = e->model.view();
+  e->view.wrist_retry.enabled = c == nullptr || c->wrist_retry != 0;
+  return from_est(e, e->est.create(e->view, cfg));
 }
 
 palmtree_status check_model_args(const void* model, std::size_t size) {
@@ -114,6 +118,7 @@ void palmtree_config_default(palmtree_config* cfg) {
   cfg->pipelined = 0;
   cfg->profile_frames = d.profile_frames;
   cfg->slots = d.slots;
+  cfg->wrist_retry = 1;
 }
 
 palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
@@ -123,14 +128,15 @@ palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
   palmtree_status s = check_model_args(model, model_size);
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
-  if (!to_config(cfg, &c)) return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined must be 0 or 1");
+  if (!to_config(cfg, &c))
+    return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined and wrist_retry must be 0 or 1");
   palmtree::Arena counter(nullptr, 0);
   counter.allocate(sizeof(palmtree_estimator));  // the handle itself
   auto* e = new (std::nothrow) palmtree_estimator();
   if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");
   {
     palmtree::ArenaScope scope(&counter);
-    s = build(e, model, model_size, c);
+    s = build(e, model, model_size, c, cfg);
   }
   if (s != PALMTREE_OK) fail_thread(s, "%s", e->error);
   delete e;
@@ -146,11 +152,12 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   palmtree_status s = check_model_args(model, model_size);
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
-  if (!to_config(cfg, &c)) return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined must be 0 or 1");
+  if (!to_config(cfg, &c))
+    return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined and wrist_retry must be 0 or 1");
   if (arena == nullptr) {
     auto* e = new (std::nothrow) palmtree_estimator();
     if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");
-    s = build(e, model, model_size, c);
+    s = build(e, model, model_size, c, cfg);
     if (s != PALMTREE_OK) {
       fail_thread(s, "%s", e->error);
       delete e;
@@ -168,7 +175,7 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   e->in_arena = true;
   {
     palmtree::ArenaScope scope(&a);
-    s = build(e, model, model_size, c);
+    s = build(e, model, model_size, c, cfg);
   }
   if (s == PALMTREE_OK && a.overflowed()) {
     s = fail(e, PALMTREE_ARENA_TOO_SMALL, "arena of %zu bytes is too small: %zu needed",

@@ -130,6 +130,21 @@ int main(void) {
   CHECK(memcmp(xyz, xyz1, sizeof xyz) == 0);
   palmtree_destroy(est1);
 
+  /* The second wrist hypothesis: on by default, 0 turns it off, anything else is refused. */
+  CHECK(cfg.wrist_retry == 1);
+  cfg.wrist_retry = 2;
+  est1 = NULL;
+  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_BAD_ARGUMENT);
+  CHECK(est1 == NULL);
+  CHECK(strstr(palmtree_last_error(NULL), "wrist_retry") != NULL);
+  cfg.wrist_retry = 0;
+  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_OK);
+  CHECK(palmtree_estimate(est1, depth, NULL) == PALMTREE_OK);
+  CHECK(palmtree_get_joints(est1, xyz1, NULL) == PALMTREE_OK);
+  for (i = 0; i < PALMTREE_NUM_JOINTS; ++i) CHECK(xyz1[3 * i + 2] > 250.f && xyz1[3 * i + 2] < 600.f);
+  palmtree_destroy(est1);
+  cfg.wrist_retry = 1;
+
   /* Everything in a caller block; too small a block is refused. */
   cfg.threads = 2;
   cfg.pipelined = 1;

@@ -138,3 +138,29 @@ TEST_CASE("wrist retry: the pipeline reports the more confident chain, and off i
   INFO("taken " << taken << " of " << tried);
   CHECK(taken < tried);  // on synthetic hands the first wrist is mostly right
 }
+
+TEST_CASE("wrist retry: on the real NYU frame the bundled model keeps the hand's wrist",
+          "[pipeline][wrist_retry]") {
+  const LoadedFrame lf =
+      load_frame_labelled(std::string(PALMTREE_TEST_DATA_DIR) + "/real/depth_1_0000001.png");
+  REQUIRE(lf.keypoints);
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PosePipeline pipe;
+  REQUIRE(pipe.init(model.view(), lf.frame.width(), lf.frame.height()));
+  const PoseResult r = pipe.estimate(lf.frame.view());
+  REQUIRE(r.found);
+  const Keypoints& k = *lf.keypoints;
+  double tips = 0;
+  int n = 0;
+  for (std::size_t i = 0; i < k.size(); ++i) {
+    const int m = k.to_msra[i];
+    if (m > 0 && (m - 1) % 4 == 3) {
+      tips += (r.joints[static_cast<std::size_t>(m)] - k.xyz[i]).norm();
+      ++n;
+    }
+  }
+  REQUIRE(n == 5);
+  INFO("fingertips " << tips / n << " mm, chains " << r.wrist_chains);
+  // The FCRF issue's target for this frame: fingertips within 20 mm (docs/pipeline.md).
+  CHECK(tips / n < 20.0);
+}

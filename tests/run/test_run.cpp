@@ -275,8 +275,10 @@ TEST_CASE("estimate: the bundled model on the real NYU frame, against its labels
   INFO("fingertips " << tips << " mm");
   // On the fingers: a wrong blob, a flipped palm or a hand turned in the image plane puts the
   // tips 60-200 mm off (measured on earlier models). The FCRF issue's target for this frame is
-  // 20 mm; the bundled model's figure is in docs/pipeline.md (24.3 mm: not met).
+  // 20 mm (test_wrist_retry.cpp checks it on the pipeline); the bundled model's figure is in
+  // docs/pipeline.md (6.5 mm since 17 Dec 2026, with the second wrist hypothesis).
   CHECK(tips < 40.0);
+  CHECK(r.lines[0].at("wrist_chains").get<int>() >= 1);
   CHECK(tips > 0.0);
   // A label file that does not exist is named in the error.
   const Result bad = run_cli({"estimate", "--input", frame, "--labels", "/no/such/labels.txt"});

@@ -61,6 +61,10 @@ typedef struct palmtree_config {
   int slots;                 /* pipelined: frames in flight, threads .. 64 (0 = threads, the
                                 default); threads + 1 keeps the threads busy when frames take
                                 unequal times, for one more frame's buffers */
+  int wrist_retry;           /* 1 (default): a low-confidence pose is estimated again from the
+                                wrist votes' second mode, the more confident one reported (a
+                                retried frame costs up to twice its stages after the wrist);
+                                0: one chain of stages per frame (docs/pipeline.md) */
 } palmtree_config;
 
 typedef struct palmtree_estimator palmtree_estimator;
