@@ -35,3 +35,9 @@ if(TARGET bench_normals)
     message(STATUS "bench_normals: OpenCV (with the rgbd contrib module) not found, peer skipped")
   endif()
 endif()
+
+# --- bench_real: the labelled real frame and the published predictions for it (tests/data) ---
+if(TARGET bench_real)
+  target_compile_definitions(bench_real PRIVATE PALMTREE_TEST_DATA_DIR="${PALMTREE_TEST_DATA_DIR}"
+                                                PALMTREE_MODELS_DIR="${PALMTREE_MODELS_DIR}")
+endif()
