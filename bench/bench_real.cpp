@@ -73,7 +73,8 @@ int main(int argc, char** argv) {
     for (const NyuLabels& p : preds) {
       Row row;
       row.name = p.name.empty() ? "(unnamed)" : p.name;
-      score(gt, [&](std::size_t i) { return p.xyz[i]; }, row);
+      score(
+          gt, [&](std::size_t i) { return p.xyz[i]; }, row);
       rows.push_back(row);
     }
     for (const std::string& path : models) {
@@ -102,8 +103,9 @@ int main(int argc, char** argv) {
         if (!r.found) {
           row.tips = row.mapped = -1;
         } else {
-          score(gt, [&](std::size_t i) { return r.joints[static_cast<std::size_t>(gt.to_msra[i])]; },
-                row);
+          score(
+              gt, [&](std::size_t i) { return r.joints[static_cast<std::size_t>(gt.to_msra[i])]; },
+              row);
         }
         rows.push_back(row);
       }
@@ -113,8 +115,7 @@ int main(int argc, char** argv) {
     });
     std::printf("NYU test frame 1 (%s), %zu published predictions (%s)\n",
                 (data + "/depth_1_0000001.png").c_str(), preds.size(), pred_path.c_str());
-    std::printf("%-4s %-52s %10s %12s %9s\n", "rank", "method", "tips mm", "mapped mm",
-                "ms (med)");
+    std::printf("%-4s %-52s %10s %12s %9s\n", "rank", "method", "tips mm", "mapped mm", "ms (med)");
     int rank = 0;
     for (const Row& r : rows) {
       ++rank;
@@ -124,8 +125,7 @@ int main(int argc, char** argv) {
         std::printf("%-4d %-52s %10.1f %12.1f %9.2f\n", rank, r.name.c_str(), r.tips, r.mapped,
                     r.ms);
       } else {
-        std::printf("%-4d %-52s %10.1f %12.1f %9s\n", rank, r.name.c_str(), r.tips, r.mapped,
-                    "-");
+        std::printf("%-4d %-52s %10.1f %12.1f %9s\n", rank, r.name.c_str(), r.tips, r.mapped, "-");
       }
     }
     std::vector<double> peer;
