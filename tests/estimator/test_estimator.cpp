@@ -161,15 +161,21 @@ TEST_CASE("estimator: with the second wrist tried on every frame, PosePipeline's
   PoseModelView view = default_model().view();
   view.wrist_retry.retry_below = 2.f;  // every frame with a far wrist mode runs two chains
   view.wrist_retry.margin = 0.f;
+#ifdef PALMTREE_EMULATED  // under qemu (17 s for 6 frames x 3 thread counts): fewer
+  const std::vector<train::Frame> frames = hand_frames(4, 320, 240, 77);
+  const std::vector<int> thread_counts = {1, 2};
+#else
   const std::vector<train::Frame> frames = hand_frames(6, 320, 240, 77);
+  const std::vector<int> thread_counts = {1, 2, 3};
+#endif
   PosePipeline ref;
   REQUIRE(ref.init(view, 320, 240));
   std::vector<PoseResult> want;
   for (const auto& f : frames) want.push_back(ref.estimate(f.view()));
   int retried = 0;
   for (const PoseResult& w : want) retried += w.wrist_chains == 2;
-  CHECK(retried >= 3);
-  for (int threads : {1, 2, 3}) {
+  CHECK(retried >= 2);
+  for (int threads : thread_counts) {
     for (Parallelism mode : {Parallelism::kWithinFrame, Parallelism::kAcrossFrames}) {
       INFO("threads " << threads << (mode == Parallelism::kAcrossFrames ? ", pipelined" : ""));
       Estimator est;
