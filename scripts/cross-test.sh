@@ -97,7 +97,7 @@ cross() {
   if [[ $areas == all ]]; then
     # Every target (benchmarks are off) and every test but the v4l2 area's end-to-end ones
     # ("v4l2 e2e:", "v4l2 run:"), which preload a fake camera library into a program (not done
-    # under qemu-user; the in-process fake-device tests run), and four host-side
+    # under qemu-user; the in-process fake-device tests run), and five host-side
     # training tests (forest, normal-tree and pose-model learning and their accuracy; training
     # is a host tool) that take 15-60 s each under qemu and test no architecture-dependent code
     # the others do not (the pipeline's own bits on aarch64: the crossarch reference test). They
@@ -106,6 +106,7 @@ cross() {
     regex="."
     exclude="^v4l2: ?v4l2 (e2e|run):|^fcrf:a forest beats the constant-mean baseline|^normal_tree:tree trained on analytic scenes"
     exclude+="|^pipeline:pipeline: a tiny trained model beats the mean pose|^normal_tree:training is deterministic"
+    exclude+="|^fcrf:mixed forests split on both kinds"
   else
     for a in $areas; do
       targets+=("test_$a")

@@ -80,7 +80,11 @@ TEST_CASE(
     "both modes (pipelined with threads, threads + 1 and 5 slots)",
     "[estimator]") {
   const auto& model = default_model();
+#ifdef PALMTREE_EMULATED  // 40 s under qemu with 12: the same code paths with fewer frames
+  std::vector<train::Frame> frames = hand_frames(6);
+#else
   std::vector<train::Frame> frames = hand_frames(12);
+#endif
   frames.push_back(empty_frame(320, 240, 0));
   PosePipeline ref;
   REQUIRE(ref.init(model.view(), 320, 240));
@@ -153,7 +157,8 @@ TEST_CASE(
       CHECK(est.collect(&e) == Status::kNothingPending);
     }
   }
-  CHECK(found >= 6 * 9);  // most rendered hands are found
+  // Most rendered hands are found (the last frame is empty): 3 in 4 over the 6 runs of estimate().
+  CHECK(found >= 6 * (static_cast<int>(frames.size()) - 1) * 3 / 4);
 }
 
 TEST_CASE("estimator: with the second wrist tried on every frame, PosePipeline's joints bitwise",
