@@ -28,27 +28,12 @@ namespace {
 struct Row {
   std::string name;
   double tips = 0, mapped = 0, ms = -1;
-  bool ours = false;
+  bool ours = false, retry = true;
 };
 
-// Mean error of the fingertips and of every mapped label; joint(i) is the estimate of label i.
-template <class JointOf>
-void score(const Keypoints& gt, JointOf joint, Row& row) {
-  double tips = 0, all = 0;
-  int n_tips = 0, n_all = 0;
-  for (std::size_t i = 0; i < gt.size(); ++i) {
-    const int m = gt.to_msra[i];
-    if (m < 0) continue;
-    const double e = (joint(i) - gt.xyz[i]).norm();
-    all += e;
-    ++n_all;
-    if (m > 0 && (m - 1) % 4 == 3) {  // a fingertip
-      tips += e;
-      ++n_tips;
-    }
-  }
-  row.tips = n_tips ? tips / n_tips : 0;
-  row.mapped = n_all ? all / n_all : 0;
+void set_errors(const KeypointErrors& e, Row& row) {
+  row.tips = e.fingertips_mm;
+  row.mapped = e.mapped_mm;
 }
 
 }  // namespace
@@ -73,8 +58,7 @@ int main(int argc, char** argv) {
     for (const NyuLabels& p : preds) {
       Row row;
       row.name = p.name.empty() ? "(unnamed)" : p.name;
-      score(
-          gt, [&](std::size_t i) { return p.xyz[i]; }, row);
+      set_errors(keypoint_errors(gt, [&](std::size_t i) { return p.xyz[i]; }), row);
       rows.push_back(row);
     }
     for (const std::string& path : models) {
@@ -99,13 +83,12 @@ int main(int argc, char** argv) {
         row.name = "palmtree " + path.substr(path.find_last_of('/') + 1) +
                    (retry ? "" : " (--no-wrist-retry)");
         row.ours = true;
+        row.retry = retry;
         row.ms = ms[ms.size() / 2];
         if (!r.found) {
           row.tips = row.mapped = -1;
         } else {
-          score(
-              gt, [&](std::size_t i) { return r.joints[static_cast<std::size_t>(gt.to_msra[i])]; },
-              row);
+          set_errors(keypoint_errors(gt, r.joints), row);
         }
         rows.push_back(row);
       }
@@ -136,7 +119,7 @@ int main(int argc, char** argv) {
       std::printf("published methods' fingertips: best %.1f, median %.1f, worst %.1f mm\n",
                   peer.front(), peer[peer.size() / 2], peer.back());
     for (const Row& r : rows)
-      if (r.ours && r.name.find("--no-wrist-retry") == std::string::npos && r.tips >= 0)
+      if (r.ours && r.retry && r.tips >= 0)
         std::printf("target: fingertips within 20 mm: %s %.1f mm, %s\n", r.name.c_str(), r.tips,
                     r.tips <= 20.0 ? "met" : "NOT met");
   } catch (const std::exception& e) {

@@ -149,18 +149,14 @@ TEST_CASE("wrist retry: on the real NYU frame the bundled model keeps the hand's
   REQUIRE(pipe.init(model.view(), lf.frame.width(), lf.frame.height()));
   const PoseResult r = pipe.estimate(lf.frame.view());
   REQUIRE(r.found);
-  const Keypoints& k = *lf.keypoints;
-  double tips = 0;
+  const KeypointErrors e = keypoint_errors(*lf.keypoints, r.joints);
   int n = 0;
-  for (std::size_t i = 0; i < k.size(); ++i) {
-    const int m = k.to_msra[i];
-    if (m > 0 && (m - 1) % 4 == 3) {
-      tips += (r.joints[static_cast<std::size_t>(m)] - k.xyz[i]).norm();
-      ++n;
-    }
+  for (std::size_t i = 0; i < lf.keypoints->size(); ++i) {
+    const int m = lf.keypoints->to_msra[i];
+    n += m > 0 && (m - 1) % 4 == 3;
   }
   REQUIRE(n == 5);
-  INFO("fingertips " << tips / n << " mm, chains " << r.wrist_chains);
+  INFO("fingertips " << e.fingertips_mm << " mm, chains " << r.wrist_chains);
   // The FCRF issue's target for this frame: fingertips within 20 mm (docs/pipeline.md).
-  CHECK(tips / n < 20.0);
+  CHECK(e.fingertips_mm < 20.0);
 }

@@ -39,25 +39,14 @@ nlohmann::json label_errors(const train::LoadedFrame& lf, const PoseResult& r) {
   nlohmann::json j;
   if (lf.keypoints) {
     const train::Keypoints& k = *lf.keypoints;
-    double tips = 0, all = 0;
-    int n_tips = 0, n_all = 0;
+    const train::KeypointErrors e = train::keypoint_errors(k, r.joints);
     nlohmann::json per = nlohmann::json::object();
-    for (std::size_t i = 0; i < k.size(); ++i) {
-      const int m = k.to_msra[i];
-      if (m < 0) continue;
-      const double e = (r.joints[static_cast<std::size_t>(m)] - k.xyz[i]).norm();
-      per[k.names[i]] = e;
-      all += e;
-      ++n_all;
-      if (m > 0 && (m - 1) % 4 == 3) {  // a fingertip (finger_joint(f, 3))
-        tips += e;
-        ++n_tips;
-      }
-    }
+    for (std::size_t i = 0; i < k.size(); ++i)
+      if (e.per_label_mm[i] >= 0) per[k.names[i]] = e.per_label_mm[i];
     j["labels"] = k.dataset;
     j["per_label_mm"] = per;
-    j["fingertips_mean_mm"] = n_tips ? tips / n_tips : 0.0;
-    j["mapped_mean_mm"] = n_all ? all / n_all : 0.0;
+    j["fingertips_mean_mm"] = e.fingertips_mm;
+    j["mapped_mean_mm"] = e.mapped_mm;
   } else if (lf.frame.has_joints) {
     double all = 0;
     for (int i = 0; i < kNumJoints; ++i) all += (r.joints[i] - lf.frame.joints[i]).norm();

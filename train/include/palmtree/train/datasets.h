@@ -162,6 +162,41 @@ struct Keypoints {
   std::size_t size() const { return uvd.size(); }
 };
 
+// An estimate against a dataset's keypoints: per label the distance (mm; -1 for a label without
+// an MSRA counterpart), the mean over the fingertips (the labels both sets place alike) and over
+// every mapped label. joint_of(i) gives the estimate of label i.
+struct KeypointErrors {
+  std::vector<double> per_label_mm;
+  double fingertips_mm = 0, mapped_mm = 0;
+};
+template <class JointOf>
+KeypointErrors keypoint_errors(const Keypoints& k, JointOf joint_of) {
+  KeypointErrors e;
+  e.per_label_mm.assign(k.size(), -1.0);
+  double tips = 0, all = 0;
+  int n_tips = 0, n_all = 0;
+  for (std::size_t i = 0; i < k.size(); ++i) {
+    const int m = k.to_msra[i];
+    if (m < 0) continue;
+    const double d = (Eigen::Vector3f(joint_of(i)) - k.xyz[i]).norm();
+    e.per_label_mm[i] = d;
+    all += d;
+    ++n_all;
+    if (m > 0 && (m - 1) % 4 == 3) {  // a fingertip (finger_joint(f, 3))
+      tips += d;
+      ++n_tips;
+    }
+  }
+  e.fingertips_mm = n_tips ? tips / n_tips : 0.0;
+  e.mapped_mm = n_all ? all / n_all : 0.0;
+  return e;
+}
+// MSRA joints (e.g. a PoseResult's) through each label's nearest MSRA joint.
+inline KeypointErrors keypoint_errors(const Keypoints& k, const Joints& joints) {
+  return keypoint_errors(
+      k, [&](std::size_t i) { return joints[static_cast<std::size_t>(k.to_msra[i])]; });
+}
+
 // ---- ICVL -------------------------------------------------------------------------------------
 // 320 x 240 16-bit PNG depth in mm; labels.txt lines `name u1 v1 d1 ... u16 v16 d16`.
 inline constexpr int kIcvlNumJoints = 16;
