@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Cross-builds palmtree for ARM with Debian's cross compilers and runs the tests under qemu-user.
 #   scripts/cross-test.sh [aarch64|armhf|all]      (default: all)
-# aarch64: the runtime, the palmtree CLI and the tests (AARCH64_TESTS, default all), run under
-#          qemu-aarch64 (plus a CLI smoke run: palmtree run on the synthetic source).
+# aarch64: the runtime, the palmtree CLI and the tests (AARCH64_TESTS, default all: every area
+#          but the host data tools' renderer and eval), run under qemu-aarch64 (plus a CLI
+#          smoke run: palmtree run on the synthetic source).
 # armhf:   the runtime and the test areas in ARMHF_TESTS (default core: the tests that link the
 #          runtime alone, tests/CMakeLists.txt), run under qemu-arm, plus the packaging
 #          test (install, then a consumer linked against the installed runtime, run under qemu).
@@ -81,8 +82,13 @@ cross() {
   local sr
   sr=$(sysroot "$arch" "$triple") || exit 1
   local b=$root/$name
+  # With every test: but the renderer and eval areas (the host's synthetic-data and metrics
+  # tools, 75 s of tests under qemu), not built for the target. The renderer's code still runs
+  # here inside the pipeline, estimator and run tests, which render their frames.
+  local skip=""
+  [[ $areas == all ]] && skip="renderer;eval"
   echo "== $name: configure ($b, sysroot $sr)"
-  cmake -S . -B "$b" -G Ninja -DCMAKE_BUILD_TYPE=Release \
+  cmake -S . -B "$b" -G Ninja -DCMAKE_BUILD_TYPE=Release -DPALMTREE_SKIP_TEST_AREAS="$skip" \
     -DCMAKE_TOOLCHAIN_FILE="$PWD/$tc" -DPALMTREE_CROSS_SYSROOT="$sr" \
     -DPALMTREE_BUILD_BENCH=OFF -DPALMTREE_TEST_COMPILE_OPTIONS=-O1 \
     -DPALMTREE_HOST_COMPILE_OPTIONS=-O1 \

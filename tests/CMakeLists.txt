@@ -33,12 +33,19 @@ endif()
 # Areas that test the runtime only and link nothing else (the armhf cross build runs them):
 # core holds the runtime-only tests (arena, types, SIMD, eig3, PCA normals, frames, mean shift).
 set(PALMTREE_RUNTIME_TEST_AREAS core)
+# Test areas left out of this build (a list of names under tests/): the aarch64 cross build
+# leaves out the host-side data tools' areas, renderer and eval (scripts/cross-test.sh), which
+# run natively and under the sanitizers.
+set(PALMTREE_SKIP_TEST_AREAS "" CACHE STRING "Test areas (tests/<area>) not built")
 file(GLOB PALMTREE_TEST_AREAS LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)
 foreach(dir ${PALMTREE_TEST_AREAS})
+  get_filename_component(area ${dir} NAME)
+  if(area IN_LIST PALMTREE_SKIP_TEST_AREAS)
+    continue()
+  endif()
   if(IS_DIRECTORY ${dir} AND EXISTS ${dir}/CMakeLists.txt)
     add_subdirectory(${dir})  # an area with its own rules (test libraries, fuzz targets)
   elseif(IS_DIRECTORY ${dir} AND NOT dir MATCHES "/data$")
-    get_filename_component(area ${dir} NAME)
     file(GLOB srcs CONFIGURE_DEPENDS ${dir}/*.cpp)
     if(srcs)
       add_executable(test_${area} ${srcs} $<TARGET_OBJECTS:palmtree_test_main>)

@@ -118,6 +118,15 @@ NormalTreeTrainOptions small_options() {
   return o;
 }
 
+// Under qemu (cross builds) the two kernel tests below train on fewer frames: rendering and
+// training the analytic scenes is most of their 28 s and 19 s there, and the kernels they
+// compare see the same frames either way (the native and sanitizer builds train on all).
+#ifdef PALMTREE_EMULATED
+constexpr int kEmulatedDivisor = 2;
+#else
+constexpr int kEmulatedDivisor = 1;
+#endif
+
 NormalTreeTrainSet analytic_set(int frames, int samples, std::uint64_t first = 1000) {
   NormalTreeTrainSet set;
   for (int i = 0; i < frames; ++i)
@@ -196,7 +205,7 @@ TEST_CASE("tree trained on analytic scenes predicts held-out normals", "[normal_
 }
 
 TEST_CASE("runtime evaluation matches a reference traversal", "[normal_tree][train]") {
-  const NormalTreeTrainSet set = analytic_set(20, 300);
+  const NormalTreeTrainSet set = analytic_set(20 / kEmulatedDivisor, 300);
   NormalTreeTrainOptions o = small_options();
   o.trees = 3;
   o.threads = 1;
@@ -299,7 +308,7 @@ TEST_CASE("every traversal kernel gives the same normals, bit for bit", "[normal
   for (int trees : {1, 3}) {
     NormalTreeTrainOptions o = small_options();
     o.trees = trees;
-    const NormalTreeModel m = train_normal_tree(analytic_set(12, 250), o);
+    const NormalTreeModel m = train_normal_tree(analytic_set(12 / kEmulatedDivisor, 250), o);
     NormalTreeHandle h(m);
     for (std::uint64_t seed : {3u, 9u, 17u}) {
       Frame f = analytic_frame(seed);
