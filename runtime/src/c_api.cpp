@@ -59,6 +59,7 @@ bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
   if (c != nullptr) {
     if (c->pipelined != 0 && c->pipelined != 1) return false;
     if (c->wrist_retry != 0 && c->wrist_retry != 1) return false;
+    if (c->finger_check != 0 && c->finger_check != 1) return false;
     cfg.max_width = c->max_width;
     cfg.max_height = c->max_height;
     cfg.threads = c->threads;
@@ -90,6 +91,7 @@ palmtree_status build(palmtree_estimator* e, const void* model, std::size_t size
     return fail(e, PALMTREE_BAD_MODEL, "model: %s", e->model.error());
   e->view = e->model.view();
   e->view.wrist_retry.enabled = c == nullptr || c->wrist_retry != 0;
+  e->view.finger_check.enabled = c == nullptr || c->finger_check != 0;
   return from_est(e, e->est.create(e->view, cfg));
 }
 
@@ -119,6 +121,7 @@ void palmtree_config_default(palmtree_config* cfg) {
   cfg->profile_frames = d.profile_frames;
   cfg->slots = d.slots;
   cfg->wrist_retry = 1;
+  cfg->finger_check = 1;
 }
 
 palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
@@ -129,7 +132,8 @@ palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
-    return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined and wrist_retry must be 0 or 1");
+    return fail_thread(PALMTREE_BAD_ARGUMENT,
+                       "pipelined, wrist_retry and finger_check must be 0 or 1");
   palmtree::Arena counter(nullptr, 0);
   counter.allocate(sizeof(palmtree_estimator));  // the handle itself
   auto* e = new (std::nothrow) palmtree_estimator();
@@ -153,7 +157,8 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
-    return fail_thread(PALMTREE_BAD_ARGUMENT, "pipelined and wrist_retry must be 0 or 1");
+    return fail_thread(PALMTREE_BAD_ARGUMENT,
+                       "pipelined, wrist_retry and finger_check must be 0 or 1");
   if (arena == nullptr) {
     auto* e = new (std::nothrow) palmtree_estimator();
     if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");

@@ -335,10 +335,68 @@ void refine_tip(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
 }
 }  // namespace
 
+float free_space_violation(const FeatureContext& ctx, const Eigen::Vector3f& a,
+                           const Eigen::Vector3f& b, const FingerCheck& fc) {
+  if (ctx.depth == nullptr || ctx.width <= 0 || ctx.height <= 0) return 0.f;
+  float sum = 0.f;
+  const int per_bone = std::clamp(fc.samples_per_bone, 1, 64);
+  const float w = static_cast<float>(ctx.width), h = static_cast<float>(ctx.height);
+  for (int i = 1; i <= per_bone; ++i) {
+    const float t = static_cast<float>(i) / static_cast<float>(per_bone);
+    const Eigen::Vector3f q = a + t * (b - a);
+    if (!q.allFinite() || !(q.z() > 1.f)) continue;
+    const Eigen::Vector2f uv = ctx.K.project(q);
+    const float r = std::min(ctx.K.fx * fc.radius_mm / q.z(), 8.f);
+    const float du[5] = {0.f, r, -r, 0.f, 0.f}, dv[5] = {0.f, 0.f, 0.f, r, -r};
+    float nearest = INFINITY;
+    bool seen = false;
+    for (int k = 0; k < 5; ++k) {
+      const float fu = std::floor(uv.x() + du[k] + 0.5f) - static_cast<float>(ctx.u0);
+      const float fv = std::floor(uv.y() + dv[k] + 0.5f) - static_cast<float>(ctx.v0);
+      if (!(fu >= 0.f && fv >= 0.f && fu < w && fv < h)) continue;  // also NaN
+      seen = true;
+      const std::size_t px = static_cast<std::size_t>(fv) * static_cast<std::size_t>(ctx.width) +
+                             static_cast<std::size_t>(fu);
+      const float d = ctx.depth[px];
+      if (d > 0.f && d < INFINITY)
+        nearest = std::min(nearest, d);
+      else if (ctx.mask != nullptr && ctx.mask[px] != 0)
+        nearest = std::min(nearest, q.z());  // a hole on the hand: nothing known
+    }
+    if (!seen) continue;
+    const float excess = nearest - q.z() - fc.tolerance_mm;
+    if (excess > 0.f) sum += std::min(excess, fc.cap_mm);
+  }
+  return sum;
+}
+
+bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, VoteBuffer& votes,
+                  const StageSettings& s, const FingerCheck& fc, JointEstimate& est) {
+  if (!fc.enabled || !est.valid) return false;
+  const float first = free_space_violation(ctx, parent, est.pos, fc);
+  if (!(first > 0.f)) return false;
+  int kept = 0;
+  float total = 0.f;
+  for (int i = 0; i < votes.count; ++i) {
+    const Vote v = votes.data[i];
+    if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
+    total += v.weight;
+    if (free_space_violation(ctx, parent, v.pos, fc) > 0.f) continue;
+    votes.data[kept++] = v;
+  }
+  if (kept == 0 || !(total > 0.f)) return false;
+  MeanShiftParams mp;
+  mp.bandwidth = s.bandwidth_mm;
+  const MeanShiftResult r = mean_shift(votes.data, kept, mp);
+  if (!r.valid || !(free_space_violation(ctx, parent, r.mode, fc) < first)) return false;
+  est.pos = r.mode;
+  est.confidence = r.support / total;
+  return true;
+}
+
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
                 float* stage_us) {
-  const Eigen::Vector3f z_palm = palm.frame.R.col(2);
   JointEstimate est[3];
   {
     const Eigen::Vector3f mcp = palm.mcp[k];
@@ -359,6 +417,8 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     }
     auto t0 = Clock::now();
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
+    const FingerCheck& fc = m.finger_check;
+    keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]);
     const Eigen::Vector3f pip =
         constrain_pip(m, k, palm, mcp,
                       est[0].valid ? est[0].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
@@ -366,9 +426,11 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     confidence[j_pip] = est[0].valid ? est[0].confidence : 0.f;
     stage_us[0] += micros_since(t0);
 
+    const Eigen::Vector3f z_palm = palm.frame.R.col(2);
     t0 = Clock::now();
     const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
     run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
+    keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
     const Eigen::Vector3f dip =
         est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
     joints[j_dip] = dip;
@@ -378,6 +440,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     t0 = Clock::now();
     const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
     run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
+    keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
     joints[j_tip] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
     confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
     stage_us[2] += micros_since(t0);

@@ -145,6 +145,21 @@ int main(void) {
   palmtree_destroy(est1);
   cfg.wrist_retry = 1;
 
+  /* The finger stages' free-space check: likewise. */
+  CHECK(cfg.finger_check == 1);
+  cfg.finger_check = -1;
+  est1 = NULL;
+  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_BAD_ARGUMENT);
+  CHECK(est1 == NULL);
+  CHECK(strstr(palmtree_last_error(NULL), "finger_check") != NULL);
+  cfg.finger_check = 0;
+  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_OK);
+  CHECK(palmtree_estimate(est1, depth, NULL) == PALMTREE_OK);
+  CHECK(palmtree_get_joints(est1, xyz1, NULL) == PALMTREE_OK);
+  for (i = 0; i < PALMTREE_NUM_JOINTS; ++i) CHECK(xyz1[3 * i + 2] > 250.f && xyz1[3 * i + 2] < 600.f);
+  palmtree_destroy(est1);
+  cfg.finger_check = 1;
+
   /* Everything in a caller block; too small a block is refused. */
   cfg.threads = 2;
   cfg.pipelined = 1;

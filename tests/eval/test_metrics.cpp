@@ -3,6 +3,7 @@
 
 #include <Eigen/Geometry>
 #include <catch2/catch.hpp>
+#include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -59,6 +60,15 @@ TEST_CASE("metrics: errors, success rate and JSON keys", "[eval]") {
        {"\"frames\"", "\"mean_error_mm\"", "\"per_joint_mm\"", "\"success_rate\"", "\"80\"",
         "\"ms_per_frame\"", "\"failures_40mm\"", "\"per_frame\"", "\"worst_joint\""})
     CHECK(js.find(key) != std::string::npos);
+  // Each frame's 21 joint errors and the true palm's viewpoint.
+  const nlohmann::json parsed = nlohmann::json::parse(js);
+  const nlohmann::json& third = parsed["per_frame"][2];
+  REQUIRE(third["joint_mm"].size() == std::size_t{kNumJoints});
+  CHECK(third["joint_mm"][kRingDip].get<double>() == Approx(50.0));
+  CHECK(third["joint_mm"][kThumbTip].get<double>() == Approx(45.0));
+  CHECK(third["joint_mm"][kWrist].get<double>() == 0.0);
+  CHECK(std::abs(third["yaw_deg"].get<double>()) < 1e-3);
+  CHECK(std::abs(third["pitch_deg"].get<double>()) < 1e-3);
 }
 
 TEST_CASE("metrics: palm viewpoint of a palm-facing hand is zero, yaw follows rotation", "[eval]") {

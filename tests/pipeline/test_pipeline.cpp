@@ -321,9 +321,13 @@ TEST_CASE("pipeline: the palm and fingertip refinements train, round-trip and ar
     const LoadedPoseModel plain_tips(std::move(no_tips));
     REQUIRE_FALSE(plain_tips.view().has_tip_refine());
     REQUIRE(plain_tips.view().has_refine());
+    // One chain of stages each: the second wrist hypothesis is tried or taken by the pose's
+    // mean confidence, which the TIPs' confidences are part of.
+    PoseModelView with_view = model.view(), without_view = plain_tips.view();
+    with_view.wrist_retry.enabled = without_view.wrist_retry.enabled = false;
     PosePipeline a, b;
-    REQUIRE(a.init(model.view(), 320, 240));
-    REQUIRE(b.init(plain_tips.view(), 320, 240));
+    REQUIRE(a.init(with_view, 320, 240));
+    REQUIRE(b.init(without_view, 320, 240));
     SynthGenerator gen(narrow_views(), 998);
     int tips_moved = 0, others_moved = 0, frames = 0;
     for (int i = 0; i < 6; ++i) {

@@ -38,8 +38,10 @@ PalmAngles palm_viewpoint(const Joints& gt) {
 void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   double worst = 0, sum = 0;
   int worst_j = 0;
+  std::array<float, kNumJoints> err{};
   for (int j = 0; j < kNumJoints; ++j) {
     const double e = (estimate[j] - gt[j]).norm();
+    err[static_cast<std::size_t>(j)] = static_cast<float>(e);
     joint_sum_[j] += e;
     sum += e;
     if (e > worst) {
@@ -49,6 +51,7 @@ void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   }
   worst_.push_back(worst);
   worst_joint_.push_back(worst_j);
+  joint_err_.push_back(err);
   mean_.push_back(sum / kNumJoints);
   ms_.push_back(ms);
   view_.push_back(palm_viewpoint(gt));
@@ -131,8 +134,12 @@ std::string PoseMetrics::to_json() const {
   j["failures_40mm"] = std::vector<int>(fails.begin(), fails.end());
   nlohmann::json frames_json = nlohmann::json::array();
   for (std::size_t i = 0; i < worst_.size(); ++i)
-    frames_json.push_back(
-        {{"mean_mm", mean_[i]}, {"worst_mm", worst_[i]}, {"worst_joint", worst_joint_[i]}});
+    frames_json.push_back({{"mean_mm", mean_[i]},
+                           {"worst_mm", worst_[i]},
+                           {"worst_joint", worst_joint_[i]},
+                           {"joint_mm", joint_err_[i]},
+                           {"yaw_deg", view_[i].yaw_deg},
+                           {"pitch_deg", view_[i].pitch_deg}});
   j["per_frame"] = frames_json;
   return j.dump(2);
 }

@@ -13,6 +13,7 @@ struct EstimateArgs {
   float unit = 0.f;
   bool json = false;
   bool no_wrist_retry = false;
+  bool no_finger_check = false;
 };
 
 nlohmann::json pose_json(const PoseResult& r) {
@@ -69,6 +70,7 @@ int run_estimate(const EstimateArgs& a) {
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
   if (a.no_wrist_retry) view.wrist_retry.enabled = false;
+  if (a.no_finger_check) view.finger_check.enabled = false;
   PosePipeline pipe;
   if (!pipe.init(view, f.width(), f.height()))
     throw train::Error(model_path + ": the pipeline cannot be initialised for a " +
@@ -122,6 +124,8 @@ Registrar reg_estimate("estimate", "Estimate the 21 joints of one depth frame", 
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");
   sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
                "Never try the second wrist hypothesis (one chain of stages per frame)");
+  sub.add_flag("--no-finger-check", a->no_finger_check,
+               "Skip the free-space check of the finger stages (docs/pipeline.md)");
   sub.add_option("--labels", a->labels,
                  "ICVL or NYU label file of the frame (NYU: found next to the image by default); "
                  "prints the error against the labels");

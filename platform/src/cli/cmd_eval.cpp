@@ -22,6 +22,7 @@ struct EvalArgs {
   bool oracle_palm = false;
   bool no_tip_refine = false;
   bool no_wrist_retry = false;
+  bool no_finger_check = false;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -35,6 +36,7 @@ int run_eval(const EvalArgs& a) {
   PoseModelView view = model.view();
   if (a.no_tip_refine) view.tip_refine = {};
   if (a.no_wrist_retry) view.wrist_retry.enabled = false;
+  if (a.no_finger_check) view.finger_check.enabled = false;
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0;
@@ -69,6 +71,7 @@ int run_eval(const EvalArgs& a) {
     std::printf("frames without a segmented hand: %d (counted with their error)\n", missed);
   std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
               view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
+  if (!view.finger_check.enabled) std::printf("finger free-space check off (--no-finger-check)\n");
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
     j["no_hand_frames"] = missed;
@@ -78,6 +81,7 @@ int run_eval(const EvalArgs& a) {
     j["oracle_palm"] = a.oracle_palm;
     j["wrist_retried"] = retried;
     j["wrist_alternative"] = alternative;
+    j["finger_check"] = view.finger_check.enabled;
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {
@@ -109,6 +113,8 @@ Registrar reg_eval(
                    "Diagnostic: skip the model's fingertip refinement");
       sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
                    "Never try the second wrist hypothesis (one chain of stages per frame)");
+      sub.add_flag("--no-finger-check", a->no_finger_check,
+                   "Skip the free-space check of the finger stages (docs/pipeline.md)");
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");
       sub.add_option("--json", a->json, "Write the figures as JSON");

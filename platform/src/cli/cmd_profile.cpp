@@ -20,6 +20,7 @@ struct ProfileArgs {
   std::uint64_t seed = 1000;
   bool pipelined = false;
   bool no_wrist_retry = false;
+  bool no_finger_check = false;
 };
 
 // A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
@@ -83,6 +84,7 @@ int run_profile(const ProfileArgs& a) {
   cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
   PoseModelView view = model.view();  // outlives est (declared first)
   if (a.no_wrist_retry) view.wrist_retry.enabled = false;
+  if (a.no_finger_check) view.finger_check.enabled = false;
   Estimator est;
   if (est.create(view, cfg) != Status::kOk) throw train::Error(model_path + ": " + est.error());
 
@@ -157,6 +159,8 @@ Registrar reg_profile(
                      "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
       sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
                    "Never try the second wrist hypothesis (one chain of stages per frame)");
+      sub.add_flag("--no-finger-check", a->no_finger_check,
+                   "Skip the free-space check of the finger stages (docs/pipeline.md)");
       sub.add_option("--json", a->json,
                      "Write threads, frames, fps, total_ms and stages (ms) as JSON");
       return [a] { return run_profile(*a); };

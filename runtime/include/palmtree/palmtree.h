@@ -65,6 +65,9 @@ typedef struct palmtree_config {
                                 wrist votes' second mode, the more confident one reported (a
                                 retried frame costs up to twice its stages after the wrist);
                                 0: one chain of stages per frame (docs/pipeline.md) */
+  int finger_check;          /* 1 (default): a finger joint whose bone would cross the free
+                                space the camera sees through is re-estimated from the votes
+                                that do not; 0: off (docs/pipeline.md) */
 } palmtree_config;
 
 typedef struct palmtree_estimator palmtree_estimator;

@@ -78,6 +78,24 @@ struct WristRetry {
   }
 };
 
+// The free-space check of the finger stages: a depth camera sees through empty space, so a
+// bone that would lie in front of the observed surface, where the camera sees farther, is wrong
+// (the true joints of the training sets never are; about a third of the fingers whose tip is
+// off by more than 40 mm are). After each PIP, DIP and TIP stage (progressive fingers), when the
+// bone from the parent joint to the estimate crosses free space, the estimate becomes the
+// mean-shift mode of that stage's votes whose own bones do not; it is kept when no vote is
+// clear, or when that mode is no better. A runtime setting, not in the model file.
+struct FingerCheck {
+  bool enabled = true;
+  // A bone point is in free space when the nearest observed depth around its pixel (the pixel
+  // and four more, radius_mm away on the image axes, about a finger's half-width; missing depth
+  // off the hand counts as nothing there) lies beyond it by more than tolerance_mm.
+  float tolerance_mm = 15.f;
+  float radius_mm = 12.f;
+  float cap_mm = 60.f;       // a point's excess is clipped here before the sum
+  int samples_per_bone = 4;  // points along each bone, its parent end excluded
+};
+
 struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
 
 // A stage's forest: the training-side layout (ForestView: the trainer's forests and .ptpm
@@ -143,7 +161,8 @@ struct PoseModelView {
   // refine_s.
   std::array<StageForest, 5> tip_refine;
   StageSettings refine_s{96, 10.f, 30.f};
-  WristRetry wrist_retry{};  // runtime setting (see WristRetry), not read from the model file
+  WristRetry wrist_retry{};    // runtime setting (see WristRetry), not read from the model file
+  FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
 
@@ -212,6 +231,20 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
 // far. Never allocates.
 JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
                                 const StageSettings& s, float separation);
+
+// FingerCheck's measure of the bone a -> b: the sum over its samples of the clipped depth beyond
+// tolerance (0: the bone is consistent with the frame, visible or hidden). Reads ctx.depth
+// (0 without it) and ctx.mask; points behind the camera or off the buffers are skipped.
+float free_space_violation(const FeatureContext& ctx, const Eigen::Vector3f& a,
+                           const Eigen::Vector3f& b, const FingerCheck& fc);
+
+// FingerCheck's step, after a stage's mean shift: when the bone parent -> est crosses free space
+// and fc.enabled, est becomes the mode (bandwidth s.bandwidth_mm) of the votes whose bones do
+// not, with their support over the weight of all the votes as its confidence; est is kept when
+// no vote is clear or that mode violates as much. Reorders `votes`. Never allocates. Returns
+// whether est moved.
+bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, VoteBuffer& votes,
+                  const StageSettings& s, const FingerCheck& fc, JointEstimate& est);
 
 // The mean of 21 joint confidences (PoseResult::mean_confidence, WristRetry's score).
 float mean_confidence(const std::array<float, kNumJoints>& confidence);

@@ -51,7 +51,8 @@ class PoseMetrics {
 
   // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
   // ms_per_frame, error_by_yaw, error_by_pitch, failures_40mm (per joint: frames beyond
-  // 40 mm whose worst joint it is) and per_frame ([{mean_mm, worst_mm, worst_joint}]).
+  // 40 mm whose worst joint it is) and per_frame ([{mean_mm, worst_mm, worst_joint, joint_mm
+  // (21), yaw_deg, pitch_deg}], the viewpoint of the true palm).
   std::string to_json() const;
   // Human-readable summary.
   std::string to_text() const;
@@ -63,6 +64,7 @@ class PoseMetrics {
  private:
   std::vector<double> worst_, mean_, ms_;
   std::vector<int> worst_joint_;
+  std::vector<std::array<float, kNumJoints>> joint_err_;
   std::vector<PalmAngles> view_;
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;

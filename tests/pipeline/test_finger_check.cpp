@@ -1,0 +1,183 @@
+// The finger stages' free-space check (FingerCheck): the violation measure of a bone against a
+// depth frame, the mode of the votes that keep it in view, and the pipeline's use of it.
+#include <palmtree/features.h>
+#include <palmtree/pipeline.h>
+#include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstring>
+#include <string>
+#include <vector>
+
+using namespace palmtree;
+using namespace palmtree::train;
+
+namespace {
+
+constexpr int kW = 160, kH = 120;
+
+// A frame: a wall at `wall` mm over the left half of the image (u < kW / 2), nothing (depth 0)
+// on the right half; the mask marks the hand pixels (none unless set).
+struct WallScene {
+  Intrinsics K{120.f, 120.f, 80.f, 60.f, kW, kH};
+  std::vector<float> depth = std::vector<float>(kW * kH, 0.f);
+  std::vector<std::uint8_t> mask = std::vector<std::uint8_t>(kW * kH, 0);
+  explicit WallScene(float wall) {
+    for (int v = 0; v < kH; ++v)
+      for (int u = 0; u < kW / 2; ++u) depth[static_cast<std::size_t>(v) * kW + u] = wall;
+  }
+  FeatureContext ctx() const {
+    return FeatureContext::full(DepthView{depth.data(), K}, nullptr, mask.data());
+  }
+  // The camera-frame point at pixel (u, v) and depth z.
+  Eigen::Vector3f at(float u, float v, float z) const { return K.backproject(u, v, z); }
+};
+
+}  // namespace
+
+TEST_CASE("finger check: a bone in front of the surface the camera sees violates free space",
+          "[pipeline][finger_check]") {
+  const WallScene s(500.f);
+  const FeatureContext ctx = s.ctx();
+  FingerCheck fc;
+  fc.radius_mm = 4.f;  // 1 px at 500 mm: the samples' own pixels decide here
+  // On the wall, 10 mm in front of it (within tolerance) and behind it (hidden): consistent.
+  CHECK(free_space_violation(ctx, s.at(20, 60, 500), s.at(40, 60, 500), fc) == 0.f);
+  CHECK(free_space_violation(ctx, s.at(20, 60, 490), s.at(40, 60, 490), fc) == 0.f);
+  CHECK(free_space_violation(ctx, s.at(20, 60, 600), s.at(40, 60, 640), fc) == 0.f);
+  // 50 mm in front of the wall: the camera would see the bone, not the wall behind it. Each of
+  // the samples (the parent end excluded) is beyond tolerance by 50 - 15 = 35 mm.
+  const float v = free_space_violation(ctx, s.at(20, 60, 450), s.at(40, 60, 450), fc);
+  CHECK(v == Approx(fc.samples_per_bone * (50.f - fc.tolerance_mm)).epsilon(1e-3));
+  // Over the empty half (no depth, not hand): nothing is there, so every sample violates, clipped.
+  CHECK(free_space_violation(ctx, s.at(100, 60, 450), s.at(120, 60, 450), fc) ==
+        Approx(fc.samples_per_bone * fc.cap_mm));
+  // Half over the wall, half over the empty side: only the samples over empty space count.
+  const float half = free_space_violation(ctx, s.at(60, 60, 500), s.at(100, 60, 500), fc);
+  CHECK(half > 0.f);
+  CHECK(half < fc.samples_per_bone * fc.cap_mm);
+  // Samples off the image or behind the camera are skipped; non-finite input gives 0.
+  CHECK(free_space_violation(ctx, s.at(20, 60, 450), s.at(-400, 60, 450), fc) <
+        fc.samples_per_bone * (50.f - fc.tolerance_mm));
+  CHECK(free_space_violation(ctx, Eigen::Vector3f(0, 0, -100), Eigen::Vector3f(0, 0, -50), fc) ==
+        0.f);
+  CHECK(free_space_violation(ctx, Eigen::Vector3f(0, 0, NAN), Eigen::Vector3f(0, 0, NAN), fc) ==
+        0.f);
+  // Without depth in the context nothing is known.
+  FeatureContext no_depth = ctx;
+  no_depth.depth = nullptr;
+  CHECK(free_space_violation(no_depth, s.at(100, 60, 450), s.at(120, 60, 450), fc) == 0.f);
+}
+
+TEST_CASE("finger check: missing depth on the hand is unknown, and the radius finds a finger",
+          "[pipeline][finger_check]") {
+  WallScene s(500.f);
+  FingerCheck fc;
+  fc.radius_mm = 4.f;
+  // A hole of missing depth on the hand (mask set, depth 0) in the empty half: no violation.
+  for (int v = 50; v <= 70; ++v)
+    for (int u = 90; u <= 130; ++u) s.mask[static_cast<std::size_t>(v) * kW + u] = 1;
+  CHECK(free_space_violation(s.ctx(), s.at(100, 60, 450), s.at(120, 60, 450), fc) == 0.f);
+  // A thin finger (1 px wide column at u = 100, 450 mm) in the empty half: a bone along it
+  // whose pixels miss the column by 2 px is still seen against it with a radius of 2 px or more.
+  WallScene t(500.f);
+  for (int v = 0; v < kH; ++v) t.depth[static_cast<std::size_t>(v) * kW + 100] = 450.f;
+  FingerCheck wide;
+  wide.radius_mm = 2.f * 450.f / t.K.fx;  // 2 px at 450 mm
+  CHECK(free_space_violation(t.ctx(), t.at(98, 40, 450), t.at(98, 80, 450), wide) == 0.f);
+  CHECK(free_space_violation(t.ctx(), t.at(98, 40, 450), t.at(98, 80, 450), fc) > 0.f);
+}
+
+TEST_CASE("finger check: the estimate moves to the mode of the votes that stay in view",
+          "[pipeline][finger_check]") {
+  const WallScene s(500.f);
+  const FeatureContext ctx = s.ctx();
+  FingerCheck fc;
+  fc.radius_mm = 4.f;
+  const Eigen::Vector3f parent = s.at(60, 60, 500);
+  // Two clusters of votes: 12 heavy ones in free space (over the empty half), 6 light ones on
+  // the wall. The stage's own mode is the heavy cluster.
+  std::vector<Vote> storage;
+  const Eigen::Vector3f bad = s.at(110, 60, 500), good = s.at(30, 60, 505);
+  for (int i = 0; i < 12; ++i)
+    storage.push_back({bad + Eigen::Vector3f(0.3f * static_cast<float>(i % 3), 0, 0), 2.f});
+  for (int i = 0; i < 6; ++i)
+    storage.push_back({good + Eigen::Vector3f(0, 0.3f * static_cast<float>(i % 2), 0), 1.f});
+  storage.push_back({good, NAN});  // ignored
+  VoteBuffer votes(storage.data(), static_cast<int>(storage.size()));
+  votes.count = static_cast<int>(storage.size());
+  const StageSettings st{64, 8.f, 22.f};
+  JointEstimate est;
+  est.pos = bad;
+  est.confidence = 0.8f;
+  est.valid = true;
+  REQUIRE(free_space_violation(ctx, parent, est.pos, fc) > 0.f);
+  CHECK(keep_in_view(ctx, parent, votes, st, fc, est));
+  CHECK((est.pos - good).norm() < 1.f);
+  CHECK(est.confidence == Approx(6.f / 30.f).epsilon(0.05));  // its support over all the weight
+  CHECK(free_space_violation(ctx, parent, est.pos, fc) == 0.f);
+
+  // An estimate in view, a disabled check or an invalid estimate: unchanged.
+  JointEstimate in_view = est;
+  CHECK_FALSE(keep_in_view(ctx, parent, votes, st, fc, in_view));
+  CHECK(in_view.pos == est.pos);
+  FingerCheck off = fc;
+  off.enabled = false;
+  JointEstimate e2;
+  e2.pos = bad;
+  e2.valid = true;
+  CHECK_FALSE(keep_in_view(ctx, parent, votes, st, off, e2));
+  CHECK(e2.pos == bad);
+  e2.valid = false;
+  CHECK_FALSE(keep_in_view(ctx, parent, votes, st, fc, e2));
+  // No vote in view: the estimate is kept.
+  std::vector<Vote> all_bad(8, Vote{bad, 1.f});
+  VoteBuffer only_bad(all_bad.data(), 8);
+  only_bad.count = 8;
+  JointEstimate e3;
+  e3.pos = bad;
+  e3.valid = true;
+  e3.confidence = 0.5f;
+  CHECK_FALSE(keep_in_view(ctx, parent, only_bad, st, fc, e3));
+  CHECK(e3.pos == bad);
+  CHECK(e3.confidence == 0.5f);
+}
+
+TEST_CASE("finger check: on the bundled model it moves finger joints only, on a few frames",
+          "[pipeline][finger_check]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PoseModelView on = model.view(), off = model.view();
+  on.wrist_retry.enabled = off.wrist_retry.enabled = false;  // one chain: the palm is shared
+  off.finger_check.enabled = false;
+  PosePipeline p_on, p_off;
+  REQUIRE(p_on.init(on, 320, 240));
+  REQUIRE(p_off.init(off, 320, 240));
+  SynthGenerator gen(SynthConfig{}, 1000);
+#ifdef PALMTREE_EMULATED  // under qemu 12 of them, two of which it moves (31 and 33)
+  const int first = 30, frames = 12;
+#else
+  const int first = 0, frames = 60;  // it moves 3
+#endif
+  int moved_frames = 0, palm_moved = 0;
+  for (int i = first; i < first + frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult a = p_on.estimate(f.view()), b = p_off.estimate(f.view());
+    REQUIRE(a.found == b.found);
+    if (!a.found) continue;
+    bool moved = false;
+    for (int j = 0; j < kNumJoints; ++j) {
+      const bool palm = j == 0 || (j - 1) % 4 == 0;  // wrist and MCPs
+      const bool differs = std::memcmp(&a.joints[j], &b.joints[j], sizeof a.joints[j]) != 0;
+      if (palm) palm_moved += differs;
+      moved = moved || differs;
+    }
+    moved_frames += moved;
+  }
+  CHECK(palm_moved == 0);
+  INFO("frames moved " << moved_frames);
+  // Some frames have a finger in free space, most do not.
+  CHECK(moved_frames > 0);
+  CHECK(moved_frames < frames / 2);
+}
