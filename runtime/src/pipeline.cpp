@@ -396,7 +396,8 @@ bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, Vote
 
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
-                float* stage_us) {
+                float* stage_us, int* moved) {
+  int moves = 0;
   JointEstimate est[3];
   {
     const Eigen::Vector3f mcp = palm.mcp[k];
@@ -418,7 +419,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     auto t0 = Clock::now();
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
     const FingerCheck& fc = m.finger_check;
-    keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]);
+    moves += keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]);
     const Eigen::Vector3f pip =
         constrain_pip(m, k, palm, mcp,
                       est[0].valid ? est[0].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
@@ -430,7 +431,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     t0 = Clock::now();
     const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
     run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
-    keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
+    moves += keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
     const Eigen::Vector3f dip =
         est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
     joints[j_dip] = dip;
@@ -440,19 +441,20 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     t0 = Clock::now();
     const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
     run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
-    keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
+    moves += keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
     joints[j_tip] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
     confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
     stage_us[2] += micros_since(t0);
     refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
+    if (moved != nullptr) *moved += moves;
   }
 }
 
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
-                       float* confidence, float* stage_us) {
+                       float* confidence, float* stage_us, int* moved) {
   for (int k = 0; k < kNumFingers; ++k)
-    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
+    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, moved);
 }
 
 // ---- FramePrep --------------------------------------------------------------------------------
@@ -601,17 +603,19 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   }
   r.stage_us[kStageWrist] = micros_since(t0);
 
-  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data());
+  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &r.finger_moves);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(r.mean_confidence())) {
     Joints joints;
     for (auto& j : joints) j.setZero();
     std::array<float, kNumJoints> confidence{};
-    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data());
+    int moves = 0;
+    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &moves);
     r.wrist_chains = 2;
     if (m.wrist_retry.prefers(r.mean_confidence(), palmtree::mean_confidence(confidence))) {
       r.joints = joints;
       r.confidence = confidence;
+      r.finger_moves = moves;
       r.wrist_alternative = true;
     }
   }
@@ -622,7 +626,8 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
 
 void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, int n,
                              JointEstimate wrist, const Joints* given, Joints& joints,
-                             std::array<float, kNumJoints>& confidence, float* stage_us) {
+                             std::array<float, kNumJoints>& confidence, float* stage_us,
+                             int* moved) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -649,8 +654,8 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
   }
   stage_us[kStagePalm] += micros_since(t0);
 
-  run_finger_stages(m, ctx, pts, n, palm, scratch_, joints, confidence.data(),
-                    &stage_us[kStagePip]);
+  run_finger_stages(m, ctx, pts, n, palm, scratch_, joints, confidence.data(), &stage_us[kStagePip],
+                    moved);
 }
 
 }  // namespace palmtree

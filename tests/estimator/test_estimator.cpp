@@ -129,6 +129,7 @@ TEST_CASE(
           continue;
         }
         ++found;
+        CHECK(e.finger_moves == want[i].finger_moves);
         CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
         CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
               0);
@@ -193,6 +194,7 @@ TEST_CASE("estimator: with the second wrist tried on every frame, PosePipeline's
         REQUIRE(est.estimate(frames[i].view(), &e) == Status::kOk);
         CHECK(e.wrist_chains == want[i].wrist_chains);
         CHECK(e.wrist_alternative == want[i].wrist_alternative);
+        CHECK(e.finger_moves == want[i].finger_moves);
         CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
         CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
               0);

@@ -174,6 +174,11 @@ TEST_CASE("finger check: on the bundled model it moves finger joints only, on a 
       moved = moved || differs;
     }
     moved_frames += moved;
+    // The count says so: joints moved only when it is positive, and none with the check off.
+    CHECK(b.finger_moves == 0);
+    if (!moved) CHECK(a.finger_moves == 0);
+    if (moved) CHECK(a.finger_moves > 0);
+    CHECK(a.finger_moves <= 15);
   }
   CHECK(palm_moved == 0);
   INFO("frames moved " << moved_frames);

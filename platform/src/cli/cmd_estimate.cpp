@@ -30,6 +30,7 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["hand_points"] = r.hand_points;
   j["wrist_chains"] = r.wrist_chains;
   j["wrist_alternative"] = r.wrist_alternative;
+  j["finger_moves"] = r.finger_moves;
   return j;
 }
 

@@ -39,7 +39,8 @@ int run_eval(const EvalArgs& a) {
   if (a.no_finger_check) view.finger_check.enabled = false;
   train::PoseMetrics metrics;
   PosePipeline pipe;
-  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0;
+  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
+      finger_frames = 0;
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
@@ -64,6 +65,8 @@ int run_eval(const EvalArgs& a) {
     if (!r.found) ++missed;
     if (r.wrist_chains > 1) ++retried;
     if (r.wrist_alternative) ++alternative;
+    finger_moves += r.finger_moves;
+    finger_frames += r.finger_moves > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
   }
   std::printf("%s", metrics.to_text().c_str());
@@ -71,7 +74,11 @@ int run_eval(const EvalArgs& a) {
     std::printf("frames without a segmented hand: %d (counted with their error)\n", missed);
   std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
               view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
-  if (!view.finger_check.enabled) std::printf("finger free-space check off (--no-finger-check)\n");
+  if (view.finger_check.enabled)
+    std::printf("finger free-space check: moved %d joints on %d frames\n", finger_moves,
+                finger_frames);
+  else
+    std::printf("finger free-space check off (--no-finger-check)\n");
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
     j["no_hand_frames"] = missed;
@@ -82,6 +89,8 @@ int run_eval(const EvalArgs& a) {
     j["wrist_retried"] = retried;
     j["wrist_alternative"] = alternative;
     j["finger_check"] = view.finger_check.enabled;
+    j["finger_moves"] = finger_moves;
+    j["finger_moved_frames"] = finger_frames;
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {

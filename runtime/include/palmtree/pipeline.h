@@ -292,16 +292,18 @@ RefineInput tip_refine_input(const PalmPose& palm, const Eigen::Vector3f& dip,
                              const Eigen::Vector3f& tip);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
-// pose and the hand points. Uses m.finger_mode.
+// pose and the hand points. Uses m.finger_mode. Adds to *moved (when not null) the number of
+// joints the free-space check moved (FingerCheck).
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& scratch, Joints& joints,
-                       float* confidence /*21*/, float* stage_us /*pip, dip, tip*/);
+                       float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
+                       int* moved = nullptr);
 
 // One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
 // them on different threads, each with its own scratch; the results do not depend on it).
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
-                float* confidence /*21*/, float* stage_us /*pip, dip, tip*/);
+                float* confidence /*21*/, float* stage_us /*pip, dip, tip*/, int* moved = nullptr);
 
 // The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
@@ -355,6 +357,8 @@ struct PoseResult {
   // wrist (the stage times then add both); wrist_alternative: the second chain's pose won.
   int wrist_chains = 0;
   bool wrist_alternative = false;
+  // Finger joints of the reported pose that the free-space check moved (FingerCheck), 0-15.
+  int finger_moves = 0;
   float mean_confidence() const;
 };
 
@@ -378,7 +382,7 @@ class PosePipeline {
   // stage_us (mcp, palm, pip, dip, tip).
   void run_chain(const FeatureContext& ctx, const HandPoint* pts, int n, JointEstimate wrist,
                  const Joints* given, Joints& joints, std::array<float, kNumJoints>& confidence,
-                 float* stage_us);
+                 float* stage_us, int* moved);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;
