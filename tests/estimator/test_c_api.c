@@ -60,6 +60,26 @@ static void draw_hand(float* depth, int w, int h) {
     }
 }
 
+/* A 0/1 switch of the config (*field, on in *cfg): `bad` is refused naming `name`; 0 creates an
+ * estimator whose joints on `depth` are plausible. *field is 1 again on return. */
+static void check_switch(const unsigned char* model, size_t size, palmtree_config* cfg,
+                         int* field, int bad, const char* name, const float* depth) {
+  palmtree_estimator* est = NULL;
+  float xyz[3 * PALMTREE_NUM_JOINTS];
+  int i;
+  *field = bad;
+  CHECK(palmtree_create(model, size, cfg, NULL, 0, &est) == PALMTREE_BAD_ARGUMENT);
+  CHECK(est == NULL);
+  CHECK(strstr(palmtree_last_error(NULL), name) != NULL);
+  *field = 0;
+  CHECK(palmtree_create(model, size, cfg, NULL, 0, &est) == PALMTREE_OK);
+  CHECK(palmtree_estimate(est, depth, NULL) == PALMTREE_OK);
+  CHECK(palmtree_get_joints(est, xyz, NULL) == PALMTREE_OK);
+  for (i = 0; i < PALMTREE_NUM_JOINTS; ++i) CHECK(xyz[3 * i + 2] > 250.f && xyz[3 * i + 2] < 600.f);
+  palmtree_destroy(est);
+  *field = 1;
+}
+
 int main(void) {
   const char* path = PALMTREE_MODELS_DIR "/default.ptm";
   size_t size = 0, need = 0;
@@ -130,35 +150,12 @@ int main(void) {
   CHECK(memcmp(xyz, xyz1, sizeof xyz) == 0);
   palmtree_destroy(est1);
 
-  /* The second wrist hypothesis: on by default, 0 turns it off, anything else is refused. */
+  /* The runtime switches (the second wrist hypothesis, the finger stages' free-space check):
+   * on by default, 0 turns each off, anything else is refused by name. */
   CHECK(cfg.wrist_retry == 1);
-  cfg.wrist_retry = 2;
-  est1 = NULL;
-  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_BAD_ARGUMENT);
-  CHECK(est1 == NULL);
-  CHECK(strstr(palmtree_last_error(NULL), "wrist_retry") != NULL);
-  cfg.wrist_retry = 0;
-  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_OK);
-  CHECK(palmtree_estimate(est1, depth, NULL) == PALMTREE_OK);
-  CHECK(palmtree_get_joints(est1, xyz1, NULL) == PALMTREE_OK);
-  for (i = 0; i < PALMTREE_NUM_JOINTS; ++i) CHECK(xyz1[3 * i + 2] > 250.f && xyz1[3 * i + 2] < 600.f);
-  palmtree_destroy(est1);
-  cfg.wrist_retry = 1;
-
-  /* The finger stages' free-space check: likewise. */
+  check_switch(model, size, &cfg, &cfg.wrist_retry, 2, "wrist_retry", depth);
   CHECK(cfg.finger_check == 1);
-  cfg.finger_check = -1;
-  est1 = NULL;
-  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_BAD_ARGUMENT);
-  CHECK(est1 == NULL);
-  CHECK(strstr(palmtree_last_error(NULL), "finger_check") != NULL);
-  cfg.finger_check = 0;
-  CHECK(palmtree_create(model, size, &cfg, NULL, 0, &est1) == PALMTREE_OK);
-  CHECK(palmtree_estimate(est1, depth, NULL) == PALMTREE_OK);
-  CHECK(palmtree_get_joints(est1, xyz1, NULL) == PALMTREE_OK);
-  for (i = 0; i < PALMTREE_NUM_JOINTS; ++i) CHECK(xyz1[3 * i + 2] > 250.f && xyz1[3 * i + 2] < 600.f);
-  palmtree_destroy(est1);
-  cfg.finger_check = 1;
+  check_switch(model, size, &cfg, &cfg.finger_check, -1, "finger_check", depth);
 
   /* Everything in a caller block; too small a block is refused. */
   cfg.threads = 2;

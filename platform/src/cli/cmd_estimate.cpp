@@ -12,8 +12,7 @@ struct EstimateArgs {
   std::string input, format = "auto", model, png, intrinsics, labels;
   float unit = 0.f;
   bool json = false;
-  bool no_wrist_retry = false;
-  bool no_finger_check = false;
+  RuntimeSwitches switches;
 };
 
 nlohmann::json pose_json(const PoseResult& r) {
@@ -70,8 +69,7 @@ int run_estimate(const EstimateArgs& a) {
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
-  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
-  if (a.no_finger_check) view.finger_check.enabled = false;
+  a.switches.apply(view);
   PosePipeline pipe;
   if (!pipe.init(view, f.width(), f.height()))
     throw train::Error(model_path + ": the pipeline cannot be initialised for a " +
@@ -123,10 +121,7 @@ Registrar reg_estimate("estimate", "Estimate the 21 joints of one depth frame", 
   sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: models/default.ptm");
   sub.add_flag("--json", a->json, "Print {\"joints\": [[x, y, z] x 21], ...} (camera frame, mm)");
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");
-  sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
-               "Never try the second wrist hypothesis (one chain of stages per frame)");
-  sub.add_flag("--no-finger-check", a->no_finger_check,
-               "Skip the free-space check of the finger stages (docs/pipeline.md)");
+  a->switches.add_flags(sub);
   sub.add_option("--labels", a->labels,
                  "ICVL or NYU label file of the frame (NYU: found next to the image by default); "
                  "prints the error against the labels");

@@ -21,8 +21,7 @@ struct EvalArgs {
   bool oracle_mask = false;
   bool oracle_palm = false;
   bool no_tip_refine = false;
-  bool no_wrist_retry = false;
-  bool no_finger_check = false;
+  RuntimeSwitches switches;
 };
 
 int run_eval(const EvalArgs& a) {
@@ -35,8 +34,7 @@ int run_eval(const EvalArgs& a) {
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
   if (a.no_tip_refine) view.tip_refine = {};
-  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
-  if (a.no_finger_check) view.finger_check.enabled = false;
+  a.switches.apply(view);
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
@@ -120,10 +118,7 @@ Registrar reg_eval(
                    "Diagnostic: the finger stages from the true wrist and MCPs");
       sub.add_flag("--no-tip-refine", a->no_tip_refine,
                    "Diagnostic: skip the model's fingertip refinement");
-      sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
-                   "Never try the second wrist hypothesis (one chain of stages per frame)");
-      sub.add_flag("--no-finger-check", a->no_finger_check,
-                   "Skip the free-space check of the finger stages (docs/pipeline.md)");
+      a->switches.add_flags(sub);
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");
       sub.add_option("--json", a->json, "Write the figures as JSON");

@@ -19,8 +19,7 @@ struct ProfileArgs {
   int synth = 0, threads = 2, limit = 1000, repeat = 1, slots = 0;
   std::uint64_t seed = 1000;
   bool pipelined = false;
-  bool no_wrist_retry = false;
-  bool no_finger_check = false;
+  RuntimeSwitches switches;
 };
 
 // A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
@@ -83,8 +82,7 @@ int run_profile(const ProfileArgs& a) {
   const std::size_t total = frames.size() * static_cast<std::size_t>(a.repeat);
   cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
   PoseModelView view = model.view();  // outlives est (declared first)
-  if (a.no_wrist_retry) view.wrist_retry.enabled = false;
-  if (a.no_finger_check) view.finger_check.enabled = false;
+  a.switches.apply(view);
   Estimator est;
   if (est.create(view, cfg) != Status::kOk) throw train::Error(model_path + ": " + est.error());
 
@@ -157,10 +155,7 @@ Registrar reg_profile(
                      "threads; threads + 1 keeps the threads busy)");
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
-      sub.add_flag("--no-wrist-retry", a->no_wrist_retry,
-                   "Never try the second wrist hypothesis (one chain of stages per frame)");
-      sub.add_flag("--no-finger-check", a->no_finger_check,
-                   "Skip the free-space check of the finger stages (docs/pipeline.md)");
+      a->switches.add_flags(sub);
       sub.add_option("--json", a->json,
                      "Write threads, frames, fps, total_ms and stages (ms) as JSON");
       return [a] { return run_profile(*a); };

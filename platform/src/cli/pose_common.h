@@ -43,6 +43,24 @@ class PoseModelFile {
   std::unique_ptr<train::LoadedPoseModel> ptpm_;
 };
 
+// The runtime settings the pose commands (estimate, eval, profile) can turn off: the second
+// wrist hypothesis and the finger stages' free-space check (docs/pipeline.md), applied to a
+// copy of the model's view.
+struct RuntimeSwitches {
+  bool no_wrist_retry = false;
+  bool no_finger_check = false;
+  void add_flags(CLI::App& sub) {
+    sub.add_flag("--no-wrist-retry", no_wrist_retry,
+                 "Never try the second wrist hypothesis (one chain of stages per frame)");
+    sub.add_flag("--no-finger-check", no_finger_check,
+                 "Skip the free-space check of the finger stages (docs/pipeline.md)");
+  }
+  void apply(PoseModelView& view) const {
+    if (no_wrist_retry) view.wrist_retry.enabled = false;
+    if (no_finger_check) view.finger_check.enabled = false;
+  }
+};
+
 // The frames of `--dataset DIR` (an MSRA-layout folder or P0..P8 tree) or `--synth N --seed S`.
 struct FrameSet {
   std::unique_ptr<train::Dataset> dataset;
