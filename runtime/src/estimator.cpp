@@ -298,7 +298,8 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
 
 void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                           JointEstimate wrist, bool parallel, Joints& joints,
-                          std::array<float, kNumJoints>& confidence, float* stage_us, int* moved) {
+                          std::array<float, kNumJoints>& confidence, float* stage_us,
+                          FingerTally* tally) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -334,20 +335,24 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint
 
   if (!parallel || pool_.size() <= 1) {
     run_finger_stages(m, ctx, pts, n, palm, lane.scratch, joints, confidence.data(),
-                      &stage_us[kStagePip], moved);
+                      &stage_us[kStagePip], tally);
   } else {
     // Fingers are independent given the palm: one task per finger, each thread with its own
     // scratch (no state carries between stages), each finger writing only its own joints.
     t0 = Clock::now();
     float finger_us[kNumFingers][3] = {};
-    int finger_moves[kNumFingers] = {};
+    FingerTally finger_tally[kNumFingers];
     auto finger = [&](int k, int thread) {
       StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
       run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k],
-                 &finger_moves[k]);
+                 &finger_tally[k]);
     };
     for_each_task(pool_, kNumFingers, finger);
-    for (int k = 0; k < kNumFingers; ++k) *moved += finger_moves[k];
+    for (const FingerTally& t : finger_tally) {
+      if (tally == nullptr) break;
+      tally->moved += t.moved;
+      tally->switched += t.switched;
+    }
     // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
     // proportion to their summed per-finger times.
     const float wall = micros_since(t0);
@@ -389,22 +394,24 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
   }
   r.stage_us[kStageWrist] = micros_since(t0);
 
-  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(),
-            &r.finger_moves);
+  FingerTally tally;
+  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(mean_confidence(r.confidence))) {
     Joints joints = zeroed_joints();
     std::array<float, kNumJoints> confidence{};
-    int moves = 0;
-    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &moves);
+    FingerTally second;
+    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &second);
     r.wrist_chains = 2;
     if (m.wrist_retry.prefers(mean_confidence(r.confidence), mean_confidence(confidence))) {
       r.joints = joints;
       r.confidence = confidence;
-      r.finger_moves = moves;
+      tally = second;
       r.wrist_alternative = true;
     }
   }
+  r.finger_moves = tally.moved;
+  r.finger_switches = tally.switched;
   r.status = Status::kOk;
   r.hand_points = n;
   r.total_us = micros_since(t_all);

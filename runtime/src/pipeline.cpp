@@ -211,10 +211,10 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
   return m;
 }
 
-JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
-                                const StageSettings& s, float separation) {
+JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float bandwidth_mm,
+                          float separation_mm) {
   JointEstimate out;
-  const float min_d2 = (separation * s.bandwidth_mm) * (separation * s.bandwidth_mm);
+  const float min_d2 = separation_mm * separation_mm;
   if (!(min_d2 > 0.f) || !std::isfinite(min_d2)) return out;
   float total = 0.f;
   int far = 0;
@@ -226,12 +226,17 @@ JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
   }
   if (far == 0 || !(total > 0.f)) return out;
   MeanShiftParams mp;
-  mp.bandwidth = s.bandwidth_mm;
+  mp.bandwidth = bandwidth_mm;
   const MeanShiftResult r = mean_shift(votes.data, far, mp);
   out.pos = r.mode;
   out.confidence = r.valid ? r.support / total : 0.f;
   out.valid = r.valid;
   return out;
+}
+
+JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
+                                const StageSettings& s, float separation) {
+  return second_mode(votes, first, s.bandwidth_mm, separation * s.bandwidth_mm);
 }
 
 float mean_confidence(const std::array<float, kNumJoints>& confidence) {
@@ -394,15 +399,97 @@ bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, Vote
   return true;
 }
 
+namespace {
+float segment_dist2(const Eigen::Vector3f& p, const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
+  const Eigen::Vector3f ab = b - a;
+  const float l2 = ab.squaredNorm();
+  const float t = l2 > 0.f ? std::clamp((p - a).dot(ab) / l2, 0.f, 1.f) : 0.f;
+  return (p - (a + t * ab)).squaredNorm();
+}
+}  // namespace
+
+float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, const PalmPose& palm,
+                       const Eigen::Vector3f& mcp, const Eigen::Vector3f* j,
+                       const FingerCheck& fc) {
+  if (pts == nullptr || n <= 0) return 0.f;
+  const float r2 = fc.explain_radius_mm * fc.explain_radius_mm;
+  const int budget = std::max(fc.explain_points, 1);
+  const int stride = n / budget + (n % budget != 0 ? 1 : 0);
+  int explained = 0, sampled = 0;
+  for (int i = 0; i < n; i += stride) {
+    ++sampled;
+    const Eigen::Vector3f& p = pts[i].p;
+    if (!(segment_dist2(p, mcp, j[0]) <= r2 || segment_dist2(p, j[0], j[1]) <= r2 ||
+          segment_dist2(p, j[1], j[2]) <= r2))
+      continue;
+    bool on_palm = false;
+    for (int f = 0; f < kNumFingers && !on_palm; ++f)
+      on_palm = segment_dist2(p, palm.wrist, palm.mcp[f]) <= r2;
+    explained += on_palm ? 0 : 1;
+  }
+  const float violation = free_space_violation(ctx, mcp, j[0], fc) +
+                          free_space_violation(ctx, j[0], j[1], fc) +
+                          free_space_violation(ctx, j[1], j[2], fc);
+  return static_cast<float>(explained) / static_cast<float>(sampled) -
+         fc.violation_weight * violation;
+}
+
+namespace {
+// A finger's PIP, DIP and TIP with their confidences, and the joints keep_in_view moved.
+struct FingerChain {
+  Eigen::Vector3f j[3];
+  float c[3] = {0.f, 0.f, 0.f};
+  int moved = 0;
+};
+
+// The DIP and TIP stages of finger k from a PIP estimate (fallback: the model's mean offset),
+// the PIP constrained first.
+FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
+                         int n, const PalmPose& palm, int k, const JointEstimate& pip_est,
+                         StageScratch& sc, float* stage_us) {
+  FingerChain ch;
+  const FingerCheck& fc = m.finger_check;
+  const Eigen::Vector3f mcp = palm.mcp[k];
+  const Eigen::Vector3f z_palm = palm.frame.R.col(2);
+  auto t0 = Clock::now();
+  const Eigen::Matrix3f R_pip = pip_frame(palm.frame.R, m.finger_angle[k]).R;
+  const Eigen::Vector3f pip =
+      constrain_pip(m, k, palm, mcp,
+                    pip_est.valid ? pip_est.pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
+  ch.j[0] = pip;
+  ch.c[0] = pip_est.valid ? pip_est.confidence : 0.f;
+  stage_us[0] += micros_since(t0);
+
+  JointEstimate est[3];
+  t0 = Clock::now();
+  const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
+  run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
+  ch.moved += keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
+  const Eigen::Vector3f dip =
+      est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
+  ch.j[1] = dip;
+  ch.c[1] = est[0].valid ? est[0].confidence : 0.f;
+  stage_us[1] += micros_since(t0);
+
+  t0 = Clock::now();
+  const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
+  run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
+  ch.moved += keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
+  ch.j[2] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
+  ch.c[2] = est[0].valid ? est[0].confidence : 0.f;
+  stage_us[2] += micros_since(t0);
+  return ch;
+}
+}  // namespace
+
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
-                float* stage_us, int* moved) {
-  int moves = 0;
+                float* stage_us, FingerTally* tally) {
   JointEstimate est[3];
   {
     const Eigen::Vector3f mcp = palm.mcp[k];
     const Eigen::Matrix3f R_pip = pip_frame(palm.frame.R, m.finger_angle[k]).R;
-    const int j_pip = finger_joint(k, 1), j_dip = finger_joint(k, 2), j_tip = finger_joint(k, 3);
+    const int j_pip = finger_joint(k, 1);
     if (m.finger_mode == FingerMode::kWhole) {
       const auto t0 = Clock::now();
       run_shared_frame_stage(m.finger[k], ctx, pts, n, mcp, R_pip, m.finger_s, sc, est);
@@ -416,45 +503,49 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
       return;
     }
-    auto t0 = Clock::now();
+    const auto t0 = Clock::now();
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
     const FingerCheck& fc = m.finger_check;
-    moves += keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]);
-    const Eigen::Vector3f pip =
-        constrain_pip(m, k, palm, mcp,
-                      est[0].valid ? est[0].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
-    joints[j_pip] = pip;
-    confidence[j_pip] = est[0].valid ? est[0].confidence : 0.f;
+    const int pip_moved = keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]) ? 1 : 0;
+    JointEstimate second;
+    if (fc.enabled && fc.second_pip && est[0].valid) {
+      second =
+          second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm);
+      second.valid = second.valid && second.confidence >= fc.second_min_support &&
+                     (second.pos - est[0].pos).norm() > fc.second_separation_mm;
+    }
     stage_us[0] += micros_since(t0);
 
-    const Eigen::Vector3f z_palm = palm.frame.R.col(2);
-    t0 = Clock::now();
-    const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
-    run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
-    moves += keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
-    const Eigen::Vector3f dip =
-        est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
-    joints[j_dip] = dip;
-    confidence[j_dip] = est[0].valid ? est[0].confidence : 0.f;
-    stage_us[1] += micros_since(t0);
-
-    t0 = Clock::now();
-    const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
-    run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
-    moves += keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
-    joints[j_tip] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
-    confidence[j_tip] = est[0].valid ? est[0].confidence : 0.f;
-    stage_us[2] += micros_since(t0);
+    FingerChain chain = finger_chain(m, ctx, pts, n, palm, k, est[0], sc, stage_us);
+    chain.moved += pip_moved;
+    bool switched = false;
+    if (second.valid) {
+      FingerChain other = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
+      const auto t1 = Clock::now();
+      if (finger_explained(ctx, pts, n, palm, mcp, other.j, fc) >
+          finger_explained(ctx, pts, n, palm, mcp, chain.j, fc) + fc.second_margin) {
+        chain = other;
+        switched = true;
+      }
+      stage_us[0] += micros_since(t1);
+    }
+    for (int l = 0; l < 3; ++l) {
+      joints[finger_joint(k, l + 1)] = chain.j[l];
+      confidence[finger_joint(k, l + 1)] = chain.c[l];
+    }
     refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
-    if (moved != nullptr) *moved += moves;
+    if (tally != nullptr) {
+      tally->moved += chain.moved;
+      tally->switched += switched ? 1 : 0;
+    }
   }
 }
 
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
-                       float* confidence, float* stage_us, int* moved) {
+                       float* confidence, float* stage_us, FingerTally* tally) {
   for (int k = 0; k < kNumFingers; ++k)
-    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, moved);
+    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, tally);
 }
 
 // ---- FramePrep --------------------------------------------------------------------------------
@@ -603,22 +694,25 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   }
   r.stage_us[kStageWrist] = micros_since(t0);
 
-  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &r.finger_moves);
+  FingerTally tally;
+  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &tally);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(r.mean_confidence())) {
     Joints joints;
     for (auto& j : joints) j.setZero();
     std::array<float, kNumJoints> confidence{};
-    int moves = 0;
-    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &moves);
+    FingerTally second;
+    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &second);
     r.wrist_chains = 2;
     if (m.wrist_retry.prefers(r.mean_confidence(), palmtree::mean_confidence(confidence))) {
       r.joints = joints;
       r.confidence = confidence;
-      r.finger_moves = moves;
+      tally = second;
       r.wrist_alternative = true;
     }
   }
+  r.finger_moves = tally.moved;
+  r.finger_switches = tally.switched;
   r.found = true;
   r.total_us = micros_since(t_all);
   return r;
@@ -627,7 +721,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
 void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, int n,
                              JointEstimate wrist, const Joints* given, Joints& joints,
                              std::array<float, kNumJoints>& confidence, float* stage_us,
-                             int* moved) {
+                             FingerTally* tally) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -655,7 +749,7 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
   stage_us[kStagePalm] += micros_since(t0);
 
   run_finger_stages(m, ctx, pts, n, palm, scratch_, joints, confidence.data(), &stage_us[kStagePip],
-                    moved);
+                    tally);
 }
 
 }  // namespace palmtree

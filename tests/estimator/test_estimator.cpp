@@ -130,6 +130,7 @@ TEST_CASE(
         }
         ++found;
         CHECK(e.finger_moves == want[i].finger_moves);
+        CHECK(e.finger_switches == want[i].finger_switches);
         CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
         CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
               0);
@@ -195,6 +196,7 @@ TEST_CASE("estimator: with the second wrist tried on every frame, PosePipeline's
         CHECK(e.wrist_chains == want[i].wrist_chains);
         CHECK(e.wrist_alternative == want[i].wrist_alternative);
         CHECK(e.finger_moves == want[i].finger_moves);
+        CHECK(e.finger_switches == want[i].finger_switches);
         CHECK(std::memcmp(e.joints.data(), want[i].joints.data(), sizeof e.joints) == 0);
         CHECK(std::memcmp(e.confidence.data(), want[i].confidence.data(), sizeof e.confidence) ==
               0);

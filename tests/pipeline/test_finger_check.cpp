@@ -174,15 +174,154 @@ TEST_CASE("finger check: on the bundled model it moves finger joints only, on a 
       moved = moved || differs;
     }
     moved_frames += moved;
-    // The count says so: joints moved only when it is positive, and none with the check off.
+    // The counts say so: joints moved only when one is positive, and none with the check off.
     CHECK(b.finger_moves == 0);
-    if (!moved) CHECK(a.finger_moves == 0);
-    if (moved) CHECK(a.finger_moves > 0);
+    CHECK(b.finger_switches == 0);
+    if (!moved) CHECK(a.finger_moves + a.finger_switches == 0);
+    if (moved) CHECK(a.finger_moves + a.finger_switches > 0);
     CHECK(a.finger_moves <= 15);
+    CHECK(a.finger_switches <= 5);
   }
   CHECK(palm_moved == 0);
   INFO("frames moved " << moved_frames);
   // Some frames have a finger in free space, most do not.
   CHECK(moved_frames > 0);
   CHECK(moved_frames < frames / 2);
+}
+
+TEST_CASE("finger check: the second mode of a stage's votes", "[pipeline][finger_check]") {
+  std::vector<Vote> storage(64);
+  VoteBuffer votes(storage.data(), static_cast<int>(storage.size()));
+  const Eigen::Vector3f a(0.f, 0.f, 500.f), b(40.f, 0.f, 500.f);
+  for (int i = 0; i < 20; ++i) votes.push(a + Eigen::Vector3f(0.1f * i, 0.f, 0.f), 1.f);
+  for (int i = 0; i < 10; ++i) votes.push(b + Eigen::Vector3f(0.f, 0.1f * i, 0.f), 1.f);
+  votes.push(Eigen::Vector3f(200.f, 0.f, 500.f), 0.f);  // weightless: ignored
+  const JointEstimate second = second_mode(votes, a, 5.f, 20.f);
+  REQUIRE(second.valid);
+  CHECK((second.pos - b).norm() < 1.f);
+  // Its confidence: its support over the weight of all the votes (the first mode's as well).
+  CHECK(second.confidence == Approx(10.f / 30.f).epsilon(0.05));
+  // Nothing beyond the separation: invalid.
+  votes.clear();
+  for (int i = 0; i < 20; ++i) votes.push(a + Eigen::Vector3f(0.1f * i, 0.f, 0.f), 1.f);
+  CHECK_FALSE(second_mode(votes, a, 5.f, 20.f).valid);
+  // The wrist's alternative is the same mode, with the separation in bandwidths.
+  votes.clear();
+  for (int i = 0; i < 20; ++i) votes.push(a + Eigen::Vector3f(0.1f * i, 0.f, 0.f), 1.f);
+  for (int i = 0; i < 10; ++i) votes.push(b + Eigen::Vector3f(0.f, 0.1f * i, 0.f), 1.f);
+  StageSettings s;
+  s.bandwidth_mm = 5.f;
+  const JointEstimate w = alternative_wrist(votes, a, s, 4.f);
+  REQUIRE(w.valid);
+  CHECK((w.pos - second.pos).norm() < 1e-4f);
+}
+
+TEST_CASE("finger check: a finger chain that lies on the hand's points explains them",
+          "[pipeline][finger_check]") {
+  // A palm (wrist at the origin, MCPs 80 mm up the y axis) and a finger's points running on up
+  // the y axis from the middle MCP, 90 mm long, at 500 mm.
+  PalmPose palm;
+  palm.wrist = Eigen::Vector3f(0.f, 0.f, 500.f);
+  for (int k = 0; k < kNumFingers; ++k)
+    palm.mcp[k] = Eigen::Vector3f(-30.f + 15.f * static_cast<float>(k), 80.f, 500.f);
+  const Eigen::Vector3f mcp = palm.mcp[2];
+  std::vector<HandPoint> pts;
+  auto add = [&](const Eigen::Vector3f& p) {
+    HandPoint h{};
+    h.p = p;
+    h.n = Eigen::Vector3f(0.f, 0.f, -1.f);
+    pts.push_back(h);
+  };
+  for (int i = 1; i <= 90; ++i) add(mcp + Eigen::Vector3f(0.f, static_cast<float>(i), 0.f));
+  // As many points on the palm: no chain explains those.
+  for (int i = 0; i < 90; ++i)
+    add(palm.wrist + (mcp - palm.wrist) * (static_cast<float>(i) / 90.f));
+  const FeatureContext none{};  // no depth: no free-space violation
+  FingerCheck fc;
+  const Eigen::Vector3f along[3] = {mcp + Eigen::Vector3f(0.f, 40.f, 0.f),
+                                    mcp + Eigen::Vector3f(0.f, 65.f, 0.f),
+                                    mcp + Eigen::Vector3f(0.f, 90.f, 0.f)};
+  // Curled toward the camera: only the points near its first bone's root.
+  const Eigen::Vector3f curled[3] = {mcp + Eigen::Vector3f(0.f, 30.f, -25.f),
+                                     mcp + Eigen::Vector3f(0.f, 15.f, -50.f),
+                                     mcp + Eigen::Vector3f(0.f, -5.f, -55.f)};
+  const int n = static_cast<int>(pts.size());
+  const float on = finger_explained(none, pts.data(), n, palm, mcp, along, fc);
+  const float off = finger_explained(none, pts.data(), n, palm, mcp, curled, fc);
+  // The finger's points beyond the palm's radius (90 - 12 of them) over all 180.
+  CHECK(on == Approx(78.f / 180.f).epsilon(0.03));
+  CHECK(off < 0.15f);
+  CHECK(on > off + fc.second_margin);
+  // A sample of the points gives about the same fraction.
+  fc.explain_points = 45;
+  CHECK(finger_explained(none, pts.data(), n, palm, mcp, along, fc) == Approx(on).margin(0.05));
+  CHECK(finger_explained(none, pts.data(), 0, palm, mcp, along, fc) == 0.f);
+}
+
+TEST_CASE("finger check: the chain in front of the wall pays for its free-space violation",
+          "[pipeline][finger_check]") {
+  const WallScene s(500.f);
+  const FeatureContext ctx = s.ctx();
+  PalmPose palm;
+  palm.wrist = s.at(20, 100, 500);
+  for (int k = 0; k < kNumFingers; ++k) palm.mcp[k] = s.at(20, 80, 500);
+  const Eigen::Vector3f mcp = palm.mcp[0];
+  FingerCheck fc;
+  const Eigen::Vector3f on_wall[3] = {s.at(20, 60, 500), s.at(20, 45, 500), s.at(20, 30, 500)};
+  const Eigen::Vector3f in_front[3] = {s.at(20, 60, 420), s.at(20, 45, 420), s.at(20, 30, 420)};
+  HandPoint h{};
+  h.p = s.at(20, 10, 500);  // explained by neither
+  const float a = finger_explained(ctx, &h, 1, palm, mcp, on_wall, fc);
+  const float b = finger_explained(ctx, &h, 1, palm, mcp, in_front, fc);
+  CHECK(a == 0.f);
+  const float v = free_space_violation(ctx, mcp, in_front[0], fc) +
+                  free_space_violation(ctx, in_front[0], in_front[1], fc) +
+                  free_space_violation(ctx, in_front[1], in_front[2], fc);
+  REQUIRE(v > 0.f);
+  CHECK(b == Approx(-fc.violation_weight * v));
+}
+
+TEST_CASE("finger check: a second PIP hypothesis replaces whole fingers, and says so",
+          "[pipeline][finger_check]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PoseModelView on = model.view(), off = model.view();
+  on.wrist_retry.enabled = off.wrist_retry.enabled = false;
+  off.finger_check.second_pip = false;
+  PosePipeline p_on, p_off;
+  REQUIRE(p_on.init(on, 320, 240));
+  REQUIRE(p_off.init(off, 320, 240));
+  SynthGenerator gen(SynthConfig{}, 1000);
+#ifdef PALMTREE_EMULATED  // under qemu 20 of them: 3 fingers switch on the host
+  const int first = 0, frames = 20;
+#else
+  const int first = 0, frames = 60;  // 8 fingers switch
+#endif
+  int switched = 0;
+  for (int i = first; i < first + frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult a = p_on.estimate(f.view()), b = p_off.estimate(f.view());
+    REQUIRE(a.found == b.found);
+    if (!a.found) continue;
+    CHECK(b.finger_switches == 0);
+    int fingers_changed = 0;
+    for (int j = 0; j < kNumJoints; ++j) {
+      const bool palm = j == 0 || (j - 1) % 4 == 0;
+      const bool differs = std::memcmp(&a.joints[j], &b.joints[j], sizeof a.joints[j]) != 0;
+      if (palm) CHECK_FALSE(differs);
+    }
+    for (int k = 0; k < kNumFingers; ++k) {
+      bool changed = false;
+      for (int l = 1; l <= 3; ++l)
+        changed =
+            changed || std::memcmp(&a.joints[finger_joint(k, l)], &b.joints[finger_joint(k, l)],
+                                   sizeof(Eigen::Vector3f)) != 0;
+      fingers_changed += changed;
+    }
+    // Only switched fingers differ from the pose without the hypothesis.
+    CHECK(fingers_changed == a.finger_switches);
+    switched += a.finger_switches;
+  }
+  INFO("fingers switched " << switched);
+  CHECK(switched > 0);
+  CHECK(switched < frames);
 }

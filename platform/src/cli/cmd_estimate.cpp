@@ -30,6 +30,7 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["wrist_chains"] = r.wrist_chains;
   j["wrist_alternative"] = r.wrist_alternative;
   j["finger_moves"] = r.finger_moves;
+  j["finger_switches"] = r.finger_switches;
   return j;
 }
 

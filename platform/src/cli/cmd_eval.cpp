@@ -38,7 +38,7 @@ int run_eval(const EvalArgs& a) {
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
-      finger_frames = 0;
+      finger_frames = 0, finger_switches = 0, switched_frames = 0;
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
@@ -65,6 +65,8 @@ int run_eval(const EvalArgs& a) {
     if (r.wrist_alternative) ++alternative;
     finger_moves += r.finger_moves;
     finger_frames += r.finger_moves > 0;
+    finger_switches += r.finger_switches;
+    switched_frames += r.finger_switches > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
   }
   std::printf("%s", metrics.to_text().c_str());
@@ -77,6 +79,11 @@ int run_eval(const EvalArgs& a) {
                 finger_frames);
   else
     std::printf("finger free-space check off (--no-finger-check)\n");
+  if (view.finger_check.enabled && view.finger_check.second_pip)
+    std::printf("second PIP hypothesis: won on %d fingers of %d frames\n", finger_switches,
+                switched_frames);
+  else
+    std::printf("second PIP hypothesis off\n");
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
     j["no_hand_frames"] = missed;
@@ -89,6 +96,9 @@ int run_eval(const EvalArgs& a) {
     j["finger_check"] = view.finger_check.enabled;
     j["finger_moves"] = finger_moves;
     j["finger_moved_frames"] = finger_frames;
+    j["second_pip"] = view.finger_check.enabled && view.finger_check.second_pip;
+    j["finger_switches"] = finger_switches;
+    j["finger_switched_frames"] = switched_frames;
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {

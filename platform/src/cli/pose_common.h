@@ -49,15 +49,20 @@ class PoseModelFile {
 struct RuntimeSwitches {
   bool no_wrist_retry = false;
   bool no_finger_check = false;
+  bool no_second_pip = false;
   void add_flags(CLI::App& sub) {
     sub.add_flag("--no-wrist-retry", no_wrist_retry,
                  "Never try the second wrist hypothesis (one chain of stages per frame)");
     sub.add_flag("--no-finger-check", no_finger_check,
-                 "Skip the free-space check of the finger stages (docs/pipeline.md)");
+                 "Skip the finger check: the free-space check and the second PIP hypothesis "
+                 "(docs/pipeline.md)");
+    sub.add_flag("--no-second-pip", no_second_pip,
+                 "Keep the free-space check, never try a finger's second PIP hypothesis");
   }
   void apply(PoseModelView& view) const {
     if (no_wrist_retry) view.wrist_retry.enabled = false;
     if (no_finger_check) view.finger_check.enabled = false;
+    if (no_second_pip) view.finger_check.second_pip = false;
   }
 };
 

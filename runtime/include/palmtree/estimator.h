@@ -84,7 +84,8 @@ struct Estimate {
   // the alternative wrist; stage times add both), and whether the alternative's pose won.
   int wrist_chains = 0;
   bool wrist_alternative = false;
-  int finger_moves = 0;  // as PoseResult's: joints the free-space check moved
+  int finger_moves = 0;     // as PoseResult's: joints the free-space check moved
+  int finger_switches = 0;  // and fingers whose second PIP hypothesis won
 };
 
 class Estimator {
@@ -151,7 +152,7 @@ class Estimator {
   // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
   void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                  JointEstimate wrist, bool parallel, Joints& joints,
-                 std::array<float, kNumJoints>& confidence, float* stage_us, int* moved);
+                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally);
   void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
   // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if

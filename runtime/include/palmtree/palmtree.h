@@ -67,7 +67,9 @@ typedef struct palmtree_config {
                                 0: one chain of stages per frame (docs/pipeline.md) */
   int finger_check;          /* 1 (default): a finger joint whose bone would cross the free
                                 space the camera sees through is re-estimated from the votes
-                                that do not; 0: off (docs/pipeline.md) */
+                                that do not, and a finger whose PIP votes have a second mode
+                                takes the chain from it when that explains more of the hand;
+                                0: both off (docs/pipeline.md) */
 } palmtree_config;
 
 typedef struct palmtree_estimator palmtree_estimator;

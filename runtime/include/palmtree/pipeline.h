@@ -94,6 +94,26 @@ struct FingerCheck {
   float radius_mm = 12.f;
   float cap_mm = 60.f;       // a point's excess is clipped here before the sum
   int samples_per_bone = 4;  // points along each bone, its parent end excluded
+
+  // The second PIP hypothesis (also under `enabled`): when the PIP votes have a second mode
+  // (second_mode) farther than second_separation_mm from the first, with at least
+  // second_min_support of the votes' weight, the finger's DIP and TIP stages run from it too,
+  // and its chain replaces the first when it explains more of the hand (finger_explained) by
+  // second_margin.
+  bool second_pip = true;
+  float second_separation_mm = 20.f;
+  float second_min_support = 0.15f;
+  float second_margin = 0.04f;     // in finger_explained's units: a fraction of the hand
+  float explain_radius_mm = 12.f;  // a hand point within this of a bone is explained by it
+  float violation_weight = 1e-4f;  // per mm of free_space_violation, subtracted
+  int explain_points = 1024;       // hand points finger_explained samples, at most
+};
+
+// What the finger check changed in a pose: joints that keep_in_view moved, and fingers whose
+// second PIP hypothesis won (its three joints replaced).
+struct FingerTally {
+  int moved = 0;
+  int switched = 0;
 };
 
 struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
@@ -231,6 +251,10 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
 // far. Never allocates.
 JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
                                 const StageSettings& s, float separation);
+// The same for any stage: the mode (bandwidth_mm) of the votes farther than separation_mm from
+// `first` (alternative_wrist is second_mode(votes, first, b, separation * b)).
+JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float bandwidth_mm,
+                          float separation_mm);
 
 // FingerCheck's measure of the bone a -> b: the sum over its samples of the clipped depth beyond
 // tolerance (0: the bone is consistent with the frame, visible or hidden). Reads ctx.depth
@@ -291,19 +315,29 @@ PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined /*6*/,
 RefineInput tip_refine_input(const PalmPose& palm, const Eigen::Vector3f& dip,
                              const Eigen::Vector3f& tip);
 
+// The second PIP hypothesis' score of finger chain mcp -> j[0] (PIP) -> j[1] (DIP) -> j[2]
+// (TIP): the fraction of the hand points (an even sample of at most fc.explain_points of them)
+// within fc.explain_radius_mm of one of its three bones and not of the palm (the segments from
+// palm.wrist to each palm.mcp), less fc.violation_weight times the chain's free_space_violation.
+// A finger that lies on the hand's points, and not in front of them, scores high.
+float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, const PalmPose& palm,
+                       const Eigen::Vector3f& mcp, const Eigen::Vector3f* j /*3*/,
+                       const FingerCheck& fc);
+
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
-// pose and the hand points. Uses m.finger_mode. Adds to *moved (when not null) the number of
-// joints the free-space check moved (FingerCheck).
+// pose and the hand points. Uses m.finger_mode. Adds to *tally (when not null) what the finger
+// check changed (FingerCheck).
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& scratch, Joints& joints,
                        float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
-                       int* moved = nullptr);
+                       FingerTally* tally = nullptr);
 
 // One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
 // them on different threads, each with its own scratch; the results do not depend on it).
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
-                float* confidence /*21*/, float* stage_us /*pip, dip, tip*/, int* moved = nullptr);
+                float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
+                FingerTally* tally = nullptr);
 
 // The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
@@ -357,8 +391,10 @@ struct PoseResult {
   // wrist (the stage times then add both); wrist_alternative: the second chain's pose won.
   int wrist_chains = 0;
   bool wrist_alternative = false;
-  // Finger joints of the reported pose that the free-space check moved (FingerCheck), 0-15.
+  // Finger joints of the reported pose that the free-space check moved (FingerCheck), 0-15, and
+  // its fingers whose second PIP hypothesis won, 0-5.
   int finger_moves = 0;
+  int finger_switches = 0;
   float mean_confidence() const;
 };
 
@@ -382,7 +418,7 @@ class PosePipeline {
   // stage_us (mcp, palm, pip, dip, tip).
   void run_chain(const FeatureContext& ctx, const HandPoint* pts, int n, JointEstimate wrist,
                  const Joints* given, Joints& joints, std::array<float, kNumJoints>& confidence,
-                 float* stage_us, int* moved);
+                 float* stage_us, FingerTally* tally);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;
