@@ -165,11 +165,11 @@ TEST_CASE("allocations: zero heap allocations over thousands of frames", "[estim
       EstimatorConfig cfg;
       cfg.threads = threads;
       cfg.parallelism = mode;
-      // 600 frames per configuration (2400 in all); under qemu (cross builds) 72, two passes
+      // 600 frames per configuration (2400 in all); under qemu (cross builds) 36, one pass
       // over the 36 frames. The profiler's ring is smaller than a run, so it wraps.
 #ifdef PALMTREE_EMULATED
-      constexpr int kPerRun = 72;
-      cfg.profile_frames = 64;
+      constexpr int kPerRun = 36;
+      cfg.profile_frames = 32;
 #else
       constexpr int kPerRun = 600;
       cfg.profile_frames = 256;

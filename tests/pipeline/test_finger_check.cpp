@@ -145,48 +145,68 @@ TEST_CASE("finger check: the estimate moves to the mode of the votes that stay i
   CHECK(e3.confidence == 0.5f);
 }
 
-TEST_CASE("finger check: on the bundled model it moves finger joints only, on a few frames",
+TEST_CASE("finger check: on the bundled model it changes finger joints only, and says so",
           "[pipeline][finger_check]") {
+  // Three pipelines on the same frames: the whole check (all), the free-space check alone
+  // (free), none (off). One chain each: the palm is then shared.
   const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
-  PoseModelView on = model.view(), off = model.view();
-  on.wrist_retry.enabled = off.wrist_retry.enabled = false;  // one chain: the palm is shared
+  PoseModelView all = model.view(), free = model.view(), off = model.view();
+  all.wrist_retry.enabled = free.wrist_retry.enabled = off.wrist_retry.enabled = false;
+  free.finger_check.second_pip = false;
   off.finger_check.enabled = false;
-  PosePipeline p_on, p_off;
-  REQUIRE(p_on.init(on, 320, 240));
+  PosePipeline p_all, p_free, p_off;
+  REQUIRE(p_all.init(all, 320, 240));
+  REQUIRE(p_free.init(free, 320, 240));
   REQUIRE(p_off.init(off, 320, 240));
   SynthGenerator gen(SynthConfig{}, 1000);
-#ifdef PALMTREE_EMULATED  // under qemu 12 of them, two of which it moves (31 and 33)
-  const int first = 30, frames = 12;
+#ifdef PALMTREE_EMULATED  // under qemu 22 of them: on the host 2 move, 2 fingers switch
+  const int first = 20, frames = 22;
 #else
-  const int first = 0, frames = 60;  // it moves 3
+  const int first = 0, frames = 60;  // 3 move, 8 fingers switch
 #endif
-  int moved_frames = 0, palm_moved = 0;
+  auto same = [](const Eigen::Vector3f& x, const Eigen::Vector3f& y) {
+    return std::memcmp(&x, &y, sizeof x) == 0;
+  };
+  int moved_frames = 0, switched = 0;
   for (int i = first; i < first + frames; ++i) {
     const Frame f = gen.render(static_cast<std::uint64_t>(i));
-    const PoseResult a = p_on.estimate(f.view()), b = p_off.estimate(f.view());
+    const PoseResult a = p_all.estimate(f.view()), c = p_free.estimate(f.view()),
+                     b = p_off.estimate(f.view());
     REQUIRE(a.found == b.found);
+    REQUIRE(c.found == b.found);
     if (!a.found) continue;
-    bool moved = false;
+    // Never a palm joint.
     for (int j = 0; j < kNumJoints; ++j) {
-      const bool palm = j == 0 || (j - 1) % 4 == 0;  // wrist and MCPs
-      const bool differs = std::memcmp(&a.joints[j], &b.joints[j], sizeof a.joints[j]) != 0;
-      if (palm) palm_moved += differs;
-      moved = moved || differs;
+      if (j != 0 && (j - 1) % 4 != 0) continue;
+      CHECK(same(a.joints[j], b.joints[j]));
+      CHECK(same(c.joints[j], b.joints[j]));
     }
+    // The free-space check: joints moved only when its count is positive, none with it off.
+    bool moved = false;
+    for (int j = 0; j < kNumJoints; ++j) moved = moved || !same(c.joints[j], b.joints[j]);
     moved_frames += moved;
-    // The counts say so: joints moved only when one is positive, and none with the check off.
-    CHECK(b.finger_moves == 0);
-    CHECK(b.finger_switches == 0);
-    if (!moved) CHECK(a.finger_moves + a.finger_switches == 0);
-    if (moved) CHECK(a.finger_moves + a.finger_switches > 0);
-    CHECK(a.finger_moves <= 15);
-    CHECK(a.finger_switches <= 5);
+    CHECK(b.finger_moves + b.finger_switches == 0);
+    CHECK(c.finger_switches == 0);
+    CHECK((c.finger_moves > 0) == moved);
+    CHECK(c.finger_moves <= 15);
+    // The second PIP hypothesis: only the fingers it switched differ from the free-space check
+    // alone, all three of their joints replaced.
+    int fingers_changed = 0;
+    for (int k = 0; k < kNumFingers; ++k) {
+      bool changed = false;
+      for (int l = 1; l <= 3; ++l)
+        changed = changed || !same(a.joints[finger_joint(k, l)], c.joints[finger_joint(k, l)]);
+      fingers_changed += changed;
+    }
+    CHECK(fingers_changed == a.finger_switches);
+    switched += a.finger_switches;
   }
-  CHECK(palm_moved == 0);
-  INFO("frames moved " << moved_frames);
-  // Some frames have a finger in free space, most do not.
+  INFO("frames moved " << moved_frames << ", fingers switched " << switched);
+  // Some frames have a finger in free space or a better second chain, most do not.
   CHECK(moved_frames > 0);
   CHECK(moved_frames < frames / 2);
+  CHECK(switched > 0);
+  CHECK(switched < frames);
 }
 
 TEST_CASE("finger check: the second mode of a stage's votes", "[pipeline][finger_check]") {
@@ -279,49 +299,4 @@ TEST_CASE("finger check: the chain in front of the wall pays for its free-space 
                   free_space_violation(ctx, in_front[1], in_front[2], fc);
   REQUIRE(v > 0.f);
   CHECK(b == Approx(-fc.violation_weight * v));
-}
-
-TEST_CASE("finger check: a second PIP hypothesis replaces whole fingers, and says so",
-          "[pipeline][finger_check]") {
-  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
-  PoseModelView on = model.view(), off = model.view();
-  on.wrist_retry.enabled = off.wrist_retry.enabled = false;
-  off.finger_check.second_pip = false;
-  PosePipeline p_on, p_off;
-  REQUIRE(p_on.init(on, 320, 240));
-  REQUIRE(p_off.init(off, 320, 240));
-  SynthGenerator gen(SynthConfig{}, 1000);
-#ifdef PALMTREE_EMULATED  // under qemu 20 of them: 3 fingers switch on the host
-  const int first = 0, frames = 20;
-#else
-  const int first = 0, frames = 60;  // 8 fingers switch
-#endif
-  int switched = 0;
-  for (int i = first; i < first + frames; ++i) {
-    const Frame f = gen.render(static_cast<std::uint64_t>(i));
-    const PoseResult a = p_on.estimate(f.view()), b = p_off.estimate(f.view());
-    REQUIRE(a.found == b.found);
-    if (!a.found) continue;
-    CHECK(b.finger_switches == 0);
-    int fingers_changed = 0;
-    for (int j = 0; j < kNumJoints; ++j) {
-      const bool palm = j == 0 || (j - 1) % 4 == 0;
-      const bool differs = std::memcmp(&a.joints[j], &b.joints[j], sizeof a.joints[j]) != 0;
-      if (palm) CHECK_FALSE(differs);
-    }
-    for (int k = 0; k < kNumFingers; ++k) {
-      bool changed = false;
-      for (int l = 1; l <= 3; ++l)
-        changed =
-            changed || std::memcmp(&a.joints[finger_joint(k, l)], &b.joints[finger_joint(k, l)],
-                                   sizeof(Eigen::Vector3f)) != 0;
-      fingers_changed += changed;
-    }
-    // Only switched fingers differ from the pose without the hypothesis.
-    CHECK(fingers_changed == a.finger_switches);
-    switched += a.finger_switches;
-  }
-  INFO("fingers switched " << switched);
-  CHECK(switched > 0);
-  CHECK(switched < frames);
 }
