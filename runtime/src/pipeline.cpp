@@ -212,19 +212,24 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
 }
 
 JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float bandwidth_mm,
-                          float separation_mm) {
+                          float separation_mm, float min_support) {
   JointEstimate out;
   const float min_d2 = separation_mm * separation_mm;
   if (!(min_d2 > 0.f) || !std::isfinite(min_d2)) return out;
-  float total = 0.f;
+  float total = 0.f, far_weight = 0.f;
   int far = 0;
   for (int i = 0; i < votes.count; ++i) {
     const Vote v = votes.data[i];
     if (!(v.weight > 0.f) || !std::isfinite(v.weight)) continue;  // as mean_shift ignores them
     total += v.weight;
-    if ((v.pos - first).squaredNorm() > min_d2) votes.data[far++] = v;
+    if ((v.pos - first).squaredNorm() > min_d2) {
+      votes.data[far++] = v;
+      far_weight += v.weight;
+    }
   }
   if (far == 0 || !(total > 0.f)) return out;
+  // A mode's support (kernel peak 1) is at most the weight of the votes it is taken from.
+  if (far_weight < min_support * total) return out;
   MeanShiftParams mp;
   mp.bandwidth = bandwidth_mm;
   const MeanShiftResult r = mean_shift(votes.data, far, mp);
@@ -509,8 +514,8 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     const int pip_moved = keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]) ? 1 : 0;
     JointEstimate second;
     if (fc.enabled && fc.second_pip && est[0].valid) {
-      second =
-          second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm);
+      second = second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm,
+                           fc.second_min_support);
       second.valid = second.valid && second.confidence >= fc.second_min_support &&
                      (second.pos - est[0].pos).norm() > fc.second_separation_mm;
     }

@@ -159,8 +159,8 @@ TEST_CASE("finger check: on the bundled model it changes finger joints only, and
   REQUIRE(p_free.init(free, 320, 240));
   REQUIRE(p_off.init(off, 320, 240));
   SynthGenerator gen(SynthConfig{}, 1000);
-#ifdef PALMTREE_EMULATED  // under qemu 22 of them: on the host 2 move, 2 fingers switch
-  const int first = 20, frames = 22;
+#ifdef PALMTREE_EMULATED  // under qemu 13 of them: on the host 2 move (31, 33), 2 switch (29, 41)
+  const int first = 29, frames = 13;
 #else
   const int first = 0, frames = 60;  // 3 move, 8 fingers switch
 #endif
@@ -221,6 +221,17 @@ TEST_CASE("finger check: the second mode of a stage's votes", "[pipeline][finger
   CHECK((second.pos - b).norm() < 1.f);
   // Its confidence: its support over the weight of all the votes (the first mode's as well).
   CHECK(second.confidence == Approx(10.f / 30.f).epsilon(0.05));
+  // A minimum support above the far votes' share (10 of 30) leaves it invalid; below, the same.
+  votes.clear();
+  for (int i = 0; i < 20; ++i) votes.push(a + Eigen::Vector3f(0.1f * i, 0.f, 0.f), 1.f);
+  for (int i = 0; i < 10; ++i) votes.push(b + Eigen::Vector3f(0.f, 0.1f * i, 0.f), 1.f);
+  std::vector<Vote> copy(storage);
+  VoteBuffer again(copy.data(), votes.capacity);
+  again.count = votes.count;
+  CHECK_FALSE(second_mode(votes, a, 5.f, 20.f, 0.4f).valid);
+  const JointEstimate low = second_mode(again, a, 5.f, 20.f, 0.3f);
+  REQUIRE(low.valid);
+  CHECK((low.pos - second.pos).norm() < 1e-4f);
   // Nothing beyond the separation: invalid.
   votes.clear();
   for (int i = 0; i < 20; ++i) votes.push(a + Eigen::Vector3f(0.1f * i, 0.f, 0.f), 1.f);

@@ -252,9 +252,11 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
 JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
                                 const StageSettings& s, float separation);
 // The same for any stage: the mode (bandwidth_mm) of the votes farther than separation_mm from
-// `first` (alternative_wrist is second_mode(votes, first, b, separation * b)).
+// `first` (alternative_wrist is second_mode(votes, first, b, separation * b)). Invalid without
+// running the mean shift when those votes weigh less than min_support of all of them (no mode
+// of theirs could have that support).
 JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float bandwidth_mm,
-                          float separation_mm);
+                          float separation_mm, float min_support = 0.f);
 
 // FingerCheck's measure of the bone a -> b: the sum over its samples of the clipped depth beyond
 // tolerance (0: the bone is consistent with the frame, visible or hidden). Reads ctx.depth
