@@ -341,22 +341,20 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint
     // scratch (no state carries between stages), each finger writing only its own joints.
     t0 = Clock::now();
     float finger_us[kNumFingers][3] = {};
-    FingerTally finger_tally[kNumFingers];
+    FingerAlternative alt[kNumFingers];
     auto finger = [&](int k, int thread) {
       StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-      run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k],
-                 &finger_tally[k]);
+      run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k], nullptr,
+                 &alt[k]);
     };
     for_each_task(pool_, kNumFingers, finger);
-    for (const FingerTally& t : finger_tally) {
-      if (tally == nullptr) break;
-      tally->moved += t.moved;
-      tally->switched += t.switched;
-    }
+    float resolve_us[3] = {0, 0, 0};
+    resolve_fingers(m, ctx, pts, n, palm, alt, lane.scratch, joints, confidence.data(), resolve_us,
+                    tally);
     // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
     // proportion to their summed per-finger times.
     const float wall = micros_since(t0);
-    float sum[3] = {0, 0, 0};
+    float sum[3] = {resolve_us[0], resolve_us[1], resolve_us[2]};
     for (int k = 0; k < kNumFingers; ++k)
       for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
     const float all = sum[0] + sum[1] + sum[2];

@@ -414,8 +414,8 @@ float segment_dist2(const Eigen::Vector3f& p, const Eigen::Vector3f& a, const Ei
 }  // namespace
 
 float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, const PalmPose& palm,
-                       const Eigen::Vector3f& mcp, const Eigen::Vector3f* j,
-                       const FingerCheck& fc) {
+                       const Eigen::Vector3f& mcp, const Eigen::Vector3f* j, const FingerCheck& fc,
+                       const Joints* others, int finger) {
   if (pts == nullptr || n <= 0) return 0.f;
   const float r2 = fc.explain_radius_mm * fc.explain_radius_mm;
   const int budget = std::max(fc.explain_points, 1);
@@ -427,10 +427,18 @@ float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, c
     if (!(segment_dist2(p, mcp, j[0]) <= r2 || segment_dist2(p, j[0], j[1]) <= r2 ||
           segment_dist2(p, j[1], j[2]) <= r2))
       continue;
-    bool on_palm = false;
-    for (int f = 0; f < kNumFingers && !on_palm; ++f)
-      on_palm = segment_dist2(p, palm.wrist, palm.mcp[f]) <= r2;
-    explained += on_palm ? 0 : 1;
+    bool elsewhere = false;
+    for (int f = 0; f < kNumFingers && !elsewhere; ++f)
+      elsewhere = segment_dist2(p, palm.wrist, palm.mcp[f]) <= r2;
+    for (int f = 0; others != nullptr && f < kNumFingers && !elsewhere; ++f) {
+      if (f == finger) continue;
+      const Joints& o = *others;
+      const int b = finger_joint(f, 0);
+      elsewhere = segment_dist2(p, o[b], o[b + 1]) <= r2 ||
+                  segment_dist2(p, o[b + 1], o[b + 2]) <= r2 ||
+                  segment_dist2(p, o[b + 2], o[b + 3]) <= r2;
+    }
+    explained += elsewhere ? 0 : 1;
   }
   const float violation = free_space_violation(ctx, mcp, j[0], fc) +
                           free_space_violation(ctx, j[0], j[1], fc) +
@@ -440,12 +448,6 @@ float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, c
 }
 
 namespace {
-// A finger's PIP, DIP and TIP with their confidences, and the joints keep_in_view moved.
-struct FingerChain {
-  Eigen::Vector3f j[3];
-  float c[3] = {0.f, 0.f, 0.f};
-  int moved = 0;
-};
 
 // The DIP and TIP stages of finger k from a PIP estimate (fallback: the model's mean offset),
 // the PIP constrained first.
@@ -489,7 +491,8 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
 
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
-                float* stage_us, FingerTally* tally) {
+                float* stage_us, FingerTally* tally, FingerAlternative* alt) {
+  if (alt != nullptr) *alt = FingerAlternative{};
   JointEstimate est[3];
   {
     const Eigen::Vector3f mcp = palm.mcp[k];
@@ -505,7 +508,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       }
       joints[j_pip] = constrain_pip(m, k, palm, mcp, joints[j_pip]);
       stage_us[0] += micros_since(t0);
-      refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
+      if (alt == nullptr) refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
       return;
     }
     const auto t0 = Clock::now();
@@ -524,7 +527,11 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     FingerChain chain = finger_chain(m, ctx, pts, n, palm, k, est[0], sc, stage_us);
     chain.moved += pip_moved;
     bool switched = false;
-    if (second.valid) {
+    if (alt != nullptr) alt->first_moved = chain.moved;
+    if (second.valid && alt != nullptr) {
+      alt->chain = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
+      alt->valid = true;
+    } else if (second.valid) {
       FingerChain other = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
       const auto t1 = Clock::now();
       if (finger_explained(ctx, pts, n, palm, mcp, other.j, fc) >
@@ -538,6 +545,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       joints[finger_joint(k, l + 1)] = chain.j[l];
       confidence[finger_joint(k, l + 1)] = chain.c[l];
     }
+    if (alt != nullptr) return;  // resolve_fingers decides, counts and refines
     refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
     if (tally != nullptr) {
       tally->moved += chain.moved;
@@ -546,11 +554,42 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
   }
 }
 
+void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                     const PalmPose& palm, const FingerAlternative* alt, StageScratch& sc,
+                     Joints& joints, float* confidence, float* stage_us, FingerTally* tally) {
+  const FingerCheck& fc = m.finger_check;
+  const auto t0 = Clock::now();
+  for (int k = 0; k < kNumFingers; ++k) {
+    const FingerAlternative& a = alt[k];
+    int moved = a.first_moved;
+    if (a.valid) {
+      const Eigen::Vector3f mcp = palm.mcp[k];
+      const Eigen::Vector3f first[3] = {joints[finger_joint(k, 1)], joints[finger_joint(k, 2)],
+                                        joints[finger_joint(k, 3)]};
+      if (finger_explained(ctx, pts, n, palm, mcp, a.chain.j, fc, &joints, k) >
+          finger_explained(ctx, pts, n, palm, mcp, first, fc, &joints, k) + fc.second_margin) {
+        for (int l = 0; l < 3; ++l) {
+          joints[finger_joint(k, l + 1)] = a.chain.j[l];
+          confidence[finger_joint(k, l + 1)] = a.chain.c[l];
+        }
+        moved = a.chain.moved;
+        if (tally != nullptr) ++tally->switched;
+      }
+    }
+    if (tally != nullptr) tally->moved += moved;
+  }
+  stage_us[0] += micros_since(t0);
+  for (int k = 0; k < kNumFingers; ++k)
+    refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
+}
+
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
                        float* confidence, float* stage_us, FingerTally* tally) {
+  FingerAlternative alt[kNumFingers];
   for (int k = 0; k < kNumFingers; ++k)
-    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, tally);
+    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, nullptr, &alt[k]);
+  resolve_fingers(m, ctx, pts, n, palm, alt, sc, joints, confidence, stage_us, tally);
 }
 
 // ---- FramePrep --------------------------------------------------------------------------------

@@ -287,6 +287,20 @@ TEST_CASE("finger check: a finger chain that lies on the hand's points explains 
   fc.explain_points = 45;
   CHECK(finger_explained(none, pts.data(), n, palm, mcp, along, fc) == Approx(on).margin(0.05));
   CHECK(finger_explained(none, pts.data(), 0, palm, mcp, along, fc) == 0.f);
+  // Another finger (index 0) already lying on those points: with the pose, the chain of finger
+  // 2 explains none of them; finger 2's own joints in the pose are not counted against it.
+  fc.explain_points = FingerCheck{}.explain_points;
+  Joints pose{};
+  for (auto& q : pose) q = Eigen::Vector3f(500.f, 500.f, 500.f);  // far from everything
+  pose[finger_joint(0, 0)] = mcp;
+  for (int l = 0; l < 3; ++l) pose[finger_joint(0, l + 1)] = along[l];
+  CHECK(finger_explained(none, pts.data(), n, palm, mcp, along, fc, &pose, 2) == 0.f);
+  for (int l = 0; l < 3; ++l) pose[finger_joint(2, l + 1)] = along[l];
+  pose[finger_joint(2, 0)] = mcp;
+  CHECK(finger_explained(none, pts.data(), n, palm, mcp, along, fc, &pose, 0) == 0.f);
+  for (auto& q : pose) q = Eigen::Vector3f(500.f, 500.f, 500.f);
+  for (int l = 0; l < 3; ++l) pose[finger_joint(2, l + 1)] = along[l];
+  CHECK(finger_explained(none, pts.data(), n, palm, mcp, along, fc, &pose, 2) == Approx(on));
 }
 
 TEST_CASE("finger check: the chain in front of the wall pays for its free-space violation",

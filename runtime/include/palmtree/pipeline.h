@@ -322,9 +322,34 @@ RefineInput tip_refine_input(const PalmPose& palm, const Eigen::Vector3f& dip,
 // within fc.explain_radius_mm of one of its three bones and not of the palm (the segments from
 // palm.wrist to each palm.mcp), less fc.violation_weight times the chain's free_space_violation.
 // A finger that lies on the hand's points, and not in front of them, scores high.
+// With `others` (a pose) the points within that radius of another finger's bones (finger k
+// excluded: MCP -> PIP -> DIP -> TIP of the other four) do not count either.
 float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, const PalmPose& palm,
                        const Eigen::Vector3f& mcp, const Eigen::Vector3f* j /*3*/,
-                       const FingerCheck& fc);
+                       const FingerCheck& fc, const Joints* others = nullptr, int finger = -1);
+
+// A finger's PIP, DIP and TIP with their confidences, and the joints keep_in_view moved there.
+struct FingerChain {
+  Eigen::Vector3f j[3];
+  float c[3] = {0.f, 0.f, 0.f};
+  int moved = 0;
+};
+// A finger's second PIP hypothesis, from run_finger: its chain, and the first chain's moves.
+struct FingerAlternative {
+  FingerChain chain;
+  int first_moved = 0;
+  bool valid = false;
+};
+// The second step of the finger stages, after every finger's run_finger with an alternative
+// (sequential; its result does not depend on the threads that ran run_finger): in finger order,
+// a finger's alternative replaces its chain when it explains more of the hand than the chain
+// in joints by fc.second_margin, the palm's and the other fingers' points (as they stand in
+// joints) left out of both scores; then the fingertip refinement of every finger. Adds to
+// *tally the switches and the moves of the chains kept.
+void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                     const PalmPose& palm, const FingerAlternative* alt /*5*/,
+                     StageScratch& scratch, Joints& joints, float* confidence /*21*/,
+                     float* stage_us /*pip, dip, tip*/, FingerTally* tally);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
 // pose and the hand points. Uses m.finger_mode. Adds to *tally (when not null) what the finger
@@ -336,10 +361,12 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
 
 // One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
 // them on different threads, each with its own scratch; the results do not depend on it).
+// With `alt`, it writes the first chain, stores the second PIP hypothesis' chain in *alt and
+// leaves the choice and the fingertip refinement to resolve_fingers (tally then counts nothing).
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
                 float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
-                FingerTally* tally = nullptr);
+                FingerTally* tally = nullptr, FingerAlternative* alt = nullptr);
 
 // The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
