@@ -516,7 +516,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     const FingerCheck& fc = m.finger_check;
     const int pip_moved = keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]) ? 1 : 0;
     JointEstimate second;
-    if (fc.enabled && fc.second_pip && est[0].valid) {
+    if (alt != nullptr && fc.enabled && fc.second_pip && est[0].valid) {
       second = second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm,
                            fc.second_min_support);
       second.valid = second.valid && second.confidence >= fc.second_min_support &&
@@ -526,20 +526,12 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
 
     FingerChain chain = finger_chain(m, ctx, pts, n, palm, k, est[0], sc, stage_us);
     chain.moved += pip_moved;
-    bool switched = false;
-    if (alt != nullptr) alt->first_moved = chain.moved;
-    if (second.valid && alt != nullptr) {
-      alt->chain = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
-      alt->valid = true;
-    } else if (second.valid) {
-      FingerChain other = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
-      const auto t1 = Clock::now();
-      if (finger_explained(ctx, pts, n, palm, mcp, other.j, fc) >
-          finger_explained(ctx, pts, n, palm, mcp, chain.j, fc) + fc.second_margin) {
-        chain = other;
-        switched = true;
+    if (alt != nullptr) {
+      alt->first_moved = chain.moved;
+      if (second.valid) {
+        alt->chain = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
+        alt->valid = true;
       }
-      stage_us[0] += micros_since(t1);
     }
     for (int l = 0; l < 3; ++l) {
       joints[finger_joint(k, l + 1)] = chain.j[l];
@@ -547,10 +539,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     }
     if (alt != nullptr) return;  // resolve_fingers decides, counts and refines
     refine_tip(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us);
-    if (tally != nullptr) {
-      tally->moved += chain.moved;
-      tally->switched += switched ? 1 : 0;
-    }
+    if (tally != nullptr) tally->moved += chain.moved;
   }
 }
 

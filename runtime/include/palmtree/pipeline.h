@@ -362,7 +362,8 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
 // One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
 // them on different threads, each with its own scratch; the results do not depend on it).
 // With `alt`, it writes the first chain, stores the second PIP hypothesis' chain in *alt and
-// leaves the choice and the fingertip refinement to resolve_fingers (tally then counts nothing).
+// leaves the choice and the fingertip refinement to resolve_fingers (tally then counts nothing;
+// run_finger_stages does both steps). Without it, no second hypothesis is tried.
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
                 float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
