@@ -200,7 +200,10 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
     const float t_lo = kT0 + kBin * blo;
     const float t_hi = kT0 + kBin * (bhi + 1);
     if (t_hi - t_lo > P.hand_length) {
-      int border_lo = 0, border_hi = 0, n_lo = 0, n_hi = 0;
+      // An end leaves the view where it touches the image border, or where the band cut it: a
+      // neighbour outside the band that step 1 joined to the blob (measured, in range, a step
+      // below max_jump), i.e. the surface goes on more than `band` behind the nearest point.
+      int border_lo = 0, border_hi = 0, cut_lo = 0, cut_hi = 0, n_lo = 0, n_hi = 0;
       double z_lo = 0.0, z_hi = 0.0;
       const int m = P.border_margin;
       for (std::size_t i = 0; i < n; ++i) {
@@ -208,22 +211,34 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
         const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
         const float t =
             (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
+        const bool lo = t<t_lo + P.end_slice, hi = t> t_hi - P.end_slice;
+        if (!lo && !hi) continue;
         const bool border = u < m || v < m || u >= w - m || v >= h - m;
-        if (t < t_lo + P.end_slice) {
+        bool cut = false;
+        const int ii = static_cast<int>(i);
+        const int nb[4] = {u > 0 ? ii - 1 : -1, u + 1 < w ? ii + 1 : -1, v > 0 ? ii - w : -1,
+                           v + 1 < h ? ii + w : -1};
+        for (int j : nb)
+          cut = cut || (j >= 0 && d[j] > zmax && d[j] <= P.max_depth && d[j] - d[i] < P.max_jump);
+        if (lo) {
           ++n_lo;
           z_lo += d[i];
           border_lo += border;
+          cut_lo += cut;
         }
-        if (t > t_hi - P.end_slice) {
+        if (hi) {
           ++n_hi;
           z_hi += d[i];
           border_hi += border;
+          cut_hi += cut;
         }
       }
       constexpr int kTouch = 3;
+      const bool leaves_lo = border_lo >= kTouch || cut_lo >= kTouch;
+      const bool leaves_hi = border_hi >= kTouch || cut_hi >= kTouch;
       bool arm_hi;
-      if ((border_hi >= kTouch) != (border_lo >= kTouch)) {
-        arm_hi = border_hi >= kTouch;
+      if (leaves_hi != leaves_lo) {
+        arm_hi = leaves_hi;
       } else {
         const double mz_lo = n_lo > 0 ? z_lo / n_lo : 0.0;
         const double mz_hi = n_hi > 0 ? z_hi / n_hi : 0.0;

@@ -169,6 +169,58 @@ TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segm
   CHECK(r.near_depth == Approx(450 - 35).margin(10));
 }
 
+TEST_CASE("segmentation: a close hand's fingertips on the border do not make them the arm",
+          "[fcrf][segment]") {
+  const Intrinsics K = Intrinsics::msra();
+  // Hand at ~200 mm, fingers up past the top of the image (at 200 mm the top row is 100 mm
+  // above the optical axis); forearm down and away to 520 mm, ending inside the image: it
+  // leaves the view only through the depth band (nearest point + 250 mm). The rule before
+  // 18 Dec 2026 took the end touching the border for the arm and kept the forearm (a fault of
+  // 2-3 % of the synthetic test frames).
+  std::vector<Blob> blobs;
+  const Vector3f palm(0, -10, 205);
+  blobs.push_back({palm + Vector3f(-12, 0, 0), palm + Vector3f(12, 0, 0), 30, 1});
+  for (int k = 0; k < 4; ++k) {
+    const Vector3f base = palm + Vector3f(-27 + 18.0f * k, -35, 0);
+    blobs.push_back({base, base + Vector3f(-4 + 3.0f * k, -85, -5), 8, 1});
+  }
+  const Vector3f wrist = palm + Vector3f(0, 50, 15);
+  blobs.push_back({wrist, wrist + Vector3f(0, 20, 15), 24, 3});  // wrist (allowed either way)
+  blobs.push_back({wrist + Vector3f(0, 20, 15), Vector3f(0, 215, 520), 28, 2});  // forearm
+  std::vector<float> depth;
+  std::vector<int> label;
+  render_blobs(K, blobs, 0.0f, depth, label);
+  int top = 0, bottom = 0;
+  for (int u = 0; u < K.width; ++u) {
+    top += depth[static_cast<std::size_t>(u)] > 0;
+    bottom += depth[static_cast<std::size_t>(K.height - 1) * K.width + u] > 0;
+  }
+  REQUIRE(top >= 3);     // the fingertips leave the image
+  REQUIRE(bottom == 0);  // the forearm does not
+  SegFixture f(320, 240);
+  std::vector<std::uint8_t> mask(depth.size());
+  const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+  REQUIRE(r.found);
+  int hand = 0, hand_in = 0, arm = 0, arm_in = 0;
+  for (std::size_t i = 0; i < mask.size(); ++i) {
+    if (label[i] == 1) {
+      ++hand;
+      hand_in += mask[i] != 0;
+    } else if (label[i] == 2) {
+      ++arm;
+      arm_in += mask[i] != 0;
+    }
+  }
+  std::printf(
+      "close hand, tips on the border: hand %d px (%d in mask), forearm %d px (%d in "
+      "mask), trimmed %d\n",
+      hand, hand_in, arm, arm_in, r.trimmed);
+  CHECK(r.trimmed);
+  CHECK(hand_in > 0.95 * hand);
+  CHECK(arm_in < 0.5 * arm);
+  CHECK(r.axis.y() < -0.5f);  // toward the fingertips (up in the image)
+}
+
 TEST_CASE("segmentation on the real NYU frame keeps the labelled hand", "[fcrf][segment]") {
   const std::string dir = std::string(PALMTREE_TEST_DATA_DIR) + "/real/";
   const palmtree::train::PngImage img = palmtree::train::read_png(dir + "depth_1_0000001.png");

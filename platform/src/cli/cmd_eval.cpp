@@ -39,6 +39,12 @@ int run_eval(const EvalArgs& a) {
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
       finger_frames = 0, finger_switches = 0, switched_frames = 0;
+  nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
+  auto joints_json = [](const Joints& js) {
+    nlohmann::json a = nlohmann::json::array();
+    for (const auto& p : js) a.push_back({p.x(), p.y(), p.z()});
+    return a;
+  };
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
@@ -68,6 +74,12 @@ int run_eval(const EvalArgs& a) {
     finger_switches += r.finger_switches;
     switched_frames += r.finger_switches > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+    if (!a.json.empty())
+      estimates.push_back({{"joints", joints_json(r.joints)},
+                           {"labels", joints_json(f.joints)},
+                           {"wrist_alternative", r.wrist_alternative},
+                           {"finger_moves", r.finger_moves},
+                           {"finger_switches", r.finger_switches}});
   }
   std::printf("%s", metrics.to_text().c_str());
   if (missed)
@@ -99,6 +111,8 @@ int run_eval(const EvalArgs& a) {
     j["second_pip"] = view.finger_check.enabled && view.finger_check.second_pip;
     j["finger_switches"] = finger_switches;
     j["finger_switched_frames"] = switched_frames;
+    for (std::size_t i = 0; i < estimates.size() && i < j["per_frame"].size(); ++i)
+      j["per_frame"][i].update(estimates[i]);
     train::write_text_file(a.json, j.dump(2));
   }
   if (!a.plots.empty()) {

@@ -12,10 +12,13 @@
 //     sizeable).
 //  3. Forearm trim (if trim_forearm): PCA of the blob's 3D points gives the main axis a;
 //     the ends are the 1st and 99th percentiles of t = (P - centroid) . a. If the extent
-//     exceeds hand_length, the end whose last end_slice mm touch the image border (and the
-//     other end does not) is the arm; otherwise the end whose last end_slice mm are farther
-//     from the camera (larger mean depth) is the arm. Points farther than hand_length along
-//     a from the other (fingertip) end are dropped.
+//     exceeds hand_length, the end whose last end_slice mm leave the view (and the other
+//     end's do not) is the arm; otherwise the end whose last end_slice mm are farther from
+//     the camera (larger mean depth) is the arm. An end leaves the view where it touches the
+//     image border or where the band of step 2 cut it (the surface goes on more than band
+//     behind the nearest point: a forearm reaching away; fingertips often touch the border
+//     of a close hand, but never reach that far). Points farther than hand_length along a
+//     from the other (fingertip) end are dropped.
 // Output: mask (1 = hand, 0 = not), centroid of the kept points, their count and bounding box.
 // An empty or all-zero frame, or no sizeable blob, yields an all-zero mask and found = false.
 #pragma once
