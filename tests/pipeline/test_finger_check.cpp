@@ -162,7 +162,7 @@ TEST_CASE("finger check: on the bundled model it changes finger joints only, and
 #ifdef PALMTREE_EMULATED  // under qemu 16 of them: on the host 1 moves (33), 3 switch (41, 46)
   const int first = 31, frames = 16;
 #else
-  const int first = 0, frames = 60;  // 3 move, 6 fingers switch
+  const int first = 0, frames = 60;  // 3 move, 8 fingers switch
 #endif
   auto same = [](const Eigen::Vector3f& x, const Eigen::Vector3f& y) {
     return std::memcmp(&x, &y, sizeof x) == 0;

@@ -101,8 +101,8 @@ struct FingerCheck {
   // and its chain replaces the first when it explains more of the hand (finger_explained) by
   // second_margin.
   bool second_pip = true;
-  float second_separation_mm = 20.f;
-  float second_min_support = 0.15f;
+  float second_separation_mm = 15.f;
+  float second_min_support = 0.10f;
   float second_margin = 0.04f;     // in finger_explained's units: a fraction of the hand
   float explain_radius_mm = 12.f;  // a hand point within this of a bone is explained by it
   float violation_weight = 1e-4f;  // per mm of free_space_violation, subtracted
