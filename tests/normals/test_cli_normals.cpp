@@ -78,3 +78,32 @@ TEST_CASE("cli: normals and eval-normals on synthetic frames") {
             out.string() + " 2> /dev/null") != 0);
   fs::remove_all(dir);
 }
+
+TEST_CASE("cli: eval --json carries each frame's estimate and labels") {
+  const fs::path dir = make_dataset(3);
+  const fs::path json = dir / "pose.json";
+  REQUIRE(run("eval --dataset " + dir.string() + " --json " + json.string() + " > /dev/null") == 0);
+  std::ifstream in(json);
+  const nlohmann::json j = nlohmann::json::parse(in);
+  REQUIRE(j["per_frame"].size() == 3u);
+  const palmtree::train::MsraFolder folder(dir.string());
+  for (int i = 0; i < 3; ++i) {
+    const nlohmann::json& pf = j["per_frame"][static_cast<std::size_t>(i)];
+    REQUIRE(pf["joints"].size() == 21u);
+    REQUIRE(pf["labels"].size() == 21u);
+    const palmtree::train::Frame f = folder.load(static_cast<std::size_t>(i));
+    double sum = 0.0;
+    for (int k = 0; k < 21; ++k) {
+      const auto& e = pf["joints"][static_cast<std::size_t>(k)];
+      const auto& l = pf["labels"][static_cast<std::size_t>(k)];
+      const Eigen::Vector3f est(e[0].get<float>(), e[1].get<float>(), e[2].get<float>());
+      const Eigen::Vector3f lab(l[0].get<float>(), l[1].get<float>(), l[2].get<float>());
+      CHECK((lab - f.joints[static_cast<std::size_t>(k)]).norm() < 1e-3f);
+      sum += (est - lab).norm();
+    }
+    // The joints written are the ones scored.
+    CHECK(sum / 21.0 == Approx(pf["mean_mm"].get<double>()).margin(1e-3));
+    CHECK(pf.contains("finger_switches"));
+    CHECK(pf.contains("wrist_alternative"));
+  }
+}
