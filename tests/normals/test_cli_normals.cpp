@@ -79,10 +79,11 @@ TEST_CASE("cli: normals and eval-normals on synthetic frames") {
   fs::remove_all(dir);
 }
 
-TEST_CASE("cli: eval --json carries each frame's estimate and labels") {
+TEST_CASE("cli: eval --json --json-joints carries each frame's estimate and labels") {
   const fs::path dir = make_dataset(3);
   const fs::path json = dir / "pose.json";
-  REQUIRE(run("eval --dataset " + dir.string() + " --json " + json.string() + " > /dev/null") == 0);
+  REQUIRE(run("eval --dataset " + dir.string() + " --json " + json.string() +
+              " --json-joints > /dev/null") == 0);
   std::ifstream in(json);
   const nlohmann::json j = nlohmann::json::parse(in);
   REQUIRE(j["per_frame"].size() == 3u);
@@ -106,4 +107,11 @@ TEST_CASE("cli: eval --json carries each frame's estimate and labels") {
     CHECK(pf.contains("finger_switches"));
     CHECK(pf.contains("wrist_alternative"));
   }
+  // Without --json-joints the per-frame entries keep their counts, not the joints.
+  REQUIRE(run("eval --dataset " + dir.string() + " --json " + json.string() + " > /dev/null") == 0);
+  std::ifstream in2(json);
+  const nlohmann::json j2 = nlohmann::json::parse(in2);
+  REQUIRE(j2["per_frame"].size() == 3u);
+  CHECK_FALSE(j2["per_frame"][0].contains("joints"));
+  CHECK(j2["per_frame"][0].contains("finger_switches"));
 }

@@ -21,6 +21,7 @@ struct EvalArgs {
   bool oracle_mask = false;
   bool oracle_palm = false;
   bool no_tip_refine = false;
+  bool json_joints = false;
   RuntimeSwitches switches;
 };
 
@@ -74,12 +75,16 @@ int run_eval(const EvalArgs& a) {
     finger_switches += r.finger_switches;
     switched_frames += r.finger_switches > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
-    if (!a.json.empty())
-      estimates.push_back({{"joints", joints_json(r.joints)},
-                           {"labels", joints_json(f.joints)},
-                           {"wrist_alternative", r.wrist_alternative},
-                           {"finger_moves", r.finger_moves},
-                           {"finger_switches", r.finger_switches}});
+    if (!a.json.empty()) {
+      nlohmann::json e = {{"wrist_alternative", r.wrist_alternative},
+                          {"finger_moves", r.finger_moves},
+                          {"finger_switches", r.finger_switches}};
+      if (a.json_joints) {
+        e["joints"] = joints_json(r.joints);
+        e["labels"] = joints_json(f.joints);
+      }
+      estimates.push_back(std::move(e));
+    }
   }
   std::printf("%s", metrics.to_text().c_str());
   if (missed)
@@ -146,6 +151,8 @@ Registrar reg_eval(
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");
       sub.add_option("--json", a->json, "Write the figures as JSON");
+      sub.add_flag("--json-joints", a->json_joints,
+                   "With --json: also each frame's estimated and labelled joints (per_frame)");
       sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
       return [a] { return run_eval(*a); };
     });
