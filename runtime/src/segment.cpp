@@ -211,7 +211,8 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
         const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
         const float t =
             (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
-        const bool lo = t<t_lo + P.end_slice, hi = t> t_hi - P.end_slice;
+        const bool lo = t < t_lo + P.end_slice;
+        const bool hi = t > t_hi - P.end_slice;
         if (!lo && !hi) continue;
         const bool border = u < m || v < m || u >= w - m || v >= h - m;
         bool cut = false;

@@ -175,8 +175,9 @@ TEST_CASE("segmentation: a close hand's fingertips on the border do not make the
   // Hand at ~200 mm, fingers up past the top of the image (at 200 mm the top row is 100 mm
   // above the optical axis); forearm down and away to 520 mm, ending inside the image: it
   // leaves the view only through the depth band (nearest point + 250 mm). The rule before
-  // 18 Dec 2026 took the end touching the border for the arm and kept the forearm (a fault of
-  // 2-3 % of the synthetic test frames).
+  // 18 Dec 2026 took the end touching the border for the arm and kept the forearm (on 22 of
+  // 1,602 trimmed synthetic test frames). Both ends leave the view here (border, band), so the
+  // farther one is the arm.
   std::vector<Blob> blobs;
   const Vector3f palm(0, -10, 205);
   blobs.push_back({palm + Vector3f(-12, 0, 0), palm + Vector3f(12, 0, 0), 30, 1});

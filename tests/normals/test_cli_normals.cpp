@@ -86,24 +86,30 @@ TEST_CASE("cli: eval --json --json-joints carries each frame's estimate and labe
               " --json-joints > /dev/null") == 0);
   std::ifstream in(json);
   const nlohmann::json j = nlohmann::json::parse(in);
-  REQUIRE(j["per_frame"].size() == 3u);
+  REQUIRE(j.contains("per_frame"));
+  REQUIRE(j.at("per_frame").size() == 3u);
   const palmtree::train::MsraFolder folder(dir.string());
   for (int i = 0; i < 3; ++i) {
-    const nlohmann::json& pf = j["per_frame"][static_cast<std::size_t>(i)];
-    REQUIRE(pf["joints"].size() == 21u);
-    REQUIRE(pf["labels"].size() == 21u);
+    const nlohmann::json& pf = j.at("per_frame").at(static_cast<std::size_t>(i));
+    REQUIRE(pf.contains("joints"));
+    REQUIRE(pf.contains("labels"));
+    REQUIRE(pf.contains("mean_mm"));
+    REQUIRE(pf.at("joints").size() == 21u);
+    REQUIRE(pf.at("labels").size() == 21u);
     const palmtree::train::Frame f = folder.load(static_cast<std::size_t>(i));
     double sum = 0.0;
     for (int k = 0; k < 21; ++k) {
-      const auto& e = pf["joints"][static_cast<std::size_t>(k)];
-      const auto& l = pf["labels"][static_cast<std::size_t>(k)];
+      const auto& e = pf.at("joints").at(static_cast<std::size_t>(k));
+      const auto& l = pf.at("labels").at(static_cast<std::size_t>(k));
+      REQUIRE(e.size() == 3u);
+      REQUIRE(l.size() == 3u);
       const Eigen::Vector3f est(e[0].get<float>(), e[1].get<float>(), e[2].get<float>());
       const Eigen::Vector3f lab(l[0].get<float>(), l[1].get<float>(), l[2].get<float>());
       CHECK((lab - f.joints[static_cast<std::size_t>(k)]).norm() < 1e-3f);
       sum += (est - lab).norm();
     }
     // The joints written are the ones scored.
-    CHECK(sum / 21.0 == Approx(pf["mean_mm"].get<double>()).margin(1e-3));
+    CHECK(sum / 21.0 == Approx(pf.at("mean_mm").get<double>()).margin(1e-3));
     CHECK(pf.contains("finger_switches"));
     CHECK(pf.contains("wrist_alternative"));
   }
@@ -111,7 +117,12 @@ TEST_CASE("cli: eval --json --json-joints carries each frame's estimate and labe
   REQUIRE(run("eval --dataset " + dir.string() + " --json " + json.string() + " > /dev/null") == 0);
   std::ifstream in2(json);
   const nlohmann::json j2 = nlohmann::json::parse(in2);
-  REQUIRE(j2["per_frame"].size() == 3u);
-  CHECK_FALSE(j2["per_frame"][0].contains("joints"));
-  CHECK(j2["per_frame"][0].contains("finger_switches"));
+  REQUIRE(j2.contains("per_frame"));
+  REQUIRE(j2.at("per_frame").size() == 3u);
+  CHECK_FALSE(j2.at("per_frame").at(0).contains("joints"));
+  CHECK_FALSE(j2.at("per_frame").at(0).contains("labels"));
+  CHECK(j2.at("per_frame").at(0).contains("finger_switches"));
+  // --json-joints needs --json.
+  CHECK(run("eval --dataset " + dir.string() + " --json-joints > /dev/null 2>&1") != 0);
+  fs::remove_all(dir);
 }

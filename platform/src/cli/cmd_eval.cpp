@@ -150,9 +150,10 @@ Registrar reg_eval(
       a->switches.add_flags(sub);
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");
-      sub.add_option("--json", a->json, "Write the figures as JSON");
+      CLI::Option* json_opt = sub.add_option("--json", a->json, "Write the figures as JSON");
       sub.add_flag("--json-joints", a->json_joints,
-                   "With --json: also each frame's estimated and labelled joints (per_frame)");
+                   "With --json: also each frame's estimated and labelled joints (per_frame)")
+          ->needs(json_opt);
       sub.add_option("--plots", a->plots, "Write the paper's figures 5-6 as SVG here");
       return [a] { return run_eval(*a); };
     });
