@@ -20,6 +20,17 @@ struct Blob {
   int near_index = -1;
 };
 
+// The 4-neighbours of pixel i = v * w + u; -1 off the image.
+void neighbours4(int i, int u, int v, int w, int h, int nb[4]) {
+  nb[0] = u > 0 ? i - 1 : -1;
+  nb[1] = u + 1 < w ? i + 1 : -1;
+  nb[2] = v > 0 ? i - w : -1;
+  nb[3] = v + 1 < h ? i + w : -1;
+}
+
+// Neighbours with these depths belong to one component (both in range).
+bool joins(float a, float b, float jump) { return std::fabs(a - b) < jump; }
+
 // Breadth-first fill from seed over eligible pixels whose depth steps are below jump.
 Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int h, int seed,
           std::int32_t label, float jump) {
@@ -36,13 +47,11 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int 
       b.near = di;
       b.near_index = i;
     }
-    const int u = i % w;
-    const int v = i / w;
-    const int nb[4] = {u > 0 ? i - 1 : -1, u + 1 < w ? i + 1 : -1, v > 0 ? i - w : -1,
-                       v + 1 < h ? i + w : -1};
+    int nb[4];
+    neighbours4(i, i % w, i / w, w, h, nb);
     for (int j : nb) {
       if (j < 0 || labels[j] != kEligible) continue;
-      if (std::fabs(d[j] - di) >= jump) continue;
+      if (!joins(d[j], di, jump)) continue;
       labels[j] = label;
       queue[tail++] = j;  // each pixel enters once: tail <= w * h
     }
@@ -216,11 +225,11 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
         if (!lo && !hi) continue;
         const bool border = u < m || v < m || u >= w - m || v >= h - m;
         bool cut = false;
-        const int ii = static_cast<int>(i);
-        const int nb[4] = {u > 0 ? ii - 1 : -1, u + 1 < w ? ii + 1 : -1, v > 0 ? ii - w : -1,
-                           v + 1 < h ? ii + w : -1};
+        int nb[4];
+        neighbours4(static_cast<int>(i), u, v, w, h, nb);
         for (int j : nb)
-          cut = cut || (j >= 0 && d[j] > zmax && d[j] <= P.max_depth && d[j] - d[i] < P.max_jump);
+          cut = cut ||
+                (j >= 0 && d[j] > zmax && d[j] <= P.max_depth && joins(d[j], d[i], P.max_jump));
         if (lo) {
           ++n_lo;
           z_lo += d[i];

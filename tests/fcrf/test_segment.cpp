@@ -68,6 +68,28 @@ void render_blobs(const Intrinsics& K, const std::vector<Blob>& blobs, float wal
   }
 }
 
+// Pixels of the hand (label 1) and forearm (label 2), and how many of each the mask keeps; other
+// labels but the wrist (3) counted when in the mask.
+struct MaskCounts {
+  int hand = 0, hand_in = 0, arm = 0, arm_in = 0, other_in = 0;
+};
+MaskCounts count_mask(const std::vector<int>& label, const std::vector<std::uint8_t>& mask) {
+  MaskCounts c;
+  for (std::size_t i = 0; i < mask.size(); ++i) {
+    const int in = mask[i] != 0 ? 1 : 0;
+    if (label[i] == 1) {
+      ++c.hand;
+      c.hand_in += in;
+    } else if (label[i] == 2) {
+      ++c.arm;
+      c.arm_in += in;
+    } else if (label[i] != 3) {
+      c.other_in += in;
+    }
+  }
+  return c;
+}
+
 std::vector<float> nyu_depth(const palmtree::train::PngImage& img) {
   std::vector<float> d(static_cast<std::size_t>(img.width) * img.height);
   for (int v = 0; v < img.height; ++v)
@@ -144,18 +166,7 @@ TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segm
   std::vector<std::uint8_t> mask(depth.size());
   const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
   REQUIRE(r.found);
-  int hand = 0, hand_in = 0, arm = 0, arm_in = 0, other_in = 0;
-  for (std::size_t i = 0; i < mask.size(); ++i) {
-    if (label[i] == 1) {
-      ++hand;
-      hand_in += mask[i] != 0;
-    } else if (label[i] == 2) {
-      ++arm;
-      arm_in += mask[i] != 0;
-    } else if (label[i] != 3) {
-      other_in += mask[i] != 0;
-    }
-  }
+  const auto [hand, hand_in, arm, arm_in, other_in] = count_mask(label, mask);
   std::printf(
       "synthetic near blob: hand %d px (%d in mask), forearm %d px (%d in mask), other in "
       "mask %d, trimmed %d, near %.0f mm\n",
@@ -202,16 +213,8 @@ TEST_CASE("segmentation: a close hand's fingertips on the border do not make the
   std::vector<std::uint8_t> mask(depth.size());
   const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
   REQUIRE(r.found);
-  int hand = 0, hand_in = 0, arm = 0, arm_in = 0;
-  for (std::size_t i = 0; i < mask.size(); ++i) {
-    if (label[i] == 1) {
-      ++hand;
-      hand_in += mask[i] != 0;
-    } else if (label[i] == 2) {
-      ++arm;
-      arm_in += mask[i] != 0;
-    }
-  }
+  const MaskCounts c = count_mask(label, mask);
+  const int hand = c.hand, hand_in = c.hand_in, arm = c.arm, arm_in = c.arm_in;
   std::printf(
       "close hand, tips on the border: hand %d px (%d in mask), forearm %d px (%d in "
       "mask), trimmed %d\n",
