@@ -1,5 +1,6 @@
 // Pose accuracy benchmark: the normal difference feature against the depth difference baseline
-// (the paper's central claim), and forests that may split on either kind (--feature mixed),
+// (the paper's central claim), forests that may split on either kind (--feature mixed) and the
+// normal direction feature (--feature direction),
 // trained on the same synthetic frames with the same budget and
 // evaluated on the same held-out frames (other seed: other hands, poses and views), side by
 // side; and the in-plane rotation test (frames rotated by 0, 90, 180, 270 deg, no rotation
@@ -71,8 +72,8 @@ int main(int argc, char** argv) {
   std::vector<Row> rows;
   std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
   if (models.empty()) {
-    for (SplitFeatures kind :
-         {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed}) {
+    for (SplitFeatures kind : {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed,
+                               SplitFeatures::kDirection}) {
       PoseTrainConfig cfg;
       cfg.feature = kind;
       cfg.forest.num_trees = trees;
@@ -86,9 +87,10 @@ int main(int argc, char** argv) {
       const auto t0 = std::chrono::steady_clock::now();
       loaded.push_back(std::make_unique<LoadedPoseModel>(train_pose_model(cfg, src)));
       Row r;
-      r.name = kind == SplitFeatures::kNormal  ? "normal difference"
-               : kind == SplitFeatures::kDepth ? "depth difference"
-                                               : "mixed (both kinds)";
+      r.name = kind == SplitFeatures::kNormal      ? "normal difference"
+               : kind == SplitFeatures::kDepth     ? "depth difference"
+               : kind == SplitFeatures::kDirection ? "normal direction"
+                                                   : "mixed (normal and depth)";
       r.train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       rows.push_back(std::move(r));
     }

@@ -22,6 +22,7 @@ bool FeatureContext::ok(FeatureKind kind) const {
   if (!(K.fx > 0.0f) || !(K.fy > 0.0f)) return false;
   switch (kind) {
     case FeatureKind::kNormalDifference:
+    case FeatureKind::kNormalDirection:
       return normals != nullptr;
     case FeatureKind::kDepthDifference:
       return depth != nullptr;

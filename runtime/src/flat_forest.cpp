@@ -86,6 +86,8 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
   std::uint8_t kind[flat::kLanes];
   ProbePixel pa[flat::kLanes], pb[flat::kLanes];
   float thr[flat::kLanes];
+  float dir[flat::kLanes][3];          // the normal direction feature: delta2
+  Eigen::Vector3f rdir[flat::kLanes];  // and R delta2
   const bool has_mask = ctx.mask != nullptr;
   while (pending != 0) {
     for (std::uint32_t m = pending; m != 0; m &= m - 1) {
@@ -106,11 +108,16 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
       features.offsets(feat[l], d1, d2, &thr[l]);
       const Eigen::Vector3f& p = *pt[l];
       const Eigen::Matrix3f& R = *fr[l];
-      // The same expressions as features.h's normal_difference / depth_difference.
+      // The same expressions as features.h's normal_difference / depth_difference /
+      // normal_direction (whose q2 is not read).
       const Eigen::Vector3f q1 = probe_point(p, R, d1);
       const Eigen::Vector3f q2 = probe_point(p, R, d2);
       pa[l] = probe_pixel(ctx, q1);
       pb[l] = probe_pixel(ctx, q2);
+      if (kind[l] == static_cast<std::uint8_t>(FeatureKind::kNormalDirection)) {
+        for (int c = 0; c < 3; ++c) dir[l][c] = d2[c];
+        rdir[l] = rotate_offset(R, d2);
+      }
       if (kind[l] == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)) {
         prefetch(ctx.depth + pa[l].index);
         prefetch(ctx.depth + pb[l].index);
@@ -127,6 +134,8 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
       const int l = __builtin_ctz(m);
       const float v = kind[l] == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)
                           ? depth_value(ctx, pt[l]->z(), pa[l], pb[l])
+                      : kind[l] == static_cast<std::uint8_t>(FeatureKind::kNormalDirection)
+                          ? normal_direction_value(ctx, pa[l], rdir[l], dir[l])
                           : normal_value(ctx, pa[l], pb[l]);
       const std::uint32_t i = cur[l];
       // Branch-free child select: left (i + 1) or right (i + offset).
@@ -152,6 +161,8 @@ static_assert(kTkLeafBit == flat::kLeafBit && kTkKindMask == flat::kKindMask &&
               kTkOffsetMask == flat::kOffsetMask);
 static_assert(kTkDepthKind == static_cast<std::uint32_t>(FeatureKind::kDepthDifference)
                                   << flat::kKindShift);
+static_assert(kTkDirectionKind == static_cast<std::uint32_t>(FeatureKind::kNormalDirection)
+                                      << flat::kKindShift);
 static_assert(kTkNormalMiss == kNormalMiss && kTkMinProbeDepth == kMinProbeDepth &&
               kTkBackground == kDepthBackgroundOffset);
 static_assert(sizeof(FlatNode) == 8 && sizeof(Eigen::Vector3f) == 12 &&
@@ -295,7 +306,8 @@ const char* FlatForestView::check(std::uint32_t* where) const {
       }
       const std::uint32_t k = n.kind();
       if (k != static_cast<std::uint32_t>(FeatureKind::kNormalDifference) &&
-          k != static_cast<std::uint32_t>(FeatureKind::kDepthDifference))
+          k != static_cast<std::uint32_t>(FeatureKind::kDepthDifference) &&
+          k != static_cast<std::uint32_t>(FeatureKind::kNormalDirection))
         return "forest: unknown feature kind";
       const std::uint32_t off = n.right_offset();
       if (off < 2) return "forest: right child not forward (offset < 2)";

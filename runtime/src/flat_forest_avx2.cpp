@@ -38,6 +38,7 @@ struct Avx2 {
   static f sub(f a, f b) { return {_mm256_sub_ps(a.v, b.v)}; }
   static f mul(f a, f b) { return {_mm256_mul_ps(a.v, b.v)}; }
   static f div(f a, f b) { return {_mm256_div_ps(a.v, b.v)}; }
+  static f sqrt(f a) { return {_mm256_sqrt_ps(a.v)}; }
   // VMAXPS returns the second operand unless a > b: exactly a > b ? a : b.
   static f max(f a, f b) { return {_mm256_max_ps(a.v, b.v)}; }
   static m lt(f a, f b) { return {_mm256_cmp_ps(a.v, b.v, _CMP_LT_OQ)}; }

@@ -20,7 +20,8 @@ bool ForestView::validate() const {
         continue;
       }
       if (n.kind != static_cast<std::uint8_t>(FeatureKind::kNormalDifference) &&
-          n.kind != static_cast<std::uint8_t>(FeatureKind::kDepthDifference)) {
+          n.kind != static_cast<std::uint8_t>(FeatureKind::kDepthDifference) &&
+          n.kind != static_cast<std::uint8_t>(FeatureKind::kNormalDirection)) {
         return false;
       }
       if (i + 1 >= e || n.right <= i + 1 || n.right >= e) return false;

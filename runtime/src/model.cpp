@@ -170,7 +170,8 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
                 m->schema_version(), ptm::kSchemaVersion);
 
   PoseModelView& v = view_;
-  if (m->feature() > 2) return fail("model field feature: unknown value %u", m->feature());
+  if (m->feature() > kMaxSplitFeatures)
+    return fail("model field feature: unknown value %u", m->feature());
   if (m->normal_method() > 1)
     return fail("model field normal_method: unknown value %u", m->normal_method());
   if (m->finger_mode() > 1)

@@ -58,10 +58,11 @@ using detail::TraversalInput;
 inline constexpr std::uint32_t kTkLeafBit = 1u << 31;
 inline constexpr std::uint32_t kTkKindMask = 3u << 29;
 inline constexpr std::uint32_t kTkOffsetMask = (1u << 29) - 1;
-inline constexpr std::uint32_t kTkDepthKind = 1u << 29;  // FeatureKind::kDepthDifference << 29
-inline constexpr float kTkNormalMiss = 2.0f;             // features.h kNormalMiss
-inline constexpr float kTkMinProbeDepth = 1.0f;          // features.h kMinProbeDepth
-inline constexpr float kTkBackground = 1000.0f;          // features.h kDepthBackgroundOffset
+inline constexpr std::uint32_t kTkDepthKind = 1u << 29;      // FeatureKind::kDepthDifference << 29
+inline constexpr std::uint32_t kTkDirectionKind = 2u << 29;  // kNormalDirection << 29
+inline constexpr float kTkNormalMiss = 2.0f;                 // features.h kNormalMiss
+inline constexpr float kTkMinProbeDepth = 1.0f;              // features.h kMinProbeDepth
+inline constexpr float kTkBackground = 1000.0f;              // features.h kDepthBackgroundOffset
 // Groups in flight, measured with bench_forest (mcp / wrist forest, AVX2): 3 groups 2.6x / 2.9x
 // the training layout, 4 2.9x / 3.2x, 6 3.0x / 3.3x, 8 2.9x / 3.3x; prefetching the next
 // features or the probed texels was no faster. About 5 KB of stack with 8 lanes.
@@ -80,7 +81,8 @@ struct TraversalGroup {
   const float* fp[L];
   typename B::m in_a, in_b;
   typename B::f thr;
-  std::uint32_t kinds;  // OR of the lanes' link words' kind bits: any depth split?
+  typename B::f rx, ry, rz, dlen;  // normal direction lanes: R delta2 and |delta2|
+  std::uint32_t kinds;  // OR of the lanes' link words' kind bits: any depth / direction split?
 };
 
 // GCC 12 at -O3 removed calls to this kernel outright for some backends (its interprocedural
@@ -157,6 +159,7 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   const iv offset_mask = B::set1_i(static_cast<std::int32_t>(kTkOffsetMask));
   const iv kind_mask = B::set1_i(static_cast<std::int32_t>(kTkKindMask));
   const iv depth_kind = B::set1_i(static_cast<std::int32_t>(kTkDepthKind));
+  const iv direction_kind = B::set1_i(static_cast<std::int32_t>(kTkDirectionKind));
   const char* tex = reinterpret_cast<const char*>(in.texels);
   const std::uint32_t* nodes = in.nodes;
 
@@ -214,12 +217,17 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
       const f r00 = B::load(g.st[3]), r01 = B::load(g.st[4]), r02 = B::load(g.st[5]);
       const f r10 = B::load(g.st[6]), r11 = B::load(g.st[7]), r12 = B::load(g.st[8]);
       const f r20 = B::load(g.st[9]), r21 = B::load(g.st[10]), r22 = B::load(g.st[11]);
-      // probe_point and probe_pixel, lane by lane. Lanes not in front of the camera compute
-      // with depth 1 and are then selected away, as the scalar code's iz = 0.
-      auto probe = [&](f dx, f dy, f dz, m& inside, std::int32_t* at) {
-        const f qx = B::add(px, B::add(B::mul(r00, dx), B::add(B::mul(r01, dy), B::mul(r02, dz))));
-        const f qy = B::add(py, B::add(B::mul(r10, dx), B::add(B::mul(r11, dy), B::mul(r12, dz))));
-        const f qz = B::add(pz, B::add(B::mul(r20, dx), B::add(B::mul(r21, dy), B::mul(r22, dz))));
+      // rotate_offset, probe_point and probe_pixel, lane by lane. Lanes not in front of the
+      // camera compute with depth 1 and are then selected away, as the scalar code's iz = 0.
+      auto rotate = [&](f dx, f dy, f dz, f& rx, f& ry, f& rz) {
+        rx = B::add(B::mul(r00, dx), B::add(B::mul(r01, dy), B::mul(r02, dz)));
+        ry = B::add(B::mul(r10, dx), B::add(B::mul(r11, dy), B::mul(r12, dz)));
+        rz = B::add(B::mul(r20, dx), B::add(B::mul(r21, dy), B::mul(r22, dz)));
+      };
+      auto probe = [&](f rx, f ry, f rz, m& inside, std::int32_t* at) {
+        const f qx = B::add(px, rx);
+        const f qy = B::add(py, ry);
+        const f qz = B::add(pz, rz);
         const m front = B::ge(qz, min_depth);
         const f iz = B::div(one, B::max(qz, min_depth));
         const f fu = B::add(B::sub(B::add(B::mul(B::mul(fx, qx), iz), cx), u0), half);
@@ -232,8 +240,17 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
         const f ivf = B::to_float(B::trunc(B::keep(inside, fv)));
         B::store_i(at, B::template shl<4>(B::trunc(B::add(B::mul(ivf, wd), iu))));
       };
-      probe(d1x, d1y, d1z, g.in_a, g.at_a);
-      probe(d2x, d2y, d2z, g.in_b, g.at_b);
+      f rx, ry, rz;
+      rotate(d1x, d1y, d1z, rx, ry, rz);
+      probe(rx, ry, rz, g.in_a, g.at_a);
+      rotate(d2x, d2y, d2z, rx, ry, rz);
+      probe(rx, ry, rz, g.in_b, g.at_b);
+      if ((g.kinds & kTkDirectionKind) != 0) {
+        g.rx = rx;
+        g.ry = ry;
+        g.rz = rz;
+        g.dlen = B::sqrt(B::add(B::add(B::mul(d2x, d2x), B::mul(d2y, d2y)), B::mul(d2z, d2z)));
+      }
     }
 
     // (3) texels, decisions, steps.
@@ -255,7 +272,15 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
       const f dot = B::add(B::add(B::mul(ax, bx), B::mul(ay, by)), B::mul(az, bz));
       f v = B::select(hit, dot, miss);
       const iv link = B::load_i(g.link);
-      if (g.kinds != 0) {
+      if ((g.kinds & kTkDirectionKind) != 0) {
+        // normal_direction_value: probe a's normal along R delta2, over |delta2|.
+        const f dd = B::add(B::add(B::mul(ax, g.rx), B::mul(ay, g.ry)), B::mul(az, g.rz));
+        const m len_ok = B::gt(g.dlen, zero);
+        const m hit_a = B::mand(B::mand(g.in_a, B::ge(aa, quarter)), len_ok);
+        const f dv = B::select(hit_a, B::div(dd, B::select(len_ok, g.dlen, one)), miss);
+        v = B::select(B::ieq(B::iand(link, kind_mask), direction_kind), dv, v);
+      }
+      if ((g.kinds & kTkDepthKind) != 0) {
         // depth_difference: misses read the background p.z + 1000 mm.
         const f bg = B::add(B::load(g.st[2]), bg_off);
         const f da = B::select(B::mand(g.in_a, B::gt(ad, zero)), ad, bg);

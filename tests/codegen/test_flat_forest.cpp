@@ -270,7 +270,7 @@ TEST_CASE("flat forest: hostile flat forests are rejected with a reason", "[code
              Catch::Contains("leaf index out of range"));
   CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].index = 5; }),
              Catch::Contains("feature index"));
-  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].link |= 2u << flat::kKindShift; }),
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.nodes[0].link |= 3u << flat::kKindShift; }),
              Catch::Contains("unknown feature kind"));
   CHECK_THAT(reason(good, [](FlatForest& f) { f.offset_step = 1.0f; }),
              Catch::Contains("offset_step"));
@@ -349,8 +349,9 @@ TEST_CASE("flat forest: the flattener checks its limits and never truncates", "[
 
 namespace {
 
-// A random full forest with both feature kinds and wide offsets (probes leave the image and
-// go behind the camera), `trees` trees of `depth` levels, pre-order.
+// A random full forest with all three feature kinds and wide offsets (probes leave the image
+// and go behind the camera; a few normal directions have delta2 = 0, which misses), `trees`
+// trees of `depth` levels, pre-order.
 Forest random_mixed_forest(int trees, int depth, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<float> off(-400.f, 400.f), thr_n(-1.f, 2.1f),
@@ -371,15 +372,19 @@ Forest random_mixed_forest(int trees, int depth, std::uint64_t seed) {
         f.leaves.push_back(LeafVote{{off(rng), off(rng), off(rng)}, w(rng)});
         return;
       }
-      const bool depth_kind = coin(rng) < 0.4f;
+      const float k = coin(rng);
+      const bool depth_kind = k < 0.4f;
+      const bool direction_kind = k >= 0.7f;
       // Offsets at any scale: some stay near the point, some reach far off the hand.
       const float scale = coin(rng) < 0.5f ? 0.05f : 1.f;
+      const bool no_direction = direction_kind && coin(rng) < 0.05f;
       for (int c = 0; c < 3; ++c) {
         n.delta1[c] = scale * off(rng);
-        n.delta2[c] = scale * off(rng);
+        n.delta2[c] = no_direction ? 0.f : scale * off(rng);
       }
-      n.kind = static_cast<std::uint8_t>(depth_kind ? FeatureKind::kDepthDifference
-                                                    : FeatureKind::kNormalDifference);
+      n.kind = static_cast<std::uint8_t>(depth_kind       ? FeatureKind::kDepthDifference
+                                         : direction_kind ? FeatureKind::kNormalDirection
+                                                          : FeatureKind::kNormalDifference);
       // Depth thresholds: some near -1000 mm, where one probe on the hand and one off it
       // (the background at p.z + 1000) compare.
       n.threshold = !depth_kind        ? thr_n(rng)

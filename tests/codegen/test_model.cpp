@@ -157,9 +157,9 @@ TEST_CASE("model: the split-feature byte round-trips (mixed) and unknown values 
   REQUIRE(m.load(img.data(), img.size()));
   CHECK(m.view().feature == SplitFeatures::kMixed);
   CHECK(std::string(split_features_name(m.view().feature)) == "mixed");
-  p.feature = static_cast<SplitFeatures>(3);
+  p.feature = static_cast<SplitFeatures>(4);
   const AlignedVector<std::uint8_t> bad = write_ptm(p, flat, Intrinsics::nyu());
-  CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 3"));
+  CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 4"));
   const std::vector<std::uint8_t> bad_ptpm = p.serialize();
   CHECK_THROWS_WITH(PoseModel::deserialize(bad_ptpm.data(), bad_ptpm.size(), "bad.ptpm"),
                     Catch::Contains("bad.ptpm") && Catch::Contains("feature"));

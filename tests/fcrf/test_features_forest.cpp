@@ -143,6 +143,58 @@ TEST_CASE("probes never read out of bounds and misses have the documented values
   CHECK(palmtree::normal_difference(cc, p, R, off_image, zero) == palmtree::kNormalMiss);
 }
 
+TEST_CASE("normal direction: the cosine between n(q1) and R delta2, and its misses",
+          "[fcrf][features]") {
+  Scene sc;
+  sc.render({Ellipsoid{Vector3f(0, 0, 400), Matrix3f::Identity(), Vector3f(60, 40, 30)}});
+  const FeatureContext c = sc.context();
+  REQUIRE(c.ok(FeatureKind::kNormalDirection));
+  FeatureContext no_normals = c;
+  no_normals.normals = nullptr;
+  CHECK_FALSE(no_normals.ok(FeatureKind::kNormalDirection));
+  const Vector3f p = sc.point(160, 120);  // the ellipsoid's front: n = (0, 0, -1)
+  REQUIRE(sc.normal(160, 120).z() < -0.999f);
+  const Matrix3f I = Matrix3f::Identity();
+  const float zero[3] = {0, 0, 0};
+  const float toward[3] = {0, 0, -25};    // toward the camera: cos = 1 at any length
+  const float sideways[3] = {30, 40, 0};  // in the image plane: cos = 0
+  const float tilted[3] = {0, 3, -4};     // cos = 4 / 5
+  using palmtree::normal_direction;
+  CHECK(normal_direction(c, p, I, zero, toward) == Approx(1.0f).margin(1e-3));
+  CHECK(normal_direction(c, p, I, zero, sideways) == Approx(0.0f).margin(1e-3));
+  CHECK(normal_direction(c, p, I, zero, tilted) == Approx(0.8f).margin(1e-3));
+  // The direction turns with the frame: R maps delta2 = x onto the camera's -z.
+  Matrix3f R;
+  R << 0, 1, 0, 0, 0, -1, -1, 0, 0;  // columns x = (0, 0, -1), y = (1, 0, 0), z = (0, -1, 0)
+  const float along_x[3] = {7, 0, 0};
+  CHECK(normal_direction(c, p, R, zero, along_x) == Approx(1.0f).margin(1e-3));
+  CHECK(normal_direction(c, p, I, zero, along_x) == Approx(0.0f).margin(1e-3));
+  // q1 is probed, q2 is not: a delta2 far off the image still gives a value.
+  const float far[3] = {0, 0, -5000};
+  CHECK(normal_direction(c, p, I, zero, far) == Approx(1.0f).margin(1e-3));
+  // Misses: delta2 = 0 (no direction), q1 off the image, behind the camera, off the hand,
+  // a masked pixel, non-finite offsets.
+  const float off_image[3] = {5000, 0, 0};
+  const float behind[3] = {0, 0, -1000};
+  const float off_hand[3] = {0, 55, 0};
+  CHECK(normal_direction(c, p, I, zero, zero) == palmtree::kNormalMiss);
+  CHECK(normal_direction(c, p, I, off_image, toward) == palmtree::kNormalMiss);
+  CHECK(normal_direction(c, p, I, behind, toward) == palmtree::kNormalMiss);
+  CHECK(normal_direction(c, p, I, off_hand, toward) == palmtree::kNormalMiss);
+  const float nan[3] = {std::nanf(""), 0, 0};
+  CHECK(normal_direction(c, p, I, nan, toward) == palmtree::kNormalMiss);
+  std::vector<std::uint8_t> mask(sc.depth.size(), 1);
+  mask[120 * 320 + 160] = 0;
+  FeatureContext cm = c;
+  cm.mask = mask.data();
+  CHECK(normal_direction(cm, p, I, zero, toward) == palmtree::kNormalMiss);
+  // evaluate_feature dispatches on the kind.
+  CHECK(palmtree::evaluate_feature(c, FeatureKind::kNormalDirection, p, I, zero, tilted) ==
+        normal_direction(c, p, I, zero, tilted));
+  CHECK(palmtree::evaluate_feature(c, FeatureKind::kNormalDifference, p, I, zero, tilted) ==
+        palmtree::normal_difference(c, p, I, zero, tilted));
+}
+
 TEST_CASE("normal difference is invariant to rigid motions, depth difference is not",
           "[fcrf][features]") {
   std::mt19937 g(5);
@@ -152,6 +204,7 @@ TEST_CASE("normal difference is invariant to rigid motions, depth difference is 
   const FeatureContext c0 = s0.context();
   std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
   int n_total = 0, n_agree = 0, d_agree = 0, n_miss_mismatch = 0, n_both = 0, n_both_agree = 0;
+  int r_agree = 0, r_both = 0, r_both_agree = 0;  // the normal direction feature
   for (int trial = 0; trial < 8; ++trial) {
     const Matrix3f Q = random_rotation(g, 0.7f);  // up to 40 degrees
     const Vector3f t = base.c - Q * base.c + Vector3f(uni(g) * 30, uni(g) * 30, uni(g) * 50);
@@ -186,6 +239,13 @@ TEST_CASE("normal difference is invariant to rigid motions, depth difference is 
           n_both_agree += std::fabs(fn0 - fn1) < 0.1f;
         }
         d_agree += std::fabs(fd0 - fd1) < 3.0f;
+        const float fr0 = palmtree::normal_direction(c0, p, f0.R, d1, d2);
+        const float fr1 = palmtree::normal_direction(c1, p1, f1.R, d1, d2);
+        r_agree += std::fabs(fr0 - fr1) < 0.1f;
+        if (fr0 != palmtree::kNormalMiss && fr1 != palmtree::kNormalMiss) {
+          ++r_both;
+          r_both_agree += std::fabs(fr0 - fr1) < 0.1f;
+        }
       }
     }
   }
@@ -202,6 +262,12 @@ TEST_CASE("normal difference is invariant to rigid motions, depth difference is 
   CHECK(static_cast<double>(n_both_agree) / n_both > 0.95);
   CHECK(fd < 0.6);
   CHECK(fn > fd + 0.3);
+  const double fr = static_cast<double>(r_agree) / n_total;
+  std::printf("normal direction agrees (|df| < 0.1) %.1f %% (%.1f %% of those hitting in both)\n",
+              100 * fr, 100.0 * r_both_agree / r_both);
+  CHECK(fr > 0.8);
+  CHECK(static_cast<double>(r_both_agree) / r_both > 0.95);
+  CHECK(fr > fd + 0.3);
 }
 
 namespace {
@@ -529,6 +595,58 @@ TEST_CASE("mixed forests split on both kinds, as their fraction says", "[fcrf][f
   CHECK_THROWS_AS(palmtree::train::train_forest(no_normals, SplitFeatures::kMixed, P),
                   palmtree::train::Error);
   CHECK(palmtree::train::train_forest(no_normals, SplitFeatures::kDepth, P).view().validate());
+}
+
+TEST_CASE("normal direction forests split on that kind only and beat the constant mean",
+          "[fcrf][forest]") {
+  using palmtree::SplitFeatures;
+  ToyData train = make_toy(40, 250, 1);
+  ToyData test = make_toy(10, 100, 2);
+  palmtree::train::ForestTrainParams P;
+  P.num_trees = 2;
+  P.max_depth = 12;
+  P.min_samples_leaf = 10;
+  P.candidate_features = 100;
+  P.offset_range = 40.0f;
+  P.seed = 42;
+  P.num_threads = 2;
+  const auto forest = palmtree::train::train_forest(train.set, SplitFeatures::kDirection, P);
+  const palmtree::ForestView fv = forest.view();
+  REQUIRE(fv.validate());
+  int splits = 0, direction = 0;
+  for (const palmtree::ForestNode& n : forest.nodes) {
+    if (n.is_leaf()) continue;
+    ++splits;
+    direction += n.kind == static_cast<std::uint8_t>(FeatureKind::kNormalDirection);
+  }
+  CHECK(splits > 20);
+  CHECK(direction == splits);
+  // Deterministic whatever the thread count.
+  P.num_threads = 1;
+  CHECK(palmtree::train::train_forest(train.set, SplitFeatures::kDirection, P).serialize() ==
+        forest.serialize());
+  // The finger tip from held-out frames: better than the training targets' mean.
+  double err_forest = 0, err_base = 0;
+  Vector3f mean = Vector3f::Zero();
+  for (std::size_t i = 0; i < train.set.size(); ++i) {
+    const float* t = train.set.targets.data() + 6 * i + 3;
+    mean += Vector3f(t[0], t[1], t[2]);
+  }
+  mean /= static_cast<float>(train.set.size());
+  for (std::size_t i = 0; i < test.set.size(); ++i) {
+    const float* t = test.set.targets.data() + 6 * i + 3;
+    const Vector3f target(t[0], t[1], t[2]);
+    err_forest += (predict(fv, test.set, i, 1) - target).norm();
+    err_base += (mean - target).norm();
+  }
+  std::printf("toy regression, finger tip, normal direction forest %.1f mm, constant mean %.1f\n",
+              err_forest / test.set.size(), err_base / test.set.size());
+  CHECK(err_forest < 0.7 * err_base);
+  // Contexts without normals are refused.
+  palmtree::train::ForestTrainSet no_normals = train.set;
+  for (auto& c : no_normals.contexts) c.normals = nullptr;
+  CHECK_THROWS_AS(palmtree::train::train_forest(no_normals, SplitFeatures::kDirection, P),
+                  palmtree::train::Error);
 }
 
 TEST_CASE("forest training speed", "[.speed]") {

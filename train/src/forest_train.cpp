@@ -245,8 +245,9 @@ class Trainer {
     };
     for (int c = 0; c < P_.candidate_features; ++c) {
       ForestNode cand{};
-      FeatureKind fk = kind_ == SplitFeatures::kDepth ? FeatureKind::kDepthDifference
-                                                      : FeatureKind::kNormalDifference;
+      FeatureKind fk = kind_ == SplitFeatures::kDepth       ? FeatureKind::kDepthDifference
+                       : kind_ == SplitFeatures::kDirection ? FeatureKind::kNormalDirection
+                                                            : FeatureKind::kNormalDifference;
       if (kind_ == SplitFeatures::kMixed && rng.uniform() < P_.mixed_depth_fraction)
         fk = FeatureKind::kDepthDifference;
       cand.kind = static_cast<std::uint8_t>(fk);
@@ -624,7 +625,7 @@ Forest Forest::load(const std::string& path) {
 Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& params,
                     const ForestProgress& progress, ForestTrainStats* stats) {
   if (kind != SplitFeatures::kNormal && kind != SplitFeatures::kDepth &&
-      kind != SplitFeatures::kMixed)
+      kind != SplitFeatures::kMixed && kind != SplitFeatures::kDirection)
     throw Error("train_forest: unknown split features");
   if (!(params.mixed_depth_fraction >= 0.0f && params.mixed_depth_fraction <= 1.0f))
     throw Error("train_forest: mixed_depth_fraction must be in [0, 1]");
@@ -645,8 +646,8 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
   for (std::size_t c = 0; c < set.contexts.size(); ++c) {
     const bool normal_ok =
         kind == SplitFeatures::kDepth || set.contexts[c].ok(FeatureKind::kNormalDifference);
-    const bool depth_ok =
-        kind == SplitFeatures::kNormal || set.contexts[c].ok(FeatureKind::kDepthDifference);
+    const bool depth_ok = kind == SplitFeatures::kNormal || kind == SplitFeatures::kDirection ||
+                          set.contexts[c].ok(FeatureKind::kDepthDifference);
     if (!normal_ok || !depth_ok) {
       throw Error("train_forest: context " + std::to_string(c) + " unusable for the " +
                   split_features_name(kind) + " features");

@@ -202,7 +202,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
     throw Error(name + ": checksum mismatch (corrupt file)");
   Reader r(data + kHeader, size - kHeader, name);
   PoseModel m;
-  m.feature = r.enum8<SplitFeatures>("feature", 2);
+  m.feature = r.enum8<SplitFeatures>("feature", kMaxSplitFeatures);
   m.normal_method = r.enum8<NormalMethod>("normal_method", 1);
   m.finger_mode = r.enum8<FingerMode>("finger_mode", 1);
   m.pca.radius_mm = r.f32("pca.radius_mm", 2.f, 30.f);

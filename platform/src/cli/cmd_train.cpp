@@ -105,7 +105,8 @@ Registrar reg_train(
       sub.add_option("--synth", a->synth, "Train on N synthetic frames instead");
       sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
       sub.add_option("--feature", a->feature,
-                     "Split feature: normal (paper), depth (baseline) or mixed (either per split)");
+                     "Split feature: normal (paper's normal difference), depth (baseline), mixed "
+                     "(normal or depth per split) or direction (normal direction in the frame)");
       sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
       sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
       sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");

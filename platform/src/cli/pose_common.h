@@ -100,7 +100,8 @@ inline SplitFeatures parse_feature(const std::string& s) {
   if (s == "normal") return SplitFeatures::kNormal;
   if (s == "depth") return SplitFeatures::kDepth;
   if (s == "mixed") return SplitFeatures::kMixed;
-  throw train::Error("--feature must be normal, depth or mixed, not '" + s + "'");
+  if (s == "direction") return SplitFeatures::kDirection;
+  throw train::Error("--feature must be normal, depth, mixed or direction, not '" + s + "'");
 }
 
 }  // namespace palmtree::cli

@@ -1,6 +1,6 @@
 // Frame conditioned random difference features (paper sec. 3.1-3.2).
 //
-// Both features probe two 3D positions q_j = p + R delta_j, j = 1, 2: p is the input point
+// The features probe 3D positions q_j = p + R delta_j, j = 1, 2: p is the input point
 // (camera frame, mm), R = [x y z] its local frame (see frames.h) and delta_j a metric offset in
 // mm expressed in the local frame. Each q_j is projected with the full-image intrinsics and
 // rounded to the nearest pixel (floor(u + 0.5)).
@@ -11,6 +11,12 @@
 //    front of the camera, hits a pixel whose mask is zero (if a mask is given) or whose normal
 //    is zero (|n|^2 < 0.25). If either probe misses, f = kNormalMiss = 2.0 (outside [-1, 1],
 //    so one threshold separates "off the hand" from every real value).
+//  * normal direction  f = n(q1) . (R delta2) / |delta2|  in [-1, 1]: the cosine of the angle
+//    between the normal at q1 and a direction fixed in the local frame (delta2 is read as a
+//    direction there, not probed). Invariant to rigid motions of the scene when R moves with
+//    it, like the normal difference, but it also tells which way the surface at q1 faces in
+//    the hand's frame, which n(q1) . n(q2) cannot. Misses (kNormalMiss) by the normal
+//    difference's rules applied to q1 alone, and when delta2 = 0.
 //  * depth difference  f = d(q1) - d(q2)  (Shotton et al., the paper's baseline) where d is
 //    the measured depth at the probe's pixel; a missing probe (same rules, with depth 0 instead
 //    of a zero normal) reads the background depth p.z + kDepthBackgroundOffset (1000 mm), so
@@ -32,24 +38,31 @@ namespace palmtree {
 enum class FeatureKind : std::uint8_t {
   kNormalDifference = 0,
   kDepthDifference = 1,
+  kNormalDirection = 2,
 };
 
-// The split features a forest or a pose model was trained with: one kind, or both (kMixed:
-// every candidate split draws its kind, each node still holds one FeatureKind). The values of
-// kNormal and kDepth equal the FeatureKind they stand for (model files store this byte).
+// The split features a forest or a pose model was trained with: one kind, or normal and depth
+// differences both (kMixed: every candidate split draws its kind, each node still holds one
+// FeatureKind). Model files store this byte. kNormal and kDepth equal the FeatureKind they
+// stand for; kDirection (3) stands for FeatureKind::kNormalDirection (2).
 enum class SplitFeatures : std::uint8_t {
   kNormal = 0,
   kDepth = 1,
   kMixed = 2,
+  kDirection = 3,
 };
+inline constexpr std::uint8_t kMaxSplitFeatures = 3;  // the largest valid SplitFeatures value
 inline constexpr SplitFeatures split_features(FeatureKind k) {
-  return k == FeatureKind::kDepthDifference ? SplitFeatures::kDepth : SplitFeatures::kNormal;
+  return k == FeatureKind::kDepthDifference   ? SplitFeatures::kDepth
+         : k == FeatureKind::kNormalDirection ? SplitFeatures::kDirection
+                                              : SplitFeatures::kNormal;
 }
 inline constexpr const char* split_features_name(SplitFeatures f) {
-  return f == SplitFeatures::kNormal  ? "normal"
-         : f == SplitFeatures::kDepth ? "depth"
-         : f == SplitFeatures::kMixed ? "mixed"
-                                      : "unknown";
+  return f == SplitFeatures::kNormal      ? "normal"
+         : f == SplitFeatures::kDepth     ? "depth"
+         : f == SplitFeatures::kMixed     ? "mixed"
+         : f == SplitFeatures::kDirection ? "direction"
+                                          : "unknown";
 }
 
 inline constexpr float kNormalMiss = 2.0f;
@@ -124,6 +137,34 @@ inline float normal_difference(const FeatureContext& c, const Eigen::Vector3f& p
   return hit ? dot : kNormalMiss;
 }
 
+// R delta, component i as R_i0 d_0 + (R_i1 d_1 + R_i2 d_2): probe_point's order without p.
+inline Eigen::Vector3f rotate_offset(const Eigen::Matrix3f& R, const float* d) {
+  Eigen::Vector3f r;
+  for (int i = 0; i < 3; ++i) r[i] = R(i, 0) * d[0] + (R(i, 1) * d[1] + R(i, 2) * d[2]);
+  return r;
+}
+
+// n . r / |d| for the normal n at an already projected probe, r = R d (rotate_offset), or
+// kNormalMiss: the normal direction feature after its probe_pixel call. |d| is computed as
+// sqrt((d_0^2 + d_1^2) + d_2^2), the order the SIMD traversal repeats.
+inline float normal_direction_value(const FeatureContext& c, const ProbePixel& a,
+                                    const Eigen::Vector3f& r, const float* d) {
+  const float* na = c.normals + 3 * a.index;
+  const float aa = na[0] * na[0] + na[1] * na[1] + na[2] * na[2];
+  const float len = std::sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);
+  bool hit = a.inside && aa >= 0.25f && len > 0.0f;
+  if (c.mask != nullptr) hit = hit && c.mask[a.index] != 0;
+  const float dot = (na[0] * r[0] + na[1] * r[1]) + na[2] * r[2];
+  return hit ? dot / (len > 0.0f ? len : 1.0f) : kNormalMiss;
+}
+
+// n(q1) . (R delta2) / |delta2|, or kNormalMiss. Requires c.ok(FeatureKind::kNormalDirection).
+inline float normal_direction(const FeatureContext& c, const Eigen::Vector3f& p,
+                              const Eigen::Matrix3f& R, const float* delta1, const float* delta2) {
+  const ProbePixel a = probe_pixel(c, probe_point(p, R, delta1));
+  return normal_direction_value(c, a, rotate_offset(R, delta2), delta2);
+}
+
 // d(q1) - d(q2) with misses at p.z + kDepthBackgroundOffset.
 // Requires c.ok(FeatureKind::kDepthDifference).
 inline float depth_difference(const FeatureContext& c, const Eigen::Vector3f& p,
@@ -146,8 +187,9 @@ inline float depth_difference(const FeatureContext& c, const Eigen::Vector3f& p,
 
 inline float evaluate_feature(const FeatureContext& c, FeatureKind kind, const Eigen::Vector3f& p,
                               const Eigen::Matrix3f& R, const float* delta1, const float* delta2) {
-  return kind == FeatureKind::kDepthDifference ? depth_difference(c, p, R, delta1, delta2)
-                                               : normal_difference(c, p, R, delta1, delta2);
+  if (kind == FeatureKind::kDepthDifference) return depth_difference(c, p, R, delta1, delta2);
+  if (kind == FeatureKind::kNormalDirection) return normal_direction(c, p, R, delta1, delta2);
+  return normal_difference(c, p, R, delta1, delta2);
 }
 
 // The probe texel of buffer pixel i: what either feature reads there, with the mask and the

@@ -129,7 +129,8 @@ bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 // Trains a forest. Throws Error on inconsistent input (no samples, bad context index, a
 // context unusable for the feature kind, wrong target count, non-finite targets).
 // With SplitFeatures::kMixed each candidate split is a depth difference with probability
-// params.mixed_depth_fraction, else a normal difference; the contexts must allow both.
+// params.mixed_depth_fraction, else a normal difference; the contexts must allow both. With
+// SplitFeatures::kDirection every split is a normal direction (features.h).
 Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
                     const ForestTrainParams& params, const ForestProgress& progress = {},
                     ForestTrainStats* stats = nullptr);
