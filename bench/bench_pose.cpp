@@ -90,7 +90,7 @@ int main(int argc, char** argv) {
       r.name = kind == SplitFeatures::kNormal      ? "normal difference"
                : kind == SplitFeatures::kDepth     ? "depth difference"
                : kind == SplitFeatures::kDirection ? "normal direction"
-                                                   : "mixed (normal and depth)";
+                                                   : "mixed (normal, depth)";
       r.train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       rows.push_back(std::move(r));
     }

@@ -16,6 +16,8 @@ bool aligned(const void* p, std::size_t a) { return reinterpret_cast<std::uintpt
 
 bool finite_bounded(float v, float bound) { return std::isfinite(v) && std::fabs(v) <= bound; }
 
+bool offset_magnitude_ok(float v) { return v == 0.0f || std::fabs(v) >= flat::kMinOffsetMm; }
+
 // The value of a feature whose two probes are already projected: exactly features.h's
 // normal_difference / depth_difference after their probe_pixel calls.
 inline float normal_value(const FeatureContext& c, const ProbePixel& a, const ProbePixel& b) {
@@ -273,9 +275,9 @@ const char* FlatForestView::check(std::uint32_t* where) const {
   if (exact()) {
     if (offset_step != 0.0f) return "forest: offset_step must be 0 with exact features";
   } else if (features != nullptr &&
-             (!std::isfinite(offset_step) || !(offset_step >= std::numeric_limits<float>::min()) ||
+             (!std::isfinite(offset_step) || !(offset_step >= flat::kMinOffsetMm) ||
               offset_step * static_cast<float>(flat::kOffsetSteps) > flat::kMaxOffsetMm)) {
-    return "forest: offset_step not in [FLT_MIN, 1000 / 32767] mm (normal, positive)";
+    return "forest: offset_step not in [2^-60, 1000 / 32767] mm";
   }
   if (tree_begin[0] != 0 || tree_begin[num_trees] != num_nodes)
     return "forest: tree_begin must start at 0 and end at the node count";
@@ -323,10 +325,13 @@ const char* FlatForestView::check(std::uint32_t* where) const {
     float thr;
     if (exact()) {
       const FlatFeatureF32& ft = features_f32[j];
-      for (int c = 0; c < 3; ++c)
+      for (int c = 0; c < 3; ++c) {
         if (!finite_bounded(ft.d1[c], flat::kMaxOffsetMm) ||
             !finite_bounded(ft.d2[c], flat::kMaxOffsetMm))
           return "forest: feature offset not finite or beyond 1000 mm";
+        if (!offset_magnitude_ok(ft.d1[c]) || !offset_magnitude_ok(ft.d2[c]))
+          return "forest: feature offset neither 0 nor at least 2^-60 mm";
+      }
       if (ft.reserved != 0) return "forest: feature reserved word not 0";
       thr = ft.threshold;
     } else {

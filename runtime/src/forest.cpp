@@ -27,6 +27,9 @@ bool ForestView::validate() const {
       if (i + 1 >= e || n.right <= i + 1 || n.right >= e) return false;
       for (int c = 0; c < 3; ++c) {
         if (!std::isfinite(n.delta1[c]) || !std::isfinite(n.delta2[c])) return false;
+        // Nonzero offsets of at least 2^-60 mm (flat_forest.h, flat::kMinOffsetMm).
+        for (const float d : {n.delta1[c], n.delta2[c]})
+          if (d != 0.0f && !(std::fabs(d) >= 0x1p-60f)) return false;
       }
       if (std::isnan(n.threshold)) return false;
     }

@@ -284,6 +284,10 @@ TEST_CASE("flat forest: hostile flat forests are rejected with a reason", "[code
              Catch::Contains("feature offset"));
   CHECK_THAT(reason(good, [](FlatForest& f) { f.features_f32[0].reserved = 1; }),
              Catch::Contains("reserved"));
+  // A tiny nonzero offset (its square would be subnormal: flushed to 0 on armv7 NEON only).
+  CHECK_THAT(reason(good, [](FlatForest& f) { f.features_f32[0].d2[2] = 1e-20f; }),
+             Catch::Contains("2^-60"));
+  CHECK(reason(good, [](FlatForest& f) { f.features_f32[0].d2[2] = 0x1p-60f; }) == "accepted");
   FlattenOptions q;
   q.quantise = true;
   const FlatForest gq = flatten_forest(tiny_forest().view(), "q", nullptr, q);

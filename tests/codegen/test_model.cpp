@@ -157,6 +157,16 @@ TEST_CASE("model: the split-feature byte round-trips (mixed) and unknown values 
   REQUIRE(m.load(img.data(), img.size()));
   CHECK(m.view().feature == SplitFeatures::kMixed);
   CHECK(std::string(split_features_name(m.view().feature)) == "mixed");
+  // The normal direction (3) round-trips through both files.
+  p.feature = SplitFeatures::kDirection;
+  const std::vector<std::uint8_t> dir_bytes = p.serialize();
+  CHECK(PoseModel::deserialize(dir_bytes.data(), dir_bytes.size(), "direction").feature ==
+        SplitFeatures::kDirection);
+  const AlignedVector<std::uint8_t> dir_img = write_ptm(p, flat, Intrinsics::nyu());
+  Model md;
+  REQUIRE(md.load(dir_img.data(), dir_img.size()));
+  CHECK(md.view().feature == SplitFeatures::kDirection);
+  CHECK(std::string(split_features_name(md.view().feature)) == "direction");
   p.feature = static_cast<SplitFeatures>(4);
   const AlignedVector<std::uint8_t> bad = write_ptm(p, flat, Intrinsics::nyu());
   CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 4"));

@@ -1,12 +1,14 @@
 // The flat-forest traversals with the runtime alone (so they also run on armhf under qemu):
 // every Traversal on every backend against FlatForestView::evaluate_tree, on hand-built
-// random forests (exact and quantised features, both feature kinds, probes off the image and
-// behind the camera) over a random scene and its probe texels.
+// random forests (exact and quantised features, all three feature kinds, probes off the image
+// and behind the camera) over a random scene and its probe texels; and "comb" forests whose
+// thresholds are a point's own feature values, so that a value one ulp off changes the leaf.
 #include <palmtree/flat_forest.h>
 
 #include <Eigen/Geometry>
 #include <catch2/catch.hpp>
 
+#include <cmath>
 #include <cstdint>
 #include <random>
 #include <vector>
@@ -60,22 +62,28 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
         f.leaves.push_back(LeafVote{{u01(rng), u01(rng), u01(rng)}, u01(rng)});
         return;
       }
-      const bool depth_kind = u01(rng) < 0.4f;
-      // Offsets of up to 300 mm (quantised steps of 0.01 mm), half of them within 15 mm.
+      const float k = u01(rng);
+      const bool depth_kind = k < 0.4f;
+      const bool direction_kind = k >= 0.7f;
+      // Offsets of up to 300 mm (quantised steps of 0.01 mm), half of them within 15 mm; a
+      // few normal directions without a direction (delta2 = 0: a miss).
       const int scale = u01(rng) < 0.5f ? 20 : 1;
+      const bool no_direction = direction_kind && u01(rng) < 0.1f;
       FlatFeature fq{};
       FlatFeatureF32 fe{};
       for (int c = 0; c < 3; ++c) {
         fq.d1[c] = static_cast<std::int16_t>(q(rng) / scale);
-        fq.d2[c] = static_cast<std::int16_t>(q(rng) / scale);
+        fq.d2[c] = static_cast<std::int16_t>(no_direction ? 0 : q(rng) / scale);
         fe.d1[c] = static_cast<float>(fq.d1[c]) * f.step;
         fe.d2[c] = static_cast<float>(fq.d2[c]) * f.step;
       }
       fe.threshold = fq.threshold = !depth_kind       ? thr_n(rng)
                                     : u01(rng) < 0.5f ? thr_d(rng)
                                                       : -1000.f + 0.05f * thr_d(rng);
-      const std::uint32_t kind = static_cast<std::uint32_t>(
-          depth_kind ? FeatureKind::kDepthDifference : FeatureKind::kNormalDifference);
+      const std::uint32_t kind =
+          static_cast<std::uint32_t>(depth_kind       ? FeatureKind::kDepthDifference
+                                     : direction_kind ? FeatureKind::kNormalDirection
+                                                      : FeatureKind::kNormalDifference);
       f.nodes[i] =
           FlatNode{static_cast<std::uint32_t>(f.exact.size()), (kind << flat::kKindShift) | right};
       f.exact.push_back(fe);
@@ -84,6 +92,26 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
     f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
   }
   return f;
+}
+
+// One tree testing features 0..count-1 of a point against the point's own values: feature 2i
+// holds v_i (node A_i goes left, to leaf 1 + 2i, iff f < v_i), feature 2i + 1 the next float
+// above v_i (node B_i goes right, to leaf 2 + 2i, iff f >= it); only a traversal whose every
+// value equals v_i bit for bit reaches leaf 0. kind[i] is feature i's FeatureKind.
+void build_comb(HandForest& f, const std::vector<std::uint32_t>& kind, int i) {
+  if (i == static_cast<int>(kind.size())) {
+    f.nodes.push_back(FlatNode{0, flat::kLeafBit});
+    return;
+  }
+  const std::uint32_t kbits = kind[static_cast<std::size_t>(i)] << flat::kKindShift;
+  const auto u = [](int x) { return static_cast<std::uint32_t>(x); };
+  f.nodes.push_back(FlatNode{u(2 * i), kbits | 2u});  // A_i: right child B_i, 2 nodes on
+  f.nodes.push_back(FlatNode{u(1 + 2 * i), flat::kLeafBit});
+  const std::size_t b = f.nodes.size();
+  f.nodes.push_back(FlatNode{u(2 * i + 1), kbits});  // B_i: right offset set below
+  build_comb(f, kind, i + 1);
+  f.nodes.push_back(FlatNode{u(2 + 2 * i), flat::kLeafBit});
+  f.nodes[b].link |= static_cast<std::uint32_t>(f.nodes.size() - 1 - b);
 }
 
 }  // namespace
@@ -145,4 +173,87 @@ TEST_CASE("traversal: every backend's lock-step traversal gives evaluate_tree's 
         }
   }
   CHECK(compared == 2 * 2 * 4 * (150 + 1 + 5 + 37) * 3);
+}
+
+TEST_CASE("traversal: every backend computes each feature kind's value bit for bit",
+          "[core][traversal]") {
+  INFO("SIMD traversal backend: " << simd_traversal_name());
+  Intrinsics K;
+  K.width = 64;
+  K.height = 48;
+  K.fx = K.fy = 60.f;
+  K.cx = 31.5f;
+  K.cy = 23.5f;
+  const std::size_t px = 64 * 48;
+  std::mt19937 g(33);
+  std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
+  std::uniform_int_distribution<int> q(-1500, 1500);  // steps of 0.01 mm: within 15 mm
+  std::vector<float> depth(px), normals(3 * px), texels(4 * px);
+  std::vector<std::uint8_t> mask(px, 1);
+  for (std::size_t i = 0; i < px; ++i) {
+    depth[i] = u01(g) < 0.05f ? 0.f : 300.f + 40.f * u01(g);
+    Eigen::Vector3f n(sym(g), sym(g), -1.f - u01(g));
+    n = u01(g) < 0.05f ? Eigen::Vector3f::Zero() : Eigen::Vector3f(n.normalized());
+    for (int c = 0; c < 3; ++c) normals[3 * i + c] = n[c];
+  }
+  FeatureContext ctx =
+      FeatureContext::full(DepthView{depth.data(), K}, normals.data(), mask.data());
+  fill_probe_texels(ctx, texels.data());
+  ctx.texels = texels.data();
+  int reached = 0, values = 0, misses = 0;
+  for (int pt = 0; pt < 12; ++pt) {
+    const Eigen::Vector3f p(sym(g) * 40.f, sym(g) * 30.f, 310.f + 20.f * u01(g));
+    const Eigen::Matrix3f R =
+        Eigen::Quaternionf(sym(g), sym(g), sym(g), sym(g)).normalized().toRotationMatrix();
+    HandForest hf;
+    std::vector<std::uint32_t> kind;
+    for (int i = 0; i < 40; ++i) {
+      const std::uint32_t k = static_cast<std::uint32_t>(i % 3);  // normal, depth, direction
+      FlatFeature fq{};
+      FlatFeatureF32 fe{};
+      for (int c = 0; c < 3; ++c) {
+        fq.d1[c] = static_cast<std::int16_t>(i % 7 == 0 ? 0 : q(g));
+        fq.d2[c] = static_cast<std::int16_t>(k == 2 && i % 10 == 2 ? 0 : q(g));
+        fe.d1[c] = static_cast<float>(fq.d1[c]) * hf.step;
+        fe.d2[c] = static_cast<float>(fq.d2[c]) * hf.step;
+      }
+      const float v = evaluate_feature(ctx, static_cast<FeatureKind>(k), p, R, fe.d1, fe.d2);
+      ++values;
+      misses += v == kNormalMiss;
+      for (const float thr : {v, std::nextafter(v, 1e30f)}) {
+        fe.threshold = fq.threshold = thr;
+        hf.exact.push_back(fe);
+        hf.quant.push_back(fq);
+      }
+      kind.push_back(k);
+    }
+    build_comb(hf, kind, 0);
+    hf.tree_begin.push_back(static_cast<std::uint32_t>(hf.nodes.size()));
+    for (int l = 0; l < 1 + 2 * 40; ++l) hf.leaves.push_back(LeafVote{{0.f, 0.f, 0.f}, 1.f});
+    const std::vector<Eigen::Vector3f> ps(19, p);
+    const std::vector<Eigen::Matrix3f> Rs(19, R);
+    for (const bool quantised : {false, true}) {
+      const FlatForestView fv = hf.view(quantised);
+      INFO("point " << pt << ", quantised " << quantised << ": "
+                    << (fv.check() ? fv.check() : "valid"));
+      REQUIRE(fv.validate());
+      REQUIRE(fv.evaluate_tree(0, ctx, p, R) == 0u);
+      for (const Traversal how :
+           {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
+        std::vector<std::uint32_t> got(ps.size(), 0xFFFFFFFFu);
+        evaluate_batch(fv, ctx, ps.data(), Rs.data(), 1, static_cast<int>(ps.size()), got.data(),
+                       how);
+        for (const std::uint32_t leaf : got) {
+          INFO("traversal " << static_cast<int>(how) << ": leaf " << leaf
+                            << " (1 + 2i: feature i below its value, 2 + 2i: above)");
+          REQUIRE(leaf == 0u);
+          ++reached;
+        }
+      }
+    }
+  }
+  CHECK(reached == 12 * 2 * 4 * 19);
+  // Real values and misses both among them.
+  CHECK(misses > 10);
+  CHECK(misses < values / 2);
 }

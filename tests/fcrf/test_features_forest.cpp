@@ -161,6 +161,14 @@ TEST_CASE("normal direction: the cosine between n(q1) and R delta2, and its miss
   const float tilted[3] = {0, 3, -4};     // cos = 4 / 5
   using palmtree::normal_direction;
   CHECK(normal_direction(c, p, I, zero, toward) == Approx(1.0f).margin(1e-3));
+  // Exact where the arithmetic is: a normal (0, 0, -1) against delta2 = (0, 0, -2): 2 / 2.
+  std::vector<float> flat_n(sc.normals.size(), 0.0f);
+  for (std::size_t i = 0; i < sc.depth.size(); ++i)
+    flat_n[3 * i + 2] = sc.depth[i] > 0 ? -1.f : 0.f;
+  FeatureContext cf = c;
+  cf.normals = flat_n.data();
+  const float two[3] = {0, 0, -2};
+  CHECK(normal_direction(cf, p, I, zero, two) == 1.0f);
   CHECK(normal_direction(c, p, I, zero, sideways) == Approx(0.0f).margin(1e-3));
   CHECK(normal_direction(c, p, I, zero, tilted) == Approx(0.8f).margin(1e-3));
   // The direction turns with the frame: R maps delta2 = x onto the camera's -z.
@@ -262,6 +270,7 @@ TEST_CASE("normal difference is invariant to rigid motions, depth difference is 
   CHECK(static_cast<double>(n_both_agree) / n_both > 0.95);
   CHECK(fd < 0.6);
   CHECK(fn > fd + 0.3);
+  REQUIRE(r_both > 1000);
   const double fr = static_cast<double>(r_agree) / n_total;
   std::printf("normal direction agrees (|df| < 0.1) %.1f %% (%.1f %% of those hitting in both)\n",
               100 * fr, 100.0 * r_both_agree / r_both);
@@ -642,6 +651,13 @@ TEST_CASE("normal direction forests split on that kind only and beat the constan
   std::printf("toy regression, finger tip, normal direction forest %.1f mm, constant mean %.1f\n",
               err_forest / test.set.size(), err_base / test.set.size());
   CHECK(err_forest < 0.7 * err_base);
+  // The runtime view refuses an unknown kind (3) and a nonzero offset below 2^-60 mm.
+  palmtree::train::Forest bad = forest;
+  bad.nodes[0].kind = 3;
+  CHECK_FALSE(bad.view().validate());
+  bad = forest;
+  bad.nodes[0].delta2[1] = 1e-20f;
+  CHECK_FALSE(bad.view().validate());
   // Contexts without normals are refused.
   palmtree::train::ForestTrainSet no_normals = train.set;
   for (auto& c : no_normals.contexts) c.normals = nullptr;

@@ -43,6 +43,10 @@ inline constexpr std::uint32_t kMaxTrees = 64;
 inline constexpr std::uint32_t kMaxJoints = 64;
 inline constexpr int kOffsetSteps = 32767;      // |q| <= this
 inline constexpr float kMaxOffsetMm = 1000.0f;  // |delta component| = |q| * step <= this
+// A nonzero |delta component| (and offset_step) is at least this, 2^-60 mm: its square stays a
+// normal float, so the normal direction's |delta2| is the same where subnormals flush to zero
+// (armv7 NEON) and where they do not.
+inline constexpr float kMinOffsetMm = 0x1p-60f;
 inline constexpr float kMaxThreshold = 1.0e6f;  // |threshold|
 inline constexpr float kMaxVoteMm = 10000.0f;   // |leaf offset component|
 inline constexpr std::size_t kAlign = 16;       // every array's alignment
