@@ -29,10 +29,11 @@ TEST_CASE("cli: train --feature direction splits every stage on normal direction
           "[pipeline][cli]") {
   const std::string out = "train_cli_direction.ptpm";
   int status = 0;
-  const std::string text = run("train --synth 20 --seed 3 --trees 1 --depth 5 --min-leaf 20"
-                               " --candidates 16 --threads 2 --feature direction --out " +
-                                   out,
-                               "train_cli_direction.log", &status);
+  const std::string text =
+      run("train --synth 20 --seed 3 --trees 1 --depth 5 --min-leaf 20"
+          " --candidates 16 --threads 2 --feature direction --out " +
+              out,
+          "train_cli_direction.log", &status);
   INFO(text);
   REQUIRE(status == 0);
   CHECK(text.find("\"feature\":\"direction\"") != std::string::npos);
@@ -49,8 +50,8 @@ TEST_CASE("cli: train --feature direction splits every stage on normal direction
   CHECK(splits > 20);
   CHECK(direction == splits);
   // An unknown feature is refused with the choices.
-  const std::string bad = run("train --synth 2 --feature curvature --out x.ptpm",
-                              "train_cli_bad_feature.log", &status);
+  const std::string bad =
+      run("train --synth 2 --feature curvature --out x.ptpm", "train_cli_bad_feature.log", &status);
   CHECK(status != 0);
   CHECK(bad.find("curvature") != std::string::npos);
   CHECK(bad.find("direction") != std::string::npos);
