@@ -159,10 +159,11 @@ TEST_CASE("finger check: on the bundled model it changes finger joints only, and
   REQUIRE(p_free.init(free, 320, 240));
   REQUIRE(p_off.init(off, 320, 240));
   SynthGenerator gen(SynthConfig{}, 1000);
-#ifdef PALMTREE_EMULATED  // under qemu 16: on the host 1 frame moves (33), 2 switch (41, 46)
+#ifdef PALMTREE_EMULATED  // under qemu 16: on the host 1 frame moves (33), 3 fingers switch (41
+                          // two, 46)
   const int first = 31, frames = 16;
 #else
-  const int first = 0, frames = 60;  // 5 frames move, 11 fingers switch
+  const int first = 0, frames = 60;  // 5 frames move, 13 fingers switch
 #endif
   auto same = [](const Eigen::Vector3f& x, const Eigen::Vector3f& y) {
     return std::memcmp(&x, &y, sizeof x) == 0;

@@ -102,11 +102,11 @@ struct FingerCheck {
   // second_margin.
   bool second_pip = true;
   float second_separation_mm = 15.f;
-  float second_min_support = 0.10f;
-  float second_margin = 0.04f;     // in finger_explained's units: a fraction of the hand
-  float explain_radius_mm = 12.f;  // a hand point within this of a bone is explained by it
-  float violation_weight = 1e-4f;  // per mm of free_space_violation, subtracted
-  int explain_points = 1024;       // hand points finger_explained samples, at most
+  float second_min_support = 0.08f;  // 0.10 until 18 Dec 2026 (session 17, the direction model)
+  float second_margin = 0.04f;       // in finger_explained's units: a fraction of the hand
+  float explain_radius_mm = 12.f;    // a hand point within this of a bone is explained by it
+  float violation_weight = 1e-4f;    // per mm of free_space_violation, subtracted
+  int explain_points = 1024;         // hand points finger_explained samples, at most
 };
 
 // What the finger check changed in a pose: joints that keep_in_view moved, and fingers whose
