@@ -26,7 +26,12 @@ struct HandForest {
   std::vector<std::uint32_t> tree_begin{0};
   std::vector<FlatFeatureF32> exact;
   std::vector<FlatFeature> quant;
-  std::vector<LeafVote> leaves;
+  // LeafVote itself is 4-byte aligned; the view needs 16 (32-bit targets' malloc gives 8).
+  struct alignas(16) Leaf {
+    LeafVote v;
+  };
+  static_assert(sizeof(Leaf) == sizeof(LeafVote));
+  std::vector<Leaf> leaves;
   float step = 0.01f;
   FlatForestView view(bool quantised) const {
     FlatForestView v;
@@ -41,7 +46,7 @@ struct HandForest {
       v.features_f32 = exact.data();
     }
     v.num_features = static_cast<std::uint32_t>(exact.size());
-    v.leaves = leaves.data();
+    v.leaves = &leaves.data()->v;
     v.num_leaves = static_cast<std::uint32_t>(leaves.size());
     v.num_joints = 1;
     return v;
@@ -59,7 +64,7 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
     palmtree::test::for_each_full_tree_node(base, depth, [&](std::uint32_t i, std::uint32_t right) {
       if (right == 0) {
         f.nodes[i] = FlatNode{static_cast<std::uint32_t>(f.leaves.size()), flat::kLeafBit};
-        f.leaves.push_back(LeafVote{{u01(rng), u01(rng), u01(rng)}, u01(rng)});
+        f.leaves.push_back({LeafVote{{u01(rng), u01(rng), u01(rng)}, u01(rng)}});
         return;
       }
       const float k = u01(rng);
@@ -229,7 +234,7 @@ TEST_CASE("traversal: every backend computes each feature kind's value bit for b
     }
     build_comb(hf, kind, 0);
     hf.tree_begin.push_back(static_cast<std::uint32_t>(hf.nodes.size()));
-    for (int l = 0; l < 1 + 2 * 40; ++l) hf.leaves.push_back(LeafVote{{0.f, 0.f, 0.f}, 1.f});
+    for (int l = 0; l < 1 + 2 * 40; ++l) hf.leaves.push_back({LeafVote{{0.f, 0.f, 0.f}, 1.f}});
     const std::vector<Eigen::Vector3f> ps(19, p);
     const std::vector<Eigen::Matrix3f> Rs(19, R);
     for (const bool quantised : {false, true}) {
