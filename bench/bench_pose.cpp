@@ -73,7 +73,7 @@ int main(int argc, char** argv) {
   std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
   if (models.empty()) {
     for (SplitFeatures kind : {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed,
-                               SplitFeatures::kDirection}) {
+                               SplitFeatures::kDirection, SplitFeatures::kDirectionDepth}) {
       PoseTrainConfig cfg;
       cfg.feature = kind;
       cfg.forest.num_trees = trees;
@@ -90,7 +90,8 @@ int main(int argc, char** argv) {
       r.name = kind == SplitFeatures::kNormal      ? "normal difference"
                : kind == SplitFeatures::kDepth     ? "depth difference"
                : kind == SplitFeatures::kDirection ? "normal direction"
-                                                   : "mixed (normal, depth)";
+               : kind == SplitFeatures::kMixed     ? "mixed (normal, depth)"
+                                                   : "direction or depth";
       r.train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       rows.push_back(std::move(r));
     }

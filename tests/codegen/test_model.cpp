@@ -167,9 +167,14 @@ TEST_CASE("model: the split-feature byte round-trips (mixed) and unknown values 
   REQUIRE(md.load(dir_img.data(), dir_img.size()));
   CHECK(md.view().feature == SplitFeatures::kDirection);
   CHECK(std::string(split_features_name(md.view().feature)) == "direction");
-  p.feature = static_cast<SplitFeatures>(4);
+  p.feature = SplitFeatures::kDirectionDepth;
+  const AlignedVector<std::uint8_t> dd_img = write_ptm(p, flat, Intrinsics::nyu());
+  Model mdd;
+  REQUIRE(mdd.load(dd_img.data(), dd_img.size()));
+  CHECK(std::string(split_features_name(mdd.view().feature)) == "direction-depth");
+  p.feature = static_cast<SplitFeatures>(5);
   const AlignedVector<std::uint8_t> bad = write_ptm(p, flat, Intrinsics::nyu());
-  CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 4"));
+  CHECK_THAT(load_error(bad), Catch::Contains("feature") && Catch::Contains("unknown value 5"));
   const std::vector<std::uint8_t> bad_ptpm = p.serialize();
   CHECK_THROWS_WITH(PoseModel::deserialize(bad_ptpm.data(), bad_ptpm.size(), "bad.ptpm"),
                     Catch::Contains("bad.ptpm") && Catch::Contains("feature"));

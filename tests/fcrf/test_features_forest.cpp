@@ -658,6 +658,20 @@ TEST_CASE("normal direction forests split on that kind only and beat the constan
   bad = forest;
   bad.nodes[0].delta2[1] = 1e-20f;
   CHECK_FALSE(bad.view().validate());
+  // Direction-or-depth forests split on both of those kinds and no other.
+  P.num_threads = 2;
+  const auto dd = palmtree::train::train_forest(train.set, SplitFeatures::kDirectionDepth, P);
+  REQUIRE(dd.view().validate());
+  int dd_dir = 0, dd_depth = 0, dd_splits = 0;
+  for (const palmtree::ForestNode& n : dd.nodes) {
+    if (n.is_leaf()) continue;
+    ++dd_splits;
+    dd_dir += n.kind == static_cast<std::uint8_t>(FeatureKind::kNormalDirection);
+    dd_depth += n.kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference);
+  }
+  CHECK(dd_dir > 0);
+  CHECK(dd_depth > 0);
+  CHECK(dd_dir + dd_depth == dd_splits);
   // Contexts without normals are refused.
   palmtree::train::ForestTrainSet no_normals = train.set;
   for (auto& c : no_normals.contexts) c.normals = nullptr;

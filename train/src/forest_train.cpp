@@ -245,11 +245,14 @@ class Trainer {
     };
     for (int c = 0; c < P_.candidate_features; ++c) {
       ForestNode cand{};
-      FeatureKind fk = kind_ == SplitFeatures::kDepth       ? FeatureKind::kDepthDifference
-                       : kind_ == SplitFeatures::kDirection ? FeatureKind::kNormalDirection
-                                                            : FeatureKind::kNormalDifference;
-      if (kind_ == SplitFeatures::kMixed && rng.uniform() < P_.mixed_depth_fraction)
-        fk = FeatureKind::kDepthDifference;
+      const bool two_kinds =
+          kind_ == SplitFeatures::kMixed || kind_ == SplitFeatures::kDirectionDepth;
+      FeatureKind fk =
+          kind_ == SplitFeatures::kDepth ? FeatureKind::kDepthDifference
+          : kind_ == SplitFeatures::kDirection || kind_ == SplitFeatures::kDirectionDepth
+              ? FeatureKind::kNormalDirection
+              : FeatureKind::kNormalDifference;
+      if (two_kinds && rng.uniform() < P_.mixed_depth_fraction) fk = FeatureKind::kDepthDifference;
       cand.kind = static_cast<std::uint8_t>(fk);
       const bool zero1 = rng.uniform() < P_.zero_delta_fraction;
       for (int a = 0; a < 3; ++a) cand.delta1[a] = zero1 ? 0.0f : on_grid(rng.uniform(-r, r));
@@ -625,7 +628,8 @@ Forest Forest::load(const std::string& path) {
 Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& params,
                     const ForestProgress& progress, ForestTrainStats* stats) {
   if (kind != SplitFeatures::kNormal && kind != SplitFeatures::kDepth &&
-      kind != SplitFeatures::kMixed && kind != SplitFeatures::kDirection)
+      kind != SplitFeatures::kMixed && kind != SplitFeatures::kDirection &&
+      kind != SplitFeatures::kDirectionDepth)
     throw Error("train_forest: unknown split features");
   if (!(params.mixed_depth_fraction >= 0.0f && params.mixed_depth_fraction <= 1.0f))
     throw Error("train_forest: mixed_depth_fraction must be in [0, 1]");

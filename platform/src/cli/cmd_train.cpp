@@ -106,7 +106,8 @@ Registrar reg_train(
       sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
       sub.add_option("--feature", a->feature,
                      "Split feature: normal (paper's normal difference), depth (baseline), mixed "
-                     "(normal or depth per split) or direction (normal direction in the frame)");
+                     "(normal or depth per split), direction (normal direction in the frame) or "
+                     "direction-depth (normal direction or depth per split)");
       sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
       sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
       sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");

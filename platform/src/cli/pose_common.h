@@ -101,7 +101,9 @@ inline SplitFeatures parse_feature(const std::string& s) {
   if (s == "depth") return SplitFeatures::kDepth;
   if (s == "mixed") return SplitFeatures::kMixed;
   if (s == "direction") return SplitFeatures::kDirection;
-  throw train::Error("--feature must be normal, depth, mixed or direction, not '" + s + "'");
+  if (s == "direction-depth") return SplitFeatures::kDirectionDepth;
+  throw train::Error("--feature must be normal, depth, mixed, direction or direction-depth, not '" +
+                     s + "'");
 }
 
 }  // namespace palmtree::cli

@@ -41,28 +41,31 @@ enum class FeatureKind : std::uint8_t {
   kNormalDirection = 2,
 };
 
-// The split features a forest or a pose model was trained with: one kind, or normal and depth
-// differences both (kMixed: every candidate split draws its kind, each node still holds one
-// FeatureKind). Model files store this byte. kNormal and kDepth equal the FeatureKind they
-// stand for; kDirection (3) stands for FeatureKind::kNormalDirection (2).
+// The split features a forest or a pose model was trained with: one kind, or two (kMixed:
+// normal and depth differences, kDirectionDepth: normal directions and depth differences;
+// every candidate split draws its kind, each node still holds one FeatureKind). Model files
+// store this byte. kNormal and kDepth equal the FeatureKind they stand for; kDirection (3)
+// stands for FeatureKind::kNormalDirection (2).
 enum class SplitFeatures : std::uint8_t {
   kNormal = 0,
   kDepth = 1,
   kMixed = 2,
   kDirection = 3,
+  kDirectionDepth = 4,
 };
-inline constexpr std::uint8_t kMaxSplitFeatures = 3;  // the largest valid SplitFeatures value
+inline constexpr std::uint8_t kMaxSplitFeatures = 4;  // the largest valid SplitFeatures value
 inline constexpr SplitFeatures split_features(FeatureKind k) {
   return k == FeatureKind::kDepthDifference   ? SplitFeatures::kDepth
          : k == FeatureKind::kNormalDirection ? SplitFeatures::kDirection
                                               : SplitFeatures::kNormal;
 }
 inline constexpr const char* split_features_name(SplitFeatures f) {
-  return f == SplitFeatures::kNormal      ? "normal"
-         : f == SplitFeatures::kDepth     ? "depth"
-         : f == SplitFeatures::kMixed     ? "mixed"
-         : f == SplitFeatures::kDirection ? "direction"
-                                          : "unknown";
+  return f == SplitFeatures::kNormal           ? "normal"
+         : f == SplitFeatures::kDepth          ? "depth"
+         : f == SplitFeatures::kMixed          ? "mixed"
+         : f == SplitFeatures::kDirection      ? "direction"
+         : f == SplitFeatures::kDirectionDepth ? "direction-depth"
+                                               : "unknown";
 }
 
 inline constexpr float kNormalMiss = 2.0f;

@@ -71,7 +71,7 @@ struct ForestTrainParams {
   // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md).
   float offset_grid = kOffsetGridMm;
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
-  float mixed_depth_fraction = 0.5f;  // SplitFeatures::kMixed: share of depth candidates
+  float mixed_depth_fraction = 0.5f;  // kMixed, kDirectionDepth: share of depth candidates
   int max_split_samples = 2048;       // split search on at most this many random node samples
   float sample_fraction = 1.0f;       // per tree, a random subset of this fraction of samples
   float leaf_bandwidth = 15.0f;       // mm, Gaussian sigma of the leaf mean shift
@@ -130,7 +130,9 @@ bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 // context unusable for the feature kind, wrong target count, non-finite targets).
 // With SplitFeatures::kMixed each candidate split is a depth difference with probability
 // params.mixed_depth_fraction, else a normal difference; the contexts must allow both. With
-// SplitFeatures::kDirection every split is a normal direction (features.h).
+// SplitFeatures::kDirection every split is a normal direction (features.h); with
+// kDirectionDepth each candidate is a depth difference with probability
+// params.mixed_depth_fraction, else a normal direction.
 Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
                     const ForestTrainParams& params, const ForestProgress& progress = {},
                     ForestTrainStats* stats = nullptr);
