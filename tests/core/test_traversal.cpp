@@ -119,34 +119,48 @@ void build_comb(HandForest& f, const std::vector<std::uint32_t>& kind, int i) {
   f.nodes[b].link |= static_cast<std::uint32_t>(f.nodes.size() - 1 - b);
 }
 
+// A 64 x 48 scene: depths d0 + span * U(0, 1) with a share of holes, random unit normals
+// facing the camera (the same share zero), a mask (mask_share of the pixels usable; 1: all,
+// without drawing), and its probe texels.
+struct RandomScene {
+  Intrinsics K;
+  std::vector<float> depth, normals, texels;
+  std::vector<std::uint8_t> mask;
+  FeatureContext ctx;
+  RandomScene(std::mt19937& g, float holes, float d0, float span, float mask_share) {
+    K.width = 64;
+    K.height = 48;
+    K.fx = K.fy = 60.f;
+    K.cx = 31.5f;
+    K.cy = 23.5f;
+    const std::size_t px = 64 * 48;
+    std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
+    depth.resize(px);
+    normals.resize(3 * px);
+    texels.resize(4 * px);
+    mask.assign(px, 1);
+    for (std::size_t i = 0; i < px; ++i) {
+      depth[i] = u01(g) < holes ? 0.f : d0 + span * u01(g);
+      Eigen::Vector3f n(sym(g), sym(g), -1.f - u01(g));
+      n = u01(g) < holes ? Eigen::Vector3f::Zero() : Eigen::Vector3f(n.normalized());
+      for (int c = 0; c < 3; ++c) normals[3 * i + c] = n[c];
+      if (mask_share < 1.f) mask[i] = u01(g) < mask_share ? 1 : 0;
+    }
+    ctx = FeatureContext::full(DepthView{depth.data(), K}, normals.data(), mask.data());
+    fill_probe_texels(ctx, texels.data());
+    ctx.texels = texels.data();
+  }
+};
+
 }  // namespace
 
 TEST_CASE("traversal: every backend's lock-step traversal gives evaluate_tree's leaves",
           "[core][traversal]") {
   INFO("SIMD traversal backend: " << simd_traversal_name());
-  // A 64 x 48 scene: depths 250-650 mm with holes, random unit normals (some zero), a mask.
-  Intrinsics K;
-  K.width = 64;
-  K.height = 48;
-  K.fx = K.fy = 60.f;
-  K.cx = 31.5f;
-  K.cy = 23.5f;
-  const std::size_t px = 64 * 48;
   std::mt19937 g(21);
   std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
-  std::vector<float> depth(px), normals(3 * px), texels(4 * px);
-  std::vector<std::uint8_t> mask(px);
-  for (std::size_t i = 0; i < px; ++i) {
-    depth[i] = u01(g) < 0.1f ? 0.f : 250.f + 400.f * u01(g);
-    Eigen::Vector3f n(sym(g), sym(g), -1.f - u01(g));
-    n = u01(g) < 0.1f ? Eigen::Vector3f::Zero() : Eigen::Vector3f(n.normalized());
-    for (int c = 0; c < 3; ++c) normals[3 * i + c] = n[c];
-    mask[i] = u01(g) < 0.85f ? 1 : 0;
-  }
-  const DepthView dv{depth.data(), K};
-  FeatureContext ctx = FeatureContext::full(dv, normals.data(), mask.data());
-  fill_probe_texels(ctx, texels.data());
-  ctx.texels = texels.data();
+  const RandomScene scene(g, 0.1f, 250.f, 400.f, 0.85f);  // depths 250-650 mm
+  const FeatureContext& ctx = scene.ctx;
   // Points in front of the camera with random frames, and a few a few mm from it (probes go
   // behind the camera).
   std::vector<Eigen::Vector3f> p;
@@ -183,28 +197,11 @@ TEST_CASE("traversal: every backend's lock-step traversal gives evaluate_tree's 
 TEST_CASE("traversal: every backend computes each feature kind's value bit for bit",
           "[core][traversal]") {
   INFO("SIMD traversal backend: " << simd_traversal_name());
-  Intrinsics K;
-  K.width = 64;
-  K.height = 48;
-  K.fx = K.fy = 60.f;
-  K.cx = 31.5f;
-  K.cy = 23.5f;
-  const std::size_t px = 64 * 48;
   std::mt19937 g(33);
   std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
-  std::uniform_int_distribution<int> q(-1500, 1500);  // steps of 0.01 mm: within 15 mm
-  std::vector<float> depth(px), normals(3 * px), texels(4 * px);
-  std::vector<std::uint8_t> mask(px, 1);
-  for (std::size_t i = 0; i < px; ++i) {
-    depth[i] = u01(g) < 0.05f ? 0.f : 300.f + 40.f * u01(g);
-    Eigen::Vector3f n(sym(g), sym(g), -1.f - u01(g));
-    n = u01(g) < 0.05f ? Eigen::Vector3f::Zero() : Eigen::Vector3f(n.normalized());
-    for (int c = 0; c < 3; ++c) normals[3 * i + c] = n[c];
-  }
-  FeatureContext ctx =
-      FeatureContext::full(DepthView{depth.data(), K}, normals.data(), mask.data());
-  fill_probe_texels(ctx, texels.data());
-  ctx.texels = texels.data();
+  std::uniform_int_distribution<int> q(-1500, 1500);    // steps of 0.01 mm: within 15 mm
+  const RandomScene scene(g, 0.05f, 300.f, 40.f, 1.f);  // depths 300-340 mm, no mask
+  const FeatureContext& ctx = scene.ctx;
   int reached = 0, values = 0, misses = 0;
   for (int pt = 0; pt < 12; ++pt) {
     const Eigen::Vector3f p(sym(g) * 40.f, sym(g) * 30.f, 310.f + 20.f * u01(g));

@@ -345,6 +345,21 @@ Vector3f predict(const palmtree::ForestView& fv, const palmtree::train::ForestTr
   return acc / w;
 }
 
+// Joint k's target (offset) of sample i.
+Vector3f target(const palmtree::train::ForestTrainSet& set, std::size_t i, int k) {
+  const float* t = set.targets.data() + 6 * i + 3 * k;
+  return Vector3f(t[0], t[1], t[2]);
+}
+
+// Nodes of a forest splitting on kind k; with no kind given, all split nodes.
+int count_splits(const palmtree::train::Forest& f, const FeatureKind* k = nullptr) {
+  int c = 0;
+  for (const palmtree::ForestNode& n : f.nodes)
+    c += !n.is_leaf() && (k == nullptr || n.kind == static_cast<std::uint8_t>(*k));
+  return c;
+}
+int count_splits(const palmtree::train::Forest& f, FeatureKind k) { return count_splits(f, &k); }
+
 }  // namespace
 
 TEST_CASE("a forest beats the constant-mean baseline on held-out data", "[fcrf][forest]") {
@@ -376,10 +391,6 @@ TEST_CASE("a forest beats the constant-mean baseline on held-out data", "[fcrf][
   CHECK(last_total == 3 * train.set.size());
   CHECK(st.depth_reached <= 12);
 
-  const auto target = [](const palmtree::train::ForestTrainSet& set, std::size_t i, int k) {
-    const float* t = set.targets.data() + 6 * i + 3 * k;
-    return Vector3f(t[0], t[1], t[2]);
-  };
   for (int k = 0; k < 2; ++k) {
     Vector3f mean = Vector3f::Zero();
     for (std::size_t i = 0; i < train.set.size(); ++i) mean += target(train.set, i, k);
@@ -551,15 +562,10 @@ TEST_CASE("mixed forests split on both kinds, as their fraction says", "[fcrf][f
   P.candidate_features = 40;
   P.seed = 5;
   P.num_threads = 2;
-  const auto count = [](const palmtree::train::Forest& f, FeatureKind k) {
-    int c = 0;
-    for (const palmtree::ForestNode& n : f.nodes) c += n.kind == static_cast<std::uint8_t>(k);
-    return c;
-  };
   const auto mixed = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
   REQUIRE(mixed.view().validate());
-  const int nn = count(mixed, FeatureKind::kNormalDifference);
-  const int nd = count(mixed, FeatureKind::kDepthDifference);
+  const int nn = count_splits(mixed, FeatureKind::kNormalDifference);
+  const int nd = count_splits(mixed, FeatureKind::kDepthDifference);
   INFO("normal splits " << nn << ", depth splits " << nd);
   CHECK(nn > 0);
   CHECK(nd > 0);
@@ -570,12 +576,12 @@ TEST_CASE("mixed forests split on both kinds, as their fraction says", "[fcrf][f
   // The fraction decides the kinds: 0 -> normal differences only, 1 -> depth differences only.
   P.mixed_depth_fraction = 0.0f;
   const auto only_n = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
-  CHECK(count(only_n, FeatureKind::kDepthDifference) == 0);
-  CHECK(count(only_n, FeatureKind::kNormalDifference) > 0);
+  CHECK(count_splits(only_n, FeatureKind::kDepthDifference) == 0);
+  CHECK(count_splits(only_n, FeatureKind::kNormalDifference) > 0);
   P.mixed_depth_fraction = 1.0f;
   const auto only_d = palmtree::train::train_forest(d.set, SplitFeatures::kMixed, P);
-  CHECK(count(only_d, FeatureKind::kNormalDifference) == 0);
-  CHECK(count(only_d, FeatureKind::kDepthDifference) > 0);
+  CHECK(count_splits(only_d, FeatureKind::kNormalDifference) == 0);
+  CHECK(count_splits(only_d, FeatureKind::kDepthDifference) > 0);
   // Leaves reached through the runtime view equal the training-side evaluation for every sample:
   // the runtime dispatches each node on its own kind.
   const palmtree::ForestView fv = mixed.view();
@@ -622,14 +628,9 @@ TEST_CASE("normal direction forests split on that kind only and beat the constan
   const auto forest = palmtree::train::train_forest(train.set, SplitFeatures::kDirection, P);
   const palmtree::ForestView fv = forest.view();
   REQUIRE(fv.validate());
-  int splits = 0, direction = 0;
-  for (const palmtree::ForestNode& n : forest.nodes) {
-    if (n.is_leaf()) continue;
-    ++splits;
-    direction += n.kind == static_cast<std::uint8_t>(FeatureKind::kNormalDirection);
-  }
+  const int splits = count_splits(forest);
   CHECK(splits > 20);
-  CHECK(direction == splits);
+  CHECK(count_splits(forest, FeatureKind::kNormalDirection) == splits);
   // Deterministic whatever the thread count.
   P.num_threads = 1;
   CHECK(palmtree::train::train_forest(train.set, SplitFeatures::kDirection, P).serialize() ==
@@ -637,16 +638,11 @@ TEST_CASE("normal direction forests split on that kind only and beat the constan
   // The finger tip from held-out frames: better than the training targets' mean.
   double err_forest = 0, err_base = 0;
   Vector3f mean = Vector3f::Zero();
-  for (std::size_t i = 0; i < train.set.size(); ++i) {
-    const float* t = train.set.targets.data() + 6 * i + 3;
-    mean += Vector3f(t[0], t[1], t[2]);
-  }
+  for (std::size_t i = 0; i < train.set.size(); ++i) mean += target(train.set, i, 1);
   mean /= static_cast<float>(train.set.size());
   for (std::size_t i = 0; i < test.set.size(); ++i) {
-    const float* t = test.set.targets.data() + 6 * i + 3;
-    const Vector3f target(t[0], t[1], t[2]);
-    err_forest += (predict(fv, test.set, i, 1) - target).norm();
-    err_base += (mean - target).norm();
+    err_forest += (predict(fv, test.set, i, 1) - target(test.set, i, 1)).norm();
+    err_base += (mean - target(test.set, i, 1)).norm();
   }
   std::printf("toy regression, finger tip, normal direction forest %.1f mm, constant mean %.1f\n",
               err_forest / test.set.size(), err_base / test.set.size());
@@ -662,13 +658,9 @@ TEST_CASE("normal direction forests split on that kind only and beat the constan
   P.num_threads = 2;
   const auto dd = palmtree::train::train_forest(train.set, SplitFeatures::kDirectionDepth, P);
   REQUIRE(dd.view().validate());
-  int dd_dir = 0, dd_depth = 0, dd_splits = 0;
-  for (const palmtree::ForestNode& n : dd.nodes) {
-    if (n.is_leaf()) continue;
-    ++dd_splits;
-    dd_dir += n.kind == static_cast<std::uint8_t>(FeatureKind::kNormalDirection);
-    dd_depth += n.kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference);
-  }
+  const int dd_dir = count_splits(dd, FeatureKind::kNormalDirection);
+  const int dd_depth = count_splits(dd, FeatureKind::kDepthDifference);
+  const int dd_splits = count_splits(dd);
   CHECK(dd_dir > 0);
   CHECK(dd_depth > 0);
   CHECK(dd_dir + dd_depth == dd_splits);
