@@ -258,8 +258,8 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
   // each voting into its own buffers; concatenated in part order the votes are exactly the
   // serial stage's (point order, then tree order), so the mean shifts see the same input.
   const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
-  const int sel = select_points(pts, n, PointFilter::kInterior, wrist, m.mcp_s.radius_mm, budget,
-                                sc.indices.data());
+  const int sel = select_points(pts, n, PointFilter::kInterior, wrist,
+                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data());
   const int* idx = sc.indices.data();
   const int parts = parts_;
   auto vote_part = [&](int part, int) {
@@ -270,7 +270,9 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
     // Each part fills its own range [lo, hi) of the scratch point and frame arrays.
     Eigen::Vector3f* pp = sc.p.data() + lo;
     Eigen::Matrix3f* RR = sc.R.data() + lo;
-    cast_votes(f, ctx, pp, RR, 1, mcp_frames(pts, idx, lo, hi, wrist, pp, RR), b);
+    const int k = mcp_frames(pts, idx, lo, hi, wrist, pp, RR);
+    scale_points(pp, k, ctx.scale);
+    cast_votes(f, ctx, pp, RR, 1, k, b);
   };
   for_each_task(pool_, parts, vote_part);
   for (int k = 0; k < kMcpJoints; ++k) {
@@ -284,9 +286,10 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
       dst.dropped += src.dropped + (src.count - room);
     }
   }
+  unscale_votes(sc.buffers.data(), kMcpJoints, ctx.scale);
   auto shift_joint = [&](int k, int) {
     MeanShiftParams mp;
-    mp.bandwidth = m.mcp_s.bandwidth_mm;
+    mp.bandwidth = m.mcp_s.bandwidth_mm * ctx.scale;
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);
     out[k].pos = r.mode;
@@ -296,7 +299,7 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
   for_each_task(pool_, kMcpJoints, shift_joint);
 }
 
-void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
+void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoint* pts, int n,
                           JointEstimate wrist, bool parallel, Joints& joints,
                           std::array<float, kNumJoints>& confidence, float* stage_us,
                           FingerTally* tally) {
@@ -306,11 +309,13 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint
 
   auto t0 = Clock::now();
   JointEstimate mcp[kMcpJoints];
-  run_mcp(lane, ctx, pts, n, wrist.pos, parallel, mcp);
+  run_mcp(lane, ctx0, pts, n, wrist.pos, parallel, mcp);
   stage_us[kStageMcp] += micros_since(t0);
 
   t0 = Clock::now();
   PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  const FeatureContext hctx = palm_context(m, ctx0, palm);
+  const FeatureContext& ctx = hctx;
   if (m.has_refine() && parallel && pool_.size() > 1) {
     // The six refinement forests are independent given the palm: one task each, as the fingers.
     JointEstimate refined[6];
@@ -377,11 +382,12 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
     return;
   }
   const PoseModelView& m = *m_;
-  const FeatureContext ctx = lane.prep.context(lane.view);
+  FeatureContext ctx = lane.prep.context(lane.view);
   const HandPoint* pts = lane.prep.points();
   const int n = lane.prep.num_points();
 
   auto t0 = Clock::now();
+  ctx.scale = hand_scale(m, ctx, pts, n, lane.scratch);
   JointEstimate wrist, alt;
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
   if (!wrist.valid) {

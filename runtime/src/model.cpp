@@ -361,6 +361,11 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
         return false;
   }
 
+  v.scale_norm = m->scale_norm();
+  if (!map(m->scale(), &v.scale, "scale", -1, 1, v.scale_norm)) return false;
+  if (!v.scale_norm && !v.scale.empty())
+    return fail("model field scale: a hand-scale forest without scale_norm");
+
   const auto* nt = m->normal_tree();
   if (v.normal_method == NormalMethod::kTree) {
     if (nt == nullptr || nt->size() == 0)

@@ -18,11 +18,11 @@ bool forest_ok(const StageForest& f, std::uint32_t joints) { return f.validate(j
 
 bool finite3(const Eigen::Vector3f& v) { return v.allFinite(); }
 
-// Mean-shifts the votes of each joint of the forest.
-void shift_votes(const StageForest& f, const StageSettings& s, StageScratch& sc,
+// Mean-shifts the votes of each joint of the forest (bandwidth in units of the hand's scale).
+void shift_votes(const StageForest& f, const StageSettings& s, float scale, StageScratch& sc,
                  JointEstimate* out) {
   MeanShiftParams mp;
-  mp.bandwidth = s.bandwidth_mm;
+  mp.bandwidth = s.bandwidth_mm * scale;
   for (std::uint32_t k = 0; k < f.num_joints(); ++k) {
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);
@@ -37,6 +37,17 @@ void clear_votes(StageScratch& sc, std::uint32_t joints) {
 }
 
 }  // namespace
+
+void scale_points(Eigen::Vector3f* p, int n, float scale) {
+  if (scale == 1.f) return;
+  for (int i = 0; i < n; ++i) p[i] = scaled_point(p[i], scale);
+}
+
+void unscale_votes(VoteBuffer* buffers, std::uint32_t joints, float scale) {
+  if (scale == 1.f) return;
+  for (std::uint32_t k = 0; k < joints; ++k)
+    for (int i = 0; i < buffers[k].count; ++i) buffers[k].data[i].pos *= scale;
+}
 
 void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Vector3f* p,
                 const Eigen::Matrix3f* R, int r_stride, int n, VoteBuffer* buffers) {
@@ -67,13 +78,14 @@ std::uint32_t PoseModelView::max_trees() const {
         {t, pip[k].num_trees(), dip[k].num_trees(), tip[k].num_trees(), finger[k].num_trees()});
   for (const StageForest& f : refine) t = std::max(t, f.num_trees());
   for (const StageForest& f : tip_refine) t = std::max(t, f.num_trees());
-  return t;
+  return std::max(t, scale.num_trees());
 }
 
 int PoseModelView::max_points() const {
   return std::max({wrist_s.max_points, mcp_s.max_points, pip_s.max_points, dip_s.max_points,
                    tip_s.max_points, finger_s.max_points,
-                   has_refine() || has_tip_refine() ? refine_s.max_points : 1, 1});
+                   has_refine() || has_tip_refine() ? refine_s.max_points : 1,
+                   scale_norm ? kScalePoints : 1, 1});
 }
 
 bool PoseModelView::validate() const {
@@ -83,6 +95,7 @@ bool PoseModelView::validate() const {
     if (has_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
   for (const StageForest& f : tip_refine)  // and all five fingertip forests or none
     if (has_tip_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
+  if (scale_norm ? !forest_ok(scale, 1) : !scale.empty()) return false;
   for (int k = 0; k < kNumFingers; ++k) {
     if (finger_mode == FingerMode::kProgressive) {
       if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
@@ -140,6 +153,7 @@ void StageScratch::reserve(int joints, int capacity, int max_points) {
     buffers[k] = VoteBuffer(votes.data() + static_cast<std::size_t>(k) * capacity, capacity);
   indices.assign(static_cast<std::size_t>(max_points), 0);
   p.assign(static_cast<std::size_t>(max_points), Eigen::Vector3f::Zero());
+  values.assign(static_cast<std::size_t>(max_points), 0.f);
   R.assign(static_cast<std::size_t>(max_points), Eigen::Matrix3f::Identity());
 }
 
@@ -180,8 +194,10 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
   clear_votes(sc, f.num_joints());
   const int k =
       collect_frames(pts, sc.indices.data(), 0, m, wrist_point_frame, sc.p.data(), sc.R.data());
+  scale_points(sc.p.data(), k, ctx.scale);
   cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
-  shift_votes(f, s, sc, out);
+  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
+  shift_votes(f, s, ctx.scale, sc, out);
   return m;
 }
 
@@ -189,12 +205,14 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& sc,
                   JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
-  const int m =
-      select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm, budget, sc.indices.data());
+  const int m = select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm * ctx.scale,
+                              budget, sc.indices.data());
   clear_votes(sc, f.num_joints());
   const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
+  scale_points(sc.p.data(), k, ctx.scale);
   cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
-  shift_votes(f, s, sc, out);
+  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
+  shift_votes(f, s, ctx.scale, sc, out);
   return m;
 }
 
@@ -202,12 +220,14 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
                            const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
-  const int m =
-      select_points(pts, n, PointFilter::kAll, centre, s.radius_mm, budget, sc.indices.data());
+  const int m = select_points(pts, n, PointFilter::kAll, centre, s.radius_mm * ctx.scale, budget,
+                              sc.indices.data());
   clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) sc.p[i] = pts[sc.indices[i]].p;
+  scale_points(sc.p.data(), m, ctx.scale);
   cast_votes(f, ctx, sc.p.data(), &R, 0, m, sc.buffers.data());
-  shift_votes(f, s, sc, out);
+  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
+  shift_votes(f, s, ctx.scale, sc, out);
   return m;
 }
 
@@ -262,7 +282,9 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const Jo
     w[k + 1] = mcp[k].valid ? std::max(mcp[k].confidence, 0.05f) : 0.f;
   }
   RigidFit fit = fit_rigid(src, dst, w, 6, true);
-  if (fit.valid && (fit.s < 0.8f || fit.s > 1.25f)) {
+  const float s_lo = m.scale_norm ? kHandScaleMin : 0.8f,
+              s_hi = m.scale_norm ? kHandScaleMax : 1.25f;
+  if (fit.valid && (fit.s < s_lo || fit.s > s_hi)) {
     // Implausible scale: keep the rotation of a rigid fit and the template's own size.
     fit = fit_rigid(src, dst, w, 6, false);
   }
@@ -280,6 +302,45 @@ PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist, const Jo
   out.scale = fit.s;
   out.rms = fit.rms;
   return out;
+}
+
+FeatureContext palm_context(const PoseModelView& m, const FeatureContext& ctx,
+                            const PalmPose& palm) {
+  FeatureContext c = ctx;
+  if (m.scale_norm) c.scale = palm.frame.valid ? palm.scale : 1.f;
+  return c;
+}
+
+float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                 StageScratch& sc) {
+  if (!m.scale_norm || m.scale.empty()) return 1.f;
+  FeatureContext c = ctx;
+  c.scale = 1.f;
+  const int budget = std::min(
+      {kScalePoints, static_cast<int>(sc.indices.size()), static_cast<int>(sc.values.size())});
+  const int sel = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
+                                sc.indices.data());
+  const int k =
+      collect_frames(pts, sc.indices.data(), 0, sel, wrist_point_frame, sc.p.data(), sc.R.data());
+  int got = 0;
+  for (int i = 0; i < k; ++i) {
+    // One point at a time, so that every vote in the buffer is this point's.
+    VoteBuffer& b = sc.buffers[0];
+    b.clear();
+    cast_votes(m.scale, c, &sc.p[i], &sc.R[i], 1, 1, &b);
+    float sw = 0.f, sx = 0.f;
+    for (int j = 0; j < b.count; ++j) {
+      const Vote& v = b.data[j];
+      if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
+      sw += v.weight;
+      sx += v.weight * sc.R[i].col(0).dot(v.pos - sc.p[i]);
+    }
+    if (sw > 0.f && std::isfinite(sx)) sc.values[got++] = sx / (sw * kScaleUnit);
+  }
+  if (got == 0) return 1.f;
+  float* mid = sc.values.data() + got / 2;
+  std::nth_element(sc.values.data(), mid, sc.values.data() + got);
+  return std::clamp(*mid, kHandScaleMin, kHandScaleMax);
 }
 
 RefineInput refine_input(const PoseModelView& m, const PalmPose& palm, int j) {
@@ -460,9 +521,9 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
   const Eigen::Vector3f z_palm = palm.frame.R.col(2);
   auto t0 = Clock::now();
   const Eigen::Matrix3f R_pip = pip_frame(palm.frame.R, m.finger_angle[k]).R;
-  const Eigen::Vector3f pip =
-      constrain_pip(m, k, palm, mcp,
-                    pip_est.valid ? pip_est.pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][0]));
+  const Eigen::Vector3f pip = constrain_pip(
+      m, k, palm, mcp,
+      pip_est.valid ? pip_est.pos : Eigen::Vector3f(mcp + ctx.scale * (R_pip * m.fallback[k][0])));
   ch.j[0] = pip;
   ch.c[0] = pip_est.valid ? pip_est.confidence : 0.f;
   stage_us[0] += micros_since(t0);
@@ -473,7 +534,7 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
   run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
   ch.moved += keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
   const Eigen::Vector3f dip =
-      est[0].valid ? est[0].pos : Eigen::Vector3f(pip + R_dip * m.fallback[k][1]);
+      est[0].valid ? est[0].pos : Eigen::Vector3f(pip + ctx.scale * (R_dip * m.fallback[k][1]));
   ch.j[1] = dip;
   ch.c[1] = est[0].valid ? est[0].confidence : 0.f;
   stage_us[1] += micros_since(t0);
@@ -482,7 +543,8 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
   const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
   run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
   ch.moved += keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
-  ch.j[2] = est[0].valid ? est[0].pos : Eigen::Vector3f(dip + R_tip * m.fallback[k][2]);
+  ch.j[2] =
+      est[0].valid ? est[0].pos : Eigen::Vector3f(dip + ctx.scale * (R_tip * m.fallback[k][2]));
   ch.c[2] = est[0].valid ? est[0].confidence : 0.f;
   stage_us[2] += micros_since(t0);
   return ch;
@@ -503,7 +565,8 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       run_shared_frame_stage(m.finger[k], ctx, pts, n, mcp, R_pip, m.finger_s, sc, est);
       for (int l = 0; l < 3; ++l) {
         const int j = finger_joint(k, l + 1);
-        joints[j] = est[l].valid ? est[l].pos : Eigen::Vector3f(mcp + R_pip * m.fallback[k][l]);
+        joints[j] = est[l].valid ? est[l].pos
+                                 : Eigen::Vector3f(mcp + ctx.scale * (R_pip * m.fallback[k][l]));
         confidence[j] = est[l].valid ? est[l].confidence : 0.f;
       }
       joints[j_pip] = constrain_pip(m, k, palm, mcp, joints[j_pip]);
@@ -709,7 +772,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
     return r;
   }
   const PoseModelView& m = *m_;
-  const FeatureContext ctx = prep_.context(depth);
+  FeatureContext ctx = prep_.context(depth);
   const HandPoint* pts = prep_.points();
   const int n = prep_.num_points();
 
@@ -718,6 +781,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   if (given != nullptr) {
     wrist = {(*given)[kWrist], 1.f, true};
   } else {
+    ctx.scale = hand_scale(m, ctx, pts, n, scratch_);
     run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
     if (!wrist.valid) {
       wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
@@ -770,8 +834,9 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
 
   t0 = Clock::now();
   PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  const FeatureContext hctx = palm_context(m, ctx, palm);
   if (m.has_refine() && given == nullptr) {
-    palm = refine_palm(m, ctx, pts, n, palm, scratch_, wrist, mcp);
+    palm = refine_palm(m, hctx, pts, n, palm, scratch_, wrist, mcp);
     joints[kWrist] = wrist.pos;
     confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
   }
@@ -781,8 +846,8 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
   }
   stage_us[kStagePalm] += micros_since(t0);
 
-  run_finger_stages(m, ctx, pts, n, palm, scratch_, joints, confidence.data(), &stage_us[kStagePip],
-                    tally);
+  run_finger_stages(m, hctx, pts, n, palm, scratch_, joints, confidence.data(),
+                    &stage_us[kStagePip], tally);
 }
 
 }  // namespace palmtree

@@ -251,6 +251,8 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
     one(m.refine[j], refine_[j], view_.refine[j], "refine" + std::to_string(j));
   for (int k = 0; k < 5; ++k)
     one(m.tip_refine[k], tip_refine_[k], view_.tip_refine[k], "tip_refine" + std::to_string(k));
+  one(m.scale, scale_, view_.scale, "scale");
+  view_.scale_norm = m.scale_norm;
 }
 
 namespace {
@@ -313,6 +315,8 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
     for (int k = 0; k < 5; ++k) tips.push_back(write_forest(b, flat.tip_refine(k)));
     tiprefinev = b.CreateVector(tips);
   }
+  flatbuffers::Offset<fb::Forest> scalef = 0;  // only with scale normalisation (same bytes)
+  if (flat.scale() != nullptr) scalef = write_forest(b, flat.scale());
   flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
   if (!m.normal_tree.empty()) {
     b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
@@ -340,7 +344,8 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
       static_cast<std::uint8_t>(m.normal_method), static_cast<std::uint8_t>(m.finger_mode), &pca,
       &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
       wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
-      refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev);
+      refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev, m.scale_norm,
+      scalef);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

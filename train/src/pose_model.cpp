@@ -13,8 +13,10 @@ constexpr char kMagic[4] = {'P', 'T', 'P', 'M'};
 // Version 2 (14 Dec 2026) adds the palm refinement: refine_settings after finger_settings and
 // six refine forests after the finger forests. Version 3 (17 Dec 2026) adds the fingertip
 // refinement: five tip_refine forests after those. Version 1 files load with no refinement,
-// version 2 files with no fingertip refinement.
-constexpr std::uint32_t kVersion = 3;
+// version 2 files with no fingertip refinement. Version 4 (23 Dec 2026) adds scale
+// normalisation: u8 scale_norm (1) and the hand-scale forest after the tip_refine forests; a
+// model without it is still written as version 3 (the same bytes as before).
+constexpr std::uint32_t kVersion = 4;
 constexpr std::size_t kHeader = 20;  // magic, version, u64 length, u32 crc
 constexpr std::uint32_t kMaxBlob = 1u << 30;
 
@@ -135,13 +137,14 @@ std::size_t PoseModel::total_nodes() const {
     n += pip[k].nodes.size() + dip[k].nodes.size() + tip[k].nodes.size() + finger[k].nodes.size();
   for (const Forest& f : refine) n += f.nodes.size();
   for (const Forest& f : tip_refine) n += f.nodes.size();
+  n += scale.nodes.size();
   return n;
 }
 
 std::vector<std::uint8_t> PoseModel::serialize() const {
   Writer w;
   w.raw(kMagic, 4);
-  w.u32(kVersion);
+  w.u32(scale_norm ? 4u : 3u);
   w.raw("\0\0\0\0\0\0\0\0", 8);  // length, patched below
   w.u32(0);                      // crc, patched below
   w.u8(static_cast<std::uint8_t>(feature));
@@ -174,6 +177,10 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
   }
   for (const Forest& f : refine) write_forest(w, f);
   for (const Forest& f : tip_refine) write_forest(w, f);
+  if (scale_norm) {
+    w.u8(1);
+    write_forest(w, scale);
+  }
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
   const std::uint64_t len = w.out.size();
@@ -248,6 +255,11 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
     for (Forest& f : m.refine) f = read_forest(r, name, "refine_forest");
   if (version >= 3)
     for (Forest& f : m.tip_refine) f = read_forest(r, name, "tip_refine_forest");
+  if (version >= 4) {
+    if (r.u8("scale_norm") != 1) r.fail("scale_norm", "not 1 in a version 4 file");
+    m.scale_norm = true;
+    m.scale = read_forest(r, name, "scale_forest");
+  }
   m.normal_tree = r.blob("normal_tree");
   const auto info = r.blob("info");
   m.info.assign(info.begin(), info.end());
@@ -306,6 +318,8 @@ PoseModelView PoseModel::view() const {
   for (int k = 0; k < 5; ++k)
     if (p.tip_refine[k].num_trees()) v.tip_refine[k] = p.tip_refine[k].view();
   v.refine_s = p.refine_s;
+  v.scale_norm = p.scale_norm;
+  if (p.scale.num_trees()) v.scale = p.scale.view();
   return v;
 }
 

@@ -312,18 +312,74 @@ PoseModel Trainer::run() {
         " frames");
     return set;
   };
+  // A sample in units of the hand's scale `sc` (1: millimetres): the point as the runtime's
+  // stages scale it (scaled_point), its offsets divided by sc.
   auto push = [](Pending& p, const HandPoint& h, const Eigen::Matrix3f& R,
-                 std::initializer_list<Eigen::Vector3f> joints) {
+                 std::initializer_list<Eigen::Vector3f> joints, float sc) {
     ForestSample s;
-    s.p = h.p;
+    s.p = scaled_point(h.p, sc);
     s.R = R;
     p.s.push_back(s);
+    const float inv = 1.f / sc;
     for (const Eigen::Vector3f& j : joints) {
-      const Eigen::Vector3f o = R.transpose() * (j - h.p);
+      const Eigen::Vector3f o = (R.transpose() * (j - h.p)) * inv;
       p.targets.insert(p.targets.end(), {o.x(), o.y(), o.z()});
     }
   };
   const bool est = cfg_.use_estimated_parents;
+  // The context of frame i at hand scale sc (FeatureContext::scale).
+  auto ctx_at = [&](std::size_t i, float sc) {
+    FeatureContext c = frames_[i].context();
+    c.scale = sc;
+    return c;
+  };
+
+  // --- hand scale (scale normalisation) ---
+  // hscale: the hand-scale forest's estimate (the wrist and MCP stages' unit); pscale: the
+  // palm fit's scale (the unit of the stages after it). Both 1 without scale normalisation.
+  std::vector<float> hscale(F, 1.f), pscale(F, 1.f);
+  m_.scale_norm = cfg_.scale_norm;
+  if (cfg_.scale_norm) {
+    std::vector<float> gscale(F, 1.f);
+    for (std::size_t i = 0; i < F; ++i) {
+      Eigen::Vector3f src[6], dst[6];
+      float w[6];
+      for (int j = 0; j < 6; ++j) {
+        src[j] = m_.palm_template[static_cast<std::size_t>(j)];
+        dst[j] = frames_[i].gt[j == 0 ? kWrist : finger_joint(j - 1, 0)];
+        w[j] = 1.f;
+      }
+      const RigidFit fit = fit_rigid(src, dst, w, 6, true);
+      gscale[i] = fit.valid ? std::clamp(fit.s, kHandScaleMin, kHandScaleMax) : 1.f;
+    }
+    ForestTrainSet set = build(
+        "scale", 1, 400,
+        [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+          std::vector<int> idx;
+          sample_points(pts, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, cfg_.wrist_samples,
+                        rng, idx);
+          for (int j : idx) {
+            const LocalFrame fr = wrist_point_frame(pts[j]);
+            if (fr.valid)
+              push(p, pts[j], fr.R, {pts[j].p + fr.R.col(0) * (kScaleUnit * gscale[i])}, 1.f);
+          }
+        });
+    m_.scale = train_stage("scale", set, 400);
+    const PoseModelView v = view();
+    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+      frames_[i].points(pts_buf[t]);
+      hscale[i] = hand_scale(v, frames_[i].context(), pts_buf[t].data(),
+                             static_cast<int>(pts_buf[t].size()), scratch[t]);
+    });
+    double err = 0, spread = 0;
+    for (std::size_t i = 0; i < F; ++i) {
+      err += std::abs(hscale[i] - gscale[i]);
+      spread += std::abs(gscale[i] - 1.f);
+    }
+    info_["train_error"]["scale"] = err / static_cast<double>(F);
+    say("scale: mean error on the training frames " + std::to_string(err / F) +
+        " (the ground truth's mean distance from 1: " + std::to_string(spread / F) + ")");
+  }
 
   // --- wrist ---
   {
@@ -335,7 +391,7 @@ PoseModel Trainer::run() {
                         rng, idx);
           for (int j : idx) {
             const LocalFrame fr = wrist_point_frame(pts[j]);
-            if (fr.valid) push(p, pts[j], fr.R, {frames_[i].gt[kWrist]});
+            if (fr.valid) push(p, pts[j], fr.R, {frames_[i].gt[kWrist]}, hscale[i]);
           }
         });
     m_.wrist = train_stage("wrist", set, 1);
@@ -346,7 +402,7 @@ PoseModel Trainer::run() {
     parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
       frames_[i].points(pts_buf[t]);
       JointEstimate e;
-      run_wrist_stage(v.wrist, frames_[i].context(), pts_buf[t].data(),
+      run_wrist_stage(v.wrist, ctx_at(i, hscale[i]), pts_buf[t].data(),
                       static_cast<int>(pts_buf[t].size()), v.wrist_s, scratch[t], &e);
       wrist[i] = est && e.valid ? e.pos : frames_[i].gt[kWrist];
     });
@@ -362,14 +418,15 @@ PoseModel Trainer::run() {
         "mcp", 5, 2,
         [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
           std::vector<int> idx;
-          sample_points(pts, PointFilter::kInterior, wrist[i], m_.mcp_s.radius_mm, cfg_.mcp_samples,
-                        rng, idx);
+          sample_points(pts, PointFilter::kInterior, wrist[i], m_.mcp_s.radius_mm * hscale[i],
+                        cfg_.mcp_samples, rng, idx);
           const Joints& g = frames_[i].gt;
           for (int j : idx) {
             const LocalFrame fr = mcp_point_frame(pts[j], wrist[i]);
             if (fr.valid)
               push(p, pts[j], fr.R,
-                   {g[kIndexMcp], g[kMiddleMcp], g[kRingMcp], g[kLittleMcp], g[kThumbMcp]});
+                   {g[kIndexMcp], g[kMiddleMcp], g[kRingMcp], g[kLittleMcp], g[kThumbMcp]},
+                   hscale[i]);
           }
         });
     m_.mcp = train_stage("mcp", set, 2);
@@ -391,12 +448,13 @@ PoseModel Trainer::run() {
     parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
       frames_[i].points(pts_buf[t]);
       JointEstimate* e = mcp_est[i].data();
-      run_mcp_stage(v.mcp, frames_[i].context(), pts_buf[t].data(),
+      run_mcp_stage(v.mcp, ctx_at(i, hscale[i]), pts_buf[t].data(),
                     static_cast<int>(pts_buf[t].size()), wrist[i], v.mcp_s, scratch[t], e);
       if (!est) {
         for (int k = 0; k < 5; ++k) e[k] = {frames_[i].gt[finger_joint(k, 0)], 1.f, true};
       }
       palm[i] = fit_palm(v, wrist[i], e);
+      pscale[i] = palm_context(v, frames_[i].context(), palm[i]).scale;
     });
     palm_error("mcp", "mcp (palm fit)");
   }
@@ -417,9 +475,9 @@ PoseModel Trainer::run() {
           [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
             const RefineInput in = refine_input(statics_view, palm[i], j);
             std::vector<int> idx;
-            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm,
+            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm * pscale[i],
                           cfg_.finger_samples, rng, idx);
-            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[target]});
+            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[target]}, pscale[i]);
           });
       m_.refine[j] = train_stage(name, set, 200 + j);
     }
@@ -429,7 +487,7 @@ PoseModel Trainer::run() {
       JointEstimate w{wrist[i], 1.f, true};
       std::array<JointEstimate, 5> e = mcp_est[i];
       const PalmPose refined =
-          refine_palm(v, frames_[i].context(), pts_buf[t].data(),
+          refine_palm(v, ctx_at(i, pscale[i]), pts_buf[t].data(),
                       static_cast<int>(pts_buf[t].size()), palm[i], scratch[t], w, e.data());
       if (est) palm[i] = refined;
     });
@@ -455,20 +513,21 @@ PoseModel Trainer::run() {
           name, 3, 100 + k,
           [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
             std::vector<int> idx;
-            sample_points(pts, PointFilter::kAll, cur[i][k][0], m_.finger_s.radius_mm,
+            sample_points(pts, PointFilter::kAll, cur[i][k][0], m_.finger_s.radius_mm * pscale[i],
                           cfg_.finger_samples, rng, idx);
             const Eigen::Matrix3f R = stage_frame(i, k, 1);
             const Joints& g = frames_[i].gt;
             for (int j : idx)
               push(p, pts[j], R,
-                   {g[finger_joint(k, 1)], g[finger_joint(k, 2)], g[finger_joint(k, 3)]});
+                   {g[finger_joint(k, 1)], g[finger_joint(k, 2)], g[finger_joint(k, 3)]},
+                   pscale[i]);
           });
       m_.finger[k] = train_stage(name, set, 100 + k);
       for (int l = 0; l < 3; ++l) {
         Eigen::Vector3f mean = Eigen::Vector3f::Zero();
         for (std::size_t i = 0; i < F; ++i)
           mean += stage_frame(i, k, 1).transpose() *
-                  (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]);
+                  (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]) / pscale[i];
         m_.fallback[k][l] = mean / static_cast<float>(F);
       }
       // Its estimates on the training frames, which only the fingertip refinement uses.
@@ -478,12 +537,13 @@ PoseModel Trainer::run() {
         frames_[i].points(pts_buf[t]);
         const Eigen::Matrix3f R = stage_frame(i, k, 1);
         JointEstimate e[3];
-        run_shared_frame_stage(v.finger[k], frames_[i].context(), pts_buf[t].data(),
+        run_shared_frame_stage(v.finger[k], ctx_at(i, pscale[i]), pts_buf[t].data(),
                                static_cast<int>(pts_buf[t].size()), cur[i][k][0], R, v.finger_s,
                                scratch[t], e);
         for (int l = 0; l < 3; ++l) {
           const Eigen::Vector3f pos =
-              e[l].valid ? e[l].pos : Eigen::Vector3f(cur[i][k][0] + R * m_.fallback[k][l]);
+              e[l].valid ? e[l].pos
+                         : Eigen::Vector3f(cur[i][k][0] + pscale[i] * (R * m_.fallback[k][l]));
           cur[i][k][l + 1] = est ? pos : frames_[i].gt[finger_joint(k, l + 1)];
         }
       });
@@ -497,15 +557,16 @@ PoseModel Trainer::run() {
           name, 1, 10 * k + level + 10,
           [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
             std::vector<int> idx;
-            sample_points(pts, PointFilter::kAll, cur[i][k][level - 1], s.radius_mm,
+            sample_points(pts, PointFilter::kAll, cur[i][k][level - 1], s.radius_mm * pscale[i],
                           cfg_.finger_samples, rng, idx);
             const Eigen::Matrix3f R = stage_frame(i, k, level);
-            for (int j : idx) push(p, pts[j], R, {frames_[i].gt[jt]});
+            for (int j : idx) push(p, pts[j], R, {frames_[i].gt[jt]}, pscale[i]);
           });
       Forest f = train_stage(name, set, 10 * k + level + 10);
       Eigen::Vector3f mean = Eigen::Vector3f::Zero();
       for (std::size_t i = 0; i < F; ++i)
-        mean += stage_frame(i, k, level).transpose() * (frames_[i].gt[jt] - cur[i][k][level - 1]);
+        mean += stage_frame(i, k, level).transpose() * (frames_[i].gt[jt] - cur[i][k][level - 1]) /
+                pscale[i];
       m_.fallback[k][level - 1] = mean / static_cast<float>(F);
       (level == 1 ? m_.pip : level == 2 ? m_.dip : m_.tip)[k] = std::move(f);
       // This stage's own estimates on the training frames become the next stage's parents.
@@ -517,11 +578,13 @@ PoseModel Trainer::run() {
         frames_[i].points(pts_buf[t]);
         const Eigen::Matrix3f R = stage_frame(i, k, level);
         JointEstimate e;
-        run_shared_frame_stage(fv, frames_[i].context(), pts_buf[t].data(),
+        run_shared_frame_stage(fv, ctx_at(i, pscale[i]), pts_buf[t].data(),
                                static_cast<int>(pts_buf[t].size()), cur[i][k][level - 1], R, s,
                                scratch[t], &e);
-        Eigen::Vector3f pos =
-            e.valid ? e.pos : Eigen::Vector3f(cur[i][k][level - 1] + R * m_.fallback[k][level - 1]);
+        Eigen::Vector3f pos = e.valid
+                                  ? e.pos
+                                  : Eigen::Vector3f(cur[i][k][level - 1] +
+                                                    pscale[i] * (R * m_.fallback[k][level - 1]));
         if (level == 1) pos = constrain_pip(v, k, palm[i], cur[i][k][0], pos);
         cur[i][k][level] = est ? pos : frames_[i].gt[jt];
         std::lock_guard<std::mutex> l(mu);
@@ -545,9 +608,9 @@ PoseModel Trainer::run() {
           [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
             const RefineInput in = tip_input(i, k);
             std::vector<int> idx;
-            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm,
+            sample_points(pts, PointFilter::kAll, in.centre, m_.refine_s.radius_mm * pscale[i],
                           cfg_.finger_samples, rng, idx);
-            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[jt]});
+            for (int q : idx) push(p, pts[q], in.R, {frames_[i].gt[jt]}, pscale[i]);
           });
       m_.tip_refine[k] = train_stage(name, set, 300 + k);
       const ForestView fv = m_.tip_refine[k].view();
@@ -557,7 +620,7 @@ PoseModel Trainer::run() {
         frames_[i].points(pts_buf[t]);
         const RefineInput in = tip_input(i, k);
         JointEstimate e;
-        run_shared_frame_stage(fv, frames_[i].context(), pts_buf[t].data(),
+        run_shared_frame_stage(fv, ctx_at(i, pscale[i]), pts_buf[t].data(),
                                static_cast<int>(pts_buf[t].size()), in.centre, in.R, m_.refine_s,
                                scratch[t], &e);
         const Eigen::Vector3f pos = e.valid ? e.pos : in.centre;
@@ -576,6 +639,7 @@ PoseModel Trainer::run() {
   info_["max_depth"] = cfg_.forest.max_depth;
   info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole ? "whole" : "progressive";
   info_["seed"] = cfg_.seed;
+  info_["scale_norm"] = cfg_.scale_norm;
   m_.info = info_.dump();
   return std::move(m_);
 }

@@ -22,7 +22,7 @@ struct TrainArgs {
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
                                 train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
-  bool quiet = false, no_refine = false, tip_refine = false;
+  bool quiet = false, no_refine = false, tip_refine = false, scale_norm = false;
 };
 
 int run_train(const TrainArgs& a) {
@@ -56,6 +56,7 @@ int run_train(const TrainArgs& a) {
   cfg.finger_samples = a.finger_samples;
   cfg.refine_palm = !a.no_refine;
   cfg.refine_tips = a.tip_refine;
+  cfg.scale_norm = a.scale_norm;
   cfg.work_dir = a.work_dir;
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
@@ -124,6 +125,9 @@ Registrar reg_train(
       sub.add_flag(
           "--tip-refine", a->tip_refine,
           "Add the fingertip refinement stage (each TIP regressed again near its estimate)");
+      sub.add_flag("--scale-norm", a->scale_norm,
+                   "Scale normalisation: a hand-scale forest, then every stage in units of the "
+                   "hand's scale (docs/pipeline.md)");
       sub.add_option("--threads", a->threads, "Training threads");
       sub.add_option("--dist-min", a->dist_min,
                      "Synthetic: nearest hand distance (mm, default 200)");

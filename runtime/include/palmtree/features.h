@@ -86,6 +86,12 @@ struct FeatureContext {
   // set, flat_forest.h's batch traversal reads them (one 16-byte load per probe, SIMD lanes);
   // the single-point functions here ignore them. Both give the same values.
   const float* texels = nullptr;
+  // The hand's scale, for the stages of a scale-normalised model (PoseModelView::scale_norm;
+  // 1 otherwise). The features ignore it: pipeline.h's stage functions divide their input
+  // points by it before the forests probe and vote, and multiply the votes back. A point p / s
+  // projects to the pixel of p, so a probe offset delta from p / s reads the pixel that
+  // s * delta from p reads: offsets and votes are in units of the hand's scale.
+  float scale = 1.0f;
 
   // The whole image of a DepthView (crop = full image).
   static FeatureContext full(const DepthView& d, const float* normals,

@@ -181,7 +181,14 @@ struct PoseModelView {
   // refine_s.
   std::array<StageForest, 5> tip_refine;
   StageSettings refine_s{96, 10.f, 30.f};
-  WristRetry wrist_retry{};    // runtime setting (see WristRetry), not read from the model file
+  // Scale normalisation (added 23 Dec 2026; false in older files): every stage works in units
+  // of the hand's scale (FeatureContext::scale), the ratio of the hand's palm to the palm
+  // template's. The wrist and MCP stages run at hand_scale()'s estimate, the refinement and the
+  // fingers at their palm fit's scale; training normalises the wrist and MCP samples by the
+  // ground truth's palm scale and the later stages by the fit's, as the runtime sees them.
+  bool scale_norm = false;
+  StageForest scale;         // the hand-scale forest (hand_scale), 1 joint; required by scale_norm
+  WristRetry wrist_retry{};  // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
@@ -207,8 +214,18 @@ struct StageScratch {
   Buffer<int> indices;
   Buffer<Eigen::Vector3f> p;  // the selected points and their frames (max_points each)
   Buffer<Eigen::Matrix3f> R;
+  Buffer<float> values;  // max_points: hand_scale's per-point scales
   void reserve(int joints, int capacity, int max_points);
 };
+
+// Scale normalisation (FeatureContext::scale): a point in units of the hand's scale, the
+// points p[0..n) in place (nothing when scale is 1), and the votes of `joints` buffers back to
+// millimetres. The trainer normalises its samples with the same scaled_point.
+inline Eigen::Vector3f scaled_point(const Eigen::Vector3f& p, float scale) {
+  return p * (1.f / scale);
+}
+void scale_points(Eigen::Vector3f* p, int n, float scale);
+void unscale_votes(VoteBuffer* buffers, std::uint32_t joints, float scale);
 
 // The votes of n points (p[i], frame R[i * r_stride]; r_stride 0: one shared frame) into
 // buffers (one per joint of f): flat forests go through add_votes_batch (lock-step, SIMD over
@@ -286,6 +303,23 @@ struct PalmPose {
 };
 PalmPose fit_palm(const PoseModelView& m, const Eigen::Vector3f& wrist,
                   const JointEstimate* mcp /*5*/);
+// The fit's scale bounds of a scale-normalised model (PoseModelView::scale_norm): hands of
+// 0.7-1.4 times the template's size (about 130-260 mm); other models keep 0.8-1.25.
+inline constexpr float kHandScaleMin = 0.7f, kHandScaleMax = 1.4f;
+
+// The hand's scale for a scale-normalised model (1 without m.scale_norm): the hand-scale
+// forest (m.scale) on up to kScalePoints silhouette points, each in its wrist frame (eq. 9),
+// votes for kScaleUnit times the scale along its frame's x; the median of the points'
+// weighted means, clamped to [kHandScaleMin, kHandScaleMax] (1 when no point votes). The
+// wrist and MCP stages then run at it (FeatureContext::scale). Never allocates.
+inline constexpr int kScalePoints = 128;
+inline constexpr float kScaleUnit = 100.f;  // the forest's vote: (kScaleUnit * scale, 0, 0)
+float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
+                 StageScratch& scratch);
+// The context of the stages after the palm fit (the refinement and the fingers): ctx at the
+// fit's scale for a scale-normalised model, ctx itself otherwise.
+FeatureContext palm_context(const PoseModelView& m, const FeatureContext& ctx,
+                            const PalmPose& palm);
 
 // Palm refinement (PoseModelView::refine; call only when m.has_refine()): runs the six refine
 // forests from `palm` (wrist near palm.wrist in the palm frame, MCP k near palm.mcp[k] in

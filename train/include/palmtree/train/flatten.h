@@ -130,6 +130,7 @@ class FlatPoseModel {
   const FlatForest* tip_refine(int k) const {
     return nonempty(tip_refine_[static_cast<std::size_t>(k)]);
   }
+  const FlatForest* scale() const { return nonempty(scale_); }
 
  private:
   static const FlatForest* nonempty(const FlatForest& f) {
@@ -139,7 +140,8 @@ class FlatPoseModel {
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
   std::array<FlatForest, 6> refine_;
   std::array<FlatForest, 5> tip_refine_;
-  std::array<FlatForestView, 33> views_{};
+  FlatForest scale_;
+  std::array<FlatForestView, 34> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };

@@ -34,6 +34,9 @@ struct PoseModel {
   std::array<Forest, 6> refine;      // palm refinement (PoseModelView::refine); all empty: none
   std::array<Forest, 5> tip_refine;  // fingertip refinement (PoseModelView::tip_refine); ditto
   StageSettings refine_s{96, 10.f, 30.f};
+  // Scale normalisation (PoseModelView::scale_norm) and its hand-scale forest (1 joint).
+  bool scale_norm = false;
+  Forest scale;
   std::vector<std::uint8_t> normal_tree;  // .ptn image when normal_method == kTree
   std::string info;                       // training summary (JSON text)
 
@@ -83,6 +86,11 @@ struct PoseTrainConfig {
   // trained on the TIP estimates of the training frames, finger_samples points per frame each.
   // Off by default: on 5k frames it gained 0.1 mm for 5 more forests (docs/pipeline.md).
   bool refine_tips = false;
+  // Scale normalisation (PoseModelView::scale_norm): a hand-scale forest first, regressing the
+  // palm scale of the ground truth (the template fitted to it) from silhouette points; the
+  // wrist and MCP samples then in units of its estimate, the later stages' in units of their
+  // palm fit's scale, as the runtime runs them (docs/pipeline.md).
+  bool scale_norm = false;
   int threads = 2;
   std::uint64_t seed = 1;
   std::string work_dir;  // per-stage checkpoints (resume); empty: none
