@@ -50,11 +50,7 @@ struct RuntimeSwitches {
   bool no_wrist_retry = false;
   bool no_finger_check = false;
   bool no_second_pip = false;
-  bool scale_norm = false;
   void add_flags(CLI::App& sub) {
-    sub.add_flag("--scale-norm", scale_norm,
-                 "Run the stages in units of the hand's scale even when the model was trained "
-                 "without it (docs/pipeline.md)");
     sub.add_flag("--no-wrist-retry", no_wrist_retry,
                  "Never try the second wrist hypothesis (one chain of stages per frame)");
     sub.add_flag("--no-finger-check", no_finger_check,
@@ -67,7 +63,6 @@ struct RuntimeSwitches {
     if (no_wrist_retry) view.wrist_retry.enabled = false;
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
-    if (scale_norm) view.scale_norm = true;
   }
 };
 
