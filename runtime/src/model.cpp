@@ -365,6 +365,9 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
   if (!map(m->scale(), &v.scale, "scale", -1, 1, v.scale_norm)) return false;
   if (!v.scale_norm && !v.scale.empty())
     return fail("model field scale: a hand-scale forest without scale_norm");
+  if (!map(m->hand_class(), &v.hand_class, "hand_class", -1, 1, false)) return false;
+  if (!v.hand_class.only_kind(FeatureKind::kDepthDifference))
+    return fail("model field hand_class: a split that is not a depth difference");
 
   const auto* nt = m->normal_tree();
   if (v.normal_method == NormalMethod::kTree) {

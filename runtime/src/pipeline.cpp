@@ -59,6 +59,18 @@ void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Ve
     add_votes(f.tree, ctx, p[i], R[static_cast<std::size_t>(i) * r_stride], buffers);
 }
 
+bool StageForest::only_kind(FeatureKind kind) const {
+  const auto k = static_cast<std::uint32_t>(kind);
+  if (flat != nullptr) {
+    for (std::uint32_t i = 0; i < flat->num_nodes; ++i)
+      if (!flat->nodes[i].is_leaf() && flat->nodes[i].kind() != k) return false;
+    return true;
+  }
+  for (std::uint32_t i = 0; i < tree.num_nodes; ++i)
+    if (!tree.nodes[i].is_leaf() && tree.nodes[i].kind != k) return false;
+  return true;
+}
+
 std::uint32_t StageForest::num_trees() const {
   return flat != nullptr ? flat->num_trees : tree.num_trees;
 }
@@ -78,7 +90,7 @@ std::uint32_t PoseModelView::max_trees() const {
         {t, pip[k].num_trees(), dip[k].num_trees(), tip[k].num_trees(), finger[k].num_trees()});
   for (const StageForest& f : refine) t = std::max(t, f.num_trees());
   for (const StageForest& f : tip_refine) t = std::max(t, f.num_trees());
-  return std::max(t, scale.num_trees());
+  return std::max({t, scale.num_trees(), hand_class.num_trees()});
 }
 
 int PoseModelView::max_points() const {
@@ -96,6 +108,11 @@ bool PoseModelView::validate() const {
   for (const StageForest& f : tip_refine)  // and all five fingertip forests or none
     if (has_tip_refine() ? !forest_ok(f, 1) : !f.empty()) return false;
   if (scale_norm ? !forest_ok(scale, 1) : !scale.empty()) return false;
+  // The hand classifier reads depth only (FramePrep runs it before the normals exist).
+  if (has_hand_class() &&
+      (!forest_ok(hand_class, 1) || !hand_class.only_kind(FeatureKind::kDepthDifference)))
+    return false;
+  if (!(hand_check.points >= 1 && hand_check.points <= (1 << 16))) return false;
   for (int k = 0; k < kNumFingers; ++k) {
     if (finger_mode == FingerMode::kProgressive) {
       if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
@@ -668,13 +685,56 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
   texel_px_.assign(px, 0);
   num_texels_ = 0;
   points_.resize(px);
+  if (m.has_hand_class()) {
+    alt_mask_.assign(px, 0);
+    class_votes_.assign(static_cast<std::size_t>(m.hand_class.num_trees()), Vote{});
+  }
   return true;
+}
+
+float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
+                            const SegmentResult& seg) {
+  if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found)
+    return -1.f;
+  const int w = depth.width();
+  const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
+  const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
+  const Eigen::Matrix3f I = Eigen::Matrix3f::Identity();
+  VoteBuffer buf(class_votes_.data(), static_cast<int>(class_votes_.size()));
+  double sum = 0;
+  int scored = 0, seen = 0;
+  for (int v = seg.v_min; v <= seg.v_max; ++v)
+    for (int u = seg.u_min; u <= seg.u_max; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      if (!mask[i] || (seen++ % stride) != 0) continue;
+      const float z = depth.depth[i];
+      if (!(z > 0.f) || !std::isfinite(z)) continue;
+      const Eigen::Vector3f p =
+          depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      buf.clear();
+      cast_votes(m_->hand_class, ctx, &p, &I, 0, 1, &buf);
+      float pw = 0.f, n = 0.f;
+      for (int j = 0; j < buf.count; ++j) {
+        const Vote& vt = buf.data[j];
+        if (!(vt.weight >= 0.f && vt.weight <= 1.f) || !vt.pos.allFinite()) continue;
+        const bool hand = vt.pos.x() - p.x() > 0.5f * kHandClassUnit;
+        pw += hand ? vt.weight : 1.f - vt.weight;
+        n += 1.f;
+      }
+      if (n > 0.f) {
+        sum += pw / n;
+        ++scored;
+      }
+    }
+  return scored > 0 ? static_cast<float>(sum / scored) : -1.f;
 }
 
 bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
   num_points_ = 0;
   seg_ = SegmentResult{};
   seg_us_ = normals_us_ = 0;
+  hand_score_ = -1.f;
+  end_flipped_ = no_hand_ = false;
   if (m_ == nullptr || depth.depth == nullptr || depth.width() <= 0 || depth.height() <= 0 ||
       depth.width() > max_w_ || depth.height() > max_h_)
     return false;
@@ -692,6 +752,24 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
     seg_.found = true;
   } else {
     seg_ = segmenter_.run(depth, mask_.data());
+    if (seg_.found && m_->has_hand_class() && m_->hand_check.enabled) {
+      const HandCheck& hc = m_->hand_check;
+      hand_score_ = score_hand(depth, mask_.data(), seg_);
+      if (seg_.trimmed && hand_score_ < hc.flip_below) {
+        const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true);
+        const float s = score_hand(depth, alt_mask_.data(), other);
+        if (other.found && s > hand_score_) {
+          std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());
+          seg_ = other;
+          hand_score_ = s;
+          end_flipped_ = true;
+        }
+      }
+      if (hand_score_ >= 0.f && hand_score_ < hc.no_hand_below) {
+        no_hand_ = true;
+        seg_.found = false;
+      }
+    }
   }
   seg_us_ = micros_since(t0);
   if (!seg_.found) return false;

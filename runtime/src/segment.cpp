@@ -86,7 +86,7 @@ bool Segmenter::init(void* scratch, std::size_t bytes, int max_width, int max_he
   return true;
 }
 
-SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
+SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool flip_end) {
   SegmentResult res;
   const int w = view.width();
   const int h = view.height();
@@ -254,6 +254,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out) {
         const double mz_hi = n_hi > 0 ? z_hi / n_hi : 0.0;
         arm_hi = mz_hi >= mz_lo;
       }
+      if (flip_end) arm_hi = !arm_hi;
       if (arm_hi) {
         t_keep_hi = t_lo + P.hand_length;
         tip_axis = -a;

@@ -252,6 +252,7 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
   for (int k = 0; k < 5; ++k)
     one(m.tip_refine[k], tip_refine_[k], view_.tip_refine[k], "tip_refine" + std::to_string(k));
   one(m.scale, scale_, view_.scale, "scale");
+  one(m.hand_class, hand_class_, view_.hand_class, "hand_class");
   view_.scale_norm = m.scale_norm;
 }
 
@@ -317,6 +318,8 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
   }
   flatbuffers::Offset<fb::Forest> scalef = 0;  // only with scale normalisation (same bytes)
   if (flat.scale() != nullptr) scalef = write_forest(b, flat.scale());
+  flatbuffers::Offset<fb::Forest> classf = 0;
+  if (flat.hand_class() != nullptr) classf = write_forest(b, flat.hand_class());
   flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
   if (!m.normal_tree.empty()) {
     b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
@@ -345,7 +348,7 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
       &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
       wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
       refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev, m.scale_norm,
-      scalef);
+      scalef, classf);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

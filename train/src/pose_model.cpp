@@ -13,9 +13,10 @@ constexpr char kMagic[4] = {'P', 'T', 'P', 'M'};
 // Version 2 (14 Dec 2026) adds the palm refinement: refine_settings after finger_settings and
 // six refine forests after the finger forests. Version 3 (17 Dec 2026) adds the fingertip
 // refinement: five tip_refine forests after those. Version 1 files load with no refinement,
-// version 2 files with no fingertip refinement. Version 4 (23 Dec 2026) adds scale
-// normalisation: u8 scale_norm (1) and the hand-scale forest after the tip_refine forests; a
-// model without it is still written as version 3 (the same bytes as before).
+// version 2 files with no fingertip refinement. Version 4 (23 Dec 2026) adds, after the
+// tip_refine forests, u8 extras (bit 0: scale normalisation, bit 1: the hand classifier, at
+// least one set), then the hand-scale forest (bit 0) and the hand classifier forest (bit 1); a
+// model with neither is still written as version 3 (the same bytes as before).
 constexpr std::uint32_t kVersion = 4;
 constexpr std::size_t kHeader = 20;  // magic, version, u64 length, u32 crc
 constexpr std::uint32_t kMaxBlob = 1u << 30;
@@ -137,14 +138,16 @@ std::size_t PoseModel::total_nodes() const {
     n += pip[k].nodes.size() + dip[k].nodes.size() + tip[k].nodes.size() + finger[k].nodes.size();
   for (const Forest& f : refine) n += f.nodes.size();
   for (const Forest& f : tip_refine) n += f.nodes.size();
-  n += scale.nodes.size();
+  n += scale.nodes.size() + hand_class.nodes.size();
   return n;
 }
 
 std::vector<std::uint8_t> PoseModel::serialize() const {
   Writer w;
   w.raw(kMagic, 4);
-  w.u32(scale_norm ? 4u : 3u);
+  const std::uint8_t extras =
+      static_cast<std::uint8_t>((scale_norm ? 1u : 0u) | (hand_class.num_trees() ? 2u : 0u));
+  w.u32(extras ? 4u : 3u);
   w.raw("\0\0\0\0\0\0\0\0", 8);  // length, patched below
   w.u32(0);                      // crc, patched below
   w.u8(static_cast<std::uint8_t>(feature));
@@ -177,9 +180,10 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
   }
   for (const Forest& f : refine) write_forest(w, f);
   for (const Forest& f : tip_refine) write_forest(w, f);
-  if (scale_norm) {
-    w.u8(1);
-    write_forest(w, scale);
+  if (extras) {
+    w.u8(extras);
+    if (scale_norm) write_forest(w, scale);
+    if (hand_class.num_trees()) write_forest(w, hand_class);
   }
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
@@ -256,9 +260,11 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   if (version >= 3)
     for (Forest& f : m.tip_refine) f = read_forest(r, name, "tip_refine_forest");
   if (version >= 4) {
-    if (r.u8("scale_norm") != 1) r.fail("scale_norm", "not 1 in a version 4 file");
-    m.scale_norm = true;
-    m.scale = read_forest(r, name, "scale_forest");
+    const std::uint8_t extras = r.u8("extras");
+    if (extras == 0 || extras > 3) r.fail("extras", "not 1, 2 or 3 in a version 4 file");
+    m.scale_norm = (extras & 1u) != 0;
+    if (m.scale_norm) m.scale = read_forest(r, name, "scale_forest");
+    if (extras & 2u) m.hand_class = read_forest(r, name, "hand_class_forest");
   }
   m.normal_tree = r.blob("normal_tree");
   const auto info = r.blob("info");
@@ -320,6 +326,7 @@ PoseModelView PoseModel::view() const {
   v.refine_s = p.refine_s;
   v.scale_norm = p.scale_norm;
   if (p.scale.num_trees()) v.scale = p.scale.view();
+  if (p.hand_class.num_trees()) v.hand_class = p.hand_class.view();
   return v;
 }
 

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <mutex>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <thread>
@@ -132,7 +133,10 @@ class Trainer {
   }
   void prepare();
   void statics();
-  Forest train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt);
+  void train_hand_class();
+  // features: the stage's split features (the model's when not given).
+  Forest train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt,
+                     std::optional<SplitFeatures> features = std::nullopt);
   PoseModelView view() const;  // of the model so far (forests trained up to now)
 
   const PoseTrainConfig& cfg_;
@@ -146,6 +150,102 @@ class Trainer {
 };
 
 PoseModelView Trainer::view() const { return m_.view(); }
+
+void Trainer::train_hand_class() {
+  const auto t0 = Clock::now();
+  // Per frame: the raw depth around the untrimmed blob (with a margin for the probes) and the
+  // sampled blob pixels with their labels.
+  struct ClassFrame {
+    Intrinsics K{};
+    int u0 = 0, v0 = 0, w = 0, h = 0;
+    std::vector<float> depth;
+    std::vector<std::pair<Eigen::Vector3f, bool>> samples;
+  };
+  std::vector<ClassFrame> cf(src_.count);
+  SegmentParams sp = m_.segment;
+  sp.trim_forearm = false;
+  struct Seg {
+    std::vector<std::uint8_t> scratch, mask;
+    Segmenter s;
+    int w = 0, h = 0;
+  };
+  std::vector<Seg> segs(static_cast<std::size_t>(cfg_.threads));
+  std::atomic<std::size_t> done{0};
+  parallel_for(src_.count, cfg_.threads, [&](std::size_t i, int t) {
+    const Frame f = src_.frame(i);
+    if (progress_) progress_("hand_class frames", ++done, src_.count);
+    if (f.labels.size() != f.depth.size()) return;  // no part labels (real data)
+    Seg& sg = segs[static_cast<std::size_t>(t)];
+    if (sg.w != f.width() || sg.h != f.height()) {
+      sg.scratch.assign(Segmenter::scratch_bytes(f.width(), f.height()), 0);
+      sg.mask.assign(static_cast<std::size_t>(f.width()) * f.height(), 0);
+      if (!sg.s.init(sg.scratch.data(), sg.scratch.size(), f.width(), f.height(), sp))
+        throw Error("cannot initialise the segmentation");
+      sg.w = f.width();
+      sg.h = f.height();
+    }
+    const SegmentResult seg = sg.s.run(f.view(), sg.mask.data());
+    if (!seg.found) return;
+    ClassFrame& c = cf[i];
+    const float reach = cfg_.forest.offset_range * f.K.fx / std::max(seg.near_depth, 100.f);
+    const int margin = std::clamp(static_cast<int>(reach), 8, 160);
+    c.K = f.K;
+    c.u0 = std::max(0, seg.u_min - margin);
+    c.v0 = std::max(0, seg.v_min - margin);
+    c.w = std::min(f.width(), seg.u_max + margin + 1) - c.u0;
+    c.h = std::min(f.height(), seg.v_max + margin + 1) - c.v0;
+    c.depth.resize(static_cast<std::size_t>(c.w) * c.h);
+    for (int y = 0; y < c.h; ++y)
+      for (int x = 0; x < c.w; ++x)
+        c.depth[static_cast<std::size_t>(y) * c.w + x] =
+            f.depth[static_cast<std::size_t>(y + c.v0) * f.width() + x + c.u0];
+    std::vector<int> blob;
+    for (int y = seg.v_min; y <= seg.v_max; ++y)
+      for (int x = seg.u_min; x <= seg.u_max; ++x) {
+        const int k = y * f.width() + x;
+        if (sg.mask[static_cast<std::size_t>(k)] && f.depth[static_cast<std::size_t>(k)] > 0.f)
+          blob.push_back(k);
+      }
+    std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, 500), i));
+    const int take = std::min<int>(cfg_.class_samples, static_cast<int>(blob.size()));
+    for (int j = 0; j < take; ++j) {
+      std::uniform_int_distribution<int> d(j, static_cast<int>(blob.size()) - 1);
+      std::swap(blob[static_cast<std::size_t>(j)], blob[static_cast<std::size_t>(d(rng))]);
+      const int k = blob[static_cast<std::size_t>(j)];
+      const Eigen::Vector3f p = f.K.backproject(static_cast<float>(k % f.width()),
+                                                static_cast<float>(k / f.width()),
+                                                f.depth[static_cast<std::size_t>(k)]);
+      c.samples.emplace_back(p, part::is_hand(f.labels[static_cast<std::size_t>(k)]));
+    }
+  });
+  ForestTrainSet set;
+  set.num_joints = 1;
+  std::size_t hand = 0;
+  const Eigen::Matrix3f I = Eigen::Matrix3f::Identity();
+  for (const ClassFrame& c : cf) {
+    if (c.samples.empty()) continue;
+    FeatureContext ctx;
+    ctx.K = c.K;
+    ctx.u0 = c.u0;
+    ctx.v0 = c.v0;
+    ctx.width = c.w;
+    ctx.height = c.h;
+    ctx.depth = c.depth.data();
+    const std::uint32_t id = set.add_context(ctx);
+    for (const auto& [p, is_hand] : c.samples) {
+      const float o[3] = {is_hand ? kHandClassUnit : 0.f, 0.f, 0.f};
+      set.add_local(id, p, I, o);
+      hand += is_hand ? 1 : 0;
+    }
+  }
+  say("hand_class: " + std::to_string(set.size()) + " blob pixels (" + std::to_string(hand) +
+      " on the hand) in " +
+      std::to_string(std::chrono::duration<double>(Clock::now() - t0).count()) + " s");
+  info_["hand_class_pixels"] = set.size();
+  info_["hand_class_hand_pixels"] = hand;
+  if (set.size() == 0) throw Error("hand_class: no frame with part labels and a blob");
+  m_.hand_class = train_stage("hand_class", set, 500, SplitFeatures::kDepth);
+}
 
 void Trainer::prepare() {
   const auto t0 = Clock::now();
@@ -227,7 +327,8 @@ void Trainer::statics() {
     m_.finger_angle[k] = finger_angle(Eigen::Vector3f(dir[k].x(), dir[k].y(), 0.f));
 }
 
-Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt) {
+Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt,
+                            std::optional<SplitFeatures> features) {
   const std::string ckpt =
       cfg_.work_dir.empty() ? std::string() : cfg_.work_dir + "/" + name + ".ptfr";
   if (!ckpt.empty() && std::filesystem::exists(ckpt)) {
@@ -244,7 +345,7 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
   say(name + ": training " + std::to_string(p.num_trees) + " trees on " +
       std::to_string(set.size()) + " samples");
   Forest f = train_forest(
-      set, m_.feature, p,
+      set, features.value_or(m_.feature), p,
       [&](std::size_t d, std::size_t t) {
         if (progress_) progress_(name, d, t);
       },
@@ -274,6 +375,7 @@ PoseModel Trainer::run() {
     tree_ = std::make_unique<NormalTreeHandle>(m_.normal_tree.data(), m_.normal_tree.size(),
                                                cfg_.normal_tree_path);
   }
+  if (cfg_.hand_class) train_hand_class();
   prepare();
   statics();
   const std::size_t F = frames_.size();
@@ -640,6 +742,7 @@ PoseModel Trainer::run() {
   info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole ? "whole" : "progressive";
   info_["seed"] = cfg_.seed;
   info_["scale_norm"] = cfg_.scale_norm;
+  info_["hand_class"] = cfg_.hand_class;
   m_.info = info_.dump();
   return std::move(m_);
 }

@@ -22,7 +22,8 @@ struct TrainArgs {
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
                                 train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
-  bool quiet = false, no_refine = false, tip_refine = false, scale_norm = false;
+  bool quiet = false, no_refine = false, tip_refine = false, scale_norm = false,
+       hand_class = false;
 };
 
 int run_train(const TrainArgs& a) {
@@ -57,6 +58,7 @@ int run_train(const TrainArgs& a) {
   cfg.refine_palm = !a.no_refine;
   cfg.refine_tips = a.tip_refine;
   cfg.scale_norm = a.scale_norm;
+  cfg.hand_class = a.hand_class;
   cfg.work_dir = a.work_dir;
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
@@ -128,6 +130,10 @@ Registrar reg_train(
       sub.add_flag("--scale-norm", a->scale_norm,
                    "Scale normalisation: a hand-scale forest, then every stage in units of the "
                    "hand's scale (docs/pipeline.md)");
+      sub.add_flag("--hand-class", a->hand_class,
+                   "Learned hand localisation: a hand / not-hand pixel forest that picks the "
+                   "blob's hand end and refuses blobs without a hand (needs part labels: "
+                   "synthetic frames)");
       sub.add_option("--threads", a->threads, "Training threads");
       sub.add_option("--dist-min", a->dist_min,
                      "Synthetic: nearest hand distance (mm, default 200)");

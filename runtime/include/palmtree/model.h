@@ -58,7 +58,7 @@ class Model {
   bool fail(const char* fmt, ...) __attribute__((format(printf, 2, 3)));
 
   // wrist, mcp, then per finger pip, dip, tip, finger.
-  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 1> forests_{};
+  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 2> forests_{};
   PoseModelView view_{};
   Intrinsics intrinsics_{};
   const char* info_ = nullptr;

@@ -116,6 +116,19 @@ struct FingerTally {
   int switched = 0;
 };
 
+// The learned hand localisation's use (a runtime setting, not in the model file; see
+// PoseModelView::hand_class). FramePrep's hand score is the mean hand probability of up to
+// `points` mask pixels on an even stride. When the segmentation trimmed a forearm and the kept
+// end scores below flip_below, the blob's other end is segmented and scored too, and the
+// better one is kept; when the kept one scores below no_hand_below the frame has no hand.
+struct HandCheck {
+  bool enabled = true;
+  float flip_below = 0.5f;
+  float no_hand_below = 0.2f;
+  int points = 128;
+};
+inline constexpr float kHandClassUnit = 100.f;  // hand_class's vote for a hand pixel (x, mm)
+
 struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
 
 // A stage's forest: the training-side layout (ForestView: the trainer's forests and .ptpm
@@ -132,6 +145,8 @@ struct StageForest {
   std::uint32_t num_trees() const;
   std::uint32_t num_joints() const;
   bool empty() const { return flat == nullptr && tree.nodes == nullptr; }
+  // Every split node of its trees is of this kind (true for an empty forest).
+  bool only_kind(FeatureKind kind) const;
   // Set, validating, with `joints` joints and at least one tree.
   bool validate(std::uint32_t joints) const;
 };
@@ -184,10 +199,20 @@ struct PoseModelView {
   // Scale normalisation (added 23 Dec 2026; false in older files): every stage works in units
   // of the hand's scale (FeatureContext::scale), the ratio of the hand's palm to the palm
   // template's. The wrist and MCP stages run at hand_scale()'s estimate, the refinement and the
-  // fingers at their palm fit's scale; training normalises the wrist and MCP samples by the
-  // ground truth's palm scale and the later stages by the fit's, as the runtime sees them.
+  // fingers at their palm fit's scale; training normalises every stage's samples by the same
+  // estimates on its frames, as the runtime sees them (the hand-scale forest itself learns the
+  // ground truth's palm scale).
   bool scale_norm = false;
-  StageForest scale;         // the hand-scale forest (hand_scale), 1 joint; required by scale_norm
+  StageForest scale;  // the hand-scale forest (hand_scale), 1 joint; required by scale_norm
+  // Learned hand localisation (optional, added 23 Dec 2026): a per-pixel hand / not-hand
+  // forest on depth differences in the camera's axes (Shotton et al.), 1 joint whose vote's x
+  // is kHandClassUnit for a hand pixel and 0 for any other (forearm, sleeve, body, table,
+  // wall): a leaf's weight is the share of its class. FramePrep scores the segmented hand with
+  // it, keeps the blob's other end when that scores better, and reports no hand when neither
+  // does (HandCheck).
+  StageForest hand_class;
+  bool has_hand_class() const { return !hand_class.empty(); }
+  HandCheck hand_check{};    // runtime setting (see HandCheck), not read from the model file
   WristRetry wrist_retry{};  // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
@@ -424,6 +449,15 @@ class FramePrep {
   FeatureContext context(const DepthView& depth) const;
   float segment_us() const { return seg_us_; }
   float normals_us() const { return normals_us_; }
+  // The learned hand localisation on the last frame (PoseModelView::hand_class): the kept
+  // mask's hand score (-1 without the forest or HandCheck), whether the blob's other end was
+  // kept, and whether the frame was refused as no hand.
+  float hand_score() const { return hand_score_; }
+  bool end_flipped() const { return end_flipped_; }
+  bool no_hand() const { return no_hand_; }
+  // The mean hand probability (hand_class) of up to `points` pixels of `mask` (the mask's
+  // pixels in [u_min, u_max] x [v_min, v_max] of `seg`, on an even stride); -1 when none votes.
+  float score_hand(const DepthView& depth, const std::uint8_t* mask, const SegmentResult& seg);
 
  private:
   const PoseModelView* m_ = nullptr;
@@ -441,6 +475,10 @@ class FramePrep {
   int num_points_ = 0;
   SegmentResult seg_{};
   float seg_us_ = 0, normals_us_ = 0;
+  Buffer<std::uint8_t> alt_mask_;  // the other end's mask (with hand_class)
+  Buffer<Vote> class_votes_;       // one point's hand_class votes
+  float hand_score_ = -1.f;
+  bool end_flipped_ = false, no_hand_ = false;
 };
 
 // ---- the whole pipeline ------------------------------------------------------------------------

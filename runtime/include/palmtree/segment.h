@@ -68,7 +68,9 @@ class Segmenter {
 
   // mask_out: width * height bytes of the view. A view larger than max size, a null pointer or
   // a failed init gives found = false (and a zeroed mask when mask_out is given and fits).
-  SegmentResult run(const DepthView& depth, std::uint8_t* mask_out);
+  // flip_end: when the blob is trimmed, keep the other end than the arm-end rule chooses (the
+  // learned hand localisation's second guess, pipeline.h FramePrep).
+  SegmentResult run(const DepthView& depth, std::uint8_t* mask_out, bool flip_end = false);
 
  private:
   static constexpr int kAxisBins = 400;  // 5 mm bins over [-1000, 1000) mm

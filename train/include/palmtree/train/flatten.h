@@ -131,6 +131,7 @@ class FlatPoseModel {
     return nonempty(tip_refine_[static_cast<std::size_t>(k)]);
   }
   const FlatForest* scale() const { return nonempty(scale_); }
+  const FlatForest* hand_class() const { return nonempty(hand_class_); }
 
  private:
   static const FlatForest* nonempty(const FlatForest& f) {
@@ -140,8 +141,8 @@ class FlatPoseModel {
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
   std::array<FlatForest, 6> refine_;
   std::array<FlatForest, 5> tip_refine_;
-  FlatForest scale_;
-  std::array<FlatForestView, 34> views_{};
+  FlatForest scale_, hand_class_;
+  std::array<FlatForestView, 35> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };

@@ -37,6 +37,7 @@ struct PoseModel {
   // Scale normalisation (PoseModelView::scale_norm) and its hand-scale forest (1 joint).
   bool scale_norm = false;
   Forest scale;
+  Forest hand_class;  // the learned hand localisation (PoseModelView::hand_class); empty: none
   std::vector<std::uint8_t> normal_tree;  // .ptn image when normal_method == kTree
   std::string info;                       // training summary (JSON text)
 
@@ -91,6 +92,13 @@ struct PoseTrainConfig {
   // wrist and MCP samples then in units of its estimate, the later stages' in units of their
   // palm fit's scale, as the runtime runs them (docs/pipeline.md).
   bool scale_norm = false;
+  // Learned hand localisation (PoseModelView::hand_class): a hand / not-hand pixel forest on
+  // depth differences, trained first on class_samples pixels per frame of the segmentation's
+  // untrimmed blob (labelled by the frames' part labels, so the frames need them); the pose
+  // stages then train on the masks it chooses, as the runtime's. Frames without part labels
+  // (real datasets) are skipped by it.
+  bool hand_class = false;
+  int class_samples = 32;
   int threads = 2;
   std::uint64_t seed = 1;
   std::string work_dir;  // per-stage checkpoints (resume); empty: none
