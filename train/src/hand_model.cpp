@@ -153,6 +153,44 @@ HandShape sample_shape(Rng& rng) {
   return h;
 }
 
+void set_hand_length(HandShape& h, float length) {
+  const float forearm = h.forearm_length;
+  h.scale(length / h.hand_length());
+  h.forearm_length = forearm;
+}
+
+void randomise_proportions(HandShape& h, Rng& rng) {
+  const float length = h.hand_length();
+  const float palm_l = rng.uniform(0.88f, 1.12f), palm_w = rng.uniform(0.88f, 1.12f);
+  const float finger_thick = rng.uniform(0.8f, 1.2f), palm_thick = rng.uniform(0.8f, 1.2f);
+  for (int f = 0; f < kNumFingers; ++f) {
+    FingerShape& fs = h.fingers[f];
+    const float len = rng.uniform(0.9f, 1.1f);
+    for (auto& l : fs.length) l *= len;
+    for (int k = 0; k < 4; ++k) fs.radius[k] *= (f == kThumb && k == 0) ? palm_thick : finger_thick;
+    fs.base.x() *= palm_w;
+    fs.base.y() *= palm_l;
+  }
+  for (int i = 0; i < 4; ++i) {
+    h.palm_centre[i].x() *= palm_w;
+    h.palm_centre[i].y() *= palm_l;
+    h.palm_radius[i] *= palm_thick;
+  }
+  h.forearm_radius *= palm_thick;
+  h.forearm_half_width *= palm_w;
+  // Thumb base placement.
+  h.fingers[kThumb].base +=
+      Eigen::Vector3f(rng.uniform(-5.0f, 5.0f), rng.uniform(-5.0f, 5.0f), rng.uniform(-2.0f, 2.0f));
+  // Knuckle arc: the MCPs' y offsets (the middle MCP stays the reference on +y).
+  for (int f : {kIndex, kRing, kLittle}) {
+    const float dy = rng.uniform(-4.0f, 4.0f);
+    h.fingers[f].base.y() += dy;
+    if (f == kIndex) h.palm_centre[0].y() += dy;
+    if (f == kLittle) h.palm_centre[1].y() += dy;
+  }
+  set_hand_length(h, length);
+}
+
 // ---- Limits and poses ----------------------------------------------------------------------
 
 const JointLimits& joint_limits() {

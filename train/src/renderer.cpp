@@ -19,7 +19,7 @@ using Eigen::Vector3f;
 // ---- Prepared primitives (per-frame constants for the per-pixel tests) ---------------------
 
 // Sub-surface codes stored per pixel to recover the normal.
-enum Sub : std::uint8_t { kSphereA = 0, kSphereB = 1, kCone = 2, kFace = 3, kPlane = 4 };
+enum Sub : std::uint8_t { kSphereA = 0, kSphereB = 1, kCone = 2, kFace = 3, kPlane = 4, kEll = 5 };
 
 struct PillP {
   Vector3f c0, c1, w;
@@ -152,6 +152,60 @@ inline float hit_plane(const Plane& p, const Vector3f& d) {
   return (t > kNear && t >= p.z_min) ? t : kInf;
 }
 
+// Ellipsoid: x = c + A u, |u| <= 1 (or, with half_length h > 0, u within 1 of the segment
+// [-h, h] e_y). Minv = A^-1, G = A^-T A^-1 (normal direction G (x - c)).
+struct EllP {
+  Vector3f c;
+  Eigen::Matrix3f Minv, G;
+  float bound_sq;  // the ellipsoid lies within this squared distance of c
+  bool capsule;    // h > 0: the unit-space pill `unit`, in coordinates w = u + A^-1 c = t A^-1 d
+  PillP unit;
+};
+
+EllP prepare(const Ellipsoid& e) {
+  EllP q;
+  q.c = e.c;
+  q.Minv = e.axes.inverse();
+  q.G = q.Minv.transpose() * q.Minv;
+  // The largest semi-axis bounds |x - c| (Frobenius norm: any matrix).
+  q.bound_sq = e.axes.squaredNorm();
+  q.capsule = e.half_length > 0.0f;
+  if (q.capsule) {
+    const Vector3f w0 = q.Minv * e.c;
+    q.unit = prepare(Pill{{w0 - Vector3f(0.0f, e.half_length, 0.0f), 1.0f},
+                          {w0 + Vector3f(0.0f, e.half_length, 0.0f), 1.0f},
+                          part::kNone});
+  }
+  return q;
+}
+
+// Nearest entry of the ray (d, 1 / |d|^2 = inv_a) into the ellipsoid, solved in unit-sphere
+// coordinates centred on the foot of c on the ray (no cancellation at large depths); a capsule
+// as the pill it is in unit space, along the ray m = A^-1 d (same ray parameter).
+inline float hit_ell(const EllP& p, const Vector3f& d, float inv_a, std::uint8_t& sub) {
+  if (p.capsule) {
+    const Vector3f m = p.Minv * d;
+    const float a = m.squaredNorm();
+    return hit_pill(p.unit, m, a, 1.0f / a, sub);
+  }
+  sub = kEll;
+  const float tr = d.dot(p.c) * inv_a;
+  const Vector3f e = tr * d - p.c;
+  if (e.squaredNorm() > p.bound_sq) return kInf;
+  const Vector3f m = p.Minv * d, o = p.Minv * e;
+  const float mm = m.squaredNorm(), b = m.dot(o), cc = o.squaredNorm() - 1.0f;
+  const float disc = b * b - mm * cc;
+  if (disc < 0.0f) return kInf;
+  const float t = tr + (-b - std::sqrt(disc)) / mm;
+  return t > kNear ? t : kInf;
+}
+
+Vector3f ell_normal(const EllP& p, std::uint8_t sub, float t, const Vector3f& d) {
+  if (!p.capsule) return (p.G * (t * d - p.c)).normalized();
+  // Unit-space normal of the pill, mapped by A^-T.
+  return (p.Minv.transpose() * pill_normal(p.unit, sub, t * (p.Minv * d))).normalized();
+}
+
 // ---- Projected bounds ----------------------------------------------------------------------
 
 struct Box {
@@ -201,6 +255,22 @@ Box tri_box(const Triangle& t, const Intrinsics& K) {
   Box b{kInf, -kInf, kInf, -kInf};
   for (const auto& v : t.v) {
     if (v.z() <= kNear) return full_box(K);
+    const float u = K.fx * v.x() / v.z() + K.cx, w = K.fy * v.y() / v.z() + K.cy;
+    b.unite({u, u, w, w});
+  }
+  return b;
+}
+
+// Image extent of the ellipsoid's camera-axis-aligned bounding box (half extents: the row norms
+// of its axes).
+Box ellipsoid_box(const Ellipsoid& e, const Intrinsics& K) {
+  const Vector3f h = Vector3f(e.axes.row(0).norm(), e.axes.row(1).norm(), e.axes.row(2).norm()) +
+                     e.half_length * e.axes.col(1).cwiseAbs();
+  if (e.c.z() - h.z() <= kNear) return full_box(K);
+  Box b{kInf, -kInf, kInf, -kInf};
+  for (int i = 0; i < 8; ++i) {
+    const Vector3f v = e.c + Vector3f((i & 1) ? h.x() : -h.x(), (i & 2) ? h.y() : -h.y(),
+                                      (i & 4) ? h.z() : -h.z());
     const float u = K.fx * v.x() / v.z() + K.cx, w = K.fy * v.y() / v.z() + K.cy;
     b.unite({u, u, w, w});
   }
@@ -260,6 +330,7 @@ void Scene::append(const Scene& o) {
   pills.insert(pills.end(), o.pills.begin(), o.pills.end());
   triangles.insert(triangles.end(), o.triangles.begin(), o.triangles.end());
   planes.insert(planes.end(), o.planes.begin(), o.planes.end());
+  ellipsoids.insert(ellipsoids.end(), o.ellipsoids.begin(), o.ellipsoids.end());
 }
 
 float Scene::max_z() const {
@@ -267,11 +338,171 @@ float Scene::max_z() const {
   for (const auto& p : pills) z = std::max({z, p.a.c.z() + p.a.r, p.b.c.z() + p.b.r});
   for (const auto& t : triangles)
     for (const auto& v : t.v) z = std::max(z, v.z());
+  for (const auto& e : ellipsoids)
+    z = std::max(z, e.c.z() + e.axes.row(2).norm() + e.half_length * std::fabs(e.axes(2, 1)));
   return z;
 }
 
+namespace {
+
+// Forearm length after the cut that keeps a forearm pointing at the camera from swallowing the
+// view: its end stays no nearer than half the wrist's depth (or 60 mm).
+float forearm_cut_length(const HandShape& shape, const Eigen::Matrix3f& F,
+                         const Eigen::Isometry3f& camera_from_hand) {
+  const float r = shape.forearm_radius;
+  float L = shape.forearm_length;
+  const float z_wrist = camera_from_hand.translation().z();
+  const float dz = (camera_from_hand.linear() * (F * Vector3f(0.0f, -1.0f, 0.0f))).z();
+  const float z_floor = std::max(60.0f, 0.5f * z_wrist) + 1.2f * r;
+  if (z_wrist + L * dz < z_floor && dz < 0.0f) L = std::max(0.0f, (z_floor - z_wrist) / dz);
+  return L;
+}
+
+// Hand-local ellipsoid (centre, orthonormal frame, radii along its columns) to camera frame.
+void add_ellipsoid(Scene& s, const Eigen::Isometry3f& T, const Vector3f& c,
+                   const Eigen::Matrix3f& frame, const Vector3f& radii, std::uint8_t label) {
+  Ellipsoid e;
+  e.c = T * c;
+  e.axes = T.linear() * frame * radii.asDiagonal();
+  e.label = label;
+  s.ellipsoids.push_back(e);
+}
+
+// An elliptic cylinder with half-ellipsoid caps (an Ellipsoid with half_length) along the
+// forearm axis, spanning s0..s1 (mm from the wrist toward the elbow, caps included): section
+// half-width a, half-thickness b, caps `cap` mm long.
+void add_elliptic_arm(Scene& s, const Eigen::Isometry3f& T, const Eigen::Matrix3f& F, float s0,
+                      float s1, float a, float b, float cap, std::uint8_t label) {
+  const float len = s1 - s0;
+  if (!(len > 1.0f)) return;
+  cap = std::min(cap, 0.5f * len);
+  Ellipsoid e;
+  e.c = T * (F * Vector3f(0.0f, -0.5f * (s0 + s1), 0.0f));
+  e.axes = T.linear() * F * Vector3f(a, cap, b).asDiagonal();
+  e.half_length = (0.5f * len - cap) / cap;
+  e.label = label;
+  s.ellipsoids.push_back(e);
+}
+
+// Frame with columns (x, y, z) from a direction y and a hint for z.
+Eigen::Matrix3f frame_from(const Vector3f& y, const Vector3f& z_hint) {
+  const Vector3f yy = y.normalized();
+  const Vector3f xx = yy.cross(z_hint).normalized();
+  Eigen::Matrix3f M;
+  M.col(0) = xx;
+  M.col(1) = yy;
+  M.col(2) = xx.cross(yy);
+  return M;
+}
+
+}  // namespace
+
+std::string_view surface_name(HandSurface s) {
+  return s == HandSurface::kEllipsoid ? "ellipsoid" : "sphere";
+}
+
+Scene hand_scene_ellipsoid(const HandShape& shape, const HandPose& pose, const Eigen::Isometry3f& T,
+                           bool forearm) {
+  const Skeleton sk = forward_kinematics(shape, pose);
+  Scene s;
+  s.ellipsoids.reserve(64);
+  const Eigen::Matrix3f I = Eigen::Matrix3f::Identity();
+  for (int f = 0; f < kNumFingers; ++f) {
+    const FingerShape& fs = shape.fingers[f];
+    const bool thumb = f == kThumb;
+    for (int b = 0; b < 3; ++b) {
+      const Eigen::Matrix3f& B = sk.bone[3 * f + b];  // lateral, along, flexion (palmar)
+      const std::uint8_t label = part::finger_bone(f, b);
+      const Vector3f j0 = sk.joints[finger_joint(f, b)], j1 = sk.joints[finger_joint(f, b + 1)];
+      const float r0 = fs.radius[b], r1 = fs.radius[b + 1];
+      const float rm = thumb && b == 0 ? r1 : 0.5f * (r0 + r1);
+      // The phalanx: spans its bone, reaching half a radius into each joint (the distal one to
+      // half a tip radius past the TIP joint, where the sphere-mesh finger ends too).
+      Vector3f p0 = j0 - 0.45f * rm * B.col(1), p1 = j1 + 0.45f * rm * B.col(1);
+      if (b == 2) p1 = j1 + 0.5f * r1 * B.col(1);
+      const float half = 0.5f * (p1 - p0).norm();
+      add_ellipsoid(s, T, 0.5f * (p0 + p1), B, Vector3f(rm, half, (b == 2 ? 0.8f : 0.86f) * rm),
+                    label);
+      // The joint at the bone's start: wider than the sphere-mesh radius (a knuckle), a little
+      // flattened dorsal-palmar. Fingers' MCP joints sit in the palm (label palm there).
+      const float rj = thumb && b == 0 ? r1 : r0;
+      if (!(thumb && b == 0))
+        add_ellipsoid(s, T, j0, B, Vector3f(1.06f * rj, 1.25f * rj, 0.9f * rj), label);
+      // Knuckle bumps on the dorsal side (-flexion) of the MCP and PIP (thumb: MCP).
+      if ((!thumb && b <= 1) || (thumb && b == 1)) {
+        const Eigen::Matrix3f& P = (b == 0) ? B : sk.bone[3 * f + b - 1];
+        const Vector3f dorsal = -(B.col(2) + P.col(2)).normalized();
+        add_ellipsoid(s, T, j0 + 0.56f * rj * dorsal, frame_from(B.col(1), -dorsal),
+                      Vector3f(0.45f * rj, 0.5f * rj, 0.5f * rj), label);
+      }
+      // The nail: a thin flat ellipsoid raised on the distal phalanx's dorsal side.
+      if (b == 2) {
+        const float L = (j1 - j0).norm();
+        add_ellipsoid(s, T, j0 + 0.66f * L * B.col(1) - 0.74f * rm * B.col(2), B,
+                      Vector3f(0.6f * rm, 0.3f * L, 0.14f * rm), label);
+      }
+    }
+    if (thumb) {
+      // Thenar eminence: a large ellipsoid along the metacarpal, toward the palm and palmar.
+      const Eigen::Matrix3f& B = sk.bone[3 * f];
+      const Vector3f j0 = sk.joints[finger_joint(f, 0)], j1 = sk.joints[finger_joint(f, 1)];
+      const float r = fs.radius[0];
+      const Vector3f c = 0.55f * j0 + 0.45f * j1 + Vector3f(-0.35f * r, -0.1f * r, 0.25f * r);
+      add_ellipsoid(s, T, c, B, Vector3f(0.85f * r, 0.5f * (j1 - j0).norm() + 0.3f * r, 0.72f * r),
+                    part::finger_bone(f, 0));
+    }
+  }
+  // Palm: a rounded slab of three flattened ellipsoids (knuckle row, mid-palm, heel), in the
+  // hand's x-y plane (normal +z).
+  const auto& P = shape.palm_centre;
+  const auto& R = shape.palm_radius;
+  const Vector3f z = Vector3f::UnitZ();
+  {
+    const Vector3f c = 0.5f * (P[0] + P[1]);
+    const float rr = 0.5f * (R[0] + R[1]);
+    add_ellipsoid(s, T, c - Vector3f(0.0f, 0.15f * rr, 0.0f), frame_from(z.cross(P[0] - P[1]), z),
+                  Vector3f(0.5f * (P[0] - P[1]).norm() + 0.9f * rr, 1.2f * rr, 0.95f * rr),
+                  part::kPalm);
+  }
+  {
+    const Vector3f c = 0.25f * (P[0] + P[1] + P[2] + P[3]);
+    const float rr = 0.25f * (R[0] + R[1] + R[2] + R[3]);
+    const float breadth = 0.25f * ((P[0] - P[1]).norm() + (P[3] - P[2]).norm());
+    const float length = 0.5f * (0.5f * (P[0] + P[1]) - 0.5f * (P[2] + P[3])).norm();
+    add_ellipsoid(s, T, c, I, Vector3f(breadth + 0.8f * rr, length + 0.5f * rr, 1.0f * rr),
+                  part::kPalm);
+  }
+  {
+    const Vector3f c = 0.5f * (P[2] + P[3]);
+    const float rr = 0.5f * (R[2] + R[3]);
+    add_ellipsoid(s, T, c + Vector3f(0.0f, 0.1f * rr, 0.0f), frame_from(z.cross(P[3] - P[2]), z),
+                  Vector3f(0.5f * (P[3] - P[2]).norm() + 0.85f * rr, 1.0f * rr, 0.95f * rr),
+                  part::kPalm);
+  }
+  if (forearm) {
+    const Eigen::Matrix3f& F = sk.forearm;
+    const float L = forearm_cut_length(shape, F, T);
+    const float a = shape.forearm_half_width + shape.forearm_radius, b = shape.forearm_radius;
+    // Two sections: the wrist (its cap inside the palm's heel) and, overlapping it, the
+    // forearm proper, 8 % wider.
+    const float split = std::min(L, 60.0f);
+    add_elliptic_arm(s, T, F, -18.0f, std::min(L, split + 20.0f), a, b, 18.0f, part::kForearm);
+    if (L > split)
+      add_elliptic_arm(s, T, F, split - 20.0f, L, 1.08f * a, 1.08f * b, 30.0f, part::kForearm);
+    if (shape.sleeve_start > 0.0f && shape.sleeve_start + 20.0f < L)
+      add_elliptic_arm(s, T, F, shape.sleeve_start, L, 1.08f * a + shape.sleeve_extra,
+                       1.08f * b + shape.sleeve_extra, 25.0f, part::kForearm);
+    if (shape.band_width > 0.0f)
+      add_ellipsoid(s, T, F * Vector3f(0.0f, -shape.band_offset, 0.0f), F,
+                    Vector3f(a + 3.0f, 0.5f * shape.band_width, b + 3.0f), part::kForearm);
+  }
+  return s;
+}
+
 Scene hand_scene(const HandShape& shape, const HandPose& pose,
-                 const Eigen::Isometry3f& camera_from_hand, bool forearm) {
+                 const Eigen::Isometry3f& camera_from_hand, bool forearm, HandSurface surface) {
+  if (surface == HandSurface::kEllipsoid)
+    return hand_scene_ellipsoid(shape, pose, camera_from_hand, forearm);
   const Skeleton sk = forward_kinematics(shape, pose);
   Scene s;
   s.pills.reserve(24);
@@ -302,15 +533,29 @@ Scene hand_scene(const HandShape& shape, const HandPose& pose,
     const float hw = shape.forearm_half_width, r = shape.forearm_radius;
     // The stub ends no nearer to the camera than half the wrist's depth (or 60 mm): a forearm
     // pointing at the camera is cut short instead of swallowing the view.
-    float L = shape.forearm_length;
-    const float z_wrist = camera_from_hand.translation().z();
-    const float dz = (camera_from_hand.linear() * (F * Vector3f(0.0f, -1.0f, 0.0f))).z();
-    const float z_floor = std::max(60.0f, 0.5f * z_wrist) + 1.2f * r;
-    if (z_wrist + L * dz < z_floor && dz < 0.0f) L = std::max(0.0f, (z_floor - z_wrist) / dz);
+    const float L = forearm_cut_length(shape, F, camera_from_hand);
     for (float side : {1.0f, -1.0f}) {
       const Vector3f a = F * Vector3f(side * hw, -0.1f * r, 0.0f);
       const Vector3f b = F * Vector3f(side * hw * 1.1f, -L, 0.0f);
       s.pills.push_back({{cam(a), r}, {cam(b), r * 1.15f}, part::kForearm});
+    }
+    // Extras (none by default): a round sleeve around both bones, a wrist band.
+    const float g = 0.15f / std::max(1.0f, L);  // the pills' radius growth per mm
+    // The sleeve's rounded end reaches back to sleeve_start: its first sphere sits 0.7 of a
+    // radius beyond it.
+    const float rs = hw + r + shape.sleeve_extra;
+    const float s0 = shape.sleeve_start + 0.7f * rs;
+    if (shape.sleeve_start > 0.0f && s0 < L)
+      s.pills.push_back({{cam(F * Vector3f(0.0f, -s0, 0.0f)), rs * (1.0f + g * s0)},
+                         {cam(F * Vector3f(0.0f, -L, 0.0f)), rs * 1.15f},
+                         part::kForearm});
+    if (shape.band_width > 0.0f) {
+      const float rb = r * (1.0f + g * shape.band_offset) + 2.5f;
+      const float h = 0.5f * shape.band_width;
+      for (float side : {1.0f, -1.0f})
+        s.pills.push_back({{cam(F * Vector3f(side * hw, -shape.band_offset + h, 0.0f)), rb},
+                           {cam(F * Vector3f(side * hw * 1.02f, -shape.band_offset - h, 0.0f)), rb},
+                           part::kForearm});
     }
   }
   return s;
@@ -374,6 +619,16 @@ RayHit cast_ray(const Scene& scene, float x, float y) {
       bt = t;
       best.normal = pl.n;
       best.label = pl.label;
+    }
+  }
+  for (const Ellipsoid& e : scene.ellipsoids) {
+    const EllP q = prepare(e);
+    std::uint8_t sub = 0;
+    const float t = hit_ell(q, d, inv_a, sub);
+    if (t < bt) {
+      bt = t;
+      best.normal = ell_normal(q, sub, t, d);
+      best.label = e.label;
     }
   }
   best.hit = bt < kInf;
@@ -462,6 +717,31 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
     }
   }
 
+  // Ellipsoids last (ids after the planes), as in cast_ray: the z-buffer keeps the first of
+  // equal depths in the same order.
+  const int npl = static_cast<int>(scene.planes.size());
+  const int ne = static_cast<int>(scene.ellipsoids.size());
+  std::vector<EllP> ells(ne);
+  for (int i = 0; i < ne; ++i) {
+    ells[i] = prepare(scene.ellipsoids[i]);
+    int u0, u1, v0, v1;
+    if (!clip(ellipsoid_box(scene.ellipsoids[i], K), K, u0, u1, v0, v1)) continue;
+    const EllP& q = ells[i];
+    for (int v = v0; v <= v1; ++v) {
+      const std::size_t row = static_cast<std::size_t>(v) * W;
+      for (int u = u0; u <= u1; ++u) {
+        const Vector3f d(rx[u], ry[v], 1.0f);
+        std::uint8_t sb = 0;
+        const float t = hit_ell(q, d, 1.0f / d.squaredNorm(), sb);
+        if (t < zb[row + u]) {
+          zb[row + u] = t;
+          id[row + u] = np + nt + npl + i;
+          sub[row + u] = sb;
+        }
+      }
+    }
+  }
+
   Rng rng(noise_seed, 0x5e7507);
   for (int v = 0; v < H; ++v) {
     for (int u = 0; u < W; ++u) {
@@ -478,9 +758,12 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
       } else if (i < np + nt) {
         n = tris[i - np].n;
         label = scene.triangles[i - np].label;
-      } else {
+      } else if (i < np + nt + npl) {
         n = scene.planes[i - np - nt].n;
         label = scene.planes[i - np - nt].label;
+      } else {
+        n = ell_normal(ells[i - np - nt - npl], sub[k], t, d);
+        label = scene.ellipsoids[i - np - nt - npl].label;
       }
       float z = t;
       if (sensor.noise) {
@@ -526,8 +809,9 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
 
 Frame render(const HandShape& shape, const HandPose& pose,
              const Eigen::Isometry3f& camera_from_hand, const Intrinsics& K,
-             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter) {
-  Scene scene = hand_scene(shape, pose, camera_from_hand);
+             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter,
+             HandSurface surface) {
+  Scene scene = hand_scene(shape, pose, camera_from_hand, true, surface);
   if (clutter) scene.append(*clutter);
   Frame fr = render_scene(scene, K, sensor, noise_seed);
   const Joints local = joints_local(shape, pose);
@@ -549,7 +833,12 @@ Scene make_clutter(Rng& rng, const Scene& hand, const Intrinsics& K) {
     ymax = std::max({ymax, p.a.c.y() + p.a.r, p.b.c.y() + p.b.r});
     centre += 0.5f * (p.a.c + p.b.c);
   }
-  centre /= static_cast<float>(std::max<std::size_t>(1, hand.pills.size()));
+  for (const auto& e : hand.ellipsoids) {
+    ymax = std::max(ymax, e.c.y() + e.axes.row(1).norm() + e.half_length * std::fabs(e.axes(1, 1)));
+    centre += e.c;
+  }
+  centre /=
+      static_cast<float>(std::max<std::size_t>(1, hand.pills.size() + hand.ellipsoids.size()));
   const float zlim = hand.max_z() + rng.uniform(60.0f, 200.0f);
   bool wall = rng.chance(0.8f), table = rng.chance(0.5f), body = rng.chance(0.6f);
   if (!wall && !table && !body) wall = true;
@@ -626,12 +915,81 @@ SynthGenerator::SynthGenerator(SynthConfig cfg, std::uint64_t seed) : cfg_(cfg),
   if (!(cfg_.sigma_scale_min >= 0.0f) || !(cfg_.sigma_scale_max >= cfg_.sigma_scale_min) ||
       !(cfg_.sigma_scale_max <= 100.0f))
     throw Error("SynthGenerator: invalid sigma_scale range (need 0 <= min <= max <= 100)");
+  if (!(cfg_.hand_length_min > 50.0f) || !(cfg_.hand_length_max >= cfg_.hand_length_min) ||
+      !(cfg_.hand_length_max <= 400.0f))
+    throw Error("SynthGenerator: invalid hand length range (need 50 < min <= max <= 400 mm)");
+  if (!(cfg_.forearm_min >= 0.0f) || !(cfg_.forearm_max >= cfg_.forearm_min) ||
+      !(cfg_.forearm_max <= 2000.0f) || (cfg_.forearm_max > 0.0f && !(cfg_.forearm_min > 0.0f)))
+    throw Error("SynthGenerator: invalid forearm range (need 0 < min <= max <= 2000 mm, or 0 0)");
+  if (!(cfg_.ellipsoid_fraction >= 0.0f) || !(cfg_.ellipsoid_fraction <= 1.0f))
+    throw Error("SynthGenerator: invalid ellipsoid_fraction (need 0..1)");
+}
+
+namespace {
+// The family's draws come from their own stream per frame, so that the default sequence's
+// draws stay as they were.
+constexpr std::uint64_t kFamilyStream = 0x6a09e667f3bcc908ull;
+}  // namespace
+
+Intrinsics camera_intrinsics_family(Rng& rng) {
+  const bool vga = rng.chance(0.5f);
+  Intrinsics K;
+  K.width = vga ? 640 : 320;
+  K.height = vga ? 480 : 240;
+  const float fov = rng.uniform(60.0f, 90.0f) * kDeg;
+  K.fx = K.fy = 0.5f * static_cast<float>(K.width) / std::tan(0.5f * fov);
+  K.cx = 0.5f * static_cast<float>(K.width) * (1.0f + rng.uniform(-0.02f, 0.02f));
+  K.cy = 0.5f * static_cast<float>(K.height) * (1.0f + rng.uniform(-0.02f, 0.02f));
+  return K;
+}
+
+bool apply_family(std::string_view name, SynthConfig& cfg) {
+  if (name == "default") return true;
+  const bool cross = name == "cross" || name == "cross-camera";
+  if (name != "random" && !cross) return false;
+  cfg.surface = cross ? HandSurface::kEllipsoid : HandSurface::kSphereMesh;
+  cfg.randomise_proportions = true;
+  cfg.hand_length_min = 140.0f;
+  cfg.hand_length_max = 235.0f;
+  cfg.forearm_min = 20.0f;
+  cfg.forearm_max = 400.0f;
+  cfg.sensor_family = true;
+  cfg.camera_family = name == "cross-camera";
+  return true;
 }
 
 SynthSample SynthGenerator::sample(std::uint64_t index) const {
   Rng rng(seed_, index);
+  Rng fam(seed_, index ^ kFamilyStream);
+  const bool family = !cfg_.family_is_default();
   SynthSample s;
   s.shape = sample_shape(rng);
+  if (family) {
+    s.surface = cfg_.surface;
+    if (cfg_.surface == HandSurface::kSphereMesh && cfg_.ellipsoid_fraction > 0.0f &&
+        fam.chance(cfg_.ellipsoid_fraction))
+      s.surface = HandSurface::kEllipsoid;
+    const bool default_length = cfg_.hand_length_min == 165.0f && cfg_.hand_length_max == 205.0f;
+    const float length = default_length ? s.shape.hand_length()
+                                        : fam.uniform(cfg_.hand_length_min, cfg_.hand_length_max);
+    if (cfg_.randomise_proportions) randomise_proportions(s.shape, fam);
+    set_hand_length(s.shape, length);
+    if (cfg_.forearm_max > 0.0f) {
+      s.shape.forearm_length = fam.uniform(cfg_.forearm_min, cfg_.forearm_max);
+      const float thick = fam.uniform(0.8f, 1.25f);
+      s.shape.forearm_radius *= thick;
+      s.shape.forearm_half_width *= thick * fam.uniform(0.9f, 1.1f);
+      if (fam.chance(0.3f)) {
+        s.shape.sleeve_start = fam.uniform(20.0f, 150.0f);
+        s.shape.sleeve_extra = fam.uniform(6.0f, 20.0f);
+      }
+      if (fam.chance(0.15f)) {
+        s.shape.band_width = fam.uniform(10.0f, 25.0f);
+        s.shape.band_offset = fam.uniform(8.0f, 40.0f);
+      }
+    }
+    if (cfg_.camera_family) s.K = camera_intrinsics_family(fam);
+  }
   bool gesture = cfg_.poses == SynthConfig::Poses::kGestures;
   if (cfg_.poses == SynthConfig::Poses::kMixed) gesture = rng.chance(0.5f);
   if (gesture) {
@@ -640,12 +998,13 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
   } else {
     s.pose = sample_pose(rng);
   }
-  const Intrinsics& K = cfg_.K;
+  const Intrinsics& K = s.K ? *s.K : cfg_.K;
   Viewpoint& v = s.view;
   v.yaw = rng.uniform(cfg_.yaw_min, cfg_.yaw_max);
   v.pitch = rng.uniform(cfg_.pitch_min, cfg_.pitch_max);
   v.roll = rng.uniform(cfg_.roll_min, cfg_.roll_max);
   float dist = rng.uniform(cfg_.dist_min, cfg_.dist_max);
+  if (cfg_.camera_family) dist = fam.uniform(200.0f, 900.0f);
   float ou = rng.uniform(-0.12f, 0.12f) * K.width, ov = rng.uniform(-0.12f, 0.12f) * K.height;
   // Keep every joint in view: pull toward the image centre, then back off.
   const Joints local = joints_local(s.shape, s.pose);
@@ -660,8 +1019,9 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
   s.sensor.sigma_scale = rng.uniform(cfg_.sigma_scale_min, cfg_.sigma_scale_max);
   s.sensor.dropout = rng.uniform(0.001f, 0.006f);
   s.sensor.speckles = rng.below(12);
+  if (cfg_.sensor_family && cfg_.noise) s.sensor_fam = sample_sensor_family(fam);
   if (cfg_.clutter) {
-    const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v));
+    const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v), true, s.surface);
     s.clutter = make_clutter(rng, hand, K);
   }
   s.noise_seed = rng.next();
@@ -669,9 +1029,12 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
 }
 
 Frame SynthGenerator::render(const SynthSample& s) const {
+  SensorModel sensor = s.sensor;
+  if (s.sensor_fam) sensor.noise = false;  // exact, then the family's model
   Frame fr = train::render(
-      s.shape, s.pose, camera_from_hand(s.shape, s.view), cfg_.K, s.sensor, s.noise_seed,
-      s.clutter.pills.empty() && s.clutter.planes.empty() ? nullptr : &s.clutter);
+      s.shape, s.pose, camera_from_hand(s.shape, s.view), s.K ? *s.K : cfg_.K, sensor, s.noise_seed,
+      s.clutter.pills.empty() && s.clutter.planes.empty() ? nullptr : &s.clutter, s.surface);
+  if (s.sensor_fam) apply_sensor_family(fr, *s.sensor_fam, s.noise_seed ^ 0x9e3779b97f4a7c15ull);
   return fr;
 }
 

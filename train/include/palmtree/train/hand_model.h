@@ -63,6 +63,12 @@ struct HandShape {
   float forearm_length = 250.0f;  // not scaled with the hand by sample_shape
   float forearm_radius = 17.0f;   // at the wrist; grows by 15 % toward the elbow
   float forearm_half_width = 13.0f;
+  // Optional extras on the forearm (none by default; drawn by the generator's forearm family,
+  // SynthConfig::forearm_min/max). Not scaled by scale().
+  float sleeve_start = 0.0f;  // mm from the wrist where a sleeve starts; 0 = no sleeve
+  float sleeve_extra = 0.0f;  // the sleeve's radius beyond the forearm's (mm)
+  float band_width = 0.0f;    // a wrist band (strap) this wide (mm); 0 = none
+  float band_offset = 0.0f;   // its centre, mm from the wrist toward the elbow
 
   // Wrist to the middle fingertip joint with the hand flat (mm).
   float hand_length() const;
@@ -77,6 +83,14 @@ HandShape default_shape();
 // A random adult right hand: hand length ~N(185, 10) clamped to [165, 205] mm, per-finger
 // length and width factors, palm width and thickness factors (docs/renderer.md).
 HandShape sample_shape(Rng& rng);
+// Randomised proportions (SynthConfig::randomise_proportions), independent of size: palm
+// length and breadth x U(0.88, 1.12), each finger's length x U(0.9, 1.1), finger and palm
+// thickness x U(0.8, 1.2), the thumb base moved by up to 5 mm (x, y) and 2 mm (z), the knuckle
+// arc varied (index, ring, little MCP y offsets +- 4 mm, the palm knuckle spheres follow). The
+// hand length is restored afterwards (the middle MCP stays on +y).
+void randomise_proportions(HandShape& h, Rng& rng);
+// Scales the hand about the wrist to this hand length (mm), keeping the forearm's length.
+void set_hand_length(HandShape& h, float length);
 
 // ---- Articulation --------------------------------------------------------------------------
 

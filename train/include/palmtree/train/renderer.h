@@ -5,12 +5,15 @@
 
 #include <palmtree/train/frame.h>
 #include <palmtree/train/hand_model.h>
+#include <palmtree/train/sensor_family.h>
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <optional>
+#include <string_view>
 #include <vector>
 
 namespace palmtree::train {
@@ -45,10 +48,23 @@ struct Plane {
   std::uint8_t label = part::kClutter;
 };
 
+// The solid {c + axes u : |u| <= 1}: the columns of `axes` are the semi-axes (direction times
+// radius; orthogonal for the hand model, any non-singular matrix works). Analytic normal
+// axes^-T u. With half_length h > 0 it is stretched into an elliptic cylinder with
+// half-ellipsoid caps: {c + axes u : u within 1 of the segment [-h, h] along the unit y axis}
+// (the affine image of a pill; the forearm).
+struct Ellipsoid {
+  Eigen::Vector3f c{0, 0, 0};
+  Eigen::Matrix3f axes = Eigen::Matrix3f::Identity();
+  std::uint8_t label = part::kNone;
+  float half_length = 0.0f;
+};
+
 struct Scene {
   std::vector<Pill> pills;
   std::vector<Triangle> triangles;
   std::vector<Plane> planes;
+  std::vector<Ellipsoid> ellipsoids;
 
   // Adds the two tangent-plane faces of the wedge hull(s0, s1, s2) (not its three pills).
   // Returns false (adding nothing) when no tangent plane exists (one sphere swallows another).
@@ -56,14 +72,27 @@ struct Scene {
   // The full wedge: its three edge pills and its two faces.
   void add_wedge(const Sphere& s0, const Sphere& s1, const Sphere& s2, std::uint8_t label);
   void append(const Scene& other);
-  // Largest camera-frame z reached by the pills and triangles (planes ignored).
+  // Largest camera-frame z reached by the pills, triangles and ellipsoids (planes ignored).
   float max_z() const;
 };
 
+// Which surface model dresses the skeleton (docs/renderer.md). Both share forward_kinematics,
+// so the ground-truth joints are defined the same way.
+//   kSphereMesh: pills and wedges (Tkach et al. 2016), the training surface;
+//   kEllipsoid:  an independent surface of ellipsoids (phalanges, joints, knuckle bumps, nails,
+//                a three-ellipsoid palm slab, thenar, an elliptic forearm), for cross-model tests.
+enum class HandSurface { kSphereMesh, kEllipsoid };
+std::string_view surface_name(HandSurface s);  // "sphere", "ellipsoid"
+
 // The hand (and forearm stub) as camera-frame primitives. Labels: part::kPalm, finger bones
-// part::finger_bone(f, b) (thumb bone 0 = metacarpal/thenar), part::kForearm.
+// part::finger_bone(f, b) (thumb bone 0 = metacarpal/thenar), part::kForearm (forearm, sleeve,
+// wrist band).
 Scene hand_scene(const HandShape& shape, const HandPose& pose,
-                 const Eigen::Isometry3f& camera_from_hand, bool forearm = true);
+                 const Eigen::Isometry3f& camera_from_hand, bool forearm = true,
+                 HandSurface surface = HandSurface::kSphereMesh);
+// The ellipsoid surface (same as hand_scene(..., HandSurface::kEllipsoid)): only ellipsoids.
+Scene hand_scene_ellipsoid(const HandShape& shape, const HandPose& pose,
+                           const Eigen::Isometry3f& camera_from_hand, bool forearm = true);
 
 // ---- Viewpoint -----------------------------------------------------------------------------
 
@@ -134,7 +163,8 @@ Frame render_scene(const Scene& scene, const Intrinsics& K, const SensorModel& s
 // Hand + optional clutter -> frame with joints (camera frame) and has_joints = true.
 Frame render(const HandShape& shape, const HandPose& pose,
              const Eigen::Isometry3f& camera_from_hand, const Intrinsics& K,
-             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter = nullptr);
+             const SensorModel& sensor, std::uint64_t noise_seed, const Scene* clutter = nullptr,
+             HandSurface surface = HandSurface::kSphereMesh);
 
 // ---- Generator -----------------------------------------------------------------------------
 
@@ -150,7 +180,51 @@ struct SynthConfig {
   float sigma_scale_min = 0.05f, sigma_scale_max = 0.3f;
   bool clutter = false;
   enum class Poses { kRandom, kGestures, kMixed } poses = Poses::kMixed;
+
+  // ---- The randomised shape/scene family (docs/renderer.md), all off by default. The default
+  // values give exactly the frames of the plain generator; the new draws come from a separate
+  // stream per frame, Rng(seed, index ^ kFamilyStream), so the pose, viewpoint and clutter of
+  // frame i stay those of the default sequence (except where an option replaces them).
+  HandSurface surface = HandSurface::kSphereMesh;
+  // With surface kSphereMesh: the fraction of frames drawn with the ellipsoid surface instead.
+  float ellipsoid_fraction = 0.0f;
+  // Hand length (wrist to middle tip, mm). [165, 205] = today's N(185, 10) clamped to it;
+  // any other range: uniform in [hand_length_min, hand_length_max].
+  float hand_length_min = 165.0f, hand_length_max = 205.0f;
+  bool randomise_proportions = false;  // randomise_proportions() per frame (hand_model.h)
+  // Forearm length past the wrist, uniform in [forearm_min, forearm_max] mm; 0 0 = today's
+  // 360-540 mm stub. When set, also: forearm thickness x U(0.8, 1.25), a sleeve with probability
+  // 0.3 (starting 20-150 mm from the wrist, 6-20 mm thicker, label kForearm) and a wrist band with
+  // probability 0.15 (label kForearm).
+  float forearm_min = 0.0f, forearm_max = 0.0f;
+  // Per frame one sensor model of the family (sensor_family.h) replaces SensorModel's noise
+  // (only with noise on).
+  bool sensor_family = false;
+  // Per frame a camera (camera_intrinsics_family: 320x240 or 640x480, horizontal FoV 60-90
+  // deg) and a palm distance U(200, 900) mm instead of K / dist_min..dist_max. The frames' K
+  // then vary: in-memory use (eval sets); an MSRA folder holds one camera.
+  bool camera_family = false;
+
+  bool family_is_default() const {
+    return surface == HandSurface::kSphereMesh && ellipsoid_fraction <= 0.0f &&
+           hand_length_min == 165.0f && hand_length_max == 205.0f && !randomise_proportions &&
+           forearm_max <= 0.0f && !sensor_family && !camera_family;
+  }
 };
+
+// Named families for the CLI commands (synth, eval --synth, train --synth):
+//   "default": leaves cfg as it is;
+//   "random":  randomised proportions, hand length 140-235 mm, forearm 20-400 mm, sensor family,
+//              sphere-mesh surface (training);
+//   "cross":   "random" with the ellipsoid surface (the held-out cross-model set);
+//   "cross-camera": "cross" plus the camera family (in-memory eval only: per-frame cameras).
+// Returns false (cfg unchanged) for an unknown name.
+bool apply_family(std::string_view name, SynthConfig& cfg);
+inline constexpr std::string_view kFamilyNames = "default|random|cross|cross-camera";
+
+// Per-frame camera of the camera family: 320x240 or 640x480 (probability 0.5 each), fx = fy
+// from a horizontal FoV U(60, 90) deg, principal point within 2 % of the image centre.
+Intrinsics camera_intrinsics_family(Rng& rng);
 
 // Everything that defines one synthetic frame.
 struct SynthSample {
@@ -161,6 +235,9 @@ struct SynthSample {
   Scene clutter;     // camera frame, label kClutter; empty without clutter
   SensorModel sensor;
   std::uint64_t noise_seed = 0;
+  HandSurface surface = HandSurface::kSphereMesh;
+  std::optional<Intrinsics> K;                  // per-frame camera; nullopt: the config's
+  std::optional<SensorFamilyModel> sensor_fam;  // replaces `sensor`'s noise when set
 };
 
 class SynthGenerator {
