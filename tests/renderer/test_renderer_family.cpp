@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <cstring>
 #include <set>
+#include <thread>
 #include <vector>
 
 using namespace palmtree;
@@ -286,4 +287,338 @@ TEST_CASE("ellipsoid and sphere-mesh hands differ but cover the same place",
   CHECK(nb > 2000);
   CHECK(both > 0.7 * std::min(na, nb));  // the same hand, roughly
   CHECK(differ > 0.3 * both);            // but a different surface
+}
+
+TEST_CASE("family: hand length range, proportions, forearm", "[renderer][family]") {
+  SynthConfig cfg;
+  cfg.hand_length_min = 140.0f;
+  cfg.hand_length_max = 235.0f;
+  const SynthGenerator wide(cfg, 8);
+  float lo = 1e9f, hi = 0.0f;
+  for (std::uint64_t i = 0; i < 300; ++i) {
+    const float L = wide.sample(i).shape.hand_length();
+    REQUIRE(L >= 140.0f - 0.01f);
+    REQUIRE(L <= 235.0f + 0.01f);
+    lo = std::min(lo, L);
+    hi = std::max(hi, L);
+  }
+  CHECK(lo < 150.0f);
+  CHECK(hi > 225.0f);
+
+  // Proportions alone keep the default length distribution (the same length per frame) and
+  // the pose and viewpoint of the default sequence; the middle MCP stays on +y.
+  SynthConfig prop;
+  prop.randomise_proportions = true;
+  const SynthGenerator gp(prop, 8), g0(SynthConfig{}, 8);
+  std::vector<float> breadth_ratio;
+  for (std::uint64_t i = 0; i < 200; ++i) {
+    const SynthSample a = gp.sample(i), b = g0.sample(i);
+    CHECK(a.shape.hand_length() == Approx(b.shape.hand_length()).epsilon(1e-4));
+    CHECK(a.view.yaw == b.view.yaw);
+    CHECK(a.gesture == b.gesture);
+    const Eigen::Vector3f m = a.shape.fingers[kMiddle].base;
+    CHECK(std::fabs(m.x()) < 1e-4f);
+    CHECK(std::fabs(m.z()) < 1e-4f);
+    breadth_ratio.push_back((a.shape.palm_centre[0] - a.shape.palm_centre[1]).norm() /
+                            a.shape.fingers[kMiddle].base.y());
+  }
+  const auto [bmin, bmax] = std::minmax_element(breadth_ratio.begin(), breadth_ratio.end());
+  CHECK(*bmax / *bmin > 1.3f);  // palm breadth / length varies by more than the default's
+
+  // Forearm length, and its pixels grow with it.
+  SynthConfig shortf, longf;
+  shortf.noise = longf.noise = false;
+  shortf.forearm_min = shortf.forearm_max = 20.0f;
+  longf.forearm_min = longf.forearm_max = 400.0f;
+  for (HandSurface surf : {HandSurface::kSphereMesh, HandSurface::kEllipsoid}) {
+    shortf.surface = longf.surface = surf;
+    const SynthGenerator gs(shortf, 2), gl(longf, 2);
+    int ns = 0, nl = 0, sleeves = 0;
+    for (std::uint64_t i = 0; i < 40; ++i) {
+      const SynthSample s = gs.sample(i);
+      CHECK(s.shape.forearm_length == 20.0f);
+      sleeves += s.shape.sleeve_start > 0.0f;
+      const Frame fs = gs.render(s), fl = gl.render(i);
+      check_invariants(fs);
+      for (std::size_t k = 0; k < fs.labels.size(); ++k) {
+        ns += fs.labels[k] == part::kForearm;
+        nl += fl.labels[k] == part::kForearm;
+      }
+    }
+    CHECK(nl > 3 * ns);
+    CHECK(sleeves > 3);
+  }
+}
+
+TEST_CASE("family: sensor members change the frame as intended", "[renderer][family][sensor]") {
+  Scene scene;
+  const Frame exact = hand_on_wall(4, 700.0f, HandSurface::kEllipsoid, &scene);
+  const std::size_t N = exact.depth.size();
+  int hand_px = 0;
+  for (std::size_t k = 0; k < N; ++k) hand_px += part::is_hand(exact.labels[k]);
+  REQUIRE(hand_px > 2000);
+  auto pure = [](SensorKind kind) {
+    SensorFamilyModel m;
+    m.kind = kind;
+    m.sigma = 0.0f;
+    m.grazing_lo = m.grazing_hi = 0.0f;
+    return m;
+  };
+
+  SECTION("gaussian: depth-dependent sd") {
+    SensorFamilyModel m = pure(SensorKind::kGaussian);
+    m.sigma = 1.0f;
+    Frame f = exact;
+    apply_sensor_family(f, m, 3);
+    check_invariants(f);
+    double s2 = 0.0;
+    int n = 0;
+    for (std::size_t k = 0; k < N; ++k)
+      if (exact.labels[k] == part::kClutter) {  // the wall at 700 mm
+        const double d = f.depth[k] - exact.depth[k];
+        s2 += d * d;
+        ++n;
+      }
+    const double want = 1.0 * (0.5 + 0.5 * 1.4 * 1.4);
+    CHECK(std::sqrt(s2 / n) == Approx(want).epsilon(0.08));
+  }
+  SECTION("kinect v1: depth quantised in disparity, step z^2 / const") {
+    SensorFamilyModel m = pure(SensorKind::kKinectV1);
+    m.disparity_sd = 0.0f;
+    Frame f = exact;
+    apply_sensor_family(f, m, 3);
+    check_invariants(f);
+    std::set<float> levels;
+    for (std::size_t k = 0; k < N; ++k) {
+      if (!(f.depth[k] > 0.0f)) continue;
+      const float d = m.disparity_const / f.depth[k];
+      REQUIRE(std::fabs(d - std::round(d)) < 2e-3f * d);
+      REQUIRE(std::fabs(f.depth[k] - exact.depth[k]) <=
+              0.51f * exact.depth[k] * exact.depth[k] / m.disparity_const + 0.01f);
+      if (f.depth[k] > 440.0f && f.depth[k] < 460.0f) levels.insert(f.depth[k]);
+    }
+    REQUIRE(levels.size() > 5);
+    // Consecutive levels near 450 mm: about 0.58 mm apart (0.71 mm at 500, 1.82 mm at 800).
+    std::vector<float> lv(levels.begin(), levels.end());
+    float smin = 1e9f;
+    for (std::size_t i = 1; i < lv.size(); ++i) smin = std::min(smin, lv[i] - lv[i - 1]);
+    CHECK(smin == Approx(450.0f * 450.0f / m.disparity_const).epsilon(0.05));
+    const float wall = f.depth[0];  // the wall's corner pixel, about 700 / cos
+    REQUIRE(wall > 700.0f);
+    CHECK(m.disparity_const / wall - std::round(m.disparity_const / wall) ==
+          Approx(0.0f).margin(1e-3));
+    CHECK(m.disparity_const * 1e-6f * 1.0f == Approx(1.0f / 2.85f).epsilon(1e-3));
+  }
+  SECTION("tof: flying pixels between the depths, eroded silhouette") {
+    SensorFamilyModel m = pure(SensorKind::kToF);
+    m.fly_prob = 0.5f;
+    Frame f = exact;
+    apply_sensor_family(f, m, 3);
+    check_invariants(f);
+    int flying = 0, lost = 0;
+    for (std::size_t k = 0; k < N; ++k) {
+      if (exact.labels[k] == part::kClutter || exact.labels[k] == part::kNone) {
+        if (f.labels[k] == part::kClutter && f.depth[k] < exact.depth[k] - 5.0f) ++flying;
+      } else if (f.labels[k] == part::kClutter) {
+        ++flying;
+        CHECK(f.depth[k] > exact.depth[k]);  // toward the wall
+        CHECK(f.depth[k] < 700.0f);
+      } else if (f.depth[k] == 0.0f) {
+        ++lost;
+      }
+    }
+    CHECK(flying > 50);
+    CHECK(lost > 20);
+    // No flying pixels: the silhouette is eroded by exactly one pixel, the interior is untouched.
+    m.fly_prob = 0.0f;
+    Frame g = exact;
+    apply_sensor_family(g, m, 3);
+    check_invariants(g);
+    const int W = exact.K.width;
+    int wrong = 0, eroded = 0;
+    for (int v = 1; v + 1 < exact.K.height; ++v)
+      for (int u = 1; u + 1 < W; ++u) {
+        const std::size_t k = static_cast<std::size_t>(v) * W + u;
+        if (!fam_hand_or_forearm(exact.labels[k])) continue;
+        bool edge = false;
+        for (std::size_t q : {k - 1, k + 1, k - W, k + W})
+          edge |= exact.depth[q] > exact.depth[k] + m.edge_jump;
+        eroded += edge;
+        wrong += edge ? g.depth[k] != 0.0f : g.depth[k] != exact.depth[k];
+      }
+    CHECK(eroded > 200);
+    CHECK(wrong == 0);
+  }
+  SECTION("structured light: shadows on the far surface, on one side of near edges") {
+    SensorFamilyModel m = pure(SensorKind::kStructuredLight);
+    Frame f = exact;
+    apply_sensor_family(f, m, 3);
+    check_invariants(f);
+    const int W = exact.K.width;
+    int shadow = 0, hand_lost = 0;
+    for (std::size_t k = 0; k < N; ++k) {
+      if (!(exact.depth[k] > 0.0f) || f.depth[k] > 0.0f) continue;
+      if (exact.labels[k] == part::kClutter) {
+        ++shadow;
+        // A nearer pixel within 24 px to the right (+u): the edge that casts it.
+        const int u = static_cast<int>(k % W);
+        bool near = false;
+        for (int d = 1; d <= 24 && u + d < W && !near; ++d)
+          near = exact.depth[k + d] > 0.0f && exact.depth[k + d] < exact.depth[k] - 10.0f;
+        CHECK(near);
+      } else {
+        ++hand_lost;  // self-shadowing on the hand is allowed, rare here
+      }
+    }
+    CHECK(shadow > 100);
+    CHECK(hand_lost < shadow);
+  }
+  SECTION("holes: blobs of missing pixels, half on the hand") {
+    SensorFamilyModel m = pure(SensorKind::kHoles);
+    m.holes = 10;
+    m.hole_radius = 3.0f;
+    Frame f = exact;
+    apply_sensor_family(f, m, 3);
+    check_invariants(f);
+    int lost_hand = 0, changed = 0;
+    for (std::size_t k = 0; k < N; ++k) {
+      lost_hand += part::is_hand(exact.labels[k]) && f.depth[k] == 0.0f;
+      changed += f.depth[k] != exact.depth[k];
+      if (f.depth[k] > 0.0f) REQUIRE(f.depth[k] == exact.depth[k]);  // only removes
+    }
+    CHECK(lost_hand >= 5);
+    CHECK(changed >= 10);
+  }
+  SECTION("smoothing: edge-preserving blur") {
+    SensorFamilyModel g = pure(SensorKind::kGaussian);
+    g.sigma = 1.0f;
+    SensorFamilyModel m = pure(SensorKind::kSmoothing);
+    m.sigma = 1.0f;
+    m.smooth_radius = 2;
+    m.smooth_range = 8.0f;
+    Frame a = exact, b = exact;
+    apply_sensor_family(a, g, 3);
+    apply_sensor_family(b, m, 3);
+    check_invariants(b);
+    double ea = 0.0, eb = 0.0;
+    int edge_moved = 0;
+    for (std::size_t k = 0; k < N; ++k) {
+      if (!(exact.depth[k] > 0.0f)) continue;
+      REQUIRE(b.depth[k] > 0.0f);  // no pixel lost or gained
+      if (exact.labels[k] == part::kClutter) {
+        ea += std::pow(a.depth[k] - exact.depth[k], 2.0);
+        eb += std::pow(b.depth[k] - exact.depth[k], 2.0);
+      } else {
+        // Hand pixels are not pulled toward the wall 250 mm behind.
+        edge_moved += std::fabs(b.depth[k] - exact.depth[k]) > 10.0f;
+      }
+    }
+    CHECK(eb < 0.3 * ea);
+    CHECK(edge_moved == 0);
+  }
+}
+
+TEST_CASE("family: generator frames, determinism, invariants, named families",
+          "[renderer][family][determinism]") {
+  SynthConfig cfg;
+  REQUIRE(apply_family("cross", cfg));
+  CHECK(cfg.surface == HandSurface::kEllipsoid);
+  CHECK(cfg.randomise_proportions);
+  CHECK(cfg.hand_length_min == 140.0f);
+  CHECK(cfg.hand_length_max == 235.0f);
+  CHECK(cfg.forearm_min == 20.0f);
+  CHECK(cfg.forearm_max == 400.0f);
+  CHECK(cfg.sensor_family);
+  CHECK_FALSE(cfg.camera_family);
+  SynthConfig rnd;
+  REQUIRE(apply_family("random", rnd));
+  CHECK(rnd.surface == HandSurface::kSphereMesh);
+  CHECK(rnd.sensor_family);
+  SynthConfig def;
+  REQUIRE(apply_family("default", def));
+  CHECK(def.family_is_default());
+  CHECK_FALSE(apply_family("nope", def));
+  CHECK(def.family_is_default());
+
+  const SynthGenerator gen(cfg, 31), again(cfg, 31), other(cfg, 32), plain(SynthConfig{}, 31);
+  std::set<int> kinds;
+  for (std::uint64_t i = 0; i < 36; ++i) {
+    const SynthSample s = gen.sample(i);
+    REQUIRE(s.sensor_fam.has_value());
+    kinds.insert(static_cast<int>(s.sensor_fam->kind));
+    const Frame f = gen.render(i);
+    check_invariants(f);
+    if (i < 6) {
+      const Frame g = again.render(i);
+      CHECK(f.depth == g.depth);
+      CHECK(f.labels == g.labels);
+      CHECK(f.normals == g.normals);
+      CHECK(f.depth != other.render(i).depth);
+      CHECK(f.depth != plain.render(i).depth);
+      // Joints in view.
+      for (const auto& j : f.joints) {
+        const Eigen::Vector2f uv = f.K.project(j);
+        CHECK(uv.x() >= 0.0f);
+        CHECK(uv.x() <= f.K.width - 1.0f);
+      }
+    }
+  }
+  CHECK(kinds.size() == static_cast<std::size_t>(kNumSensorKinds));
+  // Thread safety of the family path.
+  std::vector<Frame> par(4);
+  std::vector<std::thread> pool;
+  for (int t = 0; t < 4; ++t) pool.emplace_back([&, t] { par[t] = gen.render(t); });
+  for (auto& t : pool) t.join();
+  for (int t = 0; t < 4; ++t) CHECK(par[t].depth == gen.render(t).depth);
+  // ellipsoid_fraction mixes the surfaces.
+  SynthConfig mix;
+  mix.ellipsoid_fraction = 0.5f;
+  const SynthGenerator gm(mix, 3);
+  int ell = 0;
+  for (std::uint64_t i = 0; i < 100; ++i) ell += gm.sample(i).surface == HandSurface::kEllipsoid;
+  CHECK(ell > 30);
+  CHECK(ell < 70);
+  // Bad ranges are rejected.
+  SynthConfig bad;
+  bad.hand_length_min = 250.0f;
+  CHECK_THROWS_AS(SynthGenerator(bad, 1), Error);
+  bad = SynthConfig{};
+  bad.forearm_max = 100.0f;  // min 0 with max > 0
+  CHECK_THROWS_AS(SynthGenerator(bad, 1), Error);
+}
+
+TEST_CASE("family: per-frame cameras and distances", "[renderer][family][camera]") {
+  SynthConfig cfg;
+  REQUIRE(apply_family("cross-camera", cfg));
+  CHECK(cfg.camera_family);
+  const SynthGenerator gen(cfg, 4);
+  std::set<int> widths;
+  float zmax = 0.0f;
+  for (std::uint64_t i = 0; i < 30; ++i) {
+    const SynthSample s = gen.sample(i);
+    REQUIRE(s.K.has_value());
+    const Intrinsics& K = *s.K;
+    widths.insert(K.width);
+    CHECK(K.height * 4 == K.width * 3);
+    const float fov = 2.0f * std::atan(0.5f * K.width / K.fx) * 180.0f / 3.14159265f;
+    CHECK(fov >= 60.0f - 1e-3f);
+    CHECK(fov <= 90.0f + 1e-3f);
+    CHECK(s.view.position.z() >= 200.0f);
+    zmax = std::max(zmax, s.view.position.z());
+    if (i < 8) {
+      const Frame f = gen.render(s);
+      CHECK(f.K == K);
+      CHECK(f.depth.size() == static_cast<std::size_t>(K.width) * K.height);
+      check_invariants(f);
+      for (const auto& j : f.joints) {
+        const Eigen::Vector2f uv = K.project(j);
+        CHECK(uv.x() >= 0.0f);
+        CHECK(uv.y() >= 0.0f);
+        CHECK(uv.x() <= K.width - 1.0f);
+        CHECK(uv.y() <= K.height - 1.0f);
+      }
+    }
+  }
+  CHECK(widths.size() == 2);
+  CHECK(zmax > 650.0f);
 }
