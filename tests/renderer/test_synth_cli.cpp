@@ -100,3 +100,43 @@ TEST_CASE("palmtree synth rejects bad arguments", "[renderer][cli]") {
   CHECK(f.K.fx == 300.0f);
   fs::remove_all(d);
 }
+
+TEST_CASE("palmtree synth: the randomised family options", "[renderer][cli][family]") {
+  const fs::path d = temp_dir("family");
+  const std::string out = " --out " + d.string();
+  CHECK(run(out + " --frames 2 --family nope") != 0);
+  CHECK(run(out + " --frames 2 --surface cube") != 0);
+  CHECK(run(out + " --frames 2 --hand-length 200 150") != 0);
+  CHECK(run(out + " --frames 2 --hand-length 150") != 0);
+  CHECK(run(out + " --frames 2 --forearm 0 100") != 0);
+  CHECK(run(out + " --frames 2 --camera-family") != 0);  // per-frame cameras: not in one folder
+  CHECK_FALSE(fs::exists(d / "joint.txt"));
+  REQUIRE(run(out + " --frames 4 --seed 3 --family cross --hand-length 150 160 --forearm 30 60") ==
+          0);
+  SynthConfig cfg;
+  REQUIRE(apply_family("cross", cfg));
+  cfg.hand_length_min = 150;
+  cfg.hand_length_max = 160;
+  cfg.forearm_min = 30;
+  cfg.forearm_max = 60;
+  const SynthGenerator gen(cfg, 3);
+  const MsraFolder folder(d.string());
+  REQUIRE(folder.size() == 4);
+  for (std::size_t i = 0; i < folder.size(); ++i) {
+    const Frame f = folder.load(i);
+    const Frame g = gen.render(i);
+    CHECK(f.depth == g.depth);
+    CHECK(f.labels == g.labels);
+    const SynthSample s = gen.sample(i);
+    CHECK(s.surface == HandSurface::kEllipsoid);
+    CHECK(s.shape.hand_length() >= 150.0f - 0.01f);
+    CHECK(s.shape.hand_length() <= 160.0f + 0.01f);
+  }
+  const std::string meta = slurp(d / "synth.json");
+  CHECK(meta.find("\"surface\": \"ellipsoid\"") != std::string::npos);
+  CHECK(meta.find("\"family\": \"cross\"") != std::string::npos);
+  fs::remove_all(d);
+  // --surface and --sensor-family alone.
+  REQUIRE(run(out + " --frames 2 --surface ellipsoid --sensor-family --proportions") == 0);
+  fs::remove_all(d);
+}
