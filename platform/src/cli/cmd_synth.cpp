@@ -180,6 +180,8 @@ int run_synth(const SynthArgs& a) {
            {"hand_length", s.shape.hand_length()},
            {"surface", std::string(train::surface_name(s.surface))},
            {"forearm_length", s.shape.forearm_length},
+           {"sleeve_start", s.shape.sleeve_start},
+           {"band_width", s.shape.band_width},
            {"sensor", s.sensor_fam ? std::string(train::sensor_kind_name(s.sensor_fam->kind))
                                    : std::string(cfg.noise ? "default" : "exact")}});
     }
