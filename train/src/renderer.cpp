@@ -973,7 +973,7 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
     const float length = default_length ? s.shape.hand_length()
                                         : fam.uniform(cfg_.hand_length_min, cfg_.hand_length_max);
     if (cfg_.randomise_proportions) randomise_proportions(s.shape, fam);
-    set_hand_length(s.shape, length);
+    if (cfg_.randomise_proportions || !default_length) set_hand_length(s.shape, length);
     if (cfg_.forearm_max > 0.0f) {
       s.shape.forearm_length = fam.uniform(cfg_.forearm_min, cfg_.forearm_max);
       const float thick = fam.uniform(0.8f, 1.25f);
