@@ -70,5 +70,15 @@ int main(int argc, char** argv) {
   c = SynthConfig{};
   c.K = Intrinsics::nyu();
   run("640x480 noise (NYU intrinsics)", c, frames / 2 + 1, runs);
+  c = SynthConfig{};
+  c.noise = false;
+  c.surface = HandSurface::kEllipsoid;
+  run("320x240 exact, ellipsoid surface", c, frames, runs);
+  c = SynthConfig{};
+  apply_family("random", c);
+  run("320x240 family random", c, frames, runs);
+  c = SynthConfig{};
+  apply_family("cross", c);
+  run("320x240 family cross", c, frames, runs);
   return 0;
 }
