@@ -338,6 +338,17 @@ TEST_CASE("family: hand length range, proportions, forearm", "[renderer][family]
       const SynthSample s = gs.sample(i);
       CHECK(s.shape.forearm_length == 20.0f);
       sleeves += s.shape.sleeve_start > 0.0f;
+      // Nothing of the forearm (sleeve, band) lies beyond its end.
+      const Eigen::Isometry3f T = camera_from_hand(s.shape, s.view);
+      const Scene sc = hand_scene(s.shape, s.pose, T, true, surf);
+      const Eigen::Vector3f wrist = T * joints_local(s.shape, s.pose)[0];
+      for (const Pill& p : sc.pills)
+        if (p.label == part::kForearm) {
+          CHECK((p.a.c - wrist).norm() < 21.0f + s.shape.forearm_half_width);
+          CHECK((p.b.c - wrist).norm() < 21.0f + s.shape.forearm_half_width);
+        }
+      for (const Ellipsoid& e : sc.ellipsoids)
+        if (e.label == part::kForearm) CHECK((e.c - wrist).norm() < 21.0f);
       const Frame fs = gs.render(s), fl = gl.render(i);
       check_invariants(fs);
       for (std::size_t k = 0; k < fs.labels.size(); ++k) {

@@ -492,7 +492,7 @@ Scene hand_scene_ellipsoid(const HandShape& shape, const HandPose& pose, const E
     if (shape.sleeve_start > 0.0f && shape.sleeve_start + 20.0f < L)
       add_elliptic_arm(s, T, F, shape.sleeve_start, L, 1.08f * a + shape.sleeve_extra,
                        1.08f * b + shape.sleeve_extra, 25.0f, part::kForearm);
-    if (shape.band_width > 0.0f)
+    if (shape.band_width > 0.0f && shape.band_offset + 0.5f * shape.band_width < L)
       add_ellipsoid(s, T, F * Vector3f(0.0f, -shape.band_offset, 0.0f), F,
                     Vector3f(a + 3.0f, 0.5f * shape.band_width, b + 3.0f), part::kForearm);
   }
@@ -549,7 +549,7 @@ Scene hand_scene(const HandShape& shape, const HandPose& pose,
       s.pills.push_back({{cam(F * Vector3f(0.0f, -s0, 0.0f)), rs * (1.0f + g * s0)},
                          {cam(F * Vector3f(0.0f, -L, 0.0f)), rs * 1.15f},
                          part::kForearm});
-    if (shape.band_width > 0.0f) {
+    if (shape.band_width > 0.0f && shape.band_offset + 0.5f * shape.band_width < L) {
       const float rb = r * (1.0f + g * shape.band_offset) + 2.5f;
       const float h = 0.5f * shape.band_width;
       for (float side : {1.0f, -1.0f})
