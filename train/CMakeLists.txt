@@ -8,3 +8,19 @@ add_library(palmtree::train ALIAS palmtree_train)
 target_include_directories(palmtree_train PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(palmtree_train PUBLIC palmtree_runtime PNG::PNG nlohmann_json::nlohmann_json
                                             Threads::Threads)
+
+# NYU's joint_data.mat through libmatio (Debian libmatio-dev), host builds only: cross builds
+# (toolchains/) have no target libmatio and compile the reader out (a clear error at run time).
+if(NOT CMAKE_CROSSCOMPILING)
+  find_package(PkgConfig QUIET)
+  if(PkgConfig_FOUND)
+    pkg_check_modules(MATIO QUIET IMPORTED_TARGET GLOBAL matio)
+  endif()
+endif()
+if(MATIO_FOUND)
+  target_compile_definitions(palmtree_train PRIVATE PALMTREE_HAVE_MATIO=1)
+  target_link_libraries(palmtree_train PRIVATE PkgConfig::MATIO)
+  message(STATUS "palmtree: NYU .mat reader with libmatio ${MATIO_VERSION}")
+else()
+  message(STATUS "palmtree: libmatio not found (or cross build): NYU .mat reader compiled out")
+endif()

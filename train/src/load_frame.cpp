@@ -154,17 +154,35 @@ const char* format_name(Format f) {
   return "?";
 }
 
-LoadedFrame load_frame_labelled(const std::string& path, Format fmt, const LoadOptions& opts) {
-  if (opts.K) ds::check_intrinsics(*opts.K, path);
+Intrinsics camera_intrinsics(const std::array<float, 4>& c, int width, int height) {
+  return Intrinsics{c[0], c[1], c[2], c[3], width, height};
+}
+
+LoadedFrame load_frame_labelled(const std::string& path, Format fmt, const LoadOptions& in) {
+  if (in.K) ds::check_intrinsics(*in.K, path);
+  LoadOptions opts = in;
   std::error_code ec;
   if (!fs::exists(path, ec)) throw Error(path + ": no such file");
   if (fmt == Format::kAuto && ends_with(lower(path), ".bin")) fmt = Format::kMsra;
   if (fmt == Format::kMsra) {
     if (!opts.labels_path.empty())
       throw Error(path + ": --labels is for ICVL and NYU frames (MSRA joints come from joint.txt)");
+    if (opts.camera && !opts.K) {
+      // The image size from the depth file's header (read_msra_depth validates the rest).
+      auto f = ds::open_read(path);
+      if (ds::file_size(f.get(), path) < 8) throw Error(path + ": truncated header");
+      unsigned char b[8];
+      ds::read_exact(f.get(), b, 8, path);
+      opts.K = camera_intrinsics(*opts.camera, ds::le_i32(b), ds::le_i32(b + 4));
+      ds::check_intrinsics(*opts.K, path);
+    }
     return load_msra(path, opts);
   }
   const PngImage img = read_png(path);
+  if (opts.camera && !opts.K) {
+    opts.K = camera_intrinsics(*opts.camera, img.width, img.height);
+    ds::check_intrinsics(*opts.K, path);
+  }
   if (fmt == Format::kAuto) {
     if (img.bit_depth == 8 && img.channels >= 3)
       fmt = Format::kNyu;
@@ -189,6 +207,7 @@ LoadedFrame load_frame_labelled(const std::string& path, Format fmt, const LoadO
   } else {
     if (!opts.labels_path.empty())
       throw Error(path + ": labels are read for ICVL and NYU frames only");
+    out.camera_assumed = !opts.K;
     const Intrinsics K = opts.K.value_or(default_png_K(img.width, img.height));
     out.frame = ds::frame_from_gray16(img, path, K, opts.unit_mm.value_or(1.0f), "a depth PNG");
   }

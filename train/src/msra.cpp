@@ -23,8 +23,17 @@ struct MsraHeader {
 };
 
 std::string box_str(const MsraHeader& h) {
-  return "[" + std::to_string(h.left) + "," + std::to_string(h.right) + ") x [" +
-         std::to_string(h.top) + "," + std::to_string(h.bottom) + ")";
+  // Appended piece by piece: GCC 12's -Wrestrict misfires on "[" + std::string&& here.
+  std::string s("[");
+  s += std::to_string(h.left);
+  s += ",";
+  s += std::to_string(h.right);
+  s += ") x [";
+  s += std::to_string(h.top);
+  s += ",";
+  s += std::to_string(h.bottom);
+  s += ")";
+  return s;
 }
 
 // Reads and validates the header of an open depth file against its size and K.

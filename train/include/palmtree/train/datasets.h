@@ -285,6 +285,99 @@ Frame read_png_depth(const std::string& path, const Intrinsics& K, float unit_mm
 Intrinsics sr305_intrinsics();    // 640 x 480, f 476.007, c (313.683, 242.755); unit 0.125 mm
 Intrinsics hands17_intrinsics();  // 640 x 480, f 475.066, c (315.945, 245.287); unit 1 mm
 
+// ---- NYU joint_data.mat (the release's labels) -------------------------------------------
+// joint_data.mat holds joint_uvd and joint_xyz, MATLAB arrays of size [kinects (3)] x [frames]
+// x [36 joints] x [3]. Per finger F1 (little), F2 (ring), F3 (middle), F4 (index), TH (thumb):
+// KNU3_A, KNU3_B, KNU2_A, KNU2_B, KNU1_A, KNU1_B (from the tip toward the palm; A the distal
+// and B the proximal end of each bone), then PALM_1 .. PALM_6.
+inline constexpr int kNyuMatJoints = 36;
+// NYU joint of each MSRA joint (-1: the wrist, interpolated as the mean of PALM_1 and PALM_2).
+// Fingers: MCP = KNU1_B, PIP = KNU2_B, DIP = KNU3_B, TIP = KNU3_A. Thumb: 17 (CMC) = TH_KNU1_B,
+// 18 (MCP) = TH_KNU2_B, 19 (IP) = TH_KNU3_B, 20 = TH_KNU3_A. See docs/datasets.md.
+inline constexpr std::array<int, kNumJoints> kNyuMatToMsra = {
+    -1, 23, 21, 19, 18, 17, 15, 13, 12, 11, 9, 7, 6, 5, 3, 1, 0, 29, 27, 25, 24};
+inline constexpr int kNyuMatPalm1 = 30, kNyuMatPalm2 = 31;
+
+// True when this build reads .mat files (libmatio found at configure time).
+bool nyu_mat_supported();
+// The uvd labels of one kinect (0-based) of an NYU joint_data.mat: per frame the 36 (u, v, d).
+// Throws Error naming the file on a missing, corrupted or truncated file, a missing or
+// ill-shaped joint_uvd, or a build without libmatio.
+std::vector<std::array<Eigen::Vector3f, kNyuMatJoints>> read_nyu_joint_data(const std::string& path,
+                                                                            int kinect = 0);
+// 36 NYU uvd -> 21 MSRA-order joints in OUR camera frame (backprojected with K, y down).
+Joints nyu_mat_to_msra(const std::array<Eigen::Vector3f, kNyuMatJoints>& uvd, const Intrinsics& K);
+
+// An NYU release folder (train/ or test/): joint_data.mat + depth_1_NNNNNNN.png (kinect 1,
+// NNNNNNN from 0000001). Frames carry the 21 mapped joints (has_joints).
+class NyuDataset {
+ public:
+  explicit NyuDataset(const std::string& dir, const Intrinsics& K = Intrinsics::nyu());
+  std::size_t size() const { return joints_.size(); }
+  Frame load(std::size_t i) const;
+  const std::string& dir() const { return dir_; }
+
+ private:
+  std::string dir_;
+  Intrinsics K_;
+  std::vector<Joints> joints_;
+};
+
+// ---- HANDS2017 / BigHand2.2M --------------------------------------------------------------
+// Training_Annotation.txt: per line an image name (image_D00000001.png) and 21 x (x y z) in mm,
+// camera frame (y down). BigHand order: wrist, the MCPs of thumb, index, middle, ring, little,
+// then PIP, DIP, TIP of thumb, then of index, middle, ring, little.
+// MSRA joint of each BigHand joint.
+inline constexpr std::array<int, kNumJoints> kHands17ToMsra = {
+    kWrist,     kThumbMcp, kIndexMcp, kMiddleMcp, kRingMcp,   kLittleMcp, kThumbPip,
+    kThumbDip,  kThumbTip, kIndexPip, kIndexDip,  kIndexTip,  kMiddlePip, kMiddleDip,
+    kMiddleTip, kRingPip,  kRingDip,  kRingTip,   kLittlePip, kLittleDip, kLittleTip};
+
+struct Hands17Label {
+  std::string name;  // image file name as written
+  Joints joints{};   // MSRA order, camera frame, mm
+};
+// Reads an annotation file; bad lines throw Error naming the file and the line.
+std::vector<Hands17Label> read_hands17_annotations(const std::string& path);
+
+// A HANDS2017 folder: DIR/Training_Annotation.txt (or a given .txt) with the images in DIR/images/
+// or DIR/. Frames: 16-bit PNG in mm, camera hands17_intrinsics() unless K is given.
+class Hands17Dataset {
+ public:
+  explicit Hands17Dataset(const std::string& path, const Intrinsics& K = hands17_intrinsics());
+  std::size_t size() const { return labels_.size(); }
+  Frame load(std::size_t i) const;
+
+ private:
+  std::string image_dir_;
+  Intrinsics K_;
+  std::vector<Hands17Label> labels_;
+};
+
+// ---- Any labelled dataset folder --------------------------------------------------------
+// A folder of labelled frames in any supported layout: NYU (joint_data.mat), HANDS2017
+// (Training_Annotation.txt, or that file itself) or MSRA (see Dataset).
+enum class DatasetKind { kMsra, kNyu, kHands17 };
+DatasetKind detect_dataset(const std::string& path);
+const char* dataset_kind_name(DatasetKind k);
+
+class AnyDataset {
+ public:
+  // camera: fx, fy, cx, cy replacing the NYU / HANDS2017 camera (Error for MSRA folders, which
+  // carry their own intrinsics.txt).
+  explicit AnyDataset(const std::string& path,
+                      const std::optional<std::array<float, 4>>& camera = std::nullopt);
+  std::size_t size() const;
+  Frame load(std::size_t i) const;
+  DatasetKind kind() const { return kind_; }
+
+ private:
+  DatasetKind kind_;
+  std::unique_ptr<Dataset> msra_;
+  std::unique_ptr<NyuDataset> nyu_;
+  std::unique_ptr<Hands17Dataset> hands17_;
+};
+
 // ---- One frame from any supported file ------------------------------------------------------
 enum class Format { kAuto, kMsra, kIcvl, kNyu, kPng };
 // "auto", "msra", "icvl", "nyu", "png" (throws Error otherwise).
@@ -296,6 +389,9 @@ struct LoadOptions {
   // default fx = fy = 241.42 * width / 320, principal point at the image centre. ICVL and NYU:
   // default their own cameras. Given intrinsics must match the image size.
   std::optional<Intrinsics> K;
+  // fx, fy, cx, cy for a camera whose image size is the frame's (--intrinsics fx,fy,cx,cy):
+  // used when K is not given; any format.
+  std::optional<std::array<float, 4>> camera;
   std::optional<float> unit_mm;  // generic PNG depth unit (default 1 mm)
   bool joints = true;            // MSRA: take the frame's joints from the folder's joint.txt
   // ICVL or NYU label file for the frame. Empty: NYU labels are looked for next to the image
@@ -307,7 +403,13 @@ struct LoadedFrame {
   Frame frame;
   Format format = Format::kAuto;       // the format actually read
   std::optional<Keypoints> keypoints;  // ICVL/NYU labels when found
+  // True for a generic PNG read without K or camera: the MSRA camera scaled to the frame size
+  // was assumed (the commands warn about it).
+  bool camera_assumed = false;
 };
+
+// The intrinsics of `camera` (fx, fy, cx, cy) for a width x height image.
+Intrinsics camera_intrinsics(const std::array<float, 4>& camera, int width, int height);
 
 // Loads one frame. kAuto: *.bin -> MSRA (joints from joint.txt next to it when present);
 // 8-bit RGB PNG -> NYU; 16-bit grey PNG -> ICVL if 320 x 240 and neither K nor unit_mm is
