@@ -60,10 +60,12 @@ nlohmann::json label_errors(const train::LoadedFrame& lf, const PoseResult& r) {
 
 int run_estimate(const EstimateArgs& a) {
   train::LoadOptions lo;
+  apply_intrinsics(a.intrinsics, lo);
   apply_depth_unit(a.unit, lo);
   lo.labels_path = a.labels;
   const train::LoadedFrame lf =
       train::load_frame_labelled(a.input, train::parse_format(a.format), lo);
+  warn_assumed_camera("estimate", lf);
   if (!a.labels.empty() && !lf.keypoints)
     throw train::Error(a.labels + ": labels given, but the frame is not an ICVL or NYU frame");
   const train::Frame& f = lf.frame;
@@ -119,6 +121,10 @@ Registrar reg_estimate("estimate", "Estimate the 21 joints of one depth frame", 
   sub.add_option("--input", a->input, "Depth frame (MSRA .bin, ICVL/NYU/16-bit PNG)")->required();
   sub.add_option("--format", a->format, "auto, msra, icvl, nyu or png");
   sub.add_option("--unit", a->unit, "Depth unit of a generic 16-bit PNG (mm)");
+  sub.add_option("--intrinsics", a->intrinsics,
+                 "Camera as fx,fy,cx,cy (the frame's size) or fx,fy,cx,cy,w,h (default: the "
+                 "format's own; a generic PNG: the MSRA camera scaled to the frame, with a "
+                 "warning)");
   sub.add_option("--model", a->model, "Pose model (.ptm or .ptpm); default: models/default.ptm");
   sub.add_flag("--json", a->json, "Print {\"joints\": [[x, y, z] x 21], ...} (camera frame, mm)");
   sub.add_option("--png", a->png, "Draw the joints on the frame into this PNG");

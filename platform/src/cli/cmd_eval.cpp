@@ -13,7 +13,8 @@ namespace palmtree::cli {
 namespace {
 
 struct EvalArgs {
-  std::string dataset, model, json, plots;
+  std::vector<std::string> datasets;
+  std::string model, json, plots, intrinsics;
   int synth = 0, limit = 0, rotate = 0;
   std::uint64_t seed = 1000;
   float roll = -1.f;
@@ -30,7 +31,10 @@ int run_eval(const EvalArgs& a) {
   train::SynthConfig sc;
   if (a.roll >= 0.f) sc.roll_min = sc.roll_max = a.roll;
   sc.noise = !a.no_noise;
-  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
+  std::optional<std::array<float, 4>> camera;
+  if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
+  FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
+  if (!a.datasets.empty()) std::fprintf(stderr, "eval: %s\n", fs.describe(a.datasets).c_str());
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
@@ -133,8 +137,14 @@ Registrar reg_eval(
       sub.footer(
           "Speed: the median ms per frame of the pipeline on one thread (PosePipeline); "
           "`palmtree profile` times the threaded runtime (Estimator) stage by stage.");
-      sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree");
-      sub.add_option("--synth", a->synth, "Evaluate on N synthetic frames instead");
+      sub.add_option("--dataset", a->datasets,
+                     "Labelled frames: MSRA-layout folder or P0..P8 tree, NYU folder "
+                     "(joint_data.mat + depth_1_*.png), HANDS2017 folder (Training_Annotation.txt) "
+                     "or annotation file; repeatable");
+      sub.add_option("--synth", a->synth,
+                     "N synthetic frames (after the --dataset frames, if any)");
+      sub.add_option("--intrinsics", a->intrinsics,
+                     "Camera fx,fy,cx,cy of the NYU / HANDS2017 frames (default: the dataset's)");
       sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
       sub.add_option("--roll", a->roll, "Synthetic: fixed in-plane roll (deg)");
       sub.add_flag("--no-noise", a->no_noise, "Synthetic: no sensor noise");

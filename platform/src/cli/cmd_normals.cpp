@@ -27,12 +27,19 @@ std::vector<std::uint8_t> hand_mask(const train::Frame& f) {
 }
 
 struct NormalsArgs {
-  std::string input, out, png;
+  std::string input, out, png, format = "auto", intrinsics;
+  float unit = 0.f;
   MethodArgs method;
 };
 
 int run_normals(const NormalsArgs& a) {
-  const train::Frame f = train::load_frame(a.input);
+  train::LoadOptions lo;
+  apply_intrinsics(a.intrinsics, lo);
+  apply_depth_unit(a.unit, lo);
+  const train::LoadedFrame lf =
+      train::load_frame_labelled(a.input, train::parse_format(a.format), lo);
+  warn_assumed_camera("normals", lf);
+  const train::Frame& f = lf.frame;
   const NormalEstimator m = make_normal_estimator(a.method, f.width(), f.height(), "normals");
   const std::vector<std::uint8_t> mask = hand_mask(f);
   std::vector<float> normals(3 * f.depth.size());
@@ -70,6 +77,13 @@ const Registrar reg_normals(
                      "Depth frame: MSRA NNNNNN_depth.bin (labels next to it restrict the mask to "
                      "hand + forearm), ICVL/generic 16-bit PNG, NYU RGB PNG")
           ->required();
+      sub.add_option("--format", a->format, "Frame format: auto|msra|icvl|nyu|png")
+          ->capture_default_str();
+      sub.add_option("--intrinsics", a->intrinsics,
+                     "Camera as fx,fy,cx,cy (the frame's size) or fx,fy,cx,cy,w,h (default: the "
+                     "format's own; a generic PNG: the MSRA camera scaled to the frame, with a "
+                     "warning)");
+      sub.add_option("--unit", a->unit, "Depth unit of a generic 16-bit PNG in mm (default 1)");
       sub.add_option("--method", a->method.method, "Estimator: pca|tree")->capture_default_str();
       sub.add_option("--model", a->method.model, "Normal tree model (--method tree)");
       sub.add_option("--radius", a->method.radius_mm, "Neighbourhood radius in mm (pca: 5-15)")

@@ -60,7 +60,9 @@ int run_profile(const ProfileArgs& a) {
   if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
     throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
   if (a.repeat < 1) throw train::Error("--repeat must be at least 1");
-  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, train::SynthConfig{}, a.limit);
+  std::vector<std::string> datasets;
+  if (!a.dataset.empty()) datasets.push_back(a.dataset);
+  FrameSet fs = open_frames(datasets, a.synth, a.seed, train::SynthConfig{}, a.limit);
   // Every frame is loaded before timing, so the figures are the runtime's alone.
   std::vector<train::Frame> frames;
   frames.reserve(fs.count);

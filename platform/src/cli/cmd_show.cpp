@@ -22,11 +22,12 @@ struct ShowArgs {
 
 int run_show(const ShowArgs& a) {
   train::LoadOptions lo;
-  if (!a.intrinsics.empty()) lo.K = parse_intrinsics(a.intrinsics);
+  apply_intrinsics(a.intrinsics, lo);
   apply_depth_unit(a.unit, lo);
   lo.labels_path = a.labels;
   const train::Format fmt = train::parse_format(a.format);
   const train::LoadedFrame lf = train::load_frame_labelled(a.input, fmt, lo);
+  warn_assumed_camera("show", lf);
   const train::Frame& f = lf.frame;
   platform::DepthColourOptions co;
   co.near_mm = a.near_mm;
@@ -73,7 +74,9 @@ const Registrar reg_show(
           ->check(CLI::IsMember({"auto", "msra", "icvl", "nyu", "png"}))
           ->capture_default_str();
       sub.add_option("--intrinsics", a->intrinsics,
-                     "Camera as fx,fy,cx,cy,w,h (default: the format's own camera)");
+                     "Camera as fx,fy,cx,cy (the frame's size) or fx,fy,cx,cy,w,h (default: "
+                     "the format's own; a generic PNG: the MSRA camera scaled to the frame, with "
+                     "a warning)");
       sub.add_option("--unit", a->unit, "Depth unit of a generic 16-bit PNG in mm (default 1)");
       sub.add_option("--joints", a->joints,
                      "21 camera-frame joints (text of 63 numbers, or JSON {\"joints\": [[x,y,z],"

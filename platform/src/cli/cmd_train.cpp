@@ -13,7 +13,9 @@ namespace palmtree::cli {
 namespace {
 
 struct TrainArgs {
-  std::string dataset, out, feature = "normal", finger = "progressive", normals = "pca";
+  std::vector<std::string> datasets;
+  std::string intrinsics;
+  std::string out, feature = "normal", finger = "progressive", normals = "pca";
   std::string normal_model, work_dir;
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
@@ -67,7 +69,10 @@ int run_train(const TrainArgs& a) {
   if (sc.dist_min > sc.dist_max)
     throw train::Error("--dist-min must not exceed --dist-max (" + std::to_string(sc.dist_min) +
                        " > " + std::to_string(sc.dist_max) + " mm)");
-  FrameSet fs = open_frames(a.dataset, a.synth, a.seed, sc, a.limit);
+  std::optional<std::array<float, 4>> camera;
+  if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
+  FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
+  if (!a.quiet) std::fprintf(stderr, "train: %s\n", fs.describe(a.datasets).c_str());
   train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
 
   std::mutex mu;
@@ -101,8 +106,14 @@ int run_train(const TrainArgs& a) {
 Registrar reg_train(
     "train", "Train the normal tree choice and every pose stage", [](CLI::App& sub) {
       auto a = std::make_shared<TrainArgs>();
-      sub.add_option("--dataset", a->dataset, "MSRA-layout folder or P0..P8 tree with joints");
-      sub.add_option("--synth", a->synth, "Train on N synthetic frames instead");
+      sub.add_option("--dataset", a->datasets,
+                     "Labelled frames: MSRA-layout folder or P0..P8 tree, NYU folder "
+                     "(joint_data.mat + depth_1_*.png), HANDS2017 folder (Training_Annotation.txt) "
+                     "or annotation file; repeatable, and mixes with --synth");
+      sub.add_option("--synth", a->synth,
+                     "N synthetic frames (added to the --dataset frames when both are given)");
+      sub.add_option("--intrinsics", a->intrinsics,
+                     "Camera fx,fy,cx,cy of the NYU / HANDS2017 frames (default: the dataset's)");
       sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
       sub.add_option("--feature", a->feature,
                      "Split feature: normal (paper's normal difference), depth (baseline), mixed "
@@ -133,7 +144,8 @@ Registrar reg_train(
           "--sigma-scale", a->sigma,
           "Synthetic: depth noise scale range (A B; default 0.05 0.3, docs/renderer.md)");
       sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
-      sub.add_option("--limit", a->limit, "Use at most this many frames of the dataset");
+      sub.add_option("--limit", a->limit,
+                     "Use at most this many frames of the datasets (synthetic frames not counted)");
       sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
       sub.add_flag("--quiet", a->quiet, "No log or progress bars");
       return [a] { return run_train(*a); };

@@ -6,6 +6,7 @@
 #include <palmtree/types.h>
 
 #include <CLI/CLI.hpp>
+#include <array>
 #include <functional>
 #include <string>
 #include <vector>
@@ -36,6 +37,15 @@ std::string models_dir();
 // "fx,fy,cx,cy,width,height" (--intrinsics of synth and show) -> Intrinsics; throws
 // train::Error naming the option and the bad value.
 Intrinsics parse_intrinsics(const std::string& s);
+// "fx,fy,cx,cy" (--intrinsics of the commands reading PNG datasets: eval, train) -> the four
+// values (finite, focal lengths > 0); throws train::Error naming --intrinsics otherwise.
+std::array<float, 4> parse_camera(const std::string& s);
+// --intrinsics of the commands reading one frame (estimate, show, normals): "fx,fy,cx,cy" (the
+// image size is the frame's) or "fx,fy,cx,cy,width,height"; empty leaves the format's camera.
+void apply_intrinsics(const std::string& s, train::LoadOptions& lo);
+// The one-line stderr warning for a generic PNG read without --intrinsics (the MSRA camera
+// scaled to the frame was assumed); nothing otherwise.
+void warn_assumed_camera(const char* command, const train::LoadedFrame& lf);
 
 // --unit MM of the commands that read one frame: 0 (not given) leaves the format's own unit;
 // anything else must be > 0. Applied to the frame loader's options.

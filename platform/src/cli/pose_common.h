@@ -7,9 +7,12 @@
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 
+#include <array>
 #include <cstdio>
 #include <memory>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "command.h"
 
@@ -66,33 +69,65 @@ struct RuntimeSwitches {
   }
 };
 
-// The frames of `--dataset DIR` (an MSRA-layout folder or P0..P8 tree) or `--synth N --seed S`.
+// The frames of `--dataset DIR` (repeatable; each an MSRA-layout folder or P0..P8 tree, an NYU
+// folder with joint_data.mat or a HANDS2017 folder / Training_Annotation.txt) followed by
+// `--synth N --seed S` synthetic frames: both may be given, for one set mixing real and synthetic
+// frames (the datasets' frames first, in the order given, then the synthetic ones).
 struct FrameSet {
-  std::unique_ptr<train::Dataset> dataset;
+  std::vector<std::unique_ptr<train::AnyDataset>> datasets;
+  std::vector<std::size_t> start;  // global index of each dataset's first frame
   std::unique_ptr<train::SynthGenerator> synth;
+  std::size_t real = 0;  // frames from the datasets (after --limit)
   std::size_t count = 0;
   train::Frame frame(std::size_t i) const {
-    return dataset ? dataset->load(i) : synth->render(static_cast<std::uint64_t>(i));
+    if (i >= real) return synth->render(static_cast<std::uint64_t>(i - real));
+    std::size_t k = datasets.size() - 1;
+    while (start[k] > i) --k;
+    return datasets[k]->load(i - start[k]);
+  }
+  // "120 frames: 100 from DIR (nyu), 20 synthetic".
+  std::string describe(const std::vector<std::string>& names) const {
+    std::string s = std::to_string(count) + " frames:";
+    for (std::size_t k = 0; k < datasets.size(); ++k) {
+      const std::size_t end = k + 1 < datasets.size() ? start[k + 1] : real;
+      s += (k ? ", " : " ") + std::to_string(end > start[k] ? end - start[k] : 0) + " from " +
+           names[k] + " (" + train::dataset_kind_name(datasets[k]->kind()) + ")";
+    }
+    if (synth) s += (datasets.empty() ? " " : ", ") + std::to_string(count - real) + " synthetic";
+    return s;
   }
 };
 
-inline FrameSet open_frames(const std::string& dataset, int synth_frames, std::uint64_t seed,
-                            const train::SynthConfig& cfg, int limit = 0) {
+// `limit` > 0 caps the datasets' frames (or, without datasets, the synthetic ones); `camera`
+// (--intrinsics fx,fy,cx,cy) replaces the camera of NYU and HANDS2017 folders.
+inline FrameSet open_frames(const std::vector<std::string>& datasets, int synth_frames,
+                            std::uint64_t seed, const train::SynthConfig& cfg, int limit = 0,
+                            const std::optional<std::array<float, 4>>& camera = std::nullopt) {
   FrameSet s;
-  if (!dataset.empty() && synth_frames > 0)
-    throw train::Error("give either --dataset or --synth, not both");
-  if (!dataset.empty()) {
-    s.dataset = std::make_unique<train::Dataset>(dataset);
-    s.count = s.dataset->size();
-  } else if (synth_frames > 0) {
-    s.synth = std::make_unique<train::SynthGenerator>(cfg, seed);
-    s.count = static_cast<std::size_t>(synth_frames);
-  } else {
-    throw train::Error("need --dataset DIR or --synth N");
+  if (datasets.empty() && synth_frames <= 0) throw train::Error("need --dataset DIR or --synth N");
+  if (synth_frames < 0) throw train::Error("--synth must be >= 0");
+  if (camera && datasets.empty())
+    throw train::Error("--intrinsics is for --dataset folders (NYU, HANDS2017)");
+  for (const auto& d : datasets) {
+    auto ds = std::make_unique<train::AnyDataset>(d, camera);
+    if (ds->size() == 0) throw train::Error("no frames in " + d);
+    s.start.push_back(s.real);
+    s.real += ds->size();
+    s.datasets.push_back(std::move(ds));
   }
-  if (limit > 0 && static_cast<std::size_t>(limit) < s.count)
-    s.count = static_cast<std::size_t>(limit);
-  if (s.count == 0) throw train::Error("no frames in " + dataset);
+  if (limit > 0 && !datasets.empty() && static_cast<std::size_t>(limit) < s.real)
+    s.real = static_cast<std::size_t>(limit);
+  // Datasets cut off entirely by --limit are dropped.
+  while (!s.start.empty() && s.start.back() >= s.real && s.real > 0) {
+    s.start.pop_back();
+    s.datasets.pop_back();
+  }
+  std::size_t n_synth = synth_frames > 0 ? static_cast<std::size_t>(synth_frames) : 0;
+  if (limit > 0 && datasets.empty() && static_cast<std::size_t>(limit) < n_synth)
+    n_synth = static_cast<std::size_t>(limit);
+  if (n_synth > 0) s.synth = std::make_unique<train::SynthGenerator>(cfg, seed);
+  s.count = s.real + n_synth;
+  if (s.count == 0) throw train::Error("no frames");
   return s;
 }
 
