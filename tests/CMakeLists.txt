@@ -63,3 +63,9 @@ foreach(dir ${PALMTREE_TEST_AREAS})
     endif()
   endif()
 endforeach()
+
+# The NYU .mat tests write joint_data.mat files with libmatio when train/ found it.
+if(TARGET test_datasets AND TARGET PkgConfig::MATIO)
+  target_compile_definitions(test_datasets PRIVATE PALMTREE_TEST_HAVE_MATIO=1)
+  target_link_libraries(test_datasets PRIVATE PkgConfig::MATIO)
+endif()
