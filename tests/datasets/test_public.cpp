@@ -364,6 +364,14 @@ TEST_CASE("NYU joint_data.mat: kinect 1's joints mapped to MSRA's, with the PNG 
     CHECK(f.joints[kThumbTip].isApprox(xyz(24)));     // TH_KNU3_A
     CHECK(f.joints[kWrist].isApprox(0.5f * (xyz(30) + xyz(31))));  // PALM_1, PALM_2
     CHECK(f.depth == read_nyu_depth(kPubReal + "depth_1_0000001.png").depth);
+    if (version == MAT_FT_MAT5) {
+      // eval --dataset takes the folder as released.
+      const CliRun e = run_cli("eval --dataset " + t.str() + " --model " +
+                               std::string(PALMTREE_MODELS_DIR) + "/default.ptm");
+      INFO(e.err);
+      CHECK(e.rc == 0);
+      CHECK(e.err.find("2 frames: 2 from " + t.str() + " (nyu)") != std::string::npos);
+    }
   }
 }
 
