@@ -48,8 +48,8 @@ std::string pub_slurp(const std::string& path) {
 CliRun run_cli(const std::string& args) {
   static int n = 0;
   const std::string base =
-      (fs::temp_directory_path() / ("palmtree_public_run_" + std::to_string(::getpid()) + "_" +
-                                    std::to_string(n++)))
+      (fs::temp_directory_path() /
+       ("palmtree_public_run_" + std::to_string(::getpid()) + "_" + std::to_string(n++)))
           .string();
   const std::string cmd =
       std::string(PALMTREE_CLI) + " " + args + " >" + base + ".out 2>" + base + ".err";
@@ -184,11 +184,10 @@ TEST_CASE("--intrinsics: bad values are refused naming the option; the assumed c
       "estimate --input " + kPubHands17Frame,
       "show --input " + kPubHands17Frame + " --out " + out + ".png",
       "normals --input " + kPubHands17Frame + " --out " + out + ".bin",
-      "eval --dataset " + t.str() + " --model " + std::string(PALMTREE_MODELS_DIR) +
-          "/default.ptm",
+      "eval --dataset " + t.str() + " --model " + std::string(PALMTREE_MODELS_DIR) + "/default.ptm",
   };
-  for (const char* bad : {"1,2,3", "475,475,nan,240", "0,475,320,240", "475,-1,320,240",
-                                "a,b,c,d", "475,475,320,240,", "475,475,inf,240"}) {
+  for (const char* bad : {"1,2,3", "475,475,nan,240", "0,475,320,240", "475,-1,320,240", "a,b,c,d",
+                          "475,475,320,240,", "475,475,inf,240"}) {
     for (const auto& c : cmds) {
       INFO(c << " --intrinsics " << bad);
       const CliRun r = run_cli(c + " --intrinsics " + bad);
@@ -198,7 +197,7 @@ TEST_CASE("--intrinsics: bad values are refused naming the option; the assumed c
   }
   // A generic PNG without --intrinsics: one warning line; with it: none.
   for (const std::string& c : {"show --input " + kPubHands17Frame + " --out " + out + ".png",
-                              "normals --input " + kPubHands17Frame + " --out " + out + ".bin"}) {
+                               "normals --input " + kPubHands17Frame + " --out " + out + ".bin"}) {
     INFO(c);
     const CliRun warned = run_cli(c);
     CHECK(warned.rc == 0);
@@ -212,7 +211,8 @@ TEST_CASE("--intrinsics: bad values are refused naming the option; the assumed c
   const CliRun est = run_cli("estimate --input " + kPubHands17Frame + " --json");
   CHECK(est.err.find("MSRA camera scaled") != std::string::npos);
   // A known-format frame (NYU) has its own camera: no warning.
-  const CliRun nyu = run_cli("show --input " + kPubReal + "depth_1_0000001.png --out " + out + ".png");
+  const CliRun nyu =
+      run_cli("show --input " + kPubReal + "depth_1_0000001.png --out " + out + ".png");
   CHECK(nyu.rc == 0);
   CHECK(nyu.err.empty());
 }
@@ -224,8 +224,8 @@ TEST_CASE("HANDS2017 annotations: BigHand order mapped to MSRA's", "[datasets][h
   std::array<Eigen::Vector3f, 21> big{};
   for (int k = 0; k < 21; ++k) big[k] = Eigen::Vector3f(float(k), float(-k), 300.f + k);
   pub_write_text(t.str() + "/Training_Annotation.txt",
-             pub_hands17_line("image_D00000001.png", big) + "\n" +
-                 pub_hands17_line("image_D00000002.png", big));
+                 pub_hands17_line("image_D00000001.png", big) + "\n" +
+                     pub_hands17_line("image_D00000002.png", big));
   const auto labels = read_hands17_annotations(t.str() + "/Training_Annotation.txt");
   REQUIRE(labels.size() == 2);
   CHECK(labels[1].name == "image_D00000002.png");
@@ -320,8 +320,8 @@ void pub_write_joint_data(const std::string& path, std::size_t frames, mat_ft ve
           uvd[k + 3 * (f + frames * (j + 36 * c))] = pub_nyu_uvd(k, f, j)[static_cast<int>(c)];
   mat_t* mat = Mat_CreateVer(path.c_str(), nullptr, version);
   REQUIRE(mat);
-  for (auto [name, data] : {std::pair<const char*, std::vector<double>*>{"joint_uvd", &uvd},
-                            {"joint_xyz", &xyz}}) {
+  for (auto [name, data] :
+       {std::pair<const char*, std::vector<double>*>{"joint_uvd", &uvd}, {"joint_xyz", &xyz}}) {
     matvar_t* v = Mat_VarCreate(name, MAT_C_DOUBLE, MAT_T_DOUBLE, 4, dims, data->data(), 0);
     REQUIRE(v);
     REQUIRE(Mat_VarWrite(mat, v, MAT_COMPRESSION_NONE) == 0);
@@ -355,13 +355,13 @@ TEST_CASE("NYU joint_data.mat: kinect 1's joints mapped to MSRA's, with the PNG 
       const Eigen::Vector3f u = pub_nyu_uvd(0, 1, j);
       return Intrinsics::nyu().backproject(u.x(), u.y(), u.z());
     };
-    CHECK(f.joints[kIndexTip].isApprox(xyz(18)));     // F4_KNU3_A
-    CHECK(f.joints[kIndexMcp].isApprox(xyz(23)));     // F4_KNU1_B
-    CHECK(f.joints[kMiddlePip].isApprox(xyz(15)));    // F3_KNU2_B
-    CHECK(f.joints[kRingDip].isApprox(xyz(7)));       // F2_KNU3_B
-    CHECK(f.joints[kLittleTip].isApprox(xyz(0)));     // F1_KNU3_A
-    CHECK(f.joints[kThumbMcp].isApprox(xyz(29)));     // TH_KNU1_B
-    CHECK(f.joints[kThumbTip].isApprox(xyz(24)));     // TH_KNU3_A
+    CHECK(f.joints[kIndexTip].isApprox(xyz(18)));                  // F4_KNU3_A
+    CHECK(f.joints[kIndexMcp].isApprox(xyz(23)));                  // F4_KNU1_B
+    CHECK(f.joints[kMiddlePip].isApprox(xyz(15)));                 // F3_KNU2_B
+    CHECK(f.joints[kRingDip].isApprox(xyz(7)));                    // F2_KNU3_B
+    CHECK(f.joints[kLittleTip].isApprox(xyz(0)));                  // F1_KNU3_A
+    CHECK(f.joints[kThumbMcp].isApprox(xyz(29)));                  // TH_KNU1_B
+    CHECK(f.joints[kThumbTip].isApprox(xyz(24)));                  // TH_KNU3_A
     CHECK(f.joints[kWrist].isApprox(0.5f * (xyz(30) + xyz(31))));  // PALM_1, PALM_2
     CHECK(f.depth == read_nyu_depth(kPubReal + "depth_1_0000001.png").depth);
     if (version == MAT_FT_MAT5) {
@@ -445,9 +445,10 @@ TEST_CASE("train --dataset HANDS2017 --synth N: one model from both; eval reads 
   }
   pub_write_text(t.str() + "/Training_Annotation.txt", ann);
   const std::string model = t.str() + "/mix.ptpm";
-  const CliRun r = run_cli("train --dataset " + t.str() + " --synth 3 --seed 5 --trees 1 --depth 4 " +
-                    "--candidates 10 --min-leaf 5 --wrist-samples 16 --mcp-samples 16 " +
-                    "--finger-samples 8 --threads 1 --dist-max 400 --out " + model);
+  const CliRun r =
+      run_cli("train --dataset " + t.str() + " --synth 3 --seed 5 --trees 1 --depth 4 " +
+              "--candidates 10 --min-leaf 5 --wrist-samples 16 --mcp-samples 16 " +
+              "--finger-samples 8 --threads 1 --dist-max 400 --out " + model);
   INFO(r.err);
   REQUIRE(r.rc == 0);
   CHECK(r.err.find("5 frames: 2 from " + t.str() + " (hands2017), 3 synthetic") !=
@@ -458,8 +459,8 @@ TEST_CASE("train --dataset HANDS2017 --synth N: one model from both; eval reads 
   CHECK(e.rc == 0);
   CHECK(e.err.find("2 frames: 2 from") != std::string::npos);
   // Repeated --dataset and --limit over the whole list.
-  const CliRun two =
-      run_cli("eval --dataset " + t.str() + " --dataset " + t.str() + " --limit 3 --model " + model);
+  const CliRun two = run_cli("eval --dataset " + t.str() + " --dataset " + t.str() +
+                             " --limit 3 --model " + model);
   CHECK(two.rc == 0);
   CHECK(two.err.find("3 frames: 2 from " + t.str() + " (hands2017), 1 from") != std::string::npos);
   // --intrinsics refused for an MSRA folder (its camera is its intrinsics.txt), with the reason.
@@ -470,8 +471,8 @@ TEST_CASE("train --dataset HANDS2017 --synth N: one model from both; eval reads 
     f.has_joints = true;
     w.add(f);
   }
-  const CliRun msra = run_cli("eval --dataset " + t.str() + "/msra --intrinsics " + kPubHands17Camera +
-                       " --model " + model);
+  const CliRun msra = run_cli("eval --dataset " + t.str() + "/msra --intrinsics " +
+                              kPubHands17Camera + " --model " + model);
   CHECK(msra.rc != 0);
   CHECK(msra.err.find("intrinsics.txt") != std::string::npos);
 }

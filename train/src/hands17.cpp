@@ -52,8 +52,8 @@ Hands17Dataset::Hands17Dataset(const std::string& path, const Intrinsics& K) : K
   std::string file = path;
   if (fs::is_directory(path, ec)) file = path + "/Training_Annotation.txt";
   if (!fs::exists(file, ec)) throw Error(file + ": no such file");
-  const fs::path dir = fs::path(file).parent_path().empty() ? fs::path(".")
-                                                            : fs::path(file).parent_path();
+  const fs::path dir =
+      fs::path(file).parent_path().empty() ? fs::path(".") : fs::path(file).parent_path();
   labels_ = read_hands17_annotations(file);
   image_dir_ = dir.string();
   if (!fs::exists(dir / labels_[0].name, ec) && fs::is_directory(dir / "images", ec))

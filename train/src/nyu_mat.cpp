@@ -53,7 +53,8 @@ std::vector<std::array<Eigen::Vector3f, kNyuMatJoints>> read_nyu_joint_data(cons
   const std::size_t nk = var->dims[0], nf = var->dims[1], nj = var->dims[2], nc = var->dims[3];
   if (nj != static_cast<std::size_t>(kNyuMatJoints) || nc != 3)
     throw Error(path + ": joint_uvd is " + std::to_string(nk) + "x" + std::to_string(nf) + "x" +
-                std::to_string(nj) + "x" + std::to_string(nc) + ", expected kinects x frames x 36 x 3");
+                std::to_string(nj) + "x" + std::to_string(nc) +
+                ", expected kinects x frames x 36 x 3");
   if (kinect < 0 || static_cast<std::size_t>(kinect) >= nk)
     throw Error(path + ": kinect " + std::to_string(kinect + 1) + " asked for, joint_uvd has " +
                 std::to_string(nk));
