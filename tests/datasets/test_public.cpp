@@ -363,7 +363,9 @@ TEST_CASE("NYU joint_data.mat: kinect 1's joints mapped to MSRA's, with the PNG 
     CHECK(f.joints[kThumbMcp].isApprox(xyz(29)));                  // TH_KNU1_B
     CHECK(f.joints[kThumbTip].isApprox(xyz(24)));                  // TH_KNU3_A
     CHECK(f.joints[kWrist].isApprox(0.5f * (xyz(30) + xyz(31))));  // PALM_1, PALM_2
-    CHECK(f.depth == read_nyu_depth(kPubReal + "depth_1_0000001.png").depth);
+    // (a bool: Catch would print the two 307200-value vectors on failure, and under -s)
+    const bool same_depth = f.depth == read_nyu_depth(kPubReal + "depth_1_0000001.png").depth;
+    CHECK(same_depth);
     if (version == MAT_FT_MAT5) {
       // eval --dataset takes the folder as released.
       const CliRun e = run_cli("eval --dataset " + t.str() + " --model " +
