@@ -185,6 +185,7 @@ TEST_CASE("--intrinsics: bad values are refused naming the option; the assumed c
       "show --input " + kPubHands17Frame + " --out " + out + ".png",
       "normals --input " + kPubHands17Frame + " --out " + out + ".bin",
       "eval --dataset " + t.str() + " --model " + std::string(PALMTREE_MODELS_DIR) + "/default.ptm",
+      "train --dataset " + t.str() + " --out " + out + ".ptpm",
   };
   for (const char* bad : {"1,2,3", "475,475,nan,240", "0,475,320,240", "475,-1,320,240", "a,b,c,d",
                           "475,475,320,240,", "475,475,inf,240"}) {
