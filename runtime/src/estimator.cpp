@@ -290,6 +290,7 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
   auto shift_joint = [&](int k, int) {
     MeanShiftParams mp;
     mp.bandwidth = m.mcp_s.bandwidth_mm * ctx.scale;
+    mp.tolerance *= ctx.scale;
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);
     out[k].pos = r.mode;

@@ -23,6 +23,7 @@ void shift_votes(const StageForest& f, const StageSettings& s, float scale, Stag
                  JointEstimate* out) {
   MeanShiftParams mp;
   mp.bandwidth = s.bandwidth_mm * scale;
+  mp.tolerance *= scale;
   for (std::uint32_t k = 0; k < f.num_joints(); ++k) {
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);
@@ -694,8 +695,7 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
 
 float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
                             const SegmentResult& seg) {
-  if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found)
-    return -1.f;
+  if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found) return -1.f;
   const int w = depth.width();
   const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
   const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);

@@ -35,6 +35,33 @@ PalmAngles palm_viewpoint(const Joints& gt) {
   return v;
 }
 
+float hand_length(const Joints& j) {
+  return (j[kMiddleMcp] - j[kWrist]).norm() + (j[kMiddleMcp + 1] - j[kMiddleMcp]).norm() +
+         (j[kMiddleMcp + 2] - j[kMiddleMcp + 1]).norm() +
+         (j[kMiddleMcp + 3] - j[kMiddleMcp + 2]).norm();
+}
+
+std::vector<PoseMetrics::LengthBin> PoseMetrics::error_by_hand_length() const {
+  constexpr int kBins = 5;  // 140-160 (and shorter), ..., 220-240 (and longer)
+  std::array<double, kBins> sum{}, ok{};
+  std::array<int, kBins> n{};
+  for (std::size_t i = 0; i < length_.size(); ++i) {
+    const int b =
+        std::clamp(static_cast<int>(std::floor((length_[i] - 140.f) / 20.f)), 0, kBins - 1);
+    sum[static_cast<std::size_t>(b)] += mean_[i];
+    ok[static_cast<std::size_t>(b)] += worst_[i] <= 40.0 ? 1 : 0;
+    ++n[static_cast<std::size_t>(b)];
+  }
+  std::vector<LengthBin> out;
+  for (int b = 0; b < kBins; ++b)
+    if (n[static_cast<std::size_t>(b)] > 0)
+      out.push_back({140.f + 20.f * static_cast<float>(b),
+                     sum[static_cast<std::size_t>(b)] / n[static_cast<std::size_t>(b)],
+                     ok[static_cast<std::size_t>(b)] / n[static_cast<std::size_t>(b)],
+                     n[static_cast<std::size_t>(b)]});
+  return out;
+}
+
 void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   double worst = 0, sum = 0;
   int worst_j = 0;
@@ -55,6 +82,7 @@ void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   mean_.push_back(sum / kNumJoints);
   ms_.push_back(ms);
   view_.push_back(palm_viewpoint(gt));
+  length_.push_back(hand_length(gt));
 }
 
 std::array<int, kNumJoints> PoseMetrics::failures_by_joint(double threshold_mm) const {
@@ -130,6 +158,15 @@ std::string PoseMetrics::to_json() const {
   };
   j["error_by_yaw"] = bins_json(error_by_yaw());
   j["error_by_pitch"] = bins_json(error_by_pitch());
+  j["beyond_80mm"] = beyond_rate(80);
+  nlohmann::json lb = nlohmann::json::array();
+  for (const LengthBin& b : error_by_hand_length())
+    lb.push_back({{"from_mm", b.from_mm},
+                  {"to_mm", b.from_mm + 20},
+                  {"mean_mm", b.mean_mm},
+                  {"within_40mm", b.within40},
+                  {"frames", b.frames}});
+  j["error_by_hand_length"] = lb;
   const auto fails = failures_by_joint(40);
   j["failures_40mm"] = std::vector<int>(fails.begin(), fails.end());
   nlohmann::json frames_json = nlohmann::json::array();
@@ -171,6 +208,15 @@ std::string PoseMetrics::to_text() const {
   };
   print_bins("error by yaw (deg:mm(frames))", error_by_yaw());
   print_bins("error by pitch", error_by_pitch());
+  std::snprintf(buf, sizeof buf, "frames with a joint more than 80 mm off: %.1f%%\n",
+                100 * beyond_rate(80));
+  o << buf << "error by hand length (mm: mean mm, within 40 mm, frames):";
+  for (const LengthBin& b : error_by_hand_length()) {
+    std::snprintf(buf, sizeof buf, " %.0f-%.0f: %.1f %.0f%% (%d)", b.from_mm, b.from_mm + 20,
+                  b.mean_mm, 100 * b.within40, b.frames);
+    o << buf;
+  }
+  o << "\n";
   const auto fails = failures_by_joint(40);
   int failed = 0;
   for (int c : fails) failed += c;

@@ -10,8 +10,8 @@
 #include <cmath>
 #include <filesystem>
 #include <mutex>
-#include <optional>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <random>
 #include <thread>
 
@@ -151,6 +151,9 @@ class Trainer {
 
 PoseModelView Trainer::view() const { return m_.view(); }
 
+// The hand classifier's share of frames without a hand (their hand pixels removed).
+constexpr unsigned kNegativeEvery = 6;
+
 void Trainer::train_hand_class() {
   const auto t0 = Clock::now();
   // Per frame: the raw depth around the untrimmed blob (with a margin for the probes) and the
@@ -172,9 +175,18 @@ void Trainer::train_hand_class() {
   std::vector<Seg> segs(static_cast<std::size_t>(cfg_.threads));
   std::atomic<std::size_t> done{0};
   parallel_for(src_.count, cfg_.threads, [&](std::size_t i, int t) {
-    const Frame f = src_.frame(i);
+    Frame f = src_.frame(i);
     if (progress_) progress_("hand_class frames", ++done, src_.count);
     if (f.labels.size() != f.depth.size()) return;  // no part labels (real data)
+    std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, 500), i));
+    // One frame in kNegativeEvery loses its hand (depth and labels gone where the hand was):
+    // an arm, a sleeve or a scene without a hand, which the forest must score low.
+    if (rng() % kNegativeEvery == 0)
+      for (std::size_t p = 0; p < f.depth.size(); ++p)
+        if (part::is_hand(f.labels[p])) {
+          f.depth[p] = 0.f;
+          f.labels[p] = part::kNone;
+        }
     Seg& sg = segs[static_cast<std::size_t>(t)];
     if (sg.w != f.width() || sg.h != f.height()) {
       sg.scratch.assign(Segmenter::scratch_bytes(f.width(), f.height()), 0);
@@ -206,15 +218,14 @@ void Trainer::train_hand_class() {
         if (sg.mask[static_cast<std::size_t>(k)] && f.depth[static_cast<std::size_t>(k)] > 0.f)
           blob.push_back(k);
       }
-    std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, 500), i));
     const int take = std::min<int>(cfg_.class_samples, static_cast<int>(blob.size()));
     for (int j = 0; j < take; ++j) {
       std::uniform_int_distribution<int> d(j, static_cast<int>(blob.size()) - 1);
       std::swap(blob[static_cast<std::size_t>(j)], blob[static_cast<std::size_t>(d(rng))]);
       const int k = blob[static_cast<std::size_t>(j)];
-      const Eigen::Vector3f p = f.K.backproject(static_cast<float>(k % f.width()),
-                                                static_cast<float>(k / f.width()),
-                                                f.depth[static_cast<std::size_t>(k)]);
+      const Eigen::Vector3f p =
+          f.K.backproject(static_cast<float>(k % f.width()), static_cast<float>(k / f.width()),
+                          f.depth[static_cast<std::size_t>(k)]);
       c.samples.emplace_back(p, part::is_hand(f.labels[static_cast<std::size_t>(k)]));
     }
   });

@@ -1023,6 +1023,9 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
   if (cfg_.clutter) {
     const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v), true, s.surface);
     s.clutter = make_clutter(rng, hand, K);
+  } else if (cfg_.clutter_fraction > 0.0f && fam.chance(cfg_.clutter_fraction)) {
+    const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v), true, s.surface);
+    s.clutter = make_clutter(fam, hand, K);
   }
   s.noise_seed = rng.next();
   return s;

@@ -14,7 +14,8 @@ namespace {
 
 struct EvalArgs {
   std::vector<std::string> datasets;
-  std::string model, json, plots, intrinsics;
+  std::string model, json, plots, intrinsics, family = "default";
+  bool clutter = false, cross = false;
   int synth = 0, limit = 0, rotate = 0;
   std::uint64_t seed = 1000;
   float roll = -1.f;
@@ -31,6 +32,8 @@ int run_eval(const EvalArgs& a) {
   train::SynthConfig sc;
   if (a.roll >= 0.f) sc.roll_min = sc.roll_max = a.roll;
   sc.noise = !a.no_noise;
+  apply_synth_family(a.family, a.clutter, sc);
+  if (a.cross && a.synth <= 0) throw train::Error("--cross needs --synth N");
   std::optional<std::array<float, 4>> camera;
   if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
   FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
@@ -43,13 +46,39 @@ int run_eval(const EvalArgs& a) {
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
-      finger_frames = 0, finger_switches = 0, switched_frames = 0;
+      finger_frames = 0, finger_switches = 0, switched_frames = 0, no_hand = 0, flipped = 0;
   nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
   auto joints_json = [](const Joints& js) {
     nlohmann::json a = nlohmann::json::array();
     for (const auto& p : js) a.push_back({p.x(), p.y(), p.z()});
     return a;
   };
+  // The cross-model set (--cross): the same frames' seed and count from the "cross" family (a
+  // hand surface held out of training, randomised shapes, forearms and sensors), with the same
+  // clutter setting; evaluated after the main set, side by side.
+  train::PoseMetrics cross_metrics;
+  int cross_missed = 0;
+  if (a.cross) {
+    train::SynthConfig cc;
+    cc.noise = sc.noise;
+    if (a.roll >= 0.f) cc.roll_min = cc.roll_max = a.roll;
+    apply_synth_family("cross", a.clutter, cc);
+    const train::SynthGenerator cg(cc, a.seed);
+    PosePipeline cp;
+    int cw = 0, ch = 0;
+    for (int i = 0; i < a.synth; ++i) {
+      const train::Frame f = cg.render(static_cast<std::uint64_t>(i));
+      if (f.width() != cw || f.height() != ch) {
+        if (!cp.init(view, f.width(), f.height()))
+          throw train::Error(model_path + ": cannot initialise the pipeline");
+        cw = f.width();
+        ch = f.height();
+      }
+      const PoseResult r = cp.estimate(f.view());
+      if (!r.found) ++cross_missed;
+      cross_metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+    }
+  }
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);
     if (!f.has_joints) throw train::Error(f.source + ": frame has no joints to evaluate against");
@@ -72,6 +101,8 @@ int run_eval(const EvalArgs& a) {
     const PoseResult r = a.oracle_palm ? pipe.estimate_given_palm(f.view(), f.joints, m)
                                        : pipe.estimate(f.view(), m);
     if (!r.found) ++missed;
+    no_hand += pipe.prep().no_hand() ? 1 : 0;
+    flipped += pipe.prep().end_flipped() ? 1 : 0;
     if (r.wrist_chains > 1) ++retried;
     if (r.wrist_alternative) ++alternative;
     finger_moves += r.finger_moves;
@@ -93,6 +124,10 @@ int run_eval(const EvalArgs& a) {
   std::printf("%s", metrics.to_text().c_str());
   if (missed)
     std::printf("frames without a segmented hand: %d (counted with their error)\n", missed);
+  if (view.has_hand_class())
+    std::printf(
+        "learned hand localisation: the blob's other end kept on %d frames, no hand on %d%s\n",
+        flipped, no_hand, view.hand_check.enabled ? "" : " (--no-hand-check)");
   std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
               view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   if (view.finger_check.enabled)
@@ -105,8 +140,27 @@ int run_eval(const EvalArgs& a) {
                 switched_frames);
   else
     std::printf("second PIP hypothesis off\n");
+  if (a.cross) {
+    std::printf("\ncross-model set (family cross: ellipsoid hand surface, seed %llu):\n%s",
+                static_cast<unsigned long long>(a.seed), cross_metrics.to_text().c_str());
+    std::printf("\n%-12s %9s %9s %9s %10s\n", "set", "mean mm", "<=40mm", ">80mm", "no hand");
+    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", ("in-model " + a.family).c_str(),
+                metrics.mean_error_mm(), 100 * metrics.success_rate(40),
+                100 * metrics.beyond_rate(80), missed);
+    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", "cross-model", cross_metrics.mean_error_mm(),
+                100 * cross_metrics.success_rate(40), 100 * cross_metrics.beyond_rate(80),
+                cross_missed);
+  }
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
+    j["family"] = a.family;
+    j["clutter"] = a.clutter;
+    if (a.cross) {
+      nlohmann::json c = nlohmann::json::parse(cross_metrics.to_json());
+      c.erase("per_frame");
+      c["no_hand_frames"] = cross_missed;
+      j["cross"] = c;
+    }
     j["no_hand_frames"] = missed;
     j["model"] = model_path;
     j["rotate_deg"] = a.rotate;
@@ -146,6 +200,14 @@ Registrar reg_eval(
       sub.add_option("--intrinsics", a->intrinsics,
                      "Camera fx,fy,cx,cy of the NYU / HANDS2017 frames (default: the dataset's)");
       sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
+      sub.add_option("--family", a->family,
+                     "Synthetic: the renderer's settings family (" +
+                         std::string(train::kFamilyNames) + "; docs/renderer.md)");
+      sub.add_flag("--clutter", a->clutter,
+                   "Synthetic: whole scenes (wall, table, torso) behind the hand");
+      sub.add_flag("--cross", a->cross,
+                   "Synthetic: also the cross-model set (family cross: the ellipsoid hand "
+                   "surface, held out of training), side by side");
       sub.add_option("--roll", a->roll, "Synthetic: fixed in-plane roll (deg)");
       sub.add_flag("--no-noise", a->no_noise, "Synthetic: no sensor noise");
       sub.add_option("--rotate", a->rotate,

@@ -53,7 +53,10 @@ struct RuntimeSwitches {
   bool no_wrist_retry = false;
   bool no_finger_check = false;
   bool no_second_pip = false;
+  bool no_hand_check = false;
   void add_flags(CLI::App& sub) {
+    sub.add_flag("--no-hand-check", no_hand_check,
+                 "Do not use the model's learned hand localisation (the arm-end rule alone)");
     sub.add_flag("--no-wrist-retry", no_wrist_retry,
                  "Never try the second wrist hypothesis (one chain of stages per frame)");
     sub.add_flag("--no-finger-check", no_finger_check,
@@ -66,6 +69,7 @@ struct RuntimeSwitches {
     if (no_wrist_retry) view.wrist_retry.enabled = false;
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
+    if (no_hand_check) view.hand_check.enabled = false;
   }
 };
 
@@ -129,6 +133,15 @@ inline FrameSet open_frames(const std::vector<std::string>& datasets, int synth_
   s.count = s.real + n_synth;
   if (s.count == 0) throw train::Error("no frames");
   return s;
+}
+
+// --family NAME (train::apply_family: default, random, cross, cross-camera) and --clutter on a
+// synthetic configuration.
+inline void apply_synth_family(const std::string& family, bool clutter, train::SynthConfig& sc) {
+  if (!train::apply_family(family, sc))
+    throw train::Error("--family must be one of " + std::string(train::kFamilyNames) + ", not '" +
+                       family + "'");
+  if (clutter) sc.clutter = true;
 }
 
 inline SplitFeatures parse_feature(const std::string& s) {

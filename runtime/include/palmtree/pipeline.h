@@ -212,8 +212,8 @@ struct PoseModelView {
   // does (HandCheck).
   StageForest hand_class;
   bool has_hand_class() const { return !hand_class.empty(); }
-  HandCheck hand_check{};    // runtime setting (see HandCheck), not read from the model file
-  WristRetry wrist_retry{};  // runtime setting (see WristRetry), not read from the model file
+  HandCheck hand_check{};      // runtime setting (see HandCheck), not read from the model file
+  WristRetry wrist_retry{};    // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }

@@ -22,6 +22,10 @@ struct PalmAngles {
 };
 PalmAngles palm_viewpoint(const Joints& gt);
 
+// The hand's length from its 21 joints: wrist to middle MCP plus the middle finger's three
+// bones (wrist to the middle fingertip with the hand flat, as HandShape::hand_length()), mm.
+float hand_length(const Joints& j);
+
 class PoseMetrics {
  public:
   static constexpr int kMaxThreshold = 80;  // success rate for D = 0 .. 80 mm
@@ -48,6 +52,18 @@ class PoseMetrics {
   };
   std::vector<Bin> error_by_yaw(float bin_deg = 10) const;
   std::vector<Bin> error_by_pitch(float bin_deg = 10) const;
+  // The frames by the true hand's length (hand_length(gt)) in bins of 20 mm from 140 mm (the
+  // first and last bins also take the shorter and longer hands): per bin its lower edge, the
+  // mean joint error, the frames within 40 mm and the frame count (empty bins left out).
+  struct LengthBin {
+    float from_mm;
+    double mean_mm;
+    double within40;
+    int frames;
+  };
+  std::vector<LengthBin> error_by_hand_length() const;
+  // Fraction of frames with a joint more than `mm` off.
+  double beyond_rate(double mm) const { return 1.0 - success_rate(mm); }
 
   // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
   // ms_per_frame, error_by_yaw, error_by_pitch, failures_40mm (per joint: frames beyond
@@ -66,6 +82,7 @@ class PoseMetrics {
   std::vector<int> worst_joint_;
   std::vector<std::array<float, kNumJoints>> joint_err_;
   std::vector<PalmAngles> view_;
+  std::vector<float> length_;
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;
 };

@@ -208,8 +208,11 @@ struct SynthConfig {
   bool family_is_default() const {
     return surface == HandSurface::kSphereMesh && ellipsoid_fraction <= 0.0f &&
            hand_length_min == 165.0f && hand_length_max == 205.0f && !randomise_proportions &&
-           forearm_max <= 0.0f && !sensor_family && !camera_family;
+           forearm_max <= 0.0f && !sensor_family && !camera_family && clutter_fraction <= 0.0f;
   }
+  // Clutter (as `clutter`) on this fraction of the frames, drawn from the family stream (with
+  // `clutter` on, every frame has it).
+  float clutter_fraction = 0.0f;
 };
 
 // Named families for the CLI commands (synth, eval --synth, train --synth):
