@@ -389,6 +389,7 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
 
   auto t0 = Clock::now();
   ctx.scale = hand_scale(m, ctx, pts, n, lane.scratch);
+  r.hand_scale = ctx.scale;
   JointEstimate wrist, alt;
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
   if (!wrist.valid) {

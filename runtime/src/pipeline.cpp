@@ -860,6 +860,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
     wrist = {(*given)[kWrist], 1.f, true};
   } else {
     ctx.scale = hand_scale(m, ctx, pts, n, scratch_);
+    r.hand_scale = ctx.scale;
     run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
     if (!wrist.valid) {
       wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;

@@ -10,8 +10,8 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
-#include <cstring>
 #include <cmath>
+#include <cstring>
 #include <memory>
 #include <vector>
 
@@ -153,8 +153,7 @@ TEST_CASE("scale normalisation: stages, hand-scale forest and model files", "[pi
       const SynthSample smp = gen.sample(i);
       const Frame f = gen.render(smp);
       if (!prep.run(f.view())) continue;
-      const float s =
-          hand_scale(v, prep.context(f.view()), prep.points(), prep.num_points(), sc);
+      const float s = hand_scale(v, prep.context(f.view()), prep.points(), prep.num_points(), sc);
       CHECK(s >= kHandScaleMin);
       CHECK(s <= kHandScaleMax);
       length_scale.emplace_back(smp.shape.hand_length(), s);

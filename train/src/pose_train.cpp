@@ -136,7 +136,8 @@ class Trainer {
   void train_hand_class();
   // features: the stage's split features (the model's when not given).
   Forest train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt,
-                     std::optional<SplitFeatures> features = std::nullopt);
+                     std::optional<SplitFeatures> features = std::nullopt,
+                     std::optional<float> leaf_bandwidth = std::nullopt);
   PoseModelView view() const;  // of the model so far (forests trained up to now)
 
   const PoseTrainConfig& cfg_;
@@ -339,7 +340,8 @@ void Trainer::statics() {
 }
 
 Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::uint64_t salt,
-                            std::optional<SplitFeatures> features) {
+                            std::optional<SplitFeatures> features,
+                            std::optional<float> leaf_bandwidth) {
   const std::string ckpt =
       cfg_.work_dir.empty() ? std::string() : cfg_.work_dir + "/" + name + ".ptfr";
   if (!ckpt.empty() && std::filesystem::exists(ckpt)) {
@@ -350,6 +352,7 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
   }
   if (set.size() == 0) throw Error(name + ": no training sample (no input point near a parent)");
   ForestTrainParams p = cfg_.forest;
+  if (leaf_bandwidth) p.leaf_bandwidth = *leaf_bandwidth;
   p.seed = seed_mix(cfg_.seed, salt);
   p.num_threads = cfg_.threads;
   ForestTrainStats stats;
@@ -465,9 +468,12 @@ PoseModel Trainer::run() {
       const RigidFit fit = fit_rigid(src, dst, w, 6, true);
       gscale[i] = fit.valid ? std::clamp(fit.s, kHandScaleMin, kHandScaleMax) : 1.f;
     }
+    // The forest learns from four frames in five; the fifth calibrates it (below).
+    auto calibration_frame = [](std::size_t i) { return i % 5 == 4; };
     ForestTrainSet set = build(
         "scale", 1, 400,
         [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
+          if (calibration_frame(i)) return;
           std::vector<int> idx;
           sample_points(pts, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, cfg_.wrist_samples,
                         rng, idx);
@@ -477,21 +483,52 @@ PoseModel Trainer::run() {
               push(p, pts[j], fr.R, {pts[j].p + fr.R.col(0) * (kScaleUnit * gscale[i])}, 1.f);
           }
         });
-    m_.scale = train_stage("scale", set, 400);
-    const PoseModelView v = view();
-    parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
-      frames_[i].points(pts_buf[t]);
-      hscale[i] = hand_scale(v, frames_[i].context(), pts_buf[t].data(),
-                             static_cast<int>(pts_buf[t].size()), scratch[t]);
-    });
-    double err = 0, spread = 0;
+    // Leaf modes at a bandwidth of 0.03 in scale (3 of kScaleUnit's 100 per unit of scale).
+    m_.scale = train_stage("scale", set, 400, std::nullopt, 3.f);
+    auto estimate = [&] {
+      const PoseModelView v = view();
+      parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
+        frames_[i].points(pts_buf[t]);
+        hscale[i] = hand_scale(v, frames_[i].context(), pts_buf[t].data(),
+                               static_cast<int>(pts_buf[t].size()), scratch[t]);
+      });
+    };
+    estimate();
+    // A regression forest's estimates shrink toward the mean: the line that maps them onto the
+    // ground truth on the calibration frames (least squares, slope clamped to [1, 3]) is folded
+    // into the leaves' votes, which hand_scale averages and takes the median of (both commute
+    // with an increasing linear map).
+    double n = 0, sx = 0, sy = 0, sxx = 0, sxy = 0;
     for (std::size_t i = 0; i < F; ++i) {
+      if (!calibration_frame(i)) continue;
+      n += 1;
+      sx += hscale[i];
+      sy += gscale[i];
+      sxx += static_cast<double>(hscale[i]) * hscale[i];
+      sxy += static_cast<double>(hscale[i]) * gscale[i];
+    }
+    const double var = n > 1 ? sxx / n - (sx / n) * (sx / n) : 0.0;
+    const double slope =
+        var > 1e-8 ? std::clamp((sxy / n - (sx / n) * (sy / n)) / var, 1.0, 3.0) : 1.0;
+    const double icpt = n > 0 ? sy / n - slope * sx / n : 0.0;
+    for (LeafVote& lv : m_.scale.leaves)
+      lv.offset[0] = static_cast<float>(kScaleUnit * (icpt + slope * lv.offset[0] / kScaleUnit));
+    info_["scale_calibration"] = {{"slope", slope}, {"intercept", icpt}, {"frames", n}};
+    say("scale: calibrated on " + std::to_string(static_cast<int>(n)) + " frames: slope " +
+        std::to_string(slope) + ", intercept " + std::to_string(icpt));
+    estimate();
+    double err = 0, spread = 0, n_cal = 0;
+    for (std::size_t i = 0; i < F; ++i) {
+      if (!calibration_frame(i)) continue;
       err += std::abs(hscale[i] - gscale[i]);
       spread += std::abs(gscale[i] - 1.f);
+      n_cal += 1;
     }
-    info_["train_error"]["scale"] = err / static_cast<double>(F);
-    say("scale: mean error on the training frames " + std::to_string(err / F) +
-        " (the ground truth's mean distance from 1: " + std::to_string(spread / F) + ")");
+    err /= std::max(1.0, n_cal);
+    spread /= std::max(1.0, n_cal);
+    info_["train_error"]["scale"] = err;
+    say("scale: mean error on the calibration frames " + std::to_string(err) +
+        " (the ground truth's mean distance from 1: " + std::to_string(spread) + ")");
   }
 
   // --- wrist ---

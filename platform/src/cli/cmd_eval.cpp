@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "family_options.h"
 #include "pose_common.h"
 
 namespace palmtree::cli {
@@ -14,8 +15,9 @@ namespace {
 
 struct EvalArgs {
   std::vector<std::string> datasets;
-  std::string model, json, plots, intrinsics, family = "default";
-  bool clutter = false, cross = false;
+  std::string model, json, plots, intrinsics;
+  FamilyOptions fam;
+  bool cross = false;
   int synth = 0, limit = 0, rotate = 0;
   std::uint64_t seed = 1000;
   float roll = -1.f;
@@ -32,7 +34,7 @@ int run_eval(const EvalArgs& a) {
   train::SynthConfig sc;
   if (a.roll >= 0.f) sc.roll_min = sc.roll_max = a.roll;
   sc.noise = !a.no_noise;
-  apply_synth_family(a.family, a.clutter, sc);
+  a.fam.apply(sc);
   if (a.cross && a.synth <= 0) throw train::Error("--cross needs --synth N");
   std::optional<std::array<float, 4>> camera;
   if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
@@ -62,7 +64,8 @@ int run_eval(const EvalArgs& a) {
     train::SynthConfig cc;
     cc.noise = sc.noise;
     if (a.roll >= 0.f) cc.roll_min = cc.roll_max = a.roll;
-    apply_synth_family("cross", a.clutter, cc);
+    apply_synth_family("cross", sc.clutter, cc);
+    cc.clutter_fraction = sc.clutter_fraction;
     const train::SynthGenerator cg(cc, a.seed);
     PosePipeline cp;
     int cw = 0, ch = 0;
@@ -113,7 +116,8 @@ int run_eval(const EvalArgs& a) {
     if (!a.json.empty()) {
       nlohmann::json e = {{"wrist_alternative", r.wrist_alternative},
                           {"finger_moves", r.finger_moves},
-                          {"finger_switches", r.finger_switches}};
+                          {"finger_switches", r.finger_switches},
+                          {"hand_scale", r.hand_scale}};
       if (a.json_joints) {
         e["joints"] = joints_json(r.joints);
         e["labels"] = joints_json(f.joints);
@@ -144,7 +148,7 @@ int run_eval(const EvalArgs& a) {
     std::printf("\ncross-model set (family cross: ellipsoid hand surface, seed %llu):\n%s",
                 static_cast<unsigned long long>(a.seed), cross_metrics.to_text().c_str());
     std::printf("\n%-12s %9s %9s %9s %10s\n", "set", "mean mm", "<=40mm", ">80mm", "no hand");
-    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", ("in-model " + a.family).c_str(),
+    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", ("in-model " + a.fam.family).c_str(),
                 metrics.mean_error_mm(), 100 * metrics.success_rate(40),
                 100 * metrics.beyond_rate(80), missed);
     std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", "cross-model", cross_metrics.mean_error_mm(),
@@ -153,8 +157,8 @@ int run_eval(const EvalArgs& a) {
   }
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());
-    j["family"] = a.family;
-    j["clutter"] = a.clutter;
+    j["family"] = a.fam.family;
+    j["clutter"] = sc.clutter;
     if (a.cross) {
       nlohmann::json c = nlohmann::json::parse(cross_metrics.to_json());
       c.erase("per_frame");
@@ -200,11 +204,7 @@ Registrar reg_eval(
       sub.add_option("--intrinsics", a->intrinsics,
                      "Camera fx,fy,cx,cy of the NYU / HANDS2017 frames (default: the dataset's)");
       sub.add_option("--seed", a->seed, "Seed of the synthetic set (default 1000)");
-      sub.add_option("--family", a->family,
-                     "Synthetic: the renderer's settings family (" +
-                         std::string(train::kFamilyNames) + "; docs/renderer.md)");
-      sub.add_flag("--clutter", a->clutter,
-                   "Synthetic: whole scenes (wall, table, torso) behind the hand");
+      a->fam.add(sub);
       sub.add_flag("--cross", a->cross,
                    "Synthetic: also the cross-model set (family cross: the ellipsoid hand "
                    "surface, held out of training), side by side");

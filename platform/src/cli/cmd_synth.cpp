@@ -18,6 +18,8 @@
 
 #include "command.h"
 
+#include "family_options.h"
+
 namespace palmtree::cli {
 namespace {
 
@@ -29,17 +31,10 @@ struct SynthArgs {
       dist{200.0f, 600.0f},
       sigma{train::SynthConfig{}.sigma_scale_min, train::SynthConfig{}.sigma_scale_max};
   std::string intrinsics;
-  bool clutter = false;
   bool no_noise = false;
   std::string poses = "mixed";
   int threads = 1;
-  // The randomised family (train::SynthConfig, docs/renderer.md): --family first, then the
-  // single options override it.
-  std::string family = "default";
-  std::string surface;  // "", "sphere", "ellipsoid"
-  float ellipsoid_fraction = -1.0f;
-  std::vector<float> hand_length, forearm;
-  bool proportions = false, sensor_family = false, camera_family = false;
+  FamilyOptions fam;  // --family and the options that override it, --clutter
 };
 
 void check_range(const char* name, const std::pair<float, float>& r) {
@@ -63,31 +58,7 @@ int run_synth(const SynthArgs& a) {
     throw train::Error("--pitch must lie within -90..90 degrees");
 
   train::SynthConfig cfg;
-  if (!train::apply_family(a.family, cfg))
-    throw train::Error("--family " + a.family + ": expected " + std::string(train::kFamilyNames));
-  if (a.surface == "ellipsoid") cfg.surface = train::HandSurface::kEllipsoid;
-  if (a.surface == "sphere") cfg.surface = train::HandSurface::kSphereMesh;
-  if (a.ellipsoid_fraction >= 0.0f) {
-    if (!(a.ellipsoid_fraction <= 1.0f)) throw train::Error("--ellipsoid-fraction must be 0..1");
-    cfg.ellipsoid_fraction = a.ellipsoid_fraction;
-  }
-  if (!a.hand_length.empty()) {
-    if (a.hand_length.size() != 2 || !(a.hand_length[0] <= a.hand_length[1]) ||
-        !(a.hand_length[0] > 50.0f) || !(a.hand_length[1] <= 400.0f))
-      throw train::Error("--hand-length A B: need 50 < A <= B <= 400 mm");
-    cfg.hand_length_min = a.hand_length[0];
-    cfg.hand_length_max = a.hand_length[1];
-  }
-  if (!a.forearm.empty()) {
-    if (a.forearm.size() != 2 || !(a.forearm[0] <= a.forearm[1]) ||
-        !(a.forearm[0] > 0.0f || a.forearm[1] == 0.0f) || !(a.forearm[1] <= 2000.0f))
-      throw train::Error("--forearm A B: need 0 < A <= B <= 2000 mm (or 0 0)");
-    cfg.forearm_min = a.forearm[0];
-    cfg.forearm_max = a.forearm[1];
-  }
-  if (a.proportions) cfg.randomise_proportions = true;
-  if (a.sensor_family) cfg.sensor_family = true;
-  if (a.camera_family) cfg.camera_family = true;
+  a.fam.apply(cfg);
   if (cfg.camera_family)
     throw train::Error(
         "--camera-family: its frames have per-frame cameras, an MSRA folder holds one; use "
@@ -104,7 +75,6 @@ int run_synth(const SynthArgs& a) {
   cfg.sigma_scale_min = a.sigma.first;
   cfg.sigma_scale_max = a.sigma.second;
   cfg.noise = !a.no_noise;
-  cfg.clutter = a.clutter;
   cfg.poses = a.poses == "random"     ? train::SynthConfig::Poses::kRandom
               : a.poses == "gestures" ? train::SynthConfig::Poses::kGestures
                                       : train::SynthConfig::Poses::kMixed;
@@ -124,7 +94,7 @@ int run_synth(const SynthArgs& a) {
   meta["noise"] = cfg.noise;
   meta["clutter"] = cfg.clutter;
   meta["poses"] = a.poses;
-  meta["family"] = a.family;
+  meta["family"] = a.fam.family;
   meta["surface"] = std::string(train::surface_name(cfg.surface));
   meta["ellipsoid_fraction"] = cfg.ellipsoid_fraction;
   meta["hand_length"] = {cfg.hand_length_min, cfg.hand_length_max};
@@ -225,39 +195,11 @@ const Registrar reg_synth(
       sub.add_option(
           "--intrinsics", a->intrinsics,
           "Camera fx,fy,cx,cy,width,height (default MSRA 241.42,241.42,160,120,320,240)");
-      sub.add_flag("--clutter", a->clutter, "Add a wall, table and/or torso behind the hand");
       sub.add_flag("--no-noise", a->no_noise, "Exact depth: no sensor noise, dropouts or speckles");
       sub.add_option("--poses", a->poses, "Articulations: random|gestures|mixed")
           ->check(CLI::IsMember({"random", "gestures", "mixed"}))
           ->capture_default_str();
-      sub.add_option("--family", a->family,
-                     "Shape/scene family: default|random (randomised proportions, hand length "
-                     "140-235, forearm 20-400, sensor family)|cross (random + ellipsoid "
-                     "surface: the held-out cross-model set); the options below override it")
-          ->check(CLI::IsMember({"default", "random", "cross", "cross-camera"}))
-          ->capture_default_str();
-      sub.add_option("--surface", a->surface,
-                     "Hand surface model: sphere (sphere-mesh, default) or ellipsoid")
-          ->check(CLI::IsMember({"sphere", "ellipsoid"}));
-      sub.add_option("--ellipsoid-fraction", a->ellipsoid_fraction,
-                     "With the sphere surface: fraction of frames drawn with the ellipsoid one");
-      sub.add_option("--hand-length", a->hand_length,
-                     "Hand length range, mm (A B; default 165 205 = N(185, 10) clamped; any "
-                     "other range is uniform)")
-          ->expected(2);
-      sub.add_flag("--proportions", a->proportions,
-                   "Randomise the palm/finger proportions and thickness (independent of size)");
-      sub.add_option("--forearm", a->forearm,
-                     "Forearm length range past the wrist, mm (A B, e.g. 20 400; also varies "
-                     "its thickness, sleeves and wrist bands; default: the 360-540 mm stub)")
-          ->expected(2);
-      sub.add_flag("--sensor-family", a->sensor_family,
-                   "Per frame one sensor model of the family (Gaussian, Kinect-v1 disparity "
-                   "quantisation, ToF flying pixels, structured-light shadows, holes, "
-                   "smoothing)");
-      sub.add_flag("--camera-family", a->camera_family,
-                   "Per-frame cameras (in-memory only: rejected here, an MSRA folder holds one "
-                   "camera)");
+      a->fam.add(sub);
       sub.add_option("--threads", a->threads, "Rendering threads (output is identical for any)")
           ->capture_default_str();
       return [a] { return run_synth(*a); };

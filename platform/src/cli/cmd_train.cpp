@@ -7,6 +7,7 @@
 #include <memory>
 #include <mutex>
 
+#include "family_options.h"
 #include "pose_common.h"
 
 namespace palmtree::cli {
@@ -16,9 +17,8 @@ struct TrainArgs {
   std::vector<std::string> datasets;
   std::string intrinsics;
   std::string out, feature = "normal", finger = "progressive", normals = "pca";
-  std::string normal_model, work_dir, family = "default";
-  bool clutter = false;
-  float clutter_fraction = 0.f;
+  std::string normal_model, work_dir;
+  FamilyOptions fam;
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
@@ -66,10 +66,7 @@ int run_train(const TrainArgs& a) {
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
   if (a.dist_max > 0.f) sc.dist_max = a.dist_max;
-  apply_synth_family(a.family, a.clutter, sc);
-  if (!(a.clutter_fraction >= 0.f && a.clutter_fraction <= 1.f))
-    throw train::Error("--clutter-fraction must lie in [0, 1]");
-  sc.clutter_fraction = a.clutter_fraction;
+  a.fam.apply(sc);
   if (!(a.sigma.first >= 0.f) || !(a.sigma.second >= a.sigma.first) || !(a.sigma.second <= 100.f))
     throw train::Error("--sigma-scale needs 0 <= A <= B <= 100");
   sc.sigma_scale_min = a.sigma.first;
@@ -146,12 +143,7 @@ Registrar reg_train(
       sub.add_flag("--scale-norm", a->scale_norm,
                    "Scale normalisation: a hand-scale forest, then every stage in units of the "
                    "hand's scale (docs/pipeline.md)");
-      sub.add_option("--family", a->family,
-                     "Synthetic: the renderer's settings family (" +
-                         std::string(train::kFamilyNames) + "; docs/renderer.md)");
-      sub.add_flag("--clutter", a->clutter, "Synthetic: whole scenes behind every hand");
-      sub.add_option("--clutter-fraction", a->clutter_fraction,
-                     "Synthetic: whole scenes behind this fraction of the hands");
+      a->fam.add(sub);
       sub.add_flag("--hand-class", a->hand_class,
                    "Learned hand localisation: a hand / not-hand pixel forest that picks the "
                    "blob's hand end and refuses blobs without a hand (needs part labels: "

@@ -86,6 +86,9 @@ struct Estimate {
   bool wrist_alternative = false;
   int finger_moves = 0;     // as PoseResult's: joints the free-space check moved
   int finger_switches = 0;  // and fingers whose second PIP hypothesis won
+  // Scale normalisation (PoseModelView::scale_norm): the hand-scale forest's estimate (1
+  // without it).
+  float hand_scale = 1.f;
 };
 
 class Estimator {

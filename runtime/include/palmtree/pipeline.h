@@ -497,6 +497,9 @@ struct PoseResult {
   // its fingers whose second PIP hypothesis won, 0-5.
   int finger_moves = 0;
   int finger_switches = 0;
+  // Scale normalisation (PoseModelView::scale_norm): hand_scale()'s estimate, and the scale of
+  // the reported pose's palm fit (both 1 without it).
+  float hand_scale = 1.f, palm_scale = 1.f;
   float mean_confidence() const;
 };
 
