@@ -4,7 +4,10 @@
 // trained on the same synthetic frames with the same budget and
 // evaluated on the same held-out frames (other seed: other hands, poses and views), side by
 // side; and the in-plane rotation test (frames rotated by 0, 90, 180, 270 deg, no rotation
-// augmentation in training). Optionally evaluates saved models instead of training.
+// augmentation in training). Optionally evaluates saved models instead of training. Every model
+// is also measured on the cross-model set (the renderer's "cross" family: the ellipsoid hand
+// surface held out of training, hand lengths 140-235 mm, randomised proportions, forearms and
+// sensors; docs/renderer.md), next to the in-model figures, with its error per hand length.
 //
 //   bench_pose [--train N] [--test M] [--trees T] [--depth D] [--threads 2]
 //   bench_pose --model A.ptpm --model B.ptpm [--test M]
@@ -27,7 +30,8 @@ namespace {
 
 struct Row {
   std::string name;
-  PoseMetrics m[4];  // rotations 0, 90, 180, 270
+  PoseMetrics m[4];   // rotations 0, 90, 180, 270
+  PoseMetrics cross;  // the cross-model set, not rotated
   double train_s = 0;
 };
 
@@ -48,6 +52,22 @@ void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frame
       const PoseResult r = pipes[k].estimate(f.view());
       row.m[q].add(r.joints, f.joints, r.total_us / 1000.0);
     }
+  }
+}
+
+void evaluate_cross(const LoadedPoseModel& model, const SynthGenerator& gen, int frames, Row& row) {
+  PosePipeline pipe;
+  int w = 0, h = 0;
+  for (int i = 0; i < frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    if (f.width() != w || f.height() != h) {
+      if (!pipe.init(model.view(), f.width(), f.height()))
+        throw Error("cannot initialise the pipeline");
+      w = f.width();
+      h = f.height();
+    }
+    const PoseResult r = pipe.estimate(f.view());
+    row.cross.add(r.joints, f.joints, r.total_us / 1000.0);
   }
 }
 
@@ -104,20 +124,41 @@ int main(int argc, char** argv) {
     }
   }
   const SynthGenerator test_gen(views, test_seed);
-  for (std::size_t k = 0; k < rows.size(); ++k)
+  SynthConfig cross_views;
+  apply_family("cross", cross_views);
+  const SynthGenerator cross_gen(cross_views, test_seed);
+  for (std::size_t k = 0; k < rows.size(); ++k) {
     evaluate(*loaded[k], test_gen, test_frames, rows[k]);
+    evaluate_cross(*loaded[k], cross_gen, test_frames, rows[k]);
+  }
 
-  std::printf("held-out synthetic frames: %d (seed %llu), MSRA-like viewpoints\n", test_frames,
-              static_cast<unsigned long long>(test_seed));
+  std::printf(
+      "held-out synthetic frames: %d (seed %llu), MSRA-like viewpoints; cross-model: the same "
+      "seed and count from the cross family (ellipsoid surface held out of training)\n",
+      test_frames, static_cast<unsigned long long>(test_seed));
   if (models.empty())
     std::printf("training: %d frames (seed %llu), %d trees, depth %d, same for all\n\n",
                 train_frames, static_cast<unsigned long long>(seed), trees, depth);
-  std::printf("%-22s %10s %10s %10s %10s %10s %10s\n", "model", "mean mm", "<=40mm", "<=20mm",
-              "ms/frame", "train s", "");
+  std::printf("%-22s %10s %10s %10s %10s %10s | %10s %10s %10s\n", "model", "mean mm", "<=40mm",
+              "<=20mm", "ms/frame", "train s", "cross mm", "<=40mm", ">80mm");
   for (const Row& r : rows)
-    std::printf("%-22s %10.2f %9.1f%% %9.1f%% %10.2f %10.1f\n", r.name.c_str(),
-                r.m[0].mean_error_mm(), 100 * r.m[0].success_rate(40),
-                100 * r.m[0].success_rate(20), r.m[0].median_ms(), r.train_s);
+    std::printf("%-22s %10.2f %9.1f%% %9.1f%% %10.2f %10.1f | %10.2f %9.1f%% %9.1f%%\n",
+                r.name.c_str(), r.m[0].mean_error_mm(), 100 * r.m[0].success_rate(40),
+                100 * r.m[0].success_rate(20), r.m[0].median_ms(), r.train_s,
+                r.cross.mean_error_mm(), 100 * r.cross.success_rate(40),
+                100 * r.cross.beyond_rate(80));
+  std::printf("\ncross-model set by hand length (mean mm, within 40 mm, frames)\n");
+  for (const Row& r : rows) {
+    std::printf("%-22s", r.name.c_str());
+    double best = 1e9, worst = 0;
+    for (const PoseMetrics::LengthBin& b : r.cross.error_by_hand_length()) {
+      std::printf(" %.0f-%.0f: %.1f %.0f%% (%d)", b.from_mm, b.from_mm + 20, b.mean_mm,
+                  100 * b.within40, b.frames);
+      best = std::min(best, b.mean_mm);
+      worst = std::max(worst, b.mean_mm);
+    }
+    std::printf("  worst/best %.2f\n", best > 0 ? worst / best : 0.0);
+  }
   std::printf("\nin-plane rotation (mean joint error, mm)\n%-22s %8s %8s %8s %8s %12s\n", "model",
               "0", "90", "180", "270", "max/min-1");
   for (const Row& r : rows) {

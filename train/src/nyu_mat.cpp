@@ -89,6 +89,14 @@ std::vector<std::array<Eigen::Vector3f, kNyuMatJoints>> read_nyu_joint_data(cons
         throw Error(path + ": joint_uvd frame " + std::to_string(f + 1) + " joint " +
                     std::to_string(j + 1) + " has depth <= 0");
     }
+  // NYU's file holds joint_uvd, then joint_xyz (and joint_names): joint_xyz must read whole
+  // too, or a file cut after joint_uvd would pass for a good one.
+  if (matvar_t* xyz = Mat_VarRead(mat, "joint_xyz")) {
+    Mat_VarFree(xyz);
+  } else {
+    throw Error(path + ": no readable variable joint_xyz (a truncated or corrupted .mat file, or " +
+                "not an NYU joint_data.mat)");
+  }
   return out;
 #endif
 }

@@ -31,7 +31,16 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["wrist_alternative"] = r.wrist_alternative;
   j["finger_moves"] = r.finger_moves;
   j["finger_switches"] = r.finger_switches;
+  j["hand_scale"] = r.hand_scale;
   return j;
+}
+
+// The learned hand localisation's say on the frame (models with it).
+void hand_check_json(const PoseModelView& v, const FramePrep& prep, nlohmann::json& j) {
+  if (!v.has_hand_class() || !v.hand_check.enabled) return;
+  j["hand_score"] = prep.hand_score();
+  j["end_flipped"] = prep.end_flipped();
+  j["no_hand"] = prep.no_hand();
 }
 
 // The estimate against the frame's labels: ICVL/NYU keypoints through their nearest MSRA joint
@@ -86,6 +95,8 @@ int run_estimate(const EstimateArgs& a) {
   const nlohmann::json errors = r.found ? label_errors(lf, r) : nlohmann::json();
   if (a.json) {
     nlohmann::json j = pose_json(r);
+    hand_check_json(view, pipe.prep(), j);
+    if (!r.found) j["status"] = pipe.prep().no_hand() ? "no hand" : "no blob";
     if (!errors.empty()) j["label_error"] = errors;
     std::printf("%s\n", j.dump().c_str());
   } else if (r.found) {
@@ -94,6 +105,10 @@ int run_estimate(const EstimateArgs& a) {
                 r.wrist_alternative  ? " (from the second wrist hypothesis)"
                 : r.wrist_chains > 1 ? " (second wrist hypothesis tried, not taken)"
                                      : "");
+    if (view.has_hand_class() && view.hand_check.enabled)
+      std::printf("  learned hand localisation: hand score %.2f%s\n", pipe.prep().hand_score(),
+                  pipe.prep().end_flipped() ? ", the blob's other end kept" : "");
+    if (view.scale_norm) std::printf("  hand scale %.3f\n", r.hand_scale);
     for (int j = 0; j < kNumJoints; ++j)
       std::printf("  %-11s %8.1f %8.1f %8.1f\n", kJointNames[j], r.joints[j].x(), r.joints[j].y(),
                   r.joints[j].z());
@@ -110,7 +125,14 @@ int run_estimate(const EstimateArgs& a) {
     }
   }
   if (!r.found) {
-    std::fprintf(stderr, "palmtree estimate: %s: no hand found\n", a.input.c_str());
+    if (pipe.prep().no_hand())
+      std::fprintf(stderr,
+                   "palmtree estimate: %s: no hand: the nearest blob is not a hand (hand score "
+                   "%.2f, below %.2f: an arm, a body or a scene without a hand)\n",
+                   a.input.c_str(), static_cast<double>(pipe.prep().hand_score()),
+                   static_cast<double>(view.hand_check.no_hand_below));
+    else
+      std::fprintf(stderr, "palmtree estimate: %s: no hand found\n", a.input.c_str());
     return 3;
   }
   return 0;
