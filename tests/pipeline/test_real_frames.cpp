@@ -18,9 +18,9 @@ namespace {
 
 struct RealFrame {
   const char* file;
-  std::optional<float> unit_mm;                 // 16-bit PNGs
+  std::optional<float> unit_mm;                // 16-bit PNGs
   std::optional<std::array<float, 4>> camera;  // fx, fy, cx, cy
-  float wrist_u, wrist_v, wrist_px;             // where the forearm meets the palm, and a radius
+  float wrist_u, wrist_v, wrist_px;            // where the forearm meets the palm, and a radius
   // Known short (HANDS2017): the wrist radius is reported, not required; the wrist must then
   // lie above this image row, on the hand's side of the read wrist (not on the forearm).
   float known_short_below_v;
@@ -62,16 +62,17 @@ Eigen::Vector2f pixel(const Intrinsics& K, const Eigen::Vector3f& p) { return K.
 
 }  // namespace
 
-TEST_CASE("real frames: the bundled model puts the wrist at the arm end and the fingertips on "
-          "the fingers",
-          "[pipeline][real]") {
+TEST_CASE(
+    "real frames: the bundled model puts the wrist at the arm end and the fingertips on "
+    "the fingers",
+    "[pipeline][real]") {
   const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
   for (const RealFrame& rf : kFrames) {
     LoadOptions o;
     o.unit_mm = rf.unit_mm;
     o.camera = rf.camera;
-    const Frame f = load_frame(std::string(PALMTREE_TEST_DATA_DIR) + "/real/" + rf.file,
-                               Format::kAuto, o);
+    const Frame f =
+        load_frame(std::string(PALMTREE_TEST_DATA_DIR) + "/real/" + rf.file, Format::kAuto, o);
     PosePipeline pipe;
     REQUIRE(pipe.init(model.view(), f.width(), f.height()));
     const PoseResult r = pipe.estimate(f.view());
@@ -92,8 +93,8 @@ TEST_CASE("real frames: the bundled model puts the wrist at the arm end and the 
     for (int k = 0; k < kNumFingers; ++k) {
       const Eigen::Vector2f t = pixel(f.K, r.joints[finger_joint(k, 3)]);
       mean += t / static_cast<float>(kNumFingers);
-      far_in += t.x() >= rf.tip_u0 && t.x() <= rf.tip_u1 && t.y() >= rf.tip_v0 &&
-                t.y() <= rf.tip_v1;
+      far_in +=
+          t.x() >= rf.tip_u0 && t.x() <= rf.tip_u1 && t.y() >= rf.tip_v0 && t.y() <= rf.tip_v1;
     }
     INFO("fingertips' mean at (" << mean.x() << ", " << mean.y() << ")");
     CHECK(mean.x() >= rf.u0);
