@@ -693,13 +693,22 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
   return true;
 }
 
+Eigen::Matrix3f hand_class_frame(const Eigen::Vector3f& axis) {
+  const float n = std::hypot(axis.x(), axis.y());
+  Eigen::Matrix3f R = Eigen::Matrix3f::Identity();
+  if (!(n >= 0.2f) || !std::isfinite(n)) return R;
+  const float s = axis.x() / n, c = -axis.y() / n;  // R (0, -1, 0) = (s, -c, 0)
+  R << c, -s, 0.f, s, c, 0.f, 0.f, 0.f, 1.f;
+  return R;
+}
+
 float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
-                            const SegmentResult& seg) {
+                            const SegmentResult& seg, const Eigen::Vector3f& axis) {
   if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found) return -1.f;
   const int w = depth.width();
   const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
   const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
-  const Eigen::Matrix3f I = Eigen::Matrix3f::Identity();
+  const Eigen::Matrix3f R = hand_class_frame(axis);
   VoteBuffer buf(class_votes_.data(), static_cast<int>(class_votes_.size()));
   double sum = 0;
   int scored = 0, seen = 0;
@@ -712,12 +721,12 @@ float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
       const Eigen::Vector3f p =
           depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
       buf.clear();
-      cast_votes(m_->hand_class, ctx, &p, &I, 0, 1, &buf);
+      cast_votes(m_->hand_class, ctx, &p, &R, 0, 1, &buf);
       float pw = 0.f, n = 0.f;
       for (int j = 0; j < buf.count; ++j) {
         const Vote& vt = buf.data[j];
         if (!(vt.weight >= 0.f && vt.weight <= 1.f) || !vt.pos.allFinite()) continue;
-        const bool hand = vt.pos.x() - p.x() > 0.5f * kHandClassUnit;
+        const bool hand = R.col(0).dot(vt.pos - p) > 0.5f * kHandClassUnit;
         pw += hand ? vt.weight : 1.f - vt.weight;
         n += 1.f;
       }
@@ -754,10 +763,13 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
     seg_ = segmenter_.run(depth, mask_.data());
     if (seg_.found && m_->has_hand_class() && m_->hand_check.enabled) {
       const HandCheck& hc = m_->hand_check;
-      hand_score_ = score_hand(depth, mask_.data(), seg_);
+      hand_score_ = score_hand(depth, mask_.data(), seg_, seg_.axis);
+      // An untrimmed blob's axis is a guess (toward its nearer end): both ways.
+      if (!seg_.trimmed)
+        hand_score_ = std::max(hand_score_, score_hand(depth, mask_.data(), seg_, -seg_.axis));
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
         const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true);
-        const float s = score_hand(depth, alt_mask_.data(), other);
+        const float s = score_hand(depth, alt_mask_.data(), other, other.axis);
         if (other.found && s > hand_score_ && s >= hc.flip_below) {
           std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());
           seg_ = other;

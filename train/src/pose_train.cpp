@@ -164,6 +164,7 @@ void Trainer::train_hand_class() {
     int u0 = 0, v0 = 0, w = 0, h = 0;
     std::vector<float> depth;
     std::vector<std::pair<Eigen::Vector3f, bool>> samples;
+    Eigen::Matrix3f R = Eigen::Matrix3f::Identity();  // hand_class_frame of the blob's axis
   };
   std::vector<ClassFrame> cf(src_.count);
   SegmentParams sp = m_.segment;
@@ -213,12 +214,28 @@ void Trainer::train_hand_class() {
         c.depth[static_cast<std::size_t>(y) * c.w + x] =
             f.depth[static_cast<std::size_t>(y + c.v0) * f.width() + x + c.u0];
     std::vector<int> blob;
+    Eigen::Vector3f hand_sum = Eigen::Vector3f::Zero();
+    int hand_n = 0;
     for (int y = seg.v_min; y <= seg.v_max; ++y)
       for (int x = seg.u_min; x <= seg.u_max; ++x) {
         const int k = y * f.width() + x;
-        if (sg.mask[static_cast<std::size_t>(k)] && f.depth[static_cast<std::size_t>(k)] > 0.f)
-          blob.push_back(k);
+        if (!sg.mask[static_cast<std::size_t>(k)] || !(f.depth[static_cast<std::size_t>(k)] > 0.f))
+          continue;
+        blob.push_back(k);
+        if (part::is_hand(f.labels[static_cast<std::size_t>(k)])) {
+          hand_sum += f.K.backproject(static_cast<float>(x), static_cast<float>(y),
+                                      f.depth[static_cast<std::size_t>(k)]);
+          ++hand_n;
+        }
       }
+    // The runtime scores each candidate end in the frame of the blob's axis toward it: the
+    // axis here toward the hand end (or either way without a hand), and the other way on half
+    // of the frames, so that both candidate ends are seen upright.
+    Eigen::Vector3f axis = seg.axis;
+    if (hand_n > 0 && (hand_sum / static_cast<float>(hand_n) - seg.centroid).dot(axis) < 0.f)
+      axis = -axis;
+    if (rng() % 2 == 0) axis = -axis;
+    c.R = hand_class_frame(axis);
     const int take = std::min<int>(cfg_.class_samples, static_cast<int>(blob.size()));
     for (int j = 0; j < take; ++j) {
       std::uniform_int_distribution<int> d(j, static_cast<int>(blob.size()) - 1);
@@ -233,7 +250,6 @@ void Trainer::train_hand_class() {
   ForestTrainSet set;
   set.num_joints = 1;
   std::size_t hand = 0;
-  const Eigen::Matrix3f I = Eigen::Matrix3f::Identity();
   for (const ClassFrame& c : cf) {
     if (c.samples.empty()) continue;
     FeatureContext ctx;
@@ -246,7 +262,7 @@ void Trainer::train_hand_class() {
     const std::uint32_t id = set.add_context(ctx);
     for (const auto& [p, is_hand] : c.samples) {
       const float o[3] = {is_hand ? kHandClassUnit : 0.f, 0.f, 0.f};
-      set.add_local(id, p, I, o);
+      set.add_local(id, p, c.R, o);
       hand += is_hand ? 1 : 0;
     }
   }

@@ -130,6 +130,12 @@ struct HandCheck {
   int points = 128;
 };
 inline constexpr float kHandClassUnit = 100.f;  // hand_class's vote for a hand pixel (x, mm)
+// The hand classifier's frame for a blob whose main axis points `axis` (camera frame, toward
+// the candidate hand end): the rotation about the camera's z axis that turns the image's up
+// (-y) onto the axis' image direction, so that the classifier sees every candidate end
+// upright (in-plane rotations of the hand do not change its scores); the identity when the
+// axis points along the view (its image direction shorter than 0.2).
+Eigen::Matrix3f hand_class_frame(const Eigen::Vector3f& axis);
 
 struct FlatForestView;  // flat_forest.h: the flattened runtime layout of a .ptm model
 
@@ -207,10 +213,10 @@ struct PoseModelView {
   bool scale_norm = false;
   StageForest scale;  // the hand-scale forest (hand_scale), 1 joint; required by scale_norm
   // Learned hand localisation (optional, added 23 Dec 2026): a per-pixel hand / not-hand
-  // forest on depth differences in the camera's axes (Shotton et al.), 1 joint whose vote's x
-  // is kHandClassUnit for a hand pixel and 0 for any other (forearm, sleeve, body, table,
-  // wall): a leaf's weight is the share of its class. FramePrep scores the segmented hand with
-  // it, keeps the blob's other end when that scores better, and reports no hand when neither
+  // forest on depth differences (Shotton et al.) in hand_class_frame of the blob's axis, 1 joint
+  // whose vote's x is kHandClassUnit for a hand pixel and 0 for any other (forearm, sleeve, body,
+  // table, wall): a leaf's weight is the share of its class. FramePrep scores the segmented hand
+  // with it, keeps the blob's other end when that scores better, and reports no hand when neither
   // does (HandCheck).
   StageForest hand_class;
   bool has_hand_class() const { return !hand_class.empty(); }
@@ -458,8 +464,10 @@ class FramePrep {
   bool end_flipped() const { return end_flipped_; }
   bool no_hand() const { return no_hand_; }
   // The mean hand probability (hand_class) of up to `points` pixels of `mask` (the mask's
-  // pixels in [u_min, u_max] x [v_min, v_max] of `seg`, on an even stride); -1 when none votes.
-  float score_hand(const DepthView& depth, const std::uint8_t* mask, const SegmentResult& seg);
+  // pixels in [u_min, u_max] x [v_min, v_max] of `seg`, on an even stride), in the frame
+  // hand_class_frame(axis); -1 when none votes.
+  float score_hand(const DepthView& depth, const std::uint8_t* mask, const SegmentResult& seg,
+                   const Eigen::Vector3f& axis);
 
  private:
   const PoseModelView* m_ = nullptr;
