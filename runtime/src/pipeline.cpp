@@ -770,7 +770,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
         const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true);
         const float s = score_hand(depth, alt_mask_.data(), other, other.axis);
-        if (other.found && s > hand_score_ && s >= hc.flip_below) {
+        if (other.found && s > hand_score_ + hc.flip_margin) {
           std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());
           seg_ = other;
           hand_score_ = s;

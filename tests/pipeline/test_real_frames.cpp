@@ -4,6 +4,7 @@
 #include <palmtree/pipeline.h>
 #include <palmtree/train/datasets.h>
 #include <palmtree/train/pose_model.h>
+#include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
 
 #include <array>
@@ -103,4 +104,39 @@ TEST_CASE(
     CHECK(mean.y() <= rf.v1);
     CHECK(far_in >= 1);
   }
+}
+
+TEST_CASE("bundled model: arms whose hand is gone are no hand; the hands themselves are found",
+          "[pipeline][real]") {
+  // Frames of the randomised family (forearms 20-400 mm, sleeves), then the same frames with
+  // their hand's pixels removed (a hand hidden or out of view): the learned hand localisation
+  // refuses some of those blobs (the bundled model of 23 Dec 2026: 2 of 35, weak), where the
+  // arm-end rule alone segments every one; and it refuses none of the hands.
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  REQUIRE(model.view().has_hand_class());
+  SynthConfig sc;
+  REQUIRE(apply_family("random", sc));
+  const SynthGenerator gen(sc, 5151);
+  FramePrep prep;
+  REQUIRE(prep.init(320, 240, model.view()));
+  int arms = 0, refused = 0, hands = 0, found = 0;
+  for (std::uint64_t i = 0; i < 40; ++i) {
+    Frame f = gen.render(i);
+    if (f.width() != 320 || f.height() != 240) continue;
+    ++hands;
+    found += prep.run(f.view()) ? 1 : 0;
+    int forearm = 0;
+    for (std::size_t p = 0; p < f.depth.size(); ++p) {
+      forearm += f.labels[p] == part::kForearm;
+      if (part::is_hand(f.labels[p])) f.depth[p] = 0.f;
+    }
+    if (forearm < 400) continue;
+    ++arms;
+    refused += !prep.run(f.view()) && prep.no_hand() ? 1 : 0;
+  }
+  INFO("found " << found << " of " << hands << " hands, refused " << refused << " of " << arms
+                << " arms");
+  REQUIRE(arms >= 15);
+  CHECK(found * 100 >= hands * 95);
+  CHECK(refused * 100 >= arms * 5);
 }

@@ -120,12 +120,12 @@ struct FingerTally {
 // PoseModelView::hand_class). FramePrep's hand score is the mean hand probability of up to
 // `points` mask pixels on an even stride. When the segmentation trimmed a forearm and the kept
 // end scores below flip_below, the blob's other end is segmented and scored too, and kept when
-// it scores higher and at least flip_below itself (a real SR305 hand scored 0.4 at its own end
-// and 0.45 at the body's: without that bound the skeleton went to the body); when the kept one
-// scores below no_hand_below the frame has no hand.
+// it scores higher by more than flip_margin; when the kept one scores below no_hand_below the
+// frame has no hand.
 struct HandCheck {
   bool enabled = true;
   float flip_below = 0.5f;
+  float flip_margin = 0.05f;
   float no_hand_below = 0.2f;
   int points = 128;
 };
