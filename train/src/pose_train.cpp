@@ -448,10 +448,8 @@ PoseModel Trainer::run() {
   // stages scale it (scaled_point), its offsets divided by sc.
   auto push = [](Pending& p, const HandPoint& h, const Eigen::Matrix3f& R,
                  std::initializer_list<Eigen::Vector3f> joints, float sc) {
-    ForestSample s;
-    s.p = scaled_point(h.p, sc);
-    s.R = R;
-    p.s.push_back(s);
+    // Built whole (GCC 12 at -O1 takes the default member initialisers for uninitialised).
+    p.s.push_back(ForestSample{0, scaled_point(h.p, sc), R});
     const float inv = 1.f / sc;
     for (const Eigen::Vector3f& j : joints) {
       const Eigen::Vector3f o = (R.transpose() * (j - h.p)) * inv;

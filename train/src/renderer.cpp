@@ -361,11 +361,9 @@ float forearm_cut_length(const HandShape& shape, const Eigen::Matrix3f& F,
 // Hand-local ellipsoid (centre, orthonormal frame, radii along its columns) to camera frame.
 void add_ellipsoid(Scene& s, const Eigen::Isometry3f& T, const Vector3f& c,
                    const Eigen::Matrix3f& frame, const Vector3f& radii, std::uint8_t label) {
-  Ellipsoid e;
-  e.c = T * c;
-  e.axes = T.linear() * frame * radii.asDiagonal();
-  e.label = label;
-  s.ellipsoids.push_back(e);
+  // Built whole (GCC 12 at -O1 takes the default member initialisers for uninitialised).
+  s.ellipsoids.push_back(
+      Ellipsoid{T * c, Eigen::Matrix3f(T.linear() * frame * radii.asDiagonal()), label, 0.0f});
 }
 
 // An elliptic cylinder with half-ellipsoid caps (an Ellipsoid with half_length) along the
@@ -376,12 +374,10 @@ void add_elliptic_arm(Scene& s, const Eigen::Isometry3f& T, const Eigen::Matrix3
   const float len = s1 - s0;
   if (!(len > 1.0f)) return;
   cap = std::min(cap, 0.5f * len);
-  Ellipsoid e;
-  e.c = T * (F * Vector3f(0.0f, -0.5f * (s0 + s1), 0.0f));
-  e.axes = T.linear() * F * Vector3f(a, cap, b).asDiagonal();
-  e.half_length = (0.5f * len - cap) / cap;
-  e.label = label;
-  s.ellipsoids.push_back(e);
+  s.ellipsoids.push_back(
+      Ellipsoid{T * (F * Vector3f(0.0f, -0.5f * (s0 + s1), 0.0f)),
+                Eigen::Matrix3f(T.linear() * F * Vector3f(a, cap, b).asDiagonal()), label,
+                (0.5f * len - cap) / cap});
 }
 
 // Frame with columns (x, y, z) from a direction y and a hint for z.
