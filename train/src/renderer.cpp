@@ -163,7 +163,7 @@ struct EllP {
 };
 
 EllP prepare(const Ellipsoid& e) {
-  EllP q;
+  EllP q{};  // value-initialised: unit (a PillP) is copied even when it is not a capsule
   q.c = e.c;
   q.Minv = e.axes.inverse();
   q.G = q.Minv.transpose() * q.Minv;
