@@ -55,22 +55,6 @@ void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frame
   }
 }
 
-void evaluate_cross(const LoadedPoseModel& model, const SynthGenerator& gen, int frames, Row& row) {
-  PosePipeline pipe;
-  int w = 0, h = 0;
-  for (int i = 0; i < frames; ++i) {
-    const Frame f = gen.render(static_cast<std::uint64_t>(i));
-    if (f.width() != w || f.height() != h) {
-      if (!pipe.init(model.view(), f.width(), f.height()))
-        throw Error("cannot initialise the pipeline");
-      w = f.width();
-      h = f.height();
-    }
-    const PoseResult r = pipe.estimate(f.view());
-    row.cross.add(r.joints, f.joints, r.total_us / 1000.0);
-  }
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -129,7 +113,7 @@ int main(int argc, char** argv) {
   const SynthGenerator cross_gen(cross_views, test_seed);
   for (std::size_t k = 0; k < rows.size(); ++k) {
     evaluate(*loaded[k], test_gen, test_frames, rows[k]);
-    evaluate_cross(*loaded[k], cross_gen, test_frames, rows[k]);
+    evaluate_synthetic(loaded[k]->view(), cross_gen, test_frames, rows[k].cross);
   }
 
   std::printf(

@@ -39,6 +39,19 @@ void clear_votes(StageScratch& sc, std::uint32_t joints) {
 
 }  // namespace
 
+namespace {
+// A stage's n selected points sc.p[0..n) (frames R, r_stride) vote at the hand's scale
+// (ctx.scale: points scaled in, votes back to mm) and each joint's votes are mean-shifted.
+void vote_and_shift(const StageForest& f, const FeatureContext& ctx, const Eigen::Matrix3f* R,
+                    int r_stride, int n, const StageSettings& s, StageScratch& sc,
+                    JointEstimate* out) {
+  scale_points(sc.p.data(), n, ctx.scale);
+  cast_votes(f, ctx, sc.p.data(), R, r_stride, n, sc.buffers.data());
+  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
+  shift_votes(f, s, ctx.scale, sc, out);
+}
+}  // namespace
+
 void scale_points(Eigen::Vector3f* p, int n, float scale) {
   if (scale == 1.f) return;
   for (int i = 0; i < n; ++i) p[i] = scaled_point(p[i], scale);
@@ -212,10 +225,7 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
   clear_votes(sc, f.num_joints());
   const int k =
       collect_frames(pts, sc.indices.data(), 0, m, wrist_point_frame, sc.p.data(), sc.R.data());
-  scale_points(sc.p.data(), k, ctx.scale);
-  cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
-  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
-  shift_votes(f, s, ctx.scale, sc, out);
+  vote_and_shift(f, ctx, sc.R.data(), 1, k, s, sc, out);
   return m;
 }
 
@@ -227,10 +237,7 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
                               budget, sc.indices.data());
   clear_votes(sc, f.num_joints());
   const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
-  scale_points(sc.p.data(), k, ctx.scale);
-  cast_votes(f, ctx, sc.p.data(), sc.R.data(), 1, k, sc.buffers.data());
-  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
-  shift_votes(f, s, ctx.scale, sc, out);
+  vote_and_shift(f, ctx, sc.R.data(), 1, k, s, sc, out);
   return m;
 }
 
@@ -242,10 +249,7 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
                               sc.indices.data());
   clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) sc.p[i] = pts[sc.indices[i]].p;
-  scale_points(sc.p.data(), m, ctx.scale);
-  cast_votes(f, ctx, sc.p.data(), &R, 0, m, sc.buffers.data());
-  unscale_votes(sc.buffers.data(), f.num_joints(), ctx.scale);
-  shift_votes(f, s, ctx.scale, sc, out);
+  vote_and_shift(f, ctx, &R, 0, m, s, sc, out);
   return m;
 }
 

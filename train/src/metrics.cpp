@@ -1,5 +1,7 @@
+#include <palmtree/pipeline.h>
 #include <palmtree/train/frame.h>
 #include <palmtree/train/metrics.h>
+#include <palmtree/train/renderer.h>
 
 #include <Eigen/Geometry>
 #include <algorithm>
@@ -33,6 +35,26 @@ PalmAngles palm_viewpoint(const Joints& gt) {
   v.pitch_deg = static_cast<float>(std::asin(std::clamp(m21, -1.0f, 1.0f)) * kRadToDeg);
   v.yaw_deg = static_cast<float>(std::atan2(-m20, m22) * kRadToDeg);
   return v;
+}
+
+int evaluate_synthetic(const PoseModelView& view, const SynthGenerator& gen, int frames,
+                       PoseMetrics& metrics) {
+  PosePipeline pipe;
+  int w = 0, h = 0, missed = 0;
+  for (int i = 0; i < frames; ++i) {
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    if (f.width() != w || f.height() != h) {
+      if (!pipe.init(view, f.width(), f.height()))
+        throw Error("cannot initialise the pipeline for a " + std::to_string(f.width()) + "x" +
+                    std::to_string(f.height()) + " frame");
+      w = f.width();
+      h = f.height();
+    }
+    const PoseResult r = pipe.estimate(f.view());
+    missed += r.found ? 0 : 1;
+    metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+  }
+  return missed;
 }
 
 float hand_length(const Joints& j) {

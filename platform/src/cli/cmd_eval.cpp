@@ -64,23 +64,11 @@ int run_eval(const EvalArgs& a) {
     train::SynthConfig cc;
     cc.noise = sc.noise;
     if (a.roll >= 0.f) cc.roll_min = cc.roll_max = a.roll;
-    apply_synth_family("cross", sc.clutter, cc);
+    train::apply_family("cross", cc);
+    cc.clutter = sc.clutter;
     cc.clutter_fraction = sc.clutter_fraction;
-    const train::SynthGenerator cg(cc, a.seed);
-    PosePipeline cp;
-    int cw = 0, ch = 0;
-    for (int i = 0; i < a.synth; ++i) {
-      const train::Frame f = cg.render(static_cast<std::uint64_t>(i));
-      if (f.width() != cw || f.height() != ch) {
-        if (!cp.init(view, f.width(), f.height()))
-          throw train::Error(model_path + ": cannot initialise the pipeline");
-        cw = f.width();
-        ch = f.height();
-      }
-      const PoseResult r = cp.estimate(f.view());
-      if (!r.found) ++cross_missed;
-      cross_metrics.add(r.joints, f.joints, r.total_us / 1000.0);
-    }
+    cross_missed =
+        train::evaluate_synthetic(view, train::SynthGenerator(cc, a.seed), a.synth, cross_metrics);
   }
   for (std::size_t i = 0; i < fs.count; ++i) {
     train::Frame f = fs.frame(i);

@@ -41,7 +41,8 @@ struct FamilyOptions {
                  "of size)");
     sub.add_option("--forearm", forearm,
                    "Synthetic: forearm length range past the wrist, mm (A B, e.g. 20 400; also "
-                   "varies its thickness, sleeves and wrist bands; default: the 360-540 mm stub)")
+                   "varies its thickness, sleeves and wrist bands; default: the 360-540 mm forearm "
+                   "of two pills)")
         ->expected(2);
     sub.add_flag("--sensor-family", sensor_family,
                  "Synthetic: per frame one sensor model of the family (Gaussian, Kinect-v1 "

@@ -135,15 +135,6 @@ inline FrameSet open_frames(const std::vector<std::string>& datasets, int synth_
   return s;
 }
 
-// --family NAME (train::apply_family: default, random, cross, cross-camera) and --clutter on a
-// synthetic configuration.
-inline void apply_synth_family(const std::string& family, bool clutter, train::SynthConfig& sc) {
-  if (!train::apply_family(family, sc))
-    throw train::Error("--family must be one of " + std::string(train::kFamilyNames) + ", not '" +
-                       family + "'");
-  if (clutter) sc.clutter = true;
-}
-
 inline SplitFeatures parse_feature(const std::string& s) {
   if (s == "normal") return SplitFeatures::kNormal;
   if (s == "depth") return SplitFeatures::kDepth;

@@ -8,6 +8,10 @@
 #include <string>
 #include <vector>
 
+namespace palmtree {
+struct PoseModelView;  // pipeline.h
+}  // namespace palmtree
+
 namespace palmtree::train {
 
 // Palm orientation of a ground-truth pose, relative to the camera, in degrees, in the
@@ -86,6 +90,13 @@ class PoseMetrics {
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;
 };
+
+// Frames 0..frames-1 of `gen` through a PosePipeline on `view` (initialised again whenever the
+// frame size changes: per-frame cameras), into `metrics`; returns the frames without a found
+// hand (counted with their error). Throws Error when the pipeline cannot be initialised.
+class SynthGenerator;
+int evaluate_synthetic(const PoseModelView& view, const SynthGenerator& gen, int frames,
+                       PoseMetrics& metrics);
 
 // --- minimal SVG charts (host only) ---------------------------------------------------------
 struct Series {

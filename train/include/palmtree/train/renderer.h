@@ -193,9 +193,9 @@ struct SynthConfig {
   float hand_length_min = 165.0f, hand_length_max = 205.0f;
   bool randomise_proportions = false;  // randomise_proportions() per frame (hand_model.h)
   // Forearm length past the wrist, uniform in [forearm_min, forearm_max] mm; 0 0 = today's
-  // 360-540 mm stub. When set, also: forearm thickness x U(0.8, 1.25), a sleeve with probability
-  // 0.3 (starting 20-150 mm from the wrist, 6-20 mm thicker, label kForearm) and a wrist band with
-  // probability 0.15 (label kForearm).
+  // default forearm, 360-540 mm of two pills. When set, also: forearm thickness x U(0.8, 1.25), a
+  // sleeve with probability 0.3 (starting 20-150 mm from the wrist, 6-20 mm thicker, label
+  // kForearm) and a wrist band with probability 0.15 (label kForearm).
   float forearm_min = 0.0f, forearm_max = 0.0f;
   // Per frame one sensor model of the family (sensor_family.h) replaces SensorModel's noise
   // (only with noise on).
