@@ -552,6 +552,46 @@ TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[
 }
 
 // Training speed (not a pass/fail test): run with `test_fcrf "[.speed]"`.
+TEST_CASE("bagging: bootstrap replicates, deterministic, and still beats the constant mean",
+          "[fcrf][forest]") {
+  ToyData train = make_toy(40, 250, 1);
+  ToyData test = make_toy(10, 100, 2);
+  palmtree::train::ForestTrainParams P;
+  P.num_trees = 3;
+  P.max_depth = 12;
+  P.min_samples_leaf = 10;
+  P.candidate_features = 100;
+  P.offset_range = 40.0f;
+  P.seed = 42;
+  P.num_threads = 1;
+  const auto plain = palmtree::train::train_forest(train.set, FeatureKind::kNormalDifference, P);
+  P.bootstrap = true;
+  std::size_t last_total = 0;
+  const auto bag =
+      palmtree::train::train_forest(train.set, FeatureKind::kNormalDifference, P,
+                                    [&](std::size_t, std::size_t total) { last_total = total; });
+  P.num_threads = 2;
+  const auto bag2 = palmtree::train::train_forest(train.set, FeatureKind::kNormalDifference, P);
+  CHECK(bag.serialize() == bag2.serialize());
+  CHECK(bag.serialize() != plain.serialize());
+  // Each tree draws N samples with replacement: N per tree in all.
+  CHECK(last_total == 3 * train.set.size());
+  const palmtree::ForestView fv = bag.view();
+  REQUIRE(fv.validate());
+  CHECK(fv.num_trees == 3);
+  for (int k = 0; k < 2; ++k) {
+    Vector3f mean = Vector3f::Zero();
+    for (std::size_t i = 0; i < train.set.size(); ++i) mean += target(train.set, i, k);
+    mean /= static_cast<float>(train.set.size());
+    double err_forest = 0, err_base = 0;
+    for (std::size_t i = 0; i < test.set.size(); ++i) {
+      err_forest += (predict(fv, test.set, i, k) - target(test.set, i, k)).norm();
+      err_base += (mean - target(test.set, i, k)).norm();
+    }
+    CHECK(err_forest < 0.7 * err_base);
+  }
+}
+
 TEST_CASE("mixed forests split on both kinds, as their fraction says", "[fcrf][forest]") {
   using palmtree::SplitFeatures;
   ToyData d = make_toy(12, 200, 9);

@@ -90,7 +90,14 @@ class Trainer {
       std::vector<std::uint32_t> idx(N);
       for (std::size_t i = 0; i < N; ++i) idx[i] = static_cast<std::uint32_t>(i);
       std::size_t keep = N;
-      if (P_.sample_fraction < 1.0f) {
+      if (P_.bootstrap) {
+        keep = std::max<std::size_t>(
+            1, static_cast<std::size_t>(std::min(P_.sample_fraction, 1.0f) * N));
+        SplitRng rng(split_mix2(P_.seed, 0xBA66ull + t));
+        idx.resize(keep);
+        for (std::size_t i = 0; i < keep; ++i) idx[i] = rng.below(static_cast<std::uint32_t>(N));
+        std::sort(idx.begin(), idx.end());
+      } else if (P_.sample_fraction < 1.0f) {
         keep = std::max<std::size_t>(1, static_cast<std::size_t>(P_.sample_fraction * N));
         SplitRng rng(split_mix2(P_.seed, 0xABCDull + t));
         for (std::size_t i = 0; i < keep; ++i) {

@@ -800,6 +800,7 @@ PoseModel Trainer::run() {
   info_["seconds"] = std::chrono::duration<double>(Clock::now() - t_start).count();
   info_["feature"] = split_features_name(m_.feature);
   info_["trees"] = cfg_.forest.num_trees;
+  info_["bagging"] = cfg_.forest.bootstrap;
   info_["max_depth"] = cfg_.forest.max_depth;
   info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole ? "whole" : "progressive";
   info_["seed"] = cfg_.seed;

@@ -26,7 +26,8 @@ struct TrainArgs {
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
                                 train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
-  bool quiet = false, no_refine = false, tip_refine = false, scale_norm = false, hand_class = false;
+  bool quiet = false, bagging = false, no_refine = false, tip_refine = false, scale_norm = false,
+       hand_class = false;
 };
 
 int run_train(const TrainArgs& a) {
@@ -53,6 +54,7 @@ int run_train(const TrainArgs& a) {
   cfg.forest.max_depth = a.depth;
   cfg.forest.candidate_features = a.candidates;
   cfg.forest.min_samples_leaf = a.min_leaf;
+  cfg.forest.bootstrap = a.bagging;
   cfg.threads = a.threads;
   cfg.seed = a.seed;
   cfg.wrist_samples = a.wrist_samples;
@@ -128,6 +130,8 @@ Registrar reg_train(
       sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
       sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");
       sub.add_option("--trees", a->trees, "Trees per stage forest");
+      sub.add_flag("--bagging", a->bagging,
+                   "Each tree on a bootstrap replicate of the samples (drawn with replacement)");
       sub.add_option("--depth", a->depth, "Maximum tree depth");
       sub.add_option("--candidates", a->candidates, "Candidate features per node");
       sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");

@@ -74,9 +74,13 @@ struct ForestTrainParams {
   float mixed_depth_fraction = 0.5f;  // kMixed, kDirectionDepth: share of depth candidates
   int max_split_samples = 2048;       // split search on at most this many random node samples
   float sample_fraction = 1.0f;       // per tree, a random subset of this fraction of samples
-  float leaf_bandwidth = 15.0f;       // mm, Gaussian sigma of the leaf mean shift
-  int max_leaf_samples = 512;         // leaf mean shift on at most this many offsets
-  int num_threads = 0;                // 0: std::thread::hardware_concurrency()
+  // Bagging (Breiman 1996): each tree trains on sample_fraction * N samples drawn with
+  // replacement (a bootstrap replicate; about 63 % of the samples distinct at fraction 1),
+  // instead of a subset without replacement.
+  bool bootstrap = false;
+  float leaf_bandwidth = 15.0f;  // mm, Gaussian sigma of the leaf mean shift
+  int max_leaf_samples = 512;    // leaf mean shift on at most this many offsets
+  int num_threads = 0;           // 0: std::thread::hardware_concurrency()
   std::uint64_t seed = 1;
 };
 
