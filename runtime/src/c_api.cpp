@@ -10,6 +10,7 @@
 
 static_assert(PALMTREE_NUM_JOINTS == palmtree::kNumJoints);
 static_assert(PALMTREE_NUM_STAGES == palmtree::kNumStages);
+static_assert(PALMTREE_NUM_GESTURES == palmtree::kNumGestures);
 
 struct palmtree_estimator {
   palmtree::Model model;
@@ -261,6 +262,19 @@ palmtree_status palmtree_get_stage_times(const palmtree_estimator* est, float* s
     for (int s = 0; s < palmtree::kNumStages; ++s) stage_ms[s] = est->last.stage_us[s] / 1000.f;
   if (total_ms != nullptr) *total_ms = est->last.total_us / 1000.f;
   return PALMTREE_OK;
+}
+
+palmtree_status palmtree_get_gesture(const palmtree_estimator* est, int* gesture, float* p) {
+  if (est == nullptr) return PALMTREE_BAD_ARGUMENT;
+  const bool ok = est->last.status == palmtree::Status::kOk && est->last.gesture >= 0;
+  if (gesture != nullptr) *gesture = ok ? est->last.gesture : -1;
+  if (p != nullptr) *p = ok ? est->last.gesture_p : 0.f;
+  return to_c(est->last.status);
+}
+
+const char* palmtree_gesture_name(int gesture) {
+  if (gesture < 0 || gesture >= palmtree::kNumGestures) return nullptr;
+  return palmtree::kGestureNames[static_cast<std::size_t>(gesture)];
 }
 
 const char* palmtree_stage_name(int stage) {

@@ -303,7 +303,7 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
 void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoint* pts, int n,
                           JointEstimate wrist, bool parallel, Joints& joints,
                           std::array<float, kNumJoints>& confidence, float* stage_us,
-                          FingerTally* tally) {
+                          FingerTally* tally, GestureEstimate* gesture) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -337,9 +337,15 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
     joints[finger_joint(k, 0)] = palm.mcp[k];
     confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
   }
+  // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
+  *gesture = classify_gesture(m, palm_context(m, ctx0, palm), pts, n, palm, lane.scratch);
   stage_us[kStagePalm] += micros_since(t0);
 
-  if (!parallel || pool_.size() <= 1) {
+  if (m.finger_mode == FingerMode::kClassify) {
+    t0 = Clock::now();
+    template_fingers(m, palm, *gesture, joints, confidence.data());
+    stage_us[kStagePip] += micros_since(t0);
+  } else if (!parallel || pool_.size() <= 1) {
     run_finger_stages(m, ctx, pts, n, palm, lane.scratch, joints, confidence.data(),
                       &stage_us[kStagePip], tally);
   } else {
@@ -401,23 +407,30 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
   r.stage_us[kStageWrist] = micros_since(t0);
 
   FingerTally tally;
-  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally);
+  GestureEstimate gesture;
+  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally,
+            &gesture);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(mean_confidence(r.confidence))) {
     Joints joints = zeroed_joints();
     std::array<float, kNumJoints> confidence{};
     FingerTally second;
-    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &second);
+    GestureEstimate second_gesture;
+    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &second,
+              &second_gesture);
     r.wrist_chains = 2;
     if (m.wrist_retry.prefers(mean_confidence(r.confidence), mean_confidence(confidence))) {
       r.joints = joints;
       r.confidence = confidence;
       tally = second;
+      gesture = second_gesture;
       r.wrist_alternative = true;
     }
   }
   r.finger_moves = tally.moved;
   r.finger_switches = tally.switched;
+  r.gesture = gesture.gesture;
+  r.gesture_p = gesture.p;
   r.status = Status::kOk;
   r.hand_points = n;
   r.total_us = micros_since(t_all);

@@ -174,7 +174,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
     return fail("model field feature: unknown value %u", m->feature());
   if (m->normal_method() > 1)
     return fail("model field normal_method: unknown value %u", m->normal_method());
-  if (m->finger_mode() > 1)
+  if (m->finger_mode() > 2)
     return fail("model field finger_mode: unknown value %u", m->finger_mode());
   v.feature = static_cast<SplitFeatures>(m->feature());
   v.normal_method = static_cast<NormalMethod>(m->normal_method());
@@ -285,6 +285,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
 
   // Forests: (name, stored forest, stage slot, joints it must have, required).
   const bool progressive = v.finger_mode == FingerMode::kProgressive;
+  const bool whole = v.finger_mode == FingerMode::kWhole;
   const auto* pips = m->pip();
   const auto* dips = m->dip();
   const auto* tips = m->tip();
@@ -329,7 +330,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
     if (!map(pips->Get(u), &v.pip[k], "pip", k, 1, progressive)) return false;
     if (!map(dips->Get(u), &v.dip[k], "dip", k, 1, progressive)) return false;
     if (!map(tips->Get(u), &v.tip[k], "tip", k, 1, progressive)) return false;
-    if (!map(fingers->Get(u), &v.finger[k], "finger", k, 3, !progressive)) return false;
+    if (!map(fingers->Get(u), &v.finger[k], "finger", k, 3, whole)) return false;
   }
   // Refinements: each absent (older files, or trained without it), or all its forests (6 for
   // the palm, 5 for the fingertips); their settings are required when either is present.
@@ -368,6 +369,33 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
   if (!map(m->hand_class(), &v.hand_class, "hand_class", -1, 1, false)) return false;
   if (!v.hand_class.only_kind(FeatureKind::kDepthDifference))
     return fail("model field hand_class: a split that is not a depth difference");
+
+  // Gestures: absent (older files, or trained without them), or the forest with its settings
+  // and 17 x 15 template joints; required by finger mode classify.
+  const bool classify = v.finger_mode == FingerMode::kClassify;
+  if (!map(m->gesture(), &v.gesture, "gesture", -1, kNumGestures, classify)) return false;
+  v.gesture_template = zero_gesture_templates();
+  if (v.has_gesture()) {
+    if (m->gesture_settings() == nullptr)
+      return fail("model field gesture_settings: missing (required by gesture)");
+    v.gesture_s = settings(*m->gesture_settings());
+    if (!settings_ok(v.gesture_s))
+      return fail(
+          "model field gesture_settings: max_points not in [1, 65536], bandwidth_mm not in "
+          "[0.01, 1000] or radius_mm not in [0, 1000]");
+    const auto* gt = m->gesture_template();
+    constexpr flatbuffers::uoffset_t kTemplateJoints = kNumGestures * 15;
+    if (gt == nullptr || gt->size() != kTemplateJoints)
+      return fail("model field gesture_template: not %u points (17 gestures x 15 joints)",
+                  kTemplateJoints);
+    for (flatbuffers::uoffset_t i = 0; i < kTemplateJoints; ++i) {
+      const fb::Vec3* p = gt->Get(i);
+      if (!in_range(p->x(), -500.f, 500.f) || !in_range(p->y(), -500.f, 500.f) ||
+          !in_range(p->z(), -500.f, 500.f))
+        return fail("model field gesture_template[%u]: not finite within 500 mm", i);
+      v.gesture_template[i / 15][i % 15] = Eigen::Vector3f(p->x(), p->y(), p->z());
+    }
+  }
 
   const auto* nt = m->normal_tree();
   if (v.normal_method == NormalMethod::kTree) {

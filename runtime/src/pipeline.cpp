@@ -104,14 +104,14 @@ std::uint32_t PoseModelView::max_trees() const {
         {t, pip[k].num_trees(), dip[k].num_trees(), tip[k].num_trees(), finger[k].num_trees()});
   for (const StageForest& f : refine) t = std::max(t, f.num_trees());
   for (const StageForest& f : tip_refine) t = std::max(t, f.num_trees());
-  return std::max({t, scale.num_trees(), hand_class.num_trees()});
+  return std::max({t, scale.num_trees(), hand_class.num_trees(), gesture.num_trees()});
 }
 
 int PoseModelView::max_points() const {
   return std::max({wrist_s.max_points, mcp_s.max_points, pip_s.max_points, dip_s.max_points,
                    tip_s.max_points, finger_s.max_points,
                    has_refine() || has_tip_refine() ? refine_s.max_points : 1,
-                   scale_norm ? kScalePoints : 1, 1});
+                   scale_norm ? kScalePoints : 1, has_gesture() ? gesture_s.max_points : 1, 1});
 }
 
 bool PoseModelView::validate() const {
@@ -127,10 +127,18 @@ bool PoseModelView::validate() const {
       (!forest_ok(hand_class, 1) || !hand_class.only_kind(FeatureKind::kDepthDifference)))
     return false;
   if (!(hand_check.points >= 1 && hand_check.points <= (1 << 16))) return false;
+  if (has_gesture() && !forest_ok(gesture, kNumGestures)) return false;
+  for (const auto& g : gesture_template)
+    for (const auto& t : g)
+      if (!finite3(t)) return false;
+  if (finger_mode == FingerMode::kClassify && !has_gesture()) return false;
+  if (finger_mode != FingerMode::kProgressive && finger_mode != FingerMode::kWhole &&
+      finger_mode != FingerMode::kClassify)
+    return false;
   for (int k = 0; k < kNumFingers; ++k) {
     if (finger_mode == FingerMode::kProgressive) {
       if (!forest_ok(pip[k], 1) || !forest_ok(dip[k], 1) || !forest_ok(tip[k], 1)) return false;
-    } else if (!forest_ok(finger[k], 3)) {
+    } else if (finger_mode == FingerMode::kWhole && !forest_ok(finger[k], 3)) {
       return false;
     }
     if (!std::isfinite(finger_angle[k])) return false;
@@ -142,7 +150,8 @@ bool PoseModelView::validate() const {
   if (normal_method == NormalMethod::kTree &&
       (normal_tree == nullptr || !verify_normal_tree(normal_tree, normal_tree_bytes).ok()))
     return false;
-  const StageSettings* all[] = {&wrist_s, &pip_s, &mcp_s, &dip_s, &tip_s, &finger_s, &refine_s};
+  const StageSettings* all[] = {&wrist_s, &pip_s,    &mcp_s,    &dip_s,
+                                &tip_s,   &finger_s, &refine_s, &gesture_s};
   for (const StageSettings* s : all)
     if (s->max_points < 1 || s->max_points > (1 << 16) || !(s->bandwidth_mm > 0.f) ||
         !(s->radius_mm >= 0.f))
@@ -390,6 +399,68 @@ PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined, JointE
   return fit_palm(m, wrist.pos, mcp);
 }
 
+GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& ctx,
+                                 const HandPoint* pts, int n, const PalmPose& palm,
+                                 StageScratch& sc) {
+  GestureEstimate out;
+  if (!m.has_gesture() || m.gesture.num_joints() != kNumGestures || n <= 0) return out;
+  // One point at a time (a vote's class is read from its offset to the point), into
+  // kNumGestures buffers laid over the scratch's vote storage.
+  const int cap = static_cast<int>(sc.votes.size() / kNumGestures);
+  const int trees = static_cast<int>(m.gesture.num_trees());
+  if (cap < trees || trees < 1) return out;
+  VoteBuffer bufs[kNumGestures];
+  for (int g = 0; g < kNumGestures; ++g)
+    bufs[g] = VoteBuffer(sc.votes.data() + static_cast<std::size_t>(g) * cap, cap);
+  const int budget = std::min<int>(m.gesture_s.max_points, static_cast<int>(sc.indices.size()));
+  const Eigen::Vector3f centre = 0.5f * (palm.wrist + palm.mcp[kMiddle]);
+  const int k = select_points(pts, n, PointFilter::kAll, centre, m.gesture_s.radius_mm * ctx.scale,
+                              budget, sc.indices.data());
+  const Eigen::Matrix3f& R = palm.frame.R;
+  const Eigen::Vector3f x_axis = R.col(0);
+  double sum[kNumGestures] = {};
+  for (int i = 0; i < k; ++i) {
+    const Eigen::Vector3f p = scaled_point(pts[sc.indices[i]].p, ctx.scale);
+    for (auto& b : bufs) b.clear();
+    cast_votes(m.gesture, ctx, &p, &R, 0, 1, bufs);
+    for (int g = 0; g < kNumGestures; ++g) {
+      float share = 0.f, votes = 0.f;
+      for (int j = 0; j < bufs[g].count; ++j) {
+        const Vote& v = bufs[g].data[j];
+        if (!(v.weight >= 0.f && v.weight <= 1.f) || !v.pos.allFinite()) continue;
+        const bool mine = x_axis.dot(v.pos - p) > 0.5f * kGestureUnit;
+        share += mine ? v.weight : 1.f - v.weight;
+        votes += 1.f;
+      }
+      if (votes > 0.f) sum[g] += share / votes;
+    }
+  }
+  double total = 0.0;
+  int best = -1;
+  for (int g = 0; g < kNumGestures; ++g) {
+    total += sum[g];
+    if (sum[g] > 0.0 && (best < 0 || sum[g] > sum[best])) best = g;
+  }
+  if (best < 0 || !(total > 0.0)) return out;
+  out.gesture = best;
+  out.p = static_cast<float>(sum[best] / total);
+  return out;
+}
+
+void template_fingers(const PoseModelView& m, const PalmPose& palm, const GestureEstimate& g,
+                      Joints& joints, float* confidence) {
+  constexpr int kOpenHand = 4;  // "5"
+  const int t = g.valid() && g.gesture < kNumGestures ? g.gesture : kOpenHand;
+  const float c = g.valid() ? g.p : 0.f;
+  for (int k = 0; k < kNumFingers; ++k)
+    for (int l = 0; l < 3; ++l) {
+      const Eigen::Vector3f& o =
+          m.gesture_template[static_cast<std::size_t>(t)][static_cast<std::size_t>(3 * k + l)];
+      joints[finger_joint(k, l + 1)] = palm.wrist + palm.scale * (palm.frame.R * o);
+      confidence[finger_joint(k, l + 1)] = c;
+    }
+}
+
 PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, StageScratch& sc, JointEstimate& wrist,
                      JointEstimate* mcp) {
@@ -577,6 +648,7 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
                 float* stage_us, FingerTally* tally, FingerAlternative* alt) {
   if (alt != nullptr) *alt = FingerAlternative{};
+  if (m.finger_mode == FingerMode::kClassify) return;  // no finger forests: template_fingers
   JointEstimate est[3];
   {
     const Eigen::Vector3f mcp = palm.mcp[k];
@@ -887,24 +959,30 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   r.stage_us[kStageWrist] = micros_since(t0);
 
   FingerTally tally;
-  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &tally);
+  GestureEstimate gesture;
+  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &tally, &gesture);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(r.mean_confidence())) {
     Joints joints;
     for (auto& j : joints) j.setZero();
     std::array<float, kNumJoints> confidence{};
     FingerTally second;
-    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &second);
+    GestureEstimate second_gesture;
+    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &second,
+              &second_gesture);
     r.wrist_chains = 2;
     if (m.wrist_retry.prefers(r.mean_confidence(), palmtree::mean_confidence(confidence))) {
       r.joints = joints;
       r.confidence = confidence;
       tally = second;
+      gesture = second_gesture;
       r.wrist_alternative = true;
     }
   }
   r.finger_moves = tally.moved;
   r.finger_switches = tally.switched;
+  r.gesture = gesture.gesture;
+  r.gesture_p = gesture.p;
   r.found = true;
   r.total_us = micros_since(t_all);
   return r;
@@ -913,7 +991,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
 void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, int n,
                              JointEstimate wrist, const Joints* given, Joints& joints,
                              std::array<float, kNumJoints>& confidence, float* stage_us,
-                             FingerTally* tally) {
+                             FingerTally* tally, GestureEstimate* gesture) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -939,8 +1017,17 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
     joints[finger_joint(k, 0)] = palm.mcp[k];
     confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
   }
+  // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
+  const FeatureContext gctx = palm_context(m, ctx, palm);
+  *gesture = classify_gesture(m, gctx, pts, n, palm, scratch_);
   stage_us[kStagePalm] += micros_since(t0);
 
+  if (m.finger_mode == FingerMode::kClassify) {
+    t0 = Clock::now();
+    template_fingers(m, palm, *gesture, joints, confidence.data());
+    stage_us[kStagePip] += micros_since(t0);
+    return;
+  }
   run_finger_stages(m, hctx, pts, n, palm, scratch_, joints, confidence.data(),
                     &stage_us[kStagePip], tally);
 }

@@ -108,6 +108,9 @@ inline bool parse_floats(const char* s, std::vector<float>& out, std::string* wh
 }
 
 // Reads all lines of a text file (at most max_bytes), without the line terminators.
+// The largest label file the dataset readers read (ICVL, NYU text labels).
+inline constexpr long long kMaxLabelBytes = 512ll << 20;
+
 inline std::vector<std::string> read_lines(const std::string& path, long long max_bytes) {
   File f = open_read(path);
   const long long n = file_size(f.get(), path);

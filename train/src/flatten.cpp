@@ -253,6 +253,7 @@ FlatPoseModel::FlatPoseModel(const PoseModel& m, const FlattenOptions& opts) : v
     one(m.tip_refine[k], tip_refine_[k], view_.tip_refine[k], "tip_refine" + std::to_string(k));
   one(m.scale, scale_, view_.scale, "scale");
   one(m.hand_class, hand_class_, view_.hand_class, "hand_class");
+  one(m.gesture, gesture_, view_.gesture, "gesture");
   view_.scale_norm = m.scale_norm;
 }
 
@@ -320,6 +321,16 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
   if (flat.scale() != nullptr) scalef = write_forest(b, flat.scale());
   flatbuffers::Offset<fb::Forest> classf = 0;
   if (flat.hand_class() != nullptr) classf = write_forest(b, flat.hand_class());
+  // The gestures' fields only when the model has them (same bytes without).
+  flatbuffers::Offset<fb::Forest> gesturef = 0;
+  flatbuffers::Offset<flatbuffers::Vector<const fb::Vec3*>> gesturet = 0;
+  if (flat.gesture() != nullptr) {
+    gesturef = write_forest(b, flat.gesture());
+    std::vector<fb::Vec3> t;
+    for (const auto& g : m.gesture_template)
+      for (const auto& p : g) t.emplace_back(p.x(), p.y(), p.z());
+    gesturet = b.CreateVectorOfStructs(t);
+  }
   flatbuffers::Offset<flatbuffers::Vector<std::uint8_t>> nt = 0;
   if (!m.normal_tree.empty()) {
     b.ForceVectorAlignment(m.normal_tree.size(), 1, ptm::kAlign);
@@ -340,7 +351,7 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
                               s.border_margin);
   const fb::StageSettings ws = settings(m.wrist_s), ms = settings(m.mcp_s), ps = settings(m.pip_s),
                           ds = settings(m.dip_s), ts = settings(m.tip_s), fs = settings(m.finger_s),
-                          rs = settings(m.refine_s);
+                          rs = settings(m.refine_s), gs = settings(m.gesture_s);
   const fb::CameraIntrinsics cam(K.fx, K.fy, K.cx, K.cy, K.width, K.height);
   const auto root = fb::CreateModel(
       b, ptm::kSchemaVersion, static_cast<std::uint8_t>(m.feature),
@@ -348,7 +359,7 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
       &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
       wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
       refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev, m.scale_norm,
-      scalef, classf);
+      scalef, classf, gesturef.IsNull() ? nullptr : &gs, gesturet, gesturef);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

@@ -10,7 +10,6 @@ namespace palmtree::train {
 namespace fs = std::filesystem;
 
 namespace {
-constexpr long long kMaxLabelBytes = 512ll << 20;
 
 // ICVL bones: palm centre is the root of every finger root; then root -> mid -> tip.
 constexpr std::array<int, kIcvlNumJoints> kIcvlParent = {-1, 0, 1, 2,  0,  4, 5,  0,
@@ -27,7 +26,7 @@ Frame read_icvl_depth(const std::string& path, const Intrinsics& K) {
 std::vector<IcvlLabel> read_icvl_labels(const std::string& path, bool skip_bad,
                                         std::size_t* skipped, const Intrinsics& K) {
   ds::check_intrinsics(K, path);
-  const auto lines = ds::read_lines(path, kMaxLabelBytes);
+  const auto lines = ds::read_lines(path, ds::kMaxLabelBytes);
   std::vector<IcvlLabel> out;
   std::vector<float> v;
   std::string what;

@@ -53,8 +53,17 @@ int evaluate_synthetic(const PoseModelView& view, const SynthGenerator& gen, int
     const PoseResult r = pipe.estimate(f.view());
     missed += r.found ? 0 : 1;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+    if (f.gesture >= 0 && view.has_gesture()) metrics.add_gesture(f.gesture, r.gesture);
   }
   return missed;
+}
+
+void PoseMetrics::add_gesture(int truth, int estimate) {
+  if (truth < 0 || truth >= kNumGestures) return;
+  if (estimate < -1 || estimate >= kNumGestures) estimate = -1;
+  ++gesture_frames_;
+  gesture_correct_ += truth == estimate ? 1 : 0;
+  ++confusion_[static_cast<std::size_t>(truth)][static_cast<std::size_t>(estimate + 1)];
 }
 
 float hand_length(const Joints& j) {
@@ -191,6 +200,19 @@ std::string PoseMetrics::to_json() const {
   j["error_by_hand_length"] = lb;
   const auto fails = failures_by_joint(40);
   j["failures_40mm"] = std::vector<int>(fails.begin(), fails.end());
+  if (gesture_frames_ > 0) {
+    nlohmann::json conf = nlohmann::json::object();
+    for (int g = 0; g < kNumGestures; ++g) {
+      nlohmann::json row = nlohmann::json::object();
+      const auto& c = confusion_[static_cast<std::size_t>(g)];
+      if (c[0]) row["none"] = c[0];
+      for (int e = 0; e < kNumGestures; ++e)
+        if (c[static_cast<std::size_t>(e + 1)]) row[kGestureNames[e]] = c[e + 1];
+      conf[kGestureNames[g]] = row;
+    }
+    j["gesture"] = {
+        {"frames", gesture_frames_}, {"accuracy", gesture_accuracy()}, {"confusion", conf}};
+  }
   nlohmann::json frames_json = nlohmann::json::array();
   for (std::size_t i = 0; i < worst_.size(); ++i)
     frames_json.push_back({{"mean_mm", mean_[i]},
@@ -239,6 +261,11 @@ std::string PoseMetrics::to_text() const {
     o << buf;
   }
   o << "\n";
+  if (gesture_frames_ > 0) {
+    std::snprintf(buf, sizeof buf, "gesture accuracy %.1f%% (%d frames with a gesture label)\n",
+                  100 * gesture_accuracy(), gesture_frames_);
+    o << buf;
+  }
   const auto fails = failures_by_joint(40);
   int failed = 0;
   for (int c : fails) failed += c;

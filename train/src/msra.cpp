@@ -1,5 +1,6 @@
 // MSRA-15 reader and writer (DESIGN.md "File formats", docs/datasets.md).
 #include <palmtree/train/datasets.h>
+#include <palmtree/train/hand_model.h>
 
 #include <algorithm>
 #include <cinttypes>
@@ -403,6 +404,12 @@ Frame MsraFolder::load(std::size_t i) const {
   fr.has_joints = true;
   fr.joints = joints_[i];
   ds::read_msra_extras(fr, dir_, number);
+  {
+    // The folder's name (P<k>/<gesture>/ in the MSRA release).
+    std::filesystem::path d(dir_);
+    if (d.filename().empty()) d = d.parent_path();
+    fr.gesture = gesture_index(d.filename().string());
+  }
   return fr;
 }
 

@@ -7,7 +7,6 @@
 namespace palmtree::train {
 
 namespace {
-constexpr long long kMaxLabelBytes = 512ll << 20;
 
 // Bones for drawing: tip -> mid -> palm centre (13); thumb tip -> mid -> root -> palm centre;
 // palm 1 and palm 2 (the wrist side) -> palm centre.
@@ -47,7 +46,7 @@ Frame read_nyu_depth(const std::string& path, const Intrinsics& K) {
 std::vector<NyuLabels> read_nyu_labels(const std::string& path, bool skip_bad, std::size_t* skipped,
                                        const Intrinsics& K) {
   ds::check_intrinsics(K, path);
-  const auto lines = ds::read_lines(path, kMaxLabelBytes);
+  const auto lines = ds::read_lines(path, ds::kMaxLabelBytes);
   std::vector<NyuLabels> out;
   std::vector<float> v;
   std::string what;

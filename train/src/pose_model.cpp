@@ -16,7 +16,9 @@ constexpr char kMagic[4] = {'P', 'T', 'P', 'M'};
 // version 2 files with no fingertip refinement. Version 4 (23 Dec 2026) adds, after the
 // tip_refine forests, u8 extras (bit 0: scale normalisation, bit 1: the hand classifier, at
 // least one set), then the hand-scale forest (bit 0) and the hand classifier forest (bit 1); a
-// model with neither is still written as version 3 (the same bytes as before).
+// model with neither is still written as version 3 (the same bytes as before). Bit 2 (23 Dec
+// 2026, session 19): the gestures, after those: gesture_settings, the 17 x 15 template joints
+// (vec3 each) and the gesture forest.
 constexpr std::uint32_t kVersion = 4;
 constexpr std::size_t kHeader = 20;  // magic, version, u64 length, u32 crc
 constexpr std::uint32_t kMaxBlob = 1u << 30;
@@ -138,7 +140,7 @@ std::size_t PoseModel::total_nodes() const {
     n += pip[k].nodes.size() + dip[k].nodes.size() + tip[k].nodes.size() + finger[k].nodes.size();
   for (const Forest& f : refine) n += f.nodes.size();
   for (const Forest& f : tip_refine) n += f.nodes.size();
-  n += scale.nodes.size() + hand_class.nodes.size();
+  n += scale.nodes.size() + hand_class.nodes.size() + gesture.nodes.size();
   return n;
 }
 
@@ -146,7 +148,8 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
   Writer w;
   w.raw(kMagic, 4);
   const std::uint8_t extras =
-      static_cast<std::uint8_t>((scale_norm ? 1u : 0u) | (hand_class.num_trees() ? 2u : 0u));
+      static_cast<std::uint8_t>((scale_norm ? 1u : 0u) | (hand_class.num_trees() ? 2u : 0u) |
+                                (gesture.num_trees() ? 4u : 0u));
   w.u32(extras ? 4u : 3u);
   w.raw("\0\0\0\0\0\0\0\0", 8);  // length, patched below
   w.u32(0);                      // crc, patched below
@@ -184,6 +187,12 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
     w.u8(extras);
     if (scale_norm) write_forest(w, scale);
     if (hand_class.num_trees()) write_forest(w, hand_class);
+    if (gesture.num_trees()) {
+      w.settings(gesture_s);
+      for (const auto& g : gesture_template)
+        for (const auto& t : g) w.vec3(t);
+      write_forest(w, gesture);
+    }
   }
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
@@ -215,7 +224,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
   PoseModel m;
   m.feature = r.enum8<SplitFeatures>("feature", kMaxSplitFeatures);
   m.normal_method = r.enum8<NormalMethod>("normal_method", 1);
-  m.finger_mode = r.enum8<FingerMode>("finger_mode", 1);
+  m.finger_mode = r.enum8<FingerMode>("finger_mode", 2);
   m.pca.radius_mm = r.f32("pca.radius_mm", 2.f, 30.f);
   m.pca.max_depth_jump_mm = r.f32("pca.max_depth_jump_mm", 0.f, 1000.f);
   m.pca.min_neighbours = static_cast<int>(r.u32("pca.min_neighbours"));
@@ -261,11 +270,21 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
     for (Forest& f : m.tip_refine) f = read_forest(r, name, "tip_refine_forest");
   if (version >= 4) {
     const std::uint8_t extras = r.u8("extras");
-    if (extras == 0 || extras > 3) r.fail("extras", "not 1, 2 or 3 in a version 4 file");
+    if (extras == 0 || extras > 7) r.fail("extras", "not 1 to 7 in a version 4 file");
     m.scale_norm = (extras & 1u) != 0;
     if (m.scale_norm) m.scale = read_forest(r, name, "scale_forest");
     if (extras & 2u) m.hand_class = read_forest(r, name, "hand_class_forest");
+    if (extras & 4u) {
+      m.gesture_s = r.settings("gesture_settings");
+      for (auto& g : m.gesture_template)
+        for (auto& t : g) t = r.vec3("gesture_template", 500.f);
+      m.gesture = read_forest(r, name, "gesture_forest");
+      if (m.gesture.num_joints != kNumGestures)
+        r.fail("gesture_forest", "not one joint per gesture class");
+    }
   }
+  if (m.finger_mode == FingerMode::kClassify && m.gesture.num_trees() == 0)
+    r.fail("finger_mode", "classify without a gesture forest");
   m.normal_tree = r.blob("normal_tree");
   const auto info = r.blob("info");
   m.info.assign(info.begin(), info.end());
@@ -327,6 +346,9 @@ PoseModelView PoseModel::view() const {
   v.scale_norm = p.scale_norm;
   if (p.scale.num_trees()) v.scale = p.scale.view();
   if (p.hand_class.num_trees()) v.hand_class = p.hand_class.view();
+  if (p.gesture.num_trees()) v.gesture = p.gesture.view();
+  v.gesture_template = p.gesture_template;
+  v.gesture_s = p.gesture_s;
   return v;
 }
 

@@ -669,7 +669,9 @@ PoseModel Trainer::run() {
     return chain_frame(cur[i][k][level - 1], cur[i][k][level - 2], palm[i].frame.R.col(2)).R;
   };
   const char* level_name[4] = {"mcp", "pip", "dip", "tip"};
-  for (int k = 0; k < 5; ++k) {
+  // FingerMode::kClassify has no finger forests (train_gestures adds its gesture forest).
+  const int fingers_to_train = m_.finger_mode == FingerMode::kClassify ? 0 : 5;
+  for (int k = 0; k < fingers_to_train; ++k) {
     const std::string fname = finger_name(k);
     if (m_.finger_mode == FingerMode::kWhole) {
       const std::string name = fname + "_finger";
@@ -760,7 +762,7 @@ PoseModel Trainer::run() {
   }
 
   // --- fingertip refinement: each TIP again, near its estimate ---
-  if (cfg_.refine_tips) {
+  if (cfg_.refine_tips && m_.finger_mode != FingerMode::kClassify) {
     auto tip_input = [&](std::size_t i, int k) {
       return tip_refine_input(palm[i], cur[i][k][2], cur[i][k][3]);
     };
@@ -802,7 +804,9 @@ PoseModel Trainer::run() {
   info_["trees"] = cfg_.forest.num_trees;
   info_["bagging"] = cfg_.forest.bootstrap;
   info_["max_depth"] = cfg_.forest.max_depth;
-  info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole ? "whole" : "progressive";
+  info_["finger_mode"] = m_.finger_mode == FingerMode::kWhole      ? "whole"
+                         : m_.finger_mode == FingerMode::kClassify ? "classify"
+                                                                   : "progressive";
   info_["seed"] = cfg_.seed;
   info_["scale_norm"] = cfg_.scale_norm;
   info_["hand_class"] = cfg_.hand_class;

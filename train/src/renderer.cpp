@@ -1034,6 +1034,7 @@ Frame SynthGenerator::render(const SynthSample& s) const {
       s.shape, s.pose, camera_from_hand(s.shape, s.view), s.K ? *s.K : cfg_.K, sensor, s.noise_seed,
       s.clutter.pills.empty() && s.clutter.planes.empty() ? nullptr : &s.clutter, s.surface);
   if (s.sensor_fam) apply_sensor_family(fr, *s.sensor_fam, s.noise_seed ^ 0x9e3779b97f4a7c15ull);
+  fr.gesture = s.gesture;
   return fr;
 }
 

@@ -32,6 +32,7 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["finger_moves"] = r.finger_moves;
   j["finger_switches"] = r.finger_switches;
   j["hand_scale"] = r.hand_scale;
+  gesture_json(r, j);
   return j;
 }
 
@@ -109,6 +110,9 @@ int run_estimate(const EstimateArgs& a) {
       std::printf("  learned hand localisation: hand score %.2f%s\n", pipe.prep().hand_score(),
                   pipe.prep().end_flipped() ? ", the blob's other end kept" : "");
     if (view.scale_norm) std::printf("  hand scale %.3f\n", r.hand_scale);
+    if (r.gesture >= 0)
+      std::printf("  gesture %s (p %.2f)\n", kGestureNames[static_cast<std::size_t>(r.gesture)],
+                  static_cast<double>(r.gesture_p));
     for (int j = 0; j < kNumJoints; ++j)
       std::printf("  %-11s %8.1f %8.1f %8.1f\n", kJointNames[j], r.joints[j].x(), r.joints[j].y(),
                   r.joints[j].z());

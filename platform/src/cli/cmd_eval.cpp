@@ -67,6 +67,7 @@ int run_eval(const EvalArgs& a) {
     train::apply_family("cross", cc);
     cc.clutter = sc.clutter;
     cc.clutter_fraction = sc.clutter_fraction;
+    cc.poses = sc.poses;
     cross_missed =
         train::evaluate_synthetic(view, train::SynthGenerator(cc, a.seed), a.synth, cross_metrics);
   }
@@ -101,11 +102,17 @@ int run_eval(const EvalArgs& a) {
     finger_switches += r.finger_switches;
     switched_frames += r.finger_switches > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
+    if (f.gesture >= 0 && view.has_gesture()) metrics.add_gesture(f.gesture, r.gesture);
     if (!a.json.empty()) {
       nlohmann::json e = {{"wrist_alternative", r.wrist_alternative},
                           {"finger_moves", r.finger_moves},
                           {"finger_switches", r.finger_switches},
                           {"hand_scale", r.hand_scale}};
+      if (view.has_gesture()) {
+        e["gesture"] = r.gesture >= 0 ? kGestureNames[r.gesture] : "";
+        e["gesture_p"] = r.gesture_p;
+        if (f.gesture >= 0) e["gesture_truth"] = kGestureNames[f.gesture];
+      }
       if (a.json_joints) {
         e["joints"] = joints_json(r.joints);
         e["labels"] = joints_json(f.joints);
@@ -135,13 +142,20 @@ int run_eval(const EvalArgs& a) {
   if (a.cross) {
     std::printf("\ncross-model set (family cross: ellipsoid hand surface, seed %llu):\n%s",
                 static_cast<unsigned long long>(a.seed), cross_metrics.to_text().c_str());
-    std::printf("\n%-12s %9s %9s %9s %10s\n", "set", "mean mm", "<=40mm", ">80mm", "no hand");
-    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", ("in-model " + a.fam.family).c_str(),
-                metrics.mean_error_mm(), 100 * metrics.success_rate(40),
-                100 * metrics.beyond_rate(80), missed);
-    std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d\n", "cross-model", cross_metrics.mean_error_mm(),
-                100 * cross_metrics.success_rate(40), 100 * cross_metrics.beyond_rate(80),
-                cross_missed);
+    const bool g = view.has_gesture();
+    std::printf("\n%-12s %9s %9s %9s %10s%s\n", "set", "mean mm", "<=40mm", ">80mm", "no hand",
+                g ? "   gesture" : "");
+    auto row = [&](const std::string& name, const train::PoseMetrics& pm, int miss) {
+      std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d", name.c_str(), pm.mean_error_mm(),
+                  100 * pm.success_rate(40), 100 * pm.beyond_rate(80), miss);
+      if (g && pm.gesture_frames() > 0)
+        std::printf(" %8.1f%%", 100 * pm.gesture_accuracy());
+      else if (g)
+        std::printf(" %9s", "-");
+      std::printf("\n");
+    };
+    row("in-model " + a.fam.family, metrics, missed);
+    row("cross-model", cross_metrics, cross_missed);
   }
   if (!a.json.empty()) {
     nlohmann::json j = nlohmann::json::parse(metrics.to_json());

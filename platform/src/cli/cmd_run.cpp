@@ -146,6 +146,7 @@ nlohmann::json frame_json(const Slot& s, double latency_us, double error_mm) {
   j["total_us"] = std::lround(r.total_us);
   j["latency_us"] = std::lround(latency_us);
   if (error_mm >= 0) j["truth_error_mm"] = error_mm;
+  gesture_json(r, j);
   return j;
 }
 
@@ -216,6 +217,9 @@ int run_live(const RunArgs& a) {
     r.stage_us = estimate.stage_us;
     r.total_us = estimate.total_us;
     r.hand_points = estimate.hand_points;
+    r.hand_scale = estimate.hand_scale;
+    r.gesture = estimate.gesture;
+    r.gesture_p = estimate.gesture_p;
     if (st != Status::kOk && st != Status::kNoHand) {
       ++estimator_errors;
       std::fprintf(stderr, "palmtree run: warning: frame %llu: %s (%s)\n",

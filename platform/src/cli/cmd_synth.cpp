@@ -32,7 +32,6 @@ struct SynthArgs {
       sigma{train::SynthConfig{}.sigma_scale_min, train::SynthConfig{}.sigma_scale_max};
   std::string intrinsics;
   bool no_noise = false;
-  std::string poses = "mixed";
   int threads = 1;
   FamilyOptions fam;  // --family and the options that override it, --clutter
 };
@@ -75,9 +74,6 @@ int run_synth(const SynthArgs& a) {
   cfg.sigma_scale_min = a.sigma.first;
   cfg.sigma_scale_max = a.sigma.second;
   cfg.noise = !a.no_noise;
-  cfg.poses = a.poses == "random"     ? train::SynthConfig::Poses::kRandom
-              : a.poses == "gestures" ? train::SynthConfig::Poses::kGestures
-                                      : train::SynthConfig::Poses::kMixed;
   const train::SynthGenerator gen(cfg, a.seed);
   train::MsraWriter writer(a.out);
 
@@ -93,7 +89,7 @@ int run_synth(const SynthArgs& a) {
   meta["sigma_scale"] = {cfg.sigma_scale_min, cfg.sigma_scale_max};
   meta["noise"] = cfg.noise;
   meta["clutter"] = cfg.clutter;
-  meta["poses"] = a.poses;
+  meta["poses"] = a.fam.poses.empty() ? std::string("mixed") : a.fam.poses;
   meta["family"] = a.fam.family;
   meta["surface"] = std::string(train::surface_name(cfg.surface));
   meta["ellipsoid_fraction"] = cfg.ellipsoid_fraction;
@@ -165,7 +161,8 @@ int run_synth(const SynthArgs& a) {
   if (!os) throw train::Error(meta_path + ": write failed");
   std::printf("wrote %llu frames (%dx%d, seed %llu, poses %s%s%s) to %s\n",
               static_cast<unsigned long long>(a.frames), cfg.K.width, cfg.K.height,
-              static_cast<unsigned long long>(a.seed), a.poses.c_str(),
+              static_cast<unsigned long long>(a.seed),
+              (a.fam.poses.empty() ? "mixed" : a.fam.poses.c_str()),
               cfg.noise ? ", noise" : ", exact", cfg.clutter ? ", clutter" : "", a.out.c_str());
   return 0;
 }
@@ -196,9 +193,6 @@ const Registrar reg_synth(
           "--intrinsics", a->intrinsics,
           "Camera fx,fy,cx,cy,width,height (default MSRA 241.42,241.42,160,120,320,240)");
       sub.add_flag("--no-noise", a->no_noise, "Exact depth: no sensor noise, dropouts or speckles");
-      sub.add_option("--poses", a->poses, "Articulations: random|gestures|mixed")
-          ->check(CLI::IsMember({"random", "gestures", "mixed"}))
-          ->capture_default_str();
       a->fam.add(sub);
       sub.add_option("--threads", a->threads, "Rendering threads (output is identical for any)")
           ->capture_default_str();

@@ -26,9 +26,45 @@ struct TrainArgs {
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
                                 train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
+  // The gesture forest (--gestures, or --finger classify's only finger stage).
+  bool gestures = false;
+  int gesture_trees = 1, gesture_depth = 16, gesture_min_leaf = 30, gesture_samples = 64;
   bool quiet = false, bagging = false, no_refine = false, tip_refine = false, scale_norm = false,
        hand_class = false;
 };
+
+// The gesture forest's settings: the pose forests' feature sampling with its own size.
+train::GestureTrainConfig gesture_config(const TrainArgs& a, const train::ForestTrainParams& base,
+                                         int threads, std::uint64_t seed) {
+  if (a.gesture_trees < 1 || a.gesture_trees > 64)
+    throw train::Error("--gesture-trees must be in [1, 64]");
+  if (a.gesture_depth < 1 || a.gesture_depth > 30)
+    throw train::Error("--gesture-depth must be in [1, 30]");
+  if (a.gesture_min_leaf < 1) throw train::Error("--gesture-min-leaf must be >= 1");
+  if (a.gesture_samples < 1 || a.gesture_samples > 4096)
+    throw train::Error("--gesture-samples must be in [1, 4096]");
+  train::GestureTrainConfig gc;
+  gc.forest = base;
+  gc.forest.num_trees = a.gesture_trees;
+  gc.forest.max_depth = a.gesture_depth;
+  gc.forest.min_samples_leaf = a.gesture_min_leaf;
+  gc.samples = a.gesture_samples;
+  gc.threads = threads;
+  gc.seed = seed;
+  return gc;
+}
+
+void add_gesture_options(CLI::App& sub, TrainArgs* a) {
+  sub.add_option("--gesture-trees", a->gesture_trees, "Gesture forest: trees")
+      ->capture_default_str();
+  sub.add_option("--gesture-depth", a->gesture_depth, "Gesture forest: maximum depth")
+      ->capture_default_str();
+  sub.add_option("--gesture-min-leaf", a->gesture_min_leaf, "Gesture forest: samples per leaf")
+      ->capture_default_str();
+  sub.add_option("--gesture-samples", a->gesture_samples,
+                 "Gesture forest: hand points sampled per frame")
+      ->capture_default_str();
+}
 
 int run_train(const TrainArgs& a) {
   train::PoseTrainConfig cfg;
@@ -37,8 +73,10 @@ int run_train(const TrainArgs& a) {
     cfg.finger_mode = FingerMode::kProgressive;
   else if (a.finger == "whole")
     cfg.finger_mode = FingerMode::kWhole;
+  else if (a.finger == "classify")
+    cfg.finger_mode = FingerMode::kClassify;
   else
-    throw train::Error("--finger must be progressive or whole");
+    throw train::Error("--finger must be progressive, whole or classify");
   if (a.normals == "pca") {
     cfg.normal_method = NormalMethod::kPca;
   } else if (a.normals == "tree") {
@@ -85,24 +123,28 @@ int run_train(const TrainArgs& a) {
   std::mutex mu;
   std::map<std::string, std::unique_ptr<platform::Progress>> bars;
   const auto t0 = std::chrono::steady_clock::now();
-  train::PoseModel m = train::train_pose_model(
-      cfg, src,
-      [&](const std::string& s) {
-        if (a.quiet) return;
-        std::lock_guard<std::mutex> l(mu);
-        const double secs =
-            std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        std::fprintf(stderr, "[%7.1fs] %s\n", secs, s.c_str());
-      },
-      [&](const std::string& stage, std::size_t done, std::size_t total) {
-        if (a.quiet) return;
-        std::lock_guard<std::mutex> l(mu);
-        auto& b = bars[stage];
-        if (!b) b = std::make_unique<platform::Progress>(stage, total);
-        const std::size_t have = b->done();
-        if (done > have) b->tick(done - have);
-        if (done >= total) b->finish();
-      });
+  const train::TrainLog log = [&](const std::string& s) {
+    if (a.quiet) return;
+    std::lock_guard<std::mutex> l(mu);
+    const double secs =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::fprintf(stderr, "[%7.1fs] %s\n", secs, s.c_str());
+  };
+  const train::TrainProgress progress = [&](const std::string& stage, std::size_t done,
+                                            std::size_t total) {
+    if (a.quiet) return;
+    std::lock_guard<std::mutex> l(mu);
+    auto& b = bars[stage];
+    if (!b) b = std::make_unique<platform::Progress>(stage, total);
+    const std::size_t have = b->done();
+    if (done > have) b->tick(done - have);
+    if (done >= total) b->finish();
+  };
+  train::PoseModel m = train::train_pose_model(cfg, src, log, progress);
+  if (a.gestures || cfg.finger_mode == FingerMode::kClassify) {
+    const train::GestureTrainConfig gc = gesture_config(a, cfg.forest, cfg.threads, a.seed);
+    train::train_gestures(m, gc, src, log, progress);
+  }
   m.save(a.out);
   std::printf("wrote %s: %zu nodes, %zu bytes\n", a.out.c_str(), m.total_nodes(),
               static_cast<std::size_t>(std::filesystem::file_size(a.out)));
@@ -126,7 +168,13 @@ Registrar reg_train(
                      "Split feature: normal (paper's normal difference), depth (baseline), mixed "
                      "(normal or depth per split), direction (normal direction in the frame) or "
                      "direction-depth (normal direction or depth per split)");
-      sub.add_option("--finger", a->finger, "Finger stages: progressive (PIP, DIP, TIP) or whole");
+      sub.add_option("--finger", a->finger,
+                     "Finger stages: progressive (PIP, DIP, TIP), whole (one forest per finger) "
+                     "or classify (the gesture forest and its template poses; paper section 6)");
+      sub.add_flag("--gestures", a->gestures,
+                   "Add the gesture forest (17 MSRA gestures; trained on the frames with a "
+                   "gesture label: synthetic gesture poses, MSRA gesture folders)");
+      add_gesture_options(sub, a.get());
       sub.add_option("--normals", a->normals, "Normal estimator the model uses: pca or tree");
       sub.add_option("--normal-model", a->normal_model, "Normal tree (.ptn) for --normals tree");
       sub.add_option("--trees", a->trees, "Trees per stage forest");
@@ -166,6 +214,107 @@ Registrar reg_train(
       sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
       sub.add_flag("--quiet", a->quiet, "No log or progress bars");
       return [a] { return run_train(*a); };
+    });
+
+// palmtree train-gesture: adds (or replaces) the gesture forest of a trained .ptpm model.
+struct GestureArgs {
+  TrainArgs t;  // the frames, the gesture forest's options, threads, seed, quiet
+  std::string model, finger = "keep", feature;
+};
+
+int run_train_gesture(const GestureArgs& g) {
+  const TrainArgs& a = g.t;
+  if (g.model.size() < 5 || g.model.compare(g.model.size() - 5, 5, ".ptpm") != 0)
+    throw train::Error(g.model + ": train-gesture needs a training-side .ptpm model");
+  train::PoseModel m = train::PoseModel::load(g.model);
+  if (g.finger == "classify") {
+    // The finger forests are no longer used: dropped, so that the file holds what runs.
+    m.finger_mode = FingerMode::kClassify;
+    for (int k = 0; k < 5; ++k) m.pip[k] = m.dip[k] = m.tip[k] = m.finger[k] = train::Forest{};
+    for (auto& f : m.tip_refine) f = train::Forest{};
+  } else if (g.finger != "keep") {
+    throw train::Error("--finger must be keep or classify");
+  }
+  train::ForestTrainParams base;
+  base.candidate_features = a.candidates;
+  std::optional<SplitFeatures> feature;
+  if (!g.feature.empty()) feature = parse_feature(g.feature);
+  base.bootstrap = a.bagging;
+  train::SynthConfig sc;
+  sc.poses = train::SynthConfig::Poses::kGestures;  // unless --poses says otherwise
+  if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
+  if (a.dist_max > 0.f) sc.dist_max = a.dist_max;
+  a.fam.apply(sc);
+  std::optional<std::array<float, 4>> camera;
+  if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
+  FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
+  if (!a.quiet) std::fprintf(stderr, "train-gesture: %s\n", fs.describe(a.datasets).c_str());
+  train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
+  std::mutex mu;
+  std::map<std::string, std::unique_ptr<platform::Progress>> bars;
+  const auto t0 = std::chrono::steady_clock::now();
+  train::GestureTrainConfig gc = gesture_config(a, base, a.threads, a.seed);
+  gc.feature = feature;
+  const train::GestureTrainStats st = train::train_gestures(
+      m, gc, src,
+      [&](const std::string& s) {
+        if (a.quiet) return;
+        std::lock_guard<std::mutex> l(mu);
+        std::fprintf(stderr, "[%7.1fs] %s\n",
+                     std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+                     s.c_str());
+      },
+      [&](const std::string& stage, std::size_t done, std::size_t total) {
+        if (a.quiet) return;
+        std::lock_guard<std::mutex> l(mu);
+        auto& b = bars[stage];
+        if (!b) b = std::make_unique<platform::Progress>(stage, total);
+        const std::size_t have = b->done();
+        if (done > have) b->tick(done - have);
+        if (done >= total) b->finish();
+      });
+  train::LoadedPoseModel check{train::PoseModel(m)};  // validates the result
+  m.save(a.out);
+  std::printf("wrote %s: gesture forest of %zu nodes from %zu frames (%zu points), %zu bytes\n",
+              a.out.c_str(), st.nodes, st.used, st.samples,
+              static_cast<std::size_t>(std::filesystem::file_size(a.out)));
+  return 0;
+}
+
+Registrar reg_train_gesture(
+    "train-gesture",
+    "Add the gesture forest (17 MSRA gestures) to a trained .ptpm model, on its own palms",
+    [](CLI::App& sub) {
+      auto g = std::make_shared<GestureArgs>();
+      TrainArgs* a = &g->t;
+      sub.add_option("--model", g->model, "Trained pose model (.ptpm)")->required();
+      sub.add_option("--out", a->out, "Output pose model (.ptpm)")->required();
+      sub.add_option("--dataset", a->datasets,
+                     "Labelled frames (MSRA gesture folders: the folder name is the gesture)");
+      sub.add_option("--synth", a->synth,
+                     "N synthetic frames (gesture poses unless --poses says otherwise)");
+      sub.add_option("--intrinsics", a->intrinsics, "Camera fx,fy,cx,cy of NYU / HANDS2017 frames");
+      sub.add_option("--finger", g->finger,
+                     "keep: the model's finger stages stay; classify: the fingers become the "
+                     "gesture's template (its finger forests are dropped)")
+          ->check(CLI::IsMember({"keep", "classify"}))
+          ->capture_default_str();
+      add_gesture_options(sub, a);
+      sub.add_option("--feature", g->feature,
+                     "Gesture forest split feature (normal, depth, mixed, direction, "
+                     "direction-depth; default: the model's)");
+      sub.add_option("--candidates", a->candidates, "Candidate features per node")
+          ->capture_default_str();
+      sub.add_flag("--bagging", a->bagging, "Each tree on a bootstrap replicate");
+      a->fam.add(sub);
+      sub.add_option("--dist-min", a->dist_min, "Synthetic: nearest hand distance (mm)");
+      sub.add_option("--dist-max", a->dist_max, "Synthetic: farthest hand distance (mm)");
+      sub.add_option("--threads", a->threads, "Training threads")->capture_default_str();
+      sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)")
+          ->capture_default_str();
+      sub.add_option("--limit", a->limit, "Use at most this many dataset frames");
+      sub.add_flag("--quiet", a->quiet, "No log or progress bars");
+      return [g] { return run_train_gesture(*g); };
     });
 
 }  // namespace

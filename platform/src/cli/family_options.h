@@ -18,6 +18,7 @@ struct FamilyOptions {
   std::vector<float> hand_length, forearm;
   bool proportions = false, sensor_family = false, camera_family = false, clutter = false;
   float clutter_fraction = -1.0f;
+  std::string poses;  // "", "random", "gestures", "mixed"
 
   void add(CLI::App& sub) {
     sub.add_option("--family", family,
@@ -53,6 +54,10 @@ struct FamilyOptions {
     sub.add_flag("--clutter", clutter, "Synthetic: a wall, table and/or torso behind every hand");
     sub.add_option("--clutter-fraction", clutter_fraction,
                    "Synthetic: the clutter behind this fraction of the hands");
+    sub.add_option("--poses", poses,
+                   "Synthetic articulations: random, gestures (the 17 MSRA gestures, jittered) "
+                   "or mixed (half each; the default)")
+        ->check(CLI::IsMember({"random", "gestures", "mixed"}));
   }
 
   void apply(train::SynthConfig& cfg) const {
@@ -86,6 +91,9 @@ struct FamilyOptions {
       if (!(clutter_fraction <= 1.0f)) throw train::Error("--clutter-fraction must be 0..1");
       cfg.clutter_fraction = clutter_fraction;
     }
+    if (poses == "random") cfg.poses = train::SynthConfig::Poses::kRandom;
+    if (poses == "gestures") cfg.poses = train::SynthConfig::Poses::kGestures;
+    if (poses == "mixed") cfg.poses = train::SynthConfig::Poses::kMixed;
   }
 };
 

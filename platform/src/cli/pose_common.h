@@ -135,6 +135,15 @@ inline FrameSet open_frames(const std::vector<std::string>& datasets, int synth_
   return s;
 }
 
+// A found hand's gesture (models with the gesture forest): "gesture" (kGestureNames) and
+// "gesture_p" (its probability), added to an estimate's JSON object.
+template <class Json>
+void gesture_json(const PoseResult& r, Json& j) {
+  if (!r.found || r.gesture < 0 || r.gesture >= kNumGestures) return;
+  j["gesture"] = kGestureNames[static_cast<std::size_t>(r.gesture)];
+  j["gesture_p"] = r.gesture_p;
+}
+
 inline SplitFeatures parse_feature(const std::string& s) {
   if (s == "normal") return SplitFeatures::kNormal;
   if (s == "depth") return SplitFeatures::kDepth;

@@ -89,6 +89,10 @@ struct Estimate {
   // Scale normalisation (PoseModelView::scale_norm): the hand-scale forest's estimate (1
   // without it).
   float hand_scale = 1.f;
+  // As PoseResult's: the gesture (an index into kGestureNames; -1 without the model's gesture
+  // forest) and its probability.
+  int gesture = -1;
+  float gesture_p = 0.f;
 };
 
 class Estimator {
@@ -155,7 +159,8 @@ class Estimator {
   // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
   void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                  JointEstimate wrist, bool parallel, Joints& joints,
-                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally);
+                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
+                 GestureEstimate* gesture);
   void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
   // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if

@@ -57,8 +57,9 @@ class Model {
  private:
   bool fail(const char* fmt, ...) __attribute__((format(printf, 2, 3)));
 
-  // wrist, mcp, then per finger pip, dip, tip, finger.
-  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 2> forests_{};
+  // wrist, mcp, then per finger pip, dip, tip, finger; refine, tip_refine, scale, hand_class,
+  // gesture.
+  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 3> forests_{};
   PoseModelView view_{};
   Intrinsics intrinsics_{};
   const char* info_ = nullptr;

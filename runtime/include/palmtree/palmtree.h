@@ -45,7 +45,8 @@ typedef enum palmtree_status {
 } palmtree_status;
 
 #define PALMTREE_NUM_JOINTS 21
-#define PALMTREE_NUM_STAGES 8 /* segment normals wrist mcp palm pip dip tip */
+#define PALMTREE_NUM_STAGES 8    /* segment normals wrist mcp palm pip dip tip */
+#define PALMTREE_NUM_GESTURES 17 /* 1 2 3 4 5 6 7 8 9 I IP L MP RP T TIP Y (MSRA) */
 
 typedef struct palmtree_intrinsics {
   float fx, fy, cx, cy; /* pixels */
@@ -112,6 +113,11 @@ palmtree_status palmtree_get_joints(const palmtree_estimator* est, float* xyz, f
 palmtree_status palmtree_get_stage_times(const palmtree_estimator* est, float* stage_ms,
                                          float* total_ms);
 const char* palmtree_stage_name(int stage); /* NULL when out of range */
+/* The gesture of the last estimate/collect (models with the gesture forest): *gesture in
+ * [0, PALMTREE_NUM_GESTURES) (palmtree_gesture_name) or -1 when there is none (no hand, or a
+ * model without gestures), *p its probability (either may be NULL). */
+palmtree_status palmtree_get_gesture(const palmtree_estimator* est, int* gesture, float* p);
+const char* palmtree_gesture_name(int gesture); /* "1" .. "Y" (MSRA), NULL when out of range */
 
 /* The profiler over the last frames: stage in [0, PALMTREE_NUM_STAGES) or -1 for the whole
  * frame; percentiles in ms (any may be NULL). frames: frames in the ring. */

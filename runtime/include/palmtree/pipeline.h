@@ -26,8 +26,24 @@ namespace palmtree {
 enum class NormalMethod : std::uint8_t { kPca = 0, kTree = 1 };
 // progressive: PIP, DIP, TIP each by its own forest in its own frame (paper 5.3-5.4);
 // whole: one forest per finger regresses PIP, DIP and TIP together given the palm pose
-// (the paper's MSRA variant).
-enum class FingerMode : std::uint8_t { kProgressive = 0, kWhole = 1 };
+// (the paper's MSRA variant); classify: no finger forests: the gesture forest classifies the
+// normalised hand among the 17 MSRA gestures and the fingers are that gesture's template pose
+// moved to the palm (paper section 6's pose-classification variant; needs
+// PoseModelView::gesture).
+enum class FingerMode : std::uint8_t { kProgressive = 0, kWhole = 1, kClassify = 2 };
+
+// The gesture forest's vote for its class (x, in the classes' joints; see
+// PoseModelView::gesture).
+inline constexpr float kGestureUnit = 100.f;
+// Per gesture, the 15 finger joints of its template (PoseModelView::gesture_template).
+using GestureTemplates = std::array<std::array<Eigen::Vector3f, 15>, kNumGestures>;
+// Eigen vectors are not zeroed by value-initialisation: the defined start of the templates.
+inline GestureTemplates zero_gesture_templates() {
+  GestureTemplates t;
+  for (auto& g : t)
+    for (auto& v : g) v.setZero();
+  return t;
+}
 
 // Stage names, in order, as the profiler reports them.
 enum Stage : int {
@@ -220,6 +236,18 @@ struct PoseModelView {
   // does (HandCheck).
   StageForest hand_class;
   bool has_hand_class() const { return !hand_class.empty(); }
+  // Gestures (optional, added 23 Dec 2026): a classification forest over the hand's points in
+  // the palm frame at the palm fit's scale (palm_context), kNumGestures joints, one per gesture
+  // class, each of whose votes has x kGestureUnit for a point of that class and 0 for any other
+  // (as hand_class): a leaf's weight is the share of the class of its mode.
+  // classify_gesture sums a point's class shares over the trees and points. gesture_template:
+  // per gesture, the 15 finger joints (PIP, DIP, TIP of the five fingers, finger-major) in the
+  // palm frame of the ground truth's fitted palm, in units of its scale (the mean over the
+  // training frames of that gesture): FingerMode::kClassify's fingers.
+  StageForest gesture;
+  GestureTemplates gesture_template = zero_gesture_templates();
+  StageSettings gesture_s{128, 10.f, 160.f};  // points, (unused), radius about the palm centre
+  bool has_gesture() const { return !gesture.empty(); }
   HandCheck hand_check{};      // runtime setting (see HandCheck), not read from the model file
   WristRetry wrist_retry{};    // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
@@ -353,6 +381,26 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
 // fit's scale for a scale-normalised model, ctx itself otherwise.
 FeatureContext palm_context(const PoseModelView& m, const FeatureContext& ctx,
                             const PalmPose& palm);
+
+// The gesture of a hand (PoseModelView::gesture): the class with the largest summed share over
+// up to m.gesture_s.max_points hand points within m.gesture_s.radius_mm (times the palm's
+// scale) of the palm's centre (the midpoint of the wrist and the middle MCP), each in the palm
+// frame, and that sum over the sums of every class (its probability). Invalid (gesture -1)
+// without the forest or when no point votes. `ctx` is the palm's context (palm_context).
+// Never allocates.
+struct GestureEstimate {
+  int gesture = -1;
+  float p = 0.f;
+  bool valid() const { return gesture >= 0; }
+};
+GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& ctx,
+                                 const HandPoint* pts, int n, const PalmPose& palm,
+                                 StageScratch& scratch);
+// FingerMode::kClassify's fingers: gesture g's template moved to the palm (palm.wrist + scale *
+// frame * template); their confidences the gesture's probability. Gesture -1 (or a model
+// without templates) gives the template of gesture "5", the open hand, with confidence 0.
+void template_fingers(const PoseModelView& m, const PalmPose& palm, const GestureEstimate& g,
+                      Joints& joints, float* confidence /*21*/);
 
 // Palm refinement (PoseModelView::refine; call only when m.has_refine()): runs the six refine
 // forests from `palm` (wrist near palm.wrist in the palm frame, MCP k near palm.mcp[k] in
@@ -510,6 +558,10 @@ struct PoseResult {
   // Scale normalisation (PoseModelView::scale_norm): hand_scale()'s estimate, and the scale of
   // the reported pose's palm fit (both 1 without it).
   float hand_scale = 1.f, palm_scale = 1.f;
+  // The hand's gesture (PoseModelView::gesture; -1 and 0 without the forest): an index into
+  // kGestureNames and its probability.
+  int gesture = -1;
+  float gesture_p = 0.f;
   float mean_confidence() const;
 };
 
@@ -533,7 +585,7 @@ class PosePipeline {
   // stage_us (mcp, palm, pip, dip, tip).
   void run_chain(const FeatureContext& ctx, const HandPoint* pts, int n, JointEstimate wrist,
                  const Joints* given, Joints& joints, std::array<float, kNumJoints>& confidence,
-                 float* stage_us, FingerTally* tally);
+                 float* stage_us, FingerTally* tally, GestureEstimate* gesture);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;

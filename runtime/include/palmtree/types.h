@@ -120,4 +120,10 @@ inline constexpr std::uint8_t kClutter = 255;  // scene clutter (body, table, ba
 constexpr bool is_hand(std::uint8_t l) { return l >= kPalm && l < 3 + 3 * kNumFingers; }
 }  // namespace part
 
+// The 17 MSRA gestures (Sun et al. 2015; the renderer's train::Gesture), in the order of the
+// gesture forest's classes (PoseModelView::gesture), named as MSRA's folders.
+inline constexpr int kNumGestures = 17;
+inline constexpr std::array<const char*, kNumGestures> kGestureNames = {
+    "1", "2", "3", "4", "5", "6", "7", "8", "9", "I", "IP", "L", "MP", "RP", "T", "TIP", "Y"};
+
 }  // namespace palmtree

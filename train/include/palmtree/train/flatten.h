@@ -132,6 +132,7 @@ class FlatPoseModel {
   }
   const FlatForest* scale() const { return nonempty(scale_); }
   const FlatForest* hand_class() const { return nonempty(hand_class_); }
+  const FlatForest* gesture() const { return nonempty(gesture_); }
 
  private:
   static const FlatForest* nonempty(const FlatForest& f) {
@@ -141,8 +142,8 @@ class FlatPoseModel {
   std::array<FlatForest, 5> pip_, dip_, tip_, finger_;
   std::array<FlatForest, 6> refine_;
   std::array<FlatForest, 5> tip_refine_;
-  FlatForest scale_, hand_class_;
-  std::array<FlatForestView, 35> views_{};
+  FlatForest scale_, hand_class_, gesture_;
+  std::array<FlatForestView, 36> views_{};
   std::vector<Entry> entries_;
   PoseModelView view_;
 };

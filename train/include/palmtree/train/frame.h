@@ -30,6 +30,9 @@ struct Frame {
   std::vector<float> normals;        // optional exact normals, 3 per pixel, zero off the hand
   std::vector<std::uint8_t> labels;  // optional part labels (palmtree::part)
   std::string source;                // where it came from (file name), for messages
+  // The gesture (an index into palmtree::kGestureNames, the MSRA gestures), -1 when unknown: the
+  // renderer's gesture poses, and MSRA folders named as a gesture.
+  int gesture = -1;
 
   int width() const { return K.width; }
   int height() const { return K.height; }

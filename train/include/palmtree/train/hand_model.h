@@ -159,8 +159,10 @@ enum class Gesture : int {
   kTIP,
   kY
 };
-inline constexpr int kNumGestures = 17;
+using palmtree::kNumGestures;              // types.h: the runtime's gesture classes
 std::string_view gesture_name(Gesture g);  // "1" .. "Y" (MSRA folder names)
+// The gesture named `name` (an MSRA folder name, "1" .. "Y"): its index, -1 for any other name.
+int gesture_index(std::string_view name);
 // The gesture's pose for this shape (thumb-to-fingertip contacts are solved for the shape).
 // With `jitter`, every angle is perturbed by ~N(0, 5 deg) before the contacts are solved.
 HandPose gesture_pose(Gesture g, const HandShape& shape, Rng* jitter = nullptr);

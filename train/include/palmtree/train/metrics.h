@@ -68,6 +68,15 @@ class PoseMetrics {
   std::vector<LengthBin> error_by_hand_length() const;
   // Fraction of frames with a joint more than `mm` off.
   double beyond_rate(double mm) const { return 1.0 - success_rate(mm); }
+  // Gestures (PoseModelView::gesture): a frame with a true gesture label (Frame::gesture) and
+  // the estimate's (-1: none). The accuracy is over the labelled frames added (0 without).
+  void add_gesture(int truth, int estimate);
+  int gesture_frames() const { return gesture_frames_; }
+  double gesture_accuracy() const {
+    return gesture_frames_ ? static_cast<double>(gesture_correct_) / gesture_frames_ : 0.0;
+  }
+  // confusion[truth][estimate + 1] (column 0: no gesture), frames.
+  const std::array<std::array<int, 18>, 17>& gesture_confusion() const { return confusion_; }
 
   // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
   // ms_per_frame, error_by_yaw, error_by_pitch, failures_40mm (per joint: frames beyond
@@ -89,6 +98,8 @@ class PoseMetrics {
   std::vector<float> length_;
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;
+  int gesture_frames_ = 0, gesture_correct_ = 0;
+  std::array<std::array<int, 18>, 17> confusion_{};
 };
 
 // Frames 0..frames-1 of `gen` through a PosePipeline on `view` (initialised again whenever the

@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -38,6 +39,10 @@ struct PoseModel {
   bool scale_norm = false;
   Forest scale;
   Forest hand_class;  // the learned hand localisation (PoseModelView::hand_class); empty: none
+  // Gestures (PoseModelView::gesture, gesture_template); empty forest: none.
+  Forest gesture;
+  GestureTemplates gesture_template = zero_gesture_templates();
+  StageSettings gesture_s{128, 10.f, 160.f};
   std::vector<std::uint8_t> normal_tree;  // .ptn image when normal_method == kTree
   std::string info;                       // training summary (JSON text)
 
@@ -119,5 +124,34 @@ using TrainProgress = std::function<void(const std::string&, std::size_t, std::s
 
 PoseModel train_pose_model(const PoseTrainConfig& cfg, const FrameSource& frames,
                            const TrainLog& log = {}, const TrainProgress& progress = {});
+
+// ---- gestures (paper section 6: the pose-classification variant) ------------------------------
+struct GestureTrainConfig {
+  ForestTrainParams forest{};  // trees, depth, ...; forest.seed and num_threads are set from below
+  // The split features (the model's when not set).
+  std::optional<SplitFeatures> feature;
+  int samples = 64;  // hand points sampled per frame (within gesture_s.radius_mm of the palm)
+  int threads = 2;
+  std::uint64_t seed = 1;
+};
+struct GestureTrainStats {
+  std::size_t frames = 0;    // frames seen
+  std::size_t labelled = 0;  // with a gesture label and joints
+  std::size_t used = 0;      // of those, segmented: the forest's frames
+  std::size_t samples = 0;   // its training points
+  std::size_t nodes = 0;     // its nodes
+  double seconds = 0;
+};
+// Trains m's gesture forest (PoseModelView::gesture) and its templates from the frames with a
+// gesture label (Frame::gesture) and joints, replacing any it had. Each frame goes through m's
+// own preprocessing, hand scale, wrist, MCP, palm fit and refinement, as the runtime runs them
+// (the first wrist hypothesis; WristRetry's second chain is not tried), and the points near the
+// palm are the forest's samples in that palm's frame and scale. The templates are the mean of
+// each gesture's ground-truth finger joints in the frame of the palm template fitted to its
+// ground truth. Usable on a model with any finger mode (kClassify: its only finger stage).
+// Throws Error when no frame is usable or a gesture has no frame. Records itself in m.info.
+GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
+                                 const FrameSource& frames, const TrainLog& log = {},
+                                 const TrainProgress& progress = {});
 
 }  // namespace palmtree::train
