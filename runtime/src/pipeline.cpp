@@ -404,35 +404,59 @@ GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& c
                                  StageScratch& sc) {
   GestureEstimate out;
   if (!m.has_gesture() || m.gesture.num_joints() != kNumGestures || n <= 0) return out;
-  // One point at a time (a vote's class is read from its offset to the point), into
-  // kNumGestures buffers laid over the scratch's vote storage.
+  // kNumGestures buffers laid over the scratch's vote storage; the points vote in chunks that
+  // fit them. Every leaf has a vote of positive weight for every class (its mode's share), so a
+  // chunk of c points gives each class c * trees votes in point order (cast_votes keeps the
+  // order of successive points): vote i * trees + t is point i's in tree t. A vote's class is
+  // read from its offset to its point. Should a count differ, the chunk is cast again one point
+  // at a time.
   const int cap = static_cast<int>(sc.votes.size() / kNumGestures);
   const int trees = static_cast<int>(m.gesture.num_trees());
   if (cap < trees || trees < 1) return out;
   VoteBuffer bufs[kNumGestures];
   for (int g = 0; g < kNumGestures; ++g)
     bufs[g] = VoteBuffer(sc.votes.data() + static_cast<std::size_t>(g) * cap, cap);
-  const int budget = std::min<int>(m.gesture_s.max_points, static_cast<int>(sc.indices.size()));
+  const int budget =
+      std::min<int>(m.gesture_s.max_points,
+                    std::min(static_cast<int>(sc.indices.size()), static_cast<int>(sc.p.size())));
   const Eigen::Vector3f centre = 0.5f * (palm.wrist + palm.mcp[kMiddle]);
   const int k = select_points(pts, n, PointFilter::kAll, centre, m.gesture_s.radius_mm * ctx.scale,
                               budget, sc.indices.data());
   const Eigen::Matrix3f& R = palm.frame.R;
   const Eigen::Vector3f x_axis = R.col(0);
+  for (int i = 0; i < k; ++i) sc.p[i] = scaled_point(pts[sc.indices[i]].p, ctx.scale);
   double sum[kNumGestures] = {};
-  for (int i = 0; i < k; ++i) {
-    const Eigen::Vector3f p = scaled_point(pts[sc.indices[i]].p, ctx.scale);
-    for (auto& b : bufs) b.clear();
-    cast_votes(m.gesture, ctx, &p, &R, 0, 1, bufs);
+  // Point i's share of class g: the mean over its trees' votes (vote index first + t, t < T).
+  auto add_shares = [&](int point, int first) {
     for (int g = 0; g < kNumGestures; ++g) {
       float share = 0.f, votes = 0.f;
-      for (int j = 0; j < bufs[g].count; ++j) {
-        const Vote& v = bufs[g].data[j];
+      for (int t = 0; t < trees; ++t) {
+        const Vote& v = bufs[g].data[first + t];
         if (!(v.weight >= 0.f && v.weight <= 1.f) || !v.pos.allFinite()) continue;
-        const bool mine = x_axis.dot(v.pos - p) > 0.5f * kGestureUnit;
+        const bool mine = x_axis.dot(v.pos - sc.p[point]) > 0.5f * kGestureUnit;
         share += mine ? v.weight : 1.f - v.weight;
         votes += 1.f;
       }
       if (votes > 0.f) sum[g] += share / votes;
+    }
+  };
+  const int chunk = std::max(1, cap / trees);
+  for (int lo = 0; lo < k; lo += chunk) {
+    const int c = std::min(chunk, k - lo);
+    for (auto& b : bufs) b.clear();
+    cast_votes(m.gesture, ctx, sc.p.data() + lo, &R, 0, c, bufs);
+    bool ordered = true;
+    for (const auto& b : bufs) ordered = ordered && b.count == c * trees && b.dropped == 0;
+    if (ordered) {
+      for (int i = 0; i < c; ++i) add_shares(lo + i, i * trees);
+      continue;
+    }
+    for (int i = 0; i < c; ++i) {
+      for (auto& b : bufs) b.clear();
+      cast_votes(m.gesture, ctx, sc.p.data() + lo + i, &R, 0, 1, bufs);
+      bool full = true;
+      for (const auto& b : bufs) full = full && b.count == trees;
+      if (full) add_shares(lo + i, 0);
     }
   }
   double total = 0.0;
