@@ -372,6 +372,7 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
     const float all = sum[0] + sum[1] + sum[2];
     for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
   }
+  fuse_gesture(m, palm, joints, *gesture);
 }
 
 void Estimator::run_lane(Lane& lane, bool parallel) {

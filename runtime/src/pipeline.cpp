@@ -467,8 +467,45 @@ GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& c
   }
   if (best < 0 || !(total > 0.0)) return out;
   out.gesture = best;
-  out.p = static_cast<float>(sum[best] / total);
+  for (int g = 0; g < kNumGestures; ++g) out.probs[g] = static_cast<float>(sum[g] / total);
+  out.p = out.probs[best];
   return out;
+}
+
+void fuse_gesture(const PoseModelView& m, const PalmPose& palm, const Joints& joints,
+                  GestureEstimate& g) {
+  const GestureFusion& f = m.gesture_fusion;
+  if (!f.enabled || !g.valid() || m.finger_mode == FingerMode::kClassify || !(f.tau_mm > 0.f) ||
+      !(palm.scale > 0.f))
+    return;
+  // The finger joints in the template's frame and units.
+  std::array<Eigen::Vector3f, 15> local;
+  const float inv = 1.f / palm.scale;
+  for (int k = 0; k < kNumFingers; ++k)
+    for (int l = 0; l < 3; ++l)
+      local[static_cast<std::size_t>(3 * k + l)] =
+          (palm.frame.R.transpose() * (joints[finger_joint(k, l + 1)] - palm.wrist)) * inv;
+  std::array<double, kNumGestures> score{};
+  double top = -1e300;
+  for (int c = 0; c < kNumGestures; ++c) {
+    double d = 0.0;
+    for (int j = 0; j < 15; ++j)
+      d += (local[static_cast<std::size_t>(j)] -
+            m.gesture_template[static_cast<std::size_t>(c)][static_cast<std::size_t>(j)])
+               .norm();
+    score[c] = std::log(std::max(static_cast<double>(g.probs[c]), 1e-4)) - d / 15.0 / f.tau_mm;
+    if (!std::isfinite(score[c])) return;  // a joint off the map: keep the forest's answer
+    top = std::max(top, score[c]);
+  }
+  double total = 0.0;
+  for (double& v : score) total += (v = std::exp(v - top));
+  int best = 0;
+  for (int c = 0; c < kNumGestures; ++c) {
+    g.probs[c] = static_cast<float>(score[c] / total);
+    if (g.probs[c] > g.probs[best]) best = c;
+  }
+  g.gesture = best;
+  g.p = g.probs[best];
 }
 
 void template_fingers(const PoseModelView& m, const PalmPose& palm, const GestureEstimate& g,
@@ -1007,6 +1044,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   r.finger_switches = tally.switched;
   r.gesture = gesture.gesture;
   r.gesture_p = gesture.p;
+  r.gesture_probs = gesture.probs;
   r.found = true;
   r.total_us = micros_since(t_all);
   return r;
@@ -1054,6 +1092,7 @@ void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, in
   }
   run_finger_stages(m, hctx, pts, n, palm, scratch_, joints, confidence.data(),
                     &stage_us[kStagePip], tally);
+  fuse_gesture(m, palm, joints, *gesture);
 }
 
 }  // namespace palmtree

@@ -216,3 +216,51 @@ TEST_CASE("gesture models round-trip through .ptpm and .ptm, and older files loa
     CHECK(std::string(e.what()).find("gesture_template") != std::string::npos);
   }
 }
+
+TEST_CASE("gesture fusion: the fingers' template distance decides between close forest scores",
+          "[gesture]") {
+  const PoseModel& pm = gesture_model();
+  const LoadedPoseModel lm{PoseModel(pm)};
+  PoseModelView v = lm.view();
+  // A palm turned and scaled in the camera frame, and fingers exactly on gesture 11's ("L")
+  // template placed on it.
+  PalmPose palm;
+  palm.wrist = Eigen::Vector3f(10.f, -20.f, 400.f);
+  palm.scale = 1.1f;
+  palm.frame = palm_frame(palm.wrist, palm.wrist + Eigen::Vector3f(0.3f, -1.f, 0.1f),
+                          Eigen::Vector3f(0.1f, 0.f, -1.f));
+  Joints joints;
+  for (auto& j : joints) j.setZero();
+  std::array<float, kNumJoints> conf{};
+  template_fingers(v, palm, GestureEstimate{11, 1.f, {}}, joints, conf.data());
+  // The forest slightly prefers "5".
+  GestureEstimate g;
+  g.probs.fill(0.02f);
+  g.probs[4] = 0.3f;
+  g.probs[11] = 0.25f;
+  g.gesture = 4;
+  g.p = 0.3f;
+  GestureEstimate fused = g;
+  fuse_gesture(v, palm, joints, fused);
+  CHECK(fused.gesture == 11);
+  CHECK(fused.p == fused.probs[11]);
+  float sum = 0.f;
+  for (float p : fused.probs) sum += p;
+  CHECK(sum == Approx(1.f).margin(1e-4));
+  // Off, or in the classify finger mode: the forest's answer stands.
+  v.gesture_fusion.enabled = false;
+  GestureEstimate off = g;
+  fuse_gesture(v, palm, joints, off);
+  CHECK(off.gesture == 4);
+  CHECK(off.p == 0.3f);
+  v.gesture_fusion.enabled = true;
+  v.finger_mode = FingerMode::kClassify;
+  off = g;
+  fuse_gesture(v, palm, joints, off);
+  CHECK(off.gesture == 4);
+  // An invalid estimate stays invalid.
+  v.finger_mode = FingerMode::kProgressive;
+  GestureEstimate none;
+  fuse_gesture(v, palm, joints, none);
+  CHECK(none.gesture == -1);
+}

@@ -112,6 +112,7 @@ int run_eval(const EvalArgs& a) {
         e["gesture"] = r.gesture >= 0 ? kGestureNames[r.gesture] : "";
         e["gesture_p"] = r.gesture_p;
         if (f.gesture >= 0) e["gesture_truth"] = kGestureNames[f.gesture];
+        if (a.json_joints) e["gesture_probs"] = r.gesture_probs;
       }
       if (a.json_joints) {
         e["joints"] = joints_json(r.joints);

@@ -54,7 +54,11 @@ struct RuntimeSwitches {
   bool no_finger_check = false;
   bool no_second_pip = false;
   bool no_hand_check = false;
+  float gesture_tau = -1.f;
   void add_flags(CLI::App& sub) {
+    sub.add_option("--gesture-tau", gesture_tau,
+                   "Gesture fusion: the finger joints' template distance scale, mm (0: the "
+                   "gesture forest alone; default 12)");
     sub.add_flag("--no-hand-check", no_hand_check,
                  "Do not use the model's learned hand localisation (the arm-end rule alone)");
     sub.add_flag("--no-wrist-retry", no_wrist_retry,
@@ -70,6 +74,10 @@ struct RuntimeSwitches {
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
     if (no_hand_check) view.hand_check.enabled = false;
+    if (gesture_tau == 0.f) view.gesture_fusion.enabled = false;
+    if (gesture_tau > 0.f) view.gesture_fusion.tau_mm = gesture_tau;
+    if (gesture_tau < 0.f && gesture_tau != -1.f)
+      throw train::Error("--gesture-tau must be >= 0 mm");
   }
 };
 

@@ -145,6 +145,16 @@ struct HandCheck {
   float no_hand_below = 0.2f;
   int points = 128;
 };
+// The gesture from both the forest and the estimated fingers (a runtime setting, not in the
+// model file; see fuse_gesture): with progressive or whole fingers, each gesture's score is
+// the log of the forest's probability (at least 1e-4) less the mean distance of the 15 finger
+// joints from its template (in the palm's frame and units of its scale, so in mm of the palm
+// template's hand) over tau_mm; the probabilities are the scores' softmax. On the randomised
+// family's tuning set (seed 7000, not reported) it took the accuracy from 75 to 86 %.
+struct GestureFusion {
+  bool enabled = true;
+  float tau_mm = 12.f;
+};
 inline constexpr float kHandClassUnit = 100.f;  // hand_class's vote for a hand pixel (x, mm)
 // The hand classifier's frame for a blob whose main axis points `axis` (camera frame, toward
 // the candidate hand end): the rotation about the camera's z axis that turns the image's up
@@ -248,8 +258,9 @@ struct PoseModelView {
   GestureTemplates gesture_template = zero_gesture_templates();
   StageSettings gesture_s{128, 10.f, 160.f};  // points, (unused), radius about the palm centre
   bool has_gesture() const { return !gesture.empty(); }
-  HandCheck hand_check{};      // runtime setting (see HandCheck), not read from the model file
-  WristRetry wrist_retry{};    // runtime setting (see WristRetry), not read from the model file
+  GestureFusion gesture_fusion{};  // runtime setting (see GestureFusion), not in the model file
+  HandCheck hand_check{};          // runtime setting (see HandCheck), not read from the model file
+  WristRetry wrist_retry{};        // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
@@ -391,11 +402,18 @@ FeatureContext palm_context(const PoseModelView& m, const FeatureContext& ctx,
 struct GestureEstimate {
   int gesture = -1;
   float p = 0.f;
+  std::array<float, kNumGestures> probs{};  // every class's probability (sum 1 when valid)
   bool valid() const { return gesture >= 0; }
 };
 GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& ctx,
                                  const HandPoint* pts, int n, const PalmPose& palm,
                                  StageScratch& scratch);
+// Applies m.gesture_fusion to g (a valid classify_gesture result) given the pose's joints and
+// the palm they were estimated on; nothing when it is off, in FingerMode::kClassify (the
+// fingers are the template) or for an invalid g.
+void fuse_gesture(const PoseModelView& m, const PalmPose& palm, const Joints& joints,
+                  GestureEstimate& g);
+
 // FingerMode::kClassify's fingers: gesture g's template moved to the palm (palm.wrist + scale *
 // frame * template); their confidences the gesture's probability. Gesture -1 (or a model
 // without templates) gives the template of gesture "5", the open hand, with confidence 0.
@@ -562,6 +580,7 @@ struct PoseResult {
   // kGestureNames and its probability.
   int gesture = -1;
   float gesture_p = 0.f;
+  std::array<float, kNumGestures> gesture_probs{};  // every class's (all 0 without a gesture)
   float mean_confidence() const;
 };
 
