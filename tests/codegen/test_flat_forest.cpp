@@ -212,10 +212,11 @@ TEST_CASE("flat forest: the exact flat layout gives the trained model's poses", 
   const FlatPoseModel fm(tm.model());
   REQUIRE(fm.view().validate());
   // wrist, mcp, 5 x (pip, dip, tip), the palm refinement's 6 and the fingertip refinement's 5,
-  // the hand-scale forest and the hand classifier, when the model has them.
+  // the hand-scale forest, the hand classifier and the gesture forest, when the model has them.
   const std::size_t forests =
       2 + 5 * 3 + (tm.view().has_refine() ? 6u : 0u) + (tm.view().has_tip_refine() ? 5u : 0u) +
-      (tm.view().scale_norm ? 1u : 0u) + (tm.view().has_hand_class() ? 1u : 0u);
+      (tm.view().scale_norm ? 1u : 0u) + (tm.view().has_hand_class() ? 1u : 0u) +
+      (tm.view().has_gesture() ? 1u : 0u);
   REQUIRE(fm.entries().size() == forests);
   int found = 0;
   CHECK(worst_move(tm.view(), fm.view(), 10, &found) == 0.f);  // bound 0: bit-identical
@@ -236,8 +237,10 @@ TEST_CASE("flat forest: quantised layout = the training layout with dequantised 
   *dst[1] = dequantised_forest(*fm.entries()[1].forest);
   for (std::size_t e = 2; e < fm.entries().size(); ++e) {
     const std::string& n = fm.entries()[e].name;
-    if (n == "scale" || n == "hand_class") {
-      (n == "scale" ? dq.scale : dq.hand_class) = dequantised_forest(*fm.entries()[e].forest);
+    if (n == "scale" || n == "hand_class" || n == "gesture") {
+      (n == "scale"        ? dq.scale
+       : n == "hand_class" ? dq.hand_class
+                           : dq.gesture) = dequantised_forest(*fm.entries()[e].forest);
       continue;
     }
     const int k = n.back() - '0';

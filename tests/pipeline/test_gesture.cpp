@@ -166,9 +166,15 @@ TEST_CASE("gesture models round-trip through .ptpm and .ptm, and older files loa
   CHECK(back.serialize() == bytes);
   CHECK(back.gesture.num_trees() == pm.gesture.num_trees());
   CHECK((back.gesture_template[7][5] - pm.gesture_template[7][5]).norm() == 0.f);
-  // The bundled model has no gestures (it predates them) and loads as before.
-  const PoseModel plain = PoseModel::load(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
-  CHECK(plain.gesture.num_trees() == 0);
+  // A model without gestures writes none of their fields (the bytes of a file from before them:
+  // a version-4 file's extras byte without bit 2) and loads without them.
+  PoseModel plain = pm;
+  plain.gesture = Forest{};
+  const auto pb = plain.serialize();
+  const PoseModel plain_back = PoseModel::deserialize(pb.data(), pb.size(), "plain.ptpm");
+  CHECK(plain_back.gesture.num_trees() == 0);
+  CHECK(pb.size() < bytes.size());
+  CHECK(!LoadedPoseModel(PoseModel(plain_back)).view().has_gesture());
 
   // .ptm: the flat forests give the training-side forests' gestures.
   const FlatPoseModel flat(pm);

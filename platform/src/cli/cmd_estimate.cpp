@@ -111,7 +111,7 @@ int run_estimate(const EstimateArgs& a) {
                   pipe.prep().end_flipped() ? ", the blob's other end kept" : "");
     if (view.scale_norm) std::printf("  hand scale %.3f\n", r.hand_scale);
     if (r.gesture >= 0)
-      std::printf("  gesture %s (p %.2f)\n", kGestureNames[static_cast<std::size_t>(r.gesture)],
+      std::printf("  gesture \"%s\" (p %.2f)\n", kGestureNames[static_cast<std::size_t>(r.gesture)],
                   static_cast<double>(r.gesture_p));
     for (int j = 0; j < kNumJoints; ++j)
       std::printf("  %-11s %8.1f %8.1f %8.1f\n", kJointNames[j], r.joints[j].x(), r.joints[j].y(),
