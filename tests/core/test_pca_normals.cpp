@@ -151,7 +151,7 @@ TEST_CASE("pca: spheres, < 5 deg inside") {
   }
 }
 
-TEST_CASE("pca: normals face the camera; silhouette normals are in-plane and outward") {
+TEST_CASE("pca: normals face the camera, and silhouette normals are in-plane and outward") {
   Scene s;
   s.sphere({0, 0, 500}, 50.f);
   s.plane({0, 0, 560}, tilted(20, 10), disc(200, 150, 50));  // partly behind the sphere
@@ -311,7 +311,7 @@ TEST_CASE("pca: mask_from_valid_depth marks finite positive depths") {
   CHECK(s.mask[5] == 1);
 }
 
-TEST_CASE("pca: frames smaller than the init size work; larger ones are refused") {
+TEST_CASE("pca: frames smaller than the init size work, and larger ones are refused") {
   palmtree::Intrinsics k{120.f, 120.f, 50.f, 40.f, 100, 80};
   Scene s(k);
   s.plane({0, 0, 400}, tilted(25, 10), disc(50, 40, 30));

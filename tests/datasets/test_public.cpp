@@ -178,8 +178,9 @@ TEST_CASE("estimate --intrinsics: the joints follow the camera (1/f, principal p
   CHECK(std::abs(ey / 21) < 4.0);
 }
 
-TEST_CASE("cli --intrinsics: bad values are refused naming the option; the assumed camera warns",
-          "[datasets][intrinsics][cli]") {
+TEST_CASE(
+    "cli --intrinsics: bad values are refused naming the option, and the assumed camera warns",
+    "[datasets][intrinsics][cli]") {
   TempDir t("intr_cli");
   const std::string out = t.str() + "/o";
   const std::vector<std::string> cmds = {
@@ -435,7 +436,7 @@ TEST_CASE("NYU joint_data.mat: a build without libmatio says so", "[datasets][ny
 
 // ---- Real + synthetic frames in one command -----------------------------------------------
 
-TEST_CASE("train --dataset HANDS2017 --synth N: one model from both; eval reads the folder",
+TEST_CASE("train --dataset HANDS2017 --synth N: one model from both, and eval reads the folder",
           "[datasets][hands17][cli]") {
   TempDir t("mix");
   // Labels: the bundled model's estimate of the real HANDS2017 frame (a plausible hand).

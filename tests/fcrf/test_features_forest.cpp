@@ -424,7 +424,8 @@ TEST_CASE("a forest beats the constant-mean baseline on held-out data", "[fcrf][
   CHECK(buf[1].count == 3);
 }
 
-TEST_CASE("training is deterministic for any thread count; blobs round-trip", "[fcrf][forest]") {
+TEST_CASE("training is deterministic for any thread count, and blobs round-trip",
+          "[fcrf][forest]") {
   ToyData d = make_toy(12, 200, 9);
   palmtree::train::ForestTrainParams P;
   P.num_trees = 2;

@@ -254,7 +254,8 @@ TEST_CASE("node and leaf fields are checked", "[normal_tree][verify]") {
   CHECK(std::string(c.message).find("finite") != std::string::npos);
 }
 
-TEST_CASE("load refuses misaligned buffers; host helpers name the file", "[normal_tree][verify]") {
+TEST_CASE("load refuses misaligned buffers, and host helpers name the file",
+          "[normal_tree][verify]") {
   const std::vector<std::uint8_t> b = serialize_normal_tree(small_model());
   std::vector<std::uint32_t> words(b.size() / 4 + 2);
   auto* base = reinterpret_cast<std::uint8_t*>(words.data());

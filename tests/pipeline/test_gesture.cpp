@@ -77,7 +77,7 @@ TEST_CASE("gesture names: the runtime's are the renderer's and MSRA's folders", 
 }
 
 TEST_CASE(
-    "the gesture forest classifies the gestures it was trained on; its templates are the "
+    "the gesture forest classifies the gestures it was trained on, and its templates are the "
     "gestures'",
     "[gesture]") {
   const PoseModel& pm = gesture_model();
@@ -87,7 +87,8 @@ TEST_CASE(
   REQUIRE(v.has_gesture());
   PosePipeline pipe;
   REQUIRE(pipe.init(v, 320, 240));
-  // Training frames: most are right. Frames it never saw: far above chance (1 in 17).
+  // Training frames: nearly all right. Frames it never saw (narrow views): most (chance: 1 in
+  // 17).
   const SynthGenerator train_gen(gesture_views(), 41), held_gen(gesture_views(), 42);
   int train_ok = 0, held_ok = 0, found = 0;
   constexpr int kFrames = 68;
@@ -108,8 +109,9 @@ TEST_CASE(
   std::printf("gesture forest: %d / %d training frames, %d / %d held-out frames right\n", train_ok,
               kFrames, held_ok, kFrames);
   CHECK(found > kFrames * 9 / 10);
-  CHECK(train_ok > kFrames / 2);
-  CHECK(held_ok > kFrames / 5);
+  // (With the fusion: 68 and 65 of 68 on x86-64, 23 Dec 2026.)
+  CHECK(train_ok > kFrames * 3 / 4);
+  CHECK(held_ok > kFrames * 2 / 3);
   // Templates (palm frame, +y toward the middle MCP): "5", the open hand, and "1", the index
   // finger up, both have the index tip far up; "1" has its middle finger folded.
   const auto& t5 = pm.gesture_template[4];

@@ -106,7 +106,7 @@ TEST_CASE(
   }
 }
 
-TEST_CASE("bundled model: arms whose hand is gone are no hand; the hands themselves are found",
+TEST_CASE("bundled model: arms whose hand is gone are no hand, and the hands themselves are found",
           "[pipeline][real]") {
   // Frames of the randomised family (forearms 20-400 mm, sleeves), then the same frames with
   // their hand's pixels removed (a hand hidden or out of view): the learned hand localisation

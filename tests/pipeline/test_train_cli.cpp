@@ -56,3 +56,58 @@ TEST_CASE("cli: train --feature direction splits every stage on normal direction
   CHECK(bad.find("curvature") != std::string::npos);
   CHECK(bad.find("direction") != std::string::npos);
 }
+
+TEST_CASE("cli: train-gesture adds a gesture forest, and classify drops the finger forests",
+          "[pipeline][cli][gesture]") {
+  const std::string base = "train_cli_gesture_base.ptpm", out = "train_cli_gesture.ptpm",
+                    cls = "train_cli_gesture_classify.ptpm";
+  int status = 0;
+  std::string text =
+      run("train --synth 30 --seed 3 --trees 1 --depth 5 --min-leaf 20"
+          " --candidates 16 --threads 2 --quiet --out " +
+              base,
+          "train_cli_gesture_base.log", &status);
+  INFO(text);
+  REQUIRE(status == 0);
+  text = run("train-gesture --model " + base + " --out " + out +
+                 " --synth 60 --seed 4 --gesture-depth 6 --gesture-min-leaf 10"
+                 " --candidates 16 --threads 2 --quiet",
+             "train_cli_gesture.log", &status);
+  INFO(text);
+  REQUIRE(status == 0);
+  CHECK(text.find("gesture forest of") != std::string::npos);
+  const train::PoseModel b = train::PoseModel::load(base), g = train::PoseModel::load(out);
+  CHECK(b.gesture.num_trees() == 0);
+  CHECK(g.gesture.num_trees() == 1);
+  CHECK(g.gesture.num_joints == kNumGestures);
+  CHECK(g.info.find("\"gesture\"") != std::string::npos);
+  // Every other forest is the base model's, byte for byte.
+  CHECK(g.wrist.serialize() == b.wrist.serialize());
+  CHECK(g.tip[3].serialize() == b.tip[3].serialize());
+  text = run("train-gesture --model " + base + " --out " + cls +
+                 " --synth 60 --seed 4 --gesture-depth 6 --finger classify --threads 2 --quiet",
+             "train_cli_gesture_classify.log", &status);
+  INFO(text);
+  REQUIRE(status == 0);
+  const train::PoseModel c = train::PoseModel::load(cls);
+  CHECK(c.finger_mode == FingerMode::kClassify);
+  CHECK(c.pip[0].num_trees() == 0);
+  CHECK(c.tip[4].num_trees() == 0);
+  // Bad input: a runtime .ptm, random poses only (no gesture label), a bad finger choice.
+  const std::string ptm = run("train-gesture --model " + std::string(PALMTREE_MODELS_DIR) +
+                                  "/default.ptm --out x.ptpm --synth 5",
+                              "train_cli_gesture_bad1.log", &status);
+  CHECK(status != 0);
+  CHECK(ptm.find(".ptpm") != std::string::npos);
+  const std::string nolabel =
+      run("train-gesture --model " + base + " --out x.ptpm --synth 5 --poses random --quiet",
+          "train_cli_gesture_bad2.log", &status);
+  CHECK(status != 0);
+  CHECK(nolabel.find("gesture label") != std::string::npos);
+  const std::string finger =
+      run("train-gesture --model " + base + " --out x.ptpm --synth 5 --finger whole",
+          "train_cli_gesture_bad3.log", &status);
+  CHECK(status != 0);
+  CHECK(finger.find("finger") != std::string::npos);
+  for (const std::string& f : {base, out, cls}) std::remove(f.c_str());
+}
