@@ -51,6 +51,8 @@ void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frame
       }
       const PoseResult r = pipes[k].estimate(f.view());
       row.m[q].add(r.joints, f.joints, r.total_us / 1000.0);
+      if (f0.gesture >= 0 && model.view().has_gesture())
+        row.m[q].add_gesture(f0.gesture, r.gesture);
     }
   }
 }
@@ -154,6 +156,19 @@ int main(int argc, char** argv) {
     std::printf("%-22s %8.2f %8.2f %8.2f %8.2f %11.1f%%\n", r.name.c_str(), r.m[0].mean_error_mm(),
                 r.m[1].mean_error_mm(), r.m[2].mean_error_mm(), r.m[3].mean_error_mm(),
                 100 * (hi / lo - 1));
+  }
+  std::printf(
+      "\ngestures (the sets' jittered gesture frames, about half; target: 90 %% cross-model)\n"
+      "%-22s %12s %12s %12s\n",
+      "model", "in-model", "cross-model", "frames");
+  for (const Row& r : rows) {
+    if (r.cross.gesture_frames() == 0) {
+      std::printf("%-22s %12s %12s %12s\n", r.name.c_str(), "-", "-", "no gestures");
+      continue;
+    }
+    std::printf("%-22s %11.1f%% %11.1f%% %6d / %d\n", r.name.c_str(),
+                100 * r.m[0].gesture_accuracy(), 100 * r.cross.gesture_accuracy(),
+                r.m[0].gesture_frames(), r.cross.gesture_frames());
   }
   std::printf("\nerror by yaw / pitch of the first model:\n%s", rows[0].m[0].to_text().c_str());
   return 0;

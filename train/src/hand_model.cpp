@@ -322,12 +322,6 @@ Skeleton forward_kinematics(const HandShape& shape, const HandPose& pose) {
 
 // ---- Gestures ------------------------------------------------------------------------------
 
-int gesture_index(std::string_view name) {
-  for (int g = 0; g < kNumGestures; ++g)
-    if (gesture_name(static_cast<Gesture>(g)) == name) return g;
-  return -1;
-}
-
 std::string_view gesture_name(Gesture g) {
   static constexpr std::array<std::string_view, kNumGestures> names = {
       "1", "2", "3", "4", "5", "6", "7", "8", "9", "I", "IP", "L", "MP", "RP", "T", "TIP", "Y"};

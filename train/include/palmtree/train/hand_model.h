@@ -162,7 +162,12 @@ enum class Gesture : int {
 using palmtree::kNumGestures;              // types.h: the runtime's gesture classes
 std::string_view gesture_name(Gesture g);  // "1" .. "Y" (MSRA folder names)
 // The gesture named `name` (an MSRA folder name, "1" .. "Y"): its index, -1 for any other name.
-int gesture_index(std::string_view name);
+// (Inline over types.h's kGestureNames: the dataset readers use it without the renderer.)
+inline int gesture_index(std::string_view name) {
+  for (int g = 0; g < kNumGestures; ++g)
+    if (name == kGestureNames[static_cast<std::size_t>(g)]) return g;
+  return -1;
+}
 // The gesture's pose for this shape (thumb-to-fingertip contacts are solved for the shape).
 // With `jitter`, every angle is perturbed by ~N(0, 5 deg) before the contacts are solved.
 HandPose gesture_pose(Gesture g, const HandShape& shape, Rng* jitter = nullptr);
