@@ -129,10 +129,27 @@ int main(void) {
   CHECK(strcmp(palmtree_stage_name(0), "segment") == 0);
   CHECK(strcmp(palmtree_stage_name(PALMTREE_NUM_STAGES - 1), "tip") == 0);
   CHECK(palmtree_stage_name(PALMTREE_NUM_STAGES) == NULL);
+  /* The bundled model has the gesture forest: a found hand has a gesture and its probability. */
+  {
+    int gesture = -2;
+    float p = -1.f;
+    CHECK(palmtree_get_gesture(est, &gesture, &p) == PALMTREE_OK);
+    CHECK(gesture >= 0 && gesture < PALMTREE_NUM_GESTURES);
+    CHECK(p > 0.f && p <= 1.f);
+    CHECK(palmtree_gesture_name(gesture) != NULL);
+    CHECK(strcmp(palmtree_gesture_name(4), "5") == 0);
+    CHECK(palmtree_gesture_name(PALMTREE_NUM_GESTURES) == NULL);
+    CHECK(palmtree_get_gesture(est, NULL, NULL) == PALMTREE_OK);
+  }
 
   /* Empty and too-large frames. */
   CHECK(palmtree_estimate(est, big, NULL) == PALMTREE_NO_HAND);
   CHECK(palmtree_get_joints(est, xyz1, NULL) == PALMTREE_NO_HAND);
+  {
+    int gesture = 0;
+    CHECK(palmtree_get_gesture(est, &gesture, NULL) == PALMTREE_NO_HAND);
+    CHECK(gesture == -1); /* no hand, no gesture */
+  }
   CHECK(xyz1[0] == 0.f && xyz1[62] == 0.f);
   K.width = 640;
   K.height = 480;
