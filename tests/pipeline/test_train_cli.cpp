@@ -109,5 +109,19 @@ TEST_CASE("cli: train-gesture adds a gesture forest, and classify drops the fing
           "train_cli_gesture_bad3.log", &status);
   CHECK(status != 0);
   CHECK(finger.find("finger") != std::string::npos);
+  // The runtime's gesture switches: out-of-range values are refused, naming the option.
+  const std::string pts =
+      run("eval --synth 2 --gesture-points 70000", "train_cli_gesture_bad4.log", &status);
+  CHECK(status != 0);
+  CHECK(pts.find("--gesture-points") != std::string::npos);
+  const std::string tau =
+      run("eval --synth 2 --gesture-tau -3", "train_cli_gesture_bad5.log", &status);
+  CHECK(status != 0);
+  CHECK(tau.find("--gesture-tau") != std::string::npos);
+  const std::string ok =
+      run("eval --model " + out + " --synth 4 --poses gestures --gesture-points 32",
+          "train_cli_gesture_ok.log", &status);
+  CHECK(status == 0);
+  CHECK(ok.find("gesture accuracy") != std::string::npos);
   for (const std::string& f : {base, out, cls}) std::remove(f.c_str());
 }

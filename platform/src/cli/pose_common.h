@@ -55,7 +55,10 @@ struct RuntimeSwitches {
   bool no_second_pip = false;
   bool no_hand_check = false;
   float gesture_tau = -1.f;
+  int gesture_points = 0;
   void add_flags(CLI::App& sub) {
+    sub.add_option("--gesture-points", gesture_points,
+                   "Gesture forest: hand points classified per frame (default: the model's, 128)");
     sub.add_option("--gesture-tau", gesture_tau,
                    "Gesture fusion: the finger joints' template distance scale, mm (0: the "
                    "gesture forest alone; default 12)");
@@ -74,6 +77,9 @@ struct RuntimeSwitches {
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
     if (no_hand_check) view.hand_check.enabled = false;
+    if (gesture_points < 0 || gesture_points > 65536)
+      throw train::Error("--gesture-points must be in [1, 65536]");
+    if (gesture_points > 0) view.gesture_s.max_points = gesture_points;
     if (gesture_tau == 0.f) view.gesture_fusion.enabled = false;
     if (gesture_tau > 0.f) view.gesture_fusion.tau_mm = gesture_tau;
     if (gesture_tau < 0.f && gesture_tau != -1.f)
