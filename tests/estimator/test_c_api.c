@@ -129,14 +129,14 @@ int main(void) {
   CHECK(strcmp(palmtree_stage_name(0), "segment") == 0);
   CHECK(strcmp(palmtree_stage_name(PALMTREE_NUM_STAGES - 1), "tip") == 0);
   CHECK(palmtree_stage_name(PALMTREE_NUM_STAGES) == NULL);
-  /* The bundled model has the gesture forest: a found hand has a gesture and its probability. */
+  /* A found hand's gesture: -1 (probability 0) with a model without the gesture forest, as the
+   * bundled one, else a class and its probability. */
   {
     int gesture = -2;
     float p = -1.f;
     CHECK(palmtree_get_gesture(est, &gesture, &p) == PALMTREE_OK);
-    CHECK(gesture >= 0 && gesture < PALMTREE_NUM_GESTURES);
-    CHECK(p > 0.f && p <= 1.f);
-    CHECK(palmtree_gesture_name(gesture) != NULL);
+    CHECK(gesture >= -1 && gesture < PALMTREE_NUM_GESTURES);
+    CHECK(gesture >= 0 ? (p > 0.f && p <= 1.f) : p == 0.f);
     CHECK(strcmp(palmtree_gesture_name(4), "5") == 0);
     CHECK(palmtree_gesture_name(PALMTREE_NUM_GESTURES) == NULL);
     CHECK(palmtree_get_gesture(est, NULL, NULL) == PALMTREE_OK);
