@@ -10,6 +10,8 @@
 #include <random>
 #include <thread>
 
+#include "train_util.h"
+
 namespace palmtree::train {
 
 namespace {
@@ -28,35 +30,6 @@ struct GestureFrame {
   std::vector<Eigen::Vector3f> points;              // scaled (scaled_point) sample points
   bool used = false;
 };
-
-std::uint64_t gesture_seed(std::uint64_t a, std::uint64_t b) {
-  std::uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x7F4A7C159E3779B9ull + (a << 6) + (a >> 2));
-  x ^= x >> 31;
-  x *= 0xBF58476D1CE4E5B9ull;
-  x ^= x >> 27;
-  return x;
-}
-
-template <typename F>
-void gesture_parallel_for(std::size_t n, int threads, F&& fn) {
-  threads = std::max(1, threads);
-  std::atomic<std::size_t> next{0};
-  std::vector<std::thread> pool;
-  std::mutex err_mu;
-  std::exception_ptr err;
-  for (int t = 0; t < threads; ++t)
-    pool.emplace_back([&, t] {
-      try {
-        for (std::size_t i = next++; i < n; i = next++) fn(i, t);
-      } catch (...) {
-        std::lock_guard<std::mutex> l(err_mu);
-        if (!err) err = std::current_exception();
-        next = n;
-      }
-    });
-  for (auto& th : pool) th.join();
-  if (err) std::rethrow_exception(err);
-}
 
 // The palm the runtime fits on a prepared frame (PosePipeline::run_chain's first chain).
 PalmPose runtime_palm(const PoseModelView& v, const FramePrep& prep, const DepthView& depth,
@@ -114,7 +87,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   std::vector<std::size_t> tcount(kNumGestures, 0);
   std::mutex tmu;
   std::atomic<std::size_t> done{0}, labelled{0};
-  gesture_parallel_for(src.count, cfg.threads, [&](std::size_t i, int t) {
+  detail::parallel_for(src.count, cfg.threads, [&](std::size_t i, int t) {
     const Frame f = src.frame(i);
     if (progress) progress("gesture frames", ++done, src.count);
     if (f.gesture < 0 || f.gesture >= kNumGestures || !f.has_joints) return;
@@ -156,7 +129,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
     for (int q = 0; q < n; ++q)
       if ((pts[q].p - centre).squaredNorm() <= r2) idx.push_back(q);
     if (idx.empty()) return;
-    std::mt19937_64 rng(gesture_seed(cfg.seed, i));
+    std::mt19937_64 rng(detail::seed_mix(detail::seed_mix(cfg.seed, 600), i));
     const int take = std::min<int>(cfg.samples, static_cast<int>(idx.size()));
     for (int j = 0; j < take; ++j) {
       std::uniform_int_distribution<int> d(j, static_cast<int>(idx.size()) - 1);
@@ -228,7 +201,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
       " of " + std::to_string(st.labelled) + " labelled frames (" + std::to_string(st.frames) +
       " frames)");
   ForestTrainParams p = cfg.forest;
-  p.seed = gesture_seed(cfg.seed, 600);
+  p.seed = detail::seed_mix(cfg.seed, 601);
   p.num_threads = cfg.threads;
   ForestTrainStats fs;
   m.gesture = train_forest(

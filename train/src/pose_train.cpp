@@ -15,9 +15,14 @@
 #include <random>
 #include <thread>
 
+#include "train_util.h"
+
 namespace palmtree::train {
 
 namespace {
+
+using detail::parallel_for;
+using detail::seed_mix;
 
 using Clock = std::chrono::steady_clock;
 
@@ -61,27 +66,6 @@ struct TrainFrame {
   }
 };
 
-template <typename F>
-void parallel_for(std::size_t n, int threads, F&& fn) {
-  threads = std::max(1, threads);
-  std::atomic<std::size_t> next{0};
-  std::vector<std::thread> pool;
-  std::mutex err_mu;
-  std::exception_ptr err;
-  for (int t = 0; t < threads; ++t)
-    pool.emplace_back([&, t] {
-      try {
-        for (std::size_t i = next++; i < n; i = next++) fn(i, t);
-      } catch (...) {
-        std::lock_guard<std::mutex> l(err_mu);
-        if (!err) err = std::current_exception();
-        next = n;
-      }
-    });
-  for (auto& th : pool) th.join();
-  if (err) std::rethrow_exception(err);
-}
-
 // The ground-truth palm frame: y wrist -> middle MCP, z out of the palm (x toward the thumb).
 LocalFrame gt_palm_frame(const Joints& j) {
   const Eigen::Vector3f y = (j[kMiddleMcp] - j[kWrist]).normalized();
@@ -109,14 +93,6 @@ void sample_points(const std::vector<HandPoint>& pts, PointFilter filter,
     std::swap(out[i], out[d(rng)]);
   }
   out.resize(static_cast<std::size_t>(take));
-}
-
-std::uint64_t seed_mix(std::uint64_t a, std::uint64_t b) {
-  std::uint64_t x = a * 0x9E3779B97F4A7C15ull ^ (b + 0x632BE59BD9B4E019ull + (a << 6) + (a >> 2));
-  x ^= x >> 31;
-  x *= 0xBF58476D1CE4E5B9ull;
-  x ^= x >> 27;
-  return x;
 }
 
 class Trainer {
