@@ -6,10 +6,12 @@ set -euo pipefail
 pkgs=(build-essential cmake ninja-build pkg-config git clang-format
       libeigen3-dev libflatbuffers-dev flatbuffers-compiler catch2
       libpng-dev libcli11-dev nlohmann-json3-dev libcamera-dev libmatio-dev
+      libopenmpi-dev openmpi-bin
       clang libclang-rt-14-dev
       g++-aarch64-linux-gnu g++-arm-linux-gnueabihf qemu-user dpkg-dev)
 # libcamera-dev: the libcamera source (platform/); libmatio-dev: NYU's joint_data.mat (train/,
-# host builds only; without it that reader is compiled out); clang + libclang-rt: the libFuzzer
+# host builds only; without it that reader is compiled out); libopenmpi-dev + openmpi-bin: the
+# data-parallel trainer (train/, host builds only: PALMTREE_MPI); clang + libclang-rt: the libFuzzer
 # targets (scripts/fuzz.sh); the cross compilers and qemu-user: the ARM builds (scripts/cross-test.sh;
 # their target libpng/zlib are unpacked into a private sysroot, never installed as :arm64).
 if [[ "${1:-}" == "--peers" ]]; then

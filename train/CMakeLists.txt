@@ -24,3 +24,27 @@ if(MATIO_FOUND)
 else()
   message(STATUS "palmtree: libmatio not found (or cross build): NYU .mat reader compiled out")
 endif()
+
+# Data-parallel training on Open MPI (Debian libopenmpi-dev): host builds only. The runtime never
+# links MPI; without it (cross builds, or PALMTREE_MPI=OFF) train/ has the one-rank communicator.
+if(NOT CMAKE_CROSSCOMPILING)
+  find_package(MPI QUIET COMPONENTS C)
+endif()
+if(MPI_C_FOUND)
+  set(_pt_mpi_default ON)
+else()
+  set(_pt_mpi_default OFF)
+endif()
+option(PALMTREE_MPI "Data-parallel training on Open MPI (host builds)" ${_pt_mpi_default})
+if(PALMTREE_MPI)
+  if(NOT MPI_C_FOUND)
+    message(FATAL_ERROR "PALMTREE_MPI is ON but MPI was not found (apt-get install libopenmpi-dev)")
+  endif()
+  # The C API only (Open MPI's deprecated C++ bindings need their own library).
+  target_compile_definitions(palmtree_train PRIVATE PALMTREE_HAVE_MPI=1 OMPI_SKIP_MPICXX=1
+                                                    MPICH_SKIP_MPICXX=1)
+  target_link_libraries(palmtree_train PRIVATE MPI::MPI_C)
+  message(STATUS "palmtree: data-parallel training on MPI ${MPI_C_VERSION}")
+else()
+  message(STATUS "palmtree: MPI off (cross build, not found, or PALMTREE_MPI=OFF): one rank only")
+endif()

@@ -575,8 +575,11 @@ TEST_CASE("bagging: bootstrap replicates, deterministic, and still beats the con
   const auto bag2 = palmtree::train::train_forest(train.set, FeatureKind::kNormalDifference, P);
   CHECK(bag.serialize() == bag2.serialize());
   CHECK(bag.serialize() != plain.serialize());
-  // Each tree draws N samples with replacement: N per tree in all.
-  CHECK(last_total == 3 * train.set.size());
+  // Each sample has Poisson(1) copies per tree (a Poisson bootstrap, drawn from its id): about
+  // N per tree in all (sd sqrt(3 N) = 173 here), with some samples absent and some repeated.
+  const double n3 = 3.0 * static_cast<double>(train.set.size());
+  CHECK(std::abs(static_cast<double>(last_total) - n3) < 4.0 * std::sqrt(n3));
+  CHECK(last_total != 3 * train.set.size());
   const palmtree::ForestView fv = bag.view();
   REQUIRE(fv.validate());
   CHECK(fv.num_trees == 3);

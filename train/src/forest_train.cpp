@@ -1,4 +1,5 @@
 #include <palmtree/meanshift.h>
+#include <palmtree/train/comm.h>
 #include <palmtree/train/forest_train.h>
 
 #include <algorithm>
@@ -15,6 +16,7 @@
 #include <thread>
 
 #include "splitmix.h"
+#include "train_util.h"
 
 namespace palmtree::train {
 namespace {
@@ -46,132 +48,138 @@ struct TmpNode {
   std::vector<LeafVote> votes;  // leaves: num_joints entries
 };
 
-struct TreeBuild {
-  std::mutex mu;
-  std::vector<TmpNode> nodes;
-  std::vector<std::uint32_t> index;  // sample indices; each task owns a contiguous range
+// A sample of one tree: its index in the set and its key, a hash of its global id (and of its
+// copy number under bagging). Every random choice about samples is made on keys, never on
+// positions, so it is the same for any split of the samples into ranks and any order.
+struct Item {
+  std::uint32_t s;
+  std::uint64_t key;
 };
 
-struct Task {
+// A node of the level being built.
+struct Open {
   std::uint32_t tree;
   std::int32_t node;
-  std::uint32_t begin, end;
+  std::uint32_t begin, end;  // this rank's items, in the tree's item array
   int depth;
   std::uint64_t seed;
+  std::int64_t n = 0;  // samples over every rank
 };
 
-struct Scratch {
-  std::vector<float> targets;  // m * D
-  std::vector<float> sq;       // m
-  std::vector<float> values;   // max(n)
-  std::vector<double> bins;    // (T + 1) * (D + 2)
-  std::vector<float> thr;
-  std::vector<Vote> votes;
+// A split node's search, the same on every rank.
+struct Search {
+  std::size_t open;              // index into the level's open nodes
+  std::vector<ForestNode> cand;  // C candidate features
+  std::vector<float> thr;        // C * T thresholds (sorted, distinct; tail unused)
+  std::vector<std::uint8_t> nt;  // per candidate: thresholds in use
+  double p = 1.0;                // subsample probability
+  std::size_t stats_at = 0;      // offset into the batch's statistics
 };
+
+// Split statistics are integers: offsets in steps of 1/64 mm, so that their sums over any
+// partition of the samples, in any order, are exactly the same.
+constexpr float kStatScale = 64.0f;
+constexpr float kMaxTargetMm = 4096.0f;
+// A batch of split nodes reduces at most this many statistics at once (16 MiB).
+constexpr std::size_t kBatchStats = std::size_t{2} << 20;
+
+double unit(std::uint64_t k) { return static_cast<double>(k >> 11) * 0x1p-53; }
+
+// Bytes of the wire formats (host order: every rank runs the same build on one architecture).
+template <typename T>
+void put(std::vector<std::uint8_t>& b, const T& v) {
+  const auto* p = reinterpret_cast<const std::uint8_t*>(&v);
+  b.insert(b.end(), p, p + sizeof(T));
+}
+template <typename T>
+T get(const std::uint8_t*& p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  p += sizeof(T);
+  return v;
+}
 
 class Trainer {
  public:
   Trainer(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& p,
-          const ForestProgress& progress)
+          const ForestProgress& progress, Comm& comm)
       : set_(set),
         kind_(kind),
         P_(p),
         progress_(progress),
+        comm_(comm),
         K_(set.num_joints),
-        D_(3 * set.num_joints) {}
+        D_(3 * set.num_joints),
+        T_(std::max(1, p.thresholds_per_feature)),
+        C_(p.candidate_features) {
+    threads_ =
+        P_.num_threads > 0 ? P_.num_threads : static_cast<int>(std::thread::hardware_concurrency());
+    threads_ = std::max(1, threads_);
+  }
 
   Forest run(ForestTrainStats* stats) {
     const auto t0 = std::chrono::steady_clock::now();
-    const std::size_t N = set_.samples.size();
-    trees_.clear();
-    for (int t = 0; t < P_.num_trees; ++t) trees_.push_back(std::make_unique<TreeBuild>());
+    std::vector<Open> open;
     for (int t = 0; t < P_.num_trees; ++t) {
-      TreeBuild& tb = *trees_[t];
-      std::vector<std::uint32_t> idx(N);
-      for (std::size_t i = 0; i < N; ++i) idx[i] = static_cast<std::uint32_t>(i);
-      std::size_t keep = N;
-      if (P_.bootstrap) {
-        keep = std::max<std::size_t>(
-            1, static_cast<std::size_t>(std::min(P_.sample_fraction, 1.0f) * N));
-        SplitRng rng(split_mix2(P_.seed, 0xBA66ull + t));
-        idx.resize(keep);
-        for (std::size_t i = 0; i < keep; ++i) idx[i] = rng.below(static_cast<std::uint32_t>(N));
-        std::sort(idx.begin(), idx.end());
-      } else if (P_.sample_fraction < 1.0f) {
-        keep = std::max<std::size_t>(1, static_cast<std::size_t>(P_.sample_fraction * N));
-        SplitRng rng(split_mix2(P_.seed, 0xABCDull + t));
-        for (std::size_t i = 0; i < keep; ++i) {
-          const std::size_t j = i + rng.below(static_cast<std::uint32_t>(N - i));
-          std::swap(idx[i], idx[j]);
-        }
-        idx.resize(keep);
-        std::sort(idx.begin(), idx.end());
-      }
-      tb.index = std::move(idx);
-      tb.nodes.emplace_back();
-      total_ += keep;
-      stack_.push_back(Task{static_cast<std::uint32_t>(t), 0, 0, static_cast<std::uint32_t>(keep),
-                            0, split_mix2(P_.seed, 1000003ull * (t + 1))});
+      trees_.emplace_back();
+      items_.emplace_back(tree_items(t));
+      trees_.back().emplace_back();
+      open.push_back(Open{static_cast<std::uint32_t>(t), 0, 0,
+                          static_cast<std::uint32_t>(items_.back().size()), 0,
+                          split_mix2(P_.seed, 1000003ull * (t + 1))});
     }
-    // Reverse so that tree 0 is processed first (cosmetic; the result does not depend on it).
-    std::reverse(stack_.begin(), stack_.end());
-
-    int threads =
-        P_.num_threads > 0 ? P_.num_threads : static_cast<int>(std::thread::hardware_concurrency());
-    threads = std::max(1, threads);
-    std::vector<std::thread> pool;
-    for (int i = 1; i < threads; ++i) pool.emplace_back([this] { worker(); });
-    worker();
-    for (auto& th : pool) th.join();
-    if (error_) std::rethrow_exception(error_);
-
+    {
+      std::int64_t n = 0;
+      for (const auto& it : items_) n += static_cast<std::int64_t>(it.size());
+      comm_.allreduce_sum(&n, 1);
+      total_ = static_cast<std::size_t>(n);
+    }
+    while (!open.empty()) open = level(open);
+    std::int64_t ev = static_cast<std::int64_t>(evals_);
+    comm_.allreduce_sum(&ev, 1);
     Forest f = assemble();
     if (stats) {
       stats->nodes = f.nodes.size();
       stats->leaves = f.num_leaves();
-      stats->depth_reached = depth_reached_.load();
-      stats->feature_evaluations = static_cast<double>(evals_.load());
+      stats->depth_reached = depth_reached_;
+      stats->feature_evaluations = static_cast<double>(ev);
       stats->seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      stats->threads = threads;
+      stats->threads = threads_;
+      stats->ranks = comm_.size();
+      stats->allreduce_calls = comm_.stats().allreduce_calls;
+      stats->allreduce_bytes = comm_.stats().allreduce_bytes;
     }
     return f;
   }
 
  private:
-  void worker() {
-    Scratch sc;
-    std::unique_lock<std::mutex> lk(mu_);
-    for (;;) {
-      cv_.wait(lk, [this] { return !stack_.empty() || active_ == 0 || error_; });
-      if (error_ || (stack_.empty() && active_ == 0)) {
-        cv_.notify_all();
-        return;
+  std::uint64_t id(std::size_t s) const { return set_.ids.empty() ? s : set_.ids[s]; }
+
+  // The tree's items: every sample, a subset (sample_fraction), or a Poisson bootstrap (each
+  // sample's copies drawn from its id: the same replicate however the samples are sharded).
+  std::vector<Item> tree_items(int t) const {
+    const std::uint64_t ts = split_mix2(P_.seed, 0x7EE5ull + static_cast<std::uint64_t>(t));
+    const double frac = std::min(P_.sample_fraction, 1.0f);
+    std::vector<Item> out;
+    out.reserve(set_.samples.size());
+    for (std::size_t s = 0; s < set_.samples.size(); ++s) {
+      const std::uint64_t key = split_mix2(id(s), ts);
+      if (P_.bootstrap) {
+        // Poisson(frac) copies by inversion of its distribution function.
+        double u = unit(split_mix2(key, 0xB007ull)), pk = std::exp(-frac), cdf = pk;
+        int copies = 0;
+        while (u > cdf && copies < 16) {
+          ++copies;
+          pk *= frac / copies;
+          cdf += pk;
+        }
+        for (int c = 0; c < copies; ++c)
+          out.push_back(Item{static_cast<std::uint32_t>(s), split_mix2(key, c + 1)});
+      } else if (frac >= 1.0 || unit(split_mix2(key, 0xF4ACull)) < frac) {
+        out.push_back(Item{static_cast<std::uint32_t>(s), key});
       }
-      Task task = stack_.back();
-      stack_.pop_back();
-      ++active_;
-      lk.unlock();
-      Task children[2];
-      int nchild = 0;
-      std::size_t settled = 0;
-      try {
-        nchild = process(task, sc, children, settled);
-      } catch (...) {
-        lk.lock();
-        if (!error_) error_ = std::current_exception();
-        --active_;
-        cv_.notify_all();
-        return;
-      }
-      lk.lock();
-      --active_;
-      for (int c = nchild - 1; c >= 0; --c) stack_.push_back(children[c]);
-      if (settled) {
-        done_ += settled;
-        if (progress_) progress_(done_, total_);
-      }
-      cv_.notify_all();
     }
+    return out;
   }
 
   const float* target(std::uint32_t s) const {
@@ -183,75 +191,18 @@ class Trainer {
                             n.delta1, n.delta2);
   }
 
-  // Returns the number of child tasks written; `settled` = samples put into a leaf.
-  int process(const Task& task, Scratch& sc, Task* children, std::size_t& settled) {
-    TreeBuild& tb = *trees_[task.tree];
-    std::uint32_t* idx = tb.index.data() + task.begin;
-    const std::uint32_t n = task.end - task.begin;
-    SplitRng rng(task.seed);
-    {
-      int d = depth_reached_.load();
-      while (task.depth > d && !depth_reached_.compare_exchange_weak(d, task.depth)) {
-      }
-    }
-    const auto make_leaf = [&]() {
-      settled = n;
-      std::vector<LeafVote> votes = leaf_votes(idx, n, rng, sc);
-      std::lock_guard<std::mutex> g(tb.mu);
-      TmpNode& node = tb.nodes[task.node];
-      node.leaf = true;
-      node.votes = std::move(votes);
-      return 0;
-    };
-    const std::uint32_t min_leaf = static_cast<std::uint32_t>(std::max(1, P_.min_samples_leaf));
-    if (task.depth >= P_.max_depth || n < 2 * min_leaf) return make_leaf();
-
-    // --- subsample for the split search: a random m-subset moved to the range's front -------
-    const std::uint32_t m = std::min<std::uint32_t>(
-        n, static_cast<std::uint32_t>(std::max(2 * P_.min_samples_leaf, P_.max_split_samples)));
-    if (m < n) {
-      for (std::uint32_t i = 0; i < m; ++i) {
-        const std::uint32_t j = i + rng.below(n - i);
-        std::swap(idx[i], idx[j]);
-      }
-    }
-    sc.targets.resize(static_cast<std::size_t>(m) * D_);
-    sc.sq.resize(m);
-    std::vector<double> parent_sum(D_, 0.0);
-    double parent_sq = 0.0;
-    for (std::uint32_t i = 0; i < m; ++i) {
-      const float* t = target(idx[i]);
-      float s = 0.0f;
-      for (int k = 0; k < D_; ++k) {
-        sc.targets[static_cast<std::size_t>(i) * D_ + k] = t[k];
-        s += t[k] * t[k];
-        parent_sum[k] += t[k];
-      }
-      sc.sq[i] = s;
-      parent_sq += s;
-    }
-    double parent_sse = parent_sq;
-    for (int k = 0; k < D_; ++k) parent_sse -= parent_sum[k] * parent_sum[k] / m;
-
-    const std::uint32_t min_side = std::max<std::uint32_t>(
-        1, static_cast<std::uint32_t>(static_cast<std::uint64_t>(min_leaf) * m / n));
-    const int T = std::max(1, P_.thresholds_per_feature);
-    const int stride = D_ + 2;  // count, sum of squares, sums
-    sc.values.resize(std::max<std::size_t>(sc.values.size(), n));
-    sc.bins.resize(static_cast<std::size_t>(T + 1) * stride);
-    sc.thr.resize(T);
-
-    double best_gain = 0.0;
-    ForestNode best{};
-    bool have = false;
+  // The node's candidate features, drawn from its seed.
+  std::vector<ForestNode> candidates(std::uint64_t seed) const {
+    SplitRng rng(seed);
     const float r = P_.offset_range;
     const float grid = P_.offset_grid;
     // The nearest grid point (q * grid, exact in float for a power-of-two grid).
     auto on_grid = [grid](float d) {
       return grid > 0.0f ? std::nearbyint(d / grid) * grid + 0.0f : d;  // + 0: no -0
     };
-    for (int c = 0; c < P_.candidate_features; ++c) {
-      ForestNode cand{};
+    std::vector<ForestNode> out(static_cast<std::size_t>(C_));
+    for (ForestNode& cand : out) {
+      cand = ForestNode{};
       const bool two_kinds =
           kind_ == SplitFeatures::kMixed || kind_ == SplitFeatures::kDirectionDepth;
       FeatureKind fk =
@@ -264,116 +215,379 @@ class Trainer {
       const bool zero1 = rng.uniform() < P_.zero_delta_fraction;
       for (int a = 0; a < 3; ++a) cand.delta1[a] = zero1 ? 0.0f : on_grid(rng.uniform(-r, r));
       for (int a = 0; a < 3; ++a) cand.delta2[a] = on_grid(rng.uniform(-r, r));
-      float* v = sc.values.data();
-      for (std::uint32_t i = 0; i < m; ++i) v[i] = feature(idx[i], cand);
-      // Thresholds: values of random samples, sorted, distinct.
-      for (int k = 0; k < T; ++k) sc.thr[k] = v[rng.below(m)];
-      std::sort(sc.thr.begin(), sc.thr.end());
-      const int nt = static_cast<int>(std::unique(sc.thr.begin(), sc.thr.end()) - sc.thr.begin());
-      std::fill(sc.bins.begin(), sc.bins.begin() + static_cast<std::ptrdiff_t>(nt + 1) * stride,
-                0.0);
-      for (std::uint32_t i = 0; i < m; ++i) {
-        int b = 0;
-        for (int k = 0; k < nt; ++k) b += sc.thr[k] <= v[i];
-        double* bin = sc.bins.data() + static_cast<std::size_t>(b) * stride;
-        bin[0] += 1.0;
-        bin[1] += sc.sq[i];
-        const float* t = sc.targets.data() + static_cast<std::size_t>(i) * D_;
-        for (int k = 0; k < D_; ++k) bin[2 + k] += t[k];
-      }
-      // Left of threshold k = bins 0..k (values < thr[k]).
-      double ln = 0.0, lsq = 0.0;
-      double lsum[3 * 64];
-      std::fill(lsum, lsum + D_, 0.0);
-      for (int k = 0; k < nt; ++k) {
-        const double* bin = sc.bins.data() + static_cast<std::size_t>(k) * stride;
-        ln += bin[0];
-        lsq += bin[1];
-        for (int d = 0; d < D_; ++d) lsum[d] += bin[2 + d];
-        const double rn = m - ln;
-        if (ln < min_side || rn < min_side) continue;
-        double lss = 0.0, rss = 0.0;
-        for (int d = 0; d < D_; ++d) {
-          lss += lsum[d] * lsum[d];
-          const double rs = parent_sum[d] - lsum[d];
-          rss += rs * rs;
-        }
-        const double sse = (lsq - lss / ln) + ((parent_sq - lsq) - rss / rn);
-        const double gain = parent_sse - sse;
-        if (gain > best_gain) {
-          best_gain = gain;
-          best = cand;
-          best.threshold = sc.thr[k];
-          have = true;
-        }
-      }
     }
-    evals_.fetch_add(static_cast<std::uint64_t>(P_.candidate_features) * m + n);
-    if (!have || !(best_gain > 1e-9 * std::max(parent_sse, 1e-30))) return make_leaf();
-
-    // --- partition the whole range: left (f < threshold) first ----------------------------
-    float* v = sc.values.data();
-    for (std::uint32_t i = 0; i < n; ++i) v[i] = feature(idx[i], best);
-    std::uint32_t lo = 0;
-    for (std::uint32_t i = 0; i < n; ++i) {
-      if (v[i] < best.threshold) {
-        std::swap(idx[lo], idx[i]);
-        std::swap(v[lo], v[i]);
-        ++lo;
-      }
-    }
-    if (lo == 0 || lo == n) return make_leaf();
-
-    std::int32_t left_id, right_id;
-    {
-      std::lock_guard<std::mutex> g(tb.mu);
-      left_id = static_cast<std::int32_t>(tb.nodes.size());
-      tb.nodes.emplace_back();
-      right_id = static_cast<std::int32_t>(tb.nodes.size());
-      tb.nodes.emplace_back();
-      TmpNode& node = tb.nodes[task.node];
-      node.leaf = false;
-      node.split = best;
-      node.left = left_id;
-      node.right = right_id;
-    }
-    children[0] = Task{task.tree,       left_id,        task.begin,
-                       task.begin + lo, task.depth + 1, split_mix2(task.seed, 1)};
-    children[1] = Task{task.tree, right_id,       task.begin + lo,
-                       task.end,  task.depth + 1, split_mix2(task.seed, 2)};
-    return 2;
+    return out;
   }
 
-  std::vector<LeafVote> leaf_votes(std::uint32_t* idx, std::uint32_t n, SplitRng& rng,
-                                   Scratch& sc) {
-    std::vector<LeafVote> out(K_);
-    const std::uint32_t m =
-        std::min<std::uint32_t>(n, static_cast<std::uint32_t>(std::max(1, P_.max_leaf_samples)));
-    if (m < n) {
-      for (std::uint32_t i = 0; i < m; ++i) {
-        const std::uint32_t j = i + rng.below(n - i);
-        std::swap(idx[i], idx[j]);
+  std::uint32_t min_leaf() const {
+    return static_cast<std::uint32_t>(std::max(1, P_.min_samples_leaf));
+  }
+  std::size_t stats_per_node() const {
+    return static_cast<std::size_t>(C_) * (T_ + 1) * (D_ + 1) + 1;
+  }
+
+  // One level of every tree: returns the next level's nodes.
+  std::vector<Open> level(std::vector<Open>& open) {
+    // --- the nodes' sizes over every rank ------------------------------------------------
+    {
+      std::vector<std::int64_t> n(open.size());
+      for (std::size_t i = 0; i < open.size(); ++i) n[i] = open[i].end - open[i].begin;
+      comm_.allreduce_sum(n.data(), n.size());
+      for (std::size_t i = 0; i < open.size(); ++i) open[i].n = n[i];
+    }
+    for (const Open& o : open) depth_reached_ = std::max(depth_reached_, o.depth);
+    std::vector<std::size_t> leaves, splits;
+    for (std::size_t i = 0; i < open.size(); ++i) {
+      const Open& o = open[i];
+      if (o.depth >= P_.max_depth || o.n < 2 * static_cast<std::int64_t>(min_leaf()))
+        leaves.push_back(i);
+      else
+        splits.push_back(i);
+    }
+    // --- split search, in batches of nodes --------------------------------------------------
+    std::vector<char> is_split(open.size(), 0);
+    std::vector<ForestNode> best(open.size());
+    const std::size_t per = stats_per_node();
+    const std::size_t batch_nodes = std::max<std::size_t>(1, kBatchStats / per);
+    for (std::size_t b0 = 0; b0 < splits.size(); b0 += batch_nodes) {
+      const std::size_t b1 = std::min(splits.size(), b0 + batch_nodes);
+      std::vector<Search> sr(b1 - b0);
+      for (std::size_t j = 0; j < sr.size(); ++j) {
+        sr[j].open = splits[b0 + j];
+        sr[j].stats_at = j * per;
+      }
+      search(open, sr, is_split, best);
+    }
+    for (std::size_t i : splits)
+      if (!is_split[i]) leaves.push_back(i);
+    std::sort(leaves.begin(), leaves.end());
+    make_leaves(open, leaves);
+    // --- partition this rank's items and open the children --------------------------------
+    std::vector<std::uint32_t> lo(open.size(), 0);
+    detail::parallel_for(splits.size(), threads_, [&](std::size_t j, int) {
+      const std::size_t i = splits[j];
+      if (!is_split[i]) return;
+      const Open& o = open[i];
+      Item* it = items_[o.tree].data() + o.begin;
+      const std::uint32_t n = o.end - o.begin;
+      std::uint32_t l = 0;
+      for (std::uint32_t k = 0; k < n; ++k)
+        if (feature(it[k].s, best[i]) < best[i].threshold) std::swap(it[l++], it[k]);
+      lo[i] = l;
+    });
+    std::vector<Open> next;
+    for (std::size_t i : splits) {
+      if (!is_split[i]) continue;
+      const Open& o = open[i];
+      auto& nodes = trees_[o.tree];
+      const auto left_id = static_cast<std::int32_t>(nodes.size());
+      nodes.emplace_back();
+      const auto right_id = static_cast<std::int32_t>(nodes.size());
+      nodes.emplace_back();
+      TmpNode& node = nodes[static_cast<std::size_t>(o.node)];
+      node.leaf = false;
+      node.split = best[i];
+      node.left = left_id;
+      node.right = right_id;
+      next.push_back(
+          Open{o.tree, left_id, o.begin, o.begin + lo[i], o.depth + 1, split_mix2(o.seed, 1)});
+      next.push_back(
+          Open{o.tree, right_id, o.begin + lo[i], o.end, o.depth + 1, split_mix2(o.seed, 2)});
+    }
+    return next;
+  }
+
+  // The split search of a batch of nodes: thresholds from pivot samples (the T smallest node
+  // keys over every rank), then integer statistics per candidate and threshold bin, summed
+  // over the ranks; every rank picks the same best split.
+  void search(const std::vector<Open>& open, std::vector<Search>& sr, std::vector<char>& is_split,
+              std::vector<ForestNode>& best) {
+    const int T = T_, C = C_, D = D_;
+    // Local pivots: this rank's T smallest node keys with their C feature values.
+    std::vector<std::vector<std::uint8_t>> piv(sr.size());
+    detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
+      Search& s = sr[j];
+      const Open& o = open[s.open];
+      s.cand = candidates(o.seed);
+      const Item* it = items_[o.tree].data() + o.begin;
+      const std::uint32_t n = o.end - o.begin;
+      std::vector<std::pair<std::uint64_t, std::uint32_t>> keys(n);
+      for (std::uint32_t k = 0; k < n; ++k) keys[k] = {split_mix2(it[k].key, o.seed), it[k].s};
+      const std::size_t np = std::min<std::size_t>(n, static_cast<std::size_t>(T));
+      std::partial_sort(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(np), keys.end());
+      auto& b = piv[j];
+      put(b, static_cast<std::uint32_t>(np));
+      for (std::size_t k = 0; k < np; ++k) {
+        put(b, keys[k].first);
+        for (const ForestNode& c : s.cand) put(b, feature(keys[k].second, c));
+      }
+    });
+    std::vector<std::uint8_t> mine;
+    for (const auto& b : piv) mine.insert(mine.end(), b.begin(), b.end());
+    std::vector<std::size_t> off;
+    const std::vector<std::uint8_t> all = comm_.allgather(mine, off);
+    // Merge: per node, the global T smallest keys; thresholds: their values, sorted, distinct.
+    {
+      std::vector<const std::uint8_t*> at(off.size() - 1);
+      for (std::size_t r = 0; r + 1 < off.size(); ++r) at[r] = all.data() + off[r];
+      const std::size_t rec = 8 + 4 * static_cast<std::size_t>(C);
+      for (Search& s : sr) {
+        std::vector<std::pair<std::uint64_t, const std::uint8_t*>> cands;
+        for (auto& p : at) {
+          const std::uint32_t np = get<std::uint32_t>(p);
+          for (std::uint32_t k = 0; k < np; ++k) {
+            const std::uint8_t* q = p;
+            cands.emplace_back(get<std::uint64_t>(q), q);
+            p += rec;
+          }
+        }
+        std::sort(cands.begin(), cands.end(),
+                  [](const auto& a, const auto& b) { return a.first < b.first; });
+        const std::size_t np = std::min<std::size_t>(cands.size(), static_cast<std::size_t>(T));
+        s.thr.assign(static_cast<std::size_t>(C) * T, 0.0f);
+        s.nt.assign(static_cast<std::size_t>(C), 0);
+        for (int c = 0; c < C; ++c) {
+          float* t = s.thr.data() + static_cast<std::size_t>(c) * T;
+          for (std::size_t k = 0; k < np; ++k)
+            std::memcpy(&t[k], cands[k].second + 4 * static_cast<std::size_t>(c), 4);
+          std::sort(t, t + np);
+          s.nt[static_cast<std::size_t>(c)] = static_cast<std::uint8_t>(std::unique(t, t + np) - t);
+        }
+        const Open& o = open[s.open];
+        const double m = std::min<double>(
+            static_cast<double>(o.n),
+            static_cast<double>(std::max(2 * P_.min_samples_leaf, P_.max_split_samples)));
+        s.p = m / static_cast<double>(o.n);
       }
     }
+    // Local statistics of the subsample: node keys below p.
+    const std::size_t per = stats_per_node();
+    std::vector<std::int64_t> stats(sr.size() * per, 0);
+    struct Sub {
+      std::vector<std::uint32_t> s;
+      std::vector<std::int64_t> q;  // D per sample
+    };
+    std::vector<Sub> sub(sr.size());
+    detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
+      const Search& s = sr[j];
+      const Open& o = open[s.open];
+      const Item* it = items_[o.tree].data() + o.begin;
+      Sub& u = sub[j];
+      std::int64_t sq = 0;
+      for (std::uint32_t k = 0; k < o.end - o.begin; ++k) {
+        if (s.p < 1.0 && !(unit(split_mix2(it[k].key, o.seed)) < s.p)) continue;
+        u.s.push_back(it[k].s);
+        const float* t = target(it[k].s);
+        for (int d = 0; d < D; ++d) {
+          const std::int64_t q = static_cast<std::int64_t>(std::llround(t[d] * kStatScale));
+          u.q.push_back(q);
+          sq += q * q;
+        }
+      }
+      stats[s.stats_at + per - 1] = sq;
+    });
+    // Work units: (node, candidate).
+    const std::size_t units = sr.size() * static_cast<std::size_t>(C);
+    std::vector<std::vector<float>> vals(static_cast<std::size_t>(threads_));
+    std::atomic<std::uint64_t> ev{0};
+    detail::parallel_for(units, threads_, [&](std::size_t w, int th) {
+      const std::size_t j = w / static_cast<std::size_t>(C);
+      const int c = static_cast<int>(w % static_cast<std::size_t>(C));
+      const Search& s = sr[j];
+      const Sub& u = sub[j];
+      const ForestNode& cand = s.cand[static_cast<std::size_t>(c)];
+      const float* thr = s.thr.data() + static_cast<std::size_t>(c) * T;
+      const int nt = s.nt[static_cast<std::size_t>(c)];
+      std::int64_t* bins =
+          stats.data() + s.stats_at + static_cast<std::size_t>(c) * (T + 1) * (D + 1);
+      for (std::size_t k = 0; k < u.s.size(); ++k) {
+        const float v = feature(u.s[k], cand);
+        int b = 0;
+        for (int i = 0; i < nt; ++i) b += thr[i] <= v;
+        std::int64_t* bin = bins + static_cast<std::size_t>(b) * (D + 1);
+        bin[0] += 1;
+        const std::int64_t* q = u.q.data() + k * static_cast<std::size_t>(D);
+        for (int d = 0; d < D; ++d) bin[1 + d] += q[d];
+      }
+      (void)th;
+      ev += u.s.size();
+    });
+    evals_ += ev.load();
+    sub.clear();
+    comm_.allreduce_sum(stats.data(), stats.size());
+    // The best split of each node (the same on every rank: the same integers, the same order).
+    detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
+      const Search& s = sr[j];
+      const Open& o = open[s.open];
+      const std::int64_t* st = stats.data() + s.stats_at;
+      std::vector<double> psum(static_cast<std::size_t>(D), 0.0), lsum(psum.size());
+      std::int64_t m = 0;
+      {
+        // Parent totals from candidate 0's bins.
+        for (int b = 0; b <= T; ++b) {
+          const std::int64_t* bin = st + static_cast<std::size_t>(b) * (D + 1);
+          m += bin[0];
+          for (int d = 0; d < D; ++d) psum[static_cast<std::size_t>(d)] += bin[1 + d];
+        }
+      }
+      if (m < 2) return;
+      double pss = 0.0;
+      for (double x : psum) pss += x * x;
+      const double parent_sse = static_cast<double>(st[per - 1]) - pss / m;
+      const std::int64_t min_side =
+          std::max<std::int64_t>(1, static_cast<std::int64_t>(min_leaf()) * m / o.n);
+      double best_gain = 0.0;
+      bool have = false;
+      for (int c = 0; c < C; ++c) {
+        const std::int64_t* bins = st + static_cast<std::size_t>(c) * (T + 1) * (D + 1);
+        const int nt = s.nt[static_cast<std::size_t>(c)];
+        std::int64_t ln = 0;
+        std::fill(lsum.begin(), lsum.end(), 0.0);
+        for (int k = 0; k < nt; ++k) {
+          const std::int64_t* bin = bins + static_cast<std::size_t>(k) * (D + 1);
+          ln += bin[0];
+          for (int d = 0; d < D; ++d) lsum[static_cast<std::size_t>(d)] += bin[1 + d];
+          const std::int64_t rn = m - ln;
+          if (ln < min_side || rn < min_side) continue;
+          double lss = 0.0, rss = 0.0;
+          for (int d = 0; d < D; ++d) {
+            const double l = lsum[static_cast<std::size_t>(d)];
+            lss += l * l;
+            const double r = psum[static_cast<std::size_t>(d)] - l;
+            rss += r * r;
+          }
+          const double gain = lss / ln + rss / rn - pss / m;
+          if (gain > best_gain) {
+            best_gain = gain;
+            best[s.open] = s.cand[static_cast<std::size_t>(c)];
+            best[s.open].threshold = s.thr[static_cast<std::size_t>(c) * T + k];
+            have = true;
+          }
+        }
+      }
+      if (have && best_gain > 1e-9 * std::max(parent_sse, 1e-30)) is_split[s.open] = 1;
+    });
+  }
+
+  // The leaves of this level: each rank sends its share of a leaf's samples (its smallest leaf
+  // keys, at most max_leaf_samples) to the leaf's owner rank, which takes the smallest over
+  // every rank and finds the modes; then every rank gets every leaf's votes.
+  void make_leaves(const std::vector<Open>& open, const std::vector<std::size_t>& leaves) {
+    if (leaves.empty()) return;
+    const int R = comm_.size();
+    const std::size_t L = static_cast<std::size_t>(std::max(1, P_.max_leaf_samples));
+    const std::size_t rec = 8 + 4 * static_cast<std::size_t>(D_);
+    std::vector<std::vector<std::uint8_t>> part(leaves.size());
+    detail::parallel_for(leaves.size(), threads_, [&](std::size_t j, int) {
+      const Open& o = open[leaves[j]];
+      const Item* it = items_[o.tree].data() + o.begin;
+      const std::uint32_t n = o.end - o.begin;
+      std::vector<std::pair<std::uint64_t, std::uint32_t>> keys(n);
+      for (std::uint32_t k = 0; k < n; ++k)
+        keys[k] = {split_mix2(it[k].key, o.seed ^ 0x1EAFull), it[k].s};
+      const std::size_t take = std::min<std::size_t>(n, L);
+      std::partial_sort(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(take), keys.end());
+      auto& b = part[j];
+      b.reserve(8 + take * rec);
+      put(b, static_cast<std::uint32_t>(j));
+      put(b, static_cast<std::uint32_t>(take));
+      for (std::size_t k = 0; k < take; ++k) {
+        put(b, keys[k].first);
+        const float* t = target(keys[k].second);
+        const auto* p = reinterpret_cast<const std::uint8_t*>(t);
+        b.insert(b.end(), p, p + 4 * static_cast<std::size_t>(D_));
+      }
+    });
+    auto owner = [&](std::size_t j) { return static_cast<int>((leaf_count_ + j) % R); };
+    std::vector<std::vector<std::uint8_t>> send(static_cast<std::size_t>(R));
+    for (std::size_t j = 0; j < leaves.size(); ++j) {
+      auto& s = send[static_cast<std::size_t>(owner(j))];
+      s.insert(s.end(), part[j].begin(), part[j].end());
+      part[j].clear();
+      part[j].shrink_to_fit();
+    }
+    const std::vector<std::vector<std::uint8_t>> recv = comm_.alltoall(send);
+    send.clear();
+    // Owned leaves: their records from every rank.
+    std::vector<std::vector<std::pair<std::uint64_t, const std::uint8_t*>>> got(leaves.size());
+    for (const auto& b : recv) {
+      const std::uint8_t* p = b.data();
+      const std::uint8_t* end = p + b.size();
+      while (p < end) {
+        const std::uint32_t j = get<std::uint32_t>(p);
+        const std::uint32_t n = get<std::uint32_t>(p);
+        for (std::uint32_t k = 0; k < n; ++k) {
+          const std::uint8_t* q = p;
+          got[j].emplace_back(get<std::uint64_t>(q), q);
+          p += rec;
+        }
+      }
+    }
+    std::vector<std::size_t> mine;
+    for (std::size_t j = 0; j < leaves.size(); ++j)
+      if (owner(j) == comm_.rank()) mine.push_back(j);
+    std::vector<std::vector<std::uint8_t>> out(mine.size());
+    detail::parallel_for(mine.size(), threads_, [&](std::size_t x, int) {
+      const std::size_t j = mine[x];
+      auto& g = got[j];
+      std::sort(g.begin(), g.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+      if (g.size() > L) g.resize(L);
+      std::vector<float> t(g.size() * static_cast<std::size_t>(D_));
+      for (std::size_t k = 0; k < g.size(); ++k)
+        std::memcpy(t.data() + k * D_, g[k].second, 4 * static_cast<std::size_t>(D_));
+      const std::vector<LeafVote> v = leaf_votes(t.data(), g.size());
+      auto& b = out[x];
+      put(b, static_cast<std::uint32_t>(j));
+      const auto* p = reinterpret_cast<const std::uint8_t*>(v.data());
+      b.insert(b.end(), p, p + sizeof(LeafVote) * v.size());
+    });
+    std::vector<std::uint8_t> mine_bytes;
+    for (const auto& b : out) mine_bytes.insert(mine_bytes.end(), b.begin(), b.end());
+    std::vector<std::size_t> off;
+    const std::vector<std::uint8_t> all = comm_.allgather(mine_bytes, off);
+    const std::uint8_t* p = all.data();
+    const std::uint8_t* end = p + all.size();
+    while (p < end) {
+      const std::uint32_t j = get<std::uint32_t>(p);
+      const Open& o = open[leaves[j]];
+      TmpNode& node = trees_[o.tree][static_cast<std::size_t>(o.node)];
+      node.leaf = true;
+      node.votes.resize(static_cast<std::size_t>(K_));
+      std::memcpy(node.votes.data(), p, sizeof(LeafVote) * node.votes.size());
+      p += sizeof(LeafVote) * node.votes.size();
+    }
+    leaf_count_ += leaves.size();
+    for (std::size_t i : leaves) done_ += static_cast<std::size_t>(open[i].n);
+    if (progress_) progress_(done_, total_);
+  }
+
+  // Per joint: the mean-shift mode of the m offsets (in their key order) and its weight.
+  std::vector<LeafVote> leaf_votes(const float* targets, std::size_t m) const {
+    std::vector<LeafVote> out(static_cast<std::size_t>(K_));
     MeanShiftParams ms;
     ms.bandwidth = P_.leaf_bandwidth;
     ms.num_seeds = 8;
     ms.max_iterations = 30;
     ms.tolerance = 0.01f;
-    sc.votes.resize(m);
+    std::vector<Vote> votes(m);
     const float h2 = P_.leaf_bandwidth * P_.leaf_bandwidth;
     for (int k = 0; k < K_; ++k) {
-      for (std::uint32_t i = 0; i < m; ++i) {
-        const float* t = target(idx[i]) + 3 * k;
-        sc.votes[i] = Vote{Eigen::Vector3f(t[0], t[1], t[2]), 1.0f};
+      for (std::size_t i = 0; i < m; ++i) {
+        const float* t = targets + i * D_ + 3 * k;
+        votes[i] = Vote{Eigen::Vector3f(t[0], t[1], t[2]), 1.0f};
       }
-      const MeanShiftResult r = mean_shift(sc.votes.data(), static_cast<int>(m), ms);
-      std::uint32_t near = 0;
-      for (std::uint32_t i = 0; i < m; ++i) near += (sc.votes[i].pos - r.mode).squaredNorm() <= h2;
-      out[k].offset[0] = r.mode.x();
-      out[k].offset[1] = r.mode.y();
-      out[k].offset[2] = r.mode.z();
-      out[k].weight = m ? static_cast<float>(near) / static_cast<float>(m) : 0.0f;
+      if (m == 0) {
+        out[static_cast<std::size_t>(k)] = LeafVote{{0.0f, 0.0f, 0.0f}, 0.0f};
+        continue;
+      }
+      const MeanShiftResult r = mean_shift(votes.data(), static_cast<int>(m), ms);
+      std::size_t near = 0;
+      for (std::size_t i = 0; i < m; ++i) near += (votes[i].pos - r.mode).squaredNorm() <= h2;
+      LeafVote& lv = out[static_cast<std::size_t>(k)];
+      lv.offset[0] = r.mode.x();
+      lv.offset[1] = r.mode.y();
+      lv.offset[2] = r.mode.z();
+      lv.weight = static_cast<float>(near) / static_cast<float>(m);
     }
     return out;
   }
@@ -382,20 +596,19 @@ class Trainer {
     Forest f;
     f.num_joints = static_cast<std::uint32_t>(K_);
     f.tree_begin.push_back(0);
-    for (auto& tbp : trees_) {
-      TreeBuild& tb = *tbp;
+    for (auto& nodes : trees_) {
       // Iterative pre-order: the right child's index is patched once its subtree starts.
-      struct Item {
+      struct Entry {
         std::int32_t tmp;
         std::int64_t parent;  // node whose `right` points here, or -1
       };
-      std::vector<Item> st{{0, -1}};
+      std::vector<Entry> st{{0, -1}};
       while (!st.empty()) {
-        const Item it = st.back();
+        const Entry it = st.back();
         st.pop_back();
         const std::uint32_t here = static_cast<std::uint32_t>(f.nodes.size());
         if (it.parent >= 0) f.nodes[static_cast<std::size_t>(it.parent)].right = here;
-        const TmpNode& t = tb.nodes[it.tmp];
+        const TmpNode& t = nodes[static_cast<std::size_t>(it.tmp)];
         if (t.leaf) {
           ForestNode leaf{};
           leaf.kind = kLeafNode;
@@ -411,8 +624,8 @@ class Trainer {
         }
       }
       f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
-      tb.nodes.clear();
-      tb.nodes.shrink_to_fit();
+      nodes.clear();
+      nodes.shrink_to_fit();
     }
     return f;
   }
@@ -421,16 +634,14 @@ class Trainer {
   SplitFeatures kind_;
   ForestTrainParams P_;
   const ForestProgress& progress_;
-  int K_, D_;
-  std::vector<std::unique_ptr<TreeBuild>> trees_;
-  std::mutex mu_;
-  std::condition_variable cv_;
-  std::vector<Task> stack_;
-  int active_ = 0;
-  std::size_t done_ = 0, total_ = 0;
-  std::exception_ptr error_;
-  std::atomic<std::uint64_t> evals_{0};
-  std::atomic<int> depth_reached_{0};
+  Comm& comm_;
+  int K_, D_, T_, C_;
+  int threads_ = 1;
+  std::vector<std::vector<TmpNode>> trees_;
+  std::vector<std::vector<Item>> items_;
+  std::size_t done_ = 0, total_ = 0, leaf_count_ = 0;
+  std::uint64_t evals_ = 0;
+  int depth_reached_ = 0;
 };
 
 // --- little-endian blob helpers ----------------------------------------------------------------
@@ -633,7 +844,9 @@ Forest Forest::load(const std::string& path) {
 }
 
 Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestTrainParams& params,
-                    const ForestProgress& progress, ForestTrainStats* stats) {
+                    const ForestProgress& progress, ForestTrainStats* stats, Comm* comm) {
+  SerialComm serial;
+  Comm& group = comm ? *comm : serial;
   if (kind != SplitFeatures::kNormal && kind != SplitFeatures::kDepth &&
       kind != SplitFeatures::kMixed && kind != SplitFeatures::kDirection &&
       kind != SplitFeatures::kDirectionDepth)
@@ -642,7 +855,11 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
     throw Error("train_forest: mixed_depth_fraction must be in [0, 1]");
   if (!(params.offset_grid >= 0.0f && params.offset_grid <= params.offset_range))
     throw Error("train_forest: offset_grid must be in [0, offset_range]");
-  if (set.samples.empty()) throw Error("train_forest: no samples");
+  if (set.samples.empty() && group.size() == 1) throw Error("train_forest: no samples");
+  if (!set.ids.empty() && set.ids.size() != set.samples.size())
+    throw Error("train_forest: ids must hold one id per sample");
+  if (set.ids.empty() && group.size() > 1)
+    throw Error("train_forest: samples sharded over ranks need their global ids");
   if (set.num_joints < 1 || set.num_joints > 64)
     throw Error("train_forest: num_joints out of [1, 64]");
   if (set.targets.size() != set.samples.size() * 3 * static_cast<std::size_t>(set.num_joints)) {
@@ -675,9 +892,16 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
   }
   for (float t : set.targets) {
     if (!std::isfinite(t)) throw Error("train_forest: non-finite target offset");
+    if (!(std::fabs(t) <= kMaxTargetMm))
+      throw Error("train_forest: a target offset is beyond " + std::to_string(kMaxTargetMm) +
+                  " (the split statistics' fixed-point range)");
   }
-  Trainer tr(set, kind, params, progress);
-  return tr.run(stats);
+  if (params.thresholds_per_feature > 255)
+    throw Error("train_forest: thresholds_per_feature must be <= 255");
+  Trainer tr(set, kind, params, progress, group);
+  Forest f = tr.run(stats);
+  if (f.nodes.empty()) throw Error("train_forest: no samples");
+  return f;
 }
 
 }  // namespace palmtree::train

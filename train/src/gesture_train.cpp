@@ -61,9 +61,13 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
     throw Error("train gestures: threads must be in [1, 64]");
   if (cfg.samples < 1 || cfg.samples > 4096)
     throw Error("train gestures: samples per frame must be in [1, 4096]");
+  SerialComm serial;
+  Comm& comm = cfg.comm ? *cfg.comm : serial;
   auto say = [&](const std::string& s) {
-    if (log) log(s);
+    if (log && comm.rank() == 0) log(s);
   };
+  // This rank's frames: frame i on rank i mod size.
+  const std::vector<std::size_t> mine = detail::shard_of(comm, src.count);
   // The model's stages up to the palm; its finger stages are not needed (and a classify model
   // has none yet), so the view is used without PoseModelView::validate.
   m.gesture = Forest{};
@@ -71,7 +75,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   GestureTrainStats st;
   st.frames = src.count;
 
-  std::vector<GestureFrame> gf(src.count);
+  std::vector<GestureFrame> gf(mine.size());
   struct ThreadState {
     std::unique_ptr<FramePrep> prep;
     int w = 0, h = 0;
@@ -80,16 +84,18 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   std::vector<ThreadState> ts(static_cast<std::size_t>(cfg.threads));
   const int budget = std::max(v.max_points(), cfg.samples);
   for (ThreadState& t : ts) t.sc.reserve(5, budget * std::max<int>(1, v.max_trees()), budget);
-  // Per gesture: the sum of its frames' template joints (ground truth) and their count.
-  std::vector<std::array<Eigen::Vector3d, 15>> tsum(kNumGestures);
-  for (auto& g : tsum)
-    for (auto& p : g) p.setZero();
-  std::vector<std::size_t> tcount(kNumGestures, 0);
-  std::mutex tmu;
+  // Per frame: its gesture (-1: none) and template joints (ground truth), summed per gesture
+  // below in frame order over every rank.
+  struct TemplateJoints {
+    std::int32_t gesture = -1;
+    std::array<float, 45> o{};
+  };
+  std::vector<TemplateJoints> tj(mine.size());
   std::atomic<std::size_t> done{0}, labelled{0};
-  detail::parallel_for(src.count, cfg.threads, [&](std::size_t i, int t) {
+  detail::parallel_for(mine.size(), cfg.threads, [&](std::size_t li, int t) {
+    const std::size_t i = mine[li];
     const Frame f = src.frame(i);
-    if (progress) progress("gesture frames", ++done, src.count);
+    if (progress && comm.rank() == 0) progress("gesture frames", ++done, mine.size());
     if (f.gesture < 0 || f.gesture >= kNumGestures || !f.has_joints) return;
     ++labelled;
     // The template: the ground truth in the frame of the palm template fitted to it.
@@ -98,15 +104,14 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
       for (int k = 0; k < 5; ++k) mcp[k] = {f.joints[finger_joint(k, 0)], 1.f, true};
       const PalmPose gp = fit_palm(v, f.joints[kWrist], mcp);
       if (gp.frame.valid) {
-        std::array<Eigen::Vector3d, 15> o;
+        TemplateJoints& o = tj[li];
+        o.gesture = f.gesture;
         for (int k = 0; k < 5; ++k)
-          for (int l = 0; l < 3; ++l)
-            o[static_cast<std::size_t>(3 * k + l)] =
-                (gp.frame.R.transpose() * (f.joints[finger_joint(k, l + 1)] - gp.wrist) / gp.scale)
-                    .cast<double>();
-        std::lock_guard<std::mutex> l(tmu);
-        for (int j = 0; j < 15; ++j) tsum[static_cast<std::size_t>(f.gesture)][j] += o[j];
-        ++tcount[static_cast<std::size_t>(f.gesture)];
+          for (int l = 0; l < 3; ++l) {
+            const Eigen::Vector3f x =
+                gp.frame.R.transpose() * (f.joints[finger_joint(k, l + 1)] - gp.wrist) / gp.scale;
+            for (int c = 0; c < 3; ++c) o.o[static_cast<std::size_t>(9 * k + 3 * l + c)] = x[c];
+          }
       }
     }
     ThreadState& s = ts[static_cast<std::size_t>(t)];
@@ -135,7 +140,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
       std::uniform_int_distribution<int> d(j, static_cast<int>(idx.size()) - 1);
       std::swap(idx[static_cast<std::size_t>(j)], idx[static_cast<std::size_t>(d(rng))]);
     }
-    GestureFrame& g = gf[i];
+    GestureFrame& g = gf[li];
     g.gesture = f.gesture;
     g.R = palm.frame.R;
     for (int j = 0; j < take; ++j)
@@ -161,7 +166,22 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
       }
     g.used = true;
   });
-  st.labelled = labelled.load();
+  st.labelled = detail::global_count(comm, labelled.load());
+  std::vector<std::uint64_t> ids(mine.begin(), mine.end());
+  std::vector<std::array<Eigen::Vector3d, 15>> tsum(kNumGestures);
+  for (auto& g : tsum)
+    for (auto& p : g) p.setZero();
+  std::vector<std::size_t> tcount(kNumGestures, 0);
+  for (const TemplateJoints& o : detail::gather_ordered(comm, ids, tj)) {
+    if (o.gesture < 0) continue;
+    for (int j = 0; j < 15; ++j)
+      tsum[static_cast<std::size_t>(o.gesture)][j] +=
+          Eigen::Vector3f(o.o[static_cast<std::size_t>(3 * j)],
+                          o.o[static_cast<std::size_t>(3 * j + 1)],
+                          o.o[static_cast<std::size_t>(3 * j + 2)])
+              .cast<double>();
+    ++tcount[static_cast<std::size_t>(o.gesture)];
+  }
   if (st.labelled == 0)
     throw Error(
         "train gestures: no frame with a gesture label and joints (synthetic gesture "
@@ -177,7 +197,8 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   ForestTrainSet set;
   set.num_joints = kNumGestures;
   std::array<std::size_t, kNumGestures> per_class{};
-  for (const GestureFrame& g : gf) {
+  for (std::size_t li = 0; li < gf.size(); ++li) {
+    const GestureFrame& g = gf[li];
     if (!g.used) continue;
     ++st.used;
     FeatureContext c;
@@ -192,11 +213,17 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
     const std::uint32_t id = set.add_context(c);
     float o[3 * kNumGestures] = {};
     o[3 * g.gesture] = kGestureUnit;
-    for (const Eigen::Vector3f& p : g.points) set.add_local(id, p, g.R, o);
+    std::uint64_t j = 0;
+    for (const Eigen::Vector3f& p : g.points) {
+      set.add_local(id, p, g.R, o);
+      set.ids.push_back((static_cast<std::uint64_t>(mine[li]) << 20) | j++);
+    }
     per_class[static_cast<std::size_t>(g.gesture)] += g.points.size();
   }
-  st.samples = set.size();
-  if (set.size() == 0) throw Error("train gestures: no labelled frame was segmented");
+  st.used = detail::global_count(comm, st.used);
+  for (auto& c : per_class) c = detail::global_count(comm, c);
+  st.samples = detail::global_count(comm, set.size());
+  if (st.samples == 0) throw Error("train gestures: no labelled frame was segmented");
   say("gesture: " + std::to_string(st.samples) + " points from " + std::to_string(st.used) +
       " of " + std::to_string(st.labelled) + " labelled frames (" + std::to_string(st.frames) +
       " frames)");
@@ -207,9 +234,9 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   m.gesture = train_forest(
       set, cfg.feature.value_or(m.feature), p,
       [&](std::size_t d, std::size_t t) {
-        if (progress) progress("gesture", d, t);
+        if (progress && comm.rank() == 0) progress("gesture", d, t);
       },
-      &fs);
+      &fs, &comm);
   st.nodes = fs.nodes;
   st.seconds = std::chrono::duration<double>(GestureClock::now() - t0).count();
   say("gesture: " + std::to_string(fs.nodes) + " nodes, depth " + std::to_string(fs.depth_reached) +
@@ -229,7 +256,6 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
                      {"min_leaf", p.min_samples_leaf},
                      {"bagging", p.bootstrap},
                      {"seed", cfg.seed},
-                     {"seconds", st.seconds},
                      {"feature", split_features_name(cfg.feature.value_or(m.feature))}};
   m.info = info.dump();
   return st;

@@ -15,6 +15,8 @@
 #include <random>
 #include <thread>
 
+#include <palmtree/train/comm.h>
+
 #include "train_util.h"
 
 namespace palmtree::train {
@@ -95,18 +97,56 @@ void sample_points(const std::vector<HandPoint>& pts, PointFilter filter,
   out.resize(static_cast<std::size_t>(take));
 }
 
+void save_checkpoint(const Forest& f, const std::string& path);
+void maybe_fault(const std::string& stage, int rank);
+
 class Trainer {
  public:
   Trainer(const PoseTrainConfig& cfg, const FrameSource& src, const TrainLog& log,
           const TrainProgress& progress)
-      : cfg_(cfg), src_(src), log_(log), progress_(progress) {}
+      : cfg_(cfg),
+        src_(src),
+        log_(log),
+        progress_(progress),
+        comm_(cfg.comm ? *cfg.comm : serial_) {}
 
   PoseModel run();
 
  private:
+  // Only rank 0 logs and shows progress.
   void say(const std::string& s) {
-    if (log_) log_(s);
+    if (log_ && comm_.rank() == 0) log_(s);
   }
+  void tick(const std::string& stage, std::size_t done, std::size_t total) {
+    if (progress_ && comm_.rank() == 0) progress_(stage, done, total);
+  }
+  // This rank's shard of the source frames: frame g on rank g mod size.
+  std::vector<std::size_t> shard() const { return detail::shard_of(comm_, src_.count); }
+  // Per-frame values of this rank's frames, of every rank's in global frame order.
+  template <typename T>
+  std::vector<T> gather_frames(const std::vector<T>& local) {
+    return detail::gather_ordered(comm_, gid_, local);
+  }
+  // The sum of per-frame values over every rank's frames, added in global frame order (the
+  // same bits for any number of ranks and threads).
+  double frame_sum(const std::vector<double>& local) {
+    double sum = 0.0;
+    for (double v : gather_frames(local)) sum += v;
+    return sum;
+  }
+  // The mean over every rank's frames of a per-frame vector, summed in global frame order.
+  template <typename Fn>
+  Eigen::Vector3f frame_mean(Fn&& per_frame) {
+    std::vector<std::array<float, 3>> v(frames_.size());
+    for (std::size_t i = 0; i < v.size(); ++i) {
+      const Eigen::Vector3f x = per_frame(i);
+      v[i] = {x.x(), x.y(), x.z()};
+    }
+    Eigen::Vector3f mean = Eigen::Vector3f::Zero();
+    for (const auto& x : gather_frames(v)) mean += Eigen::Vector3f(x[0], x[1], x[2]);
+    return mean / static_cast<float>(frames_all_);
+  }
+  std::size_t global_count(std::size_t n) { return detail::global_count(comm_, n); }
   void prepare();
   void statics();
   void train_hand_class();
@@ -115,18 +155,47 @@ class Trainer {
                      std::optional<SplitFeatures> features = std::nullopt,
                      std::optional<float> leaf_bandwidth = std::nullopt);
   PoseModelView view() const;  // of the model so far (forests trained up to now)
+  void maybe_fault(const std::string& stage) { train::maybe_fault(stage, comm_.rank()); }
 
   const PoseTrainConfig& cfg_;
   const FrameSource& src_;
   const TrainLog& log_;
   const TrainProgress& progress_;
+  SerialComm serial_;
+  Comm& comm_;
   PoseModel m_;
+  std::vector<std::uint64_t> gid_;  // the source index of each of frames_
+  std::size_t frames_all_ = 0;      // frames over every rank
+  std::vector<Joints> gt_all_;      // every rank's frames' ground truth, in global order
   std::unique_ptr<NormalTreeHandle> tree_;
   std::vector<TrainFrame> frames_;
   nlohmann::json info_;
 };
 
 PoseModelView Trainer::view() const { return m_.view(); }
+
+// A checkpoint appears whole or not at all: written beside, then renamed.
+void save_checkpoint(const Forest& f, const std::string& path) {
+  std::filesystem::create_directories(std::filesystem::path(path).parent_path());
+  const std::string tmp = path + ".part";
+  f.save(tmp);
+  std::filesystem::rename(tmp, path);
+}
+
+// Fault injection for the tests (docs/training.md): PALMTREE_TRAIN_FAULT=RANK:STAGE[:exit]
+// makes rank RANK fail after it trained stage STAGE: with an error, or by exiting at once.
+void maybe_fault(const std::string& stage, int rank) {
+  const char* v = std::getenv("PALMTREE_TRAIN_FAULT");
+  if (v == nullptr) return;
+  const std::string s(v);
+  const auto a = s.find(':');
+  if (a == std::string::npos) return;
+  const auto b = s.find(':', a + 1);
+  if (std::atoi(s.substr(0, a).c_str()) != rank) return;
+  if (s.substr(a + 1, b == std::string::npos ? std::string::npos : b - a - 1) != stage) return;
+  if (b != std::string::npos && s.substr(b + 1) == "exit") std::_Exit(7);
+  throw Error("fault injected after stage " + stage + " (PALMTREE_TRAIN_FAULT)");
+}
 
 // The hand classifier's share of frames without a hand (their hand pixels removed).
 constexpr unsigned kNegativeEvery = 6;
@@ -142,7 +211,8 @@ void Trainer::train_hand_class() {
     std::vector<std::pair<Eigen::Vector3f, bool>> samples;
     Eigen::Matrix3f R = Eigen::Matrix3f::Identity();  // hand_class_frame of the blob's axis
   };
-  std::vector<ClassFrame> cf(src_.count);
+  const std::vector<std::size_t> mine = shard();
+  std::vector<ClassFrame> cf(mine.size());
   SegmentParams sp = m_.segment;
   sp.trim_forearm = false;
   struct Seg {
@@ -152,9 +222,10 @@ void Trainer::train_hand_class() {
   };
   std::vector<Seg> segs(static_cast<std::size_t>(cfg_.threads));
   std::atomic<std::size_t> done{0};
-  parallel_for(src_.count, cfg_.threads, [&](std::size_t i, int t) {
+  parallel_for(mine.size(), cfg_.threads, [&](std::size_t li, int t) {
+    const std::size_t i = mine[li];
     Frame f = src_.frame(i);
-    if (progress_) progress_("hand_class frames", ++done, src_.count);
+    tick("hand_class frames", ++done, mine.size());
     if (f.labels.size() != f.depth.size()) return;  // no part labels (real data)
     std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, 500), i));
     // One frame in kNegativeEvery loses its hand (depth and labels gone where the hand was):
@@ -176,7 +247,7 @@ void Trainer::train_hand_class() {
     }
     const SegmentResult seg = sg.s.run(f.view(), sg.mask.data());
     if (!seg.found) return;
-    ClassFrame& c = cf[i];
+    ClassFrame& c = cf[li];
     const float reach = cfg_.forest.offset_range * f.K.fx / std::max(seg.near_depth, 100.f);
     const int margin = std::clamp(static_cast<int>(reach), 8, 160);
     c.K = f.K;
@@ -226,7 +297,8 @@ void Trainer::train_hand_class() {
   ForestTrainSet set;
   set.num_joints = 1;
   std::size_t hand = 0;
-  for (const ClassFrame& c : cf) {
+  for (std::size_t li = 0; li < cf.size(); ++li) {
+    const ClassFrame& c = cf[li];
     if (c.samples.empty()) continue;
     FeatureContext ctx;
     ctx.K = c.K;
@@ -236,31 +308,36 @@ void Trainer::train_hand_class() {
     ctx.height = c.h;
     ctx.depth = c.depth.data();
     const std::uint32_t id = set.add_context(ctx);
+    std::uint64_t j = 0;
     for (const auto& [p, is_hand] : c.samples) {
       const float o[3] = {is_hand ? kHandClassUnit : 0.f, 0.f, 0.f};
       set.add_local(id, p, c.R, o);
+      set.ids.push_back((static_cast<std::uint64_t>(mine[li]) << 20) | j++);
       hand += is_hand ? 1 : 0;
     }
   }
-  say("hand_class: " + std::to_string(set.size()) + " blob pixels (" + std::to_string(hand) +
+  const std::size_t pixels = global_count(set.size());
+  hand = global_count(hand);
+  say("hand_class: " + std::to_string(pixels) + " blob pixels (" + std::to_string(hand) +
       " on the hand) in " +
       std::to_string(std::chrono::duration<double>(Clock::now() - t0).count()) + " s");
-  info_["hand_class_pixels"] = set.size();
+  info_["hand_class_pixels"] = pixels;
   info_["hand_class_hand_pixels"] = hand;
-  if (set.size() == 0) throw Error("hand_class: no frame with part labels and a blob");
+  if (pixels == 0) throw Error("hand_class: no frame with part labels and a blob");
   m_.hand_class = train_stage("hand_class", set, 500, SplitFeatures::kDepth);
 }
 
 void Trainer::prepare() {
   const auto t0 = Clock::now();
-  frames_.assign(src_.count, TrainFrame{});
-  std::vector<char> ok(src_.count, 0);
+  const std::vector<std::size_t> mine = shard();
+  frames_.assign(mine.size(), TrainFrame{});
+  std::vector<char> ok(mine.size(), 0);
   const PoseModelView v = view();
   std::vector<std::unique_ptr<FramePrep>> preps(static_cast<std::size_t>(cfg_.threads));
   std::vector<std::pair<int, int>> sizes(static_cast<std::size_t>(cfg_.threads), {0, 0});
   std::atomic<std::size_t> done{0};
-  parallel_for(src_.count, cfg_.threads, [&](std::size_t i, int t) {
-    Frame f = src_.frame(i);
+  parallel_for(mine.size(), cfg_.threads, [&](std::size_t i, int t) {
+    Frame f = src_.frame(mine[i]);
     if (!f.has_joints) throw Error(f.source + ": training frame has no joints");
     auto& prep = preps[static_cast<std::size_t>(t)];
     if (!prep || sizes[t] != std::make_pair(f.width(), f.height())) {
@@ -293,19 +370,36 @@ void Trainer::prepare() {
         }
       ok[i] = 1;
     }
-    if (progress_) progress_("prepare", ++done, src_.count);
+    tick("prepare", ++done, mine.size());
   });
   std::vector<TrainFrame> kept;
+  gid_.clear();
   for (std::size_t i = 0; i < frames_.size(); ++i)
-    if (ok[i]) kept.push_back(std::move(frames_[i]));
-  const std::size_t dropped = frames_.size() - kept.size();
+    if (ok[i]) {
+      kept.push_back(std::move(frames_[i]));
+      gid_.push_back(mine[i]);
+    }
   frames_ = std::move(kept);
+  frames_all_ = global_count(frames_.size());
+  const std::size_t dropped = src_.count - frames_all_;
   const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
-  say("prepared " + std::to_string(frames_.size()) + " frames (" + std::to_string(dropped) +
-      " without a segmented hand skipped) in " + std::to_string(secs) + " s");
-  info_["frames"] = frames_.size();
+  say("prepared " + std::to_string(frames_all_) + " frames (" + std::to_string(dropped) +
+      " without a segmented hand skipped) in " + std::to_string(secs) + " s" +
+      (comm_.size() > 1 ? " on " + std::to_string(comm_.size()) + " ranks" : std::string()));
+  info_["frames"] = frames_all_;
   info_["frames_skipped"] = dropped;
-  if (frames_.empty()) throw Error("no usable training frame (segmentation found no hand)");
+  if (frames_all_ == 0) throw Error("no usable training frame (segmentation found no hand)");
+  std::vector<std::array<float, 3 * kNumJoints>> gt(frames_.size());
+  for (std::size_t i = 0; i < frames_.size(); ++i)
+    for (int j = 0; j < kNumJoints; ++j)
+      for (int c = 0; c < 3; ++c) gt[i][static_cast<std::size_t>(3 * j + c)] = frames_[i].gt[j][c];
+  const auto all = gather_frames(gt);
+  gt_all_.resize(all.size());
+  for (std::size_t i = 0; i < all.size(); ++i)
+    for (int j = 0; j < kNumJoints; ++j)
+      gt_all_[i][j] = Eigen::Vector3f(all[i][static_cast<std::size_t>(3 * j)],
+                                      all[i][static_cast<std::size_t>(3 * j + 1)],
+                                      all[i][static_cast<std::size_t>(3 * j + 2)]);
 }
 
 void Trainer::statics() {
@@ -314,17 +408,16 @@ void Trainer::statics() {
   for (auto& t : tmpl) t.setZero();
   std::array<Eigen::Vector2f, 5> dir{};
   for (auto& d : dir) d.setZero();
-  for (const TrainFrame& f : frames_) {
-    const Eigen::Matrix3f R = gt_palm_frame(f.gt).R;
-    tmpl[0] += R.transpose() * (f.gt[kWrist] - f.gt[kWrist]);
+  for (const Joints& gt : gt_all_) {
+    const Eigen::Matrix3f R = gt_palm_frame(gt).R;
+    tmpl[0] += R.transpose() * (gt[kWrist] - gt[kWrist]);
     for (int k = 0; k < 5; ++k) {
-      tmpl[k + 1] += R.transpose() * (f.gt[finger_joint(k, 0)] - f.gt[kWrist]);
-      const Eigen::Vector3f d =
-          R.transpose() * (f.gt[finger_joint(k, 1)] - f.gt[finger_joint(k, 0)]);
+      tmpl[k + 1] += R.transpose() * (gt[finger_joint(k, 0)] - gt[kWrist]);
+      const Eigen::Vector3f d = R.transpose() * (gt[finger_joint(k, 1)] - gt[finger_joint(k, 0)]);
       dir[k] += Eigen::Vector2f(d.x(), d.y()).normalized();
     }
   }
-  const float n = static_cast<float>(frames_.size());
+  const float n = static_cast<float>(gt_all_.size());
   for (auto& t : tmpl) t /= n;
   m_.palm_template = tmpl;
   for (int k = 0; k < 5; ++k)
@@ -336,37 +429,47 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
                             std::optional<float> leaf_bandwidth) {
   const std::string ckpt =
       cfg_.work_dir.empty() ? std::string() : cfg_.work_dir + "/" + name + ".ptfr";
-  if (!ckpt.empty() && std::filesystem::exists(ckpt)) {
+  const std::size_t samples = global_count(set.size());
+  // Whether to resume is rank 0's decision (every rank then reads the checkpoint, from a file
+  // system they share).
+  std::int64_t resume =
+      cfg_.resume && !ckpt.empty() && comm_.rank() == 0 && std::filesystem::exists(ckpt) ? 1 : 0;
+  comm_.allreduce_sum(&resume, 1);
+  if (resume) {
     Forest f = Forest::load(ckpt);
     say(name + ": resumed from " + ckpt + " (" + std::to_string(f.nodes.size()) + " nodes)");
-    info_["stages"][name] = {{"samples", set.size()}, {"resumed", true}};
+    info_["stages"][name] = {{"samples", samples}, {"nodes", f.nodes.size()}};
+    comm_.check();
     return f;
   }
-  if (set.size() == 0) throw Error(name + ": no training sample (no input point near a parent)");
+  if (samples == 0) throw Error(name + ": no training sample (no input point near a parent)");
   ForestTrainParams p = cfg_.forest;
   if (leaf_bandwidth) p.leaf_bandwidth = *leaf_bandwidth;
   p.seed = seed_mix(cfg_.seed, salt);
   p.num_threads = cfg_.threads;
   ForestTrainStats stats;
-  say(name + ": training " + std::to_string(p.num_trees) + " trees on " +
-      std::to_string(set.size()) + " samples");
+  say(name + ": training " + std::to_string(p.num_trees) + " trees on " + std::to_string(samples) +
+      " samples");
+  const auto a0 = comm_.stats();
   Forest f = train_forest(
       set, features.value_or(m_.feature), p,
-      [&](std::size_t d, std::size_t t) {
-        if (progress_) progress_(name, d, t);
-      },
-      &stats);
+      [&](std::size_t d, std::size_t t) { tick(name, d, t); }, &stats, &comm_);
+  const auto a1 = comm_.stats();
+  std::string traffic;
+  if (comm_.size() > 1)
+    traffic = ", " + std::to_string(a1.allreduce_calls - a0.allreduce_calls) + " allreduces of " +
+              std::to_string((a1.allreduce_bytes - a0.allreduce_bytes) >> 20) + " MiB, " +
+              std::to_string(a1.gather_calls - a0.gather_calls) + " gathers of " +
+              std::to_string((a1.gather_bytes - a0.gather_bytes) >> 20) + " MiB";
   say(name + ": " + std::to_string(stats.nodes) + " nodes, " + std::to_string(stats.leaves) +
       " leaves, depth " + std::to_string(stats.depth_reached) + ", " +
-      std::to_string(stats.seconds) + " s");
-  info_["stages"][name] = {{"samples", set.size()},
-                           {"nodes", stats.nodes},
-                           {"depth", stats.depth_reached},
-                           {"seconds", stats.seconds}};
-  if (!ckpt.empty()) {
-    std::filesystem::create_directories(cfg_.work_dir);
-    f.save(ckpt);
-  }
+      std::to_string(stats.seconds) + " s" + traffic);
+  // No timings in the model: its bytes are the same for every run, rank and thread count.
+  info_["stages"][name] = {
+      {"samples", samples}, {"nodes", stats.nodes}, {"depth", stats.depth_reached}};
+  if (!ckpt.empty() && comm_.rank() == 0) save_checkpoint(f, ckpt);
+  comm_.check();
+  maybe_fault(name);
   return f;
 }
 
@@ -407,17 +510,19 @@ PoseModel Trainer::run() {
     for (const TrainFrame& f : frames_) set.add_context(f.context());
     std::vector<Pending> pend(F);
     parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
-      std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, salt), i));
+      std::mt19937_64 rng(seed_mix(seed_mix(cfg_.seed, salt), gid_[i]));
       frames_[i].points(pts_buf[t]);
       per_frame(i, pts_buf[t], rng, pend[i]);
     });
     for (std::size_t i = 0; i < F; ++i) {
       for (auto& s : pend[i].s) s.context = static_cast<std::uint32_t>(i);
+      // Global ids: the source frame and the sample's place in it.
+      for (std::size_t j = 0; j < pend[i].s.size(); ++j) set.ids.push_back((gid_[i] << 20) | j);
       set.samples.insert(set.samples.end(), pend[i].s.begin(), pend[i].s.end());
       set.targets.insert(set.targets.end(), pend[i].targets.begin(), pend[i].targets.end());
     }
-    say(name + ": " + std::to_string(set.size()) + " samples from " + std::to_string(F) +
-        " frames");
+    say(name + ": " + std::to_string(global_count(set.size())) + " samples from " +
+        std::to_string(frames_all_) + " frames");
     return set;
   };
   // A sample in units of the hand's scale `sc` (1: millimetres): the point as the runtime's
@@ -459,7 +564,7 @@ PoseModel Trainer::run() {
       gscale[i] = fit.valid ? std::clamp(fit.s, kHandScaleMin, kHandScaleMax) : 1.f;
     }
     // The forest learns from four frames in five; the fifth calibrates it (below).
-    auto calibration_frame = [](std::size_t i) { return i % 5 == 4; };
+    auto calibration_frame = [&](std::size_t i) { return gid_[i] % 5 == 4; };
     ForestTrainSet set = build(
         "scale", 1, 400,
         [&](std::size_t i, const std::vector<HandPoint>& pts, std::mt19937_64& rng, Pending& p) {
@@ -488,14 +593,27 @@ PoseModel Trainer::run() {
     // ground truth on the calibration frames (least squares, slope clamped to [1, 3]) is folded
     // into the leaves' votes, which hand_scale averages and takes the median of (both commute
     // with an increasing linear map).
+    // The calibration frames' (estimate, truth) pairs of every rank, in frame order.
+    auto calibration_pairs = [&] {
+      std::vector<std::array<float, 2>> mine;
+      std::vector<std::uint64_t> ids;
+      for (std::size_t i = 0; i < F; ++i)
+        if (calibration_frame(i)) {
+          mine.push_back({hscale[i], gscale[i]});
+          ids.push_back(gid_[i]);
+        }
+      std::swap(ids, gid_);
+      std::vector<std::array<float, 2>> all = gather_frames(mine);
+      std::swap(ids, gid_);
+      return all;
+    };
     double n = 0, sx = 0, sy = 0, sxx = 0, sxy = 0;
-    for (std::size_t i = 0; i < F; ++i) {
-      if (!calibration_frame(i)) continue;
+    for (const auto& [h, g] : calibration_pairs()) {
       n += 1;
-      sx += hscale[i];
-      sy += gscale[i];
-      sxx += static_cast<double>(hscale[i]) * hscale[i];
-      sxy += static_cast<double>(hscale[i]) * gscale[i];
+      sx += h;
+      sy += g;
+      sxx += static_cast<double>(h) * h;
+      sxy += static_cast<double>(h) * g;
     }
     const double var = n > 1 ? sxx / n - (sx / n) * (sx / n) : 0.0;
     const double slope =
@@ -508,10 +626,9 @@ PoseModel Trainer::run() {
         std::to_string(slope) + ", intercept " + std::to_string(icpt));
     estimate();
     double err = 0, spread = 0, n_cal = 0;
-    for (std::size_t i = 0; i < F; ++i) {
-      if (!calibration_frame(i)) continue;
-      err += std::abs(hscale[i] - gscale[i]);
-      spread += std::abs(gscale[i] - 1.f);
+    for (const auto& [h, g] : calibration_pairs()) {
+      err += std::abs(h - g);
+      spread += std::abs(g - 1.f);
       n_cal += 1;
     }
     err /= std::max(1.0, n_cal);
@@ -546,10 +663,11 @@ PoseModel Trainer::run() {
                       static_cast<int>(pts_buf[t].size()), v.wrist_s, scratch[t], &e);
       wrist[i] = est && e.valid ? e.pos : frames_[i].gt[kWrist];
     });
-    double err = 0;
-    for (std::size_t i = 0; i < F; ++i) err += (wrist[i] - frames_[i].gt[kWrist]).norm();
-    info_["train_error_mm"]["wrist"] = err / static_cast<double>(F);
-    say("wrist: mean error on the training frames " + std::to_string(err / F) + " mm");
+    std::vector<double> e(F);
+    for (std::size_t i = 0; i < F; ++i) e[i] = (wrist[i] - frames_[i].gt[kWrist]).norm();
+    const double err = frame_sum(e) / static_cast<double>(frames_all_);
+    info_["train_error_mm"]["wrist"] = err;
+    say("wrist: mean error on the training frames " + std::to_string(err) + " mm");
   }
 
   // --- mcp ---
@@ -575,13 +693,13 @@ PoseModel Trainer::run() {
   std::vector<std::array<JointEstimate, 5>> mcp_est(F);
   // Mean MCP error of the palms on the training frames (after the fit, as the fingers see it).
   auto palm_error = [&](const char* key, const std::string& what) {
-    double err = 0;
+    std::vector<double> e(F, 0.0);
     for (std::size_t i = 0; i < F; ++i)
       for (int k = 0; k < 5; ++k)
-        err += (palm[i].mcp[k] - frames_[i].gt[finger_joint(k, 0)]).norm();
-    info_["train_error_mm"][key] = err / (5.0 * static_cast<double>(F));
-    say(what + ": mean MCP error on the training frames " + std::to_string(err / (5.0 * F)) +
-        " mm");
+        e[i] += (palm[i].mcp[k] - frames_[i].gt[finger_joint(k, 0)]).norm();
+    const double err = frame_sum(e) / (5.0 * static_cast<double>(frames_all_));
+    info_["train_error_mm"][key] = err;
+    say(what + ": mean MCP error on the training frames " + std::to_string(err) + " mm");
   };
   {
     const PoseModelView v = view();
@@ -665,13 +783,11 @@ PoseModel Trainer::run() {
                    pscale[i]);
           });
       m_.finger[k] = train_stage(name, set, 100 + k);
-      for (int l = 0; l < 3; ++l) {
-        Eigen::Vector3f mean = Eigen::Vector3f::Zero();
-        for (std::size_t i = 0; i < F; ++i)
-          mean += stage_frame(i, k, 1).transpose() *
-                  (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]) / pscale[i];
-        m_.fallback[k][l] = mean / static_cast<float>(F);
-      }
+      for (int l = 0; l < 3; ++l)
+        m_.fallback[k][l] = frame_mean([&](std::size_t i) -> Eigen::Vector3f {
+          return stage_frame(i, k, 1).transpose() *
+                 (frames_[i].gt[finger_joint(k, l + 1)] - cur[i][k][0]) / pscale[i];
+        });
       // Its estimates on the training frames, which only the fingertip refinement uses.
       if (!cfg_.refine_tips) continue;
       const PoseModelView v = view();
@@ -705,17 +821,15 @@ PoseModel Trainer::run() {
             for (int j : idx) push(p, pts[j], R, {frames_[i].gt[jt]}, pscale[i]);
           });
       Forest f = train_stage(name, set, 10 * k + level + 10);
-      Eigen::Vector3f mean = Eigen::Vector3f::Zero();
-      for (std::size_t i = 0; i < F; ++i)
-        mean += stage_frame(i, k, level).transpose() * (frames_[i].gt[jt] - cur[i][k][level - 1]) /
-                pscale[i];
-      m_.fallback[k][level - 1] = mean / static_cast<float>(F);
+      m_.fallback[k][level - 1] = frame_mean([&](std::size_t i) -> Eigen::Vector3f {
+        return stage_frame(i, k, level).transpose() * (frames_[i].gt[jt] - cur[i][k][level - 1]) /
+               pscale[i];
+      });
       (level == 1 ? m_.pip : level == 2 ? m_.dip : m_.tip)[k] = std::move(f);
       // This stage's own estimates on the training frames become the next stage's parents.
       const ForestView fv = (level == 1 ? m_.pip : level == 2 ? m_.dip : m_.tip)[k].view();
       const PoseModelView v = view();
-      double err = 0;
-      std::mutex mu;
+      std::vector<double> errs(F);
       parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
         frames_[i].points(pts_buf[t]);
         const Eigen::Matrix3f R = stage_frame(i, k, level);
@@ -729,11 +843,11 @@ PoseModel Trainer::run() {
                                                     pscale[i] * (R * m_.fallback[k][level - 1]));
         if (level == 1) pos = constrain_pip(v, k, palm[i], cur[i][k][0], pos);
         cur[i][k][level] = est ? pos : frames_[i].gt[jt];
-        std::lock_guard<std::mutex> l(mu);
-        err += (pos - frames_[i].gt[jt]).norm();
+        errs[i] = (pos - frames_[i].gt[jt]).norm();
       });
-      info_["train_error_mm"][name] = err / static_cast<double>(F);
-      say(name + ": mean error on the training frames " + std::to_string(err / F) + " mm");
+      const double err = frame_sum(errs) / static_cast<double>(frames_all_);
+      info_["train_error_mm"][name] = err;
+      say(name + ": mean error on the training frames " + std::to_string(err) + " mm");
     }
   }
 
@@ -756,8 +870,7 @@ PoseModel Trainer::run() {
           });
       m_.tip_refine[k] = train_stage(name, set, 300 + k);
       const ForestView fv = m_.tip_refine[k].view();
-      double before = 0, after = 0;
-      std::mutex mu;
+      std::vector<double> eb(F), ea(F);
       parallel_for(F, cfg_.threads, [&](std::size_t i, int t) {
         frames_[i].points(pts_buf[t]);
         const RefineInput in = tip_input(i, k);
@@ -766,16 +879,18 @@ PoseModel Trainer::run() {
                                static_cast<int>(pts_buf[t].size()), in.centre, in.R, m_.refine_s,
                                scratch[t], &e);
         const Eigen::Vector3f pos = e.valid ? e.pos : in.centre;
-        std::lock_guard<std::mutex> l(mu);
-        before += (in.centre - frames_[i].gt[jt]).norm();
-        after += (pos - frames_[i].gt[jt]).norm();
+        eb[i] = (in.centre - frames_[i].gt[jt]).norm();
+        ea[i] = (pos - frames_[i].gt[jt]).norm();
       });
-      info_["train_error_mm"][name] = after / static_cast<double>(F);
-      say(name + ": mean TIP error on the training frames " + std::to_string(before / F) + " -> " +
-          std::to_string(after / F) + " mm");
+      const double before = frame_sum(eb) / static_cast<double>(frames_all_);
+      const double after = frame_sum(ea) / static_cast<double>(frames_all_);
+      info_["train_error_mm"][name] = after;
+      say(name + ": mean TIP error on the training frames " + std::to_string(before) + " -> " +
+          std::to_string(after) + " mm");
     }
   }
-  info_["seconds"] = std::chrono::duration<double>(Clock::now() - t_start).count();
+  say("trained in " +
+      std::to_string(std::chrono::duration<double>(Clock::now() - t_start).count()) + " s");
   info_["feature"] = split_features_name(m_.feature);
   info_["trees"] = cfg_.forest.num_trees;
   info_["bagging"] = cfg_.forest.bootstrap;

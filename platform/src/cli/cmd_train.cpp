@@ -3,6 +3,8 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -18,6 +20,7 @@ struct TrainArgs {
   std::string intrinsics;
   std::string out, feature = "normal", finger = "progressive", normals = "pca";
   std::string normal_model, work_dir;
+  bool resume = false;
   FamilyOptions fam;
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
@@ -32,6 +35,50 @@ struct TrainArgs {
   bool quiet = false, bagging = false, no_refine = false, tip_refine = false, scale_norm = false,
        hand_class = false;
 };
+
+// --work-dir's record of the arguments that made its checkpoints: a resumed run must use the
+// same ones (apart from --threads, --quiet, --out, --resume and the number of ranks).
+void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm) {
+  nlohmann::json j;
+  j["datasets"] = a.datasets;
+  j["synth"] = a.synth;
+  j["frames"] = frames;
+  j["seed"] = a.seed;
+  j["intrinsics"] = a.intrinsics;
+  j["feature"] = a.feature;
+  j["finger"] = a.finger;
+  j["normals"] = a.normals;
+  j["normal_model"] = a.normal_model;
+  j["trees"] = a.trees;
+  j["depth"] = a.depth;
+  j["candidates"] = a.candidates;
+  j["min_leaf"] = a.min_leaf;
+  j["bagging"] = a.bagging;
+  j["samples"] = {a.wrist_samples, a.mcp_samples, a.finger_samples};
+  j["stages"] = {a.no_refine, a.tip_refine, a.scale_norm, a.hand_class, a.gestures};
+  j["gesture"] = {a.gesture_trees, a.gesture_depth, a.gesture_min_leaf, a.gesture_samples};
+  j["synthetic"] = {a.dist_min, a.dist_max, a.sigma.first, a.sigma.second, a.limit};
+  const FamilyOptions& f = a.fam;
+  j["family"] = {f.family,           f.surface,       f.ellipsoid_fraction,
+                 f.hand_length,      f.forearm,       f.proportions,
+                 f.sensor_family,    f.camera_family, f.clutter,
+                 f.clutter_fraction, f.poses};
+  const std::string path = a.work_dir + "/arguments.json";
+  const std::string text = j.dump(1) + "\n";
+  if (a.resume && std::filesystem::exists(path)) {
+    std::ifstream in(path);
+    const std::string had((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (had != text)
+      throw train::Error(path + ": the checkpoints were made with other training arguments (" +
+                         "compare it with this run's; remove the work dir to start afresh)");
+  } else if (comm.rank() == 0) {
+    std::filesystem::create_directories(a.work_dir);
+    std::ofstream out(path);
+    out << text;
+    if (!out) throw train::Error(path + ": cannot write");
+  }
+  comm.check();
+}
 
 // The gesture forest's settings: the pose forests' feature sampling with its own size.
 train::GestureTrainConfig gesture_config(const TrainArgs& a, const train::ForestTrainParams& base,
@@ -66,8 +113,10 @@ void add_gesture_options(CLI::App& sub, TrainArgs* a) {
       ->capture_default_str();
 }
 
-int run_train(const TrainArgs& a) {
+int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
+  const bool rank0 = comm.rank() == 0;
   train::PoseTrainConfig cfg;
+  cfg.comm = &comm;
   cfg.feature = parse_feature(a.feature);
   if (a.finger == "progressive")
     cfg.finger_mode = FingerMode::kProgressive;
@@ -103,6 +152,8 @@ int run_train(const TrainArgs& a) {
   cfg.scale_norm = a.scale_norm;
   cfg.hand_class = a.hand_class;
   cfg.work_dir = a.work_dir;
+  cfg.resume = a.resume;
+  if (a.resume && a.work_dir.empty()) throw train::Error("--resume needs --work-dir");
   train::SynthConfig sc;
   if (a.dist_min > 0.f) sc.dist_min = a.dist_min;
   if (a.dist_max > 0.f) sc.dist_max = a.dist_max;
@@ -117,8 +168,18 @@ int run_train(const TrainArgs& a) {
   std::optional<std::array<float, 4>> camera;
   if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
   FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
-  if (!a.quiet) std::fprintf(stderr, "train: %s\n", fs.describe(a.datasets).c_str());
+  comm.check();  // every rank opened its frames
+  if (fs.count < static_cast<std::size_t>(comm.size()))
+    throw train::Error(std::to_string(comm.size()) + " ranks but only " + std::to_string(fs.count) +
+                       " training frames: run fewer ranks");
+  if (!a.quiet && rank0) {
+    std::fprintf(stderr, "train: %s\n", fs.describe(a.datasets).c_str());
+    if (comm.size() > 1)
+      std::fprintf(stderr, "train: %d ranks, %d threads each, frame i on rank i mod %d\n",
+                   comm.size(), a.threads, comm.size());
+  }
   train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
+  if (!a.work_dir.empty()) write_work_config(a, fs.count, comm);
 
   std::mutex mu;
   std::map<std::string, std::unique_ptr<platform::Progress>> bars;
@@ -142,14 +203,32 @@ int run_train(const TrainArgs& a) {
   };
   train::PoseModel m = train::train_pose_model(cfg, src, log, progress);
   if (a.gestures || cfg.finger_mode == FingerMode::kClassify) {
-    const train::GestureTrainConfig gc = gesture_config(a, cfg.forest, cfg.threads, a.seed);
+    train::GestureTrainConfig gc = gesture_config(a, cfg.forest, cfg.threads, a.seed);
+    gc.comm = &comm;
     train::train_gestures(m, gc, src, log, progress);
   }
-  m.save(a.out);
-  std::printf("wrote %s: %zu nodes, %zu bytes\n", a.out.c_str(), m.total_nodes(),
-              static_cast<std::size_t>(std::filesystem::file_size(a.out)));
-  std::printf("%s\n", m.info.c_str());
+  if (rank0) {
+    m.save(a.out);
+    std::printf("wrote %s: %zu nodes, %zu bytes\n", a.out.c_str(), m.total_nodes(),
+                static_cast<std::size_t>(std::filesystem::file_size(a.out)));
+    std::printf("%s\n", m.info.c_str());
+    std::fflush(stdout);
+  }
+  comm.check();  // rank 0 wrote the model
   return 0;
+}
+
+int run_train(const TrainArgs& a) {
+  train::Comm& comm = train::world();
+  if (comm.size() == 1) return run_train_ranks(a, comm);
+  try {
+    return run_train_ranks(a, comm);
+  } catch (const train::RankFailed& e) {
+    throw;  // every rank has it
+  } catch (const std::exception& e) {
+    if (comm.failed()) throw;
+    comm.fail(e.what());  // tells the others; throws RankFailed
+  }
 }
 
 Registrar reg_train(
@@ -211,7 +290,11 @@ Registrar reg_train(
       sub.add_option("--seed", a->seed, "Random seed (also the synthetic set's seed)");
       sub.add_option("--limit", a->limit,
                      "Use at most this many frames of the datasets (synthetic frames not counted)");
-      sub.add_option("--work-dir", a->work_dir, "Per-stage checkpoints: a rerun resumes from them");
+      sub.add_option("--work-dir", a->work_dir,
+                     "Per-stage checkpoints (written by rank 0; a file system every rank shares)");
+      sub.add_flag("--resume", a->resume,
+                   "Load the stages checkpointed in --work-dir and train the rest (any number of "
+                   "ranks; the same other arguments)");
       sub.add_flag("--quiet", a->quiet, "No log or progress bars");
       return [a] { return run_train(*a); };
     });

@@ -1,6 +1,7 @@
 // The palmtree CLI: git-style subcommands, --help on each, errors on stderr, non-zero exit.
 #include <palmtree/platform/libcamera_source.h>
 #include <palmtree/platform/synth_source.h>
+#include <palmtree/train/comm.h>
 
 #include <algorithm>
 #include <cstdio>
@@ -25,6 +26,13 @@ std::string models_dir() {
 
 int main(int argc, char** argv) {
   using namespace palmtree::cli;
+  // Under mpirun or srun (and built with PALMTREE_MPI), the ranks of MPI_COMM_WORLD: `train`
+  // trains data-parallel on them; other commands run on each rank alone.
+  palmtree::train::init_world(&argc, &argv);
+  struct Finalize {
+    ~Finalize() { palmtree::train::finalize_world(); }
+  } finalize;
+  const bool rank0 = palmtree::train::world().rank() == 0;
   // The sources implemented outside source.cpp, for every command that opens one (run, record).
   palmtree::platform::register_synth_source();
 #ifdef PALMTREE_HAVE_LIBCAMERA
@@ -42,12 +50,18 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
+    if (!rank0) return e.get_exit_code();  // every rank parsed the same arguments: one message
     return app.exit(e);
   }
   for (auto& [sub, run] : subs) {
     if (sub->parsed()) {
       try {
         return run();
+      } catch (const palmtree::train::RankFailed& e) {
+        // Every rank has the failing rank's message: rank 0 prints it.
+        if (rank0)
+          std::fprintf(stderr, "palmtree %s: error: %s\n", sub->get_name().c_str(), e.what());
+        return 1;
       } catch (const std::exception& e) {
         std::fprintf(stderr, "palmtree %s: error: %s\n", sub->get_name().c_str(), e.what());
         return 1;

@@ -10,13 +10,19 @@
 // offsets (Gaussian kernel) and a weight: the fraction of the leaf's offsets within one
 // bandwidth of that mode.
 //
-// Determinism: every node draws its features, thresholds and subsamples from its own RNG
-// seeded from (seed, tree, path from the root), and trees are assembled in pre-order at the
-// end, so the result (and serialize()'s bytes) is identical for any thread count.
+// Data parallel and deterministic (docs/training.md): trees grow a level at a time. Every node
+// draws its candidate features from its own seed (seed, tree, path from the root). Every
+// choice about samples (bagging copies, the split-search subsample, the threshold pivots, the
+// leaf subsample) is made on hashes of the samples' global ids, never on their positions.
+// Split statistics are integers (offsets in 1/64 mm steps) summed over the ranks of a Comm,
+// and each leaf's samples are gathered, in key order, to one rank for its mean shift. So the
+// forest, and serialize()'s bytes, are identical for any number of ranks and threads, given
+// the same samples and ids.
 #pragma once
 
 #include <palmtree/features.h>
 #include <palmtree/forest.h>
+#include <palmtree/train/comm.h>
 #include <palmtree/train/frame.h>
 
 #include <Eigen/Core>
@@ -41,6 +47,9 @@ struct ForestTrainSet {
   std::vector<ForestSample> samples;
   int num_joints = 1;
   std::vector<float> targets;  // samples.size() * num_joints * 3, o~ (mm), joint-major per sample
+  // Each sample's global id, unique over every rank's set (empty: the sample's index, for one
+  // rank only). The trainer's random choices about a sample hash its id.
+  std::vector<std::uint64_t> ids;
 
   std::uint32_t add_context(const FeatureContext& c) {
     contexts.push_back(c);
@@ -91,6 +100,8 @@ struct ForestTrainStats {
   double feature_evaluations = 0.0;  // split search + partitioning
   double seconds = 0.0;              // wall clock
   int threads = 1;
+  int ranks = 1;
+  std::uint64_t allreduce_calls = 0, allreduce_bytes = 0;  // this rank's, over its Comm's life
 };
 
 // Called with (samples settled in leaves so far, total over all trees); from worker threads,
@@ -137,9 +148,11 @@ bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 // SplitFeatures::kDirection every split is a normal direction (features.h); with
 // kDirectionDepth each candidate is a depth difference with probability
 // params.mixed_depth_fraction, else a normal direction.
+// With a Comm of several ranks, every rank calls it with its own shard of the samples (ids
+// set) and the same params, and gets the same forest.
 Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
                     const ForestTrainParams& params, const ForestProgress& progress = {},
-                    ForestTrainStats* stats = nullptr);
+                    ForestTrainStats* stats = nullptr, Comm* comm = nullptr);
 inline Forest train_forest(const ForestTrainSet& set, FeatureKind kind,
                            const ForestTrainParams& params, const ForestProgress& progress = {},
                            ForestTrainStats* stats = nullptr) {

@@ -106,7 +106,12 @@ struct PoseTrainConfig {
   int class_samples = 32;
   int threads = 2;
   std::uint64_t seed = 1;
-  std::string work_dir;  // per-stage checkpoints (resume); empty: none
+  std::string work_dir;  // per-stage checkpoints; empty: none
+  bool resume = false;   // stages with a checkpoint in work_dir are loaded, not trained
+  // Data-parallel training (docs/training.md): every rank of the group calls
+  // train_pose_model with the same config and frame source, trains on its shard (frame i on
+  // rank i mod size) and returns the same model. Null: one rank.
+  Comm* comm = nullptr;
   // Parent joints as the runtime sees them: each stage is trained on the previous stages' own
   // estimates on the training frames (true), or on ground truth (false; only for tests).
   bool use_estimated_parents = true;
@@ -133,6 +138,7 @@ struct GestureTrainConfig {
   int samples = 64;  // hand points sampled per frame (within gesture_s.radius_mm of the palm)
   int threads = 2;
   std::uint64_t seed = 1;
+  Comm* comm = nullptr;  // data parallel as PoseTrainConfig::comm; null: one rank
 };
 struct GestureTrainStats {
   std::size_t frames = 0;    // frames seen
