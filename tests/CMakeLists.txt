@@ -69,3 +69,8 @@ if(TARGET test_datasets AND TARGET PkgConfig::MATIO)
   target_compile_definitions(test_datasets PRIVATE PALMTREE_TEST_HAVE_MATIO=1)
   target_link_libraries(test_datasets PRIVATE PkgConfig::MATIO)
 endif()
+
+# The data-parallel trainer's mpirun tests, in builds with Open MPI (PALMTREE_MPI).
+if(TARGET test_training AND PALMTREE_MPI)
+  target_compile_definitions(test_training PRIVATE PALMTREE_TEST_HAVE_MPI=1)
+endif()

@@ -80,8 +80,12 @@ struct Search {
 // partition of the samples, in any order, are exactly the same.
 constexpr float kStatScale = 64.0f;
 constexpr float kMaxTargetMm = 4096.0f;
-// A batch of split nodes reduces at most this many statistics at once (16 MiB).
-constexpr std::size_t kBatchStats = std::size_t{2} << 20;
+// A batch of split nodes reduces at most this many statistics at once (512 KiB; a node with
+// more is a batch of its own): more would
+// cost memory on every rank (the batch and MPI's own buffers of its size) for no speed.
+constexpr std::size_t kBatchStats = std::size_t{1} << 16;
+// Leaves are made in batches whose samples (over every rank) take at most this many bytes.
+constexpr std::size_t kBatchLeafBytes = std::size_t{1} << 20;
 
 double unit(std::uint64_t k) { return static_cast<double>(k >> 11) * 0x1p-53; }
 
@@ -261,7 +265,23 @@ class Trainer {
     for (std::size_t i : splits)
       if (!is_split[i]) leaves.push_back(i);
     std::sort(leaves.begin(), leaves.end());
-    make_leaves(open, leaves);
+    // In batches of at most kBatchLeafBytes of gathered samples (every rank knows the sizes).
+    {
+      const std::size_t L = static_cast<std::size_t>(std::max(1, P_.max_leaf_samples));
+      const std::size_t rec = 8 + 4 * static_cast<std::size_t>(D_);
+      std::size_t b0 = 0;
+      while (b0 < leaves.size()) {
+        std::size_t b1 = b0, bytes = 0;
+        while (b1 < leaves.size() && (b1 == b0 || bytes < kBatchLeafBytes)) {
+          bytes += std::min(static_cast<std::size_t>(open[leaves[b1]].n), L) * rec;
+          ++b1;
+        }
+        make_leaves(open,
+                    std::vector<std::size_t>(leaves.begin() + static_cast<std::ptrdiff_t>(b0),
+                                             leaves.begin() + static_cast<std::ptrdiff_t>(b1)));
+        b0 = b1;
+      }
+    }
     // --- partition this rank's items and open the children --------------------------------
     std::vector<std::uint32_t> lo(open.size(), 0);
     detail::parallel_for(splits.size(), threads_, [&](std::size_t j, int) {
@@ -858,7 +878,7 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
   if (set.samples.empty() && group.size() == 1) throw Error("train_forest: no samples");
   if (!set.ids.empty() && set.ids.size() != set.samples.size())
     throw Error("train_forest: ids must hold one id per sample");
-  if (set.ids.empty() && group.size() > 1)
+  if (set.ids.empty() && !set.samples.empty() && group.size() > 1)
     throw Error("train_forest: samples sharded over ranks need their global ids");
   if (set.num_joints < 1 || set.num_joints > 64)
     throw Error("train_forest: num_joints out of [1, 64]");

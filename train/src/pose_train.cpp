@@ -2,6 +2,7 @@
 // runtime will see: the previous stages' own estimates on the training frames, computed with
 // the runtime's stage functions (pipeline.h) on the runtime's own preprocessing.
 #include <palmtree/train/pose_model.h>
+#include <sys/resource.h>
 
 #include <Eigen/Geometry>
 #include <algorithm>
@@ -98,6 +99,7 @@ void sample_points(const std::vector<HandPoint>& pts, PointFilter filter,
 }
 
 void save_checkpoint(const Forest& f, const std::string& path);
+int forest_depth(const Forest& f);
 void maybe_fault(const std::string& stage, int rank);
 
 class Trainer {
@@ -173,6 +175,24 @@ class Trainer {
 };
 
 PoseModelView Trainer::view() const { return m_.view(); }
+
+// The deepest leaf's depth (root 0) over the forest's trees.
+int forest_depth(const Forest& f) {
+  int deepest = 0;
+  for (std::uint32_t t = 0; t < f.num_trees(); ++t) {
+    std::vector<std::pair<std::uint32_t, int>> st{{f.tree_begin[t], 0}};
+    while (!st.empty()) {
+      const auto [i, d] = st.back();
+      st.pop_back();
+      deepest = std::max(deepest, d);
+      const ForestNode& n = f.nodes[i];
+      if (n.is_leaf()) continue;
+      st.emplace_back(i + 1, d + 1);
+      st.emplace_back(n.right, d + 1);
+    }
+  }
+  return deepest;
+}
 
 // A checkpoint appears whole or not at all: written beside, then renamed.
 void save_checkpoint(const Forest& f, const std::string& path) {
@@ -383,6 +403,13 @@ void Trainer::prepare() {
   frames_all_ = global_count(frames_.size());
   const std::size_t dropped = src_.count - frames_all_;
   const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  std::size_t crop_bytes = 0;
+  for (const TrainFrame& f : frames_)
+    crop_bytes += f.depth.size() * 4 + f.normals.size() * 4 + f.mask.size();
+  say("peak memory after preparing the frames " + std::to_string(ru.ru_maxrss / 1024) +
+      " MiB (this rank's crops " + std::to_string(crop_bytes >> 20) + " MiB)");
   say("prepared " + std::to_string(frames_all_) + " frames (" + std::to_string(dropped) +
       " without a segmented hand skipped) in " + std::to_string(secs) + " s" +
       (comm_.size() > 1 ? " on " + std::to_string(comm_.size()) + " ranks" : std::string()));
@@ -438,7 +465,8 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
   if (resume) {
     Forest f = Forest::load(ckpt);
     say(name + ": resumed from " + ckpt + " (" + std::to_string(f.nodes.size()) + " nodes)");
-    info_["stages"][name] = {{"samples", samples}, {"nodes", f.nodes.size()}};
+    info_["stages"][name] = {
+        {"samples", samples}, {"nodes", f.nodes.size()}, {"depth", forest_depth(f)}};
     comm_.check();
     return f;
   }
@@ -461,9 +489,12 @@ Forest Trainer::train_stage(const std::string& name, ForestTrainSet& set, std::u
               std::to_string((a1.allreduce_bytes - a0.allreduce_bytes) >> 20) + " MiB, " +
               std::to_string(a1.gather_calls - a0.gather_calls) + " gathers of " +
               std::to_string((a1.gather_bytes - a0.gather_bytes) >> 20) + " MiB";
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
   say(name + ": " + std::to_string(stats.nodes) + " nodes, " + std::to_string(stats.leaves) +
       " leaves, depth " + std::to_string(stats.depth_reached) + ", " +
-      std::to_string(stats.seconds) + " s" + traffic);
+      std::to_string(stats.seconds) + " s" + traffic + "; peak memory " +
+      std::to_string(ru.ru_maxrss / 1024) + " MiB");
   // No timings in the model: its bytes are the same for every run, rank and thread count.
   info_["stages"][name] = {
       {"samples", samples}, {"nodes", stats.nodes}, {"depth", stats.depth_reached}};

@@ -1,7 +1,10 @@
 // palmtree train: trains every stage of the pose model (and uses a normal tree when asked).
 #include <palmtree/platform/progress.h>
 
+#include <sys/resource.h>
+
 #include <chrono>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -206,6 +209,26 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
     train::GestureTrainConfig gc = gesture_config(a, cfg.forest, cfg.threads, a.seed);
     gc.comm = &comm;
     train::train_gestures(m, gc, src, log, progress);
+  }
+  // Every rank's peak memory (its maximum resident set), printed by rank 0.
+  {
+    rusage ru{};
+    getrusage(RUSAGE_SELF, &ru);
+    const std::int64_t kb = ru.ru_maxrss;
+    std::vector<std::uint8_t> mine(8);
+    std::memcpy(mine.data(), &kb, 8);
+    std::vector<std::size_t> off;
+    const std::vector<std::uint8_t> all = comm.allgather(mine, off);
+    if (rank0 && !a.quiet) {
+      std::string line = "train: peak memory per rank (MiB):";
+      for (int r = 0; r < comm.size(); ++r) {
+        std::int64_t v;
+        std::memcpy(&v, all.data() + 8 * r, 8);
+        line += " " + std::to_string(v / 1024);
+      }
+      std::fprintf(stderr, "%s; %.1f s\n", line.c_str(),
+                   std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
   }
   if (rank0) {
     m.save(a.out);
