@@ -2,6 +2,7 @@
 // world communicator without MPI (mpi_comm.cpp provides it with MPI).
 #include <palmtree/train/comm.h>
 
+#include <chrono>
 #include <cstdlib>
 #include <cstring>
 #include <limits>
@@ -35,7 +36,18 @@ void Comm::fail(const std::string& message) {
   throw RankFailed(rank(), message);
 }
 
+namespace {
+struct Timed {
+  double& total;
+  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+  ~Timed() {
+    total += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+};
+}  // namespace
+
 void Comm::allreduce_sum(std::int64_t* data, std::size_t n) {
+  Timed t{stats_.seconds};
   sync(nullptr);
   ++stats_.allreduce_calls;
   stats_.allreduce_bytes += 8 * n;
@@ -44,6 +56,7 @@ void Comm::allreduce_sum(std::int64_t* data, std::size_t n) {
 
 std::vector<std::uint8_t> Comm::allgather(const std::vector<std::uint8_t>& mine,
                                           std::vector<std::size_t>& offsets) {
+  Timed t{stats_.seconds};
   sync(nullptr);
   ++stats_.gather_calls;
   stats_.gather_bytes += mine.size();
@@ -54,6 +67,7 @@ std::vector<std::vector<std::uint8_t>> Comm::alltoall(
     const std::vector<std::vector<std::uint8_t>>& send) {
   if (send.size() != static_cast<std::size_t>(size()))
     throw Error("alltoall: one buffer per rank expected");
+  Timed t{stats_.seconds};
   sync(nullptr);
   ++stats_.gather_calls;
   for (const auto& s : send) stats_.gather_bytes += s.size();

@@ -73,7 +73,11 @@ struct Search {
   std::vector<float> thr;        // C * T thresholds (sorted, distinct; tail unused)
   std::vector<std::uint8_t> nt;  // per candidate: thresholds in use
   double p = 1.0;                // subsample probability
-  std::size_t stats_at = 0;      // offset into the batch's statistics
+  std::size_t stats_at = 0;      // offset into the batch's statistics (reduced nodes)
+  // Gathered, not reduced: each rank sends its subsample's bins and offsets to the owner rank,
+  // which sums them into the same integers and shares its decision (cheaper for small nodes).
+  bool gather = false;
+  int owner = 0;
 };
 
 // Split statistics are integers: offsets in steps of 1/64 mm, so that their sums over any
@@ -86,6 +90,8 @@ constexpr float kMaxTargetMm = 4096.0f;
 constexpr std::size_t kBatchStats = std::size_t{1} << 16;
 // Leaves are made in batches whose samples (over every rank) take at most this many bytes.
 constexpr std::size_t kBatchLeafBytes = std::size_t{1} << 20;
+// Gathered split searches are batched up to about this many bytes sent per rank (512 KiB).
+constexpr std::size_t kBatchGatherBytes = std::size_t{1} << 19;
 
 double unit(std::uint64_t k) { return static_cast<double>(k >> 11) * 0x1p-53; }
 
@@ -252,13 +258,31 @@ class Trainer {
     std::vector<char> is_split(open.size(), 0);
     std::vector<ForestNode> best(open.size());
     const std::size_t per = stats_per_node();
-    const std::size_t batch_nodes = std::max<std::size_t>(1, kBatchStats / per);
-    for (std::size_t b0 = 0; b0 < splits.size(); b0 += batch_nodes) {
-      const std::size_t b1 = std::min(splits.size(), b0 + batch_nodes);
-      std::vector<Search> sr(b1 - b0);
-      for (std::size_t j = 0; j < sr.size(); ++j) {
-        sr[j].open = splits[b0 + j];
-        sr[j].stats_at = j * per;
+    const int R = comm_.size();
+    const std::size_t rec = static_cast<std::size_t>(C_) + 4 * static_cast<std::size_t>(D_);
+    std::size_t b0 = 0;
+    while (b0 < splits.size()) {
+      std::vector<Search> sr;
+      std::size_t reduced = 0, gathered = 0;  // bytes per rank
+      while (b0 < splits.size() &&
+             (sr.empty() || (reduced < 8 * kBatchStats && gathered < kBatchGatherBytes))) {
+        Search s;
+        s.open = splits[b0++];
+        const double m = std::min<double>(
+            static_cast<double>(open[s.open].n),
+            static_cast<double>(std::max(2 * P_.min_samples_leaf, P_.max_split_samples)));
+        // Per rank: a gathered node sends about m / R records; a reduced one moves its
+        // statistics about twice (an allreduce).
+        const double g = m * static_cast<double>(rec) / R;
+        s.gather = R > 1 && g < 2.0 * 8.0 * static_cast<double>(per);
+        if (s.gather) {
+          s.owner = static_cast<int>(gather_count_++ % static_cast<std::uint64_t>(R));
+          gathered += static_cast<std::size_t>(g);
+        } else {
+          s.stats_at = reduced / 8;
+          reduced += 8 * per;
+        }
+        sr.push_back(std::move(s));
       }
       search(open, sr, is_split, best);
     }
@@ -331,9 +355,16 @@ class Trainer {
       s.cand = candidates(o.seed);
       const Item* it = items_[o.tree].data() + o.begin;
       const std::uint32_t n = o.end - o.begin;
-      std::vector<std::pair<std::uint64_t, std::uint32_t>> keys(n);
-      for (std::uint32_t k = 0; k < n; ++k) keys[k] = {split_mix2(it[k].key, o.seed), it[k].s};
-      const std::size_t np = std::min<std::size_t>(n, static_cast<std::size_t>(T));
+      // Candidates: node keys below 2 T / n (about 2 T over every rank, however many ranks),
+      // of which the T smallest over every rank become the pivots.
+      const double tau =
+          std::min(1.0, 2.0 * T / static_cast<double>(std::max<std::int64_t>(1, o.n)));
+      std::vector<std::pair<std::uint64_t, std::uint32_t>> keys;
+      for (std::uint32_t k = 0; k < n; ++k) {
+        const std::uint64_t nk = split_mix2(it[k].key, o.seed);
+        if (tau >= 1.0 || unit(nk) < tau) keys.emplace_back(nk, it[k].s);
+      }
+      const std::size_t np = std::min<std::size_t>(keys.size(), static_cast<std::size_t>(T));
       std::partial_sort(keys.begin(), keys.begin() + static_cast<std::ptrdiff_t>(np), keys.end());
       auto& b = piv[j];
       put(b, static_cast<std::uint32_t>(np));
@@ -382,10 +413,14 @@ class Trainer {
     }
     // Local statistics of the subsample: node keys below p.
     const std::size_t per = stats_per_node();
-    std::vector<std::int64_t> stats(sr.size() * per, 0);
+    std::size_t nreduce = 0;
+    for (const Search& s : sr) nreduce += s.gather ? 0 : 1;
+    std::vector<std::int64_t> stats(nreduce * per, 0);
     struct Sub {
       std::vector<std::uint32_t> s;
-      std::vector<std::int64_t> q;  // D per sample
+      std::vector<std::int64_t> q;     // D per sample
+      std::vector<std::uint8_t> bins;  // gathered nodes: C per sample
+      std::int64_t sq = 0;
     };
     std::vector<Sub> sub(sr.size());
     detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
@@ -404,7 +439,11 @@ class Trainer {
           sq += q * q;
         }
       }
-      stats[s.stats_at + per - 1] = sq;
+      u.sq = sq;
+      if (s.gather)
+        u.bins.resize(u.s.size() * static_cast<std::size_t>(C));
+      else
+        stats[s.stats_at + per - 1] = sq;
     });
     // Work units: (node, candidate).
     const std::size_t units = sr.size() * static_cast<std::size_t>(C);
@@ -418,6 +457,17 @@ class Trainer {
       const ForestNode& cand = s.cand[static_cast<std::size_t>(c)];
       const float* thr = s.thr.data() + static_cast<std::size_t>(c) * T;
       const int nt = s.nt[static_cast<std::size_t>(c)];
+      if (s.gather) {
+        std::uint8_t* out = sub[j].bins.data() + c;
+        for (std::size_t k = 0; k < u.s.size(); ++k) {
+          const float v = feature(u.s[k], cand);
+          int b = 0;
+          for (int i = 0; i < nt; ++i) b += thr[i] <= v;
+          out[k * static_cast<std::size_t>(C)] = static_cast<std::uint8_t>(b);
+        }
+        ev += u.s.size();
+        return;
+      }
       std::int64_t* bins =
           stats.data() + s.stats_at + static_cast<std::size_t>(c) * (T + 1) * (D + 1);
       for (std::size_t k = 0; k < u.s.size(); ++k) {
@@ -433,60 +483,153 @@ class Trainer {
       ev += u.s.size();
     });
     evals_ += ev.load();
+    // Gathered nodes: every rank's subsample records to the node's owner.
+    const int R = comm_.size();
+    if (nreduce < sr.size()) {
+      std::vector<std::vector<std::uint8_t>> send(static_cast<std::size_t>(R));
+      for (std::size_t j = 0; j < sr.size(); ++j) {
+        if (!sr[j].gather) continue;
+        const Sub& u = sub[j];
+        auto& b = send[static_cast<std::size_t>(sr[j].owner)];
+        put(b, static_cast<std::uint32_t>(j));
+        put(b, static_cast<std::uint32_t>(u.s.size()));
+        put(b, u.sq);
+        for (std::size_t k = 0; k < u.s.size(); ++k) {
+          b.insert(b.end(), u.bins.begin() + static_cast<std::ptrdiff_t>(k * C),
+                   u.bins.begin() + static_cast<std::ptrdiff_t>((k + 1) * C));
+          for (int d = 0; d < D; ++d)
+            put(b, static_cast<std::int32_t>(u.q[k * static_cast<std::size_t>(D) + d]));
+        }
+      }
+      sub.clear();
+      const std::vector<std::vector<std::uint8_t>> recv = comm_.alltoall(send);
+      send.clear();
+      // Per owned node, its records from each rank (parsed in place).
+      struct Part {
+        const std::uint8_t* p;
+        std::uint32_t n;
+        std::int64_t sq;
+      };
+      std::vector<std::vector<Part>> parts(sr.size());
+      for (const auto& b : recv) {
+        const std::uint8_t* p = b.data();
+        const std::uint8_t* end = p + b.size();
+        const std::size_t rec = static_cast<std::size_t>(C) + 4 * static_cast<std::size_t>(D);
+        while (p < end) {
+          const std::uint32_t j = get<std::uint32_t>(p);
+          const std::uint32_t n = get<std::uint32_t>(p);
+          const std::int64_t sq = get<std::int64_t>(p);
+          parts[j].push_back(Part{p, n, sq});
+          p += n * rec;
+        }
+      }
+      std::vector<std::size_t> mine;
+      for (std::size_t j = 0; j < sr.size(); ++j)
+        if (sr[j].gather && sr[j].owner == comm_.rank()) mine.push_back(j);
+      // Each owned node: its statistics in a per-thread scratch, then its decision.
+      std::vector<std::vector<std::int64_t>> scratch(static_cast<std::size_t>(threads_));
+      detail::parallel_for(mine.size(), threads_, [&](std::size_t x, int th) {
+        const std::size_t j = mine[x];
+        auto& st = scratch[static_cast<std::size_t>(th)];
+        st.assign(per, 0);
+        for (const Part& pt : parts[j]) {
+          st[per - 1] += pt.sq;
+          const std::uint8_t* p = pt.p;
+          for (std::uint32_t k = 0; k < pt.n; ++k) {
+            const std::uint8_t* bins = p;
+            p += C;
+            std::int64_t q[3 * 64];
+            for (int d = 0; d < D; ++d) q[d] = get<std::int32_t>(p);
+            for (int c = 0; c < C; ++c) {
+              std::int64_t* bin =
+                  st.data() + (static_cast<std::size_t>(c) * (T + 1) + bins[c]) * (D + 1);
+              bin[0] += 1;
+              for (int d = 0; d < D; ++d) bin[1 + d] += q[d];
+            }
+          }
+        }
+        decide(sr[j], open[sr[j].open], st.data(), is_split, best);
+      });
+    }
     sub.clear();
-    comm_.allreduce_sum(stats.data(), stats.size());
-    // The best split of each node (the same on every rank: the same integers, the same order).
+    if (nreduce) comm_.allreduce_sum(stats.data(), stats.size());
+    // The best split of each reduced node, on every rank (the same integers, the same order:
+    // the same decision; a gathered node's is its owner's, above).
     detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
-      const Search& s = sr[j];
-      const Open& o = open[s.open];
-      const std::int64_t* st = stats.data() + s.stats_at;
-      std::vector<double> psum(static_cast<std::size_t>(D), 0.0), lsum(psum.size());
-      std::int64_t m = 0;
-      {
-        // Parent totals from candidate 0's bins.
-        for (int b = 0; b <= T; ++b) {
-          const std::int64_t* bin = st + static_cast<std::size_t>(b) * (D + 1);
-          m += bin[0];
-          for (int d = 0; d < D; ++d) psum[static_cast<std::size_t>(d)] += bin[1 + d];
-        }
-      }
-      if (m < 2) return;
-      double pss = 0.0;
-      for (double x : psum) pss += x * x;
-      const double parent_sse = static_cast<double>(st[per - 1]) - pss / m;
-      const std::int64_t min_side =
-          std::max<std::int64_t>(1, static_cast<std::int64_t>(min_leaf()) * m / o.n);
-      double best_gain = 0.0;
-      bool have = false;
-      for (int c = 0; c < C; ++c) {
-        const std::int64_t* bins = st + static_cast<std::size_t>(c) * (T + 1) * (D + 1);
-        const int nt = s.nt[static_cast<std::size_t>(c)];
-        std::int64_t ln = 0;
-        std::fill(lsum.begin(), lsum.end(), 0.0);
-        for (int k = 0; k < nt; ++k) {
-          const std::int64_t* bin = bins + static_cast<std::size_t>(k) * (D + 1);
-          ln += bin[0];
-          for (int d = 0; d < D; ++d) lsum[static_cast<std::size_t>(d)] += bin[1 + d];
-          const std::int64_t rn = m - ln;
-          if (ln < min_side || rn < min_side) continue;
-          double lss = 0.0, rss = 0.0;
-          for (int d = 0; d < D; ++d) {
-            const double l = lsum[static_cast<std::size_t>(d)];
-            lss += l * l;
-            const double r = psum[static_cast<std::size_t>(d)] - l;
-            rss += r * r;
-          }
-          const double gain = lss / ln + rss / rn - pss / m;
-          if (gain > best_gain) {
-            best_gain = gain;
-            best[s.open] = s.cand[static_cast<std::size_t>(c)];
-            best[s.open].threshold = s.thr[static_cast<std::size_t>(c) * T + k];
-            have = true;
-          }
-        }
-      }
-      if (have && best_gain > 1e-9 * std::max(parent_sse, 1e-30)) is_split[s.open] = 1;
+      if (sr[j].gather) return;
+      decide(sr[j], open[sr[j].open], stats.data() + sr[j].stats_at, is_split, best);
     });
+    if (nreduce == sr.size()) return;
+    // The owners' decisions on their gathered nodes, to every rank.
+    std::vector<std::uint8_t> dec;
+    for (std::size_t j = 0; j < sr.size(); ++j) {
+      if (!sr[j].gather || sr[j].owner != comm_.rank()) continue;
+      put(dec, static_cast<std::uint32_t>(j));
+      put(dec, static_cast<std::uint8_t>(is_split[sr[j].open]));
+      put(dec, best[sr[j].open]);
+    }
+    std::vector<std::size_t> doff;
+    const std::vector<std::uint8_t> dall = comm_.allgather(dec, doff);
+    const std::uint8_t* p = dall.data();
+    const std::uint8_t* end = p + dall.size();
+    while (p < end) {
+      const std::uint32_t j = get<std::uint32_t>(p);
+      is_split[sr[j].open] = static_cast<char>(get<std::uint8_t>(p));
+      best[sr[j].open] = get<ForestNode>(p);
+    }
+  }
+
+  // The best split of a node from its statistics st (stats_per_node() integers).
+  void decide(const Search& s, const Open& o, const std::int64_t* st, std::vector<char>& is_split,
+              std::vector<ForestNode>& best) const {
+    const int T = T_, C = C_, D = D_;
+    const std::size_t per = stats_per_node();
+    std::vector<double> psum(static_cast<std::size_t>(D), 0.0), lsum(psum.size());
+    std::int64_t m = 0;
+    {
+      // Parent totals from candidate 0's bins.
+      for (int b = 0; b <= T; ++b) {
+        const std::int64_t* bin = st + static_cast<std::size_t>(b) * (D + 1);
+        m += bin[0];
+        for (int d = 0; d < D; ++d) psum[static_cast<std::size_t>(d)] += bin[1 + d];
+      }
+    }
+    if (m < 2) return;
+    double pss = 0.0;
+    for (double x : psum) pss += x * x;
+    const double parent_sse = static_cast<double>(st[per - 1]) - pss / m;
+    const std::int64_t min_side =
+        std::max<std::int64_t>(1, static_cast<std::int64_t>(min_leaf()) * m / o.n);
+    double best_gain = 0.0;
+    bool have = false;
+    for (int c = 0; c < C; ++c) {
+      const std::int64_t* bins = st + static_cast<std::size_t>(c) * (T + 1) * (D + 1);
+      const int nt = s.nt[static_cast<std::size_t>(c)];
+      std::int64_t ln = 0;
+      std::fill(lsum.begin(), lsum.end(), 0.0);
+      for (int k = 0; k < nt; ++k) {
+        const std::int64_t* bin = bins + static_cast<std::size_t>(k) * (D + 1);
+        ln += bin[0];
+        for (int d = 0; d < D; ++d) lsum[static_cast<std::size_t>(d)] += bin[1 + d];
+        const std::int64_t rn = m - ln;
+        if (ln < min_side || rn < min_side) continue;
+        double lss = 0.0, rss = 0.0;
+        for (int d = 0; d < D; ++d) {
+          const double l = lsum[static_cast<std::size_t>(d)];
+          lss += l * l;
+          const double r = psum[static_cast<std::size_t>(d)] - l;
+          rss += r * r;
+        }
+        const double gain = lss / ln + rss / rn - pss / m;
+        if (gain > best_gain) {
+          best_gain = gain;
+          best[s.open] = s.cand[static_cast<std::size_t>(c)];
+          best[s.open].threshold = s.thr[static_cast<std::size_t>(c) * T + k];
+          have = true;
+        }
+      }
+    }
+    if (have && best_gain > 1e-9 * std::max(parent_sse, 1e-30)) is_split[s.open] = 1;
   }
 
   // The leaves of this level: each rank sends its share of a leaf's samples (its smallest leaf
@@ -660,6 +803,7 @@ class Trainer {
   std::vector<std::vector<TmpNode>> trees_;
   std::vector<std::vector<Item>> items_;
   std::size_t done_ = 0, total_ = 0, leaf_count_ = 0;
+  std::uint64_t gather_count_ = 0;
   std::uint64_t evals_ = 0;
   int depth_reached_ = 0;
 };

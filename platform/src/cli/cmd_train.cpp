@@ -228,6 +228,15 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
       }
       std::fprintf(stderr, "%s; %.1f s\n", line.c_str(),
                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      const train::CommStats& cs = comm.stats();
+      if (comm.size() > 1)
+        std::fprintf(stderr,
+                     "train: rank 0's collectives: %llu allreduces of %.1f MiB, %llu gathers of "
+                     "%.1f MiB, %.1f s in them\n",
+                     static_cast<unsigned long long>(cs.allreduce_calls),
+                     static_cast<double>(cs.allreduce_bytes) / 1048576.0,
+                     static_cast<unsigned long long>(cs.gather_calls),
+                     static_cast<double>(cs.gather_bytes) / 1048576.0, cs.seconds);
     }
   }
   if (rank0) {

@@ -38,6 +38,7 @@ class RankFailed : public Error {
 struct CommStats {
   std::uint64_t allreduce_calls = 0, allreduce_bytes = 0;
   std::uint64_t gather_calls = 0, gather_bytes = 0;
+  double seconds = 0.0;  // wall time inside collectives, waiting for the other ranks included
 };
 
 class Comm {
