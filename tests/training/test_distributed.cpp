@@ -243,6 +243,55 @@ TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]
   fs::remove_all(dir, ec);
 }
 
+TEST_CASE("gesture forest: 1 and 3 ranks train the same bytes", "[training][gesture]") {
+  PoseTrainConfig c;
+  c.forest.num_trees = 1;
+  c.forest.max_depth = 4;
+  c.forest.candidate_features = 10;
+  c.forest.min_samples_leaf = 5;
+  c.wrist_samples = 8;
+  c.mcp_samples = 8;
+  c.finger_samples = 4;
+  c.threads = 1;
+  c.finger_mode = FingerMode::kClassify;  // no finger forests: the gesture forest is the rest
+  SynthConfig sc;
+  sc.dist_min = 300;
+  sc.dist_max = 450;
+  sc.poses = SynthConfig::Poses::kGestures;
+  SynthGenerator gen(sc, 23);
+  const FrameSource src{60, [&](std::size_t i) { return gen.render(i); }};
+  GestureTrainConfig gc;
+  gc.forest = c.forest;
+  gc.forest.max_depth = 6;
+  gc.samples = 16;
+  gc.threads = 1;
+  auto bytes = [&](int n) {
+    std::vector<std::vector<std::uint8_t>> out(static_cast<std::size_t>(n));
+    on_ranks(n, [&](Comm& comm) {
+      PoseTrainConfig cc = c;
+      cc.comm = &comm;
+      PoseModel m = train_pose_model(cc, src);
+      GestureTrainConfig g = gc;
+      g.comm = &comm;
+      train_gestures(m, g, src);
+      out[static_cast<std::size_t>(comm.rank())] = m.gesture.serialize();
+      for (const auto& t : m.gesture_template)
+        for (const auto& p : t)
+          for (int k = 0; k < 3; ++k) {
+            const float v = p[k];
+            const auto* b = reinterpret_cast<const std::uint8_t*>(&v);
+            out[static_cast<std::size_t>(comm.rank())].insert(
+                out[static_cast<std::size_t>(comm.rank())].end(), b, b + 4);
+          }
+    });
+    for (const auto& o : out) REQUIRE(o == out[0]);
+    return out[0];
+  };
+  const auto one = bytes(1);
+  CHECK(one.size() > 1000);
+  CHECK(bytes(3) == one);
+}
+
 // --- the CLI under mpirun ----------------------------------------------------------------------
 #ifdef PALMTREE_TEST_HAVE_MPI
 namespace {

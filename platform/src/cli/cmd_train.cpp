@@ -255,7 +255,7 @@ int run_train(const TrainArgs& a) {
   if (comm.size() == 1) return run_train_ranks(a, comm);
   try {
     return run_train_ranks(a, comm);
-  } catch (const train::RankFailed& e) {
+  } catch (const train::RankFailed&) {
     throw;  // every rank has it
   } catch (const std::exception& e) {
     if (comm.failed()) throw;
@@ -337,7 +337,7 @@ struct GestureArgs {
   std::string model, finger = "keep", feature;
 };
 
-int run_train_gesture(const GestureArgs& g) {
+int run_train_gesture_ranks(const GestureArgs& g) {
   const TrainArgs& a = g.t;
   if (g.model.size() < 5 || g.model.compare(g.model.size() - 5, 5, ".ptpm") != 0)
     throw train::Error(g.model + ": train-gesture needs a training-side .ptpm model");
@@ -362,14 +362,19 @@ int run_train_gesture(const GestureArgs& g) {
   a.fam.apply(sc);
   std::optional<std::array<float, 4>> camera;
   if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
+  train::Comm& comm = train::world();
+  const bool rank0 = comm.rank() == 0;
   FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
-  if (!a.quiet) std::fprintf(stderr, "train-gesture: %s\n", fs.describe(a.datasets).c_str());
+  comm.check();
+  if (!a.quiet && rank0)
+    std::fprintf(stderr, "train-gesture: %s\n", fs.describe(a.datasets).c_str());
   train::FrameSource src{fs.count, [&](std::size_t i) { return fs.frame(i); }};
   std::mutex mu;
   std::map<std::string, std::unique_ptr<platform::Progress>> bars;
   const auto t0 = std::chrono::steady_clock::now();
   train::GestureTrainConfig gc = gesture_config(a, base, a.threads, a.seed);
   gc.feature = feature;
+  gc.comm = &comm;
   const train::GestureTrainStats st = train::train_gestures(
       m, gc, src,
       [&](const std::string& s) {
@@ -389,11 +394,29 @@ int run_train_gesture(const GestureArgs& g) {
         if (done >= total) b->finish();
       });
   train::LoadedPoseModel check{train::PoseModel(m)};  // validates the result
-  m.save(a.out);
-  std::printf("wrote %s: gesture forest of %zu nodes from %zu frames (%zu points), %zu bytes\n",
-              a.out.c_str(), st.nodes, st.used, st.samples,
-              static_cast<std::size_t>(std::filesystem::file_size(a.out)));
+  if (rank0) {
+    m.save(a.out);
+    std::printf("wrote %s: gesture forest of %zu nodes from %zu frames (%zu points), %zu bytes\n",
+                a.out.c_str(), st.nodes, st.used, st.samples,
+                static_cast<std::size_t>(std::filesystem::file_size(a.out)));
+    std::fflush(stdout);
+  }
+  comm.check();  // rank 0 wrote the model
   return 0;
+}
+
+// Under mpirun: a rank's failure reported collectively (as run_train).
+int run_train_gesture(const GestureArgs& g) {
+  train::Comm& comm = train::world();
+  if (comm.size() == 1) return run_train_gesture_ranks(g);
+  try {
+    return run_train_gesture_ranks(g);
+  } catch (const train::RankFailed&) {
+    throw;
+  } catch (const std::exception& e) {
+    if (comm.failed()) throw;
+    comm.fail(e.what());
+  }
 }
 
 Registrar reg_train_gesture(
