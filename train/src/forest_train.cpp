@@ -342,12 +342,14 @@ class Trainer {
   }
 
   // The split search of a batch of nodes: thresholds from pivot samples (the T smallest node
-  // keys over every rank), then integer statistics per candidate and threshold bin, summed
-  // over the ranks; every rank picks the same best split.
+  // keys over every rank among those below 2T / n), then integer statistics per candidate and
+  // threshold bin, summed over the ranks (reduced nodes) or on the node's owner (gathered
+  // ones); every rank gets the same best split.
   void search(const std::vector<Open>& open, std::vector<Search>& sr, std::vector<char>& is_split,
               std::vector<ForestNode>& best) {
     const int T = T_, C = C_, D = D_;
-    // Local pivots: this rank's T smallest node keys with their C feature values.
+    // Local pivot candidates: this rank's (up to T) smallest node keys below 2T / n, with their
+    // C feature values.
     std::vector<std::vector<std::uint8_t>> piv(sr.size());
     detail::parallel_for(sr.size(), threads_, [&](std::size_t j, int) {
       Search& s = sr[j];
@@ -447,9 +449,8 @@ class Trainer {
     });
     // Work units: (node, candidate).
     const std::size_t units = sr.size() * static_cast<std::size_t>(C);
-    std::vector<std::vector<float>> vals(static_cast<std::size_t>(threads_));
     std::atomic<std::uint64_t> ev{0};
-    detail::parallel_for(units, threads_, [&](std::size_t w, int th) {
+    detail::parallel_for(units, threads_, [&](std::size_t w, int) {
       const std::size_t j = w / static_cast<std::size_t>(C);
       const int c = static_cast<int>(w % static_cast<std::size_t>(C));
       const Search& s = sr[j];
@@ -479,7 +480,6 @@ class Trainer {
         const std::int64_t* q = u.q.data() + k * static_cast<std::size_t>(D);
         for (int d = 0; d < D; ++d) bin[1 + d] += q[d];
       }
-      (void)th;
       ev += u.s.size();
     });
     evals_ += ev.load();
