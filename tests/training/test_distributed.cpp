@@ -364,8 +364,13 @@ TEST_CASE("mpirun: train gives the same .ptpm alone and on 2 and 3 ranks", "[tra
   const Run b = run(kMpirun + "2", kSmall + "--out " + (d / "np2.ptpm"));
   INFO(b.err);
   REQUIRE(b.rc == 0);
-  // Rank 0 alone writes the model and prints its summary.
+  // Rank 0 alone writes the model and prints its summary, which records the command (without
+  // the options that do not change the model) and its data.
   CHECK(count(b.out, "wrote ") == 1);
+  CHECK(b.out.find("\"command\":\"palmtree train --synth 40 --seed 3 --trees 2 --depth 6 "
+                   "--candidates 20 --min-leaf 5 --wrist-samples 12 --mcp-samples 12 "
+                   "--finger-samples 6\"") != std::string::npos);
+  CHECK(b.out.find("\"data\":\"40 frames: 40 synthetic\"") != std::string::npos);
   CHECK(slurp(d / "np2.ptpm") == slurp(d / "alone.ptpm"));
   const Run c = run(kMpirun + "3", kSmall + "--out " + (d / "np3.ptpm"));
   REQUIRE(c.rc == 0);

@@ -83,6 +83,35 @@ void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm
   comm.check();
 }
 
+// The model's metadata gains the command that trained it and its data: the command line
+// without the options that do not change the model (--threads, --out, --quiet, --work-dir,
+// --resume), so that the bytes stay the same for any thread and rank count.
+void record_command(train::PoseModel& m, const std::string& data) {
+  std::string cmd = "palmtree";
+  const std::vector<std::string>& args = command_line();
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string& t = args[i];
+    bool skip = false;
+    for (const char* o : {"--threads", "--out", "--work-dir"}) {
+      if (t == o) {
+        skip = true;
+        ++i;  // and its value
+      } else if (t.rfind(std::string(o) + "=", 0) == 0) {
+        skip = true;
+      }
+    }
+    if (t == "--quiet" || t == "--resume") skip = true;
+    if (!skip) cmd += " " + t;
+  }
+  nlohmann::json info =
+      m.info.empty() ? nlohmann::json::object() : nlohmann::json::parse(m.info, nullptr, false);
+  if (!info.is_object()) info = nlohmann::json::object();
+  const char* key = info.contains("command") ? "gesture_command" : "command";
+  info[key] = cmd;
+  info[info.contains("data") ? "gesture_data" : "data"] = data;
+  m.info = info.dump();
+}
+
 // The gesture forest's settings: the pose forests' feature sampling with its own size.
 train::GestureTrainConfig gesture_config(const TrainArgs& a, const train::ForestTrainParams& base,
                                          int threads, std::uint64_t seed) {
@@ -239,6 +268,7 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
                      static_cast<double>(cs.gather_bytes) / 1048576.0, cs.seconds);
     }
   }
+  record_command(m, fs.describe(a.datasets));
   if (rank0) {
     m.save(a.out);
     std::printf("wrote %s: %zu nodes, %zu bytes\n", a.out.c_str(), m.total_nodes(),
@@ -393,6 +423,7 @@ int run_train_gesture_ranks(const GestureArgs& g) {
         if (done > have) b->tick(done - have);
         if (done >= total) b->finish();
       });
+  record_command(m, fs.describe(a.datasets));
   train::LoadedPoseModel check{train::PoseModel(m)};  // validates the result
   if (rank0) {
     m.save(a.out);

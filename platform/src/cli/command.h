@@ -33,6 +33,8 @@ struct Registrar {
 
 // Path of the bundled default model directory (models/ of the source tree or installed).
 std::string models_dir();
+// The process's command line (argv[1..]), as main() received it.
+std::vector<std::string>& command_line();
 
 // "fx,fy,cx,cy,width,height" (--intrinsics of synth and show) -> Intrinsics; throws
 // train::Error naming the option and the bad value.

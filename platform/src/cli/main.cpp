@@ -17,6 +17,11 @@ std::vector<CommandSpec>& registry() {
   return r;
 }
 
+std::vector<std::string>& command_line() {
+  static std::vector<std::string> args;
+  return args;
+}
+
 std::string models_dir() {
   if (const char* env = std::getenv("PALMTREE_MODELS_DIR")) return env;
   return PALMTREE_MODELS_DIR;
@@ -33,6 +38,7 @@ int main(int argc, char** argv) {
     ~Finalize() { palmtree::train::finalize_world(); }
   } finalize;
   const bool rank0 = palmtree::train::world().rank() == 0;
+  for (int i = 1; i < argc; ++i) command_line().emplace_back(argv[i]);
   // The sources implemented outside source.cpp, for every command that opens one (run, record).
   palmtree::platform::register_synth_source();
 #ifdef PALMTREE_HAVE_LIBCAMERA
