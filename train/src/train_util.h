@@ -18,23 +18,32 @@
 
 namespace palmtree::train::detail {
 
+// fn(i, t) for i in [0, n), t the worker (< threads). The calling thread is worker 0; one
+// worker, or one item, runs inline without starting a thread (the forest trainer calls this
+// tens of thousands of times a stage).
 template <typename F>
 void parallel_for(std::size_t n, int threads, F&& fn) {
-  threads = std::max(1, threads);
+  threads = static_cast<int>(std::min<std::size_t>(static_cast<std::size_t>(std::max(1, threads)),
+                                                   std::max<std::size_t>(n, 1)));
+  if (threads == 1) {
+    for (std::size_t i = 0; i < n; ++i) fn(i, 0);
+    return;
+  }
   std::atomic<std::size_t> next{0};
-  std::vector<std::thread> pool;
   std::mutex err_mu;
   std::exception_ptr err;
-  for (int t = 0; t < threads; ++t)
-    pool.emplace_back([&, t] {
-      try {
-        for (std::size_t i = next++; i < n; i = next++) fn(i, t);
-      } catch (...) {
-        std::lock_guard<std::mutex> l(err_mu);
-        if (!err) err = std::current_exception();
-        next = n;
-      }
-    });
+  auto work = [&](int t) {
+    try {
+      for (std::size_t i = next++; i < n; i = next++) fn(i, t);
+    } catch (...) {
+      std::lock_guard<std::mutex> l(err_mu);
+      if (!err) err = std::current_exception();
+      next = n;
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < threads; ++t) pool.emplace_back(work, t);
+  work(0);
   for (auto& th : pool) th.join();
   if (err) std::rethrow_exception(err);
 }
