@@ -18,8 +18,11 @@
 #include <sstream>
 #include <thread>
 
+#include "../test_util.h"
+
 using namespace palmtree;
 using namespace palmtree::train;
+using palmtree::test::TempDir;
 namespace fs = std::filesystem;
 
 namespace {
@@ -197,16 +200,27 @@ TEST_CASE("forest: the same bytes over any partition of the samples, in any orde
   CHECK(train_on_ranks(t.set, order, 2, S, 1) != one);
 }
 
-TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]") {
+namespace {
+
+// A small pose model's training: one tree per stage, `samples` wrist and MCP points per frame
+// (half of it per finger stage), one thread.
+PoseTrainConfig small_config(int depth, int candidates, int samples) {
   PoseTrainConfig c;
   c.forest.num_trees = 1;
-  c.forest.max_depth = 6;
-  c.forest.candidate_features = 20;
+  c.forest.max_depth = depth;
+  c.forest.candidate_features = candidates;
   c.forest.min_samples_leaf = 5;
-  c.wrist_samples = 12;
-  c.mcp_samples = 12;
-  c.finger_samples = 6;
+  c.wrist_samples = samples;
+  c.mcp_samples = samples;
+  c.finger_samples = samples / 2;
   c.threads = 1;
+  return c;
+}
+
+}  // namespace
+
+TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]") {
+  PoseTrainConfig c = small_config(6, 20, 12);
   c.seed = 3;
   c.scale_norm = true;  // its calibration reduces over every rank's frames
   SynthConfig sc;
@@ -214,9 +228,7 @@ TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]
   sc.dist_max = 450;
   SynthGenerator gen(sc, 21);
   const FrameSource src{24, [&](std::size_t i) { return gen.render(i); }};
-  const std::string dir =
-      (fs::temp_directory_path() / ("palmtree_dist_" + std::to_string(::getpid()))).string();
-  fs::create_directories(dir);
+  const TempDir dir("dist");
   auto bytes = [&](int n) {
     std::vector<std::string> files(static_cast<std::size_t>(n));
     on_ranks(n, [&](Comm& comm) {
@@ -224,7 +236,7 @@ TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]
       cc.comm = &comm;
       const PoseModel m = train_pose_model(cc, src);
       files[static_cast<std::size_t>(comm.rank())] =
-          dir + "/m" + std::to_string(n) + "_" + std::to_string(comm.rank()) + ".ptpm";
+          dir.file("m" + std::to_string(n) + "_" + std::to_string(comm.rank()) + ".ptpm");
       m.save(files[static_cast<std::size_t>(comm.rank())]);
     });
     std::vector<std::string> out;
@@ -239,20 +251,10 @@ TEST_CASE("pose model: 1, 2 and 3 ranks train the same bytes", "[training][pose]
   CHECK(one.size() > 10000);
   CHECK(bytes(2) == one);
   CHECK(bytes(3) == one);
-  std::error_code ec;
-  fs::remove_all(dir, ec);
 }
 
 TEST_CASE("gesture forest: 1 and 3 ranks train the same bytes", "[training][gesture]") {
-  PoseTrainConfig c;
-  c.forest.num_trees = 1;
-  c.forest.max_depth = 4;
-  c.forest.candidate_features = 10;
-  c.forest.min_samples_leaf = 5;
-  c.wrist_samples = 8;
-  c.mcp_samples = 8;
-  c.finger_samples = 4;
-  c.threads = 1;
+  PoseTrainConfig c = small_config(4, 10, 8);
   c.finger_mode = FingerMode::kClassify;  // no finger forests: the gesture forest is the rest
   SynthConfig sc;
   sc.dist_min = 300;
@@ -342,26 +344,14 @@ std::size_t count(const std::string& s, const std::string& what) {
   return n;
 }
 
-struct Dir {
-  fs::path path;
-  Dir() : path(fs::temp_directory_path() / ("palmtree_mpi_" + std::to_string(::getpid()))) {
-    fs::create_directories(path);
-  }
-  ~Dir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string operator/(const std::string& f) const { return (path / f).string(); }
-};
-
 }  // namespace
 
 TEST_CASE("mpirun: train gives the same .ptpm alone and on 2 and 3 ranks", "[training][mpi]") {
-  Dir d;
-  const Run a = run("", kSmall + "--out " + (d / "alone.ptpm"));
+  const TempDir d("mpi");
+  const Run a = run("", kSmall + "--out " + d.file("alone.ptpm"));
   INFO(a.err);
   REQUIRE(a.rc == 0);
-  const Run b = run(kMpirun + "2", kSmall + "--out " + (d / "np2.ptpm"));
+  const Run b = run(kMpirun + "2", kSmall + "--out " + d.file("np2.ptpm"));
   INFO(b.err);
   REQUIRE(b.rc == 0);
   // Rank 0 alone writes the model and prints its summary, which records the command (without
@@ -371,58 +361,58 @@ TEST_CASE("mpirun: train gives the same .ptpm alone and on 2 and 3 ranks", "[tra
                    "--candidates 20 --min-leaf 5 --wrist-samples 12 --mcp-samples 12 "
                    "--finger-samples 6\"") != std::string::npos);
   CHECK(b.out.find("\"data\":\"40 frames: 40 synthetic\"") != std::string::npos);
-  CHECK(slurp(d / "np2.ptpm") == slurp(d / "alone.ptpm"));
-  const Run c = run(kMpirun + "3", kSmall + "--out " + (d / "np3.ptpm"));
+  CHECK(slurp(d.file("np2.ptpm")) == slurp(d.file("alone.ptpm")));
+  const Run c = run(kMpirun + "3", kSmall + "--out " + d.file("np3.ptpm"));
   REQUIRE(c.rc == 0);
-  CHECK(slurp(d / "np3.ptpm") == slurp(d / "alone.ptpm"));
+  CHECK(slurp(d.file("np3.ptpm")) == slurp(d.file("alone.ptpm")));
 }
 
 TEST_CASE("mpirun: a failing rank stops every rank with one clear error", "[training][mpi]") {
-  Dir d;
+  const TempDir d("mpi");
   // Rank 1 throws after the wrist stage: every rank stops, rank 0 prints rank 1's message once.
   const Run e =
-      run(kMpirun + "2", kSmall + "--out " + (d / "m.ptpm"), "PALMTREE_TRAIN_FAULT=1:wrist");
+      run(kMpirun + "2", kSmall + "--out " + d.file("m.ptpm"), "PALMTREE_TRAIN_FAULT=1:wrist");
   CHECK(e.rc != 0);
   CHECK(count(e.err, "palmtree train: error: rank 1: fault injected after stage wrist") == 1);
-  CHECK_FALSE(fs::exists(d / "m.ptpm"));
+  CHECK_FALSE(fs::exists(d.file("m.ptpm")));
   // Rank 1 dies outright: mpirun ends the job, non-zero, without hanging (timeout would say 124).
   const Run k =
-      run(kMpirun + "2", kSmall + "--out " + (d / "k.ptpm"), "PALMTREE_TRAIN_FAULT=1:wrist:exit");
+      run(kMpirun + "2", kSmall + "--out " + d.file("k.ptpm"), "PALMTREE_TRAIN_FAULT=1:wrist:exit");
   CHECK(k.rc != 0);
   CHECK(k.rc != 124);
-  CHECK_FALSE(fs::exists(d / "k.ptpm"));
+  CHECK_FALSE(fs::exists(d.file("k.ptpm")));
 }
 
 TEST_CASE("mpirun: --resume after an interrupted run gives the uninterrupted model",
           "[training][mpi]") {
-  Dir d;
-  const Run full = run("", kSmall + "--out " + (d / "full.ptpm"));
+  const TempDir d("mpi");
+  const Run full = run("", kSmall + "--out " + d.file("full.ptpm"));
   REQUIRE(full.rc == 0);
   // Interrupted after the MCP stage (alone), resumed on 2 ranks.
-  const std::string w = "--work-dir " + (d / "work") + " ";
-  const Run cut = run("", kSmall + w + "--out " + (d / "cut.ptpm"), "PALMTREE_TRAIN_FAULT=0:mcp");
+  const std::string w = "--work-dir " + d.file("work") + " ";
+  const Run cut = run("", kSmall + w + "--out " + d.file("cut.ptpm"), "PALMTREE_TRAIN_FAULT=0:mcp");
   CHECK(cut.rc != 0);
-  CHECK(fs::exists(d / "work/mcp.ptfr"));
-  CHECK_FALSE(fs::exists(d / "work/thumb_pip.ptfr"));
-  const Run res = run(kMpirun + "2", kSmall + w + "--resume --out " + (d / "res.ptpm"));
+  CHECK(fs::exists(d.file("work/mcp.ptfr")));
+  CHECK_FALSE(fs::exists(d.file("work/thumb_pip.ptfr")));
+  const Run res = run(kMpirun + "2", kSmall + w + "--resume --out " + d.file("res.ptpm"));
   INFO(res.err);
   REQUIRE(res.rc == 0);
-  CHECK(slurp(d / "res.ptpm") == slurp(d / "full.ptpm"));
+  CHECK(slurp(d.file("res.ptpm")) == slurp(d.file("full.ptpm")));
   // Other arguments with those checkpoints: refused.
-  const Run other = run("", kSmall + w + "--resume --bagging --out " + (d / "o.ptpm"));
+  const Run other = run("", kSmall + w + "--resume --bagging --out " + d.file("o.ptpm"));
   CHECK(other.rc != 0);
   CHECK(other.err.find("other training arguments") != std::string::npos);
 }
 
 TEST_CASE("mpirun: bad arguments get one message, from rank 0", "[training][mpi]") {
-  Dir d;
-  const Run few = run(kMpirun + "3", "train --synth 2 --threads 1 --out " + (d / "m.ptpm"));
+  const TempDir d("mpi");
+  const Run few = run(kMpirun + "3", "train --synth 2 --threads 1 --out " + d.file("m.ptpm"));
   CHECK(few.rc != 0);
   CHECK(count(few.err, "3 ranks but only 2 training frames") == 1);
   // Rank 1 cannot read its dataset (as when a node lacks the file system): one message naming
   // the rank and the path.
-  const std::string args = "--threads 1 --quiet --out " + (d / "m.ptpm");
-  const std::string missing = d / "nowhere";
+  const std::string args = "--threads 1 --quiet --out " + d.file("m.ptpm");
+  const std::string missing = d.file("nowhere");
   const Run part =
       run(kMpirun + "1 " + std::string(PALMTREE_CLI) + " train --synth 4 " + args + " : -np 1",
           "train --dataset " + missing + " " + args);
@@ -431,7 +421,7 @@ TEST_CASE("mpirun: bad arguments get one message, from rank 0", "[training][mpi]
   CHECK(part.err.find(missing) != std::string::npos);
   // A parse error: one message, not one per rank.
   const Run parse =
-      run(kMpirun + "2", "train --synth 4 --out " + (d / "p.ptpm") + " --no-such-option");
+      run(kMpirun + "2", "train --synth 4 --out " + d.file("p.ptpm") + " --no-such-option");
   CHECK(parse.rc != 0);
   CHECK(count(parse.err, "no-such-option") == 1);
 }

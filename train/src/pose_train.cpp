@@ -633,10 +633,7 @@ PoseModel Trainer::run() {
           mine.push_back({hscale[i], gscale[i]});
           ids.push_back(gid_[i]);
         }
-      std::swap(ids, gid_);
-      std::vector<std::array<float, 2>> all = gather_frames(mine);
-      std::swap(ids, gid_);
-      return all;
+      return detail::gather_ordered(comm_, ids, mine);
     };
     double n = 0, sx = 0, sy = 0, sxx = 0, sxy = 0;
     for (const auto& [h, g] : calibration_pairs()) {

@@ -39,6 +39,22 @@ struct TrainArgs {
        hand_class = false;
 };
 
+// Runs a training command on the process's ranks (train::world()). Under mpirun, a rank's
+// failure is reported to every rank (Comm::fail), which then all throw RankFailed.
+template <typename Fn>
+int on_world_ranks(Fn&& fn) {
+  train::Comm& comm = train::world();
+  if (comm.size() == 1) return fn(comm);
+  try {
+    return fn(comm);
+  } catch (const train::RankFailed&) {
+    throw;  // every rank has it
+  } catch (const std::exception& e) {
+    if (comm.failed()) throw;
+    comm.fail(e.what());  // tells the others; throws RankFailed
+  }
+}
+
 // --work-dir's record of the arguments that made its checkpoints: a resumed run must use the
 // same ones (apart from --threads, --quiet, --out, --resume and the number of ranks).
 void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm) {
@@ -281,16 +297,7 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
 }
 
 int run_train(const TrainArgs& a) {
-  train::Comm& comm = train::world();
-  if (comm.size() == 1) return run_train_ranks(a, comm);
-  try {
-    return run_train_ranks(a, comm);
-  } catch (const train::RankFailed&) {
-    throw;  // every rank has it
-  } catch (const std::exception& e) {
-    if (comm.failed()) throw;
-    comm.fail(e.what());  // tells the others; throws RankFailed
-  }
+  return on_world_ranks([&](train::Comm& comm) { return run_train_ranks(a, comm); });
 }
 
 Registrar reg_train(
@@ -367,7 +374,7 @@ struct GestureArgs {
   std::string model, finger = "keep", feature;
 };
 
-int run_train_gesture_ranks(const GestureArgs& g) {
+int run_train_gesture_ranks(const GestureArgs& g, train::Comm& comm) {
   const TrainArgs& a = g.t;
   if (g.model.size() < 5 || g.model.compare(g.model.size() - 5, 5, ".ptpm") != 0)
     throw train::Error(g.model + ": train-gesture needs a training-side .ptpm model");
@@ -392,7 +399,6 @@ int run_train_gesture_ranks(const GestureArgs& g) {
   a.fam.apply(sc);
   std::optional<std::array<float, 4>> camera;
   if (!a.intrinsics.empty()) camera = parse_camera(a.intrinsics);
-  train::Comm& comm = train::world();
   const bool rank0 = comm.rank() == 0;
   FrameSet fs = open_frames(a.datasets, a.synth, a.seed, sc, a.limit, camera);
   comm.check();
@@ -436,18 +442,8 @@ int run_train_gesture_ranks(const GestureArgs& g) {
   return 0;
 }
 
-// Under mpirun: a rank's failure reported collectively (as run_train).
 int run_train_gesture(const GestureArgs& g) {
-  train::Comm& comm = train::world();
-  if (comm.size() == 1) return run_train_gesture_ranks(g);
-  try {
-    return run_train_gesture_ranks(g);
-  } catch (const train::RankFailed&) {
-    throw;
-  } catch (const std::exception& e) {
-    if (comm.failed()) throw;
-    comm.fail(e.what());
-  }
+  return on_world_ranks([&](train::Comm& comm) { return run_train_gesture_ranks(g, comm); });
 }
 
 Registrar reg_train_gesture(
