@@ -35,7 +35,8 @@ std::uint64_t mix(std::uint64_t seed, std::uint64_t i) {
 SynthOptions synth_options_from_spec(const SourceSpec& spec) {
   static const char* const kKeys[] = {"fps",     "seed",  "w",     "h",      "width", "height",
                                       "clutter", "noise", "speed", "period", "poses", "frames",
-                                      "unit",    "fx",    "fy",    "cx",     "cy"};
+                                      "unit",    "fx",    "fy",    "cx",     "cy",
+                                      "motion",  "hand",  "hands", "leave"};
   for (const auto& [k, v] : spec.params) {
     bool known = false;
     for (const char* kk : kKeys) known = known || k == kk;
@@ -76,6 +77,20 @@ SynthOptions synth_options_from_spec(const SourceSpec& spec) {
   else
     spec_error(spec, "poses=" + poses + " (known: mixed, gestures, random)");
   o.has_intrinsics = spec.get_intrinsics(o.K);
+  const std::string motion = spec.get("motion", "moving");
+  if (motion == "static")
+    o.still = true;
+  else if (motion != "moving")
+    spec_error(spec, "motion=" + motion + " (known: moving, static)");
+  const std::string hand = spec.get("hand", "right");
+  if (hand == "left")
+    o.left = true;
+  else if (hand != "right")
+    spec_error(spec, "hand=" + hand + " (known: right, left)");
+  o.hands = spec.get_int("hands", 1, 1, 2);
+  o.leave = get_bool(spec, "leave", false);
+  if (o.left && o.hands == 2)
+    spec_error(spec, "hand=left with hands=2 (two hands are a right and a left one)");
   return o;
 }
 
@@ -99,6 +114,10 @@ SourceStatus SynthSource::open() {
   try {
     gen_ = std::make_unique<train::SynthGenerator>(cfg, opts_.seed);
     first_ = gen_->sample(0);
+    if (opts_.hands == 2) {
+      gen2_ = std::make_unique<train::SynthGenerator>(cfg, mix(opts_.seed, 0x5eed2ull) >> 33);
+      first2_ = gen2_->sample(0);
+    }
     if (opts_.clutter) {
       // The background is made around a reference hand at the farthest distance with the
       // forearm pointing away (the deepest the hand ever reaches), so the moving hand never
@@ -141,6 +160,7 @@ void SynthSource::close() {
   stop();
   open_ = false;
   gen_.reset();
+  gen2_.reset();
 }
 
 std::string SynthSource::description() const {
@@ -151,27 +171,104 @@ std::string SynthSource::description() const {
   d += buf;
   if (opts_.clutter) d += ", clutter";
   if (!opts_.noise) d += ", no noise";
+  if (opts_.still) d += ", static";
+  if (opts_.left) d += ", left hand";
+  if (opts_.hands == 2) d += ", two hands";
+  if (opts_.leave) d += ", leaves the view";
   return d;
 }
 
-train::SynthSample SynthSource::keyframe(std::uint64_t k) const {
-  train::SynthSample s = k == 0 ? first_ : gen_->sample(k);
-  s.shape = first_.shape;
-  s.clutter = first_.clutter;
-  s.sensor = first_.sensor;
+train::SynthSample SynthSource::keyframe(std::uint64_t k, int hand) const {
+  const train::SynthSample& first = hand == 0 ? first_ : first2_;
+  train::SynthSample s = k == 0 ? first : (hand == 0 ? gen_ : gen2_)->sample(k);
+  s.shape = first.shape;
+  s.clutter = hand == 0 ? first_.clutter : train::Scene{};
+  s.sensor = first.sensor;
   return s;
 }
 
-train::SynthSample SynthSource::sample(std::uint64_t i) const {
-  if (!gen_) throw SourceError("synth: sample() before open()");
+train::SynthSample SynthSource::sample_hand(std::uint64_t i, int hand) const {
+  if (!gen_ || (hand == 1 && !gen2_)) throw SourceError("synth: sample() before open()");
+  const std::uint64_t noise = mix(opts_.seed + static_cast<std::uint64_t>(hand) * 0x9E37ull, i);
+  if (opts_.still) return train::SynthGenerator::blend(keyframe(0, hand), keyframe(0, hand), 0.f, noise);
   const std::uint64_t k = i / per_key_;
   const float u = static_cast<float>(i % per_key_) / static_cast<float>(per_key_);
   const float t = u * u * (3.0f - 2.0f * u);  // smoothstep: zero velocity at the keyframes
-  return train::SynthGenerator::blend(keyframe(k), keyframe(k + 1), t, mix(opts_.seed, i));
+  return train::SynthGenerator::blend(keyframe(k, hand), keyframe(k + 1, hand), t, noise);
 }
 
-train::Frame SynthSource::render(std::uint64_t i) const {
-  train::Frame f = gen_->render(sample(i));
+train::SynthSample SynthSource::sample(std::uint64_t i) const { return sample_hand(i, 0); }
+
+bool SynthSource::present(std::uint64_t i) const {
+  if (!opts_.leave) return true;
+  const auto away = static_cast<std::uint64_t>(std::llround(2.0 * opts_.fps));
+  const auto back = static_cast<std::uint64_t>(std::llround(3.0 * opts_.fps));
+  return i < away || i >= back;
+}
+
+namespace {
+
+// The frame flipped left to right: depth, labels, normals (x negated) and joints, the joints
+// through the exact pixel mapping u -> w - 1 - u at the same depth.
+void mirror_frame(train::Frame& f) {
+  const int w = f.K.width, h = f.K.height;
+  for (int v = 0; v < h; ++v) {
+    const std::size_t row = static_cast<std::size_t>(v) * w;
+    std::reverse(f.depth.begin() + static_cast<std::ptrdiff_t>(row),
+                 f.depth.begin() + static_cast<std::ptrdiff_t>(row + w));
+    if (f.labels.size() == f.depth.size())
+      std::reverse(f.labels.begin() + static_cast<std::ptrdiff_t>(row),
+                   f.labels.begin() + static_cast<std::ptrdiff_t>(row + w));
+    if (f.normals.size() == 3 * f.depth.size()) {
+      float* n = f.normals.data() + 3 * row;
+      for (int u = 0; u < w / 2; ++u)
+        for (int c = 0; c < 3; ++c) std::swap(n[3 * u + c], n[3 * (w - 1 - u) + c]);
+      for (int u = 0; u < w; ++u) n[3 * u] = -n[3 * u];
+    }
+  }
+  const float shift = static_cast<float>(w - 1) - 2.f * f.K.cx;
+  for (auto& p : f.joints) p.x() = -p.x() + shift * p.z() / f.K.fx;
+}
+
+}  // namespace
+
+train::Frame SynthSource::render(std::uint64_t i, SynthTruth* truth) const {
+  const bool in_view = present(i);
+  train::SynthSample a = sample_hand(i, 0);
+  // Away: the hand far outside the view (only the background is rendered).
+  if (!in_view) a.view.position.x() += 20.f * a.view.position.z();
+  if (opts_.hands == 2) a.view.position.x() -= 0.25f * a.view.position.z();
+  train::Frame f = gen_->render(a);
+  if (opts_.left) mirror_frame(f);
+  SynthTruth t;
+  if (in_view) {
+    t.hands = 1;
+    t.joints[0] = f.joints;
+    t.left[0] = opts_.left;
+  }
+  if (opts_.hands == 2) {
+    train::SynthSample b = sample_hand(i, 1);
+    if (!in_view) b.view.position.x() += 20.f * b.view.position.z();
+    b.view.position.x() -= 0.25f * b.view.position.z();
+    train::Frame g = gen2_->render(b);
+    mirror_frame(g);
+    const std::size_t n = f.depth.size();
+    for (std::size_t p = 0; p < n; ++p) {
+      const float dg = g.depth[p];
+      if (!(dg > 0.f) || (f.depth[p] > 0.f && f.depth[p] <= dg)) continue;
+      f.depth[p] = dg;
+      if (p < f.labels.size() && p < g.labels.size()) f.labels[p] = g.labels[p];
+      if (f.normals.size() == 3 * n && g.normals.size() == 3 * n)
+        for (int c = 0; c < 3; ++c) f.normals[3 * p + c] = g.normals[3 * p + c];
+    }
+    if (in_view) {
+      t.hands = 2;
+      t.joints[1] = g.joints;
+      t.left[1] = true;
+    }
+  }
+  if (!in_view) f.joints = train::zero_joints();
+  if (truth != nullptr) *truth = t;
   f.source = "synth seed " + std::to_string(opts_.seed) + " frame " + std::to_string(i);
   return f;
 }
@@ -207,8 +304,9 @@ SourceStatus SynthSource::next(RawDepthFrame& frame, int timeout_ms) {
     }
   }
   train::Frame f;
+  SynthTruth truth;
   try {
-    f = render(i);
+    f = render(i, &truth);
   } catch (const std::exception& e) {
     ++stats_.errors;
     return SourceStatus::make(SourceCode::kError,
@@ -232,6 +330,7 @@ SourceStatus SynthSource::next(RawDepthFrame& frame, int timeout_ms) {
     out[p] = s >= 65535.0f ? std::uint16_t{65535} : static_cast<std::uint16_t>(std::max(1.0f, s));
   }
   last_joints_ = f.joints;
+  last_truth_ = truth;
   last_index_ = i;
   next_index_ = i + 1;
   ++stats_.frames;

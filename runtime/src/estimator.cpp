@@ -106,10 +106,13 @@ void Estimator::destroy() {
   Buffer<StageScratch>().swap(finger_scratch_);
   Buffer<Vote>().swap(part_votes_);
   Buffer<VoteBuffer>().swap(part_buffers_);
+  Buffer<float>().swap(mirror_);
+  Buffer<std::uint8_t>().swap(component_);
   profiler_ = Profiler();
   m_ = nullptr;
   head_ = in_flight_ = 0;
   next_seq_ = 0;
+  reset_stream();
 }
 
 std::size_t Estimator::bytes_needed(const PoseModelView& model, const EstimatorConfig& cfg) {
@@ -173,6 +176,10 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
       part_buffers_.resize(static_cast<std::size_t>(parts_) * kMcpJoints);
       for (std::size_t b = 0; b < part_buffers_.size(); ++b)
         part_buffers_[b] = VoteBuffer(part_votes_.data() + b * cap, static_cast<int>(cap));
+    }
+    if (cfg.stream) {
+      mirror_.assign(px, 0.f);
+      component_.assign(2 * px, 0);
     }
     ok = ok && profiler_.init(cfg.profile_frames);
   }
@@ -375,12 +382,14 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
   fuse_gesture(m, palm, joints, *gesture);
 }
 
-void Estimator::run_lane(Lane& lane, bool parallel) {
+void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
+                         std::uint8_t* component) {
   Estimate& r = lane.result;
   r = Estimate{};
   r.tag = lane.tag;
   const auto t_all = Clock::now();
-  const bool ok = lane.prep.run(lane.view);
+  const bool ok = lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr,
+                                component);
   r.stage_us[kStageSegment] = lane.prep.segment_us();
   r.stage_us[kStageNormals] = lane.prep.normals_us();
   r.hand_points = lane.prep.num_points();
@@ -399,7 +408,21 @@ void Estimator::run_lane(Lane& lane, bool parallel) {
   r.hand_scale = ctx.scale;
   JointEstimate wrist, alt;
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
-  if (!wrist.valid) {
+  if (hint != nullptr) {
+    // Tracking: the last wrist's mode against the frame's, each scored by its support times
+    // the motion prior; one chain from the winner.
+    const JointEstimate near = mode_near(lane.scratch.buffers[0], hint->wrist,
+                                         m.wrist_s.bandwidth_mm * ctx.scale);
+    const float inv = 1.f / (2.f * hint->wrist_sigma_mm * hint->wrist_sigma_mm);
+    const auto score = [&](const JointEstimate& e) {
+      return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
+    };
+    if (near.valid && score(near) > score(wrist)) {
+      r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
+      wrist = near;
+    }
+    if (!wrist.valid) wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
+  } else if (!wrist.valid) {
     wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
   } else if (m.wrist_retry.enabled) {
     alt =
@@ -573,6 +596,292 @@ Status Estimator::collect(Estimate* out) {
   --in_flight_;
   finish(lane, out);
   return out->status;
+}
+
+// ---- streams ----------------------------------------------------------------------------------
+
+Status Estimator::set_stream(const StreamConfig& sc) {
+  const char* why = sc.check();
+  if (why[0] != '\0') return fail(Status::kBadArgument, "stream configuration: %s", why);
+  stream_cfg_ = sc;
+  reset_stream();
+  return Status::kOk;
+}
+
+void Estimator::reset_stream() {
+  for (Track& t : tracks_) t = Track{};
+  next_track_id_ = 1;
+  stream_w_ = stream_h_ = 0;
+  last_ts_ = 0;
+  have_ts_ = false;
+}
+
+Status Estimator::track(const DepthView& depth, std::int64_t timestamp_us, StreamEstimate* out) {
+  if (out == nullptr) return fail(Status::kBadArgument, "null output");
+  *out = StreamEstimate{};
+  if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
+  if (!cfg_.stream)
+    return fail(Status::kBadArgument,
+                "the estimator was created without stream buffers (EstimatorConfig::stream)");
+  if (in_flight_ > 0) return fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
+  Lane& lane = lanes_[0];
+  const Status s = load_lane(lane, &depth, nullptr, 0.f, depth.K, true);
+  if (s != Status::kOk) return s;
+  return track_lane(lane, timestamp_us, out);
+}
+
+Status Estimator::track(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+                        std::int64_t timestamp_us, StreamEstimate* out) {
+  if (out == nullptr) return fail(Status::kBadArgument, "null output");
+  *out = StreamEstimate{};
+  if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
+  if (!cfg_.stream)
+    return fail(Status::kBadArgument,
+                "the estimator was created without stream buffers (EstimatorConfig::stream)");
+  if (in_flight_ > 0) return fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
+  Lane& lane = lanes_[0];
+  const Status s = load_lane(lane, nullptr, depth, mm_per_unit, K, true);
+  if (s != Status::kOk) return s;
+  return track_lane(lane, timestamp_us, out);
+}
+
+namespace {
+
+// The region a track searches first: the last hand's box grown by half its size (at least
+// 24 px) each way, and depths from 200 mm before its nearest point to 400 mm behind it.
+SegmentRoi roi_around(const SegmentResult& seg, int w, int h) {
+  SegmentRoi r;
+  const int bw = seg.u_max - seg.u_min + 1, bh = seg.v_max - seg.v_min + 1;
+  const int gu = std::max(24, bw / 2), gv = std::max(24, bh / 2);
+  r.u_min = std::max(0, seg.u_min - gu);
+  r.u_max = std::min(w - 1, seg.u_max + gu);
+  r.v_min = std::max(0, seg.v_min - gv);
+  r.v_max = std::min(h - 1, seg.v_max + gv);
+  r.z_min = seg.near_depth - 200.f;
+  r.z_max = seg.near_depth + 400.f;
+  return r;
+}
+
+SegmentRoi mirror_roi(const SegmentRoi& r, int w) {
+  SegmentRoi m = r;
+  m.u_min = w - 1 - r.u_max;
+  m.u_max = w - 1 - r.u_min;
+  return m;
+}
+
+SegmentResult mirror_segment(const SegmentResult& s, int w) {
+  SegmentResult m = s;
+  m.u_min = w - 1 - s.u_max;
+  m.u_max = w - 1 - s.u_min;
+  m.centroid = mirror_point(s.centroid);
+  m.axis = mirror_point(s.axis);
+  return m;
+}
+
+}  // namespace
+
+Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out) {
+  const StreamConfig& sc = stream_cfg_;
+  const Intrinsics K = lane.view.K;
+  const int w = K.width, h = K.height;
+  if (stream_w_ != 0 && (w != stream_w_ || h != stream_h_))
+    return fail(Status::kBadFrame,
+                "the frame size changed mid-stream from %dx%d to %dx%d (reset_stream() starts a "
+                "new stream)",
+                stream_w_, stream_h_, w, h);
+  stream_w_ = w;
+  stream_h_ = h;
+  const auto t_all = Clock::now();
+  float dt = 1.f / 30.f;
+  if (have_ts_ && timestamp_us > last_ts_)
+    dt = static_cast<float>(static_cast<double>(timestamp_us - last_ts_) * 1e-6);
+  const bool gap = dt > sc.max_gap_s && sc.max_gap_s > 0.f;
+  last_ts_ = timestamp_us;
+  have_ts_ = true;
+  out->timestamp_us = timestamp_us;
+
+  const std::size_t px = static_cast<std::size_t>(w) * h;
+  float* frame = lane.depth.data();  // our copy: a found hand's blob is cleared from it
+  const DepthView orig{frame, K};
+  const DepthView mirr{mirror_.data(), mirrored(K)};
+  bool mirror_ready = false;
+  const bool parallel = cfg_.parallelism == Parallelism::kWithinFrame;
+
+  // Active tracks first (each one's blob before a fresh search can take it), by id; then the
+  // free slots.
+  int order[kMaxHands];
+  int n_order = 0;
+  for (int pass = 0; pass < 2; ++pass)
+    for (int k = 0; k < kMaxHands; ++k) {
+      const bool act = tracks_[static_cast<std::size_t>(k)].active;
+      if ((pass == 0) == act) order[n_order++] = k;
+    }
+  if (n_order == 2 && tracks_[static_cast<std::size_t>(order[0])].active &&
+      tracks_[static_cast<std::size_t>(order[1])].active &&
+      tracks_[static_cast<std::size_t>(order[1])].id < tracks_[static_cast<std::size_t>(order[0])].id)
+    std::swap(order[0], order[1]);
+
+  StreamHand found[kMaxHands];
+  int n_found = 0;
+  int searched = 0;
+  for (int oi = 0; oi < n_order && searched < sc.hands; ++oi) {
+    Track& T = tracks_[static_cast<std::size_t>(order[oi])];
+    ++searched;
+    if (gap)
+      for (auto& f : T.filter) f.reset();
+    const bool seeded = sc.track && T.active;
+    HandSide sides[2];
+    int n_sides = 0;
+    if (sc.hand != HandSide::kAuto) {
+      sides[n_sides++] = sc.hand;
+    } else if (sc.track && T.active && !(sc.side_check > 0 && T.since_side_check >= sc.side_check)) {
+      sides[n_sides++] = T.side;
+    } else {
+      sides[n_sides++] = HandSide::kRight;
+      sides[n_sides++] = HandSide::kLeft;
+    }
+    Estimate res[2];
+    SegmentResult seg[2];
+    for (int si = 0; si < n_sides; ++si) {
+      const bool left = sides[si] == HandSide::kLeft;
+      if (left && !mirror_ready) {
+        mirror_depth(frame, w, h, mirror_.data());
+        mirror_ready = true;
+      }
+      lane.view = left ? mirr : orig;
+      std::uint8_t* comp = component_.data() + static_cast<std::size_t>(si) * px;
+      TrackHint hint;
+      if (seeded) {
+        hint.roi = left ? mirror_roi(T.roi, w) : T.roi;
+        hint.wrist = left ? mirror_point(T.raw[kWrist]) : T.raw[kWrist];
+        hint.wrist_sigma_mm = sc.wrist_sigma_mm;
+      }
+      run_lane(lane, parallel, seeded ? &hint : nullptr, comp);
+      ++out->pose_runs;
+      if (seeded && lane.result.status != Status::kOk) {
+        // Not where it was: search the whole frame (re-detection).
+        for (int k = 0; k < kNumStages; ++k) out->stage_us[k] += lane.result.stage_us[k];
+        run_lane(lane, parallel, nullptr, comp);
+        ++out->pose_runs;
+      }
+      res[si] = lane.result;
+      seg[si] = left ? mirror_segment(lane.prep.segment(), w) : lane.prep.segment();
+      for (int k = 0; k < kNumStages; ++k) out->stage_us[k] += lane.result.stage_us[k];
+    }
+    int pick = 0;
+    if (n_sides == 2) {
+      const bool ok0 = res[0].status == Status::kOk, ok1 = res[1].status == Status::kOk;
+      const float c0 = ok0 ? mean_confidence(res[0].confidence) : 0.f;
+      const float c1 = ok1 ? mean_confidence(res[1].confidence) : 0.f;
+      if (ok0 && ok1) {
+        // Evidence for left: the confidence gap, bounded per frame; the track's sum, bounded.
+        const float e = std::clamp(20.f * (c1 - c0), -2.f, 2.f);
+        T.left_logodds = std::clamp((T.active ? T.left_logodds : 0.f) + e, -8.f, 8.f);
+      } else if (ok1 != ok0) {
+        T.left_logodds = std::clamp((T.active ? T.left_logodds : 0.f) + (ok1 ? 2.f : -2.f), -8.f,
+                                    8.f);
+      }
+      pick = T.left_logodds > 0.f ? 1 : 0;
+      if (!(ok0 && ok1)) pick = ok1 ? 1 : 0;
+      T.since_side_check = 0;
+    } else {
+      ++T.since_side_check;
+      if (sc.hand != HandSide::kAuto) T.left_logodds = sc.hand == HandSide::kLeft ? 8.f : -8.f;
+    }
+    const Estimate& e = res[pick];
+    const HandSide side = sides[pick];
+    const float conf = e.status == Status::kOk ? mean_confidence(e.confidence) : 0.f;
+    if (e.status != Status::kOk || conf < sc.lost_below) {
+      if (T.active) out->lost_ids[out->num_lost++] = T.id;
+      T = Track{};
+      continue;
+    }
+    // Joints back in the original camera frame; the hand's blob leaves the frame for the next
+    // hand's search.
+    Joints raw = e.joints;
+    if (side == HandSide::kLeft)
+      for (auto& p : raw) p = mirror_point(p);
+    {
+      const std::uint8_t* comp = component_.data() + static_cast<std::size_t>(pick) * px;
+      for (int v = 0; v < h; ++v)
+        for (int u = 0; u < w; ++u) {
+          const int cu = side == HandSide::kLeft ? w - 1 - u : u;
+          if (comp[static_cast<std::size_t>(v) * w + cu]) frame[static_cast<std::size_t>(v) * w + u] = 0.f;
+        }
+      mirror_ready = false;
+    }
+    if (!T.active) {
+      const float lo = T.left_logodds;
+      T = Track{};
+      T.active = true;
+      T.id = next_track_id_++;
+      T.left_logodds = lo;
+    }
+    T.side = side;
+    // The tracker's plausibility check: a joint faster than max_speed, or a finger bone far
+    // from the stream's length, takes the last frame's bone from its (new) parent.
+    int reest = 0;
+    if (sc.track && T.frames > 0 && seeded) {
+      const float reach = sc.max_speed_mm_s * dt + sc.jump_slack_mm;
+      const bool bones = T.bones.ready(sc.bone_frames);
+      for (int j = 1; j < kNumJoints; ++j) {
+        const int parent = kJointParent[static_cast<std::size_t>(j)];
+        const Eigen::Vector3f carry = raw[static_cast<std::size_t>(parent)] +
+                                      (T.raw[static_cast<std::size_t>(j)] -
+                                       T.raw[static_cast<std::size_t>(parent)]);
+        bool bad = (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm() > reach;
+        const bool finger_bone = (j - 1) % 4 != 0;  // PIP, DIP, TIP (not wrist -> MCP)
+        if (!bad && bones && finger_bone) {
+          const float L = T.bones.length[static_cast<std::size_t>(j)];
+          const float l = bone_length(raw, j);
+          bad = L > 0.f && (l < sc.bone_min * L || l > sc.bone_max * L);
+        }
+        if (bad) {
+          raw[static_cast<std::size_t>(j)] = carry;
+          ++reest;
+        }
+      }
+    }
+    if (reest == 0) T.bones.update(raw, sc.bone_window);
+    T.raw = raw;
+    Joints filt = raw;
+    if (sc.filter == SmoothFilter::kOneEuro)
+      for (int j = 0; j < kNumJoints; ++j)
+        filt[static_cast<std::size_t>(j)] =
+            T.filter[static_cast<std::size_t>(j)].filter(raw[static_cast<std::size_t>(j)], dt, sc.euro);
+    if (T.bones.ready(sc.bone_frames)) regularise_bones(T.bones, sc.bone_weight, &filt);
+    T.roi = roi_around(seg[pick], w, h);
+    ++T.frames;
+
+    StreamHand& H = found[n_found++];
+    H = StreamHand{};
+    H.found = true;
+    H.track_id = T.id;
+    H.tracked = seeded;
+    H.side = side;
+    const float pl = 1.f / (1.f + std::exp(-T.left_logodds));
+    H.side_p = side == HandSide::kLeft ? pl : 1.f - pl;
+    H.joints = filt;
+    H.joints_raw = raw;
+    H.confidence = e.confidence;
+    H.reestimated = reest;
+    H.sides_run = n_sides;
+    H.gesture = e.gesture;
+    H.gesture_p = e.gesture_p;
+    H.hand_points = e.hand_points;
+  }
+  // Slots beyond config.hands (after a reconfiguration) are dropped.
+  for (int oi = searched; oi < n_order; ++oi) tracks_[static_cast<std::size_t>(order[oi])] = Track{};
+  if (n_found == 2 && found[1].track_id < found[0].track_id) std::swap(found[0], found[1]);
+  out->num_hands = n_found;
+  for (int k = 0; k < n_found; ++k) out->hand[static_cast<std::size_t>(k)] = found[k];
+  out->total_us = micros_since(t_all);
+  profiler_.record(out->stage_us.data(), out->total_us, seconds_now());
+  if (n_found == 0) {
+    fail(Status::kNoHand, "no hand in the frame");
+    return Status::kNoHand;
+  }
+  return Status::kOk;
 }
 
 }  // namespace palmtree

@@ -290,6 +290,57 @@ JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float
   return out;
 }
 
+JointEstimate mode_near(const VoteBuffer& votes, const Eigen::Vector3f& seed, float bandwidth_mm,
+                        int max_iterations) {
+  JointEstimate out;
+  if (!(bandwidth_mm > 0.f) || !std::isfinite(bandwidth_mm) || !seed.allFinite()) return out;
+  const float inv = 1.f / (2.f * bandwidth_mm * bandwidth_mm);
+  const float lim = 16.f * bandwidth_mm * bandwidth_mm;  // 4 sigma, as mean_shift's kernel
+  float total = 0.f;
+  for (int i = 0; i < votes.count; ++i) {
+    const float w = votes.data[i].weight;
+    if (w > 0.f && std::isfinite(w) && votes.data[i].pos.allFinite()) total += w;
+  }
+  if (!(total > 0.f)) return out;
+  Eigen::Vector3f x = seed;
+  float support = 0.f;
+  for (int it = 0; it <= max_iterations; ++it) {
+    Eigen::Vector3f num = Eigen::Vector3f::Zero();
+    float den = 0.f;
+    for (int i = 0; i < votes.count; ++i) {
+      const Vote& v = votes.data[i];
+      if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
+      const float d2 = (v.pos - x).squaredNorm();
+      if (!(d2 < lim)) continue;
+      const float k = v.weight * std::exp(-d2 * inv);
+      num += k * v.pos;
+      den += k;
+    }
+    support = den;
+    if (!(den > 0.f) || it == max_iterations) break;
+    const Eigen::Vector3f next = num / den;
+    const float step = (next - x).norm();
+    x = next;
+    if (step < 0.05f) {
+      // The support at the final position.
+      float s = 0.f;
+      for (int i = 0; i < votes.count; ++i) {
+        const Vote& v = votes.data[i];
+        if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
+        const float d2 = (v.pos - x).squaredNorm();
+        if (d2 < lim) s += v.weight * std::exp(-d2 * inv);
+      }
+      support = s;
+      break;
+    }
+  }
+  if (!(support > 0.f)) return out;
+  out.pos = x;
+  out.confidence = support / total;
+  out.valid = true;
+  return out;
+}
+
 JointEstimate alternative_wrist(VoteBuffer& votes, const Eigen::Vector3f& first,
                                 const StageSettings& s, float separation) {
   return second_mode(votes, first, s.bandwidth_mm, separation * s.bandwidth_mm);
@@ -875,7 +926,8 @@ float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
   return scored > 0 ? static_cast<float>(sum / scored) : -1.f;
 }
 
-bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
+bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const SegmentRoi* roi,
+                    std::uint8_t* component) {
   num_points_ = 0;
   seg_ = SegmentResult{};
   seg_us_ = normals_us_ = 0;
@@ -897,7 +949,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
     std::copy(mask, mask + px, mask_.begin());
     seg_.found = true;
   } else {
-    seg_ = segmenter_.run(depth, mask_.data());
+    seg_ = segmenter_.run(depth, mask_.data(), false, roi, component);
     if (seg_.found && m_->has_hand_class() && m_->hand_check.enabled) {
       const HandCheck& hc = m_->hand_check;
       hand_score_ = score_hand(depth, mask_.data(), seg_, seg_.axis);
@@ -905,7 +957,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask) {
       if (!seg_.trimmed)
         hand_score_ = std::max(hand_score_, score_hand(depth, mask_.data(), seg_, -seg_.axis));
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
-        const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true);
+        const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true, roi);
         const float s = score_hand(depth, alt_mask_.data(), other, other.axis);
         if (other.found && s > hand_score_ + hc.flip_margin) {
           std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());

@@ -18,7 +18,16 @@ struct Blob {
   double area_px = 0;  // sum of z^2 over the pixels: metric area = area_px / (fx fy)
   float near = std::numeric_limits<float>::infinity();
   int near_index = -1;
+  // Within the tracking region (SegmentRoi): pixels, and the nearest of them.
+  int roi_px = 0;
+  float roi_near = std::numeric_limits<float>::infinity();
+  int roi_near_index = -1;
 };
+
+bool in_roi(const SegmentRoi* r, int u, int v, float z) {
+  return r != nullptr && u >= r->u_min && u <= r->u_max && v >= r->v_min && v <= r->v_max &&
+         z >= r->z_min && z <= r->z_max;
+}
 
 // The 4-neighbours of pixel i = v * w + u; -1 off the image.
 void neighbours4(int i, int u, int v, int w, int h, int nb[4]) {
@@ -33,7 +42,7 @@ bool joins(float a, float b, float jump) { return std::fabs(a - b) < jump; }
 
 // Breadth-first fill from seed over eligible pixels whose depth steps are below jump.
 Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int h, int seed,
-          std::int32_t label, float jump) {
+          std::int32_t label, float jump, const SegmentRoi* roi = nullptr) {
   Blob b;
   int head = 0, tail = 0;
   labels[seed] = label;
@@ -46,6 +55,13 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int 
     if (di < b.near) {
       b.near = di;
       b.near_index = i;
+    }
+    if (roi != nullptr && in_roi(roi, i % w, i / w, di)) {
+      ++b.roi_px;
+      if (di < b.roi_near) {
+        b.roi_near = di;
+        b.roi_near_index = i;
+      }
     }
     int nb[4];
     neighbours4(i, i % w, i / w, w, h, nb);
@@ -86,13 +102,15 @@ bool Segmenter::init(void* scratch, std::size_t bytes, int max_width, int max_he
   return true;
 }
 
-SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool flip_end) {
+SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool flip_end,
+                             const SegmentRoi* roi, std::uint8_t* component_out) {
   SegmentResult res;
   const int w = view.width();
   const int h = view.height();
   if (labels_ == nullptr || w <= 0 || h <= 0 || w > max_w_ || h > max_h_) return res;
   const std::size_t n = static_cast<std::size_t>(w) * h;
   if (mask_out != nullptr) std::memset(mask_out, 0, n);
+  if (component_out != nullptr) std::memset(component_out, 0, n);
   if (view.depth == nullptr || mask_out == nullptr) return res;
   const float* d = view.depth;
   const SegmentParams& P = params_;
@@ -108,23 +126,38 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   Blob best_blob;
   for (std::size_t i = 0; i < n; ++i) {
     if (labels_[i] != kEligible) continue;
-    const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
+    const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump, roi);
     // Sizeable: enough pixels and enough metric (fronto-parallel) area, each pixel counting
     // z^2 / (fx fy) mm^2, so an oblique hand reaching toward the camera still qualifies.
     const bool sizeable = b.size >= P.min_pixels && b.area_px >= P.min_area * fxfy;
-    if (sizeable && b.near < best_blob.near) {
+    if (roi != nullptr) {
+      // Tracking: the sizeable blob with the most pixels in the region (the nearer on a tie),
+      // its band taken from its nearest pixel in the region.
+      if (sizeable && b.roi_px >= P.min_pixels &&
+          (b.roi_px > best_blob.roi_px ||
+           (b.roi_px == best_blob.roi_px && b.roi_near < best_blob.roi_near))) {
+        best = next;
+        best_blob = b;
+      }
+    } else if (sizeable && b.near < best_blob.near) {
       best = next;
       best_blob = b;
     }
     ++next;
   }
   if (best < 0) return res;
+  if (roi != nullptr) {
+    best_blob.near = best_blob.roi_near;
+    best_blob.near_index = best_blob.roi_near_index;
+  }
   res.near_depth = best_blob.near;
 
   // --- 2. depth band within that component ------------------------------------------------
   const float zmax = best_blob.near + P.band;
   for (std::size_t i = 0; i < n; ++i) {
-    labels_[i] = (labels_[i] == best && d[i] <= zmax) ? kEligible : kIneligible;
+    const bool in_best = labels_[i] == best;
+    if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
+    labels_[i] = (in_best && d[i] <= zmax) ? kEligible : kIneligible;
   }
   next = 0;
   std::int32_t keep = -1, largest = -1;

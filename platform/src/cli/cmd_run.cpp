@@ -2,9 +2,12 @@
 // estimates the hand pose of every frame and prints one JSON line per frame (or, on a terminal,
 // a live summary); Ctrl-C stops cleanly and prints a latency table (p50/p95/p99 per stage).
 //
-// Estimation runs on palmtree::Estimator (runtime/include/palmtree/estimator.h): --threads N
-// spreads each frame's work over N threads (the joints do not depend on N). The source keeps
-// handing out its newest frame, so a slow consumer drops frames instead of queueing them.
+// Estimation runs on palmtree::Estimator's stream mode (estimator.h, stream.h): each frame is
+// seeded from the last one's hands (--no-track: per-frame estimates), the joints are smoothed
+// by a One Euro filter (--filter none: raw), left hands are estimated mirrored (--hand), and
+// --hands 2 tracks two hands. --threads N spreads each frame's work over N threads (the joints
+// do not depend on N). The source keeps handing out its newest frame, so a slow consumer drops
+// frames instead of queueing them.
 #include <palmtree/estimator.h>
 #include <palmtree/model.h>
 #include <palmtree/platform/draw.h>
@@ -41,6 +44,10 @@ struct RunArgs {
   double reconnect_s = 0.0;
   int timeout_ms = 1000;
   bool quiet = false;
+  bool no_track = false;
+  std::string filter = "oneeuro", hand = "auto";
+  float min_cutoff = OneEuroParams{}.min_cutoff, beta = OneEuroParams{}.beta;
+  int hands = 1;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -51,9 +58,9 @@ struct Slot {
   std::uint32_t sequence = 0;
   std::uint64_t index = 0;  // frames estimated before this one
   bool has_truth = false;
-  Joints truth{};
+  platform::SynthTruth truth{};
   Clock::time_point received;
-  PoseResult result;
+  StreamEstimate result;
   bool busy = false;  // holds a frame that has not been printed yet
 };
 
@@ -98,7 +105,7 @@ double percentile(std::vector<float> v, double p) {
 
 // What has been printed so far, for the live summary and the final table.
 struct Tally {
-  std::uint64_t frames = 0, found = 0;
+  std::uint64_t frames = 0, found = 0, tracked = 0, reestimated = 0, left = 0, lost = 0;
   std::array<std::vector<float>, kNumStages> stage;  // over frames with a hand
   std::vector<float> total, latency;                 // over every frame
   double confidence_sum = 0.0;
@@ -113,8 +120,13 @@ void print_table(std::FILE* out, const Tally& t, double seconds, const platform:
       static_cast<unsigned long long>(t.frames), static_cast<unsigned long long>(t.found), seconds,
       seconds > 0 ? static_cast<double>(t.frames) / seconds : 0.0,
       static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(st.timeouts));
+  std::fprintf(out, "hands tracked from the last frame %llu, reported left %llu, joints "
+               "re-estimated %llu, tracks lost %llu\n",
+               static_cast<unsigned long long>(t.tracked), static_cast<unsigned long long>(t.left),
+               static_cast<unsigned long long>(t.reestimated),
+               static_cast<unsigned long long>(t.lost));
   if (t.error_frames > 0)
-    std::fprintf(out, "mean joint error against the synthetic truth: %.1f mm over %llu frames\n",
+    std::fprintf(out, "mean joint error against the synthetic truth: %.1f mm over %llu hands\n",
                  t.error_sum / static_cast<double>(t.error_frames),
                  static_cast<unsigned long long>(t.error_frames));
   std::fprintf(out, "%-10s %10s %10s %10s   (microseconds)\n", "stage", "p50", "p95", "p99");
@@ -128,25 +140,108 @@ void print_table(std::FILE* out, const Tally& t, double seconds, const platform:
                percentile(t.latency, 99));
 }
 
-nlohmann::json frame_json(const Slot& s, double latency_us, double error_mm) {
-  const PoseResult& r = s.result;
+nlohmann::json joints_json(const Joints& js) {
+  nlohmann::json a = nlohmann::json::array();
+  for (const auto& p : js) a.push_back({p.x(), p.y(), p.z()});
+  return a;
+}
+
+double mean_error(const Joints& a, const Joints& b) {
+  double e = 0.0;
+  for (int j = 0; j < kNumJoints; ++j) e += (a[j] - b[j]).norm();
+  return e / kNumJoints;
+}
+
+// The truth hand of each estimated hand: the same side's if the truth has it, else the
+// nearest; each truth hand is used once. -1: none.
+std::array<int, kMaxHands> match_truth(const StreamEstimate& r, const platform::SynthTruth& t) {
+  std::array<int, kMaxHands> m{-1, -1};
+  bool used[2] = {false, false};
+  for (int k = 0; k < r.num_hands; ++k) {
+    const StreamHand& h = r.hand[static_cast<std::size_t>(k)];
+    int best = -1;
+    double best_e = 0.0;
+    for (int q = 0; q < t.hands; ++q) {
+      if (used[q]) continue;
+      const double e = mean_error(h.joints, t.joints[static_cast<std::size_t>(q)]);
+      if (best < 0 || e < best_e) {
+        best = q;
+        best_e = e;
+      }
+    }
+    if (best >= 0) used[best] = true;
+    m[static_cast<std::size_t>(k)] = best;
+  }
+  return m;
+}
+
+// One hand's fields: the estimate, its track and side, and its truth error (synthetic source).
+void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth_index,
+               nlohmann::json& j) {
+  j["joints"] = joints_json(h.joints);
+  j["joints_raw"] = joints_json(h.joints_raw);
+  j["confidence"] = h.mean_confidence();
+  j["hand"] = h.side == HandSide::kLeft ? "left" : "right";
+  j["hand_p"] = h.side_p;
+  j["track_id"] = h.track_id;
+  j["tracked"] = h.tracked;
+  j["reestimated"] = h.reestimated;
+  j["hand_points"] = h.hand_points;
+  if (h.gesture >= 0 && h.gesture < kNumGestures) {
+    j["gesture"] = kGestureNames[static_cast<std::size_t>(h.gesture)];
+    j["gesture_p"] = h.gesture_p;
+  }
+  if (truth != nullptr && truth_index >= 0) {
+    const Joints& t = truth->joints[static_cast<std::size_t>(truth_index)];
+    j["truth_error_mm"] = mean_error(h.joints, t);
+    j["truth_error_raw_mm"] = mean_error(h.joints_raw, t);
+    j["truth_hand"] = truth->left[static_cast<std::size_t>(truth_index)] ? "left" : "right";
+  }
+}
+
+// One frame: with --hands 1 the hand's fields at the top level (as before, plus the stream's);
+// with --hands 2 a "hands" array of them. "lost": the frame has no hand for a track (with
+// "lost_ids", the tracks lost on it).
+nlohmann::json frame_json(const Slot& s, double latency_us, int hands) {
+  const StreamEstimate& r = s.result;
   nlohmann::json j;
   j["frame"] = s.index;
   j["sequence"] = s.sequence;
   j["timestamp_us"] = s.timestamp_us;
-  j["found"] = r.found;
-  nlohmann::json joints = nlohmann::json::array();
-  for (const auto& p : r.joints) joints.push_back({p.x(), p.y(), p.z()});
-  j["joints"] = joints;
-  j["confidence"] = r.mean_confidence();
-  j["hand_points"] = r.hand_points;
+  j["found"] = r.num_hands > 0;
+  const platform::SynthTruth* truth = s.has_truth ? &s.truth : nullptr;
+  const auto m = truth != nullptr ? match_truth(r, s.truth) : std::array<int, kMaxHands>{-1, -1};
+  if (hands == 1) {
+    if (r.num_hands > 0) {
+      hand_json(r.hand[0], truth, m[0], j);
+    } else {
+      j["joints"] = joints_json(zeroed_joints());
+      j["confidence"] = 0.0;
+      j["hand_points"] = 0;
+    }
+    j["lost"] = r.num_hands == 0;
+  } else {
+    nlohmann::json a = nlohmann::json::array();
+    for (int k = 0; k < r.num_hands; ++k) {
+      nlohmann::json h;
+      hand_json(r.hand[static_cast<std::size_t>(k)], truth, m[static_cast<std::size_t>(k)], h);
+      a.push_back(h);
+    }
+    j["hands"] = a;
+    j["lost"] = r.num_hands < hands;
+  }
+  if (r.num_lost > 0) {
+    nlohmann::json ids = nlohmann::json::array();
+    for (int k = 0; k < r.num_lost; ++k) ids.push_back(r.lost_ids[k]);
+    j["lost_ids"] = ids;
+  }
+  if (truth != nullptr) j["truth_hands"] = truth->hands;
   nlohmann::json st;
   for (int k = 0; k < kNumStages; ++k) st[kStageNames[k]] = std::lround(r.stage_us[k]);
   j["stage_us"] = st;
   j["total_us"] = std::lround(r.total_us);
+  j["pose_runs"] = r.pose_runs;
   j["latency_us"] = std::lround(latency_us);
-  if (error_mm >= 0) j["truth_error_mm"] = error_mm;
-  gesture_json(r, j);
   return j;
 }
 
@@ -155,6 +250,30 @@ int run_live(const RunArgs& a) {
   if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
     throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
   if (a.timeout_ms <= 0) throw train::Error("--timeout-ms must be > 0");
+  StreamConfig stream;
+  stream.track = !a.no_track;
+  if (a.filter == "oneeuro")
+    stream.filter = SmoothFilter::kOneEuro;
+  else if (a.filter == "none")
+    stream.filter = SmoothFilter::kNone;
+  else
+    throw train::Error("--filter must be oneeuro or none, not '" + a.filter + "'");
+  if (a.hand == "auto")
+    stream.hand = HandSide::kAuto;
+  else if (a.hand == "right")
+    stream.hand = HandSide::kRight;
+  else if (a.hand == "left")
+    stream.hand = HandSide::kLeft;
+  else
+    throw train::Error("--hand must be right, left or auto, not '" + a.hand + "'");
+  if (a.hands != 1 && a.hands != 2) throw train::Error("--hands must be 1 or 2");
+  stream.hands = a.hands;
+  if (!(a.min_cutoff > 0.f && a.min_cutoff <= 1000.f))
+    throw train::Error("--min-cutoff must be in (0, 1000] Hz");
+  if (!(a.beta >= 0.f && a.beta <= 100.f)) throw train::Error("--beta must be in [0, 100]");
+  stream.euro.min_cutoff = a.min_cutoff;
+  stream.euro.beta = a.beta;
+  if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
   const RunModel model(model_path);
@@ -173,15 +292,16 @@ int run_live(const RunArgs& a) {
   cfg.threads = a.threads;
   cfg.parallelism = Parallelism::kWithinFrame;
   cfg.profile_frames = 0;  // run keeps its own statistics
+  cfg.stream = true;
   Estimator est;
   if (est.create(model.view(), cfg) != Status::kOk)
     throw train::Error(model_path + ": the estimator cannot be created for " +
                        std::to_string(info.width) + "x" + std::to_string(info.height) + ": " +
                        est.error());
+  if (est.set_stream(stream) != Status::kOk) throw train::Error(est.error());
   std::vector<std::unique_ptr<Slot>> slots;
   slots.push_back(std::make_unique<Slot>());
   slots[0]->depth.assign(static_cast<std::size_t>(info.width) * info.height, 0.f);
-  Estimate estimate;
   std::uint64_t estimator_errors = 0;
 
   const bool tty = ::isatty(1) != 0;
@@ -201,25 +321,15 @@ int run_live(const RunArgs& a) {
 
   const auto write_show = [&](const Slot& sl) {
     platform::RgbImage img = platform::colour_depth(DepthView{sl.depth.data(), sl.K});
-    if (sl.result.found) platform::draw_joints(img, sl.K, sl.result.joints);
+    for (int k = 0; k < sl.result.num_hands; ++k)
+      platform::draw_joints(img, sl.K, sl.result.hand[static_cast<std::size_t>(k)].joints);
     platform::write_png(a.show, img);
   };
 
   // Estimates slot i's frame.
   const auto submit = [&](std::size_t i) {
     Slot& sl = *slots[i];
-    const Status st = est.estimate(DepthView{sl.depth.data(), sl.K}, &estimate);
-    PoseResult& r = sl.result;
-    r = PoseResult{};
-    r.found = st == Status::kOk;
-    r.joints = estimate.joints;
-    r.confidence = estimate.confidence;
-    r.stage_us = estimate.stage_us;
-    r.total_us = estimate.total_us;
-    r.hand_points = estimate.hand_points;
-    r.hand_scale = estimate.hand_scale;
-    r.gesture = estimate.gesture;
-    r.gesture_p = estimate.gesture_p;
+    const Status st = est.track(DepthView{sl.depth.data(), sl.K}, sl.timestamp_us, &sl.result);
     if (st != Status::kOk && st != Status::kNoHand) {
       ++estimator_errors;
       std::fprintf(stderr, "palmtree run: warning: frame %llu: %s (%s)\n",
@@ -233,27 +343,37 @@ int run_live(const RunArgs& a) {
     if (!sl.busy) return;
     const auto now = Clock::now();
     const double latency_us = std::chrono::duration<double, std::micro>(now - sl.received).count();
-    const PoseResult& r = sl.result;
-    double err = -1.0;
-    if (sl.has_truth && r.found) {
-      double e = 0.0;
-      for (int j = 0; j < kNumJoints; ++j) e += (r.joints[j] - sl.truth[j]).norm();
-      err = e / kNumJoints;
-      tally.error_sum += err;
-      ++tally.error_frames;
+    const StreamEstimate& r = sl.result;
+    const bool found = r.num_hands > 0;
+    if (sl.has_truth) {
+      const auto m = match_truth(r, sl.truth);
+      for (int k = 0; k < r.num_hands; ++k) {
+        if (m[static_cast<std::size_t>(k)] < 0) continue;
+        tally.error_sum += mean_error(r.hand[static_cast<std::size_t>(k)].joints,
+                                      sl.truth.joints[static_cast<std::size_t>(m[static_cast<std::size_t>(k)])]);
+        ++tally.error_frames;
+      }
     }
     if (tally.frames == 0) tally.first = now;
     tally.last = now;
     ++tally.frames;
-    if (r.found) {
+    tally.lost += static_cast<std::uint64_t>(r.num_lost);
+    const float conf = found ? r.hand[0].mean_confidence() : 0.f;
+    if (found) {
       ++tally.found;
-      tally.confidence_sum += r.mean_confidence();
+      tally.confidence_sum += conf;
       for (int k = 0; k < kNumStages; ++k) tally.stage[k].push_back(r.stage_us[k]);
+      for (int k = 0; k < r.num_hands; ++k) {
+        const StreamHand& h = r.hand[static_cast<std::size_t>(k)];
+        tally.tracked += h.tracked;
+        tally.left += h.side == HandSide::kLeft;
+        tally.reestimated += static_cast<std::uint64_t>(h.reestimated);
+      }
     }
     tally.total.push_back(r.total_us);
     tally.latency.push_back(static_cast<float>(latency_us));
     if (json) {
-      std::printf("%s\n", frame_json(sl, latency_us, err).dump().c_str());
+      std::printf("%s\n", frame_json(sl, latency_us, a.hands).dump().c_str());
       std::fflush(stdout);
     } else if (now - last_live > std::chrono::milliseconds(250)) {
       last_live = now;
@@ -263,7 +383,7 @@ int run_live(const RunArgs& a) {
                   secs > 0 ? static_cast<double>(tally.frames - 1) / secs : 0.0,
                   r.total_us / 1000.0,
                   100.0 * static_cast<double>(tally.found) / static_cast<double>(tally.frames),
-                  r.mean_confidence(), r.found ? "       " : "no hand");
+                  conf, found ? (r.hand[0].side == HandSide::kLeft ? "left   " : "right  ") : "no hand");
       std::fflush(stdout);
     }
     if (!a.show.empty() && now - last_show > std::chrono::milliseconds(500)) {
@@ -314,7 +434,7 @@ int run_live(const RunArgs& a) {
       sl.sequence = frame.sequence;
       sl.index = submitted;
       sl.has_truth = synth != nullptr;
-      if (synth) sl.truth = synth->last_joints();
+      if (synth) sl.truth = synth->last_truth();
       submit(i);
       last_slot = i;
       ++submitted;
@@ -421,6 +541,21 @@ const Registrar reg_run(
                      "After a disconnect keep reopening the device for up to S seconds (0 = stop)")
           ->check(CLI::NonNegativeNumber);
       sub.add_flag("--quiet", a->quiet, "No start line and no stall warnings");
+      sub.add_flag("--no-track", a->no_track,
+                   "Per-frame estimates: no frame is seeded from the last one");
+      sub.add_option("--filter", a->filter, "Joint smoothing: oneeuro or none")
+          ->capture_default_str();
+      sub.add_option("--min-cutoff", a->min_cutoff,
+                     "One Euro: the cutoff at rest, Hz (lower: steadier, more lag)")
+          ->capture_default_str();
+      sub.add_option("--beta", a->beta,
+                     "One Euro: the cutoff's rise per mm/s of speed (higher: less lag)")
+          ->capture_default_str();
+      sub.add_option("--hand", a->hand,
+                     "right, left (estimated mirrored) or auto (decided per hand)")
+          ->capture_default_str();
+      sub.add_option("--hands", a->hands, "Hands per frame, 1 or 2, each with its own track")
+          ->capture_default_str();
       return [a] { return run_live(*a); };
     });
 

@@ -26,6 +26,7 @@
 #include <palmtree/arena.h>
 #include <palmtree/pipeline.h>
 #include <palmtree/profiler.h>
+#include <palmtree/stream.h>
 #include <palmtree/thread_pool.h>
 #include <palmtree/types.h>
 
@@ -63,14 +64,10 @@ struct EstimatorConfig {
   // buffers (Estimator::bytes_needed grows by one lane each).
   int slots = 0;
   int profile_frames = 1024;  // profiler ring (0: no profiling)
+  // Streams (track(), stream.h): a mirrored copy of the frame and the hands' blob masks are
+  // sized at create (bytes_needed grows by 6 bytes a pixel).
+  bool stream = false;
 };
-
-// Eigen vectors are not zeroed by value-initialisation: the defined start of an Estimate.
-inline Joints zeroed_joints() {
-  Joints j;
-  for (auto& p : j) p.setZero();
-  return j;
-}
 
 struct Estimate {
   Status status = Status::kNotCreated;
@@ -93,6 +90,9 @@ struct Estimate {
   // forest) and its probability.
   int gesture = -1;
   float gesture_p = 0.f;
+  // track(): the wrist came from the last frame's (its votes' mode nearest the last wrist won
+  // the motion-prior score); the frame then runs one chain of stages (no WristRetry).
+  bool wrist_tracked = false;
 };
 
 class Estimator {
@@ -139,6 +139,21 @@ class Estimator {
   int in_flight() const { return in_flight_; }
   int slots() const { return num_lanes_; }
 
+  // Streams (stream.h; needs EstimatorConfig::stream). set_stream checks the configuration
+  // (kBadArgument, error() says what) and starts a new stream; reset_stream forgets every track
+  // (a new stream with the same configuration). track() estimates one frame of the stream: up
+  // to config.hands hands, each seeded from its track (config.track), filtered, with its side.
+  // timestamp_us: the frame's capture time (it sets the filters' dt; frames without increasing
+  // times count as 1/30 s apart). A frame whose size differs from the stream's first frame is
+  // refused (kBadFrame) until reset_stream(). Returns kOk when at least one hand was found,
+  // kNoHand when none; never allocates; the tracks' state lives in the estimator.
+  Status set_stream(const StreamConfig& sc);
+  const StreamConfig& stream_config() const { return stream_cfg_; }
+  void reset_stream();
+  Status track(const DepthView& depth, std::int64_t timestamp_us, StreamEstimate* out);
+  Status track(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
+               std::int64_t timestamp_us, StreamEstimate* out);
+
   // Per-stage times of every frame estimated or collected (a fixed ring).
   const Profiler& profiler() const { return profiler_; }
   Profiler& profiler() { return profiler_; }
@@ -151,11 +166,33 @@ class Estimator {
  private:
   struct Lane;
   struct Work;
+  // One hand's track (stream.h).
+  struct Track {
+    bool active = false;
+    int id = -1;
+    HandSide side = HandSide::kRight;
+    float left_logodds = 0.f;  // evidence that the hand is a left one
+    int frames = 0;            // frames since the track started
+    int since_side_check = 0;
+    Joints raw = zeroed_joints();  // the last frame's raw joints (original camera frame)
+    std::array<OneEuroFilter3, kNumJoints> filter{};
+    BoneModel bones{};
+    SegmentRoi roi{};  // where to look first (original image)
+  };
+  // What a stream frame tells run_lane: the region to segment first and the last wrist (in the
+  // frame's own coordinates, mirrored for a left hand).
+  struct TrackHint {
+    SegmentRoi roi{};
+    Eigen::Vector3f wrist = Eigen::Vector3f::Zero();
+    float wrist_sigma_mm = 40.f;
+  };
+  Status track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out);
   Status fail(Status s, const char* fmt, ...) __attribute__((format(printf, 3, 4)));
   Status check_frame(const Intrinsics& K, const void* depth) const;
   Status load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16, float mm_per_unit,
                    const Intrinsics& K, bool copy_float);
-  void run_lane(Lane& lane, bool parallel);
+  void run_lane(Lane& lane, bool parallel, const TrackHint* hint = nullptr,
+                std::uint8_t* component = nullptr);
   // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
   void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                  JointEstimate wrist, bool parallel, Joints& joints,
@@ -188,6 +225,15 @@ class Estimator {
   int head_ = 0, in_flight_ = 0;
   std::uint64_t next_seq_ = 0;
   Profiler profiler_;
+  // Streams.
+  StreamConfig stream_cfg_{};
+  std::array<Track, kMaxHands> tracks_{};
+  int next_track_id_ = 1;
+  int stream_w_ = 0, stream_h_ = 0;
+  std::int64_t last_ts_ = 0;
+  bool have_ts_ = false;
+  Buffer<float> mirror_;            // the mirrored frame (max_w x max_h)
+  Buffer<std::uint8_t> component_;  // kMaxHands sides' blob components (2 x max_w x max_h)
   char error_[256] = {};
 };
 

@@ -361,6 +361,12 @@ float free_space_violation(const FeatureContext& ctx, const Eigen::Vector3f& a,
 bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, VoteBuffer& votes,
                   const StageSettings& s, const FingerCheck& fc, JointEstimate& est);
 
+// The votes' mode nearest `seed`: a Gaussian mean shift (bandwidth_mm) climbing from the seed
+// over every vote (the votes are not reordered). confidence: its support over the total weight.
+// Invalid when no vote has a positive weight. For tracking (stream.h): the last wrist's mode.
+JointEstimate mode_near(const VoteBuffer& votes, const Eigen::Vector3f& seed, float bandwidth_mm,
+                        int max_iterations = 30);
+
 // The mean of 21 joint confidences (PoseResult::mean_confidence, WristRetry's score).
 float mean_confidence(const std::array<float, kNumJoints>& confidence);
 
@@ -511,8 +517,10 @@ class FramePrep {
  public:
   bool init(int max_w, int max_h, const PoseModelView& m);
   // Segments (unless `mask` is given: then it is the hand mask), computes normals and the hand
-  // point list. False when the frame is larger than init's or there is no hand.
-  bool run(const DepthView& depth, const std::uint8_t* mask = nullptr);
+  // point list. False when the frame is larger than init's or there is no hand. roi and
+  // component: Segmenter::run's (tracking; the chosen blob's whole component).
+  bool run(const DepthView& depth, const std::uint8_t* mask = nullptr,
+           const SegmentRoi* roi = nullptr, std::uint8_t* component = nullptr);
 
   const std::uint8_t* mask() const { return mask_.data(); }
   const float* normals() const { return normals_.data(); }

@@ -55,6 +55,14 @@ struct SegmentResult {
   int blob_pixels = 0;                                 // band blob size before trimming
 };
 
+// Tracking (stream.h): the region where the last frame's hand was. With one, step 1 keeps the
+// sizeable blob with the most pixels inside it (at least min_pixels; the nearer one on a tie)
+// instead of the nearest blob, and step 2's band starts at that blob's nearest pixel inside it.
+struct SegmentRoi {
+  int u_min = 0, v_min = 0, u_max = -1, v_max = -1;  // inclusive pixel box
+  float z_min = 0.f, z_max = 0.f;                    // mm
+};
+
 class Segmenter {
  public:
   // Bytes of scratch memory needed for images up to max_width x max_height.
@@ -70,7 +78,11 @@ class Segmenter {
   // a failed init gives found = false (and a zeroed mask when mask_out is given and fits).
   // flip_end: when the blob is trimmed, keep the other end than the arm-end rule chooses (the
   // learned hand localisation's second guess, pipeline.h FramePrep).
-  SegmentResult run(const DepthView& depth, std::uint8_t* mask_out, bool flip_end = false);
+  // roi: prefer the blob in this region (tracking). component_out (optional, width * height
+  // bytes): 1 on every pixel of the chosen step-1 component (the hand with all that joins it:
+  // what a second-hand search must not take again).
+  SegmentResult run(const DepthView& depth, std::uint8_t* mask_out, bool flip_end = false,
+                    const SegmentRoi* roi = nullptr, std::uint8_t* component_out = nullptr);
 
  private:
   static constexpr int kAxisBins = 400;  // 5 mm bins over [-1000, 1000) mm

@@ -107,6 +107,13 @@ inline constexpr std::array<const char*, kNumJoints> kJointNames = {
 
 using Joints = std::array<Eigen::Vector3f, kNumJoints>;
 
+// Eigen vectors are not zeroed by value-initialisation: the defined start of a Joints.
+inline Joints zeroed_joints() {
+  Joints j;
+  for (auto& p : j) p.setZero();
+  return j;
+}
+
 // Per-pixel part labels produced by the renderer (uint8).
 namespace part {
 inline constexpr std::uint8_t kNone = 0;     // background / no surface

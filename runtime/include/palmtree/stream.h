@@ -1,0 +1,155 @@
+// Streams: tracking, smoothing, handedness and two hands over a sequence of depth frames
+// (docs/runtime.md, "Streams"). Estimator::track() (estimator.h) runs them; this header holds
+// their value types and the filter maths, all fixed-size (no heap).
+//
+//  * Tracking: each frame starts from the last result of each hand's track. Segmentation
+//    prefers the blob that overlaps the last hand's box and depth; the last wrist is a wrist
+//    hypothesis (the wrist votes' mode nearest it), scored with the per-frame mode by its
+//    support times a motion prior; a joint that jumps farther than max_speed allows, or whose
+//    bone leaves [0.6, 1.6] x the stream's bone length, is re-estimated from the last frame's
+//    bone. A track whose hand is not found, or whose confidence falls below lost_below, is lost
+//    and the next frame searches the whole image.
+//  * Smoothing: a One Euro filter (Casiez, Roussel and Vogel, CHI 2012) per joint, on the 3D
+//    position with the cutoff driven by the joint's speed; then the bones are pulled toward the
+//    stream's running bone lengths (bone_weight).
+//  * Handedness: the model knows right hands; a left hand is estimated on the mirrored frame
+//    (u -> w - 1 - u, cx -> w - 1 - cx: the camera frame's x -> -x) and its joints mirrored
+//    back. kAuto runs both sides when a track starts (and every side_check frames) and keeps
+//    the better-explained one (the higher mean joint confidence); the evidence accumulates in
+//    the track as log-odds, reported as a probability.
+//  * Two hands: the second hand is searched with the first one's blob removed.
+#pragma once
+
+#include <palmtree/pipeline.h>  // kNumStages
+#include <palmtree/types.h>
+
+#include <array>
+#include <cstdint>
+
+namespace palmtree {
+
+// ---- One Euro filter -----------------------------------------------------------------------
+struct OneEuroParams {
+  float min_cutoff = 1.0f;  // Hz: the cutoff at rest (lower: less jitter, more lag)
+  float beta = 0.02f;       // 1/mm: the cutoff rises by beta x speed (mm/s) (higher: less lag)
+  float d_cutoff = 1.0f;    // Hz: the speed estimate's own low-pass
+  // min_cutoff in (0, 1000], beta in [0, 100], d_cutoff in (0, 1000].
+  bool valid() const;
+};
+
+// The smoothing factor of a first-order low-pass at `cutoff` Hz over dt seconds:
+// 1 / (1 + tau / dt), tau = 1 / (2 pi cutoff). In (0, 1].
+float one_euro_alpha(float cutoff_hz, float dt_s);
+
+// One 3D point: x_hat = x_hat + alpha (x - x_hat), alpha from min_cutoff + beta |dx/dt|, the
+// speed itself low-passed at d_cutoff. The first sample (or after reset) passes through.
+class OneEuroFilter3 {
+ public:
+  void reset() { primed_ = false; }
+  bool primed() const { return primed_; }
+  // dt_s > 0 (a non-positive or non-finite dt is taken as 1/30 s).
+  Eigen::Vector3f filter(const Eigen::Vector3f& x, float dt_s, const OneEuroParams& p);
+  const Eigen::Vector3f& value() const { return x_; }
+
+ private:
+  Eigen::Vector3f x_ = Eigen::Vector3f::Zero();
+  Eigen::Vector3f dx_ = Eigen::Vector3f::Zero();
+  bool primed_ = false;
+};
+
+// ---- Bones ---------------------------------------------------------------------------------
+// The 20 bones: bone b ends at joint b + 1 (its parent kJointParent[b + 1]).
+inline constexpr int kNumBones = kNumJoints - 1;
+float bone_length(const Joints& j, int joint);  // |j[joint] - j[parent]|
+
+// The stream's running estimate of the user's bone lengths: a mean over confident frames
+// (the last `window` of them, as an exponential mean once full).
+struct BoneModel {
+  std::array<float, kNumJoints> length{};  // by child joint (index 0 unused)
+  int frames = 0;
+  void reset() { *this = BoneModel{}; }
+  bool ready(int min_frames) const { return frames >= min_frames; }
+  void update(const Joints& j, int window);
+};
+
+// Pulls each finger bone (MCP -> PIP -> DIP -> TIP) toward the model's length, keeping its
+// direction: the bone becomes (1 - w) |bone| + w length, its children moving with it. The wrist
+// and the MCPs (the palm template's) are kept. w in [0, 1].
+void regularise_bones(const BoneModel& bones, float w, Joints* j);
+
+// ---- Handedness ----------------------------------------------------------------------------
+enum class HandSide : std::uint8_t { kRight = 0, kLeft = 1, kAuto = 2 };
+const char* hand_side_name(HandSide s);  // "right", "left", "auto"
+
+// The mirrored camera of a w x h frame: cx -> (w - 1) - cx, the rest kept. A point p of the
+// original frame is (-p.x, p.y, p.z) in the mirrored one (and back).
+Intrinsics mirrored(const Intrinsics& K);
+inline Eigen::Vector3f mirror_point(const Eigen::Vector3f& p) { return {-p.x(), p.y(), p.z()}; }
+// dst = src flipped left to right (w x h floats); dst != src.
+void mirror_depth(const float* src, int w, int h, float* dst);
+
+// ---- Configuration and results -------------------------------------------------------------
+enum class SmoothFilter : std::uint8_t { kNone = 0, kOneEuro = 1 };
+
+inline constexpr int kMaxHands = 2;
+
+struct StreamConfig {
+  bool track = true;  // seed each frame from the last result (false: per-frame estimates)
+  SmoothFilter filter = SmoothFilter::kOneEuro;
+  OneEuroParams euro{};
+  HandSide hand = HandSide::kAuto;
+  int hands = 1;  // 1 or 2
+  // Bones: the running lengths are used once they have bone_frames frames, pulling each finger
+  // bone by bone_weight (0: off).
+  float bone_weight = 0.5f;
+  int bone_frames = 10;
+  int bone_window = 120;
+  // Tracking: a joint moving faster than max_speed_mm_s (plus jump_slack_mm) in one frame, or
+  // a finger bone outside [bone_min, bone_max] x its running length, is re-estimated.
+  float max_speed_mm_s = 3000.f;
+  float jump_slack_mm = 20.f;
+  float bone_min = 0.6f, bone_max = 1.6f;
+  // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)).
+  float wrist_sigma_mm = 40.f;
+  // Lost below this mean joint confidence (or with no hand).
+  float lost_below = 0.12f;
+  // kAuto: both sides again every side_check frames of a track (0: only at its start).
+  int side_check = 15;
+  // Frames with a gap of more than this (s) restart the filters (a paused stream).
+  float max_gap_s = 0.5f;
+  // "" when the configuration is usable, else what is wrong with it (a static string).
+  const char* check() const;
+};
+
+// One hand of a stream frame.
+struct StreamHand {
+  bool found = false;  // false: the hand of this track is not in the frame (lost)
+  int track_id = -1;   // ids start at 1 and are never reused within a stream
+  bool tracked = false;  // seeded from the last frame's result
+  bool lost = false;     // the track was lost on this frame
+  HandSide side = HandSide::kRight;
+  float side_p = 1.f;     // probability of `side`
+  Joints joints = zeroed_joints();      // filtered (camera frame, mm)
+  Joints joints_raw = zeroed_joints();  // the frame's own estimate (after the tracker's re-estimation)
+  std::array<float, kNumJoints> confidence{};
+  int reestimated = 0;  // joints the tracker re-estimated on this frame
+  int sides_run = 0;    // 1, or 2 when both sides were estimated
+  int gesture = -1;
+  float gesture_p = 0.f;
+  int hand_points = 0;
+  float mean_confidence() const;
+};
+
+struct StreamEstimate {
+  int num_hands = 0;  // hands found, the first num_hands of `hand` (in track-id order)
+  std::array<StreamHand, kMaxHands> hand{};
+  // Tracks lost on this frame (their last id), for reporting.
+  int lost_ids[kMaxHands] = {-1, -1};
+  int num_lost = 0;
+  std::array<float, kNumStages> stage_us{};  // summed over hands and sides
+  float total_us = 0;
+  int pose_runs = 0;  // pipeline runs (hands x sides, plus re-searches)
+  std::int64_t timestamp_us = 0;
+};
+
+}  // namespace palmtree

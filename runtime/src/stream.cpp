@@ -1,0 +1,143 @@
+#include <palmtree/stream.h>
+
+#include <algorithm>
+#include <cmath>
+
+namespace palmtree {
+
+namespace {
+constexpr float kPi = 3.14159265358979f;
+constexpr float kDefaultDt = 1.f / 30.f;
+
+bool finite_in(float x, float lo, float hi) { return std::isfinite(x) && x >= lo && x <= hi; }
+}  // namespace
+
+bool OneEuroParams::valid() const {
+  return finite_in(min_cutoff, 1e-6f, 1000.f) && finite_in(beta, 0.f, 100.f) &&
+         finite_in(d_cutoff, 1e-6f, 1000.f);
+}
+
+float one_euro_alpha(float cutoff_hz, float dt_s) {
+  const float tau = 1.f / (2.f * kPi * cutoff_hz);
+  return 1.f / (1.f + tau / dt_s);
+}
+
+Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s,
+                                       const OneEuroParams& p) {
+  if (!primed_ || !x_.allFinite()) {
+    x_ = x;
+    dx_.setZero();
+    primed_ = true;
+    return x_;
+  }
+  const float dt = (std::isfinite(dt_s) && dt_s > 0.f) ? dt_s : kDefaultDt;
+  // The speed (mm/s), low-passed at d_cutoff; the position's cutoff rises with its norm.
+  const Eigen::Vector3f raw_dx = (x - x_) / dt;
+  const float ad = one_euro_alpha(p.d_cutoff, dt);
+  dx_ += ad * (raw_dx - dx_);
+  const float cutoff = p.min_cutoff + p.beta * dx_.norm();
+  const float a = one_euro_alpha(cutoff, dt);
+  x_ += a * (x - x_);
+  return x_;
+}
+
+float bone_length(const Joints& j, int joint) {
+  const int parent = kJointParent[static_cast<std::size_t>(joint)];
+  return parent < 0 ? 0.f : (j[static_cast<std::size_t>(joint)] - j[static_cast<std::size_t>(parent)]).norm();
+}
+
+void BoneModel::update(const Joints& j, int window) {
+  const int n = std::min(frames + 1, std::max(1, window));
+  const float w = 1.f / static_cast<float>(n);
+  for (int b = 1; b < kNumJoints; ++b) {
+    const float l = bone_length(j, b);
+    if (!std::isfinite(l)) return;
+  }
+  for (int b = 1; b < kNumJoints; ++b) {
+    float& L = length[static_cast<std::size_t>(b)];
+    L += w * (bone_length(j, b) - L);
+  }
+  ++frames;
+}
+
+void regularise_bones(const BoneModel& bones, float w, Joints* j) {
+  if (!(w > 0.f)) return;
+  w = std::min(w, 1.f);
+  Joints& J = *j;
+  for (int f = 0; f < kNumFingers; ++f) {
+    // Walk outward: each joint's offset from its (already moved) parent keeps the original
+    // direction with the blended length; the original offsets are read before any change.
+    Eigen::Vector3f orig[4];
+    for (int l = 0; l < 4; ++l) orig[l] = J[static_cast<std::size_t>(finger_joint(f, l))];
+    for (int l = 1; l < 4; ++l) {
+      const int joint = finger_joint(f, l);
+      const Eigen::Vector3f v = orig[l] - orig[l - 1];
+      const float len = v.norm();
+      const float target = bones.length[static_cast<std::size_t>(joint)];
+      const Eigen::Vector3f& parent = J[static_cast<std::size_t>(finger_joint(f, l - 1))];
+      if (!(len > 1e-3f) || !(target > 0.f)) {
+        J[static_cast<std::size_t>(joint)] = parent + v;
+        continue;
+      }
+      const float blended = (1.f - w) * len + w * target;
+      J[static_cast<std::size_t>(joint)] = parent + v * (blended / len);
+    }
+  }
+}
+
+const char* hand_side_name(HandSide s) {
+  switch (s) {
+    case HandSide::kRight:
+      return "right";
+    case HandSide::kLeft:
+      return "left";
+    case HandSide::kAuto:
+      return "auto";
+  }
+  return "unknown";
+}
+
+Intrinsics mirrored(const Intrinsics& K) {
+  Intrinsics M = K;
+  M.cx = static_cast<float>(K.width - 1) - K.cx;
+  return M;
+}
+
+void mirror_depth(const float* src, int w, int h, float* dst) {
+  for (int v = 0; v < h; ++v) {
+    const float* s = src + static_cast<std::size_t>(v) * w;
+    float* d = dst + static_cast<std::size_t>(v) * w;
+    for (int u = 0; u < w; ++u) d[u] = s[w - 1 - u];
+  }
+}
+
+const char* StreamConfig::check() const {
+  if (!euro.valid())
+    return "One Euro parameters out of range: min_cutoff in (0, 1000] Hz, beta in [0, 100], "
+           "d_cutoff in (0, 1000] Hz";
+  if (hands < 1 || hands > kMaxHands) return "hands must be 1 or 2";
+  if (!finite_in(bone_weight, 0.f, 1.f)) return "bone_weight must be in [0, 1]";
+  if (bone_frames < 1 || bone_frames > 100000) return "bone_frames must be in [1, 100000]";
+  if (bone_window < 1 || bone_window > 100000) return "bone_window must be in [1, 100000]";
+  if (!finite_in(max_speed_mm_s, 1.f, 1e6f)) return "max_speed_mm_s must be in [1, 1e6]";
+  if (!finite_in(jump_slack_mm, 0.f, 1e4f)) return "jump_slack_mm must be in [0, 1e4]";
+  if (!finite_in(bone_min, 0.f, 1.f) || !finite_in(bone_max, 1.f, 100.f))
+    return "bone_min must be in [0, 1] and bone_max in [1, 100]";
+  if (!finite_in(wrist_sigma_mm, 1.f, 1e4f)) return "wrist_sigma_mm must be in [1, 1e4]";
+  if (!finite_in(lost_below, 0.f, 1.f)) return "lost_below must be in [0, 1]";
+  if (side_check < 0 || side_check > 1000000) return "side_check must be in [0, 1e6]";
+  if (!finite_in(max_gap_s, 0.f, 3600.f)) return "max_gap_s must be in [0, 3600]";
+  if (hand != HandSide::kRight && hand != HandSide::kLeft && hand != HandSide::kAuto)
+    return "hand must be right, left or auto";
+  if (filter != SmoothFilter::kNone && filter != SmoothFilter::kOneEuro)
+    return "filter must be none or oneeuro";
+  return "";
+}
+
+float StreamHand::mean_confidence() const {
+  float s = 0.f;
+  for (float c : confidence) s += c;
+  return s / kNumJoints;
+}
+
+}  // namespace palmtree
