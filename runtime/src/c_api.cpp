@@ -3,6 +3,7 @@
 #include <palmtree/model.h>
 #include <palmtree/palmtree.h>
 
+#include <cmath>
 #include <cstdarg>
 #include <cstdint>
 #include <cstdio>
@@ -17,6 +18,7 @@ struct palmtree_estimator {
   palmtree::PoseModelView view;  // the model's, with the config's runtime settings
   palmtree::Estimator est;
   palmtree::Estimate last{};
+  palmtree::StreamEstimate last_stream{};
   bool in_arena = false;
   char error[256] = {};
 };
@@ -61,6 +63,8 @@ bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
     if (c->pipelined != 0 && c->pipelined != 1) return false;
     if (c->wrist_retry != 0 && c->wrist_retry != 1) return false;
     if (c->finger_check != 0 && c->finger_check != 1) return false;
+    if (c->stream != 0 && c->stream != 1) return false;
+    cfg.stream = c->stream != 0;
     cfg.max_width = c->max_width;
     cfg.max_height = c->max_height;
     cfg.threads = c->threads;
@@ -123,7 +127,89 @@ void palmtree_config_default(palmtree_config* cfg) {
   cfg->slots = d.slots;
   cfg->wrist_retry = 1;
   cfg->finger_check = 1;
+  cfg->stream = 0;
 }
+
+void palmtree_stream_config_default(palmtree_stream_config* cfg) {
+  if (cfg == nullptr) return;
+  const palmtree::StreamConfig d;
+  cfg->track = d.track ? 1 : 0;
+  cfg->filter = d.filter == palmtree::SmoothFilter::kOneEuro ? 1 : 0;
+  cfg->min_cutoff = d.euro.min_cutoff;
+  cfg->beta = d.euro.beta;
+  cfg->d_cutoff = d.euro.d_cutoff;
+  cfg->hand = static_cast<int>(d.hand);
+  cfg->hands = d.hands;
+}
+
+palmtree_status palmtree_stream_start(palmtree_estimator* est, const palmtree_stream_config* cfg) {
+  if (est == nullptr) return PALMTREE_BAD_ARGUMENT;
+  palmtree::StreamConfig sc;
+  if (cfg != nullptr) {
+    if ((cfg->track != 0 && cfg->track != 1) || (cfg->filter != 0 && cfg->filter != 1) ||
+        cfg->hand < 0 || cfg->hand > 2)
+      return fail(est, PALMTREE_BAD_ARGUMENT,
+                  "stream configuration: track and filter must be 0 or 1, hand 0, 1 or 2");
+    sc.track = cfg->track != 0;
+    sc.filter = cfg->filter != 0 ? palmtree::SmoothFilter::kOneEuro : palmtree::SmoothFilter::kNone;
+    sc.euro.min_cutoff = cfg->min_cutoff;
+    sc.euro.beta = cfg->beta;
+    sc.euro.d_cutoff = cfg->d_cutoff;
+    sc.hand = static_cast<palmtree::HandSide>(cfg->hand);
+    sc.hands = cfg->hands;
+  }
+  return from_est(est, est->est.set_stream(sc));
+}
+
+namespace {
+palmtree_status after_track(palmtree_estimator* est, Status s, int* num_hands) {
+  if (num_hands != nullptr) *num_hands = s == Status::kOk ? est->last_stream.num_hands : 0;
+  return from_est(est, s);
+}
+std::int64_t to_us(double t) {
+  return std::isfinite(t) && std::fabs(t) < 9e18 ? static_cast<std::int64_t>(t) : 0;
+}
+}  // namespace
+
+palmtree_status palmtree_track(palmtree_estimator* est, const float* depth_mm,
+                               const palmtree_intrinsics* K, double timestamp_us, int* num_hands) {
+  if (num_hands != nullptr) *num_hands = 0;
+  if (est == nullptr) return PALMTREE_BAD_ARGUMENT;
+  const palmtree::DepthView view{depth_mm, to_k(est, K)};
+  return after_track(est, est->est.track(view, to_us(timestamp_us), &est->last_stream), num_hands);
+}
+
+palmtree_status palmtree_track_u16(palmtree_estimator* est, const unsigned short* depth,
+                                   float mm_per_unit, const palmtree_intrinsics* K,
+                                   double timestamp_us, int* num_hands) {
+  if (num_hands != nullptr) *num_hands = 0;
+  if (est == nullptr) return PALMTREE_BAD_ARGUMENT;
+  return after_track(est,
+                     est->est.track(reinterpret_cast<const std::uint16_t*>(depth), mm_per_unit,
+                                    to_k(est, K), to_us(timestamp_us), &est->last_stream),
+                     num_hands);
+}
+
+palmtree_status palmtree_get_hand(const palmtree_estimator* est, int index, palmtree_hand* out) {
+  if (est == nullptr || out == nullptr || index < 0 || index >= est->last_stream.num_hands)
+    return PALMTREE_BAD_ARGUMENT;
+  const palmtree::StreamHand& h = est->last_stream.hand[static_cast<std::size_t>(index)];
+  for (int j = 0; j < palmtree::kNumJoints; ++j) {
+    for (int c = 0; c < 3; ++c) {
+      out->joints[3 * j + c] = h.joints[static_cast<std::size_t>(j)][c];
+      out->joints_raw[3 * j + c] = h.joints_raw[static_cast<std::size_t>(j)][c];
+    }
+    out->confidence[j] = h.confidence[static_cast<std::size_t>(j)];
+  }
+  out->track_id = h.track_id;
+  out->tracked = h.tracked ? 1 : 0;
+  out->left = h.side == palmtree::HandSide::kLeft ? 1 : 0;
+  out->hand_p = h.side_p;
+  out->gesture = h.gesture;
+  out->gesture_p = h.gesture_p;
+  return PALMTREE_OK;
+}
+
 
 palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
                                       const palmtree_config* cfg, size_t* bytes) {
@@ -134,7 +220,7 @@ palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
     return fail_thread(PALMTREE_BAD_ARGUMENT,
-                       "pipelined, wrist_retry and finger_check must be 0 or 1");
+                       "pipelined, wrist_retry, finger_check and stream must be 0 or 1");
   palmtree::Arena counter(nullptr, 0);
   counter.allocate(sizeof(palmtree_estimator));  // the handle itself
   auto* e = new (std::nothrow) palmtree_estimator();
@@ -159,7 +245,7 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
     return fail_thread(PALMTREE_BAD_ARGUMENT,
-                       "pipelined, wrist_retry and finger_check must be 0 or 1");
+                       "pipelined, wrist_retry, finger_check and stream must be 0 or 1");
   if (arena == nullptr) {
     auto* e = new (std::nothrow) palmtree_estimator();
     if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");

@@ -310,7 +310,8 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
 void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoint* pts, int n,
                           JointEstimate wrist, bool parallel, Joints& joints,
                           std::array<float, kNumJoints>& confidence, float* stage_us,
-                          FingerTally* tally, GestureEstimate* gesture) {
+                          FingerTally* tally, GestureEstimate* gesture, const Joints* prior,
+                          float prior_mm) {
   const PoseModelView& m = *m_;
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
@@ -354,7 +355,7 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
     stage_us[kStagePip] += micros_since(t0);
   } else if (!parallel || pool_.size() <= 1) {
     run_finger_stages(m, ctx, pts, n, palm, lane.scratch, joints, confidence.data(),
-                      &stage_us[kStagePip], tally);
+                      &stage_us[kStagePip], tally, prior, prior_mm);
   } else {
     // Fingers are independent given the palm: one task per finger, each thread with its own
     // scratch (no state carries between stages), each finger writing only its own joints.
@@ -369,7 +370,7 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
     for_each_task(pool_, kNumFingers, finger);
     float resolve_us[3] = {0, 0, 0};
     resolve_fingers(m, ctx, pts, n, palm, alt, lane.scratch, joints, confidence.data(), resolve_us,
-                    tally);
+                    tally, prior, prior_mm);
     // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
     // proportion to their summed per-finger times.
     const float wall = micros_since(t0);
@@ -432,8 +433,16 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
 
   FingerTally tally;
   GestureEstimate gesture;
+  // Tracking: the last joints carried by the wrist's motion, the fingers' prior.
+  Joints prior;
+  if (hint != nullptr) {
+    const Eigen::Vector3f shift = wrist.pos - hint->wrist;
+    for (int j = 0; j < kNumJoints; ++j)
+      prior[static_cast<std::size_t>(j)] = hint->prior[static_cast<std::size_t>(j)] + shift;
+  }
   run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally,
-            &gesture);
+            &gesture, hint != nullptr && hint->prior_mm > 0.f ? &prior : nullptr,
+            hint != nullptr ? hint->prior_mm : 0.f);
   r.wrist_chains = 1;
   if (alt.valid && m.wrist_retry.wants(mean_confidence(r.confidence))) {
     Joints joints = zeroed_joints();
@@ -754,7 +763,11 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       if (seeded) {
         hint.roi = left ? mirror_roi(T.roi, w) : T.roi;
         hint.wrist = left ? mirror_point(T.raw[kWrist]) : T.raw[kWrist];
+        for (int j = 0; j < kNumJoints; ++j)
+          hint.prior[static_cast<std::size_t>(j)] =
+              left ? mirror_point(T.raw[static_cast<std::size_t>(j)]) : T.raw[static_cast<std::size_t>(j)];
         hint.wrist_sigma_mm = sc.wrist_sigma_mm;
+        hint.prior_mm = sc.finger_prior_mm;
       }
       run_lane(lane, parallel, seeded ? &hint : nullptr, comp);
       ++out->pose_runs;

@@ -814,7 +814,8 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
 
 void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, const FingerAlternative* alt, StageScratch& sc,
-                     Joints& joints, float* confidence, float* stage_us, FingerTally* tally) {
+                     Joints& joints, float* confidence, float* stage_us, FingerTally* tally,
+                     const Joints* prior, float prior_mm) {
   const FingerCheck& fc = m.finger_check;
   const auto t0 = Clock::now();
   for (int k = 0; k < kNumFingers; ++k) {
@@ -824,8 +825,19 @@ void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const Ha
       const Eigen::Vector3f mcp = palm.mcp[k];
       const Eigen::Vector3f first[3] = {joints[finger_joint(k, 1)], joints[finger_joint(k, 2)],
                                         joints[finger_joint(k, 3)]};
-      if (finger_explained(ctx, pts, n, palm, mcp, a.chain.j, fc, &joints, k) >
-          finger_explained(ctx, pts, n, palm, mcp, first, fc, &joints, k) + fc.second_margin) {
+      float pen_alt = 0.f, pen_first = 0.f;
+      if (prior != nullptr && prior_mm > 0.f) {
+        for (int l = 0; l < 3; ++l) {
+          const Eigen::Vector3f& q = (*prior)[static_cast<std::size_t>(finger_joint(k, l + 1))];
+          pen_alt += (a.chain.j[l] - q).norm();
+          pen_first += (first[l] - q).norm();
+        }
+        pen_alt *= fc.second_margin / (3.f * prior_mm);
+        pen_first *= fc.second_margin / (3.f * prior_mm);
+      }
+      if (finger_explained(ctx, pts, n, palm, mcp, a.chain.j, fc, &joints, k) - pen_alt >
+          finger_explained(ctx, pts, n, palm, mcp, first, fc, &joints, k) - pen_first +
+              fc.second_margin) {
         for (int l = 0; l < 3; ++l) {
           joints[finger_joint(k, l + 1)] = a.chain.j[l];
           confidence[finger_joint(k, l + 1)] = a.chain.c[l];
@@ -843,11 +855,13 @@ void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const Ha
 
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
-                       float* confidence, float* stage_us, FingerTally* tally) {
+                       float* confidence, float* stage_us, FingerTally* tally,
+                       const Joints* prior, float prior_mm) {
   FingerAlternative alt[kNumFingers];
   for (int k = 0; k < kNumFingers; ++k)
     run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, nullptr, &alt[k]);
-  resolve_fingers(m, ctx, pts, n, palm, alt, sc, joints, confidence, stage_us, tally);
+  resolve_fingers(m, ctx, pts, n, palm, alt, sc, joints, confidence, stage_us, tally, prior,
+                  prior_mm);
 }
 
 // ---- FramePrep --------------------------------------------------------------------------------

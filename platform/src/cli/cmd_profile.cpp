@@ -1,7 +1,10 @@
 // palmtree profile: per-stage wall time of the runtime Estimator over a dataset or synthetic
-// frames: p50/p95/p99 per stage and for the whole frame, and frames per second.
+// frames: p50/p95/p99 per stage and for the whole frame, and frames per second. --source SPEC
+// profiles a stream (Estimator::track: tracked, --no-track for per-frame) on the source's
+// frames, read in full before timing.
 #include <palmtree/estimator.h>
 #include <palmtree/model.h>
+#include <palmtree/platform/source.h>
 #include <palmtree/train/metrics.h>
 
 #include <algorithm>
@@ -20,7 +23,46 @@ struct ProfileArgs {
   std::uint64_t seed = 1000;
   bool pipelined = false;
   RuntimeSwitches switches;
+  std::string source, hand = "auto", filter = "oneeuro";
+  bool no_track = false;
+  int hands = 1;
 };
+
+// Up to `limit` frames of a source (a stream), in mm, with their timestamps.
+struct StreamFrames {
+  std::vector<train::Frame> frames;
+  std::vector<std::int64_t> timestamps;
+};
+StreamFrames read_source(const std::string& spec, int limit) {
+  auto src = platform::make_source(spec);
+  platform::SourceStatus s = src->open();
+  if (s.ok()) s = src->start();
+  if (!s.ok()) throw train::Error(s.message);
+  const platform::SourceInfo info = src->info();
+  StreamFrames out;
+  platform::RawDepthFrame raw;
+  raw.reserve(info.width, info.height);
+  int timeouts = 0;
+  while (static_cast<int>(out.frames.size()) < limit) {
+    s = src->next(raw, 1000);
+    if (s.code == platform::SourceCode::kEnd) break;
+    if (s.code == platform::SourceCode::kTimeout && ++timeouts < 5) continue;
+    if (!s.ok()) throw train::Error(s.message);
+    train::Frame f;
+    Intrinsics K = info.K;
+    K.width = raw.width;
+    K.height = raw.height;
+    f.resize(K);
+    platform::to_millimetres(raw, f.depth);
+    f.source = spec + " frame " + std::to_string(out.frames.size());
+    out.frames.push_back(std::move(f));
+    out.timestamps.push_back(raw.timestamp_us);
+  }
+  src->stop();
+  src->close();
+  if (out.frames.empty()) throw train::Error(spec + ": no frames");
+  return out;
+}
 
 // A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
 class AnyPoseModel {
@@ -60,17 +102,41 @@ int run_profile(const ProfileArgs& a) {
   if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
     throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
   if (a.repeat < 1) throw train::Error("--repeat must be at least 1");
-  std::vector<std::string> datasets;
-  if (!a.dataset.empty()) datasets.push_back(a.dataset);
-  FrameSet fs = open_frames(datasets, a.synth, a.seed, train::SynthConfig{}, a.limit);
+  const bool stream = !a.source.empty();
+  if (stream && a.pipelined) throw train::Error("--source profiles a stream: not with --pipelined");
+  StreamConfig sc;
+  sc.track = !a.no_track;
+  if (a.hand == "auto")
+    sc.hand = HandSide::kAuto;
+  else if (a.hand == "right")
+    sc.hand = HandSide::kRight;
+  else if (a.hand == "left")
+    sc.hand = HandSide::kLeft;
+  else
+    throw train::Error("--hand must be right, left or auto, not '" + a.hand + "'");
+  if (a.filter != "oneeuro" && a.filter != "none")
+    throw train::Error("--filter must be oneeuro or none, not '" + a.filter + "'");
+  sc.filter = a.filter == "none" ? SmoothFilter::kNone : SmoothFilter::kOneEuro;
+  sc.hands = a.hands;
+  if (const char* why = sc.check(); why[0] != '\0') throw train::Error(why);
   // Every frame is loaded before timing, so the figures are the runtime's alone.
   std::vector<train::Frame> frames;
-  frames.reserve(fs.count);
+  std::vector<std::int64_t> stamps;
+  if (stream) {
+    StreamFrames sf = read_source(a.source, a.limit);
+    frames = std::move(sf.frames);
+    stamps = std::move(sf.timestamps);
+  } else {
+    std::vector<std::string> datasets;
+    if (!a.dataset.empty()) datasets.push_back(a.dataset);
+    FrameSet fs = open_frames(datasets, a.synth, a.seed, train::SynthConfig{}, a.limit);
+    frames.reserve(fs.count);
+    for (std::size_t i = 0; i < fs.count; ++i) frames.push_back(fs.frame(i));
+  }
   int max_w = 1, max_h = 1;
-  for (std::size_t i = 0; i < fs.count; ++i) {
-    frames.push_back(fs.frame(i));
-    max_w = std::max(max_w, frames.back().width());
-    max_h = std::max(max_h, frames.back().height());
+  for (const auto& f : frames) {
+    max_w = std::max(max_w, f.width());
+    max_h = std::max(max_h, f.height());
   }
   const std::string model_path = a.model.empty() ? models_dir() + "/default.ptm" : a.model;
   const AnyPoseModel model(model_path);
@@ -83,10 +149,12 @@ int run_profile(const ProfileArgs& a) {
   cfg.slots = a.pipelined ? a.slots : 0;
   const std::size_t total = frames.size() * static_cast<std::size_t>(a.repeat);
   cfg.profile_frames = static_cast<int>(std::min<std::size_t>(total, 1u << 22));
+  cfg.stream = stream;
   PoseModelView view = model.view();  // outlives est (declared first)
   a.switches.apply(view);
   Estimator est;
   if (est.create(view, cfg) != Status::kOk) throw train::Error(model_path + ": " + est.error());
+  if (stream && est.set_stream(sc) != Status::kOk) throw train::Error(est.error());
 
   int no_hand = 0, retried = 0;
   Estimate e;
@@ -94,7 +162,21 @@ int run_profile(const ProfileArgs& a) {
     no_hand += st == Status::kNoHand;
     retried += e.wrist_chains > 1;
   };
+  StreamEstimate se;
+  int tracked = 0, runs = 0;
   for (int r = 0; r < a.repeat; ++r) {
+    if (stream) {
+      est.reset_stream();
+      for (std::size_t i = 0; i < frames.size(); ++i) {
+        const Status st = est.track(frames[i].view(), stamps[i], &se);
+        if (st != Status::kOk && st != Status::kNoHand)
+          throw train::Error(frames[i].source + ": " + est.error());
+        no_hand += st == Status::kNoHand;
+        runs += se.pose_runs;
+        for (int k = 0; k < se.num_hands; ++k) tracked += se.hand[static_cast<std::size_t>(k)].tracked;
+      }
+      continue;
+    }
     if (!a.pipelined) {
       for (const auto& f : frames) count(est.estimate(f.view(), &e));
       continue;
@@ -112,11 +194,19 @@ int run_profile(const ProfileArgs& a) {
   const Profiler& p = est.profiler();
   std::printf("%d frames x %d, %d thread%s (%s), model %s\n", static_cast<int>(frames.size()),
               a.repeat, a.threads, a.threads == 1 ? "" : "s",
-              a.pipelined ? "frames pipelined" : "within each frame", model_path.c_str());
+              stream ? (a.no_track ? "a stream, per-frame" : "a stream, tracked")
+              : a.pipelined ? "frames pipelined"
+                            : "within each frame",
+              model_path.c_str());
+  if (stream)
+    std::printf("stream: %d hands seeded from the last frame, %d pipeline runs (hands x sides), "
+                "--hand %s, --hands %d\n",
+                tracked, runs, a.hand.c_str(), a.hands);
   if (no_hand)
     std::printf("frames without a hand: %d (their stages after normals are 0)\n", no_hand);
-  std::printf("second wrist hypothesis tried on %d of %zu frames%s\n", retried, total,
-              view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
+  if (!stream)
+    std::printf("second wrist hypothesis tried on %d of %zu frames%s\n", retried, total,
+                view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   std::printf("%-10s %9s %9s %9s\n", "stage", "p50 ms", "p95 ms", "p99 ms");
   nlohmann::json stages = nlohmann::json::object();
   for (int s = 0; s < kNumStages; ++s) {
@@ -135,6 +225,10 @@ int run_profile(const ProfileArgs& a) {
     j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
     j["stages"] = stages;
     j["wrist_retried"] = retried;
+    if (stream) {
+      j["stream"] = {{"tracked", !a.no_track}, {"hand", a.hand}, {"hands", a.hands},
+                     {"seeded_hands", tracked}, {"pipeline_runs", runs}};
+    }
     train::write_text_file(a.json, j.dump(2));
   }
   return 0;
@@ -158,6 +252,15 @@ Registrar reg_profile(
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
       a->switches.add_flags(sub);
+      sub.add_option("--source", a->source,
+                     "Profile a stream from this source spec (e.g. "
+                     "'synth?speed=fast&frames=300'), tracked (Estimator::track)");
+      sub.add_flag("--no-track", a->no_track, "With --source: per-frame estimates");
+      sub.add_option("--hand", a->hand, "With --source: right, left or auto")
+          ->capture_default_str();
+      sub.add_option("--hands", a->hands, "With --source: 1 or 2")->capture_default_str();
+      sub.add_option("--filter", a->filter, "With --source: oneeuro or none")
+          ->capture_default_str();
       sub.add_option("--json", a->json,
                      "Write threads, frames, fps, total_ms and stages (ms) as JSON");
       return [a] { return run_profile(*a); };

@@ -47,7 +47,9 @@ struct RunArgs {
   bool no_track = false;
   std::string filter = "oneeuro", hand = "auto";
   float min_cutoff = OneEuroParams{}.min_cutoff, beta = OneEuroParams{}.beta;
+  float d_cutoff = OneEuroParams{}.d_cutoff;
   int hands = 1;
+  float finger_prior_mm = StreamConfig{}.finger_prior_mm;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -271,8 +273,12 @@ int run_live(const RunArgs& a) {
   if (!(a.min_cutoff > 0.f && a.min_cutoff <= 1000.f))
     throw train::Error("--min-cutoff must be in (0, 1000] Hz");
   if (!(a.beta >= 0.f && a.beta <= 100.f)) throw train::Error("--beta must be in [0, 100]");
+  if (!(a.d_cutoff > 0.f && a.d_cutoff <= 1000.f))
+    throw train::Error("--d-cutoff must be in (0, 1000] Hz");
   stream.euro.min_cutoff = a.min_cutoff;
   stream.euro.beta = a.beta;
+  stream.euro.d_cutoff = a.d_cutoff;
+  stream.finger_prior_mm = a.finger_prior_mm;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -551,10 +557,16 @@ const Registrar reg_run(
       sub.add_option("--beta", a->beta,
                      "One Euro: the cutoff's rise per mm/s of speed (higher: less lag)")
           ->capture_default_str();
+      sub.add_option("--d-cutoff", a->d_cutoff, "One Euro: the speed estimate's cutoff, Hz")
+          ->capture_default_str();
       sub.add_option("--hand", a->hand,
                      "right, left (estimated mirrored) or auto (decided per hand)")
           ->capture_default_str();
       sub.add_option("--hands", a->hands, "Hands per frame, 1 or 2, each with its own track")
+          ->capture_default_str();
+      sub.add_option("--finger-prior", a->finger_prior_mm,
+                     "Tracking: mm of distance from the last frame's finger that cost one "
+                     "hypothesis margin (0: off)")
           ->capture_default_str();
       return [a] { return run_live(*a); };
     });

@@ -71,7 +71,33 @@ typedef struct palmtree_config {
                                 that do not, and a finger whose PIP votes have a second mode
                                 takes the chain from it when that explains more of the hand;
                                 0: both off (docs/pipeline.md) */
+  int stream;                /* 1: size the stream buffers for palmtree_track (6 bytes a pixel
+                                more); 0 (default): palmtree_track is refused */
 } palmtree_config;
+
+/* Streams (docs/runtime.md, "Streams"): each frame seeded from the last one's hands, One Euro
+ * smoothing, left hands by mirroring, up to two hands each with its own track. */
+typedef struct palmtree_stream_config {
+  int track;        /* 1 (default): seed each frame from the last; 0: per-frame estimates */
+  int filter;       /* 1 (default): One Euro smoothing of the joints; 0: none */
+  float min_cutoff; /* One Euro: Hz at rest, (0, 1000] */
+  float beta;       /* One Euro: cutoff rise per mm/s of speed, [0, 100] */
+  float d_cutoff;   /* One Euro: the speed's cutoff, Hz, (0, 1000] */
+  int hand;         /* 0 right, 1 left (estimated mirrored), 2 auto (default) */
+  int hands;        /* 1 (default) or 2 */
+} palmtree_stream_config;
+
+typedef struct palmtree_hand {
+  float joints[3 * PALMTREE_NUM_JOINTS];     /* filtered, camera frame, mm, MSRA order */
+  float joints_raw[3 * PALMTREE_NUM_JOINTS]; /* the frame's own estimate */
+  float confidence[PALMTREE_NUM_JOINTS];
+  int track_id; /* from 1, never reused within a stream */
+  int tracked;  /* 1: seeded from the last frame */
+  int left;     /* 1: a left hand */
+  float hand_p; /* probability of that side */
+  int gesture;  /* as palmtree_get_gesture; -1 without */
+  float gesture_p;
+} palmtree_hand;
 
 typedef struct palmtree_estimator palmtree_estimator;
 
@@ -118,6 +144,21 @@ const char* palmtree_stage_name(int stage); /* NULL when out of range */
  * model without gestures), *p its probability (either may be NULL). */
 palmtree_status palmtree_get_gesture(const palmtree_estimator* est, int* gesture, float* p);
 const char* palmtree_gesture_name(int gesture); /* "1" .. "Y" (MSRA), NULL when out of range */
+
+/* Streams: start (or restart) a stream with this configuration (NULL: the defaults); the
+ * handle must have been created with cfg.stream = 1. */
+void palmtree_stream_config_default(palmtree_stream_config* cfg);
+palmtree_status palmtree_stream_start(palmtree_estimator* est, const palmtree_stream_config* cfg);
+/* One frame of the stream at timestamp_us (the capture time; it sets the filters' time step).
+ * *num_hands (may be NULL): the hands found, read with palmtree_get_hand(0 .. num_hands - 1).
+ * Returns PALMTREE_OK with at least one hand, PALMTREE_NO_HAND with none (the tracks are
+ * lost), PALMTREE_BAD_FRAME when the frame size changed mid-stream. */
+palmtree_status palmtree_track(palmtree_estimator* est, const float* depth_mm,
+                               const palmtree_intrinsics* K, double timestamp_us, int* num_hands);
+palmtree_status palmtree_track_u16(palmtree_estimator* est, const unsigned short* depth,
+                                   float mm_per_unit, const palmtree_intrinsics* K,
+                                   double timestamp_us, int* num_hands);
+palmtree_status palmtree_get_hand(const palmtree_estimator* est, int index, palmtree_hand* out);
 
 /* The profiler over the last frames: stage in [0, PALMTREE_NUM_STAGES) or -1 for the whole
  * frame; percentiles in ms (any may be NULL). frames: frames in the ring. */

@@ -484,11 +484,14 @@ struct FingerAlternative {
 // a finger's alternative replaces its chain when it explains more of the hand than the chain
 // in joints by fc.second_margin, the palm's and the other fingers' points (as they stand in
 // joints) left out of both scores; then the fingertip refinement of every finger. Adds to
-// *tally the switches and the moves of the chains kept.
+// *tally the switches and the moves of the chains kept. prior (tracking, stream.h): the last
+// frame's joints carried to this frame; each chain's score then loses second_margin per
+// prior_mm of its joints' mean distance from them, so a finger keeps the hypothesis it had.
 void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, const FingerAlternative* alt /*5*/,
                      StageScratch& scratch, Joints& joints, float* confidence /*21*/,
-                     float* stage_us /*pip, dip, tip*/, FingerTally* tally);
+                     float* stage_us /*pip, dip, tip*/, FingerTally* tally,
+                     const Joints* prior = nullptr, float prior_mm = 20.f);
 
 // The finger stages after the palm: fills joints (PIP, DIP, TIP of every finger) from the palm
 // pose and the hand points. Uses m.finger_mode. Adds to *tally (when not null) what the finger
@@ -496,7 +499,8 @@ void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const Ha
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& scratch, Joints& joints,
                        float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
-                       FingerTally* tally = nullptr);
+                       FingerTally* tally = nullptr, const Joints* prior = nullptr,
+                       float prior_mm = 20.f);
 
 // One finger k of run_finger_stages (fingers are independent given the palm: a caller may run
 // them on different threads, each with its own scratch; the results do not depend on it).

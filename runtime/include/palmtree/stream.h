@@ -30,9 +30,11 @@ namespace palmtree {
 
 // ---- One Euro filter -----------------------------------------------------------------------
 struct OneEuroParams {
+  // Defaults chosen on synth seeds 11 and 12 (bench/stream.py --seeds 11,12), not on the
+  // seeds the benchmark reports.
   float min_cutoff = 1.0f;  // Hz: the cutoff at rest (lower: less jitter, more lag)
-  float beta = 0.02f;       // 1/mm: the cutoff rises by beta x speed (mm/s) (higher: less lag)
-  float d_cutoff = 1.0f;    // Hz: the speed estimate's own low-pass
+  float beta = 0.05f;       // 1/mm: the cutoff rises by beta x speed (mm/s) (higher: less lag)
+  float d_cutoff = 0.3f;    // Hz: the speed estimate's own low-pass
   // min_cutoff in (0, 1000], beta in [0, 100], d_cutoff in (0, 1000].
   bool valid() const;
 };
@@ -111,6 +113,9 @@ struct StreamConfig {
   float bone_min = 0.6f, bone_max = 1.6f;
   // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)).
   float wrist_sigma_mm = 40.f;
+  // The fingers' prior (resolve_fingers): a finger's hypothesis loses FingerCheck's
+  // second_margin per finger_prior_mm of its mean distance from the last frame's (0: off).
+  float finger_prior_mm = 20.f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
   // kAuto: both sides again every side_check frames of a track (0: only at its start).
