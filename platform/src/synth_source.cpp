@@ -35,8 +35,8 @@ std::uint64_t mix(std::uint64_t seed, std::uint64_t i) {
 SynthOptions synth_options_from_spec(const SourceSpec& spec) {
   static const char* const kKeys[] = {"fps",     "seed",  "w",     "h",      "width", "height",
                                       "clutter", "noise", "speed", "period", "poses", "frames",
-                                      "unit",    "fx",    "fy",    "cx",     "cy",
-                                      "motion",  "hand",  "hands", "leave"};
+                                      "unit",    "fx",    "fy",    "cx",     "cy",    "motion",
+                                      "hand",    "hands", "leave"};
   for (const auto& [k, v] : spec.params) {
     bool known = false;
     for (const char* kk : kKeys) known = known || k == kk;
@@ -190,7 +190,8 @@ train::SynthSample SynthSource::keyframe(std::uint64_t k, int hand) const {
 train::SynthSample SynthSource::sample_hand(std::uint64_t i, int hand) const {
   if (!gen_ || (hand == 1 && !gen2_)) throw SourceError("synth: sample() before open()");
   const std::uint64_t noise = mix(opts_.seed + static_cast<std::uint64_t>(hand) * 0x9E37ull, i);
-  if (opts_.still) return train::SynthGenerator::blend(keyframe(0, hand), keyframe(0, hand), 0.f, noise);
+  if (opts_.still)
+    return train::SynthGenerator::blend(keyframe(0, hand), keyframe(0, hand), 0.f, noise);
   const std::uint64_t k = i / per_key_;
   const float u = static_cast<float>(i % per_key_) / static_cast<float>(per_key_);
   const float t = u * u * (3.0f - 2.0f * u);  // smoothstep: zero velocity at the keyframes

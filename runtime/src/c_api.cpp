@@ -210,7 +210,6 @@ palmtree_status palmtree_get_hand(const palmtree_estimator* est, int index, palm
   return PALMTREE_OK;
 }
 
-
 palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
                                       const palmtree_config* cfg, size_t* bytes) {
   if (bytes == nullptr) return fail_thread(PALMTREE_BAD_ARGUMENT, "null bytes pointer");

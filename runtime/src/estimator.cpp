@@ -389,8 +389,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
   r = Estimate{};
   r.tag = lane.tag;
   const auto t_all = Clock::now();
-  const bool ok = lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr,
-                                component);
+  const bool ok =
+      lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr, component);
   r.stage_us[kStageSegment] = lane.prep.segment_us();
   r.stage_us[kStageNormals] = lane.prep.normals_us();
   r.hand_points = lane.prep.num_points();
@@ -412,8 +412,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
   if (hint != nullptr) {
     // Tracking: the last wrist's mode against the frame's, each scored by its support times
     // the motion prior; one chain from the winner.
-    const JointEstimate near = mode_near(lane.scratch.buffers[0], hint->wrist,
-                                         m.wrist_s.bandwidth_mm * ctx.scale);
+    const JointEstimate near =
+        mode_near(lane.scratch.buffers[0], hint->wrist, m.wrist_s.bandwidth_mm * ctx.scale);
     const float inv = 1.f / (2.f * hint->wrist_sigma_mm * hint->wrist_sigma_mm);
     const auto score = [&](const JointEstimate& e) {
       return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
@@ -422,7 +422,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
       r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
       wrist = near;
     }
-    if (!wrist.valid) wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
+    if (!wrist.valid)
+      wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
   } else if (!wrist.valid) {
     wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
   } else if (m.wrist_retry.enabled) {
@@ -727,7 +728,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     }
   if (n_order == 2 && tracks_[static_cast<std::size_t>(order[0])].active &&
       tracks_[static_cast<std::size_t>(order[1])].active &&
-      tracks_[static_cast<std::size_t>(order[1])].id < tracks_[static_cast<std::size_t>(order[0])].id)
+      tracks_[static_cast<std::size_t>(order[1])].id <
+          tracks_[static_cast<std::size_t>(order[0])].id)
     std::swap(order[0], order[1]);
 
   StreamHand found[kMaxHands];
@@ -743,7 +745,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     int n_sides = 0;
     if (sc.hand != HandSide::kAuto) {
       sides[n_sides++] = sc.hand;
-    } else if (sc.track && T.active && !(sc.side_check > 0 && T.since_side_check >= sc.side_check)) {
+    } else if (sc.track && T.active &&
+               !(sc.side_check > 0 && T.since_side_check >= sc.side_check)) {
       sides[n_sides++] = T.side;
     } else {
       sides[n_sides++] = HandSide::kRight;
@@ -765,7 +768,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         hint.wrist = left ? mirror_point(T.raw[kWrist]) : T.raw[kWrist];
         for (int j = 0; j < kNumJoints; ++j)
           hint.prior[static_cast<std::size_t>(j)] =
-              left ? mirror_point(T.raw[static_cast<std::size_t>(j)]) : T.raw[static_cast<std::size_t>(j)];
+              left ? mirror_point(T.raw[static_cast<std::size_t>(j)])
+                   : T.raw[static_cast<std::size_t>(j)];
         hint.wrist_sigma_mm = sc.wrist_sigma_mm;
         hint.prior_mm = sc.finger_prior_mm;
       }
@@ -791,8 +795,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         const float e = std::clamp(20.f * (c1 - c0), -2.f, 2.f);
         T.left_logodds = std::clamp((T.active ? T.left_logodds : 0.f) + e, -8.f, 8.f);
       } else if (ok1 != ok0) {
-        T.left_logodds = std::clamp((T.active ? T.left_logodds : 0.f) + (ok1 ? 2.f : -2.f), -8.f,
-                                    8.f);
+        T.left_logodds =
+            std::clamp((T.active ? T.left_logodds : 0.f) + (ok1 ? 2.f : -2.f), -8.f, 8.f);
       }
       pick = T.left_logodds > 0.f ? 1 : 0;
       if (!(ok0 && ok1)) pick = ok1 ? 1 : 0;
@@ -819,7 +823,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       for (int v = 0; v < h; ++v)
         for (int u = 0; u < w; ++u) {
           const int cu = side == HandSide::kLeft ? w - 1 - u : u;
-          if (comp[static_cast<std::size_t>(v) * w + cu]) frame[static_cast<std::size_t>(v) * w + u] = 0.f;
+          if (comp[static_cast<std::size_t>(v) * w + cu])
+            frame[static_cast<std::size_t>(v) * w + u] = 0.f;
         }
       mirror_ready = false;
     }
@@ -839,10 +844,11 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       const bool bones = T.bones.ready(sc.bone_frames);
       for (int j = 1; j < kNumJoints; ++j) {
         const int parent = kJointParent[static_cast<std::size_t>(j)];
-        const Eigen::Vector3f carry = raw[static_cast<std::size_t>(parent)] +
-                                      (T.raw[static_cast<std::size_t>(j)] -
-                                       T.raw[static_cast<std::size_t>(parent)]);
-        bool bad = (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm() > reach;
+        const Eigen::Vector3f carry =
+            raw[static_cast<std::size_t>(parent)] +
+            (T.raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(parent)]);
+        bool bad =
+            (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm() > reach;
         const bool finger_bone = (j - 1) % 4 != 0;  // PIP, DIP, TIP (not wrist -> MCP)
         if (!bad && bones && finger_bone) {
           const float L = T.bones.length[static_cast<std::size_t>(j)];
@@ -860,8 +866,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     Joints filt = raw;
     if (sc.filter == SmoothFilter::kOneEuro)
       for (int j = 0; j < kNumJoints; ++j)
-        filt[static_cast<std::size_t>(j)] =
-            T.filter[static_cast<std::size_t>(j)].filter(raw[static_cast<std::size_t>(j)], dt, sc.euro);
+        filt[static_cast<std::size_t>(j)] = T.filter[static_cast<std::size_t>(j)].filter(
+            raw[static_cast<std::size_t>(j)], dt, sc.euro);
     if (T.bones.ready(sc.bone_frames)) regularise_bones(T.bones, sc.bone_weight, &filt);
     T.roi = roi_around(seg[pick], w, h);
     ++T.frames;
@@ -884,7 +890,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     H.hand_points = e.hand_points;
   }
   // Slots beyond config.hands (after a reconfiguration) are dropped.
-  for (int oi = searched; oi < n_order; ++oi) tracks_[static_cast<std::size_t>(order[oi])] = Track{};
+  for (int oi = searched; oi < n_order; ++oi)
+    tracks_[static_cast<std::size_t>(order[oi])] = Track{};
   if (n_found == 2 && found[1].track_id < found[0].track_id) std::swap(found[0], found[1]);
   out->num_hands = n_found;
   for (int k = 0; k < n_found; ++k) out->hand[static_cast<std::size_t>(k)] = found[k];

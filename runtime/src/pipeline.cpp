@@ -855,8 +855,8 @@ void resolve_fingers(const PoseModelView& m, const FeatureContext& ctx, const Ha
 
 void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                        int n, const PalmPose& palm, StageScratch& sc, Joints& joints,
-                       float* confidence, float* stage_us, FingerTally* tally,
-                       const Joints* prior, float prior_mm) {
+                       float* confidence, float* stage_us, FingerTally* tally, const Joints* prior,
+                       float prior_mm) {
   FingerAlternative alt[kNumFingers];
   for (int k = 0; k < kNumFingers; ++k)
     run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, nullptr, &alt[k]);

@@ -43,7 +43,9 @@ Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s,
 
 float bone_length(const Joints& j, int joint) {
   const int parent = kJointParent[static_cast<std::size_t>(joint)];
-  return parent < 0 ? 0.f : (j[static_cast<std::size_t>(joint)] - j[static_cast<std::size_t>(parent)]).norm();
+  return parent < 0
+             ? 0.f
+             : (j[static_cast<std::size_t>(joint)] - j[static_cast<std::size_t>(parent)]).norm();
 }
 
 void BoneModel::update(const Joints& j, int window) {

@@ -229,3 +229,33 @@ TEST_CASE("allocations: inside a caller block create takes from the heap only wh
   CHECK(in_block <= 2);  // the worker thread's start record (and nothing else)
   CHECK(on_heap > 20);   // every buffer
 }
+
+TEST_CASE("allocations: zero heap allocations over a long stream of two hands and both sides",
+          "[estimator]") {
+  if (!g_hooked) return;
+  const auto& model = default_model();
+  // A stream of frames with a hand, a gap without one, and a second hand rendered up front.
+  std::vector<train::Frame> frames = hand_frames(16);
+  for (int kind = 0; kind < 3; ++kind) frames.push_back(empty_frame(320, 240, kind));
+  for (auto& f : hand_frames(8, 320, 240, 91)) frames.push_back(std::move(f));
+  EstimatorConfig cfg;
+  cfg.stream = true;
+  Estimator est;
+  REQUIRE(est.create(model.view(), cfg) == Status::kOk);
+  StreamConfig sc;
+  sc.hands = 2;
+  REQUIRE(est.set_stream(sc) == Status::kOk);
+  StreamEstimate e;
+  int found = 0;
+  g_allocs = 0;
+  g_counting = true;
+  for (int i = 0; i < 600; ++i) {
+    const Status s = est.track(frames[static_cast<std::size_t>(i) % frames.size()].view(),
+                               static_cast<std::int64_t>(i) * 33333, &e);
+    found += s == Status::kOk;
+    if (i == 300) est.reset_stream();
+  }
+  g_counting = false;
+  CHECK(g_allocs.load() == 0);
+  CHECK(found > 400);
+}

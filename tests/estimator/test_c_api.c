@@ -209,6 +209,44 @@ int main(void) {
   palmtree_destroy(in_block);
   free(block);
 
+  /* Streams: tracked frames, one hand with one track; refused without the stream buffers. */
+  {
+    palmtree_config scfg;
+    palmtree_stream_config st;
+    palmtree_estimator* se = NULL;
+    palmtree_hand hand;
+    int n = -1, k;
+    CHECK(palmtree_track(est, depth, NULL, 0.0, &n) == PALMTREE_BAD_ARGUMENT);
+    CHECK(n == 0);
+    palmtree_config_default(&scfg);
+    scfg.stream = 2;
+    CHECK(palmtree_create(model, size, &scfg, NULL, 0, &se) == PALMTREE_BAD_ARGUMENT);
+    scfg.stream = 1;
+    CHECK(palmtree_create(model, size, &scfg, NULL, 0, &se) == PALMTREE_OK);
+    palmtree_stream_config_default(&st);
+    CHECK(st.track == 1 && st.filter == 1 && st.hand == 2 && st.hands == 1);
+    st.hand = 5;
+    CHECK(palmtree_stream_start(se, &st) == PALMTREE_BAD_ARGUMENT);
+    st.hand = 0;
+    st.min_cutoff = -1.f;
+    CHECK(palmtree_stream_start(se, &st) == PALMTREE_BAD_ARGUMENT);
+    CHECK(strstr(palmtree_last_error(se), "min_cutoff") != NULL);
+    st.min_cutoff = 1.f;
+    CHECK(palmtree_stream_start(se, &st) == PALMTREE_OK);
+    for (k = 0; k < 5; ++k) {
+      CHECK(palmtree_track(se, depth, NULL, 33333.0 * k, &n) == PALMTREE_OK);
+      CHECK(n == 1);
+      CHECK(palmtree_get_hand(se, 0, &hand) == PALMTREE_OK);
+      CHECK(hand.track_id == 1);
+      CHECK(hand.tracked == (k > 0));
+      CHECK(hand.left == 0 && hand.hand_p > 0.99f);
+      CHECK(hand.joints[2] > 250.f && hand.joints[2] < 600.f);
+    }
+    CHECK(palmtree_get_hand(se, 1, &hand) == PALMTREE_BAD_ARGUMENT);
+    CHECK(palmtree_stream_start(se, NULL) == PALMTREE_OK);
+    palmtree_destroy(se);
+  }
+
   /* A corrupted model (one flipped bit in the content) and a misaligned one are refused. */
   model[size / 2] ^= 0x10;
   est1 = NULL;

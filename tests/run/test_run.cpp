@@ -285,3 +285,79 @@ TEST_CASE("estimate: the bundled model on the real NYU frame, against its labels
   CHECK(bad.code == 1);
   CHECK(contains(bad.err, "/no/such/labels.txt"));
 }
+
+TEST_CASE("run: stream fields, a replay twice gives the same JSON, and bad stream options",
+          "[run]") {
+  TempDir d;
+  const std::string rec = d.file("two.ptrec");
+  {
+    SynthSource s(synth_options_from_spec(parse_source_spec("synth?speed=fast&seed=8&hands=2")));
+    REQUIRE(s.open().ok());
+    REQUIRE(s.start().ok());
+    RecordingInfo ri;
+    ri.width = s.info().width;
+    ri.height = s.info().height;
+    ri.unit_mm = s.info().unit_mm;
+    ri.has_intrinsics = true;
+    ri.K = s.info().K;
+    RecordingWriter w(rec, ri);
+    RawDepthFrame f;
+    for (int i = 0; i < 6; ++i) {
+      REQUIRE(s.next(f, 0).ok());
+      w.write(f);
+    }
+    w.close();
+  }
+  const auto strip = [](json j) {
+    for (const char* k : {"stage_us", "total_us", "latency_us"}) j.erase(k);
+    return j;
+  };
+  const std::vector<std::string> args = {"run",    "--source", "replay:" + rec + "?speed=fast",
+                                         "--json", "--hands",  "2"};
+  const Result a = run_cli(args);
+  const Result b = run_cli(args);
+  INFO(a.err);
+  REQUIRE(a.code == 0);
+  REQUIRE(a.lines.size() == 6);
+  REQUIRE(b.lines.size() == 6);
+  int both = 0;
+  for (std::size_t i = 0; i < 6; ++i) {
+    CHECK(strip(a.lines[i]) == strip(b.lines[i]));
+    const json& hs = a.lines[i].at("hands");
+    both += hs.size() == 2;
+    for (const auto& h : hs) {
+      CHECK(h.at("joints").size() == 21);
+      CHECK(h.at("joints_raw").size() == 21);
+      const std::string side = h.at("hand");
+      CHECK((side == "left" || side == "right"));
+      CHECK(h.at("hand_p").get<double>() >= 0.5);
+      CHECK(h.at("track_id").get<int>() >= 1);
+      CHECK(h.at("tracked").get<bool>() == (i > 0));
+    }
+  }
+  CHECK(both >= 5);
+  // One hand: the fields at the top level.
+  const Result one =
+      run_cli({"run", "--source", "synth?speed=fast&seed=9&hand=left", "--frames", "3", "--json"});
+  REQUIRE(one.code == 0);
+  REQUIRE(one.lines.size() == 3);
+  for (const auto& l : one.lines) {
+    CHECK(l.at("hand") == "left");
+    CHECK(l.at("lost") == false);
+    CHECK(l.at("truth_hand") == "left");
+    CHECK(l.contains("joints_raw"));
+  }
+  for (const auto& bad : std::vector<std::pair<std::vector<std::string>, std::string>>{
+           {{"--min-cutoff", "0"}, "--min-cutoff"},
+           {{"--beta", "-1"}, "--beta"},
+           {{"--hands", "3"}, "--hands"},
+           {{"--hand", "middle"}, "--hand"},
+           {{"--filter", "kalman"}, "--filter"}}) {
+    std::vector<std::string> cmd = {"run", "--source", "synth?speed=fast", "--frames", "1"};
+    cmd.insert(cmd.end(), bad.first.begin(), bad.first.end());
+    const Result r = run_cli(cmd);
+    INFO(r.err);
+    CHECK(r.code != 0);
+    CHECK(contains(r.err, bad.second));
+  }
+}

@@ -173,7 +173,8 @@ int run_profile(const ProfileArgs& a) {
           throw train::Error(frames[i].source + ": " + est.error());
         no_hand += st == Status::kNoHand;
         runs += se.pose_runs;
-        for (int k = 0; k < se.num_hands; ++k) tracked += se.hand[static_cast<std::size_t>(k)].tracked;
+        for (int k = 0; k < se.num_hands; ++k)
+          tracked += se.hand[static_cast<std::size_t>(k)].tracked;
       }
       continue;
     }
@@ -194,14 +195,15 @@ int run_profile(const ProfileArgs& a) {
   const Profiler& p = est.profiler();
   std::printf("%d frames x %d, %d thread%s (%s), model %s\n", static_cast<int>(frames.size()),
               a.repeat, a.threads, a.threads == 1 ? "" : "s",
-              stream ? (a.no_track ? "a stream, per-frame" : "a stream, tracked")
+              stream        ? (a.no_track ? "a stream, per-frame" : "a stream, tracked")
               : a.pipelined ? "frames pipelined"
                             : "within each frame",
               model_path.c_str());
   if (stream)
-    std::printf("stream: %d hands seeded from the last frame, %d pipeline runs (hands x sides), "
-                "--hand %s, --hands %d\n",
-                tracked, runs, a.hand.c_str(), a.hands);
+    std::printf(
+        "stream: %d hands seeded from the last frame, %d pipeline runs (hands x sides), "
+        "--hand %s, --hands %d\n",
+        tracked, runs, a.hand.c_str(), a.hands);
   if (no_hand)
     std::printf("frames without a hand: %d (their stages after normals are 0)\n", no_hand);
   if (!stream)
@@ -226,8 +228,11 @@ int run_profile(const ProfileArgs& a) {
     j["stages"] = stages;
     j["wrist_retried"] = retried;
     if (stream) {
-      j["stream"] = {{"tracked", !a.no_track}, {"hand", a.hand}, {"hands", a.hands},
-                     {"seeded_hands", tracked}, {"pipeline_runs", runs}};
+      j["stream"] = {{"tracked", !a.no_track},
+                     {"hand", a.hand},
+                     {"hands", a.hands},
+                     {"seeded_hands", tracked},
+                     {"pipeline_runs", runs}};
     }
     train::write_text_file(a.json, j.dump(2));
   }

@@ -122,7 +122,8 @@ void print_table(std::FILE* out, const Tally& t, double seconds, const platform:
       static_cast<unsigned long long>(t.frames), static_cast<unsigned long long>(t.found), seconds,
       seconds > 0 ? static_cast<double>(t.frames) / seconds : 0.0,
       static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(st.timeouts));
-  std::fprintf(out, "hands tracked from the last frame %llu, reported left %llu, joints "
+  std::fprintf(out,
+               "hands tracked from the last frame %llu, reported left %llu, joints "
                "re-estimated %llu, tracks lost %llu\n",
                static_cast<unsigned long long>(t.tracked), static_cast<unsigned long long>(t.left),
                static_cast<unsigned long long>(t.reestimated),
@@ -355,8 +356,9 @@ int run_live(const RunArgs& a) {
       const auto m = match_truth(r, sl.truth);
       for (int k = 0; k < r.num_hands; ++k) {
         if (m[static_cast<std::size_t>(k)] < 0) continue;
-        tally.error_sum += mean_error(r.hand[static_cast<std::size_t>(k)].joints,
-                                      sl.truth.joints[static_cast<std::size_t>(m[static_cast<std::size_t>(k)])]);
+        tally.error_sum +=
+            mean_error(r.hand[static_cast<std::size_t>(k)].joints,
+                       sl.truth.joints[static_cast<std::size_t>(m[static_cast<std::size_t>(k)])]);
         ++tally.error_frames;
       }
     }
@@ -384,12 +386,12 @@ int run_live(const RunArgs& a) {
     } else if (now - last_live > std::chrono::milliseconds(250)) {
       last_live = now;
       const double secs = std::chrono::duration<double>(tally.last - tally.first).count();
-      std::printf("\rframes %6llu  %5.1f fps  total %6.2f ms  hand %3.0f%%  confidence %.2f  %s",
-                  static_cast<unsigned long long>(tally.frames),
-                  secs > 0 ? static_cast<double>(tally.frames - 1) / secs : 0.0,
-                  r.total_us / 1000.0,
-                  100.0 * static_cast<double>(tally.found) / static_cast<double>(tally.frames),
-                  conf, found ? (r.hand[0].side == HandSide::kLeft ? "left   " : "right  ") : "no hand");
+      std::printf(
+          "\rframes %6llu  %5.1f fps  total %6.2f ms  hand %3.0f%%  confidence %.2f  %s",
+          static_cast<unsigned long long>(tally.frames),
+          secs > 0 ? static_cast<double>(tally.frames - 1) / secs : 0.0, r.total_us / 1000.0,
+          100.0 * static_cast<double>(tally.found) / static_cast<double>(tally.frames), conf,
+          found ? (r.hand[0].side == HandSide::kLeft ? "left   " : "right  ") : "no hand");
       std::fflush(stdout);
     }
     if (!a.show.empty() && now - last_show > std::chrono::milliseconds(500)) {

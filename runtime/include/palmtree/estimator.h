@@ -186,7 +186,7 @@ class Estimator {
     Eigen::Vector3f wrist = Eigen::Vector3f::Zero();
     float wrist_sigma_mm = 40.f;
     Joints prior = zeroed_joints();  // the last joints, moved with the wrist (resolve_fingers)
-    float prior_mm = 20.f;            // StreamConfig::finger_prior_mm
+    float prior_mm = 20.f;           // StreamConfig::finger_prior_mm
   };
   Status track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out);
   Status fail(Status s, const char* fmt, ...) __attribute__((format(printf, 3, 4)));
@@ -199,8 +199,7 @@ class Estimator {
   void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                  JointEstimate wrist, bool parallel, Joints& joints,
                  std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
-                 GestureEstimate* gesture, const Joints* prior = nullptr,
-                 float prior_mm = 20.f);
+                 GestureEstimate* gesture, const Joints* prior = nullptr, float prior_mm = 20.f);
   void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
   // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if

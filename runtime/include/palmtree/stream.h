@@ -128,14 +128,15 @@ struct StreamConfig {
 
 // One hand of a stream frame.
 struct StreamHand {
-  bool found = false;  // false: the hand of this track is not in the frame (lost)
-  int track_id = -1;   // ids start at 1 and are never reused within a stream
+  bool found = false;    // false: the hand of this track is not in the frame (lost)
+  int track_id = -1;     // ids start at 1 and are never reused within a stream
   bool tracked = false;  // seeded from the last frame's result
   bool lost = false;     // the track was lost on this frame
   HandSide side = HandSide::kRight;
-  float side_p = 1.f;     // probability of `side`
-  Joints joints = zeroed_joints();      // filtered (camera frame, mm)
-  Joints joints_raw = zeroed_joints();  // the frame's own estimate (after the tracker's re-estimation)
+  float side_p = 1.f;               // probability of `side`
+  Joints joints = zeroed_joints();  // filtered (camera frame, mm)
+  Joints joints_raw =
+      zeroed_joints();  // the frame's own estimate (after the tracker's re-estimation)
   std::array<float, kNumJoints> confidence{};
   int reestimated = 0;  // joints the tracker re-estimated on this frame
   int sides_run = 0;    // 1, or 2 when both sides were estimated
