@@ -140,7 +140,7 @@ def main():
     show("left: ratio to the right hand's (<= 1.15)", "left_ratio_tr")
     show("left: frames reported left (>= 0.95)", "left_frac")
     show("two hands: frames with both (>= 0.95)", "two_both")
-    show("two hands: identity swaps (0)", "two_swaps", "{:8d}")
+    show("two hands: identity swaps (0)", "two_swaps", "{:8.1f}")
     show("two hands: error (mm)", "two_err")
     show("leave: frames to recover (<= 2)", "recover", "{:8.0f}")
     show("leave: away frames reported lost", "away_lost")

@@ -408,6 +408,7 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
   ctx.scale = hand_scale(m, ctx, pts, n, lane.scratch);
   r.hand_scale = ctx.scale;
   JointEstimate wrist, alt;
+  bool contest = false;  // tracking: alt is the frame's own wrist, wrist the tracked one
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
   if (hint != nullptr) {
     // Tracking: the last wrist's mode against the frame's, each scored by its support times
@@ -418,7 +419,15 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
     const auto score = [&](const JointEstimate& e) {
       return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
     };
-    if (near.valid && score(near) > score(wrist)) {
+    const float apart = m.wrist_retry.separation * m.wrist_s.bandwidth_mm * ctx.scale;
+    if (near.valid && wrist.valid && (near.pos - wrist.pos).norm() > apart) {
+      // The two disagree: a chain from each, the tracked one kept unless the frame's own
+      // explains the hand clearly better (contest_margin in mean joint confidence).
+      alt = wrist;
+      wrist = near;
+      contest = true;
+      r.wrist_tracked = true;
+    } else if (near.valid && score(near) > score(wrist)) {
       r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
       wrist = near;
     }
@@ -445,7 +454,7 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
             &gesture, hint != nullptr && hint->prior_mm > 0.f ? &prior : nullptr,
             hint != nullptr ? hint->prior_mm : 0.f);
   r.wrist_chains = 1;
-  if (alt.valid && m.wrist_retry.wants(mean_confidence(r.confidence))) {
+  if (alt.valid && (contest || m.wrist_retry.wants(mean_confidence(r.confidence)))) {
     Joints joints = zeroed_joints();
     std::array<float, kNumJoints> confidence{};
     FingerTally second;
@@ -453,7 +462,9 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
     run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &second,
               &second_gesture);
     r.wrist_chains = 2;
-    if (m.wrist_retry.prefers(mean_confidence(r.confidence), mean_confidence(confidence))) {
+    const float c1 = mean_confidence(r.confidence), c2 = mean_confidence(confidence);
+    if (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2)) {
+      r.wrist_tracked = false;
       r.joints = joints;
       r.confidence = confidence;
       tally = second;
@@ -772,6 +783,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
                    : T.raw[static_cast<std::size_t>(j)];
         hint.wrist_sigma_mm = sc.wrist_sigma_mm;
         hint.prior_mm = sc.finger_prior_mm;
+        hint.contest_margin = sc.contest_margin;
       }
       run_lane(lane, parallel, seeded ? &hint : nullptr, comp);
       ++out->pose_runs;

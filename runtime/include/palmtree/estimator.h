@@ -187,6 +187,7 @@ class Estimator {
     float wrist_sigma_mm = 40.f;
     Joints prior = zeroed_joints();  // the last joints, moved with the wrist (resolve_fingers)
     float prior_mm = 20.f;           // StreamConfig::finger_prior_mm
+    float contest_margin = 0.05f;    // StreamConfig::contest_margin
   };
   Status track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out);
   Status fail(Status s, const char* fmt, ...) __attribute__((format(printf, 3, 4)));

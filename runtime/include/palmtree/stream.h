@@ -116,6 +116,9 @@ struct StreamConfig {
   // The fingers' prior (resolve_fingers): a finger's hypothesis loses FingerCheck's
   // second_margin per finger_prior_mm of its mean distance from the last frame's (0: off).
   float finger_prior_mm = 20.f;
+  // When the last wrist's mode and the frame's own are apart (WristRetry's separation), a chain
+  // runs from each; the frame's own wins when its mean joint confidence is higher by this.
+  float contest_margin = 0.05f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
   // kAuto: both sides again every side_check frames of a track (0: only at its start).
