@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdarg>
 #include <cstdio>
+#include <limits>
 #include <new>
 
 namespace palmtree {
@@ -179,7 +180,7 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
     }
     if (cfg.stream) {
       mirror_.assign(px, 0.f);
-      component_.assign(2 * px, 0);
+      component_.assign(3 * px, 0);  // two sides' blob components, one exclusion mask
     }
     ok = ok && profiler_.init(cfg.profile_frames);
   }
@@ -365,7 +366,7 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
     auto finger = [&](int k, int thread) {
       StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
       run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k], nullptr,
-                 &alt[k]);
+                 &alt[k], prior, prior_mm);
     };
     for_each_task(pool_, kNumFingers, finger);
     float resolve_us[3] = {0, 0, 0};
@@ -383,14 +384,14 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
   fuse_gesture(m, palm, joints, *gesture);
 }
 
-void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint,
-                         std::uint8_t* component) {
+void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::uint8_t* component,
+                         const std::uint8_t* exclude) {
   Estimate& r = lane.result;
   r = Estimate{};
   r.tag = lane.tag;
   const auto t_all = Clock::now();
   const bool ok =
-      lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr, component);
+      lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr, component, exclude);
   r.stage_us[kStageSegment] = lane.prep.segment_us();
   r.stage_us[kStageNormals] = lane.prep.normals_us();
   r.hand_points = lane.prep.num_points();
@@ -701,6 +702,69 @@ SegmentResult mirror_segment(const SegmentResult& s, int w) {
 
 }  // namespace
 
+namespace {
+
+// The bones of a skeleton (and its forearm, forearm_mm from the wrist away from the middle MCP)
+// as segments; returns how many.
+int skeleton_segments(const Joints& j, float forearm_mm, Eigen::Vector3f* a, Eigen::Vector3f* b) {
+  int n = 0;
+  for (int k = 1; k < kNumJoints; ++k) {
+    a[n] = j[static_cast<std::size_t>(kJointParent[static_cast<std::size_t>(k)])];
+    b[n++] = j[static_cast<std::size_t>(k)];
+  }
+  const Eigen::Vector3f arm = j[kWrist] - j[kMiddleMcp];
+  if (arm.norm() > 1.f && forearm_mm > 0.f) {
+    a[n] = j[kWrist];
+    b[n++] = j[kWrist] + arm.normalized() * forearm_mm;
+  }
+  return n;
+}
+
+float distance2_to(const Eigen::Vector3f& p, const Eigen::Vector3f* a, const Eigen::Vector3f* b,
+                   int n) {
+  float best = std::numeric_limits<float>::infinity();
+  for (int k = 0; k < n; ++k) {
+    const Eigen::Vector3f ab = b[k] - a[k];
+    const float l2 = ab.squaredNorm();
+    const float t = l2 > 0.f ? std::clamp((p - a[k]).dot(ab) / l2, 0.f, 1.f) : 0.f;
+    best = std::min(best, (p - (a[k] + t * ab)).squaredNorm());
+  }
+  return best;
+}
+
+}  // namespace
+
+void Estimator::exclusion_mask(const DepthView& view, const Track& other, const Track* self,
+                               bool mirrored_view, std::uint8_t* out) const {
+  const int w = view.width(), h = view.height();
+  std::fill(out, out + static_cast<std::size_t>(w) * h, std::uint8_t{0});
+  Joints jo = other.raw, js = self != nullptr ? self->raw : zeroed_joints();
+  if (mirrored_view) {
+    for (auto& p : jo) p = mirror_point(p);
+    for (auto& p : js) p = mirror_point(p);
+  }
+  Eigen::Vector3f ao[kNumJoints], bo[kNumJoints], as[kNumJoints], bs[kNumJoints];
+  const int no = skeleton_segments(jo, stream_cfg_.forearm_mm, ao, bo);
+  const int ns = self != nullptr ? skeleton_segments(js, stream_cfg_.forearm_mm, as, bs) : 0;
+  SegmentRoi r = other.roi;
+  if (mirrored_view) {
+    r.u_min = w - 1 - other.roi.u_max;
+    r.u_max = w - 1 - other.roi.u_min;
+  }
+  const float r2 = stream_cfg_.hand_radius_mm * stream_cfg_.hand_radius_mm;
+  for (int v = std::max(0, r.v_min); v <= std::min(h - 1, r.v_max); ++v)
+    for (int u = std::max(0, r.u_min); u <= std::min(w - 1, r.u_max); ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      const float z = view.depth[i];
+      if (!(z > 0.f)) continue;
+      const Eigen::Vector3f p = view.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      const float d_other = distance2_to(p, ao, bo, no);
+      if (!(d_other < r2)) continue;
+      if (ns > 0 && distance2_to(p, as, bs, ns) <= d_other) continue;
+      out[i] = 1;
+    }
+}
+
 Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out) {
   const StreamConfig& sc = stream_cfg_;
   const Intrinsics K = lane.view.K;
@@ -785,12 +849,22 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         hint.prior_mm = sc.finger_prior_mm;
         hint.contest_margin = sc.contest_margin;
       }
-      run_lane(lane, parallel, seeded ? &hint : nullptr, comp);
+      // Another track still to come this frame: its hand's pixels (nearer its last skeleton
+      // than this track's) are not this one's to take.
+      std::uint8_t* excl = nullptr;
+      for (int oj = oi + 1; oj < n_order && sc.track; ++oj) {
+        const Track& O = tracks_[static_cast<std::size_t>(order[oj])];
+        if (!O.active) continue;
+        excl = component_.data() + 2 * px;
+        exclusion_mask(left ? mirr : orig, O, seeded ? &T : nullptr, left, excl);
+        break;  // kMaxHands = 2: at most one other
+      }
+      run_lane(lane, parallel, seeded ? &hint : nullptr, comp, excl);
       ++out->pose_runs;
       if (seeded && lane.result.status != Status::kOk) {
         // Not where it was: search the whole frame (re-detection).
         for (int k = 0; k < kNumStages; ++k) out->stage_us[k] += lane.result.stage_us[k];
-        run_lane(lane, parallel, nullptr, comp);
+        run_lane(lane, parallel, nullptr, comp, excl);
         ++out->pose_runs;
       }
       res[si] = lane.result;
@@ -830,13 +904,40 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     Joints raw = e.joints;
     if (side == HandSide::kLeft)
       for (auto& p : raw) p = mirror_point(p);
-    {
+    if (oi + 1 < n_order && searched < sc.hands) {
+      // Another hand is still to be searched: this hand's pixels leave the frame. Not its whole
+      // blob, which may hold the other hand too (crossed forearms): the pixels of the blob
+      // within hand_radius_mm of its skeleton or of its forearm (from the wrist away from the
+      // middle MCP).
       const std::uint8_t* comp = component_.data() + static_cast<std::size_t>(pick) * px;
+      Eigen::Vector3f a[kNumJoints], b[kNumJoints];
+      int segs = 0;
+      for (int j = 1; j < kNumJoints; ++j) {
+        a[segs] = raw[static_cast<std::size_t>(kJointParent[static_cast<std::size_t>(j)])];
+        b[segs++] = raw[static_cast<std::size_t>(j)];
+      }
+      Eigen::Vector3f arm = raw[kWrist] - raw[kMiddleMcp];
+      if (arm.norm() > 1.f) {
+        a[segs] = raw[kWrist];
+        b[segs++] = raw[kWrist] + arm.normalized() * sc.forearm_mm;
+      }
+      const float r2 = sc.hand_radius_mm * sc.hand_radius_mm;
       for (int v = 0; v < h; ++v)
         for (int u = 0; u < w; ++u) {
           const int cu = side == HandSide::kLeft ? w - 1 - u : u;
-          if (comp[static_cast<std::size_t>(v) * w + cu])
-            frame[static_cast<std::size_t>(v) * w + u] = 0.f;
+          const std::size_t i = static_cast<std::size_t>(v) * w + u;
+          if (!comp[static_cast<std::size_t>(v) * w + cu]) continue;
+          const Eigen::Vector3f p =
+              K.backproject(static_cast<float>(u), static_cast<float>(v), frame[i]);
+          for (int k = 0; k < segs; ++k) {
+            const Eigen::Vector3f ab = b[k] - a[k];
+            const float l2 = ab.squaredNorm();
+            const float t = l2 > 0.f ? std::clamp((p - a[k]).dot(ab) / l2, 0.f, 1.f) : 0.f;
+            if ((p - (a[k] + t * ab)).squaredNorm() < r2) {
+              frame[i] = 0.f;
+              break;
+            }
+          }
         }
       mirror_ready = false;
     }

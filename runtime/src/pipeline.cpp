@@ -717,9 +717,23 @@ namespace {
 
 // The DIP and TIP stages of finger k from a PIP estimate (fallback: the model's mean offset),
 // the PIP constrained first.
+// Tracking: the frame's mode `e` of `votes`, or their mode nearest the prior q when that one
+// has the larger support times exp(-d^2 / (2 sigma^2)), d its distance from q.
+void prefer_tracked(const VoteBuffer& votes, const Eigen::Vector3f& q, float bandwidth_mm,
+                    float sigma_mm, JointEstimate& e) {
+  if (!e.valid || !(sigma_mm > 0.f)) return;
+  const JointEstimate near = mode_near(votes, q, bandwidth_mm);
+  if (!near.valid) return;
+  const float inv = 1.f / (2.f * sigma_mm * sigma_mm);
+  const float s_near = near.confidence * std::exp(-(near.pos - q).squaredNorm() * inv);
+  const float s_own = e.confidence * std::exp(-(e.pos - q).squaredNorm() * inv);
+  if (s_near > s_own) e = near;
+}
+
 FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
                          int n, const PalmPose& palm, int k, const JointEstimate& pip_est,
-                         StageScratch& sc, float* stage_us) {
+                         StageScratch& sc, float* stage_us, const Joints* prior = nullptr,
+                         float prior_mm = 0.f) {
   FingerChain ch;
   const FingerCheck& fc = m.finger_check;
   const Eigen::Vector3f mcp = palm.mcp[k];
@@ -738,6 +752,9 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
   const Eigen::Matrix3f R_dip = chain_frame(pip, mcp, z_palm).R;
   run_shared_frame_stage(m.dip[k], ctx, pts, n, pip, R_dip, m.dip_s, sc, est);
   ch.moved += keep_in_view(ctx, pip, sc.buffers[0], m.dip_s, fc, est[0]);
+  if (prior != nullptr)
+    prefer_tracked(sc.buffers[0], (*prior)[static_cast<std::size_t>(finger_joint(k, 2))],
+                   m.dip_s.bandwidth_mm * ctx.scale, prior_mm, est[0]);
   const Eigen::Vector3f dip =
       est[0].valid ? est[0].pos : Eigen::Vector3f(pip + ctx.scale * (R_dip * m.fallback[k][1]));
   ch.j[1] = dip;
@@ -748,6 +765,9 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
   const Eigen::Matrix3f R_tip = chain_frame(dip, pip, z_palm).R;
   run_shared_frame_stage(m.tip[k], ctx, pts, n, dip, R_tip, m.tip_s, sc, est);
   ch.moved += keep_in_view(ctx, dip, sc.buffers[0], m.tip_s, fc, est[0]);
+  if (prior != nullptr)
+    prefer_tracked(sc.buffers[0], (*prior)[static_cast<std::size_t>(finger_joint(k, 3))],
+                   m.tip_s.bandwidth_mm * ctx.scale, prior_mm, est[0]);
   ch.j[2] =
       est[0].valid ? est[0].pos : Eigen::Vector3f(dip + ctx.scale * (R_tip * m.fallback[k][2]));
   ch.c[2] = est[0].valid ? est[0].confidence : 0.f;
@@ -758,7 +778,8 @@ FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, cons
 
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int k, StageScratch& sc, Joints& joints, float* confidence,
-                float* stage_us, FingerTally* tally, FingerAlternative* alt) {
+                float* stage_us, FingerTally* tally, FingerAlternative* alt, const Joints* prior,
+                float prior_mm) {
   if (alt != nullptr) *alt = FingerAlternative{};
   if (m.finger_mode == FingerMode::kClassify) return;  // no finger forests: template_fingers
   JointEstimate est[3];
@@ -784,6 +805,9 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
     const FingerCheck& fc = m.finger_check;
     const int pip_moved = keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]) ? 1 : 0;
+    if (prior != nullptr)
+      prefer_tracked(sc.buffers[0], (*prior)[static_cast<std::size_t>(j_pip)],
+                     m.pip_s.bandwidth_mm * ctx.scale, prior_mm, est[0]);
     JointEstimate second;
     if (alt != nullptr && fc.enabled && fc.second_pip && est[0].valid) {
       second = second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm,
@@ -791,14 +815,24 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       second.valid = second.valid && second.confidence >= fc.second_min_support &&
                      (second.pos - est[0].pos).norm() > fc.second_separation_mm;
     }
+    if (alt != nullptr && fc.enabled && prior != nullptr && est[0].valid) {
+      // Tracking: the mode nearest the last frame's PIP, when it is another mode than the
+      // frame's own, is the hypothesis resolve_fingers weighs against it.
+      const JointEstimate near = mode_near(sc.buffers[0], (*prior)[static_cast<std::size_t>(j_pip)],
+                                           m.pip_s.bandwidth_mm * ctx.scale);
+      if (near.valid && near.confidence >= 0.5f * fc.second_min_support &&
+          (near.pos - est[0].pos).norm() > fc.second_separation_mm)
+        second = near;
+    }
     stage_us[0] += micros_since(t0);
 
-    FingerChain chain = finger_chain(m, ctx, pts, n, palm, k, est[0], sc, stage_us);
+    FingerChain chain =
+        finger_chain(m, ctx, pts, n, palm, k, est[0], sc, stage_us, prior, prior_mm);
     chain.moved += pip_moved;
     if (alt != nullptr) {
       alt->first_moved = chain.moved;
       if (second.valid) {
-        alt->chain = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us);
+        alt->chain = finger_chain(m, ctx, pts, n, palm, k, second, sc, stage_us, prior, prior_mm);
         alt->valid = true;
       }
     }
@@ -859,7 +893,8 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
                        float prior_mm) {
   FingerAlternative alt[kNumFingers];
   for (int k = 0; k < kNumFingers; ++k)
-    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, nullptr, &alt[k]);
+    run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence, stage_us, nullptr, &alt[k], prior,
+               prior_mm);
   resolve_fingers(m, ctx, pts, n, palm, alt, sc, joints, confidence, stage_us, tally, prior,
                   prior_mm);
 }
@@ -941,7 +976,7 @@ float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
 }
 
 bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const SegmentRoi* roi,
-                    std::uint8_t* component) {
+                    std::uint8_t* component, const std::uint8_t* exclude) {
   num_points_ = 0;
   seg_ = SegmentResult{};
   seg_us_ = normals_us_ = 0;
@@ -963,7 +998,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
     std::copy(mask, mask + px, mask_.begin());
     seg_.found = true;
   } else {
-    seg_ = segmenter_.run(depth, mask_.data(), false, roi, component);
+    seg_ = segmenter_.run(depth, mask_.data(), false, roi, component, exclude);
     if (seg_.found && m_->has_hand_class() && m_->hand_check.enabled) {
       const HandCheck& hc = m_->hand_check;
       hand_score_ = score_hand(depth, mask_.data(), seg_, seg_.axis);
@@ -971,7 +1006,8 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
       if (!seg_.trimmed)
         hand_score_ = std::max(hand_score_, score_hand(depth, mask_.data(), seg_, -seg_.axis));
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
-        const SegmentResult other = segmenter_.run(depth, alt_mask_.data(), true, roi);
+        const SegmentResult other =
+            segmenter_.run(depth, alt_mask_.data(), true, roi, nullptr, exclude);
         const float s = score_hand(depth, alt_mask_.data(), other, other.axis);
         if (other.found && s > hand_score_ + hc.flip_margin) {
           std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());

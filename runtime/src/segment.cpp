@@ -103,7 +103,8 @@ bool Segmenter::init(void* scratch, std::size_t bytes, int max_width, int max_he
 }
 
 SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool flip_end,
-                             const SegmentRoi* roi, std::uint8_t* component_out) {
+                             const SegmentRoi* roi, std::uint8_t* component_out,
+                             const std::uint8_t* exclude) {
   SegmentResult res;
   const int w = view.width();
   const int h = view.height();
@@ -119,7 +120,9 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   // --- 1. components over all measured pixels ----------------------------------------------
   for (std::size_t i = 0; i < n; ++i) {
     const float z = d[i];
-    labels_[i] = (z >= P.min_depth && z <= P.max_depth) ? kEligible : kIneligible;
+    labels_[i] = (z >= P.min_depth && z <= P.max_depth && (exclude == nullptr || !exclude[i]))
+                     ? kEligible
+                     : kIneligible;
   }
   std::int32_t next = 0;
   std::int32_t best = -1;

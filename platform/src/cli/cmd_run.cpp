@@ -155,25 +155,26 @@ double mean_error(const Joints& a, const Joints& b) {
   return e / kNumJoints;
 }
 
-// The truth hand of each estimated hand: the same side's if the truth has it, else the
-// nearest; each truth hand is used once. -1: none.
+// The truth hand of each estimated hand: the assignment (each truth hand used once) with the
+// smallest summed mean joint error. -1: none.
 std::array<int, kMaxHands> match_truth(const StreamEstimate& r, const platform::SynthTruth& t) {
   std::array<int, kMaxHands> m{-1, -1};
-  bool used[2] = {false, false};
-  for (int k = 0; k < r.num_hands; ++k) {
-    const StreamHand& h = r.hand[static_cast<std::size_t>(k)];
-    int best = -1;
-    double best_e = 0.0;
-    for (int q = 0; q < t.hands; ++q) {
-      if (used[q]) continue;
-      const double e = mean_error(h.joints, t.joints[static_cast<std::size_t>(q)]);
-      if (best < 0 || e < best_e) {
-        best = q;
-        best_e = e;
-      }
-    }
-    if (best >= 0) used[best] = true;
-    m[static_cast<std::size_t>(k)] = best;
+  const auto err = [&](int k, int q) {
+    return mean_error(r.hand[static_cast<std::size_t>(k)].joints,
+                      t.joints[static_cast<std::size_t>(q)]);
+  };
+  if (r.num_hands == 0 || t.hands == 0) return m;
+  if (r.num_hands == 1) {
+    m[0] = (t.hands == 1 || err(0, 0) <= err(0, 1)) ? 0 : 1;
+  } else if (t.hands == 1) {
+    if (err(0, 0) <= err(1, 0))
+      m[0] = 0;
+    else
+      m[1] = 0;
+  } else {
+    const bool straight = err(0, 0) + err(1, 1) <= err(0, 1) + err(1, 0);
+    m[0] = straight ? 0 : 1;
+    m[1] = straight ? 1 : 0;
   }
   return m;
 }

@@ -195,7 +195,11 @@ class Estimator {
   Status load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16, float mm_per_unit,
                    const Intrinsics& K, bool copy_float);
   void run_lane(Lane& lane, bool parallel, const TrackHint* hint = nullptr,
-                std::uint8_t* component = nullptr);
+                std::uint8_t* component = nullptr, const std::uint8_t* exclude = nullptr);
+  // Two hands: 1 on the pixels of `view` in `other`'s region within hand_radius_mm of its last
+  // skeleton and nearer it than `self`'s (all pixels so near without self).
+  void exclusion_mask(const DepthView& view, const Track& other, const Track* self,
+                      bool mirrored_view, std::uint8_t* out) const;
   // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
   void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
                  JointEstimate wrist, bool parallel, Joints& joints,

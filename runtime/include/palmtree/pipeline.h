@@ -510,7 +510,10 @@ void run_finger_stages(const PoseModelView& m, const FeatureContext& ctx, const 
 void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                 const PalmPose& palm, int finger, StageScratch& scratch, Joints& joints,
                 float* confidence /*21*/, float* stage_us /*pip, dip, tip*/,
-                FingerTally* tally = nullptr, FingerAlternative* alt = nullptr);
+                FingerTally* tally = nullptr, FingerAlternative* alt = nullptr,
+                const Joints* prior = nullptr, float prior_mm = 20.f);
+// (prior, tracking: the last frame's joints carried to this one. With alt, the PIP votes' mode
+// nearest the prior's PIP, when it is a distinct mode, is the finger's second hypothesis.)
 
 // The palm-frame constraint of a PIP (see PoseModelView::pip_lateral_limit).
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,
@@ -524,7 +527,8 @@ class FramePrep {
   // point list. False when the frame is larger than init's or there is no hand. roi and
   // component: Segmenter::run's (tracking; the chosen blob's whole component).
   bool run(const DepthView& depth, const std::uint8_t* mask = nullptr,
-           const SegmentRoi* roi = nullptr, std::uint8_t* component = nullptr);
+           const SegmentRoi* roi = nullptr, std::uint8_t* component = nullptr,
+           const std::uint8_t* exclude = nullptr);
 
   const std::uint8_t* mask() const { return mask_.data(); }
   const float* normals() const { return normals_.data(); }

@@ -81,8 +81,11 @@ class Segmenter {
   // roi: prefer the blob in this region (tracking). component_out (optional, width * height
   // bytes): 1 on every pixel of the chosen step-1 component (the hand with all that joins it:
   // what a second-hand search must not take again).
+  // exclude (optional, width * height bytes): pixels that are not 0 are ignored (another
+  // tracked hand's, stream.h).
   SegmentResult run(const DepthView& depth, std::uint8_t* mask_out, bool flip_end = false,
-                    const SegmentRoi* roi = nullptr, std::uint8_t* component_out = nullptr);
+                    const SegmentRoi* roi = nullptr, std::uint8_t* component_out = nullptr,
+                    const std::uint8_t* exclude = nullptr);
 
  private:
   static constexpr int kAxisBins = 400;  // 5 mm bins over [-1000, 1000) mm

@@ -119,6 +119,10 @@ struct StreamConfig {
   // When the last wrist's mode and the frame's own are apart (WristRetry's separation), a chain
   // runs from each; the frame's own wins when its mean joint confidence is higher by this.
   float contest_margin = 0.05f;
+  // Two hands: a found hand's pixels (its blob's within hand_radius_mm of its bones or of its
+  // forearm, forearm_mm from the wrist) are cleared before the next hand's search.
+  float hand_radius_mm = 45.f;
+  float forearm_mm = 400.f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
   // kAuto: both sides again every side_check frames of a track (0: only at its start).
