@@ -414,8 +414,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
   if (hint != nullptr) {
     // Tracking: the last wrist's mode against the frame's, each scored by its support times
     // the motion prior; one chain from the winner.
-    const JointEstimate near =
-        mode_near(lane.scratch.buffers[0], hint->wrist, m.wrist_s.bandwidth_mm * ctx.scale);
+    const float bw = m.wrist_s.bandwidth_mm * ctx.scale;
+    const JointEstimate near = mode_near(lane.scratch.buffers[0], hint->wrist, bw);
     const float inv = 1.f / (2.f * hint->wrist_sigma_mm * hint->wrist_sigma_mm);
     const auto score = [&](const JointEstimate& e) {
       return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
@@ -922,6 +922,13 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         b[segs++] = raw[kWrist] + arm.normalized() * sc.forearm_mm;
       }
       const float r2 = sc.hand_radius_mm * sc.hand_radius_mm;
+      // And everything of the blob near the palm (a finger estimated off its pixels leaves
+      // them near the palm, where no other hand's forearm crosses).
+      Eigen::Vector3f palm_c = raw[kWrist];
+      for (int f = 0; f < kNumFingers; ++f)
+        palm_c += raw[static_cast<std::size_t>(finger_joint(f, 0))];
+      palm_c /= 6.f;
+      const float rp2 = sc.palm_radius_mm * sc.palm_radius_mm;
       for (int v = 0; v < h; ++v)
         for (int u = 0; u < w; ++u) {
           const int cu = side == HandSide::kLeft ? w - 1 - u : u;
@@ -929,6 +936,10 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
           if (!comp[static_cast<std::size_t>(v) * w + cu]) continue;
           const Eigen::Vector3f p =
               K.backproject(static_cast<float>(u), static_cast<float>(v), frame[i]);
+          if ((p - palm_c).squaredNorm() < rp2) {
+            frame[i] = 0.f;
+            continue;
+          }
           for (int k = 0; k < segs; ++k) {
             const Eigen::Vector3f ab = b[k] - a[k];
             const float l2 = ab.squaredNorm();

@@ -275,4 +275,46 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
   return res;
 }
 
+MeanShiftResult mean_shift_from(const Vote* votes, int n, const Eigen::Vector3f& seed,
+                                const MeanShiftParams& params) {
+  MeanShiftResult res;
+  if (votes == nullptr || n <= 0 || !seed.allFinite()) return res;
+  double tw = 0.0;
+  bool all_usable = true;
+  for (int i = 0; i < n; ++i) {
+    if (!usable(votes[i])) {
+      all_usable = false;
+      continue;
+    }
+    tw += votes[i].weight;
+  }
+  if (!(tw > 0.0)) return res;
+  res.total_weight = static_cast<float>(tw);
+  const float h =
+      std::isfinite(params.bandwidth) && params.bandwidth > 1e-3f ? params.bandwidth : 1e-3f;
+  const Kernel k{1.0f / (2.0f * h * h), h * h, params.flat_kernel};
+  const float tol2 = params.tolerance * params.tolerance;
+  const int max_iter = std::max(params.max_iterations, 1);
+  Eigen::Vector3f m = seed;
+  int it = 0;
+  for (; it < max_iter; ++it) {
+    Eigen::Vector3f next;
+    float dens = 0.0f;
+    const bool ok = all_usable ? shift<false>(votes, n, k, params.scalar_kernels, m, next, dens)
+                               : shift<true>(votes, n, k, params.scalar_kernels, m, next, dens);
+    if (!ok) break;
+    const float step2 = (next - m).squaredNorm();
+    m = next;
+    if (step2 < tol2) {
+      ++it;
+      break;
+    }
+  }
+  res.mode = m;
+  res.iterations = it;
+  res.support = all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
+  res.valid = res.support > 0.0f;
+  return res;
+}
+
 }  // namespace palmtree

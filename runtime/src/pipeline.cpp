@@ -293,50 +293,14 @@ JointEstimate second_mode(VoteBuffer& votes, const Eigen::Vector3f& first, float
 JointEstimate mode_near(const VoteBuffer& votes, const Eigen::Vector3f& seed, float bandwidth_mm,
                         int max_iterations) {
   JointEstimate out;
-  if (!(bandwidth_mm > 0.f) || !std::isfinite(bandwidth_mm) || !seed.allFinite()) return out;
-  const float inv = 1.f / (2.f * bandwidth_mm * bandwidth_mm);
-  const float lim = 16.f * bandwidth_mm * bandwidth_mm;  // 4 sigma, as mean_shift's kernel
-  float total = 0.f;
-  for (int i = 0; i < votes.count; ++i) {
-    const float w = votes.data[i].weight;
-    if (w > 0.f && std::isfinite(w) && votes.data[i].pos.allFinite()) total += w;
-  }
-  if (!(total > 0.f)) return out;
-  Eigen::Vector3f x = seed;
-  float support = 0.f;
-  for (int it = 0; it <= max_iterations; ++it) {
-    Eigen::Vector3f num = Eigen::Vector3f::Zero();
-    float den = 0.f;
-    for (int i = 0; i < votes.count; ++i) {
-      const Vote& v = votes.data[i];
-      if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
-      const float d2 = (v.pos - x).squaredNorm();
-      if (!(d2 < lim)) continue;
-      const float k = v.weight * std::exp(-d2 * inv);
-      num += k * v.pos;
-      den += k;
-    }
-    support = den;
-    if (!(den > 0.f) || it == max_iterations) break;
-    const Eigen::Vector3f next = num / den;
-    const float step = (next - x).norm();
-    x = next;
-    if (step < 0.05f) {
-      // The support at the final position.
-      float s = 0.f;
-      for (int i = 0; i < votes.count; ++i) {
-        const Vote& v = votes.data[i];
-        if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
-        const float d2 = (v.pos - x).squaredNorm();
-        if (d2 < lim) s += v.weight * std::exp(-d2 * inv);
-      }
-      support = s;
-      break;
-    }
-  }
-  if (!(support > 0.f)) return out;
-  out.pos = x;
-  out.confidence = support / total;
+  if (!(bandwidth_mm > 0.f) || !std::isfinite(bandwidth_mm)) return out;
+  MeanShiftParams mp;
+  mp.bandwidth = bandwidth_mm;
+  mp.max_iterations = max_iterations;
+  const MeanShiftResult r = mean_shift_from(votes.data, votes.count, seed, mp);
+  if (!r.valid) return out;
+  out.pos = r.mode;
+  out.confidence = r.confidence();
   out.valid = true;
   return out;
 }

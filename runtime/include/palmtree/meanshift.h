@@ -67,4 +67,10 @@ struct MeanShiftResult {
 // whose mode has the largest support wins (ties: the earlier seed).
 MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& params);
 
+// One climb from `seed` (the same kernels and stopping rule as mean_shift's seeds): the mode
+// the density rises to from there, with its support. Invalid when no vote is within the
+// kernel's reach of the path (or none is usable). For tracking: the mode nearest a prior.
+MeanShiftResult mean_shift_from(const Vote* votes, int n, const Eigen::Vector3f& seed,
+                                const MeanShiftParams& params);
+
 }  // namespace palmtree

@@ -122,6 +122,7 @@ struct StreamConfig {
   // Two hands: a found hand's pixels (its blob's within hand_radius_mm of its bones or of its
   // forearm, forearm_mm from the wrist) are cleared before the next hand's search.
   float hand_radius_mm = 45.f;
+  float palm_radius_mm = 110.f;  // and the blob's pixels this near the palm's centre
   float forearm_mm = 400.f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
