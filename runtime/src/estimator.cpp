@@ -904,6 +904,25 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     Joints raw = e.joints;
     if (side == HandSide::kLeft)
       for (auto& p : raw) p = mirror_point(p);
+    // A hand whose palm lies on the forearm of a hand found before it on this frame is that
+    // arm's remnant, not a hand.
+    bool on_arm = false;
+    for (int k = 0; k < n_found && !on_arm; ++k) {
+      const Joints& o = found[k].joints_raw;
+      const Eigen::Vector3f dir = o[kWrist] - o[kMiddleMcp];
+      if (!(dir.norm() > 1.f)) continue;
+      Eigen::Vector3f a[1] = {o[kWrist]},
+                      b[1] = {o[kWrist] + dir.normalized() * 1.5f * sc.forearm_mm};
+      Eigen::Vector3f c = raw[kWrist];
+      for (int f = 0; f < kNumFingers; ++f) c += raw[static_cast<std::size_t>(finger_joint(f, 0))];
+      c /= 6.f;
+      on_arm = distance2_to(c, a, b, 1) < sc.arm_remnant_mm * sc.arm_remnant_mm;
+    }
+    if (on_arm) {
+      if (T.active) out->lost_ids[out->num_lost++] = T.id;
+      T = Track{};
+      continue;
+    }
     if (oi + 1 < n_order && searched < sc.hands) {
       // Another hand is still to be searched: this hand's pixels leave the frame. Not its whole
       // blob, which may hold the other hand too (crossed forearms): the pixels of the blob

@@ -131,6 +131,7 @@ const char* StreamConfig::check() const {
   if (!finite_in(hand_radius_mm, 1.f, 500.f)) return "hand_radius_mm must be in [1, 500]";
   if (!finite_in(forearm_mm, 0.f, 2000.f)) return "forearm_mm must be in [0, 2000]";
   if (!finite_in(palm_radius_mm, 0.f, 500.f)) return "palm_radius_mm must be in [0, 500]";
+  if (!finite_in(arm_remnant_mm, 0.f, 500.f)) return "arm_remnant_mm must be in [0, 500]";
   if (!finite_in(lost_below, 0.f, 1.f)) return "lost_below must be in [0, 1]";
   if (side_check < 0 || side_check > 1000000) return "side_check must be in [0, 1e6]";
   if (!finite_in(max_gap_s, 0.f, 3600.f)) return "max_gap_s must be in [0, 3600]";

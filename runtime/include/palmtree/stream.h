@@ -123,6 +123,9 @@ struct StreamConfig {
   // forearm, forearm_mm from the wrist) are cleared before the next hand's search.
   float hand_radius_mm = 45.f;
   float palm_radius_mm = 110.f;  // and the blob's pixels this near the palm's centre
+  // A second hand whose palm centre lies this near the first one's forearm line (1.5 x
+  // forearm_mm from its wrist) is that arm's remnant and is dropped.
+  float arm_remnant_mm = 70.f;
   float forearm_mm = 400.f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
