@@ -1007,10 +1007,22 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     if (reest == 0) T.bones.update(raw, sc.bone_window);
     T.raw = raw;
     Joints filt = raw;
-    if (sc.filter == SmoothFilter::kOneEuro)
-      for (int j = 0; j < kNumJoints; ++j)
+    if (sc.filter == SmoothFilter::kOneEuro) {
+      // The palm (wrist and MCPs) first, on their own speeds; then the fingers, their cutoff
+      // partly on the palm's mean speed.
+      float palm_speed = 0.f;
+      for (int j = 0; j < kNumJoints; ++j) {
+        if (j != kWrist && (j - 1) % 4 != 0) continue;
+        auto& f = T.filter[static_cast<std::size_t>(j)];
+        filt[static_cast<std::size_t>(j)] = f.filter(raw[static_cast<std::size_t>(j)], dt, sc.euro);
+        palm_speed += f.speed() / 6.f;
+      }
+      for (int j = 1; j < kNumJoints; ++j) {
+        if ((j - 1) % 4 == 0) continue;
         filt[static_cast<std::size_t>(j)] = T.filter[static_cast<std::size_t>(j)].filter(
-            raw[static_cast<std::size_t>(j)], dt, sc.euro);
+            raw[static_cast<std::size_t>(j)], dt, sc.euro, palm_speed, sc.finger_speed_share);
+      }
+    }
     if (T.bones.ready(sc.bone_frames)) regularise_bones(T.bones, sc.bone_weight, &filt);
     T.roi = roi_around(seg[pick], w, h);
     ++T.frames;

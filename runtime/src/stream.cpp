@@ -22,8 +22,8 @@ float one_euro_alpha(float cutoff_hz, float dt_s) {
   return 1.f / (1.f + tau / dt_s);
 }
 
-Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s,
-                                       const OneEuroParams& p) {
+Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s, const OneEuroParams& p,
+                                       float other_speed, float own_share) {
   if (!primed_ || !x_.allFinite()) {
     x_ = x;
     dx_.setZero();
@@ -35,7 +35,8 @@ Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s,
   const Eigen::Vector3f raw_dx = (x - x_) / dt;
   const float ad = one_euro_alpha(p.d_cutoff, dt);
   dx_ += ad * (raw_dx - dx_);
-  const float cutoff = p.min_cutoff + p.beta * dx_.norm();
+  const float speed = own_share * dx_.norm() + (1.f - own_share) * other_speed;
+  const float cutoff = p.min_cutoff + p.beta * speed;
   const float a = one_euro_alpha(cutoff, dt);
   x_ += a * (x - x_);
   return x_;
@@ -119,6 +120,7 @@ const char* StreamConfig::check() const {
            "d_cutoff in (0, 1000] Hz";
   if (hands < 1 || hands > kMaxHands) return "hands must be 1 or 2";
   if (!finite_in(bone_weight, 0.f, 1.f)) return "bone_weight must be in [0, 1]";
+  if (!finite_in(finger_speed_share, 0.f, 1.f)) return "finger_speed_share must be in [0, 1]";
   if (bone_frames < 1 || bone_frames > 100000) return "bone_frames must be in [1, 100000]";
   if (bone_window < 1 || bone_window > 100000) return "bone_window must be in [1, 100000]";
   if (!finite_in(max_speed_mm_s, 1.f, 1e6f)) return "max_speed_mm_s must be in [1, 1e6]";

@@ -92,10 +92,25 @@ TEST_CASE("stream: One Euro ramp lags less with a higher beta and its parameters
     return last;
   };
   const float slow = lag(0.f, 1.f), fast = lag(0.05f, 1.f);
-  CHECK(slow > 30.f);              // a 1 Hz low-pass trails a 300 mm/s ramp by some 40 mm
-  CHECK(fast < slow * 0.5f);       // the speed term opens the cutoff
-  CHECK(lag(0.f, 1000.f) < 0.1f);  // a 1 kHz cutoff at 30 fps follows at once
-  CHECK(lag(0.f, 1e-6f) > 800.f);  // a near-zero cutoff barely moves
+  // The cutoff on another point's speed (the palm's, for finger joints): at rest it stays at
+  // min_cutoff whatever this point does; moving, it opens as with its own speed.
+  const auto lag_other = [](float other_speed) {
+    OneEuroParams p;
+    p.beta = 0.05f;
+    OneEuroFilter3 f;
+    float last = 0;
+    for (int i = 0; i <= 90; ++i) {
+      const float x = 10.f * static_cast<float>(i);
+      last = x - f.filter(Eigen::Vector3f(x, 0, 0), 1.f / 30.f, p, other_speed, 0.f).x();
+    }
+    return last;
+  };
+  CHECK(lag_other(0.f) == Approx(slow).epsilon(1e-4));
+  CHECK(lag_other(300.f) < slow * 0.2f);  // 16 Hz at 300 mm/s
+  CHECK(slow > 30.f);                     // a 1 Hz low-pass trails a 300 mm/s ramp by some 40 mm
+  CHECK(fast < slow * 0.5f);              // the speed term opens the cutoff
+  CHECK(lag(0.f, 1000.f) < 0.1f);         // a 1 kHz cutoff at 30 fps follows at once
+  CHECK(lag(0.f, 1e-6f) > 800.f);         // a near-zero cutoff barely moves
   OneEuroParams bad;
   bad.min_cutoff = 0.f;
   CHECK_FALSE(bad.valid());

@@ -50,6 +50,7 @@ struct RunArgs {
   float d_cutoff = OneEuroParams{}.d_cutoff;
   int hands = 1;
   float finger_prior_mm = StreamConfig{}.finger_prior_mm;
+  float finger_speed_share = StreamConfig{}.finger_speed_share;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -281,6 +282,7 @@ int run_live(const RunArgs& a) {
   stream.euro.beta = a.beta;
   stream.euro.d_cutoff = a.d_cutoff;
   stream.finger_prior_mm = a.finger_prior_mm;
+  stream.finger_speed_share = a.finger_speed_share;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -566,6 +568,10 @@ const Registrar reg_run(
                      "right, left (estimated mirrored) or auto (decided per hand)")
           ->capture_default_str();
       sub.add_option("--hands", a->hands, "Hands per frame, 1 or 2, each with its own track")
+          ->capture_default_str();
+      sub.add_option("--finger-speed-share", a->finger_speed_share,
+                     "One Euro: the share of a finger joint's own speed in its cutoff (the rest "
+                     "is the palm's)")
           ->capture_default_str();
       sub.add_option("--finger-prior", a->finger_prior_mm,
                      "Tracking: mm of distance from the last frame's finger that cost one "

@@ -49,9 +49,13 @@ class OneEuroFilter3 {
  public:
   void reset() { primed_ = false; }
   bool primed() const { return primed_; }
-  // dt_s > 0 (a non-positive or non-finite dt is taken as 1/30 s).
-  Eigen::Vector3f filter(const Eigen::Vector3f& x, float dt_s, const OneEuroParams& p);
+  // dt_s > 0 (a non-positive or non-finite dt is taken as 1/30 s). The cutoff's speed is
+  // own_share x this point's speed + (1 - own_share) x other_speed (mm/s; with own_share 1, the
+  // One Euro filter as published).
+  Eigen::Vector3f filter(const Eigen::Vector3f& x, float dt_s, const OneEuroParams& p,
+                         float other_speed = 0.f, float own_share = 1.f);
   const Eigen::Vector3f& value() const { return x_; }
+  float speed() const { return dx_.norm(); }  // the low-passed speed, mm/s
 
  private:
   Eigen::Vector3f x_ = Eigen::Vector3f::Zero();
@@ -104,6 +108,10 @@ struct StreamConfig {
   // Bones: the running lengths are used once they have bone_frames frames, pulling each finger
   // bone by bone_weight (0: off).
   float bone_weight = 0.5f;
+  // The finger joints' One Euro cutoff follows finger_speed_share x their own speed plus the
+  // rest x the palm's (the mean speed of the wrist and the MCPs): a finger flickering between
+  // two modes on a still hand then does not open its own cutoff. 1: the published filter.
+  float finger_speed_share = 0.3f;  // chosen on seeds 11-13 (bench/stream.py)
   int bone_frames = 10;
   int bone_window = 120;
   // Tracking: a joint moving faster than max_speed_mm_s (plus jump_slack_mm) in one frame, or
