@@ -428,12 +428,17 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
       wrist = near;
       contest = true;
       r.wrist_tracked = true;
-    } else if (near.valid && score(near) > score(wrist)) {
+    } else if (near.valid &&
+               (!wrist.valid || (hint->wrist_sigma_mm > 0.f && score(near) > score(wrist)))) {
       r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
       wrist = near;
     }
     if (!wrist.valid)
       wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
+    else if (!contest && m.wrist_retry.enabled)
+      // As per frame: a low-confidence pose is tried again from the votes' second mode.
+      alt = alternative_wrist(lane.scratch.buffers[0], wrist.pos, m.wrist_s,
+                              m.wrist_retry.separation);
   } else if (!wrist.valid) {
     wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
   } else if (m.wrist_retry.enabled) {

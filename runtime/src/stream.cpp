@@ -127,7 +127,7 @@ const char* StreamConfig::check() const {
   if (!finite_in(jump_slack_mm, 0.f, 1e4f)) return "jump_slack_mm must be in [0, 1e4]";
   if (!finite_in(bone_min, 0.f, 1.f) || !finite_in(bone_max, 1.f, 100.f))
     return "bone_min must be in [0, 1] and bone_max in [1, 100]";
-  if (!finite_in(wrist_sigma_mm, 1.f, 1e4f)) return "wrist_sigma_mm must be in [1, 1e4]";
+  if (!finite_in(wrist_sigma_mm, 0.f, 1e4f)) return "wrist_sigma_mm must be in [0, 1e4]";
   if (!finite_in(finger_prior_mm, 0.f, 1e4f)) return "finger_prior_mm must be in [0, 1e4]";
   if (!finite_in(contest_margin, -1.f, 1.f)) return "contest_margin must be in [-1, 1]";
   if (!finite_in(hand_radius_mm, 1.f, 500.f)) return "hand_radius_mm must be in [1, 500]";

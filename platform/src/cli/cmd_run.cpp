@@ -51,6 +51,8 @@ struct RunArgs {
   int hands = 1;
   float finger_prior_mm = StreamConfig{}.finger_prior_mm;
   float finger_speed_share = StreamConfig{}.finger_speed_share;
+  float wrist_sigma_mm = StreamConfig{}.wrist_sigma_mm;
+  float contest_margin = StreamConfig{}.contest_margin;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -283,6 +285,8 @@ int run_live(const RunArgs& a) {
   stream.euro.d_cutoff = a.d_cutoff;
   stream.finger_prior_mm = a.finger_prior_mm;
   stream.finger_speed_share = a.finger_speed_share;
+  stream.wrist_sigma_mm = a.wrist_sigma_mm;
+  stream.contest_margin = a.contest_margin;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -568,6 +572,14 @@ const Registrar reg_run(
                      "right, left (estimated mirrored) or auto (decided per hand)")
           ->capture_default_str();
       sub.add_option("--hands", a->hands, "Hands per frame, 1 or 2, each with its own track")
+          ->capture_default_str();
+      sub.add_option("--wrist-sigma", a->wrist_sigma_mm,
+                     "Tracking: the last wrist's motion prior, mm (0: the frame's own wrist "
+                     "unless it jumps; then a chain from each)")
+          ->capture_default_str();
+      sub.add_option("--contest-margin", a->contest_margin,
+                     "Tracking: when the last wrist and the frame's own disagree, the mean "
+                     "confidence by which the frame's own chain must win")
           ->capture_default_str();
       sub.add_option("--finger-speed-share", a->finger_speed_share,
                      "One Euro: the share of a finger joint's own speed in its cutoff (the rest "
