@@ -825,7 +825,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     int n_sides = 0;
     if (sc.hand != HandSide::kAuto) {
       sides[n_sides++] = sc.hand;
-    } else if (sc.track && T.active &&
+    } else if (sc.track && T.active && T.frames >= sc.side_frames &&
                !(sc.side_check > 0 && T.since_side_check >= sc.side_check)) {
       sides[n_sides++] = T.side;
     } else {
@@ -1045,6 +1045,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     H.confidence = e.confidence;
     H.reestimated = reest;
     H.sides_run = n_sides;
+    H.wrist_chains = e.wrist_chains;
+    H.wrist_tracked = e.wrist_tracked;
     H.gesture = e.gesture;
     H.gesture_p = e.gesture_p;
     H.hand_points = e.hand_points;

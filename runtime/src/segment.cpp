@@ -149,10 +149,6 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     ++next;
   }
   if (best < 0) return res;
-  if (roi != nullptr) {
-    best_blob.near = best_blob.roi_near;
-    best_blob.near_index = best_blob.roi_near_index;
-  }
   res.near_depth = best_blob.near;
 
   // --- 2. depth band within that component ------------------------------------------------

@@ -136,6 +136,7 @@ const char* StreamConfig::check() const {
   if (!finite_in(arm_remnant_mm, 0.f, 500.f)) return "arm_remnant_mm must be in [0, 500]";
   if (!finite_in(lost_below, 0.f, 1.f)) return "lost_below must be in [0, 1]";
   if (side_check < 0 || side_check > 1000000) return "side_check must be in [0, 1e6]";
+  if (side_frames < 1 || side_frames > 1000000) return "side_frames must be in [1, 1e6]";
   if (!finite_in(max_gap_s, 0.f, 3600.f)) return "max_gap_s must be in [0, 3600]";
   if (hand != HandSide::kRight && hand != HandSide::kLeft && hand != HandSide::kAuto)
     return "hand must be right, left or auto";

@@ -193,6 +193,8 @@ void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth
   j["track_id"] = h.track_id;
   j["tracked"] = h.tracked;
   j["reestimated"] = h.reestimated;
+  j["wrist_chains"] = h.wrist_chains;
+  j["wrist_tracked"] = h.wrist_tracked;
   j["hand_points"] = h.hand_points;
   if (h.gesture >= 0 && h.gesture < kNumGestures) {
     j["gesture"] = kGestureNames[static_cast<std::size_t>(h.gesture)];

@@ -137,7 +137,9 @@ struct StreamConfig {
   float forearm_mm = 400.f;
   // Lost below this mean joint confidence (or with no hand).
   float lost_below = 0.12f;
-  // kAuto: both sides again every side_check frames of a track (0: only at its start).
+  // kAuto: both sides on a track's first side_frames frames, then again every side_check
+  // frames (0: never again).
+  int side_frames = 5;
   int side_check = 15;
   // Frames with a gap of more than this (s) restart the filters (a paused stream).
   float max_gap_s = 0.5f;
@@ -159,6 +161,10 @@ struct StreamHand {
   std::array<float, kNumJoints> confidence{};
   int reestimated = 0;  // joints the tracker re-estimated on this frame
   int sides_run = 0;    // 1, or 2 when both sides were estimated
+  // The chosen side's run: chains of stages after the wrist (Estimate::wrist_chains), and
+  // whether the tracked wrist won (Estimate::wrist_tracked).
+  int wrist_chains = 0;
+  bool wrist_tracked = false;
   int gesture = -1;
   float gesture_p = 0.f;
   int hand_points = 0;
