@@ -413,10 +413,10 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
   run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
   if (hint != nullptr) {
     // Tracking: the last wrist's mode against the frame's, each scored by its support times
-    // the motion prior; one chain from the winner.
+    // the motion prior; the stages run from the winner.
     const float bw = m.wrist_s.bandwidth_mm * ctx.scale;
     const JointEstimate near = mode_near(lane.scratch.buffers[0], hint->wrist, bw);
-    const float inv = 1.f / (2.f * hint->wrist_sigma_mm * hint->wrist_sigma_mm);
+    const float inv = 1.f / (2.f * stream_cfg_.wrist_sigma_mm * stream_cfg_.wrist_sigma_mm);
     const auto score = [&](const JointEstimate& e) {
       return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
     };
@@ -429,7 +429,7 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
       contest = true;
       r.wrist_tracked = true;
     } else if (near.valid &&
-               (!wrist.valid || (hint->wrist_sigma_mm > 0.f && score(near) > score(wrist)))) {
+               (!wrist.valid || (stream_cfg_.wrist_sigma_mm > 0.f && score(near) > score(wrist)))) {
       r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
       wrist = near;
     }
@@ -457,8 +457,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
       prior[static_cast<std::size_t>(j)] = hint->prior[static_cast<std::size_t>(j)] + shift;
   }
   run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally,
-            &gesture, hint != nullptr && hint->prior_mm > 0.f ? &prior : nullptr,
-            hint != nullptr ? hint->prior_mm : 0.f);
+            &gesture, hint != nullptr && stream_cfg_.finger_prior_mm > 0.f ? &prior : nullptr,
+            stream_cfg_.finger_prior_mm);
   r.wrist_chains = 1;
   if (alt.valid && (contest || m.wrist_retry.wants(mean_confidence(r.confidence)))) {
     Joints joints = zeroed_joints();
@@ -469,7 +469,7 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
               &second_gesture);
     r.wrist_chains = 2;
     const float c1 = mean_confidence(r.confidence), c2 = mean_confidence(confidence);
-    if (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2)) {
+    if (contest ? c2 > c1 + stream_cfg_.contest_margin : m.wrist_retry.prefers(c1, c2)) {
       r.wrist_tracked = false;
       r.joints = joints;
       r.confidence = confidence;
@@ -643,7 +643,7 @@ void Estimator::reset_stream() {
   have_ts_ = false;
 }
 
-Status Estimator::track(const DepthView& depth, std::int64_t timestamp_us, StreamEstimate* out) {
+Status Estimator::check_track(StreamEstimate* out) {
   if (out == nullptr) return fail(Status::kBadArgument, "null output");
   *out = StreamEstimate{};
   if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
@@ -651,25 +651,23 @@ Status Estimator::track(const DepthView& depth, std::int64_t timestamp_us, Strea
     return fail(Status::kBadArgument,
                 "the estimator was created without stream buffers (EstimatorConfig::stream)");
   if (in_flight_ > 0) return fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
-  Lane& lane = lanes_[0];
-  const Status s = load_lane(lane, &depth, nullptr, 0.f, depth.K, true);
-  if (s != Status::kOk) return s;
-  return track_lane(lane, timestamp_us, out);
+  return Status::kOk;
+}
+
+// The frame is copied only when a second hand is searched (the first one's pixels are cleared
+// from the copy); 16-bit frames are converted into the lane's buffer anyway.
+Status Estimator::track(const DepthView& depth, std::int64_t timestamp_us, StreamEstimate* out) {
+  Status s = check_track(out);
+  if (s == Status::kOk)
+    s = load_lane(lanes_[0], &depth, nullptr, 0.f, depth.K, stream_cfg_.hands > 1);
+  return s == Status::kOk ? track_lane(lanes_[0], timestamp_us, out) : s;
 }
 
 Status Estimator::track(const std::uint16_t* depth, float mm_per_unit, const Intrinsics& K,
                         std::int64_t timestamp_us, StreamEstimate* out) {
-  if (out == nullptr) return fail(Status::kBadArgument, "null output");
-  *out = StreamEstimate{};
-  if (m_ == nullptr) return fail(Status::kNotCreated, "the estimator is not created");
-  if (!cfg_.stream)
-    return fail(Status::kBadArgument,
-                "the estimator was created without stream buffers (EstimatorConfig::stream)");
-  if (in_flight_ > 0) return fail(Status::kBusy, "%d submitted frames are in flight", in_flight_);
-  Lane& lane = lanes_[0];
-  const Status s = load_lane(lane, nullptr, depth, mm_per_unit, K, true);
-  if (s != Status::kOk) return s;
-  return track_lane(lane, timestamp_us, out);
+  Status s = check_track(out);
+  if (s == Status::kOk) s = load_lane(lanes_[0], nullptr, depth, mm_per_unit, K, true);
+  return s == Status::kOk ? track_lane(lanes_[0], timestamp_us, out) : s;
 }
 
 namespace {
@@ -705,10 +703,6 @@ SegmentResult mirror_segment(const SegmentResult& s, int w) {
   return m;
 }
 
-}  // namespace
-
-namespace {
-
 // The bones of a skeleton (and its forearm, forearm_mm from the wrist away from the middle MCP)
 // as segments; returns how many.
 int skeleton_segments(const Joints& j, float forearm_mm, Eigen::Vector3f* a, Eigen::Vector3f* b) {
@@ -737,6 +731,27 @@ float distance2_to(const Eigen::Vector3f& p, const Eigen::Vector3f* a, const Eig
   return best;
 }
 
+// Whether point c lies within arm_remnant_mm of the forearm line (1.5 forearm_mm from the
+// wrist, away from the middle MCP) of one of the hands found so far.
+bool on_forearm(const Eigen::Vector3f& c, const StreamHand* found, int n_found,
+                const StreamConfig& sc) {
+  for (int k = 0; k < n_found; ++k) {
+    const Joints& o = found[k].joints_raw;
+    const Eigen::Vector3f dir = o[kWrist] - o[kMiddleMcp];
+    if (!(dir.norm() > 1.f)) continue;
+    const Eigen::Vector3f a = o[kWrist], b = o[kWrist] + dir.normalized() * 1.5f * sc.forearm_mm;
+    if (distance2_to(c, &a, &b, 1) < sc.arm_remnant_mm * sc.arm_remnant_mm) return true;
+  }
+  return false;
+}
+
+// The mean of the wrist and the five MCPs.
+Eigen::Vector3f palm_centre(const Joints& j) {
+  Eigen::Vector3f c = j[kWrist];
+  for (int f = 0; f < kNumFingers; ++f) c += j[static_cast<std::size_t>(finger_joint(f, 0))];
+  return c / 6.f;
+}
+
 }  // namespace
 
 void Estimator::exclusion_mask(const DepthView& view, const Track& other, const Track* self,
@@ -751,11 +766,7 @@ void Estimator::exclusion_mask(const DepthView& view, const Track& other, const 
   Eigen::Vector3f ao[kNumJoints], bo[kNumJoints], as[kNumJoints], bs[kNumJoints];
   const int no = skeleton_segments(jo, stream_cfg_.forearm_mm, ao, bo);
   const int ns = self != nullptr ? skeleton_segments(js, stream_cfg_.forearm_mm, as, bs) : 0;
-  SegmentRoi r = other.roi;
-  if (mirrored_view) {
-    r.u_min = w - 1 - other.roi.u_max;
-    r.u_max = w - 1 - other.roi.u_min;
-  }
+  const SegmentRoi r = mirrored_view ? mirror_roi(other.roi, w) : other.roi;
   const float r2 = stream_cfg_.hand_radius_mm * stream_cfg_.hand_radius_mm;
   for (int v = std::max(0, r.v_min); v <= std::min(h - 1, r.v_max); ++v)
     for (int u = std::max(0, r.u_min); u <= std::min(w - 1, r.u_max); ++u) {
@@ -791,8 +802,9 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
   out->timestamp_us = timestamp_us;
 
   const std::size_t px = static_cast<std::size_t>(w) * h;
-  float* frame = lane.depth.data();  // our copy: a found hand's blob is cleared from it
-  const DepthView orig{frame, K};
+  const DepthView orig{lane.view.depth, K};
+  // With two hands the frame is the lane's copy, and a found hand's pixels are cleared from it.
+  float* frame = orig.depth == lane.depth.data() ? lane.depth.data() : nullptr;
   const DepthView mirr{mirror_.data(), mirrored(K)};
   bool mirror_ready = false;
   const bool parallel = cfg_.parallelism == Parallelism::kWithinFrame;
@@ -837,11 +849,13 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     for (int si = 0; si < n_sides; ++si) {
       const bool left = sides[si] == HandSide::kLeft;
       if (left && !mirror_ready) {
-        mirror_depth(frame, w, h, mirror_.data());
+        mirror_depth(orig.depth, w, h, mirror_.data());
         mirror_ready = true;
       }
       lane.view = left ? mirr : orig;
-      std::uint8_t* comp = component_.data() + static_cast<std::size_t>(si) * px;
+      // The blob's component: what a second hand's search must clear.
+      std::uint8_t* comp =
+          sc.hands > 1 ? component_.data() + static_cast<std::size_t>(si) * px : nullptr;
       TrackHint hint;
       if (seeded) {
         hint.roi = left ? mirror_roi(T.roi, w) : T.roi;
@@ -850,9 +864,6 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
           hint.prior[static_cast<std::size_t>(j)] =
               left ? mirror_point(T.raw[static_cast<std::size_t>(j)])
                    : T.raw[static_cast<std::size_t>(j)];
-        hint.wrist_sigma_mm = sc.wrist_sigma_mm;
-        hint.prior_mm = sc.finger_prior_mm;
-        hint.contest_margin = sc.contest_margin;
       }
       // Another track still to come this frame: its hand's pixels (nearer its last skeleton
       // than this track's) are not this one's to take.
@@ -898,60 +909,31 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     }
     const Estimate& e = res[pick];
     const HandSide side = sides[pick];
-    const float conf = e.status == Status::kOk ? mean_confidence(e.confidence) : 0.f;
-    if (e.status != Status::kOk || conf < sc.lost_below) {
-      if (T.active) out->lost_ids[out->num_lost++] = T.id;
-      T = Track{};
-      continue;
-    }
-    // Joints back in the original camera frame; the hand's blob leaves the frame for the next
-    // hand's search.
+    // Joints back in the original camera frame.
     Joints raw = e.joints;
     if (side == HandSide::kLeft)
       for (auto& p : raw) p = mirror_point(p);
-    // A hand whose palm lies on the forearm of a hand found before it on this frame is that
-    // arm's remnant, not a hand.
-    bool on_arm = false;
-    for (int k = 0; k < n_found && !on_arm; ++k) {
-      const Joints& o = found[k].joints_raw;
-      const Eigen::Vector3f dir = o[kWrist] - o[kMiddleMcp];
-      if (!(dir.norm() > 1.f)) continue;
-      Eigen::Vector3f a[1] = {o[kWrist]},
-                      b[1] = {o[kWrist] + dir.normalized() * 1.5f * sc.forearm_mm};
-      Eigen::Vector3f c = raw[kWrist];
-      for (int f = 0; f < kNumFingers; ++f) c += raw[static_cast<std::size_t>(finger_joint(f, 0))];
-      c /= 6.f;
-      on_arm = distance2_to(c, a, b, 1) < sc.arm_remnant_mm * sc.arm_remnant_mm;
-    }
-    if (on_arm) {
+    // Lost: no hand, too little confidence, or a palm on the forearm of a hand found before it
+    // on this frame (that arm's remnant, not a hand).
+    const bool found_hand =
+        e.status == Status::kOk && mean_confidence(e.confidence) >= sc.lost_below;
+    if (!found_hand || on_forearm(palm_centre(raw), found, n_found, sc)) {
       if (T.active) out->lost_ids[out->num_lost++] = T.id;
       T = Track{};
       continue;
     }
-    if (oi + 1 < n_order && searched < sc.hands) {
+    if (oi + 1 < n_order && searched < sc.hands && frame != nullptr) {
       // Another hand is still to be searched: this hand's pixels leave the frame. Not its whole
       // blob, which may hold the other hand too (crossed forearms): the pixels of the blob
       // within hand_radius_mm of its skeleton or of its forearm (from the wrist away from the
       // middle MCP).
       const std::uint8_t* comp = component_.data() + static_cast<std::size_t>(pick) * px;
       Eigen::Vector3f a[kNumJoints], b[kNumJoints];
-      int segs = 0;
-      for (int j = 1; j < kNumJoints; ++j) {
-        a[segs] = raw[static_cast<std::size_t>(kJointParent[static_cast<std::size_t>(j)])];
-        b[segs++] = raw[static_cast<std::size_t>(j)];
-      }
-      Eigen::Vector3f arm = raw[kWrist] - raw[kMiddleMcp];
-      if (arm.norm() > 1.f) {
-        a[segs] = raw[kWrist];
-        b[segs++] = raw[kWrist] + arm.normalized() * sc.forearm_mm;
-      }
+      const int segs = skeleton_segments(raw, sc.forearm_mm, a, b);
       const float r2 = sc.hand_radius_mm * sc.hand_radius_mm;
       // And everything of the blob near the palm (a finger estimated off its pixels leaves
       // them near the palm, where no other hand's forearm crosses).
-      Eigen::Vector3f palm_c = raw[kWrist];
-      for (int f = 0; f < kNumFingers; ++f)
-        palm_c += raw[static_cast<std::size_t>(finger_joint(f, 0))];
-      palm_c /= 6.f;
+      const Eigen::Vector3f palm_c = palm_centre(raw);
       const float rp2 = sc.palm_radius_mm * sc.palm_radius_mm;
       for (int v = 0; v < h; ++v)
         for (int u = 0; u < w; ++u) {
@@ -960,19 +942,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
           if (!comp[static_cast<std::size_t>(v) * w + cu]) continue;
           const Eigen::Vector3f p =
               K.backproject(static_cast<float>(u), static_cast<float>(v), frame[i]);
-          if ((p - palm_c).squaredNorm() < rp2) {
-            frame[i] = 0.f;
-            continue;
-          }
-          for (int k = 0; k < segs; ++k) {
-            const Eigen::Vector3f ab = b[k] - a[k];
-            const float l2 = ab.squaredNorm();
-            const float t = l2 > 0.f ? std::clamp((p - a[k]).dot(ab) / l2, 0.f, 1.f) : 0.f;
-            if ((p - (a[k] + t * ab)).squaredNorm() < r2) {
-              frame[i] = 0.f;
-              break;
-            }
-          }
+          if ((p - palm_c).squaredNorm() < rp2 || distance2_to(p, a, b, segs) < r2) frame[i] = 0.f;
         }
       mirror_ready = false;
     }

@@ -164,6 +164,40 @@ float density_at(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3
   return sw;
 }
 
+float density(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3f& m,
+              bool all_usable) {
+  return all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
+}
+
+// One seed's climb, m moved in place: mean-shift steps until one is shorter than the tolerance
+// (that step counted), no vote is in reach, max_iter steps, or merged(m) says the path reached
+// an earlier seed's mode (then true). *iterations: the steps counted.
+template <class Merged>
+bool climb(const Vote* votes, int n, const Kernel& k, bool scalar, bool all_usable, float tol2,
+           int max_iter, Eigen::Vector3f& m, int* iterations, Merged merged) {
+  int it = 0;
+  bool hit = false;
+  for (; it < max_iter; ++it) {
+    Eigen::Vector3f next;
+    float dens = 0.0f;
+    const bool ok = all_usable ? shift<false>(votes, n, k, scalar, m, next, dens)
+                               : shift<true>(votes, n, k, scalar, m, next, dens);
+    if (!ok) break;
+    const float step2 = (next - m).squaredNorm();
+    m = next;
+    if (merged(m)) {
+      hit = true;
+      break;
+    }
+    if (step2 < tol2) {
+      ++it;
+      break;
+    }
+  }
+  *iterations = it;
+  return hit;
+}
+
 }  // namespace
 
 MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& params) {
@@ -237,26 +271,15 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
   for (int s = 0; s < ns; ++s) {
     Eigen::Vector3f m = seeds[s];
     int it = 0;
-    bool merged = false;
-    for (; it < max_iter; ++it) {
-      Eigen::Vector3f next;
-      float dens = 0.0f;
-      const bool ok = all_usable ? shift<false>(votes, n, k, params.scalar_kernels, m, next, dens)
-                                 : shift<true>(votes, n, k, params.scalar_kernels, m, next, dens);
-      if (!ok) break;
-      const float step2 = (next - m).squaredNorm();
-      m = next;
-      for (int q = 0; q < nmodes && !merged; ++q) merged = (m - modes[q]).squaredNorm() < merge2;
-      if (merged) break;
-      if (step2 < tol2) {
-        ++it;
-        break;
-      }
-    }
+    const bool merged = climb(votes, n, k, params.scalar_kernels, all_usable, tol2, max_iter, m,
+                              &it, [&](const Eigen::Vector3f& x) {
+                                for (int q = 0; q < nmodes; ++q)
+                                  if ((x - modes[q]).squaredNorm() < merge2) return true;
+                                return false;
+                              });
     if (merged) continue;
     modes[nmodes++] = m;
-    const float support =
-        all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
+    const float support = density(votes, n, k, m, all_usable);
     if (!have || support > res.support) {
       res.mode = m;
       res.support = support;
@@ -297,22 +320,11 @@ MeanShiftResult mean_shift_from(const Vote* votes, int n, const Eigen::Vector3f&
   const int max_iter = std::max(params.max_iterations, 1);
   Eigen::Vector3f m = seed;
   int it = 0;
-  for (; it < max_iter; ++it) {
-    Eigen::Vector3f next;
-    float dens = 0.0f;
-    const bool ok = all_usable ? shift<false>(votes, n, k, params.scalar_kernels, m, next, dens)
-                               : shift<true>(votes, n, k, params.scalar_kernels, m, next, dens);
-    if (!ok) break;
-    const float step2 = (next - m).squaredNorm();
-    m = next;
-    if (step2 < tol2) {
-      ++it;
-      break;
-    }
-  }
+  climb(votes, n, k, params.scalar_kernels, all_usable, tol2, max_iter, m, &it,
+        [](const Eigen::Vector3f&) { return false; });
   res.mode = m;
   res.iterations = it;
-  res.support = all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
+  res.support = density(votes, n, k, m, all_usable);
   res.valid = res.support > 0.0f;
   return res;
 }

@@ -96,6 +96,26 @@ Result run_cli(const std::vector<std::string>& args) {
   return r;
 }
 
+// The first n frames of a synthetic source spec, recorded into a .ptrec file.
+void record_synth(const std::string& spec, int n, const std::string& path) {
+  SynthSource s(synth_options_from_spec(parse_source_spec(spec)));
+  REQUIRE(s.open().ok());
+  REQUIRE(s.start().ok());
+  RecordingInfo ri;
+  ri.width = s.info().width;
+  ri.height = s.info().height;
+  ri.unit_mm = s.info().unit_mm;
+  ri.has_intrinsics = true;
+  ri.K = s.info().K;
+  RecordingWriter w(path, ri);
+  RawDepthFrame f;
+  for (int i = 0; i < n; ++i) {
+    REQUIRE(s.next(f, 0).ok());
+    w.write(f);
+  }
+  w.close();
+}
+
 void check_line(const json& j, std::uint64_t frame) {
   CHECK(j.at("frame").get<std::uint64_t>() == frame);
   REQUIRE(j.at("joints").size() == 21);
@@ -161,24 +181,7 @@ TEST_CASE("run: several threads give the same joints in the same order", "[run]"
 TEST_CASE("run: a .ptrec replay of synthetic frames gives the live source's joints", "[run]") {
   TempDir d;
   const std::string rec = d.file("synth.ptrec");
-  {
-    SynthSource s(synth_options_from_spec(parse_source_spec("synth?speed=fast&seed=6")));
-    REQUIRE(s.open().ok());
-    REQUIRE(s.start().ok());
-    RecordingInfo ri;
-    ri.width = s.info().width;
-    ri.height = s.info().height;
-    ri.unit_mm = s.info().unit_mm;
-    ri.has_intrinsics = true;
-    ri.K = s.info().K;
-    RecordingWriter w(rec, ri);
-    RawDepthFrame f;
-    for (int i = 0; i < 4; ++i) {
-      REQUIRE(s.next(f, 0).ok());
-      w.write(f);
-    }
-    w.close();
-  }
+  record_synth("synth?speed=fast&seed=6", 4, rec);
   const Result live =
       run_cli({"run", "--source", "synth?speed=fast&seed=6", "--frames", "4", "--json"});
   const Result replay = run_cli({"run", "--source", "replay:" + rec + "?speed=fast", "--json"});
@@ -290,24 +293,7 @@ TEST_CASE("run: stream fields, a replay twice gives the same JSON, and bad strea
           "[run]") {
   TempDir d;
   const std::string rec = d.file("two.ptrec");
-  {
-    SynthSource s(synth_options_from_spec(parse_source_spec("synth?speed=fast&seed=8&hands=2")));
-    REQUIRE(s.open().ok());
-    REQUIRE(s.start().ok());
-    RecordingInfo ri;
-    ri.width = s.info().width;
-    ri.height = s.info().height;
-    ri.unit_mm = s.info().unit_mm;
-    ri.has_intrinsics = true;
-    ri.K = s.info().K;
-    RecordingWriter w(rec, ri);
-    RawDepthFrame f;
-    for (int i = 0; i < 6; ++i) {
-      REQUIRE(s.next(f, 0).ok());
-      w.write(f);
-    }
-    w.close();
-  }
+  record_synth("synth?speed=fast&seed=8&hands=2", 6, rec);
   const auto strip = [](json j) {
     for (const char* k : {"stage_us", "total_us", "latency_us"}) j.erase(k);
     return j;

@@ -106,17 +106,8 @@ int run_profile(const ProfileArgs& a) {
   if (stream && a.pipelined) throw train::Error("--source profiles a stream: not with --pipelined");
   StreamConfig sc;
   sc.track = !a.no_track;
-  if (a.hand == "auto")
-    sc.hand = HandSide::kAuto;
-  else if (a.hand == "right")
-    sc.hand = HandSide::kRight;
-  else if (a.hand == "left")
-    sc.hand = HandSide::kLeft;
-  else
-    throw train::Error("--hand must be right, left or auto, not '" + a.hand + "'");
-  if (a.filter != "oneeuro" && a.filter != "none")
-    throw train::Error("--filter must be oneeuro or none, not '" + a.filter + "'");
-  sc.filter = a.filter == "none" ? SmoothFilter::kNone : SmoothFilter::kOneEuro;
+  sc.hand = parse_hand_side(a.hand);
+  sc.filter = parse_smooth_filter(a.filter);
   sc.hands = a.hands;
   if (const char* why = sc.check(); why[0] != '\0') throw train::Error(why);
   // Every frame is loaded before timing, so the figures are the runtime's alone.

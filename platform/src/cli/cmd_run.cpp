@@ -261,20 +261,8 @@ int run_live(const RunArgs& a) {
   if (a.timeout_ms <= 0) throw train::Error("--timeout-ms must be > 0");
   StreamConfig stream;
   stream.track = !a.no_track;
-  if (a.filter == "oneeuro")
-    stream.filter = SmoothFilter::kOneEuro;
-  else if (a.filter == "none")
-    stream.filter = SmoothFilter::kNone;
-  else
-    throw train::Error("--filter must be oneeuro or none, not '" + a.filter + "'");
-  if (a.hand == "auto")
-    stream.hand = HandSide::kAuto;
-  else if (a.hand == "right")
-    stream.hand = HandSide::kRight;
-  else if (a.hand == "left")
-    stream.hand = HandSide::kLeft;
-  else
-    throw train::Error("--hand must be right, left or auto, not '" + a.hand + "'");
+  stream.filter = parse_smooth_filter(a.filter);
+  stream.hand = parse_hand_side(a.hand);
   if (a.hands != 1 && a.hands != 2) throw train::Error("--hands must be 1 or 2");
   stream.hands = a.hands;
   if (!(a.min_cutoff > 0.f && a.min_cutoff <= 1000.f))

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <palmtree/model.h>
+#include <palmtree/stream.h>
 #include <palmtree/train/datasets.h>
 #include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
@@ -156,6 +157,20 @@ void gesture_json(const PoseResult& r, Json& j) {
   if (!r.found || r.gesture < 0 || r.gesture >= kNumGestures) return;
   j["gesture"] = kGestureNames[static_cast<std::size_t>(r.gesture)];
   j["gesture_p"] = r.gesture_p;
+}
+
+// The stream options of run and profile (stream.h).
+inline HandSide parse_hand_side(const std::string& s) {
+  if (s == "auto") return HandSide::kAuto;
+  if (s == "right") return HandSide::kRight;
+  if (s == "left") return HandSide::kLeft;
+  throw train::Error("--hand must be right, left or auto, not '" + s + "'");
+}
+
+inline SmoothFilter parse_smooth_filter(const std::string& s) {
+  if (s == "oneeuro") return SmoothFilter::kOneEuro;
+  if (s == "none") return SmoothFilter::kNone;
+  throw train::Error("--filter must be oneeuro or none, not '" + s + "'");
 }
 
 inline SplitFeatures parse_feature(const std::string& s) {

@@ -181,14 +181,13 @@ class Estimator {
   };
   // What a stream frame tells run_lane: the region to segment first and the last wrist (in the
   // frame's own coordinates, mirrored for a left hand).
+  // (The tracker's settings come from stream_cfg_.)
   struct TrackHint {
     SegmentRoi roi{};
     Eigen::Vector3f wrist = Eigen::Vector3f::Zero();
-    float wrist_sigma_mm = 40.f;
     Joints prior = zeroed_joints();  // the last joints, moved with the wrist (resolve_fingers)
-    float prior_mm = 20.f;           // StreamConfig::finger_prior_mm
-    float contest_margin = 0.05f;    // StreamConfig::contest_margin
   };
+  Status check_track(StreamEstimate* out);  // track()'s common checks
   Status track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstimate* out);
   Status fail(Status s, const char* fmt, ...) __attribute__((format(printf, 3, 4)));
   Status check_frame(const Intrinsics& K, const void* depth) const;

@@ -119,7 +119,8 @@ struct StreamConfig {
   float max_speed_mm_s = 3000.f;
   float jump_slack_mm = 20.f;
   float bone_min = 0.6f, bone_max = 1.6f;
-  // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)).
+  // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)) (0: the frame's own wrist
+  // unless the two are apart, then the contest below).
   float wrist_sigma_mm = 40.f;
   // The fingers' prior (resolve_fingers): a finger's hypothesis loses FingerCheck's
   // second_margin per finger_prior_mm of its mean distance from the last frame's (0: off).
