@@ -682,16 +682,18 @@ namespace {
 // The DIP and TIP stages of finger k from a PIP estimate (fallback: the model's mean offset),
 // the PIP constrained first.
 // Tracking: the frame's mode `e` of `votes`, or their mode nearest the prior q when that one
-// has the larger support times exp(-d^2 / (2 sigma^2)), d its distance from q.
-void prefer_tracked(const VoteBuffer& votes, const Eigen::Vector3f& q, float bandwidth_mm,
-                    float sigma_mm, JointEstimate& e) {
-  if (!e.valid || !(sigma_mm > 0.f)) return;
+// has the larger support times exp(-d^2 / (2 sigma^2)), d its distance from q. Returns the mode
+// nearest q (invalid when e is, or sigma is not positive).
+JointEstimate prefer_tracked(const VoteBuffer& votes, const Eigen::Vector3f& q, float bandwidth_mm,
+                             float sigma_mm, JointEstimate& e) {
+  if (!e.valid || !(sigma_mm > 0.f)) return JointEstimate{};
   const JointEstimate near = mode_near(votes, q, bandwidth_mm);
-  if (!near.valid) return;
+  if (!near.valid) return near;
   const float inv = 1.f / (2.f * sigma_mm * sigma_mm);
   const float s_near = near.confidence * std::exp(-(near.pos - q).squaredNorm() * inv);
   const float s_own = e.confidence * std::exp(-(e.pos - q).squaredNorm() * inv);
   if (s_near > s_own) e = near;
+  return near;
 }
 
 FingerChain finger_chain(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts,
@@ -769,9 +771,11 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
     run_shared_frame_stage(m.pip[k], ctx, pts, n, mcp, R_pip, m.pip_s, sc, est);
     const FingerCheck& fc = m.finger_check;
     const int pip_moved = keep_in_view(ctx, mcp, sc.buffers[0], m.pip_s, fc, est[0]) ? 1 : 0;
-    if (prior != nullptr)
-      prefer_tracked(sc.buffers[0], (*prior)[static_cast<std::size_t>(j_pip)],
-                     m.pip_s.bandwidth_mm * ctx.scale, prior_mm, est[0]);
+    // (The mode nearest the prior, before second_mode below reorders the votes.)
+    const JointEstimate near =
+        prior != nullptr ? prefer_tracked(sc.buffers[0], (*prior)[static_cast<std::size_t>(j_pip)],
+                                          m.pip_s.bandwidth_mm * ctx.scale, prior_mm, est[0])
+                         : JointEstimate{};
     JointEstimate second;
     if (alt != nullptr && fc.enabled && fc.second_pip && est[0].valid) {
       second = second_mode(sc.buffers[0], est[0].pos, m.pip_s.bandwidth_mm, fc.second_separation_mm,
@@ -779,15 +783,12 @@ void run_finger(const PoseModelView& m, const FeatureContext& ctx, const HandPoi
       second.valid = second.valid && second.confidence >= fc.second_min_support &&
                      (second.pos - est[0].pos).norm() > fc.second_separation_mm;
     }
-    if (alt != nullptr && fc.enabled && prior != nullptr && est[0].valid) {
-      // Tracking: the mode nearest the last frame's PIP, when it is another mode than the
-      // frame's own, is the hypothesis resolve_fingers weighs against it.
-      const JointEstimate near = mode_near(sc.buffers[0], (*prior)[static_cast<std::size_t>(j_pip)],
-                                           m.pip_s.bandwidth_mm * ctx.scale);
-      if (near.valid && near.confidence >= 0.5f * fc.second_min_support &&
-          (near.pos - est[0].pos).norm() > fc.second_separation_mm)
-        second = near;
-    }
+    // Tracking: the mode nearest the last frame's PIP, when it is another mode than the
+    // frame's own, is the hypothesis resolve_fingers weighs against it.
+    if (alt != nullptr && fc.enabled && near.valid && est[0].valid &&
+        near.confidence >= 0.5f * fc.second_min_support &&
+        (near.pos - est[0].pos).norm() > fc.second_separation_mm)
+      second = near;
     stage_us[0] += micros_since(t0);
 
     FingerChain chain =
