@@ -29,12 +29,15 @@ add_library(palmtree_fuzz_recording STATIC ${PROJECT_SOURCE_DIR}/platform/src/re
 target_include_directories(palmtree_fuzz_recording PUBLIC ${PROJECT_SOURCE_DIR}/platform/include
                                                          ${PROJECT_SOURCE_DIR}/train/include)
 target_link_libraries(palmtree_fuzz_recording PUBLIC palmtree_runtime)
-foreach(target fuzz_model fuzz_normal_tree fuzz_frame fuzz_recording)
+# Each model loader has a parse-and-verify target (fast) and a run-what-loads target.
+foreach(target fuzz_model fuzz_model_run fuzz_normal_tree fuzz_normal_tree_run fuzz_frame
+               fuzz_recording)
   add_executable(${target} ${CMAKE_CURRENT_SOURCE_DIR}/${target}.cpp)
   target_compile_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_options(${target} PRIVATE -fsanitize=fuzzer)
 endforeach()
-target_link_libraries(fuzz_model PRIVATE palmtree_runtime)
-target_link_libraries(fuzz_normal_tree PRIVATE palmtree_runtime)
+foreach(target fuzz_model fuzz_model_run fuzz_normal_tree fuzz_normal_tree_run)
+  target_link_libraries(${target} PRIVATE palmtree_runtime)
+endforeach()
 target_link_libraries(fuzz_recording PRIVATE palmtree_fuzz_recording)
 target_link_libraries(fuzz_frame PRIVATE palmtree_fuzz_readers)
