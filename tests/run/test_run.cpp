@@ -82,7 +82,8 @@ struct Result {
   std::string out, err;
 };
 
-Result run_cli(const std::vector<std::string>& args) {
+// parse_json: each non-empty line of stdout into `lines` (a line that is not JSON throws).
+Result run_cli(const std::vector<std::string>& args, bool parse_json = true) {
   TempDir d;
   const Child c = spawn(args, d);
   Result r;
@@ -91,7 +92,7 @@ Result run_cli(const std::vector<std::string>& args) {
   r.err = slurp(c.err);
   std::istringstream in(r.out);
   std::string line;
-  while (std::getline(in, line))
+  while (parse_json && std::getline(in, line))
     if (!line.empty()) r.lines.push_back(json::parse(line));
   return r;
 }
@@ -346,4 +347,65 @@ TEST_CASE("run: stream fields, a replay twice gives the same JSON, and bad strea
     CHECK(r.code != 0);
     CHECK(contains(r.err, bad.second));
   }
+}
+
+TEST_CASE("info: the bundled model's stages, nodes and bytes, as .ptm and .ptpm", "[run][info]") {
+  const std::string models = PALMTREE_MODELS_DIR;
+  const Result r = run_cli({"info", models + "/default.ptm", "--json"});
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  const json j = json::parse(r.out);
+  CHECK(j.at("format") == "ptm");
+  CHECK(j.at("schema_version").get<int>() >= 1);
+  CHECK(j.at("file_bytes").get<std::uint64_t>() == fs::file_size(models + "/default.ptm"));
+  const json& stages = j.at("stages");
+  REQUIRE(stages.size() == j.at("forests").get<std::size_t>());
+  REQUIRE(stages.size() >= 18);  // wrist, mcp, and a PIP, DIP and TIP forest per finger
+  std::uint64_t nodes = 0, bytes = 0;
+  for (const json& s : stages) {
+    const auto n = s.at("nodes").get<std::uint64_t>();
+    nodes += n;
+    bytes += s.at("bytes").get<std::uint64_t>();
+    // A binary tree: one more leaf than splits per tree.
+    CHECK(s.at("leaves").get<std::uint64_t>() ==
+          s.at("splits").get<std::uint64_t>() + s.at("trees").get<std::uint64_t>());
+    CHECK(s.at("depth").get<int>() >= 1);
+    CHECK(s.at("depth").get<int>() <= 64);
+    std::uint64_t kinds = 0;
+    for (const auto& [k, c] : s.at("feature_kinds").items()) kinds += c.get<std::uint64_t>();
+    CHECK(kinds == s.at("splits").get<std::uint64_t>());
+  }
+  CHECK(stages[0].at("stage") == "hand_class");
+  CHECK(nodes == j.at("nodes").get<std::uint64_t>());
+  CHECK(bytes == j.at("forest_bytes").get<std::uint64_t>());
+  CHECK(bytes < j.at("file_bytes").get<std::uint64_t>());
+  CHECK(j.at("bytes_per_node").get<double>() == Approx(double(bytes) / double(nodes)));
+  CHECK(j.at("training").at("frames").get<int>() > 0);
+  // The trainer's .ptpm of the same model: the same trees, other bytes.
+  const Result p = run_cli({"info", models + "/default.ptpm", "--json"});
+  INFO(p.err);
+  REQUIRE(p.code == 0);
+  const json jp = json::parse(p.out);
+  CHECK(jp.at("format") == "ptpm");
+  CHECK(jp.at("nodes") == j.at("nodes"));
+  CHECK(jp.at("max_depth") == j.at("max_depth"));
+  CHECK(jp.at("forests") == j.at("forests"));
+  // The text form names the totals and the training record.
+  const Result t = run_cli({"info", models + "/default.ptm"}, false);
+  REQUIRE(t.code == 0);
+  CHECK(contains(t.out, "bytes per node"));
+  CHECK(contains(t.out, "training command:"));
+  // A damaged file is refused, naming it and the reason.
+  TempDir d;
+  std::string image = slurp(models + "/default.ptm");
+  image[image.size() / 2] ^= 0x55;
+  const std::string bad = d.file("bad.ptm");
+  std::ofstream(bad, std::ios::binary) << image;
+  const Result b = run_cli({"info", bad}, false);
+  CHECK(b.code == 1);
+  CHECK(contains(b.err, bad));
+  CHECK(contains(b.err, "CRC"));
+  const Result missing = run_cli({"info", d.file("none.ptm")}, false);
+  CHECK(missing.code == 1);
+  CHECK(contains(missing.err, "none.ptm"));
 }
