@@ -214,7 +214,7 @@ void mask_from_valid_depth(const DepthView& depth, std::uint8_t* mask_out) {
 bool PcaNormals::valid(const PcaNormalParams& p) {
   return p.radius_mm >= 2.f && p.radius_mm <= 30.f && p.max_depth_jump_mm >= 0.f &&
          p.max_depth_jump_mm < 1e6f && p.min_neighbours >= 3 && p.ray_noise_ratio >= 0.f &&
-         p.ray_noise_ratio <= 1e4f;
+         p.ray_noise_ratio <= 1e4f && p.max_half_window >= 2 && p.max_half_window <= 255;
 }
 
 bool PcaNormals::init(int max_width, int max_height, const PcaNormalParams& p) {
@@ -227,13 +227,18 @@ bool PcaNormals::init(int max_width, int max_height, const PcaNormalParams& p) {
   const std::size_t n = static_cast<std::size_t>(max_width) * max_height;
   flags_.assign(n, 0);
   dist_.assign(n, 0);
-  integral_.assign(static_cast<std::size_t>(max_width + 1) * (max_height + 1) * kChannels, 0.0);
+  // The rows a window of compute_rows() reaches: a PCA row's (2 max + 2) and the two rows
+  // around a jump pixel's row.
+  ring_rows_ = std::min(max_height + 1, 2 * p.max_half_window + 4);
+  ring_.assign(static_cast<std::size_t>(max_width + 1) * ring_rows_ * kChannels, 0.0);
+  built_ = 0;
   ready_ = true;
   return true;
 }
 
 bool PcaNormals::set_params(const PcaNormalParams& p) {
-  if (!valid(p)) return false;
+  // The ring was sized for the init's max_half_window.
+  if (!valid(p) || std::min(max_h_ + 1, 2 * p.max_half_window + 4) > ring_rows_) return false;
   params_ = p;
   return true;
 }
@@ -419,45 +424,6 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
     }
   }
 
-  // 4. Integral images of the centred moments over hand pixels that are not jump pixels.
-  //    II[(y) * stride + x] = sums over box rows < y and columns < x. Double precision: box
-  //    sums are differences of large totals.
-  constexpr int C = kChannels;
-  const std::size_t stride = static_cast<std::size_t>(bw + 1) * C;
-  double* II = integral_.data();
-  std::fill(II, II + stride, 0.0);
-  for (int y = 0; y < bh; ++y) {
-    const int v = y + v0;
-    const std::size_t frow = static_cast<std::size_t>(v) * W + u0;
-    const double* prev = II + static_cast<std::size_t>(y) * stride;
-    double* cur = II + static_cast<std::size_t>(y + 1) * stride;
-    for (int c = 0; c < C; ++c) cur[c] = 0.0;
-    // Running row sums added to the row above, one pass.
-    double acc[C] = {};
-    const float fy_row = (static_cast<float>(v) - K.cy) * ify;
-    for (int x = 0; x < bw; ++x) {
-      const std::uint8_t f = F[frow + x];
-      if ((f & (kHand | kJump)) == kHand) {
-        const float z = Z[frow + x];
-        const double px = (static_cast<float>(x + u0) - K.cx) * ifx * z - cx;
-        const double py = fy_row * z - cy;
-        const double pz = z - cz;
-        acc[0] += 1.0;
-        acc[1] += px;
-        acc[2] += py;
-        acc[3] += pz;
-        acc[4] += px * px;
-        acc[5] += px * py;
-        acc[6] += px * pz;
-        acc[7] += py * py;
-        acc[8] += py * pz;
-        acc[9] += pz * pz;
-      }
-      const std::size_t o = static_cast<std::size_t>(x + 1) * C;
-      for (int c = 0; c < C; ++c) cur[o + c] = prev[o + c] + acc[c];
-    }
-  }
-
   // Counts of the silhouette and jump pixels (compute_rows gives them their normals).
   int edges = 0, jumps = 0;
   for (int v = v0; v <= v1; ++v) {
@@ -473,6 +439,58 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
   return true;
 }
 
+// Integral image rows of the centred moments over hand pixels that are not jump pixels: row y
+// (box-relative) sums box rows < y and columns < x at [x * kChannels]. Double precision: box
+// sums are differences of large totals. Rows are built in order from the box's top (row 0: all
+// zero), each from the row above, so a row's bits never depend on where a call started.
+void PcaNormals::integrate_to(int y_last) {
+  constexpr int C = kChannels;
+  const Frame& f = fr_;
+  const std::size_t stride = static_cast<std::size_t>(f.bw + 1) * C;
+  const float ifx = 1.f / f.K.fx, ify = 1.f / f.K.fy;
+  const std::uint8_t* F = flags_.data();
+  for (; built_ <= y_last; ++built_) {
+    double* cur = ring_.data() + static_cast<std::size_t>(built_ % ring_rows_) * stride;
+    if (built_ == 0) {
+      std::fill(cur, cur + stride, 0.0);
+      continue;
+    }
+    const int y = built_ - 1;  // the box row this integral row adds
+    const double* prev = ring_.data() + static_cast<std::size_t>(y % ring_rows_) * stride;
+    const int v = y + f.v0;
+    const std::size_t frow = static_cast<std::size_t>(v) * f.w + f.u0;
+    for (int c = 0; c < C; ++c) cur[c] = 0.0;
+    // Running row sums added to the row above, one pass.
+    double acc[C] = {};
+    const float fy_row = (static_cast<float>(v) - f.K.cy) * ify;
+    for (int x = 0; x < f.bw; ++x) {
+      const std::uint8_t fl = F[frow + x];
+      if ((fl & (kHand | kJump)) == kHand) {
+        const float z = f.depth[frow + x];
+        const double px = (static_cast<float>(x + f.u0) - f.K.cx) * ifx * z - f.cx;
+        const double py = fy_row * z - f.cy;
+        const double pz = z - f.cz;
+        acc[0] += 1.0;
+        acc[1] += px;
+        acc[2] += py;
+        acc[3] += pz;
+        acc[4] += px * px;
+        acc[5] += px * py;
+        acc[6] += px * pz;
+        acc[7] += py * py;
+        acc[8] += py * pz;
+        acc[9] += pz * pz;
+      }
+      const std::size_t o = static_cast<std::size_t>(x + 1) * C;
+      for (int c = 0; c < C; ++c) cur[o + c] = prev[o + c] + acc[c];
+    }
+  }
+}
+
+const double* PcaNormals::ring_row(int y) const {
+  return ring_.data() + static_cast<std::size_t>(y % ring_rows_) * (fr_.bw + 1) * kChannels;
+}
+
 // The batch kernel. Lanes are independent: a lane's result depends only on its own pixel, never
 // on the other lanes of the batch (unused lanes repeat lane 0 and are discarded), so results do
 // not depend on how pixels are grouped. The float part is written as loops over the lanes
@@ -484,8 +502,6 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
   const Frame& f = fr_;
   const Intrinsics& K = f.K;
   const float r = params_.radius_mm;
-  const std::size_t stride = static_cast<std::size_t>(f.bw + 1) * C;
-  const double* II = integral_.data();
   const double min_n = static_cast<double>(params_.min_neighbours);
   PcaLanes lanes;
   float *cxx = lanes.cxx, *cxy = lanes.cxy, *cxz = lanes.cxz, *cyy = lanes.cyy, *cyz = lanes.cyz,
@@ -497,7 +513,9 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
     const int u = us[k], v = vs[k];
     const float z = f.depth[static_cast<std::size_t>(v) * f.w + u];
     const int x = u - f.u0, y = v - f.v0;
-    int hu = pca_half_window(r, K.fx, z), hv = pca_half_window(r, K.fy, z);
+    const int cap = params_.max_half_window;
+    int hu = std::min(pca_half_window(r, K.fx, z), cap),
+        hv = std::min(pca_half_window(r, K.fy, z), cap);
     if (f.any_jump) {
       const int d = dist_[static_cast<std::size_t>(y) * f.bw + x];
       hu = std::min(hu, d);
@@ -507,14 +525,12 @@ void PcaNormals::pca_batch(const int* us, const int* vs, int n, float* out, bool
     hv = std::max(hv, 1);
     const int xa = std::max(x - hu, 0), xb = std::min(x + hu, f.bw - 1) + 1;
     const int ya = std::max(y - hv, 0), yb = std::min(y + hv, f.bh - 1) + 1;
-    const double* pa =
-        II + static_cast<std::size_t>(ya) * stride + static_cast<std::size_t>(xa) * C;
-    const double* pb =
-        II + static_cast<std::size_t>(ya) * stride + static_cast<std::size_t>(xb) * C;
-    const double* pc =
-        II + static_cast<std::size_t>(yb) * stride + static_cast<std::size_t>(xa) * C;
-    const double* pe =
-        II + static_cast<std::size_t>(yb) * stride + static_cast<std::size_t>(xb) * C;
+    const double* top = ring_row(ya);
+    const double* bottom = ring_row(yb);
+    const double* pa = top + static_cast<std::size_t>(xa) * C;
+    const double* pb = top + static_cast<std::size_t>(xb) * C;
+    const double* pc = bottom + static_cast<std::size_t>(xa) * C;
+    const double* pe = bottom + static_cast<std::size_t>(xb) * C;
     double sm[C];
     for (int c = 0; c < C; ++c) sm[c] = pe[c] - pb[c] - pc[c] + pa[c];
     okl[l] = sm[0] >= min_n;
@@ -548,7 +564,7 @@ bool PcaNormals::pca_normal(int u, int v, float n[3]) const {
   return true;
 }
 
-int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out) const {
+int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out) {
   const Frame& f = fr_;
   if (!prepared_ || !normals_out || y0 < 0 || y1 > f.h || y0 > y1) return -1;
   const int W = f.w;
@@ -559,9 +575,15 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
   if (f.bw == 0) return 0;
   const std::uint8_t* F = flags_.data();
   const int va = std::max(y0, f.v0), vb = std::min(y1, f.v0 + f.bh);  // rows [va, vb)
+  if (va >= vb) return 0;
   const int ua = f.u0, ub = f.u0 + f.bw;
-  int normals = 0, jumps = 0;
-  // PCA normals in batches of kBatch pixels.
+  const int cap = params_.max_half_window;
+  int normals = 0;
+  // The integral rows a PCA window of frame row v reaches (box rows up to v - v0 + cap + 1).
+  built_ = 0;
+  auto integrate_for = [&](int v) { integrate_to(std::min(v - f.v0 + cap + 1, f.bh)); };
+  // PCA normals in batches of kBatch pixels (of at most two neighbouring rows: the ring holds
+  // both rows' windows).
   int bu[kBatch], bv[kBatch], nb = 0;
   auto flush = [&]() {
     float out[3 * kBatch];
@@ -577,8 +599,49 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
     }
     nb = 0;
   };
-  // Silhouette normals and box PCA normals (jump pixels after, from their neighbours).
+  // Jump pixels of row v: the normalised mean of the PCA normals of their 8-neighbours that
+  // are neither jump nor silhouette pixels (those lie on the pixel's own side of the step; see
+  // normals.md). Run once rows v - 1 .. v + 1 have their PCA normals; neighbours in rows
+  // outside [y0, y1) are recomputed (same function, same bits), so the result does not depend
+  // on how the rows are split.
+  auto jump_row = [&](int v) {
+    const std::size_t row = static_cast<std::size_t>(v) * W;
+    for (int u = ua; u < ub; ++u) {
+      const std::size_t i = row + u;
+      if ((F[i] & (kHand | kEdge | kJump)) != (kHand | kJump)) continue;
+      // Jump pixels are never silhouette pixels, so all 8 neighbours are inside the image.
+      float sx = 0.f, sy = 0.f, sz = 0.f;
+      for (int dv = -1; dv <= 1; ++dv)
+        for (int du = -1; du <= 1; ++du) {
+          const std::size_t j = i + static_cast<std::ptrdiff_t>(dv) * W + du;
+          if ((F[j] & (kHand | kEdge | kJump)) != kHand) continue;
+          float q[3] = {0.f, 0.f, 0.f};
+          if (v + dv >= y0 && v + dv < y1) {
+            q[0] = normals_out[3 * j];
+            q[1] = normals_out[3 * j + 1];
+            q[2] = normals_out[3 * j + 2];
+          } else if (!pca_normal(u + du, v + dv, q)) {
+            continue;
+          }
+          sx += q[0];
+          sy += q[1];
+          sz += q[2];
+        }
+      const float len = std::sqrt(sx * sx + sy * sy + sz * sz);
+      if (!(len > 1e-3f)) continue;
+      float* n = normals_out + 3 * i;
+      n[0] = sx / len;
+      n[1] = sy / len;
+      n[2] = sz / len;
+      ++normals;
+    }
+  };
+  // Silhouette normals and box PCA normals row by row, each row's jump pixels one row behind.
+  bool jumps_above = false;  // row v - 1 has jump pixels
   for (int v = va; v < vb; ++v) {
+    if (nb > 0 && bv[0] < v - 1) flush();  // (its windows leave the ring as row v's come in)
+    integrate_for(v);
+    bool jumps = false;
     const std::size_t row = static_cast<std::size_t>(v) * W;
     for (int u = ua; u < ub; ++u) {
       const std::size_t i = row + u;
@@ -591,52 +654,23 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
         continue;
       }
       if (fl & kJump) {
-        ++jumps;
+        jumps = true;
         continue;
       }
       bu[nb] = u;
       bv[nb] = v;
       if (++nb == kBatch) flush();
     }
+    if (jumps_above) {
+      if (nb > 0) flush();  // row v's normals, which row v - 1's jump pixels read
+      jump_row(v - 1);
+    }
+    jumps_above = jumps;
   }
   if (nb > 0) flush();
-  // Jump pixels: the normalised mean of the PCA normals of their 8-neighbours that are neither
-  // jump nor silhouette pixels (those lie on the pixel's own side of the step; see normals.md).
-  // Neighbours in rows outside [y0, y1) are recomputed (same function, same bits), so the
-  // result does not depend on how the rows are split.
-  if (jumps > 0) {
-    for (int v = va; v < vb; ++v) {
-      const std::size_t row = static_cast<std::size_t>(v) * W;
-      for (int u = ua; u < ub; ++u) {
-        const std::size_t i = row + u;
-        if ((F[i] & (kHand | kEdge | kJump)) != (kHand | kJump)) continue;
-        // Jump pixels are never silhouette pixels, so all 8 neighbours are inside the image.
-        float sx = 0.f, sy = 0.f, sz = 0.f;
-        for (int dv = -1; dv <= 1; ++dv)
-          for (int du = -1; du <= 1; ++du) {
-            const std::size_t j = i + static_cast<std::ptrdiff_t>(dv) * W + du;
-            if ((F[j] & (kHand | kEdge | kJump)) != kHand) continue;
-            float q[3] = {0.f, 0.f, 0.f};
-            if (v + dv >= y0 && v + dv < y1) {
-              q[0] = normals_out[3 * j];
-              q[1] = normals_out[3 * j + 1];
-              q[2] = normals_out[3 * j + 2];
-            } else if (!pca_normal(u + du, v + dv, q)) {
-              continue;
-            }
-            sx += q[0];
-            sy += q[1];
-            sz += q[2];
-          }
-        const float len = std::sqrt(sx * sx + sy * sy + sz * sz);
-        if (!(len > 1e-3f)) continue;
-        float* n = normals_out + 3 * i;
-        n[0] = sx / len;
-        n[1] = sy / len;
-        n[2] = sz / len;
-        ++normals;
-      }
-    }
+  if (jumps_above) {
+    integrate_for(vb);  // the row below, recomputed when it is outside [y0, y1)
+    jump_row(vb - 1);
   }
   return normals;
 }

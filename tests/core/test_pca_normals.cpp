@@ -373,50 +373,72 @@ TEST_CASE("pca: deterministic") {
 // result must equal a brute-force PCA over exactly the same window, for every radius.
 // With ray_noise_ratio k > 0 the reference whitens the covariance by M = I + t r r^T
 // (t = 1 / sqrt(1 + k) - 1, r the pixel's unit ray) and maps the eigenvector back by M.
+// The integral image is a ring of 2 max_half_window + 4 rows: with vertical stripes of mask
+// (a few PCA pixels a row, so a batch of pixels spans several rows) and windows clamped to a
+// small max_half_window, every window must still find its rows in the ring.
 TEST_CASE("pca: integral-image boxes equal brute-force windows at every radius") {
-  Scene s;
-  s.sphere({0, 0, 420}, 50.f);
-  s.add_noise(0.7f, 12u);
-  const auto d = inset(s);
-  for (float kappa : {0.f, 30.f})
-    for (float radius : {3.f, 10.f, 25.f}) {
-      INFO("radius " << radius << " ray_noise_ratio " << kappa);
-      PcaNormalParams p;
-      p.radius_mm = radius;
-      p.max_depth_jump_mm = 0.f;
-      p.ray_noise_ratio = kappa;
-      const Result r = run(s, p);
-      int checked = 0;
-      for (int v = 0; v < s.H(); v += 3)
-        for (int u = 0; u < s.W(); u += 3) {
-          const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
-          if (!s.mask[i] || d[i] < 2) continue;
-          const float z = s.depth[i];
-          const int hu = pca_half_window(radius, s.K.fx, z);
-          const int hv = pca_half_window(radius, s.K.fy, z);
-          Eigen::Vector3d mean = Eigen::Vector3d::Zero();
-          std::vector<Eigen::Vector3d> pts;
-          for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)
-            for (int x = std::max(0, u - hu); x <= std::min(s.W() - 1, u + hu); ++x) {
-              const std::size_t j = static_cast<std::size_t>(y) * s.W() + x;
-              if (!s.mask[j]) continue;
-              pts.push_back(s.K.backproject(x, y, s.depth[j]).cast<double>());
-              mean += pts.back();
+  for (const bool stripes : {false, true})
+    for (const int cap : {16, 3}) {
+      Scene s;
+      s.sphere({0, 0, 420}, 50.f);
+      s.add_noise(0.7f, 12u);
+      if (stripes)
+        for (int v = 0; v < s.H(); ++v)
+          for (int u = 0; u < s.W(); ++u)
+            if (u % 40 >= 5) s.mask[static_cast<std::size_t>(v) * s.W() + u] = 0;
+      const auto d = inset(s);
+      for (float kappa : {0.f, 30.f})
+        for (float radius : {3.f, 10.f, 25.f}) {
+          INFO("radius " << radius << " ray_noise_ratio " << kappa << " stripes " << stripes
+                         << " max_half_window " << cap);
+          PcaNormalParams p;
+          p.radius_mm = radius;
+          p.max_depth_jump_mm = 0.f;
+          p.ray_noise_ratio = kappa;
+          p.max_half_window = cap;
+          const Result r = run(s, p);
+          if (cap == 16) {
+            // No window is clamped here (12 pixels at most): the ring of 36 rows gives the bits
+            // of a ring as tall as the frame (the whole integral image).
+            PcaNormalParams whole = p;
+            whole.max_half_window = 255;
+            CHECK(run(s, whole).n == r.n);
+          }
+          int checked = 0;
+          const int step = stripes ? 1 : 3;  // (the stripes' middle columns are few)
+          for (int v = 0; v < s.H(); v += step)
+            for (int u = 0; u < s.W(); u += step) {
+              const std::size_t i = static_cast<std::size_t>(v) * s.W() + u;
+              if (!s.mask[i] || d[i] < 2) continue;
+              const float z = s.depth[i];
+              const int hu = std::min(pca_half_window(radius, s.K.fx, z), cap);
+              const int hv = std::min(pca_half_window(radius, s.K.fy, z), cap);
+              Eigen::Vector3d mean = Eigen::Vector3d::Zero();
+              std::vector<Eigen::Vector3d> pts;
+              for (int y = std::max(0, v - hv); y <= std::min(s.H() - 1, v + hv); ++y)
+                for (int x = std::max(0, u - hu); x <= std::min(s.W() - 1, u + hu); ++x) {
+                  const std::size_t j = static_cast<std::size_t>(y) * s.W() + x;
+                  if (!s.mask[j]) continue;
+                  pts.push_back(s.K.backproject(x, y, s.depth[j]).cast<double>());
+                  mean += pts.back();
+                }
+              mean /= pts.size();
+              Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+              for (auto& q : pts) cov += (q - mean) * (q - mean).transpose();
+              const Eigen::Vector3d ray = s.K.backproject(u, v, z).cast<double>().normalized();
+              const double t = 1.0 / std::sqrt(1.0 + kappa) - 1.0;
+              const Eigen::Matrix3d M = Eigen::Matrix3d::Identity() + t * ray * ray.transpose();
+              Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(M * cov * M);
+              const Eigen::Vector3f ref = (M * es.eigenvectors().col(0)).normalized().cast<float>();
+              const float angle = std::min(angle_deg(&r.n[3 * i], ref.data()),
+                                           180.f - angle_deg(&r.n[3 * i], ref.data()));
+              // (A 5-pixel stripe under a wide window is a thin strip of points: its plane is
+              // less well conditioned, and float covariances err a little more.)
+              REQUIRE(angle < (stripes ? 0.25f : 0.05f));
+              ++checked;
             }
-          mean /= pts.size();
-          Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-          for (auto& q : pts) cov += (q - mean) * (q - mean).transpose();
-          const Eigen::Vector3d ray = s.K.backproject(u, v, z).cast<double>().normalized();
-          const double t = 1.0 / std::sqrt(1.0 + kappa) - 1.0;
-          const Eigen::Matrix3d M = Eigen::Matrix3d::Identity() + t * ray * ray.transpose();
-          Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(M * cov * M);
-          const Eigen::Vector3f ref = (M * es.eigenvectors().col(0)).normalized().cast<float>();
-          const float angle = std::min(angle_deg(&r.n[3 * i], ref.data()),
-                                       180.f - angle_deg(&r.n[3 * i], ref.data()));
-          REQUIRE(angle < 0.05f);
-          ++checked;
+          CHECK(checked > (stripes ? 20 : 100));
         }
-      CHECK(checked > 100);
     }
 }
 

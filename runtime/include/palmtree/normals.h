@@ -39,6 +39,12 @@ struct PcaNormalParams {
   // The portable scalar kernels instead of SIMD (simd.h): the same normals bit for bit; for
   // tests and benchmarks.
   bool scalar_kernels = false;
+  // The largest box half-window (pixels) in either direction: windows are clamped to
+  // (2 max + 1)^2 pixels. It sizes the rolling integral image (2 max + 4 rows of the frame's
+  // width, 10 doubles a pixel: 0.92 MB at 16 and 320 pixels). At 16 and radius 5 mm it clamps
+  // only nearer than f / 3.6 mm (67 mm at f 241, 132 mm at f 475), inside the segmenter's
+  // 100 mm minimum at 320 x 240. Range [2, 255].
+  int max_half_window = 16;
 };
 
 // The box half-window (pixels, before the depth-step limit) for a metric radius at depth z
@@ -107,19 +113,21 @@ class PcaNormals {
   int compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
               std::uint8_t* edge_out = nullptr);
 
-  // Splitting one frame over threads (results identical to compute(), bit for bit):
-  //   if (!pca.prepare(depth, mask)) ...;                // one thread: flags, steps, integrals
-  //   pca.compute_rows(0, h / 2, normals, edge);         // thread A  } disjoint row ranges of
-  //   pca.compute_rows(h / 2, h, normals, edge);         // thread B  } the same output buffers
-  // prepare() returns false on the same bad input as compute() (-1). compute_rows() is const
-  // and only reads the prepared state, so any number of threads may run it on disjoint row
-  // ranges [y0, y1) at once; it writes only rows [y0, y1) of normals_out and edge_out (zeroing
-  // them first) and reads `depth` and `mask` (which must stay alive and unchanged until the
-  // last compute_rows of the frame). It returns the number of normals given in those rows
-  // (-1 if not prepared or the range is not within [0, height]). stats() holds the counts of
-  // prepare() (mask, edge, jump pixels); normals/missing are set by compute() only.
+  // A frame in row ranges (results identical to compute(), bit for bit, for any split):
+  //   if (!pca.prepare(depth, mask)) ...;                // flags, steps, distances
+  //   pca.compute_rows(0, h / 2, normals, edge);         // } disjoint row ranges of the same
+  //   pca.compute_rows(h / 2, h, normals, edge);         // } output buffers, one after the other
+  // prepare() returns false on the same bad input as compute() (-1). compute_rows() writes
+  // only rows [y0, y1) of normals_out and edge_out (zeroing them first) and reads `depth` and
+  // `mask` (which must stay alive and unchanged until the last compute_rows of the frame). It
+  // returns the number of normals given in those rows (-1 if not prepared or the range is not
+  // within [0, height]). The integral image of the moments is built as it goes, in a ring of
+  // 2 max_half_window + 4 rows from the hand box's top row (so the sums, and the normals, are
+  // the same whichever rows a call starts at); calls share that ring and must not overlap.
+  // stats() holds the counts of prepare() (mask, edge, jump pixels); normals/missing are set
+  // by compute() only.
   bool prepare(const DepthView& depth, const std::uint8_t* mask);
-  int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr) const;
+  int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr);
 
   const NormalStats& stats() const { return stats_; }
   const PcaNormalParams& params() const { return params_; }
@@ -154,9 +162,17 @@ class PcaNormals {
     double cx = 0, cy = 0, cz = 0;  // centre the moments are taken about
   } fr_{};
   bool prepared_ = false;
+  // Builds the integral image's rows up to box row y (y in [0, bh]; row y sums box rows < y).
+  void integrate_to(int y);
+  // Box row y's integral image row (it must be in the ring: built and not yet overwritten).
+  const double* ring_row(int y) const;
   Buffer<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
   Buffer<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
-  Buffer<double> integral_;     // (bw + 1) x (bh + 1) x kChannels over the mask's box
+  // The integral image over the mask's box, ring_rows_ rows of (max width + 1) x kChannels:
+  // box row y at slot y % ring_rows_; rows [0, built_) have been computed.
+  Buffer<double> ring_;
+  int ring_rows_ = 0;
+  int built_ = 0;
 };
 
 }  // namespace palmtree
