@@ -58,7 +58,8 @@ std::vector<BenchScene> make_scenes(const PoseModelView& v, int frames) {
     BenchScene s;
     s.frame = gen.render(static_cast<std::uint64_t>(i));
     if (!prep.run(s.frame.view())) continue;
-    s.normals.assign(prep.normals(), prep.normals() + 3 * 320 * 240);
+    s.normals.resize(3 * 320 * 240);
+    prep.copy_normals(s.normals.data(), 320 * 240);
     s.mask.assign(prep.mask(), prep.mask() + 320 * 240);
     s.texels.assign(4 * 320 * 240, 0.f);
     fill_probe_texels(FeatureContext::full(s.frame.view(), s.normals.data(), s.mask.data()),

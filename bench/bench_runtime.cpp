@@ -188,15 +188,20 @@ int main(int argc, char** argv) {
   for (int k = 0; k < kNumStages; ++k)
     std::printf("%-10s %10.3f %12.3f\n", kStageNames[k], median(cfgs[0].stage_p50[k]),
                 median(cfgs[1].stage_p50[k]));
-  std::printf("\nmemory (Estimator::bytes_needed, max 320x240)\n");
+  std::printf("\nmemory (Estimator::bytes_needed, max 320x240, profiler ring of 1024 frames)\n");
+  std::printf("%-24s %14s %10s\n", "row", "memory_bytes", "MiB");
+  std::size_t one_thread = 0;
   for (const Config& c : cfgs) {
     EstimatorConfig ec;
     ec.threads = c.threads;
     ec.parallelism = c.mode;
     ec.slots = c.slots;
     ec.profile_frames = 1024;
-    std::printf("%-24s %10.2f MiB\n", c.name,
-                static_cast<double>(Estimator::bytes_needed(model.view(), ec)) / (1 << 20));
+    const std::size_t bytes = Estimator::bytes_needed(model.view(), ec);
+    if (c.threads == 1) one_thread = bytes;
+    std::printf("%-24s %14zu %10.2f\n", c.name, bytes, static_cast<double>(bytes) / (1 << 20));
   }
+  std::printf("target: at most 4 MiB (4194304 bytes) at 320x240 with 1 thread: %zu bytes, %s\n",
+              one_thread, one_thread <= (std::size_t{4} << 20) ? "met" : "NOT met");
   return 0;
 }

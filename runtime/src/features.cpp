@@ -20,6 +20,7 @@ bool FeatureContext::ok(FeatureKind kind) const {
   if (width <= 0 || height <= 0) return false;
   if (width > (1 << 15) || height > (1 << 15)) return false;  // index fits an int
   if (!(K.fx > 0.0f) || !(K.fy > 0.0f)) return false;
+  if (normal_stride != 3 && normal_stride != 4) return false;
   switch (kind) {
     case FeatureKind::kNormalDifference:
     case FeatureKind::kNormalDirection:

@@ -21,8 +21,8 @@ bool offset_magnitude_ok(float v) { return v == 0.0f || std::fabs(v) >= flat::kM
 // The value of a feature whose two probes are already projected: exactly features.h's
 // normal_difference / depth_difference after their probe_pixel calls.
 inline float normal_value(const FeatureContext& c, const ProbePixel& a, const ProbePixel& b) {
-  const float* na = c.normals + 3 * a.index;
-  const float* nb = c.normals + 3 * b.index;
+  const float* na = c.normals + static_cast<std::ptrdiff_t>(c.normal_stride) * a.index;
+  const float* nb = c.normals + static_cast<std::ptrdiff_t>(c.normal_stride) * b.index;
   const float aa = na[0] * na[0] + na[1] * na[1] + na[2] * na[2];
   const float bb = nb[0] * nb[0] + nb[1] * nb[1] + nb[2] * nb[2];
   bool hit = a.inside && b.inside && aa >= 0.25f && bb >= 0.25f;
@@ -124,8 +124,8 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
         prefetch(ctx.depth + pa[l].index);
         prefetch(ctx.depth + pb[l].index);
       } else {
-        prefetch(ctx.normals + 3 * pa[l].index);
-        prefetch(ctx.normals + 3 * pb[l].index);
+        prefetch(ctx.normals + static_cast<std::ptrdiff_t>(ctx.normal_stride) * pa[l].index);
+        prefetch(ctx.normals + static_cast<std::ptrdiff_t>(ctx.normal_stride) * pb[l].index);
       }
       if (has_mask) {
         prefetch(ctx.mask + pa[l].index);

@@ -314,14 +314,15 @@ bool NormalTree::predict(const DepthView& depth, const std::uint8_t* mask, int u
 }
 
 int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-                        std::uint8_t* edge_out) {
+                        std::uint8_t* edge_out, int stride) {
   if (!loaded() || max_w_ <= 0 || depth.depth == nullptr || mask == nullptr ||
-      normals_out == nullptr)
+      normals_out == nullptr || (stride != 3 && stride != 4))
     return -1;
+  const std::size_t S = static_cast<std::size_t>(stride);
   const int w = depth.width(), h = depth.height();
   if (w <= 0 || h <= 0 || w > max_w_ || h > max_h_) return -1;
   const std::size_t npix = static_cast<std::size_t>(w) * static_cast<std::size_t>(h);
-  std::memset(normals_out, 0, npix * 3 * sizeof(float));
+  std::memset(normals_out, 0, npix * S * sizeof(float));
   if (edge_out) std::memset(edge_out, 0, npix);
   const float* Z = depth.depth;
   const float bg = info_.background_mm;
@@ -376,7 +377,7 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
   auto flush = [&]() {
     predict_batch(box, px, n, out);
     for (int l = 0; l < n; ++l)
-      std::memcpy(normals_out + 3 * where[l], out + 3 * l, 3 * sizeof(float));
+      std::memcpy(normals_out + S * where[l], out + 3 * l, 3 * sizeof(float));
     count += n;
     n = 0;
   };
@@ -398,7 +399,7 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
                         contour(i + w, u, v + 1);
       if (edge) {
         if (edge_out) edge_out[i] = 1;
-        if (silhouette_normal(mask, w, h, u, v, normals_out + 3 * i)) ++count;
+        if (silhouette_normal(mask, w, h, u, v, normals_out + S * i)) ++count;
         continue;
       }
       if (!normal_tree_pixel(ref, depth.K.fx, depth.K.fy, step_mm_, u, v, &px[n])) continue;
@@ -417,11 +418,12 @@ int NormalTree::compute(const DepthView& depth, const std::uint8_t* mask, float*
     }
   }
   if (n > 0) flush();
-  if (listed > 0) count += predict_listed(box.p, bw, bh, listed, normals_out);
+  if (listed > 0) count += predict_listed(box.p, bw, bh, listed, normals_out, S);
   return count;
 }
 
-int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float* normals_out) {
+int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float* normals_out,
+                               std::size_t stride) {
   detail::NormalTreeInput in{};
   in.probe = probe;
   in.width = bw;
@@ -455,7 +457,7 @@ int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float*
     // Sum the trees' leaves in tree order, as predict_batch.
     for (std::size_t k = 0; k < nn; ++k) {
       const float* leaf = leaves_ + 3 * static_cast<std::size_t>(leaf_[k]);
-      float* o = normals_out + 3 * static_cast<std::size_t>(where_[k]);
+      float* o = normals_out + stride * static_cast<std::size_t>(where_[k]);
       if (t == 0) {  // 0 + leaf, as predict_batch's sums (a -0 leaf gives +0)
         o[0] = 0.0f + leaf[0];
         o[1] = 0.0f + leaf[1];
@@ -469,7 +471,7 @@ int NormalTree::predict_listed(const float* probe, int bw, int bh, int n, float*
   }
   if (info_.tree_count > 1)
     for (std::size_t k = 0; k < nn; ++k)
-      normalise_tree_sum(normals_out + 3 * static_cast<std::size_t>(where_[k]));
+      normalise_tree_sum(normals_out + stride * static_cast<std::size_t>(where_[k]));
   return n;
 }
 

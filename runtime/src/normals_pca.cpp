@@ -244,12 +244,12 @@ bool PcaNormals::set_params(const PcaNormalParams& p) {
 }
 
 int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-                        std::uint8_t* edge_out) {
-  if (!normals_out || !prepare(depth, mask)) {
+                        std::uint8_t* edge_out, int stride) {
+  if (!normals_out || (stride != 3 && stride != 4) || !prepare(depth, mask)) {
     stats_ = {};
     return -1;
   }
-  const int got = compute_rows(0, fr_.h, normals_out, edge_out);
+  const int got = compute_rows(0, fr_.h, normals_out, edge_out, stride);
   stats_.normals = got;
   stats_.missing = stats_.mask_pixels - got;
   return got;
@@ -564,13 +564,16 @@ bool PcaNormals::pca_normal(int u, int v, float n[3]) const {
   return true;
 }
 
-int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out) {
+int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out,
+                             int stride) {
   const Frame& f = fr_;
-  if (!prepared_ || !normals_out || y0 < 0 || y1 > f.h || y0 > y1) return -1;
+  if (!prepared_ || !normals_out || y0 < 0 || y1 > f.h || y0 > y1 || (stride != 3 && stride != 4))
+    return -1;
   const int W = f.w;
+  const std::size_t S = static_cast<std::size_t>(stride);
   const std::size_t first = static_cast<std::size_t>(y0) * W,
                     last = static_cast<std::size_t>(y1) * W;
-  std::fill(normals_out + 3 * first, normals_out + 3 * last, 0.f);
+  std::fill(normals_out + S * first, normals_out + S * last, 0.f);
   if (edge_out) std::fill(edge_out + first, edge_out + last, std::uint8_t{0});
   if (f.bw == 0) return 0;
   const std::uint8_t* F = flags_.data();
@@ -591,7 +594,7 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
     pca_batch(bu, bv, nb, out, ok);
     for (int l = 0; l < nb; ++l) {
       if (!ok[l]) continue;
-      float* n = normals_out + 3 * (static_cast<std::size_t>(bv[l]) * W + bu[l]);
+      float* n = normals_out + S * (static_cast<std::size_t>(bv[l]) * W + bu[l]);
       n[0] = out[3 * l];
       n[1] = out[3 * l + 1];
       n[2] = out[3 * l + 2];
@@ -617,9 +620,9 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
           if ((F[j] & (kHand | kEdge | kJump)) != kHand) continue;
           float q[3] = {0.f, 0.f, 0.f};
           if (v + dv >= y0 && v + dv < y1) {
-            q[0] = normals_out[3 * j];
-            q[1] = normals_out[3 * j + 1];
-            q[2] = normals_out[3 * j + 2];
+            q[0] = normals_out[S * j];
+            q[1] = normals_out[S * j + 1];
+            q[2] = normals_out[S * j + 2];
           } else if (!pca_normal(u + du, v + dv, q)) {
             continue;
           }
@@ -629,7 +632,7 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
         }
       const float len = std::sqrt(sx * sx + sy * sy + sz * sz);
       if (!(len > 1e-3f)) continue;
-      float* n = normals_out + 3 * i;
+      float* n = normals_out + S * i;
       n[0] = sx / len;
       n[1] = sy / len;
       n[2] = sz / len;
@@ -647,7 +650,7 @@ int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* e
       const std::size_t i = row + u;
       const std::uint8_t fl = F[i];
       if (!(fl & kHand)) continue;
-      float* n = normals_out + 3 * i;
+      float* n = normals_out + S * i;
       if (fl & kEdge) {
         if (edge_out) edge_out[i] = 1;
         if (silhouette_normal(f.mask, W, f.h, u, v, n)) ++normals;

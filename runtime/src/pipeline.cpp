@@ -883,11 +883,9 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
   }
   mask_.assign(px, 0);
   edge_.assign(px, 0);
-  normals_.assign(3 * px, 0.f);
   texels_.assign(4 * px, 0.f);
-  texel_px_.assign(px, 0);
-  num_texels_ = 0;
-  points_.resize(px);
+  max_hand_points_ = static_cast<int>(std::max<std::size_t>(px / 5, 1));
+  points_.resize(static_cast<std::size_t>(max_hand_points_));
   if (m.has_hand_class()) {
     alt_mask_.assign(px, 0);
     class_votes_.assign(static_cast<std::size_t>(m.hand_class.num_trees()), Vote{});
@@ -953,12 +951,6 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   const int w = depth.width(), h = depth.height();
   const std::size_t px = static_cast<std::size_t>(w) * h;
   auto t0 = Clock::now();
-  // The previous frame's texels back to zero (only mask pixels were ever written).
-  for (int k = 0; k < num_texels_; ++k) {
-    float* t = &texels_[4 * static_cast<std::size_t>(texel_px_[k])];
-    t[0] = t[1] = t[2] = t[3] = 0.f;
-  }
-  num_texels_ = 0;
   if (mask != nullptr) {
     std::copy(mask, mask + px, mask_.begin());
     seg_.found = true;
@@ -991,29 +983,40 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   if (!seg_.found) return false;
 
   t0 = Clock::now();
+  // The normals straight into the texels (every texel of the frame zeroed first), then each
+  // mask pixel's texel completed in place by probe_texel's rule.
+  float* T = texels_.data();
   int got = 0;
   if (m_->normal_method == NormalMethod::kPca)
-    got = pca_.compute(depth, mask_.data(), normals_.data(), edge_.data());
+    got = pca_.compute(depth, mask_.data(), T, edge_.data(), 4);
   else
-    got = tree_.compute(depth, mask_.data(), normals_.data(), edge_.data());
+    got = tree_.compute(depth, mask_.data(), T, edge_.data(), 4);
   if (got <= 0) {
     normals_us_ = micros_since(t0);
     return false;
   }
-  const FeatureContext fc = FeatureContext::full(depth, normals_.data(), mask_.data());
+  FeatureContext fc = FeatureContext::full(depth, T, mask_.data());
+  fc.normal_stride = 4;
+  // More pixels with a normal than the point list holds (a fifth of the largest frame's: at
+  // 320 x 240 and f 241, a hand nearer than about 20 cm): every stride-th of them, in raster
+  // order.
+  const int stride = (got + max_hand_points_ - 1) / max_hand_points_;
+  int seen = 0;
   for (int v = 0; v < h; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!mask_[i]) continue;
-      probe_texel(fc, i, &texels_[4 * i]);
-      texel_px_[static_cast<std::size_t>(num_texels_++)] = static_cast<std::int32_t>(i);
-      const float* n = &normals_[3 * i];
-      if (n[0] == 0.f && n[1] == 0.f && n[2] == 0.f) continue;
+      float* t = T + 4 * i;
+      const bool has_normal = t[0] != 0.f || t[1] != 0.f || t[2] != 0.f;
+      const Eigen::Vector3f n(t[0], t[1], t[2]);
+      probe_texel(fc, i, t);  // (reads the normal in place before it writes)
+      if (!has_normal) continue;
       const float z = depth.depth[i];
       if (!(z > 0.f) || !std::isfinite(z)) continue;
+      if (seen++ % stride != 0 || num_points_ == max_hand_points_) continue;
       HandPoint& hp = points_[static_cast<std::size_t>(num_points_++)];
       hp.p = depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
-      hp.n = Eigen::Vector3f(n[0], n[1], n[2]);
+      hp.n = n;
       hp.pixel = static_cast<std::int32_t>(i);
       hp.edge = edge_[i];
     }
@@ -1022,8 +1025,14 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   return num_points_ > 0;
 }
 
+void FramePrep::copy_normals(float* out, std::size_t pixels) const {
+  for (std::size_t i = 0; i < pixels && 4 * i < texels_.size(); ++i)
+    for (int k = 0; k < 3; ++k) out[3 * i + k] = texels_[4 * i + k];
+}
+
 FeatureContext FramePrep::context(const DepthView& depth) const {
-  FeatureContext c = FeatureContext::full(depth, normals_.data(), mask_.data());
+  FeatureContext c = FeatureContext::full(depth, texels_.data(), mask_.data());
+  c.normal_stride = 4;
   c.texels = texels_.data();
   return c;
 }

@@ -48,7 +48,8 @@ std::vector<PreparedFrame> prepared_frames(int n) {
     f.frame = gen.render(static_cast<std::uint64_t>(i));
     if (!prep.run(f.frame.view())) continue;
     f.points.assign(prep.points(), prep.points() + prep.num_points());
-    f.normals.assign(prep.normals(), prep.normals() + 3 * 320 * 240);
+    f.normals.resize(3 * 320 * 240);
+    prep.copy_normals(f.normals.data(), 320 * 240);
     f.mask.assign(prep.mask(), prep.mask() + 320 * 240);
     out.push_back(std::move(f));
   }

@@ -434,3 +434,54 @@ TEST_CASE("pipeline: version 1 and 2 pose model files (before the refinements) s
   CHECK_THROWS_WITH(PoseModel::deserialize(v4.data(), v4.size(), "v4.ptpm"),
                     Catch::Contains("v4.ptpm") && Catch::Contains("version 4"));
 }
+
+// The hand point list holds a fifth of the largest frame's pixels: a mask with more pixels
+// with a normal is sampled on an even stride of them, in raster order, over the whole hand;
+// the texels hold the normals (unit) and the depth on the mask, zeros off it.
+TEST_CASE("pipeline: FramePrep samples a hand larger than its point list evenly", "[pipeline]") {
+  constexpr int W = 64, H = 48;
+  const PoseModelView v;  // PCA normals; the mask is given, so no forest runs
+  FramePrep prep;
+  REQUIRE(prep.init(W, H, v));
+  CHECK(prep.max_hand_points() == W * H / 5);
+  const Intrinsics K{60.f, 60.f, 32.f, 24.f, W, H};
+  std::vector<float> depth(W * H);
+  std::vector<std::uint8_t> mask(W * H, 0);
+  int on = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      depth[y * W + x] = 400.f + 0.5f * x + 0.25f * y;  // a tilted plane
+      if (x >= 4 && x < W - 4 && y >= 2 && y < H - 2) {
+        mask[y * W + x] = 1;
+        ++on;
+      }
+    }
+  REQUIRE(on > 2 * prep.max_hand_points());
+  REQUIRE(prep.run(DepthView{depth.data(), K}, mask.data()));
+  const int n = prep.num_points();
+  CHECK(n <= prep.max_hand_points());
+  CHECK(n >= prep.max_hand_points() / 2);
+  const HandPoint* p = prep.points();
+  for (int k = 1; k < n; ++k) REQUIRE(p[k].pixel > p[k - 1].pixel);
+  CHECK(p[0].pixel / W <= 3);          // from the hand's top rows
+  CHECK(p[n - 1].pixel / W >= H - 4);  // to its bottom rows
+  const float* T = prep.texels();
+  for (int i = 0; i < W * H; ++i) {
+    const float* t = T + 4 * i;
+    if (!mask[i]) {
+      REQUIRE((t[0] == 0.f && t[1] == 0.f && t[2] == 0.f && t[3] == 0.f));
+      continue;
+    }
+    CHECK(t[3] == depth[i]);
+    const float nn = t[0] * t[0] + t[1] * t[1] + t[2] * t[2];
+    REQUIRE(std::fabs(nn - 1.f) < 1e-4f);
+  }
+  // A hand within the list: every pixel with a normal is a point.
+  std::fill(mask.begin(), mask.end(), 0);
+  int small = 0;
+  for (int y = 10; y < 30; ++y)
+    for (int x = 10; x < 30; ++x, ++small) mask[y * W + x] = 1;
+  REQUIRE(small < prep.max_hand_points());
+  REQUIRE(prep.run(DepthView{depth.data(), K}, mask.data()));
+  CHECK(prep.num_points() == small);
+}

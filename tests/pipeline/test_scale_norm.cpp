@@ -86,7 +86,8 @@ ScaledPair scaled_pair(const PoseModelView& v, const Frame& f) {
   s.depth.assign(f.depth.begin(), f.depth.end());
   s.depth2.resize(px);
   for (std::size_t i = 0; i < px; ++i) s.depth2[i] = 2.f * s.depth[i];
-  s.normals.assign(prep.normals(), prep.normals() + 3 * px);
+  s.normals.resize(3 * px);
+  prep.copy_normals(s.normals.data(), px);
   s.mask.assign(prep.mask(), prep.mask() + px);
   s.pts.assign(prep.points(), prep.points() + prep.num_points());
   s.pts2 = s.pts;

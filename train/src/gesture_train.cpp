@@ -162,7 +162,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
         if (!s.prep->mask()[a]) continue;
         g.depth[b] = f.depth[a];
         g.mask[b] = s.prep->edges()[a] ? 2 : 1;
-        for (int c = 0; c < 3; ++c) g.normals[3 * b + c] = s.prep->normals()[3 * a + c];
+        for (int c = 0; c < 3; ++c) g.normals[3 * b + c] = s.prep->texels()[4 * a + c];
       }
     g.used = true;
   });

@@ -386,7 +386,7 @@ void Trainer::prepare() {
           tf.depth[dst] = m ? f.depth[src] : 0.f;
           tf.mask[dst] = m ? (prep->edges()[src] ? 2 : 1) : 0;
           for (int c = 0; c < 3; ++c)
-            tf.normals[3 * dst + c] = m ? prep->normals()[3 * src + c] : 0.f;
+            tf.normals[3 * dst + c] = m ? prep->texels()[4 * src + c] : 0.f;
         }
       ok[i] = 1;
     }

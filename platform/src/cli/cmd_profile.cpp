@@ -210,6 +210,17 @@ int run_profile(const ProfileArgs& a) {
   const Percentiles t = p.total();
   std::printf("%-10s %9.3f %9.3f %9.3f\n", "frame", t.p50, t.p95, t.p99);
   std::printf("fps %.1f\n", p.fps());
+  // The run's memory: its config's block (Estimator::bytes_needed), profiler ring included.
+  const std::size_t memory = Estimator::bytes_needed(view, cfg);
+  EstimatorConfig bare = cfg;
+  bare.profile_frames = 0;
+  const std::size_t memory_bare = Estimator::bytes_needed(view, bare);
+  std::printf(
+      "memory %zu bytes (%.2f MiB) at max %dx%d, %d thread%s; %zu bytes (%.2f MiB) "
+      "without the profiler ring of %d frames\n",
+      memory, static_cast<double>(memory) / (1 << 20), max_w, max_h, a.threads,
+      a.threads == 1 ? "" : "s", memory_bare, static_cast<double>(memory_bare) / (1 << 20),
+      cfg.profile_frames);
   if (!a.json.empty()) {
     nlohmann::json j;
     j["threads"] = a.threads;
@@ -218,6 +229,10 @@ int run_profile(const ProfileArgs& a) {
     j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
     j["stages"] = stages;
     j["wrist_retried"] = retried;
+    j["memory_bytes"] = memory;
+    j["memory_bytes_without_profiler"] = memory_bare;
+    j["max_width"] = max_w;
+    j["max_height"] = max_h;
     if (stream) {
       j["stream"] = {{"tracked", !a.no_track},
                      {"hand", a.hand},

@@ -79,7 +79,8 @@ struct FeatureContext {
   int u0 = 0, v0 = 0;                  // crop origin in the full image
   int width = 0, height = 0;           // buffer size
   const float* depth = nullptr;        // width * height, mm, 0 = none (depth feature)
-  const float* normals = nullptr;      // 3 * width * height, unit, toward the camera, 0 = none
+  const float* normals = nullptr;      // normal_stride floats a pixel: unit, toward the camera
+  int normal_stride = 3;               // 3 (packed normals) or 4 (the normals of probe texels)
   const std::uint8_t* mask = nullptr;  // optional, width * height, nonzero = usable pixel
   // Optional: the probe texels of these buffers (see probe_texel), 4 floats per pixel of this
   // (possibly cropped) buffer, width * height texels, made from these same buffers. When
@@ -136,8 +137,8 @@ inline float normal_difference(const FeatureContext& c, const Eigen::Vector3f& p
   const Eigen::Vector3f q2 = probe_point(p, R, delta2);
   const ProbePixel a = probe_pixel(c, q1);
   const ProbePixel b = probe_pixel(c, q2);
-  const float* na = c.normals + 3 * a.index;
-  const float* nb = c.normals + 3 * b.index;
+  const float* na = c.normals + static_cast<std::ptrdiff_t>(c.normal_stride) * a.index;
+  const float* nb = c.normals + static_cast<std::ptrdiff_t>(c.normal_stride) * b.index;
   const float aa = na[0] * na[0] + na[1] * na[1] + na[2] * na[2];
   const float bb = nb[0] * nb[0] + nb[1] * nb[1] + nb[2] * nb[2];
   bool hit = a.inside && b.inside && aa >= 0.25f && bb >= 0.25f;
@@ -158,7 +159,7 @@ inline Eigen::Vector3f rotate_offset(const Eigen::Matrix3f& R, const float* d) {
 // sqrt((d_0^2 + d_1^2) + d_2^2), the order the SIMD traversal repeats.
 inline float normal_direction_value(const FeatureContext& c, const ProbePixel& a,
                                     const Eigen::Vector3f& r, const float* d) {
-  const float* na = c.normals + 3 * a.index;
+  const float* na = c.normals + static_cast<std::ptrdiff_t>(c.normal_stride) * a.index;
   const float aa = na[0] * na[0] + na[1] * na[1] + na[2] * na[2];
   const float len = std::sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);
   bool hit = a.inside && aa >= 0.25f && len > 0.0f;
@@ -212,9 +213,10 @@ inline void probe_texel(const FeatureContext& c, std::size_t i, float* t) {
   const bool usable = c.mask == nullptr || c.mask[i] != 0;
   float n0 = 0.f, n1 = 0.f, n2 = 0.f;
   if (c.normals != nullptr) {
-    n0 = c.normals[3 * i];
-    n1 = c.normals[3 * i + 1];
-    n2 = c.normals[3 * i + 2];
+    const float* n = c.normals + static_cast<std::size_t>(c.normal_stride) * i;
+    n0 = n[0];
+    n1 = n[1];
+    n2 = n[2];
   }
   const bool normal_ok = usable && n0 * n0 + n1 * n1 + n2 * n2 >= 0.25f;
   const float d = c.depth != nullptr ? c.depth[i] : 0.f;

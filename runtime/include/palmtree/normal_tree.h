@@ -195,11 +195,12 @@ class NormalTree {
   // pixel and not a single-pixel hole, as PcaNormals decides) get
   // the in-plane silhouette_normal() of normals.h, like the PCA normals, and are marked in
   // edge_out (optional, 1 byte per pixel); every other hand pixel whose depth is in
-  // [1, background) mm gets the tree's unit normal. normals_out (3 floats per pixel) is zero
-  // elsewhere. Returns the number of pixels given a normal, or -1 if not initialised, a
-  // pointer is null or the frame is larger than init's. No allocation.
+  // [1, background) mm gets the tree's unit normal. normals_out (stride floats per pixel, 3 or
+  // 4: a probe texel's first three, the fourth zeroed) is zero elsewhere. Returns the number of
+  // pixels given a normal, or -1 if not initialised, a pointer is null, the stride is not 3 or
+  // 4 or the frame is larger than init's. No allocation.
   int compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-              std::uint8_t* edge_out = nullptr);
+              std::uint8_t* edge_out = nullptr, int stride = 3);
 
   // Predicts the normal of one pixel, averaged over the trees (re-normalised). False (and
   // out untouched) when the pixel is outside the image or its depth is not valid.
@@ -207,7 +208,8 @@ class NormalTree {
 
  private:
   // The SIMD kernel over the listed pixels (pu_ ...), tree by tree; returns n.
-  int predict_listed(const float* probe, int bw, int bh, int n, float* normals_out);
+  int predict_listed(const float* probe, int bw, int bh, int n, float* normals_out,
+                     std::size_t stride);
   template <class Image>
   void predict_batch(const Image& im, const NormalTreePixel* px, int n, float* out) const;
 

@@ -110,8 +110,10 @@ class PcaNormals {
   // are hand pixels. Returns the number of hand pixels that got a normal, or -1 when the frame
   // is larger than the init size, a pointer is null or the intrinsics are invalid.
   // Never allocates. Equivalent to prepare() then compute_rows(0, height) (and stats()).
+  // stride: floats per pixel of normals_out, 3 or 4 (a probe texel's first three: the
+  // fourth is zeroed).
   int compute(const DepthView& depth, const std::uint8_t* mask, float* normals_out,
-              std::uint8_t* edge_out = nullptr);
+              std::uint8_t* edge_out = nullptr, int stride = 3);
 
   // A frame in row ranges (results identical to compute(), bit for bit, for any split):
   //   if (!pca.prepare(depth, mask)) ...;                // flags, steps, distances
@@ -127,7 +129,8 @@ class PcaNormals {
   // stats() holds the counts of prepare() (mask, edge, jump pixels); normals/missing are set
   // by compute() only.
   bool prepare(const DepthView& depth, const std::uint8_t* mask);
-  int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr);
+  int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr,
+                   int stride = 3);
 
   const NormalStats& stats() const { return stats_; }
   const PcaNormalParams& params() const { return params_; }

@@ -531,7 +531,15 @@ class FramePrep {
            const std::uint8_t* exclude = nullptr);
 
   const std::uint8_t* mask() const { return mask_.data(); }
-  const float* normals() const { return normals_.data(); }
+  // The frame's probe texels (features.h probe_texel), 4 floats a pixel {nx, ny, nz, d}: the
+  // normals are written straight into them (no separate normal image), zero off the mask.
+  const float* texels() const { return texels_.data(); }
+  // The normals of the texels' first `pixels` pixels as 3 floats a pixel (for tests and
+  // benchmarks that keep a frame's normals).
+  void copy_normals(float* out, std::size_t pixels) const;
+  // Hand points at most (a fifth of the largest frame's pixels): a hand with more pixels with
+  // a normal is sampled on an even stride of them.
+  int max_hand_points() const { return max_hand_points_; }
   const std::uint8_t* edges() const { return edge_.data(); }
   const HandPoint* points() const { return points_.data(); }
   int num_points() const { return num_points_; }
@@ -559,11 +567,9 @@ class FramePrep {
   PcaNormals pca_;
   NormalTree tree_;
   Buffer<std::uint8_t> mask_, edge_;
-  Buffer<float> normals_;
-  Buffer<float> texels_;           // probe texels (features.h): zero off the mask
-  Buffer<std::int32_t> texel_px_;  // the pixels whose texels are set (to clear next frame)
-  int num_texels_ = 0;
+  Buffer<float> texels_;  // probe texels (features.h) with the normals: zero off the mask
   Buffer<HandPoint> points_;
+  int max_hand_points_ = 0;
   int num_points_ = 0;
   SegmentResult seg_{};
   float seg_us_ = 0, normals_us_ = 0;
