@@ -533,3 +533,22 @@ TEST_CASE("pca: SIMD and scalar kernels give the same normals bit for bit") {
     CHECK(a.edge == b.edge);
   }
 }
+
+// Into probe texels (stride 4, as FramePrep writes them): the same normals bit for bit, the
+// fourth float zeroed; other strides are refused.
+TEST_CASE("pca: normals into a stride-4 buffer equal the packed ones") {
+  Scene s;
+  s.sphere({0, 0, 450}, 45.f);
+  s.plane({0, 0, 520}, tilted(30), disc(170, 130, 70));
+  s.add_noise(1.f, 8u);
+  const Result a = run(s);
+  PcaNormals pca;
+  REQUIRE(pca.init(320, 240));
+  std::vector<float> t(4 * s.depth.size(), 5.f);
+  CHECK(pca.compute(s.view(), s.mask.data(), t.data(), nullptr, 4) == a.count);
+  for (std::size_t i = 0; i < s.depth.size(); ++i) {
+    REQUIRE(std::memcmp(&t[4 * i], &a.n[3 * i], 3 * sizeof(float)) == 0);
+    REQUIRE(t[4 * i + 3] == 0.f);
+  }
+  CHECK(pca.compute(s.view(), s.mask.data(), t.data(), nullptr, 2) == -1);
+}

@@ -330,6 +330,15 @@ TEST_CASE("every traversal kernel gives the same normals, bit for bit", "[normal
         }
         CHECK(got == ref_got);
         CHECK(std::memcmp(ref.data(), normals.data(), normals.size() * sizeof(float)) == 0);
+        // Into probe texels (stride 4, as FramePrep writes them): the same normals, the
+        // fourth float zeroed.
+        std::vector<float> texels(320 * 240 * 4, 9.0f);
+        CHECK(h.tree().compute(f.view(), mask.data(), texels.data(), nullptr, 4) == ref_got);
+        for (std::size_t i = 0; i < 320 * 240; ++i) {
+          REQUIRE(std::memcmp(&texels[4 * i], &ref[3 * i], 3 * sizeof(float)) == 0);
+          REQUIRE(texels[4 * i + 3] == 0.0f);
+        }
+        CHECK(h.tree().compute(f.view(), mask.data(), texels.data(), nullptr, 5) == -1);
       }
     }
   }
