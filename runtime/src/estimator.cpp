@@ -267,7 +267,7 @@ void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* 
   // serial stage's (point order, then tree order), so the mean shifts see the same input.
   const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
   const int sel = select_points(pts, n, PointFilter::kInterior, wrist,
-                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data());
+                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data(), &ctx);
   const int* idx = sc.indices.data();
   const int parts = parts_;
   auto vote_part = [&](int part, int) {

@@ -159,8 +159,36 @@ bool PoseModelView::validate() const {
   return std::isfinite(pip_lateral_limit) && pip_lateral_limit >= 0.f;
 }
 
+namespace {
+// The points of pts[0, n) in the image rows a ball (centre, radius) can reach: [*lo, *hi).
+// A point within radius of centre has y in [c.y - r, c.y + r] and z in [c.z - r, c.z + r], so
+// its row v = fy y / z + cy lies between the extremes of y / z over those corners; two rows of
+// margin cover the rounding of backproject. Pixel indices are the context's buffer's (a crop's
+// row v - v0 at (v - v0) * width). The whole list when the ball reaches z <= 1 mm.
+void ball_rows(const HandPoint* pts, int n, const Eigen::Vector3f& centre, float radius,
+               const FeatureContext& c, int* lo, int* hi) {
+  *lo = 0;
+  *hi = n;
+  const float z0 = centre.z() - radius, z1 = centre.z() + radius;
+  const float y0 = centre.y() - radius, y1 = centre.y() + radius;
+  if (!(z0 > 1.f) || !std::isfinite(z1) || !std::isfinite(y0) || !std::isfinite(y1) ||
+      c.width <= 0 || !(c.K.fy > 0.f))
+    return;
+  const float tmin = std::min(y0 / z0, y0 / z1), tmax = std::max(y1 / z0, y1 / z1);
+  const float vmin = std::floor(c.K.fy * tmin + c.K.cy) - 2.f - static_cast<float>(c.v0);
+  const float vmax = std::ceil(c.K.fy * tmax + c.K.cy) + 2.f - static_cast<float>(c.v0);
+  if (!(vmin < 1e7f) || !(vmax > -1e7f)) return;
+  const long long w = c.width;
+  const long long first = static_cast<long long>(std::max(vmin, 0.f)) * w;
+  const long long last = (static_cast<long long>(std::max(vmax, -1.f)) + 1) * w;  // exclusive
+  auto by_pixel = [](const HandPoint& h, long long p) { return h.pixel < p; };
+  *lo = static_cast<int>(std::lower_bound(pts, pts + n, first, by_pixel) - pts);
+  *hi = static_cast<int>(std::lower_bound(pts + *lo, pts + n, last, by_pixel) - pts);
+}
+}  // namespace
+
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
-                  float radius, int budget, int* out) {
+                  float radius, int budget, int* out, const FeatureContext* rows) {
   if (budget <= 0 || n <= 0) return 0;
   const float r2 = radius * radius;
   auto eligible = [&](const HandPoint& h) {
@@ -168,14 +196,22 @@ int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::
     if (filter == PointFilter::kInterior && h.edge) return false;
     return radius <= 0.f || (h.p - centre).squaredNorm() <= r2;
   };
+  if (rows != nullptr && filter == PointFilter::kAll && radius <= 0.f) {
+    // Every point eligible: the strided choice below, computed directly.
+    const int take = std::min(n, budget);
+    for (int j = 0; j < take; ++j) out[j] = static_cast<int>(((2LL * j + 1) * n) / (2LL * take));
+    return take;
+  }
+  int lo = 0, hi = n;
+  if (rows != nullptr && radius > 0.f) ball_rows(pts, n, centre, radius, *rows, &lo, &hi);
   int count = 0;
-  for (int i = 0; i < n; ++i) count += eligible(pts[i]) ? 1 : 0;
+  for (int i = lo; i < hi; ++i) count += eligible(pts[i]) ? 1 : 0;
   if (count == 0) return 0;
   // Evenly strided: take eligible point number floor((j + 0.5) * count / budget).
   const int take = std::min(count, budget);
   int j = 0, seen = 0;
   long long next = static_cast<long long>(count) / (2LL * take);
-  for (int i = 0; i < n && j < take; ++i) {
+  for (int i = lo; i < hi && j < take; ++i) {
     if (!eligible(pts[i])) continue;
     if (seen == next) {
       out[j++] = i;
@@ -230,7 +266,7 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
                     const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
-                              sc.indices.data());
+                              sc.indices.data(), &ctx);
   clear_votes(sc, f.num_joints());
   const int k =
       collect_frames(pts, sc.indices.data(), 0, m, wrist_point_frame, sc.p.data(), sc.R.data());
@@ -243,7 +279,7 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
                   JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m = select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm * ctx.scale,
-                              budget, sc.indices.data());
+                              budget, sc.indices.data(), &ctx);
   clear_votes(sc, f.num_joints());
   const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
   vote_and_shift(f, ctx, sc.R.data(), 1, k, s, sc, out);
@@ -255,7 +291,7 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
                            const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m = select_points(pts, n, PointFilter::kAll, centre, s.radius_mm * ctx.scale, budget,
-                              sc.indices.data());
+                              sc.indices.data(), &ctx);
   clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) sc.p[i] = pts[sc.indices[i]].p;
   vote_and_shift(f, ctx, &R, 0, m, s, sc, out);
@@ -365,10 +401,41 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
   const int budget = std::min(
       {kScalePoints, static_cast<int>(sc.indices.size()), static_cast<int>(sc.values.size())});
   const int sel = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
-                                sc.indices.data());
-  const int k =
+                                sc.indices.data(), &ctx);
+  int k =
       collect_frames(pts, sc.indices.data(), 0, sel, wrist_point_frame, sc.p.data(), sc.R.data());
   int got = 0;
+  if (m.scale.flat != nullptr) {
+    // The flat forest: the points' leaves in batches (one traversal for many points), then each
+    // point's votes as push_votes makes them (p + R o, weight > 0), summed in tree order: the
+    // values of the one-point casts below, bit for bit.
+    const FlatForestView& f = *m.scale.flat;
+    constexpr int kLeaves = 64;
+    std::uint32_t leaves[kLeaves];
+    const int trees = static_cast<int>(f.num_trees);
+    const int chunk = std::max(1, kLeaves / std::max(trees, 1));
+    for (int i0 = 0; i0 < k; i0 += chunk) {
+      const int cn = std::min(chunk, k - i0);
+      evaluate_batch(f, c, &sc.p[i0], &sc.R[i0], 1, cn, leaves);
+      for (int i = i0; i < i0 + cn; ++i) {
+        const Eigen::Vector3f& p = sc.p[i];
+        const Eigen::Matrix3f& R = sc.R[i];
+        float sw = 0.f, sx = 0.f;
+        for (int t = 0; t < trees; ++t) {
+          const LeafVote& lv = f.leaf(leaves[(i - i0) * trees + t])[0];
+          if (!(lv.weight > 0.f)) continue;
+          const Eigen::Vector3f o(lv.offset[0], lv.offset[1], lv.offset[2]);
+          const Eigen::Vector3f pos = p + R * o;
+          const float w = 1.f * lv.weight;
+          if (!(w > 0.f) || !std::isfinite(w) || !pos.allFinite()) continue;
+          sw += w;
+          sx += w * R.col(0).dot(pos - p);
+        }
+        if (sw > 0.f && std::isfinite(sx)) sc.values[got++] = sx / (sw * kScaleUnit);
+      }
+    }
+    k = 0;  // (done)
+  }
   for (int i = 0; i < k; ++i) {
     // One point at a time, so that every vote in the buffer is this point's.
     VoteBuffer& b = sc.buffers[0];
@@ -436,7 +503,7 @@ GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& c
                     std::min(static_cast<int>(sc.indices.size()), static_cast<int>(sc.p.size())));
   const Eigen::Vector3f centre = 0.5f * (palm.wrist + palm.mcp[kMiddle]);
   const int k = select_points(pts, n, PointFilter::kAll, centre, m.gesture_s.radius_mm * ctx.scale,
-                              budget, sc.indices.data());
+                              budget, sc.indices.data(), &ctx);
   const Eigen::Matrix3f& R = palm.frame.R;
   const Eigen::Vector3f x_axis = R.col(0);
   for (int i = 0; i < k; ++i) sc.p[i] = scaled_point(pts[sc.indices[i]].p, ctx.scale);

@@ -485,3 +485,41 @@ TEST_CASE("pipeline: FramePrep samples a hand larger than its point list evenly"
   REQUIRE(prep.run(DepthView{depth.data(), K}, mask.data()));
   CHECK(prep.num_points() == small);
 }
+
+// With the image context (FramePrep's points, in raster order), select_points searches a ball
+// only over the rows it can reach and computes an unfiltered whole-list choice directly: the
+// same indices as the full passes, for every filter, centre and radius; also on a crop.
+TEST_CASE("pipeline: select_points with the image rows equals the full passes", "[pipeline]") {
+  const PoseModelView v;
+  SynthGenerator gen(SynthConfig{}, 4242);
+  int compared = 0, restricted = 0;
+  for (std::uint64_t f = 0; f < 6; ++f) {
+    const Frame frame = gen.render(f);
+    FramePrep prep;
+    REQUIRE(prep.init(frame.width(), frame.height(), v));
+    if (!prep.run(frame.view())) continue;
+    const FeatureContext ctx = prep.context(frame.view());
+    const HandPoint* pts = prep.points();
+    const int n = prep.num_points();
+    REQUIRE(n > 100);
+    std::vector<int> a(512), b(512);
+    for (int c = 0; c < n; c += 53)
+      for (const float radius : {0.f, 8.f, 22.f, 45.f, 120.f})
+        for (const PointFilter pf : {PointFilter::kAll, PointFilter::kEdge, PointFilter::kInterior})
+          for (const int budget : {1, 64, 512}) {
+            // Centres on the hand, and off it (in front, beside).
+            for (const Eigen::Vector3f& centre :
+                 {pts[c].p, Eigen::Vector3f(pts[c].p + Eigen::Vector3f(0, 30, -40)),
+                  Eigen::Vector3f(0, 0, 10)}) {
+              const int na = select_points(pts, n, pf, centre, radius, budget, a.data());
+              const int nb = select_points(pts, n, pf, centre, radius, budget, b.data(), &ctx);
+              REQUIRE(na == nb);
+              REQUIRE(std::equal(a.begin(), a.begin() + na, b.begin()));
+              ++compared;
+              restricted += radius > 0.f && na > 0 && na < n;
+            }
+          }
+  }
+  CHECK(compared > 1000);
+  CHECK(restricted > 100);
+}

@@ -274,9 +274,14 @@ struct PoseModelView {
 
 // Deterministic sub-sampling: indices (into pts) of at most `budget` points, evenly strided,
 // optionally restricted to edge / non-edge points and to a ball around `centre`.
+// rows (optional): the full-image context the points were back-projected in (FramePrep's: its
+// K and width; the points in raster order, HandPoint::p = K.backproject(u, v, z)). With it, a
+// ball is searched only over the points of the image rows it can reach (found by bisection on
+// the pixel index), and an unfiltered whole-list choice is computed without a pass: the same
+// indices as without it, at a fraction of the cost.
 enum class PointFilter : std::uint8_t { kAll, kEdge, kInterior };
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
-                  float radius, int budget, int* out);
+                  float radius, int budget, int* out, const FeatureContext* rows = nullptr);
 
 // Per-thread scratch for running stages: vote storage for up to `joints` x `capacity` votes
 // and an index list. Sized once.
