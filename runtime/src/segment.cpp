@@ -22,6 +22,7 @@ struct Blob {
   int roi_px = 0;
   float roi_near = std::numeric_limits<float>::infinity();
   int roi_near_index = -1;
+  int u_min = 1 << 30, v_min = 1 << 30, u_max = -1, v_max = -1;  // its pixels' box
 };
 
 bool in_roi(const SegmentRoi* r, int u, int v, float z) {
@@ -56,7 +57,12 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int 
       b.near = di;
       b.near_index = i;
     }
-    if (roi != nullptr && in_roi(roi, i % w, i / w, di)) {
+    const int v = i / w, u = i - v * w;
+    b.u_min = std::min(b.u_min, u);
+    b.u_max = std::max(b.u_max, u);
+    b.v_min = std::min(b.v_min, v);
+    b.v_max = std::max(b.v_max, v);
+    if (roi != nullptr && in_roi(roi, u, v, di)) {
       ++b.roi_px;
       if (di < b.roi_near) {
         b.roi_near = di;
@@ -64,7 +70,7 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int 
       }
     }
     int nb[4];
-    neighbours4(i, i % w, i / w, w, h, nb);
+    neighbours4(i, u, v, w, h, nb);
     for (int j : nb) {
       if (j < 0 || labels[j] != kEligible) continue;
       if (!joins(d[j], di, jump)) continue;
@@ -152,18 +158,28 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   res.near_depth = best_blob.near;
 
   // --- 2. depth band within that component ------------------------------------------------
+  // From here on only the component's box is read and written: every pixel of it lies there.
+  // Outside the box the labels keep step 1's values (component ids and kIneligible, never
+  // kEligible, so no fill leaves the box), and no later pass looks at them.
+  const int bu0 = best_blob.u_min, bu1 = best_blob.u_max, bv0 = best_blob.v_min,
+            bv1 = best_blob.v_max;
+  // The box's pixels in raster order (the order of a whole-frame pass).
+  auto for_box = [&](auto&& f) {
+    for (int v = bv0; v <= bv1; ++v)
+      for (int u = bu0; u <= bu1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+  };
   const float zmax = best_blob.near + P.band;
-  for (std::size_t i = 0; i < n; ++i) {
+  for_box([&](std::size_t i, int, int) {
     const bool in_best = labels_[i] == best;
     if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
     labels_[i] = (in_best && d[i] <= zmax) ? kEligible : kIneligible;
-  }
+  });
   next = 0;
   std::int32_t keep = -1, largest = -1;
   int largest_size = 0, keep_size = 0;
   double keep_area = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (labels_[i] != kEligible) continue;
+  for_box([&](std::size_t i, int, int) {
+    if (labels_[i] != kEligible) return;
     const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
     if (b.size > largest_size) {
       largest_size = b.size;
@@ -175,7 +191,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       keep_area = b.area_px;
     }
     ++next;
-  }
+  });
   if (keep < 0 || keep_size < P.min_pixels || keep_area < P.min_area * fxfy) {
     keep = largest;
     keep_size = largest_size;
@@ -188,15 +204,14 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   Eigen::Vector3d s1 = Eigen::Vector3d::Zero();
   Eigen::Matrix3d s2 = Eigen::Matrix3d::Zero();
   int cnt = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (labels_[i] != keep) continue;
-    const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+  for_box([&](std::size_t i, int u, int v) {
+    if (labels_[i] != keep) return;
     const Eigen::Vector3d p =
         K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]).cast<double>();
     s1 += p;
     s2 += p * p.transpose();
     ++cnt;
-  }
+  });
   const Eigen::Vector3d c = s1 / cnt;
   const Eigen::Matrix3d cov = s2 / cnt - c * c.transpose();
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
@@ -213,14 +228,13 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     constexpr float kBin = 5.0f;
     constexpr float kT0 = -kBin * kAxisBins / 2;
     std::fill(hist_, hist_ + kAxisBins, 0);
-    for (std::size_t i = 0; i < n; ++i) {
-      if (labels_[i] != keep) continue;
-      const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+    for_box([&](std::size_t i, int u, int v) {
+      if (labels_[i] != keep) return;
       const float t =
           (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
       const int b = std::clamp(static_cast<int>(std::floor((t - kT0) / kBin)), 0, kAxisBins - 1);
       ++hist_[b];
-    }
+    });
     const int q = std::max(1, cnt / 100);
     int acc = 0, blo = 0, bhi = kAxisBins - 1;
     for (int b = 0; b < kAxisBins; ++b) {
@@ -247,14 +261,13 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       int border_lo = 0, border_hi = 0, cut_lo = 0, cut_hi = 0, n_lo = 0, n_hi = 0;
       double z_lo = 0.0, z_hi = 0.0;
       const int m = P.border_margin;
-      for (std::size_t i = 0; i < n; ++i) {
-        if (labels_[i] != keep) continue;
-        const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+      for_box([&](std::size_t i, int u, int v) {
+        if (labels_[i] != keep) return;
         const float t =
             (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
         const bool lo = t < t_lo + P.end_slice;
         const bool hi = t > t_hi - P.end_slice;
-        if (!lo && !hi) continue;
+        if (!lo && !hi) return;
         const bool border = u < m || v < m || u >= w - m || v >= h - m;
         bool cut = false;
         int nb[4];
@@ -274,7 +287,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
           border_hi += border;
           cut_hi += cut;
         }
-      }
+      });
       constexpr int kTouch = 3;
       const bool leaves_lo = border_lo >= kTouch || cut_lo >= kTouch;
       const bool leaves_hi = border_hi >= kTouch || cut_hi >= kTouch;
@@ -306,12 +319,11 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   int kept = 0;
   int umin = w, vmin = h, umax = -1, vmax = -1;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (labels_[i] != keep) continue;
-    const int u = static_cast<int>(i % w), v = static_cast<int>(i / w);
+  for_box([&](std::size_t i, int u, int v) {
+    if (labels_[i] != keep) return;
     const Eigen::Vector3f p = K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]);
     const float t = (p - cf).dot(a);
-    if (t < t_keep_lo || t > t_keep_hi) continue;
+    if (t < t_keep_lo || t > t_keep_hi) return;
     mask_out[i] = 1;
     sum += p.cast<double>();
     ++kept;
@@ -319,7 +331,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     umax = std::max(umax, u);
     vmin = std::min(vmin, v);
     vmax = std::max(vmax, v);
-  }
+  });
   if (kept == 0) return res;
   res.found = true;
   res.pixels = kept;
