@@ -27,12 +27,14 @@ target_include_directories(palmtree_runtime PUBLIC
 target_include_directories(palmtree_runtime SYSTEM PUBLIC
   $<BUILD_INTERFACE:${PALMTREE_GENERATED_DIR}> $<BUILD_INTERFACE:${PALMTREE_FLATBUFFERS_INCLUDE}>)
 target_link_libraries(palmtree_runtime PUBLIC Eigen3::Eigen)
-# x86-64: the forest traversal also has an 8-lane AVX2 kernel, in its own translation unit
-# (the only one built with -mavx2), chosen at run time when the CPU has AVX2.
+# x86-64: the forest traversal and the mean shift's sums also have 8-lane AVX2 kernels, in
+# their own translation units (the only ones built with -mavx2), chosen at run time when the CPU
+# has AVX2.
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-mavx2 PALMTREE_CXX_HAS_MAVX2)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND PALMTREE_CXX_HAS_MAVX2)
   set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/flat_forest_avx2.cpp
+                              ${CMAKE_CURRENT_SOURCE_DIR}/src/meanshift_avx2.cpp
                               PROPERTIES COMPILE_OPTIONS "-mavx2")
   target_compile_definitions(palmtree_runtime PRIVATE PALMTREE_HAVE_AVX2_KERNEL)
 endif()

@@ -210,6 +210,7 @@ TEST_CASE("simd: the integer, mask and gather operations of the traversal kernel
   }
 }
 
+// (On an AVX2 x86-64 CPU the SIMD side is the 8-lane kernel of meanshift_avx2.cpp.)
 TEST_CASE("simd: mean shift gives the same mode with SIMD and scalar kernels", "[core][simd]") {
   std::mt19937 g(5);
   std::normal_distribution<float> nd(0.f, 1.f);
