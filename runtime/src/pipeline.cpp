@@ -718,9 +718,18 @@ float finger_explained(const FeatureContext& ctx, const HandPoint* pts, int n, c
   const int budget = std::max(fc.explain_points, 1);
   const int stride = n / budget + (n % budget != 0 ? 1 : 0);
   int explained = 0, sampled = 0;
+  // The finger's bones' box grown by the radius and 1 mm: a point outside it is farther than
+  // the radius from every bone (the 1 mm dwarfs float rounding), so its segment distances need
+  // not be computed: the same count.
+  const Eigen::Vector3f grow = Eigen::Vector3f::Constant(fc.explain_radius_mm + 1.f);
+  const Eigen::Vector3f lo = mcp.cwiseMin(j[0]).cwiseMin(j[1]).cwiseMin(j[2]) - grow;
+  const Eigen::Vector3f hi = mcp.cwiseMax(j[0]).cwiseMax(j[1]).cwiseMax(j[2]) + grow;
   for (int i = 0; i < n; i += stride) {
     ++sampled;
     const Eigen::Vector3f& p = pts[i].p;
+    if (!(p.x() >= lo.x() && p.x() <= hi.x() && p.y() >= lo.y() && p.y() <= hi.y() &&
+          p.z() >= lo.z() && p.z() <= hi.z()))
+      continue;
     if (!(segment_dist2(p, mcp, j[0]) <= r2 || segment_dist2(p, j[0], j[1]) <= r2 ||
           segment_dist2(p, j[1], j[2]) <= r2))
       continue;
