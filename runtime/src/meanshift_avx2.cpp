@@ -13,8 +13,12 @@ namespace {
 
 // exp_neg4 of meanshift.cpp (kExp2Poly, kLog2e) on 8 lanes: the same operations in order.
 inline __m256 exp_neg8(__m256 x) {
-  static constexpr float kPoly[7] = {1.53533092e-4f, 1.33989179e-3f, 9.61844921e-3f,
-                                     5.55033460e-2f, 2.40226343e-1f, 6.93147182e-1f,
+  static constexpr float kPoly[7] = {1.53533092e-4f,
+                                     1.33989179e-3f,
+                                     9.61844921e-3f,
+                                     5.55033460e-2f,
+                                     2.40226343e-1f,
+                                     6.93147182e-1f,
                                      1.0f};
   const __m256 t = _mm256_mul_ps(x, _mm256_set1_ps(1.44269504f));
   const __m256 ti = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(t));
@@ -53,26 +57,24 @@ void shift_sums_avx2(const float* votes, int n, float inv, float lim, const floa
     }
     // Votes 0-3 in the low halves, 4-7 in the high ones, then a 4x4 transpose in each half:
     // lane j holds vote j.
-    const __m256 r0 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p)),
-                                           _mm_loadu_ps(p + 16), 1);
-    const __m256 r1 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 4)),
-                                           _mm_loadu_ps(p + 20), 1);
-    const __m256 r2 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 8)),
-                                           _mm_loadu_ps(p + 24), 1);
-    const __m256 r3 = _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 12)),
-                                           _mm_loadu_ps(p + 28), 1);
+    const __m256 r0 =
+        _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p)), _mm_loadu_ps(p + 16), 1);
+    const __m256 r1 =
+        _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 4)), _mm_loadu_ps(p + 20), 1);
+    const __m256 r2 =
+        _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 8)), _mm_loadu_ps(p + 24), 1);
+    const __m256 r3 =
+        _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_loadu_ps(p + 12)), _mm_loadu_ps(p + 28), 1);
     const __m256 t0 = _mm256_unpacklo_ps(r0, r1), t1 = _mm256_unpackhi_ps(r0, r1);
     const __m256 t2 = _mm256_unpacklo_ps(r2, r3), t3 = _mm256_unpackhi_ps(r2, r3);
     const __m256 px = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(1, 0, 1, 0));
     const __m256 py = _mm256_shuffle_ps(t0, t2, _MM_SHUFFLE(3, 2, 3, 2));
     const __m256 pz = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(1, 0, 1, 0));
     const __m256 pw = _mm256_shuffle_ps(t1, t3, _MM_SHUFFLE(3, 2, 3, 2));
-    const __m256 dx = _mm256_sub_ps(px, mx), dy = _mm256_sub_ps(py, my),
-                 dz = _mm256_sub_ps(pz, mz);
+    const __m256 dx = _mm256_sub_ps(px, mx), dy = _mm256_sub_ps(py, my), dz = _mm256_sub_ps(pz, mz);
     const __m256 d2 = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
                                     _mm256_mul_ps(dz, dz));
-    const __m256 e =
-        exp_neg8(_mm256_max_ps(_mm256_mul_ps(_mm256_xor_ps(d2, sign), vinv), floor8));
+    const __m256 e = exp_neg8(_mm256_max_ps(_mm256_mul_ps(_mm256_xor_ps(d2, sign), vinv), floor8));
     const __m256 in = _mm256_cmp_ps(d2, vlim, _CMP_LT_OQ);
     const __m256 w = _mm256_mul_ps(pw, _mm256_blendv_ps(zero, e, in));
     aw = _mm256_add_ps(aw, w);

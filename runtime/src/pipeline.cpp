@@ -1063,10 +1063,36 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   // mask pixel's texel completed in place by probe_texel's rule.
   float* T = texels_.data();
   int got = 0;
-  if (m_->normal_method == NormalMethod::kPca)
-    got = pca_.compute(depth, mask_.data(), T, edge_.data(), 4);
-  else
+  if (m_->normal_method == NormalMethod::kPca) {
+    // Only the rows of the hand's box are computed (and zeroed first); the rows the last frame
+    // wrote outside them are zeroed here, so the texels are zero off the mask as compute()
+    // would leave them, without clearing the whole frame.
+    if (!pca_.prepare(depth, mask_.data())) {
+      normals_us_ = micros_since(t0);
+      return false;
+    }
+    int v0 = 0, v1 = 0;
+    pca_.box_rows(&v0, &v1);
+    if (dirty_w_ != w) {  // another frame size: its rows are laid out differently
+      dirty_v0_ = 0;
+      dirty_v1_ = std::min(max_h_, static_cast<int>(texels_.size() / (4 * std::max(w, 1))));
+    }
+    auto clear = [&](int a, int b) {
+      if (a >= b) return;
+      const std::size_t first = static_cast<std::size_t>(a) * w,
+                        last = static_cast<std::size_t>(b) * w;
+      std::fill(T + 4 * first, T + 4 * last, 0.f);
+      std::fill(edge_.data() + first, edge_.data() + last, std::uint8_t{0});
+    };
+    clear(dirty_v0_, std::min(dirty_v1_, v0));
+    clear(std::max(dirty_v0_, v1), dirty_v1_);
+    got = pca_.compute_rows(v0, v1, T, edge_.data(), 4);
+    dirty_v0_ = v0;
+    dirty_v1_ = v1;
+    dirty_w_ = w;
+  } else {
     got = tree_.compute(depth, mask_.data(), T, edge_.data(), 4);
+  }
   if (got <= 0) {
     normals_us_ = micros_since(t0);
     return false;

@@ -523,3 +523,41 @@ TEST_CASE("pipeline: select_points with the image rows equals the full passes", 
   CHECK(compared > 1000);
   CHECK(restricted > 100);
 }
+
+// FramePrep computes the PCA normals over the hand's rows only and clears the rows the last
+// frame wrote: over a sequence of hands in other rows and frames of other sizes, every texel
+// is still zero off the mask and probe_texel's value on it (as a fresh FramePrep gives).
+TEST_CASE("pipeline: FramePrep texels stay zero off the mask from frame to frame", "[pipeline]") {
+  const PoseModelView v;
+  FramePrep prep;
+  REQUIRE(prep.init(64, 48, v));
+  struct Shot {
+    int w, h, x0, y0, x1, y1;
+  };
+  const Shot shots[] = {{64, 48, 4, 2, 60, 46},  {64, 48, 10, 30, 40, 44}, {64, 48, 5, 3, 30, 12},
+                        {40, 30, 2, 2, 38, 28},  {64, 48, 20, 20, 24, 24}, {33, 47, 1, 1, 32, 46},
+                        {64, 48, 30, 40, 63, 47}};
+  for (const Shot& s : shots) {
+    INFO("frame " << s.w << "x" << s.h << " hand " << s.x0 << "," << s.y0);
+    const Intrinsics K{60.f, 60.f, s.w / 2.f, s.h / 2.f, s.w, s.h};
+    std::vector<float> depth(static_cast<std::size_t>(s.w) * s.h);
+    std::vector<std::uint8_t> mask(depth.size(), 0);
+    for (int y = 0; y < s.h; ++y)
+      for (int x = 0; x < s.w; ++x) {
+        depth[y * s.w + x] = 420.f + 0.3f * x - 0.2f * y + 4.f * std::sin(0.3f * x * y);
+        mask[y * s.w + x] = x >= s.x0 && x < s.x1 && y >= s.y0 && y < s.y1;
+      }
+    const DepthView dv{depth.data(), K};
+    REQUIRE(prep.run(dv, mask.data()));
+    FramePrep fresh;
+    REQUIRE(fresh.init(64, 48, v));
+    REQUIRE(fresh.run(dv, mask.data()));
+    REQUIRE(prep.num_points() == fresh.num_points());
+    CHECK(std::memcmp(prep.texels(), fresh.texels(), 4 * depth.size() * sizeof(float)) == 0);
+    for (std::size_t i = 0; i < depth.size(); ++i)
+      if (!mask[i]) {
+        const float* t = prep.texels() + 4 * i;
+        REQUIRE((t[0] == 0.f && t[1] == 0.f && t[2] == 0.f && t[3] == 0.f));
+      }
+  }
+}

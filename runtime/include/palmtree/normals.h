@@ -129,6 +129,13 @@ class PcaNormals {
   // stats() holds the counts of prepare() (mask, edge, jump pixels); normals/missing are set
   // by compute() only.
   bool prepare(const DepthView& depth, const std::uint8_t* mask);
+  // After prepare(): the rows [*v0, *v1) of the hand pixels' box (empty without hand pixels).
+  // compute_rows over just those rows writes every normal (for a caller that keeps the other
+  // rows of its buffers zero itself).
+  void box_rows(int* v0, int* v1) const {
+    *v0 = fr_.v0;
+    *v1 = fr_.bw > 0 ? fr_.v0 + fr_.bh : fr_.v0;
+  }
   int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr,
                    int stride = 3);
 

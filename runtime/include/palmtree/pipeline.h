@@ -575,6 +575,8 @@ class FramePrep {
   Buffer<float> texels_;  // probe texels (features.h) with the normals: zero off the mask
   Buffer<HandPoint> points_;
   int max_hand_points_ = 0;
+  // PCA: the rows of texels_ and edge_ the last frame wrote (the rest is zero), and its width.
+  int dirty_v0_ = 0, dirty_v1_ = 0, dirty_w_ = 0;
   int num_points_ = 0;
   SegmentResult seg_{};
   float seg_us_ = 0, normals_us_ = 0;
