@@ -4,11 +4,11 @@
 // node and the model sizes.
 //
 //   bench_forest [--runs 7] [--frames 8] [--depth 18] [--model models/default.ptpm]
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/flat_forest.h>
 #include <palmtree/forest.h>
 #include <palmtree/pipeline.h>
 #include <palmtree/simd.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 
@@ -26,6 +26,7 @@
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 namespace {
 

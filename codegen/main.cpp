@@ -2,8 +2,8 @@
 // flatbuffer file or as a .cpp/.h pair of aligned constant arrays. Before writing, it loads
 // the result through the runtime's Model::load and runs the trained model and the flattened
 // one on synthetic frames: any joint moving more than --bound fails the run (docs/model-format.md).
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/model.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 
 #include <CLI/CLI.hpp>
@@ -17,6 +17,7 @@ namespace {
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 struct Args {
   std::string model, flatbuffer, cpp_dir, name;

@@ -4,7 +4,7 @@ find_package(CLI11 REQUIRED)
 file(GLOB PALMTREE_PLATFORM_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(palmtree_platform STATIC ${PALMTREE_PLATFORM_SOURCES})
 target_include_directories(palmtree_platform PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(palmtree_platform PUBLIC palmtree_train)
+target_link_libraries(palmtree_platform PUBLIC palmtree_codegen)
 
 # libcamera source (platform/src/libcamera_source.cpp): its camera side is compiled only when
 # libcamera-dev is found (pkg-config libcamera) and not cross-compiling; the format helpers are

@@ -1,8 +1,8 @@
 // The flattened forest layout: exact equivalence with the training-side layout (with the
 // dequantised offsets), the lock-step paths, the flattener's limits and the semantic checks.
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/flat_forest.h>
 #include <palmtree/pipeline.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
@@ -17,6 +17,7 @@
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 namespace {
 

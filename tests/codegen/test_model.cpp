@@ -1,8 +1,8 @@
 // The .ptm model file: round trip, the bundled default model, the generated C++ arrays, and
 // rejection of truncated, corrupted, misaligned and hostile images with a clear error.
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/crc32c.h>
 #include <palmtree/model.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <catch2/catch.hpp>
 
@@ -16,6 +16,7 @@
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 namespace {
 

@@ -7,12 +7,12 @@
 //
 // Regenerate after changing the default model or the runtime's arithmetic (on x86-64):
 //   PALMTREE_WRITE_CROSSARCH=1 build/release/tests/test_pipeline "[crossarch]"
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/crc32c.h>
 #include <palmtree/estimator.h>
 #include <palmtree/model.h>
 #include <palmtree/simd.h>
 #include <palmtree/train/datasets.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/png_io.h>
 #include <palmtree/train/renderer.h>
 

@@ -1,10 +1,10 @@
 // Gestures (PoseModelView::gesture, FingerMode::kClassify, train_gestures): the gesture forest
 // and templates trained on the bundled model's palms, the classify finger mode, the model
 // files that carry them and the C API's gesture.
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/model.h>
 #include <palmtree/palmtree.h>
 #include <palmtree/pipeline.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/hand_model.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
@@ -16,6 +16,7 @@
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 namespace {
 

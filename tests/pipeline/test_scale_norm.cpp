@@ -1,10 +1,10 @@
 // Scale normalisation (PoseModelView::scale_norm, FeatureContext::scale): the stages in units of
 // the hand's scale, the hand-scale forest; the learned hand localisation (hand_class); and the
 // model files that carry them.
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/features.h>
 #include <palmtree/model.h>
 #include <palmtree/pipeline.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/frame_ops.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
@@ -18,6 +18,7 @@
 
 using namespace palmtree;
 using namespace palmtree::train;
+using namespace palmtree::codegen;
 
 namespace {
 

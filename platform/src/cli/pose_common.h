@@ -1,10 +1,10 @@
 // Helpers shared by the pose commands (train, estimate, eval).
 #pragma once
 
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/model.h>
 #include <palmtree/stream.h>
 #include <palmtree/train/datasets.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 

@@ -1,7 +1,7 @@
+#include <palmtree/codegen/flatten.h>
 #include <palmtree/crc32c.h>
 #include <palmtree/model.h>
 #include <palmtree/palmtree_generated.h>
-#include <palmtree/train/flatten.h>
 #include <palmtree/train/renderer.h>
 
 #include <algorithm>
@@ -11,7 +11,9 @@
 #include <string>
 #include <unordered_map>
 
-namespace palmtree::train {
+namespace palmtree::codegen {
+
+using namespace palmtree::train;
 
 namespace {
 
@@ -383,28 +385,6 @@ void seal_ptm(AlignedVector<std::uint8_t>& image) {
   std::memcpy(image.data() + 16, &crc, 4);
 }
 
-AlignedVector<std::uint8_t> read_aligned_file(const std::string& path) {
-  std::ifstream f(path, std::ios::binary | std::ios::ate);
-  if (!f) throw Error(path + ": cannot open");
-  const std::streamoff n = f.tellg();
-  if (n < 0) throw Error(path + ": cannot read its size");
-  AlignedVector<std::uint8_t> out(static_cast<std::size_t>(n));
-  f.seekg(0);
-  if (n > 0 && !f.read(reinterpret_cast<char*>(out.data()), n)) throw Error(path + ": read failed");
-  return out;
-}
-
-void write_file(const std::string& path, const std::uint8_t* data, std::size_t size) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw Error(path + ": cannot open for writing");
-    f.write(reinterpret_cast<const char*>(data), static_cast<std::streamsize>(size));
-    if (!f.flush()) throw Error(path + ": write failed");
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) throw Error(path + ": cannot rename into place");
-}
-
 PoseComparison compare_pipelines(const PoseModelView& a, const PoseModelView& b, int frames,
                                  std::uint64_t seed) {
   const SynthConfig cfg;
@@ -439,4 +419,4 @@ PoseComparison compare_pipelines(const PoseModelView& a, const PoseModelView& b,
   return c;
 }
 
-}  // namespace palmtree::train
+}  // namespace palmtree::codegen

@@ -19,6 +19,7 @@
 
 #include <palmtree/flat_forest.h>
 #include <palmtree/forest.h>
+#include <palmtree/train/aligned.h>
 #include <palmtree/train/forest_train.h>
 #include <palmtree/train/pose_model.h>
 
@@ -28,28 +29,15 @@
 #include <string>
 #include <vector>
 
-namespace palmtree::train {
+// The codegen library (codegen/: this flattener, the .ptm writer, the equivalence check; its
+// CLI palmtree-codegen, the platform commands and the tests link it). It works on the
+// trainer's types, named here.
+namespace palmtree::codegen {
 
-// A std::allocator that hands out 16-byte aligned storage (the flat arrays' alignment).
-template <class T>
-struct Aligned16Allocator {
-  using value_type = T;
-  Aligned16Allocator() noexcept = default;
-  template <class U>
-  Aligned16Allocator(const Aligned16Allocator<U>&) noexcept {}  // NOLINT
-  T* allocate(std::size_t n) {
-    return static_cast<T*>(::operator new (n * sizeof(T), std::align_val_t{flat::kAlign}));
-  }
-  void deallocate(T* p, std::size_t) noexcept {
-    ::operator delete (p, std::align_val_t{flat::kAlign});
-  }
-  template <class U>
-  bool operator==(const Aligned16Allocator<U>&) const noexcept {
-    return true;
-  }
-};
-template <class T>
-using AlignedVector = std::vector<T, Aligned16Allocator<T>>;
+using train::AlignedVector;
+using train::Error;
+using train::Forest;
+using train::PoseModel;
 
 // An owning flat forest (the arrays of FlatForestView).
 struct FlatForest {
@@ -157,9 +145,6 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
 // Rewrites the header's length and CRC-32C for the image's current bytes (tests patch images
 // and re-seal them to reach the checks behind the checksum).
 void seal_ptm(AlignedVector<std::uint8_t>& image);
-// Reads a file into 16-byte aligned memory (throws Error naming the file).
-AlignedVector<std::uint8_t> read_aligned_file(const std::string& path);
-void write_file(const std::string& path, const std::uint8_t* data, std::size_t size);
 
 // ---- the equivalence check (codegen and tests) ---------------------------------------------
 
@@ -179,4 +164,4 @@ struct PoseComparison {
 PoseComparison compare_pipelines(const PoseModelView& a, const PoseModelView& b, int frames,
                                  std::uint64_t seed);
 
-}  // namespace palmtree::train
+}  // namespace palmtree::codegen
