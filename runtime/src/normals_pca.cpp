@@ -226,6 +226,7 @@ bool PcaNormals::init(int max_width, int max_height, const PcaNormalParams& p) {
   max_h_ = max_height;
   const std::size_t n = static_cast<std::size_t>(max_width) * max_height;
   flags_.assign(n, 0);
+  flags_v0_ = flags_v1_ = flags_w_ = 0;
   dist_.assign(n, 0);
   // The rows a window of compute_rows() reaches: a PCA row's (2 max + 2) and the two rows
   // around a jump pixel's row.
@@ -255,7 +256,7 @@ int PcaNormals::compute(const DepthView& depth, const std::uint8_t* mask, float*
   return got;
 }
 
-bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
+bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask, int row0, int row1) {
   stats_ = {};
   const int W = depth.width(), H = depth.height();
   const Intrinsics& K = depth.K;
@@ -271,11 +272,32 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask) {
   fr_.K = K;
   const float* Z = depth.depth;
   std::uint8_t* F = flags_.data();
+  // The rows to read: the caller's (clamped), the rest of the flags kept zero (the rows the
+  // last frame set outside them cleared; all of them after a change of width).
+  int ra = 0, rb = H;
+  if (row1 >= 0) {
+    ra = std::clamp(row0, 0, H);
+    rb = std::clamp(row1, ra, H);
+  }
+  if (flags_w_ != W) {
+    flags_v0_ = 0;
+    flags_v1_ = static_cast<int>(flags_.size() / static_cast<std::size_t>(W));
+    flags_w_ = W;
+  }
+  auto clear_rows = [&](int a, int b) {
+    if (a < b)
+      std::fill(F + static_cast<std::size_t>(a) * W, F + static_cast<std::size_t>(b) * W,
+                std::uint8_t{0});
+  };
+  clear_rows(flags_v0_, std::min(flags_v1_, ra));
+  clear_rows(std::max(flags_v0_, rb), flags_v1_);
+  flags_v0_ = ra;
+  flags_v1_ = rb;
 
   // 1. Hand pixels, their bounding box and the depth centroid (for centring the moments).
   int u0 = W, u1 = -1, v0 = H, v1 = -1, count = 0;
   double sum_z = 0.0;
-  for (int v = 0; v < H; ++v) {
+  for (int v = ra; v < rb; ++v) {
     const std::size_t row = static_cast<std::size_t>(v) * W;
     std::uint8_t* f = F + row;
     const float* z = Z + row;

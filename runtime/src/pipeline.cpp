@@ -1063,11 +1063,16 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   // mask pixel's texel completed in place by probe_texel's rule.
   float* T = texels_.data();
   int got = 0;
+  // The rows holding hand pixels (PCA: the box's; a mask pixel elsewhere has no depth, so its
+  // texel stays zero and it is no point).
+  int rows0 = 0, rows1 = h;
   if (m_->normal_method == NormalMethod::kPca) {
     // Only the rows of the hand's box are computed (and zeroed first); the rows the last frame
     // wrote outside them are zeroed here, so the texels are zero off the mask as compute()
     // would leave them, without clearing the whole frame.
-    if (!pca_.prepare(depth, mask_.data())) {
+    // (A segmented mask lies within the segmenter's box; a given one may be anywhere.)
+    const bool boxed = mask == nullptr && seg_.found;
+    if (!pca_.prepare(depth, mask_.data(), boxed ? seg_.v_min : 0, boxed ? seg_.v_max + 1 : -1)) {
       normals_us_ = micros_since(t0);
       return false;
     }
@@ -1087,6 +1092,8 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
     clear(dirty_v0_, std::min(dirty_v1_, v0));
     clear(std::max(dirty_v0_, v1), dirty_v1_);
     got = pca_.compute_rows(v0, v1, T, edge_.data(), 4);
+    rows0 = v0;
+    rows1 = v1;
     dirty_v0_ = v0;
     dirty_v1_ = v1;
     dirty_w_ = w;
@@ -1104,7 +1111,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   // order.
   const int stride = (got + max_hand_points_ - 1) / max_hand_points_;
   int seen = 0;
-  for (int v = 0; v < h; ++v) {
+  for (int v = rows0; v < rows1; ++v) {
     for (int u = 0; u < w; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!mask_[i]) continue;

@@ -552,3 +552,43 @@ TEST_CASE("pca: normals into a stride-4 buffer equal the packed ones") {
   }
   CHECK(pca.compute(s.view(), s.mask.data(), t.data(), nullptr, 2) == -1);
 }
+
+// prepare()'s row hint (the mask is zero outside [row0, row1)): the frame-wide pass reads only
+// those rows and clears the flags the last frame set elsewhere. Over a sequence of masks in
+// other rows and frames of other widths, one object with hints gives a fresh object's normals.
+TEST_CASE("pca: the row hint gives the same normals, frame after frame") {
+  PcaNormals hinted;
+  REQUIRE(hinted.init(320, 240));
+  struct Shot {
+    int v0, v1, u0, u1;
+    bool narrow;
+  };
+  const Shot shots[] = {{20, 200, 40, 300, false}, {150, 239, 10, 200, false},
+                        {0, 60, 100, 319, false},  {30, 90, 20, 150, true},
+                        {100, 140, 0, 319, false}, {0, 240, 0, 320, false}};
+  for (const Shot& sh : shots) {
+    INFO("rows " << sh.v0 << "-" << sh.v1 << (sh.narrow ? " narrow" : ""));
+    Intrinsics K = Intrinsics::msra();
+    if (sh.narrow) {  // a narrower frame: the rows lie at other offsets
+      K.width = 200;
+      K.cx = 100.f;
+    }
+    Scene s(K);
+    s.sphere({0, 0, 430}, 60.f);
+    s.plane({0, 0, 520}, tilted(25), disc(160, 120, 150));
+    s.add_noise(0.8f, 3u);
+    for (int v = 0; v < s.H(); ++v)
+      for (int u = 0; u < s.W(); ++u)
+        if (v < sh.v0 || v >= sh.v1 || u < sh.u0 || u >= sh.u1)
+          s.mask[static_cast<std::size_t>(v) * s.W() + u] = 0;
+    std::vector<float> a(3 * s.depth.size(), 7.f), b(3 * s.depth.size(), 7.f);
+    REQUIRE(hinted.prepare(s.view(), s.mask.data(), sh.v0, sh.v1));
+    const int na = hinted.compute_rows(0, s.H(), a.data());
+    PcaNormals fresh;
+    REQUIRE(fresh.init(320, 240));
+    const int nb = fresh.compute(s.view(), s.mask.data(), b.data());
+    CHECK(na == nb);
+    CHECK(na > 100);
+    CHECK(std::memcmp(a.data(), b.data(), a.size() * sizeof(float)) == 0);
+  }
+}

@@ -128,7 +128,9 @@ class PcaNormals {
   // the same whichever rows a call starts at); calls share that ring and must not overlap.
   // stats() holds the counts of prepare() (mask, edge, jump pixels); normals/missing are set
   // by compute() only.
-  bool prepare(const DepthView& depth, const std::uint8_t* mask);
+  // rows (optional, [row0, row1)): the caller's promise that the mask is zero outside these
+  // rows (a segmenter's box); the frame-wide pass then reads only them. The same results.
+  bool prepare(const DepthView& depth, const std::uint8_t* mask, int row0 = 0, int row1 = -1);
   // After prepare(): the rows [*v0, *v1) of the hand pixels' box (empty without hand pixels).
   // compute_rows over just those rows writes every normal (for a caller that keeps the other
   // rows of its buffers zero itself).
@@ -177,7 +179,9 @@ class PcaNormals {
   // Box row y's integral image row (it must be in the ring: built and not yet overwritten).
   const double* ring_row(int y) const;
   Buffer<std::uint8_t> flags_;  // per pixel: kHand | kEdge | kJump
-  Buffer<std::uint8_t> dist_;   // Chebyshev distance to the nearest jump pixel (<= 255)
+  // The rows of flags_ the last prepare() may have set (the rest is zero), at width flags_w_.
+  int flags_v0_ = 0, flags_v1_ = 0, flags_w_ = 0;
+  Buffer<std::uint8_t> dist_;  // Chebyshev distance to the nearest jump pixel (<= 255)
   // The integral image over the mask's box, ring_rows_ rows of (max width + 1) x kChannels:
   // box row y at slot y % ring_rows_; rows [0, built_) have been computed.
   Buffer<double> ring_;
