@@ -409,3 +409,30 @@ TEST_CASE("info: the bundled model's stages, nodes and bytes, as .ptm and .ptpm"
   CHECK(missing.code == 1);
   CHECK(contains(missing.err, "none.ptm"));
 }
+
+TEST_CASE("profile: memory_bytes, and the split against 1 thread", "[run][profile]") {
+  TempDir d;
+  const std::string j1 = d.file("p1.json"), j2 = d.file("p2.json");
+  const Result r1 = run_cli({"profile", "--synth", "6", "--threads", "1", "--json", j1}, false);
+  INFO(r1.err);
+  REQUIRE(r1.code == 0);
+  CHECK(contains(r1.out, "memory "));
+  const Result r2 = run_cli({"profile", "--synth", "6", "--threads", "2", "--json", j2}, false);
+  INFO(r2.err);
+  REQUIRE(r2.code == 0);
+  CHECK(contains(r2.out, "split over 2 threads"));
+  const json a = json::parse(slurp(j1)), b = json::parse(slurp(j2));
+  CHECK(a.at("max_width") == 320);
+  CHECK(a.at("max_height") == 240);
+  const auto m1 = a.at("memory_bytes").get<std::uint64_t>();
+  const auto m2 = b.at("memory_bytes").get<std::uint64_t>();
+  CHECK(m1 > (std::uint64_t{1} << 20));
+  CHECK(m1 <= (std::uint64_t{4} << 20));  // the runtime-cost issue's 4 MiB at 320x240, 1 thread
+  CHECK(m2 > m1);                         // a second thread's scratch
+  CHECK(a.at("memory_bytes_without_profiler").get<std::uint64_t>() < m1);
+  CHECK_FALSE(a.contains("split"));
+  const json& s = b.at("split");
+  CHECK(s.at("p50_1_thread_ms").get<double>() > 0.0);
+  CHECK(s.at("speedup").get<double>() > 0.0);
+  CHECK(s.at("efficiency").get<double>() == Approx(s.at("speedup").get<double>() / 2));
+}

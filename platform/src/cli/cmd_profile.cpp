@@ -210,6 +210,25 @@ int run_profile(const ProfileArgs& a) {
   const Percentiles t = p.total();
   std::printf("%-10s %9.3f %9.3f %9.3f\n", "frame", t.p50, t.p95, t.p99);
   std::printf("fps %.1f\n", p.fps());
+  // Splitting frames over threads: the same frames on one thread, for the split's speed-up and
+  // efficiency (p50 on 1 thread / p50 on N, and that over N).
+  double split_p50_1 = 0.0;
+  if (!stream && !a.pipelined && a.threads > 1) {
+    EstimatorConfig one = cfg;
+    one.threads = 1;
+    Estimator e1;
+    if (e1.create(view, one) != Status::kOk) throw train::Error(model_path + ": " + e1.error());
+    Estimate r1;
+    for (int r = 0; r < a.repeat; ++r)
+      for (const auto& f : frames) e1.estimate(f.view(), &r1);
+    split_p50_1 = e1.profiler().total().p50;
+    const double speedup = t.p50 > 0 ? split_p50_1 / t.p50 : 0.0;
+    std::printf(
+        "split over %d threads: p50 %.3f ms against %.3f ms on 1 thread (same frames, "
+        "run after): %.2fx, efficiency %.0f %% (%.2f of 1 thread's latency)\n",
+        a.threads, t.p50, split_p50_1, speedup, 100.0 * speedup / a.threads,
+        split_p50_1 > 0 ? t.p50 / split_p50_1 : 0.0);
+  }
   // The run's memory: its config's block (Estimator::bytes_needed), profiler ring included.
   const std::size_t memory = Estimator::bytes_needed(view, cfg);
   EstimatorConfig bare = cfg;
@@ -229,6 +248,13 @@ int run_profile(const ProfileArgs& a) {
     j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
     j["stages"] = stages;
     j["wrist_retried"] = retried;
+    if (split_p50_1 > 0) {
+      const double speedup = t.p50 > 0 ? split_p50_1 / t.p50 : 0.0;
+      j["split"] = {{"p50_1_thread_ms", split_p50_1},
+                    {"speedup", speedup},
+                    {"efficiency", speedup / a.threads},
+                    {"latency_ratio", t.p50 / split_p50_1}};
+    }
     j["memory_bytes"] = memory;
     j["memory_bytes_without_profiler"] = memory_bare;
     j["max_width"] = max_w;
