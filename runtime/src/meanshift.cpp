@@ -19,15 +19,10 @@ bool usable(const Vote& v) {
 // polynomial (relative error < 2e-7, below float's epsilon). Pure float arithmetic in a fixed
 // order: the same bits on every platform that rounds IEEE float (the project builds with
 // -ffp-contract=off: no fused multiply-add).
-// The coefficients of 2^f, highest degree first; exp_neg4 below uses the same ones.
-constexpr float kExp2Poly[7] = {1.53533092e-4f,
-                                1.33989179e-3f,
-                                9.61844921e-3f,
-                                5.55033460e-2f,
-                                2.40226343e-1f,
-                                6.93147182e-1f,
-                                1.0f};
-constexpr float kLog2e = 1.44269504f;
+// The coefficients of 2^f (detail::kExp2Poly, meanshift_kernel.h), highest degree first;
+// exp_neg4 below and the AVX2 kernel use the same ones.
+using detail::kExp2Poly;
+using detail::kLog2e;
 
 inline float exp_neg(float x) {
   const float t = x * kLog2e;  // log2(e), t in [-11.6, 0]

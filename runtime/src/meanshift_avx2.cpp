@@ -13,20 +13,13 @@ namespace {
 
 // exp_neg4 of meanshift.cpp (kExp2Poly, kLog2e) on 8 lanes: the same operations in order.
 inline __m256 exp_neg8(__m256 x) {
-  static constexpr float kPoly[7] = {1.53533092e-4f,
-                                     1.33989179e-3f,
-                                     9.61844921e-3f,
-                                     5.55033460e-2f,
-                                     2.40226343e-1f,
-                                     6.93147182e-1f,
-                                     1.0f};
-  const __m256 t = _mm256_mul_ps(x, _mm256_set1_ps(1.44269504f));
+  const __m256 t = _mm256_mul_ps(x, _mm256_set1_ps(kLog2e));
   const __m256 ti = _mm256_cvtepi32_ps(_mm256_cvttps_epi32(t));
   const __m256 gt = _mm256_cmp_ps(ti, t, _CMP_GT_OQ);
   const __m256 fl = _mm256_blendv_ps(ti, _mm256_sub_ps(ti, _mm256_set1_ps(1.0f)), gt);
   const __m256 f = _mm256_sub_ps(t, fl);
-  __m256 p = _mm256_set1_ps(kPoly[0]);
-  for (int k = 1; k < 7; ++k) p = _mm256_add_ps(_mm256_mul_ps(p, f), _mm256_set1_ps(kPoly[k]));
+  __m256 p = _mm256_set1_ps(kExp2Poly[0]);
+  for (int k = 1; k < 7; ++k) p = _mm256_add_ps(_mm256_mul_ps(p, f), _mm256_set1_ps(kExp2Poly[k]));
   const __m256i e =
       _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvttps_epi32(fl), _mm256_set1_epi32(127)), 23);
   return _mm256_mul_ps(p, _mm256_castsi256_ps(e));

@@ -8,6 +8,17 @@
 
 namespace palmtree::detail {
 
+// exp(x) = 2^(x log2 e), 2^f on [0, 1) by a degree-6 polynomial: its coefficients, highest
+// degree first (meanshift.cpp's exp_neg and exp_neg4, meanshift_avx2.cpp's exp_neg8).
+inline constexpr float kExp2Poly[7] = {1.53533092e-4f,
+                                       1.33989179e-3f,
+                                       9.61844921e-3f,
+                                       5.55033460e-2f,
+                                       2.40226343e-1f,
+                                       6.93147182e-1f,
+                                       1.0f};
+inline constexpr float kLog2e = 1.44269504f;
+
 // Adds to sums[0..3] (weight, weighted x, y, z) the Gaussian-weighted votes around m (inv =
 // 1 / (2 h^2), lim = the support's d^2). votes: n Votes as 4 floats each (x, y, z, weight).
 void shift_sums_avx2(const float* votes, int n, float inv, float lim, const float m[3],

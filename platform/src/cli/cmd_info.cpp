@@ -51,6 +51,23 @@ std::uint32_t tree_depth(std::uint32_t begin, std::uint32_t end, IsLeaf leaf, Ri
   return deepest;
 }
 
+// Counts and depths of a forest's nodes, whichever layout: is_leaf(i), kind(i) and right(i)
+// (split i's right child; its left is i + 1).
+template <class IsLeaf, class Kind, class Right>
+void node_stats(const std::uint32_t* tree_begin, std::uint32_t trees, std::uint32_t nodes,
+                IsLeaf is_leaf, Kind kind, Right right, ForestStats& s) {
+  for (std::uint32_t i = 0; i < nodes; ++i) {
+    if (is_leaf(i)) {
+      ++s.leaves;
+    } else {
+      ++s.splits;
+      if (kind(i) < 3) ++s.kinds[kind(i)];
+    }
+  }
+  for (std::uint32_t t = 0; t < trees; ++t)
+    s.depth = std::max(s.depth, tree_depth(tree_begin[t], tree_begin[t + 1], is_leaf, right));
+}
+
 ForestStats flat_stats(const FlatForestView& f) {
   ForestStats s;
   s.trees = f.num_trees;
@@ -58,20 +75,10 @@ ForestStats flat_stats(const FlatForestView& f) {
   s.nodes = f.num_nodes;
   s.leaf_table = f.num_leaves;
   s.quantised = !f.exact();
-  for (std::uint32_t i = 0; i < f.num_nodes; ++i) {
-    if (f.nodes[i].is_leaf()) {
-      ++s.leaves;
-    } else {
-      ++s.splits;
-      if (f.nodes[i].kind() < 3) ++s.kinds[f.nodes[i].kind()];
-    }
-  }
-  for (std::uint32_t t = 0; t < f.num_trees; ++t)
-    s.depth =
-        std::max(s.depth, tree_depth(
-                              f.tree_begin[t], f.tree_begin[t + 1],
-                              [&](std::uint32_t i) { return f.nodes[i].is_leaf(); },
-                              [&](std::uint32_t i) { return i + f.nodes[i].right_offset(); }));
+  node_stats(
+      f.tree_begin, f.num_trees, f.num_nodes, [&](std::uint32_t i) { return f.nodes[i].is_leaf(); },
+      [&](std::uint32_t i) { return f.nodes[i].kind(); },
+      [&](std::uint32_t i) { return i + f.nodes[i].right_offset(); }, s);
   s.bytes =
       std::uint64_t{f.num_nodes} * sizeof(FlatNode) +
       std::uint64_t{f.num_features} * (f.exact() ? sizeof(FlatFeatureF32) : sizeof(FlatFeature)) +
@@ -86,19 +93,10 @@ ForestStats tree_stats(const ForestView& f) {
   s.joints = f.num_joints;
   s.nodes = f.num_nodes;
   s.leaf_table = f.num_leaves;
-  for (std::uint32_t i = 0; i < f.num_nodes; ++i) {
-    if (f.nodes[i].is_leaf()) {
-      ++s.leaves;
-    } else {
-      ++s.splits;
-      if (f.nodes[i].kind < 3) ++s.kinds[f.nodes[i].kind];
-    }
-  }
-  for (std::uint32_t t = 0; t < f.num_trees; ++t)
-    s.depth = std::max(s.depth, tree_depth(
-                                    f.tree_begin[t], f.tree_begin[t + 1],
-                                    [&](std::uint32_t i) { return f.nodes[i].is_leaf(); },
-                                    [&](std::uint32_t i) { return f.nodes[i].right; }));
+  node_stats(
+      f.tree_begin, f.num_trees, f.num_nodes, [&](std::uint32_t i) { return f.nodes[i].is_leaf(); },
+      [&](std::uint32_t i) { return std::uint32_t{f.nodes[i].kind}; },
+      [&](std::uint32_t i) { return f.nodes[i].right; }, s);
   s.bytes = std::uint64_t{f.num_nodes} * sizeof(ForestNode) +
             std::uint64_t{f.num_leaves} * f.num_joints * sizeof(LeafVote) +
             (std::uint64_t{f.num_trees} + 1) * 4;
