@@ -1063,8 +1063,8 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   // mask pixel's texel completed in place by probe_texel's rule.
   float* T = texels_.data();
   int got = 0;
-  // The rows holding hand pixels (PCA: the box's; a mask pixel elsewhere has no depth, so its
-  // texel stays zero and it is no point).
+  // The rows the texel pass visits: a segmented mask's all lie in the hand pixels' box (PCA),
+  // a given mask's may be anywhere (a mask pixel without a valid depth still gets its texel).
   int rows0 = 0, rows1 = h;
   if (m_->normal_method == NormalMethod::kPca) {
     // Only the rows of the hand's box are computed (and zeroed first); the rows the last frame
@@ -1092,10 +1092,12 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
     clear(dirty_v0_, std::min(dirty_v1_, v0));
     clear(std::max(dirty_v0_, v1), dirty_v1_);
     got = pca_.compute_rows(v0, v1, T, edge_.data(), 4);
-    rows0 = v0;
-    rows1 = v1;
-    dirty_v0_ = v0;
-    dirty_v1_ = v1;
+    if (boxed) {
+      rows0 = v0;
+      rows1 = v1;
+    }
+    dirty_v0_ = rows0;
+    dirty_v1_ = rows1;
     dirty_w_ = w;
   } else {
     got = tree_.compute(depth, mask_.data(), T, edge_.data(), 4);

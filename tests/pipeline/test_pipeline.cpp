@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <limits>
 #include <memory>
 #include <string>
 
@@ -547,6 +548,12 @@ TEST_CASE("pipeline: FramePrep texels stay zero off the mask from frame to frame
         depth[y * s.w + x] = 420.f + 0.3f * x - 0.2f * y + 4.f * std::sin(0.3f * x * y);
         mask[y * s.w + x] = x >= s.x0 && x < s.x1 && y >= s.y0 && y < s.y1;
       }
+    // A given mask may hold pixels without a valid depth, outside the hand's rows: their
+    // texels still follow probe_texel (depth +inf is "measured" to the depth feature).
+    if (s.y0 > 1) {
+      depth[0] = std::numeric_limits<float>::infinity();
+      mask[0] = 1;
+    }
     const DepthView dv{depth.data(), K};
     REQUIRE(prep.run(dv, mask.data()));
     FramePrep fresh;
@@ -554,10 +561,13 @@ TEST_CASE("pipeline: FramePrep texels stay zero off the mask from frame to frame
     REQUIRE(fresh.run(dv, mask.data()));
     REQUIRE(prep.num_points() == fresh.num_points());
     CHECK(std::memcmp(prep.texels(), fresh.texels(), 4 * depth.size() * sizeof(float)) == 0);
-    for (std::size_t i = 0; i < depth.size(); ++i)
+    for (std::size_t i = 0; i < depth.size(); ++i) {
+      const float* t = prep.texels() + 4 * i;
       if (!mask[i]) {
-        const float* t = prep.texels() + 4 * i;
         REQUIRE((t[0] == 0.f && t[1] == 0.f && t[2] == 0.f && t[3] == 0.f));
+      } else {
+        REQUIRE(t[3] == (depth[i] > 0.f ? depth[i] : 0.f));  // probe_texel's depth rule
       }
+    }
   }
 }
