@@ -68,6 +68,13 @@ for t in "${targets[@]}"; do
     fi
   fi
 done
-ls "$build"/crash-* "$build"/leak-* "$build"/timeout-* "$build"/campaign/*/crash-* \
-  "$build"/campaign/*/leak-* "$build"/campaign/*/timeout-* 2>/dev/null && status=1
+# Any reproducer left behind fails the run (each pattern on its own: ls of several patterns
+# exits non-zero when one of them matches nothing, even if another matched).
+for f in "$build"/crash-* "$build"/leak-* "$build"/timeout-* "$build"/campaign/*/crash-* \
+  "$build"/campaign/*/leak-* "$build"/campaign/*/timeout-*; do
+  if [[ -e "$f" ]]; then
+    echo "fuzz: reproducer $f"
+    status=1
+  fi
+done
 exit "$status"
