@@ -129,25 +129,23 @@ bool shift(const Vote* votes, int n, const Kernel& k, bool scalar, const Eigen::
   float sw = 0.0f, sx = 0.0f, sy = 0.0f, sz = 0.0f;
   if (!Checked && !k.flat) {
     const float inv = k.inv_two_h2, lim = 16.0f * k.h2;
-    if (scalar) {
+    bool avx2 = false;
+#if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
+    avx2 = !scalar && detail::cpu_has_avx2();
+#endif
+    if (avx2) {
+      static_assert(sizeof(Vote) == 4 * sizeof(float), "Vote is four packed floats");
+      const float mm[3] = {m.x(), m.y(), m.z()};
+      float s4[4] = {sw, sx, sy, sz};
+      detail::shift_sums_avx2(reinterpret_cast<const float*>(votes), n, inv, lim, mm, s4);
+      sw = s4[0];
+      sx = s4[1];
+      sy = s4[2];
+      sz = s4[3];
+    } else if (scalar) {
       shift_sums<simd::Scalar>(votes, n, inv, lim, m, sw, sx, sy, sz);
     } else {
-#if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
-      if (detail::cpu_has_avx2()) {
-        static_assert(sizeof(Vote) == 4 * sizeof(float), "Vote is four packed floats");
-        const float mm[3] = {m.x(), m.y(), m.z()};
-        float s4[4] = {sw, sx, sy, sz};
-        detail::shift_sums_avx2(reinterpret_cast<const float*>(votes), n, inv, lim, mm, s4);
-        sw = s4[0];
-        sx = s4[1];
-        sy = s4[2];
-        sz = s4[3];
-      } else {
-        shift_sums<simd::Native>(votes, n, inv, lim, m, sw, sx, sy, sz);
-      }
-#else
       shift_sums<simd::Native>(votes, n, inv, lim, m, sw, sx, sy, sz);
-#endif
     }
   } else {
     for (int i = 0; i < n; ++i) {

@@ -281,7 +281,7 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask, int r
   }
   if (flags_w_ != W) {
     flags_v0_ = 0;
-    flags_v1_ = static_cast<int>(flags_.size() / static_cast<std::size_t>(W));
+    flags_v1_ = max_h_;  // (max_h_ rows of any width <= max_w_ lie inside the buffer)
     flags_w_ = W;
   }
   auto clear_rows = [&](int a, int b) {

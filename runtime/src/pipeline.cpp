@@ -402,7 +402,7 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
       {kScalePoints, static_cast<int>(sc.indices.size()), static_cast<int>(sc.values.size())});
   const int sel = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
                                 sc.indices.data(), &ctx);
-  int k =
+  const int k =
       collect_frames(pts, sc.indices.data(), 0, sel, wrist_point_frame, sc.p.data(), sc.R.data());
   int got = 0;
   if (m.scale.flat != nullptr) {
@@ -434,21 +434,21 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
         if (sw > 0.f && std::isfinite(sx)) sc.values[got++] = sx / (sw * kScaleUnit);
       }
     }
-    k = 0;  // (done)
-  }
-  for (int i = 0; i < k; ++i) {
-    // One point at a time, so that every vote in the buffer is this point's.
-    VoteBuffer& b = sc.buffers[0];
-    b.clear();
-    cast_votes(m.scale, c, &sc.p[i], &sc.R[i], 1, 1, &b);
-    float sw = 0.f, sx = 0.f;
-    for (int j = 0; j < b.count; ++j) {
-      const Vote& v = b.data[j];
-      if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
-      sw += v.weight;
-      sx += v.weight * sc.R[i].col(0).dot(v.pos - sc.p[i]);
+  } else {
+    for (int i = 0; i < k; ++i) {
+      // One point at a time, so that every vote in the buffer is this point's.
+      VoteBuffer& b = sc.buffers[0];
+      b.clear();
+      cast_votes(m.scale, c, &sc.p[i], &sc.R[i], 1, 1, &b);
+      float sw = 0.f, sx = 0.f;
+      for (int j = 0; j < b.count; ++j) {
+        const Vote& v = b.data[j];
+        if (!(v.weight > 0.f) || !std::isfinite(v.weight) || !v.pos.allFinite()) continue;
+        sw += v.weight;
+        sx += v.weight * sc.R[i].col(0).dot(v.pos - sc.p[i]);
+      }
+      if (sw > 0.f && std::isfinite(sx)) sc.values[got++] = sx / (sw * kScaleUnit);
     }
-    if (sw > 0.f && std::isfinite(sx)) sc.values[got++] = sx / (sw * kScaleUnit);
   }
   if (got == 0) return 1.f;
   float* mid = sc.values.data() + got / 2;
@@ -1071,7 +1071,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
     // wrote outside them are zeroed here, so the texels are zero off the mask as compute()
     // would leave them, without clearing the whole frame.
     // (A segmented mask lies within the segmenter's box; a given one may be anywhere.)
-    const bool boxed = mask == nullptr && seg_.found;
+    const bool boxed = mask == nullptr;
     if (!pca_.prepare(depth, mask_.data(), boxed ? seg_.v_min : 0, boxed ? seg_.v_max + 1 : -1)) {
       normals_us_ = micros_since(t0);
       return false;
@@ -1080,7 +1080,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
     pca_.box_rows(&v0, &v1);
     if (dirty_w_ != w) {  // another frame size: its rows are laid out differently
       dirty_v0_ = 0;
-      dirty_v1_ = std::min(max_h_, static_cast<int>(texels_.size() / (4 * std::max(w, 1))));
+      dirty_v1_ = max_h_;  // (max_h_ rows of any width <= max_w_ lie inside the buffers)
     }
     auto clear = [&](int a, int b) {
       if (a >= b) return;
