@@ -22,6 +22,7 @@ using namespace palmtree::codegen;
 struct Args {
   std::string model, flatbuffer, cpp_dir, name;
   bool quantise = false;
+  bool compact = false;
   int check_frames = 24;
   std::uint64_t check_seed = 2016;
   float bound_mm = 0.f;
@@ -98,8 +99,9 @@ int run(const Args& a) {
   const LoadedPoseModel trained(a.model);
   FlattenOptions opts;
   opts.quantise = a.quantise;
+  opts.compact = a.compact;
   const FlatPoseModel flat(trained.model(), opts);
-  std::size_t nodes = 0, bytes = 0, on_grid = 0;
+  std::size_t nodes = 0, bytes = 0, on_grid = 0, compact = 0;
   std::printf("%-8s %6s %8s %8s %8s %6s %10s %10s\n", "forest", "trees", "nodes", "leaves", "dedup",
               "depth", "step_mm", "bytes");
   for (const auto& e : flat.entries()) {
@@ -109,8 +111,13 @@ int run(const Args& a) {
     nodes += e.stats.nodes;
     bytes += e.forest->bytes();
     on_grid += e.forest->exact ? 0 : 1;
+    compact += e.forest->compact ? 1 : 0;
+    if (a.compact && !e.stats.not_compact.empty())
+      std::printf("  %s: not compact: %s\n", e.name.c_str(), e.stats.not_compact.c_str());
   }
-  const char* encoding = opts.quantise ? "quantised int16 offsets"
+  const char* encoding = compact == flat.entries().size() ? "compact: 8-byte units"
+                         : compact > 0                    ? "compact and int16 features"
+                         : opts.quantise                  ? "quantised int16 offsets"
                          : on_grid == flat.entries().size()
                              ? "exact: int16 offsets on the training grid"
                          : on_grid == 0 ? "exact float32 offsets"
@@ -162,6 +169,10 @@ int main(int argc, char** argv) {
   app.add_option("--name", a.name, "C++ identifier of the generated array (default <stem>_model)");
   app.add_flag("--quantise", a.quantise,
                "int16 probe offsets (16-byte features) instead of exact float32 (32 bytes)");
+  app.add_flag("--compact", a.compact,
+               "the compact encoding: 12 bytes a node on one-joint forests (exact for forests "
+               "trained on the compact grids, since 24 Dec 2026; others keep their encoding, "
+               "or with --quantise are rounded onto it)");
   app.add_option("--check-frames", a.check_frames,
                  "synthetic frames of the equivalence check (0: skip it)")
       ->capture_default_str();

@@ -25,10 +25,151 @@ std::string at_node(std::uint32_t t, std::uint32_t i) {
   return " (tree " + std::to_string(t) + ", node " + std::to_string(i) + ")";
 }
 
+// The smallest power of two s (at least 2^-60) with max_abs <= 32767 s.
+float pow2_step(float max_abs) {
+  float s = flat::kMinOffsetMm;
+  while (s * static_cast<float>(flat::kOffsetSteps) < max_abs) s *= 2.0f;
+  return s;
+}
+
+std::int16_t to_steps(float v, float step) {
+  const long q = std::lround(v / step);
+  return static_cast<std::int16_t>(std::clamp<long>(q, -flat::kOffsetSteps, flat::kOffsetSteps));
+}
+
+// Rewrites a quantised flat forest in the compact encoding; returns "" or why it cannot.
+std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy) {
+  if (f.exact) return "its offsets are not on an int16 grid (exact encoding)";
+  const std::size_t n = f.nodes.size();
+  bool have_kind = false;
+  std::uint32_t kind = 0;
+  float max_thr = 0.0f, max_vote = 0.0f;
+  for (const FlatNode& nd : f.nodes) {
+    if (nd.is_leaf()) continue;
+    if (have_kind && nd.kind() != kind) return "its splits are of more than one feature kind";
+    have_kind = true;
+    kind = nd.kind();
+    max_thr = std::max(max_thr, std::fabs(f.features[nd.index].threshold));
+  }
+  for (const LeafVote& lv : f.leaves)
+    for (int c = 0; c < 3; ++c) max_vote = std::max(max_vote, std::fabs(lv.offset[c]));
+  const float ts = pow2_step(max_thr), vs = pow2_step(max_vote);
+  if (ts * static_cast<float>(flat::kOffsetSteps) > flat::kMaxThreshold)
+    return "a threshold is beyond the compact range";
+  if (vs * static_cast<float>(flat::kOffsetSteps) > flat::kMaxVoteMm)
+    return "a leaf vote is beyond the compact range";
+  if (!lossy) {
+    // Exact only: every threshold, vote offset and weight must come back bit for bit (as the
+    // trainer's compact grids give them, forest_train.h).
+    for (const FlatFeature& ft : f.features)
+      if (static_cast<float>(to_steps(ft.threshold, ts)) * ts != ft.threshold)
+        return "its thresholds are off the compact grid (trained before 24 Dec 2026?; "
+               "--quantise allows a lossy compact encoding)";
+    for (const LeafVote& lv : f.leaves) {
+      for (int c = 0; c < 3; ++c)
+        if (static_cast<float>(to_steps(lv.offset[c], vs)) * vs != lv.offset[c])
+          return "its leaf votes are off the compact grid (--quantise allows a lossy compact "
+                 "encoding)";
+      if (static_cast<float>(std::lround(lv.weight * flat::kInlineWeightSteps)) /
+              flat::kInlineWeightSteps !=
+          lv.weight)
+        return "its leaf weights are off the k / 32767 grid (--quantise allows a lossy "
+               "compact encoding)";
+    }
+  }
+  // Each node's unit: a split takes 2, a leaf 1.
+  std::vector<std::uint32_t> pos(n + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (f.nodes[i].is_leaf() ? 1u : 2u);
+  if (pos[n] > flat::kMaxNodes) return "more than 2^28 units";
+  AlignedVector<std::uint16_t> units(4 * static_cast<std::size_t>(pos[n]), 0);
+  const bool table = f.num_joints > 1;
+  float thr_err = 0.0f, vote_err = 0.0f;
+  for (std::size_t i = 0; i < n; ++i) {
+    const FlatNode& nd = f.nodes[i];
+    std::uint16_t* u = units.data() + 4 * static_cast<std::size_t>(pos[i]);
+    if (nd.is_leaf()) {
+      if (table) {
+        u[0] = flat::kUnitLeaf;
+        u[2] = static_cast<std::uint16_t>(nd.index & 0xFFFF);
+        u[3] = static_cast<std::uint16_t>(nd.index >> 16);
+      } else {
+        const LeafVote& lv = f.leaves[nd.index];
+        const long w = std::lround(lv.weight * flat::kInlineWeightSteps);
+        u[0] = static_cast<std::uint16_t>(flat::kUnitLeaf | static_cast<std::uint16_t>(w));
+        for (int c = 0; c < 3; ++c) {
+          const std::int16_t q = to_steps(lv.offset[c], vs);
+          vote_err = std::max(vote_err, std::fabs(static_cast<float>(q) * vs - lv.offset[c]));
+          u[1 + c] = static_cast<std::uint16_t>(q);
+        }
+      }
+      continue;
+    }
+    const std::uint32_t off = pos[i + nd.right_offset()] - pos[i];
+    if (off > flat::kUnitMaxOffset)
+      return "a right child lies " + std::to_string(off) + " units on (more than 0x7FFF)";
+    const FlatFeature& ft = f.features[nd.index];
+    const std::int16_t tq = to_steps(ft.threshold, ts);
+    thr_err = std::max(thr_err, std::fabs(static_cast<float>(tq) * ts - ft.threshold));
+    u[0] = static_cast<std::uint16_t>(off);
+    u[1] = static_cast<std::uint16_t>(tq);
+    for (int c = 0; c < 3; ++c) {
+      u[2 + c] = static_cast<std::uint16_t>(ft.d1[c]);
+      u[5 + c] = static_cast<std::uint16_t>(ft.d2[c]);
+    }
+  }
+  AlignedVector<CompactVote> votes;
+  if (table) {
+    votes.resize(f.leaves.size());
+    for (std::size_t j = 0; j < f.leaves.size(); ++j) {
+      const LeafVote& lv = f.leaves[j];
+      for (int c = 0; c < 3; ++c) {
+        votes[j].offset[c] = to_steps(lv.offset[c], vs);
+        vote_err = std::max(vote_err,
+                            std::fabs(static_cast<float>(votes[j].offset[c]) * vs - lv.offset[c]));
+      }
+      votes[j].weight =
+          static_cast<std::uint16_t>(std::lround(lv.weight * flat::kTableWeightSteps));
+    }
+  }
+  std::uint32_t leaf_units = 0;
+  for (const FlatNode& nd : f.nodes) leaf_units += nd.is_leaf() ? 1u : 0u;
+  f.compact_leaves = table ? f.num_leaves() : leaf_units;
+  f.compact_nodes = static_cast<std::uint32_t>(n);
+  for (auto& b : f.tree_begin) b = pos[b];
+  f.units = std::move(units);
+  f.votes = std::move(votes);
+  f.kind = static_cast<FeatureKind>(kind);
+  f.threshold_step = ts;
+  f.vote_step = vs;
+  f.compact = true;
+  f.nodes.clear();
+  f.features.clear();
+  f.leaves.clear();
+  st.compact = true;
+  st.max_threshold_error = thr_err;
+  st.max_vote_error_mm = vote_err;
+  return "";
+}
+
 }  // namespace
 
 FlatForestView FlatForest::view() const {
   FlatForestView v;
+  if (compact) {
+    v.tree_begin = tree_begin.data();
+    v.num_trees = num_trees();
+    v.units = units.data();
+    v.num_units = static_cast<std::uint32_t>(units.size() / 4);
+    v.num_nodes = compact_nodes;
+    v.num_leaves = compact_leaves;
+    v.num_joints = num_joints;
+    v.offset_step = offset_step;
+    v.kind = kind;
+    v.threshold_step = threshold_step;
+    v.vote_step = vote_step;
+    v.votes = votes.empty() ? nullptr : votes.data();
+    return v;
+  }
   v.nodes = nodes.data();
   v.num_nodes = static_cast<std::uint32_t>(nodes.size());
   v.tree_begin = tree_begin.data();
@@ -48,6 +189,9 @@ FlatForestView FlatForest::view() const {
 }
 
 std::size_t FlatForest::bytes() const {
+  if (compact)
+    return units.size() * sizeof(std::uint16_t) + votes.size() * sizeof(CompactVote) +
+           tree_begin.size() * sizeof(std::uint32_t);
   return nodes.size() * sizeof(FlatNode) + features.size() * sizeof(FlatFeature) +
          features_f32.size() * sizeof(FlatFeatureF32) + leaves.size() * sizeof(LeafVote) +
          tree_begin.size() * sizeof(std::uint32_t);
@@ -185,11 +329,60 @@ FlatForest flatten_forest(const ForestView& in, const std::string& name, Flatten
   if (const char* why = out.view().check(&where))
     fail(name, std::string("flattened forest fails its check: ") + why + " (index " +
                    std::to_string(where) + ")");
+  if (opts.compact) {
+    st.not_compact = make_compact(out, st, opts.quantise);
+    if (const char* why = out.view().check(&where))
+      fail(name, std::string("compact forest fails its check: ") + why + " (index " +
+                     std::to_string(where) + ")");
+  }
   if (stats != nullptr) *stats = st;
   return out;
 }
 
+namespace {
+
+// dequantised_forest of a compact forest: the units read in order (pre-order; a split is 2).
+Forest dequantised_compact(const FlatForest& f) {
+  const FlatForestView v = f.view();
+  Forest out;
+  out.num_joints = f.num_joints;
+  const std::size_t nu = f.units.size() / 4;
+  std::vector<std::uint32_t> node_of(nu + 1, 0);
+  std::vector<std::uint32_t> unit_of;
+  for (std::uint32_t u = 0; u < nu;) {
+    node_of[u] = static_cast<std::uint32_t>(unit_of.size());
+    unit_of.push_back(u);
+    u += (f.units[4 * static_cast<std::size_t>(u)] & flat::kUnitLeaf) != 0 ? 1 : 2;
+  }
+  node_of[nu] = static_cast<std::uint32_t>(unit_of.size());
+  for (std::uint32_t b : f.tree_begin) out.tree_begin.push_back(node_of[b]);
+  out.nodes.resize(unit_of.size());
+  for (std::size_t i = 0; i < unit_of.size(); ++i) {
+    const std::uint32_t u = unit_of[i];
+    const std::uint16_t* w = f.units.data() + 4 * static_cast<std::size_t>(u);
+    ForestNode& o = out.nodes[i];
+    std::memset(&o, 0, sizeof(o));
+    if ((w[0] & flat::kUnitLeaf) != 0) {
+      o.kind = kLeafNode;
+      o.right = static_cast<std::uint32_t>(out.leaves.size() / f.num_joints);
+      for (std::uint32_t k = 0; k < f.num_joints; ++k) out.leaves.push_back(v.vote(u, k));
+      continue;
+    }
+    for (int c = 0; c < 3; ++c) {
+      o.delta1[c] = static_cast<float>(static_cast<std::int16_t>(w[2 + c])) * f.offset_step;
+      o.delta2[c] = static_cast<float>(static_cast<std::int16_t>(w[5 + c])) * f.offset_step;
+    }
+    o.threshold = static_cast<float>(static_cast<std::int16_t>(w[1])) * f.threshold_step;
+    o.right = node_of[u + w[0]];
+    o.kind = static_cast<std::uint8_t>(f.kind);
+  }
+  return out;
+}
+
+}  // namespace
+
 Forest dequantised_forest(const FlatForest& f) {
+  if (f.compact) return dequantised_compact(f);
   const FlatForestView v = f.view();
   Forest out;
   out.num_joints = f.num_joints;
@@ -264,6 +457,21 @@ namespace {
 flatbuffers::Offset<fb::Forest> write_forest(flatbuffers::FlatBufferBuilder& b,
                                              const FlatForest* f) {
   if (f == nullptr) return fb::CreateForest(b);
+  if (f->compact) {
+    b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);
+    const auto tb = b.CreateVector(f->tree_begin.data(), f->tree_begin.size());
+    b.ForceVectorAlignment(f->units.size(), sizeof(std::uint16_t), flat::kAlign);
+    const auto units = b.CreateVector(f->units.data(), f->units.size());
+    flatbuffers::Offset<flatbuffers::Vector<const fb::VoteQ*>> votes = 0;
+    if (!f->votes.empty()) {
+      b.ForceVectorAlignment(f->votes.size(), sizeof(CompactVote), flat::kAlign);
+      votes = b.CreateVectorOfStructs(reinterpret_cast<const fb::VoteQ*>(f->votes.data()),
+                                      f->votes.size());
+    }
+    return fb::CreateForest(b, f->num_joints, f->offset_step, tb, 0, 0, 0, 0, units,
+                            static_cast<std::uint8_t>(f->kind), f->threshold_step, f->vote_step,
+                            f->compact_nodes, f->compact_leaves, votes);
+  }
   // Every array 16-byte aligned (structs of 16 bytes are by their own alignment).
   b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);
   const auto tb = b.CreateVector(f->tree_begin.data(), f->tree_begin.size());
@@ -294,6 +502,8 @@ fb::StageSettings settings(const StageSettings& s) {
 AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& flat,
                                       const Intrinsics& K) {
   flatbuffers::FlatBufferBuilder b(1 << 20);
+  bool any_compact = false;
+  for (const auto& e : flat.entries()) any_compact = any_compact || e.forest->compact;
   const auto wrist = write_forest(b, flat.wrist());
   const auto mcp = write_forest(b, flat.mcp());
   std::vector<flatbuffers::Offset<fb::Forest>> pip, dip, tip, finger;
@@ -356,10 +566,10 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
                           rs = settings(m.refine_s), gs = settings(m.gesture_s);
   const fb::CameraIntrinsics cam(K.fx, K.fy, K.cx, K.cy, K.width, K.height);
   const auto root = fb::CreateModel(
-      b, ptm::kSchemaVersion, static_cast<std::uint8_t>(m.feature),
-      static_cast<std::uint8_t>(m.normal_method), static_cast<std::uint8_t>(m.finger_mode), &pca,
-      &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv, anglev, fallbackv, m.pip_lateral_limit, &cam,
-      wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
+      b, any_compact ? ptm::kSchemaVersionCompact : ptm::kSchemaVersion,
+      static_cast<std::uint8_t>(m.feature), static_cast<std::uint8_t>(m.normal_method),
+      static_cast<std::uint8_t>(m.finger_mode), &pca, &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv,
+      anglev, fallbackv, m.pip_lateral_limit, &cam, wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
       refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev, m.scale_norm,
       scalef, classf, gesturef.IsNull() ? nullptr : &gs, gesturet, gesturef);
   b.Finish(root, fb::ModelIdentifier());

@@ -150,8 +150,21 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
   }
 }
 
+std::uint32_t walk_compact(const FlatForestView& f, std::uint32_t t, const FeatureContext& ctx,
+                           const Eigen::Vector3f& p, const Eigen::Matrix3f& R);
+
 void run_lanes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* const* pt,
                const Eigen::Matrix3f* const* fr, std::uint32_t* cur, int count) {
+  if (f.compact()) {
+    // Compact forests: one lane after the other (the lock-step lanes read FlatNodes; callers
+    // with probe texels take the SIMD kernel, which reads compact units).
+    for (int l = 0; l < count; ++l) {
+      std::uint32_t t = 0;
+      while (t + 1 < f.num_trees && f.tree_begin[t + 1] <= cur[l]) ++t;
+      cur[l] = walk_compact(f, t, ctx, *pt[l], *fr[l]);
+    }
+    return;
+  }
   if (f.exact())
     run_lanes_with(f, ExactFeatures{f.features_f32}, ctx, pt, fr, cur, count);
   else
@@ -181,6 +194,9 @@ TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ct
                           : reinterpret_cast<const float*>(f.features);
   in.num_features = f.num_features;
   in.offset_step = f.offset_step;
+  in.units = f.units;
+  in.threshold_step = f.threshold_step;
+  in.kind_bits = static_cast<std::uint32_t>(f.kind) << flat::kKindShift;
   in.p = p->data();
   in.R = R->data();
   in.r_stride = r_stride;
@@ -199,11 +215,17 @@ TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ct
 }
 
 template <class B>
-void run_simd(const TraversalInput& in, bool quantised) {
-  if (quantised)
-    run_traversal<B, true>(in);
+void run_simd(const TraversalInput& in, int encoding) {
+  if (encoding == kTkCompact)
+    run_traversal<B, kTkCompact>(in);
+  else if (encoding == kTkQuantised)
+    run_traversal<B, kTkQuantised>(in);
   else
-    run_traversal<B, false>(in);
+    run_traversal<B, kTkExact>(in);
+}
+
+int encoding_of(const FlatForestView& f) {
+  return f.compact() ? kTkCompact : f.exact() ? kTkExact : kTkQuantised;
 }
 
 // One pixel down tree t, the encoding fixed at compile time (no per-node dispatch).
@@ -221,15 +243,33 @@ std::uint32_t walk(const FlatForestView& f, const Features& features, std::uint3
   }
 }
 
+// One pixel down tree t of a compact() forest: returns the leaf's unit.
+std::uint32_t walk_compact(const FlatForestView& f, std::uint32_t t, const FeatureContext& ctx,
+                           const Eigen::Vector3f& p, const Eigen::Matrix3f& R) {
+  std::uint32_t i = f.tree_begin[t];
+  for (;;) {
+    const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
+    if ((u[0] & flat::kUnitLeaf) != 0) return i;
+    float d1[3], d2[3];
+    for (int c = 0; c < 3; ++c) {
+      d1[c] = static_cast<float>(static_cast<std::int16_t>(u[2 + c])) * f.offset_step;
+      d2[c] = static_cast<float>(static_cast<std::int16_t>(u[5 + c])) * f.offset_step;
+    }
+    const float thr = static_cast<float>(static_cast<std::int16_t>(u[1])) * f.threshold_step;
+    const float v = evaluate_feature(ctx, f.kind, p, R, d1, d2);
+    i = v < thr ? i + 2 : i + u[0];
+  }
+}
+
 int push_votes(const FlatForestView& f, std::uint32_t leaf, const Eigen::Vector3f& p,
                const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
                float min_weight) {
   int pushed = 0;
-  const LeafVote* lv = f.leaf(leaf);
   for (std::uint32_t k = 0; k < f.num_joints; ++k) {
-    if (!(lv[k].weight > min_weight)) continue;
-    const Eigen::Vector3f o(lv[k].offset[0], lv[k].offset[1], lv[k].offset[2]);
-    if (per_joint[k].push(p + R * o, point_weight * lv[k].weight)) ++pushed;
+    const LeafVote lv = f.vote(leaf, k);
+    if (!(lv.weight > min_weight)) continue;
+    const Eigen::Vector3f o(lv.offset[0], lv.offset[1], lv.offset[2]);
+    if (per_joint[k].push(p + R * o, point_weight * lv.weight)) ++pushed;
   }
   return pushed;
 }
@@ -252,10 +292,112 @@ const char* simd_traversal_name() {
   return simd::kNativeName;
 }
 
+namespace {
+
+bool step_ok(float step, float max_mm) {
+  return std::isfinite(step) && step >= flat::kMinOffsetMm &&
+         step * static_cast<float>(flat::kOffsetSteps) <= max_mm;
+}
+
+// FlatForestView::check for the compact encoding.
+const char* check_compact(const FlatForestView& f, std::uint32_t& at) {
+  if (f.nodes != nullptr || f.features != nullptr || f.features_f32 != nullptr ||
+      f.leaves != nullptr)
+    return "forest: compact units together with nodes, features or leaves";
+  if (f.tree_begin == nullptr) return "forest: an array is missing";
+  if (!aligned(f.units, flat::kAlign) || !aligned(f.tree_begin, 4) ||
+      (f.votes != nullptr && !aligned(f.votes, flat::kAlign)))
+    return "forest: an array is not aligned (units and votes 16 bytes)";
+  if (f.num_trees == 0 || f.num_trees > flat::kMaxTrees) return "forest: tree count not in [1, 64]";
+  if (f.num_joints == 0 || f.num_joints > flat::kMaxJoints)
+    return "forest: joint count not in [1, 64]";
+  if (f.num_units == 0 || f.num_units > flat::kMaxNodes)
+    return "forest: unit count not in [1, 2^28]";
+  const auto k = static_cast<std::uint32_t>(f.kind);
+  if (k != static_cast<std::uint32_t>(FeatureKind::kNormalDifference) &&
+      k != static_cast<std::uint32_t>(FeatureKind::kDepthDifference) &&
+      k != static_cast<std::uint32_t>(FeatureKind::kNormalDirection))
+    return "forest: unknown feature kind";
+  if (!step_ok(f.offset_step, flat::kMaxOffsetMm))
+    return "forest: offset_step not in [2^-60, 1000 / 32767] mm";
+  if (!step_ok(f.threshold_step, flat::kMaxThreshold))
+    return "forest: threshold_step not in [2^-60, 1e6 / 32767]";
+  if (!step_ok(f.vote_step, flat::kMaxVoteMm))
+    return "forest: vote_step not in [2^-60, 10000 / 32767] mm";
+  const bool table = f.num_joints > 1;
+  if (table != (f.votes != nullptr)) return "forest: vote table present iff joints > 1";
+  if (table && (f.num_leaves == 0 || f.num_leaves > f.num_units))
+    return "forest: leaf count not in [1, units]";
+  if (f.tree_begin[0] != 0 || f.tree_begin[f.num_trees] != f.num_units)
+    return "forest: tree_begin must start at 0 and end at the unit count";
+  std::uint32_t nodes = 0, leaf_units = 0;
+  for (std::uint32_t t = 0; t < f.num_trees; ++t) {
+    const std::uint32_t b = f.tree_begin[t];
+    const std::uint32_t e = f.tree_begin[t + 1];
+    at = t;
+    if (!(b < e) || e > f.num_units) return "forest: tree_begin not strictly increasing";
+    std::uint32_t stack[flat::kMaxDepth];
+    std::uint32_t depth = 0;
+    std::uint32_t i = b;
+    for (;;) {
+      at = i;
+      const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
+      ++nodes;
+      if ((u[0] & flat::kUnitLeaf) != 0) {
+        ++leaf_units;
+        if (table) {
+          if (u[0] != flat::kUnitLeaf || u[1] != 0)
+            return "forest: leaf unit with reserved bits set";
+          const std::uint32_t l =
+              static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
+          if (l >= f.num_leaves) return "forest: leaf index out of range";
+        } else {
+          for (int c = 1; c < 4; ++c)
+            if (u[c] == 0x8000) return "forest: leaf vote offset -32768 (outside +-32767 steps)";
+        }
+        if (depth == 0) {
+          if (i + 1 != e) return "forest: units after the end of a tree (unreachable)";
+          break;
+        }
+        const std::uint32_t r = stack[--depth];
+        if (r != i + 1) return "forest: right child does not follow its left subtree";
+        i = r;
+        continue;
+      }
+      if (e - i < 4) return "forest: split too near the end of its tree";
+      const std::uint32_t off = u[0];
+      if (off < 3) return "forest: right child not forward (offset < 3 units)";
+      if (off >= e - i) return "forest: right child beyond the end of its tree";
+      for (int c = 2; c < 8; ++c)
+        if (u[c] == 0x8000) return "forest: feature offset -32768 (outside +-32767 steps)";
+      if (depth >= flat::kMaxDepth) return "forest: tree deeper than 64 levels";
+      stack[depth++] = i + off;
+      i += 2;  // left child; i + 2 < e since off >= 3 and i + off < e
+    }
+  }
+  if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
+  if (!table && leaf_units != f.num_leaves) return "forest: leaf count differs from the trees'";
+  if (table) {
+    const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
+    for (std::size_t j = 0; j < nv; ++j) {
+      at = static_cast<std::uint32_t>(j / f.num_joints);
+      for (int c = 0; c < 3; ++c)
+        if (f.votes[j].offset[c] == -32768)
+          return "forest: leaf vote offset -32768 (outside +-32767 steps)";
+    }
+  }
+  at = 0;
+  return nullptr;
+}
+
+}  // namespace
+
 const char* FlatForestView::check(std::uint32_t* where) const {
   std::uint32_t dummy = 0;
   std::uint32_t& at = where != nullptr ? *where : dummy;
   at = 0;
+  if (units != nullptr) return check_compact(*this, at);
+  if (votes != nullptr || num_units != 0) return "forest: compact fields without compact units";
   if (nodes == nullptr || tree_begin == nullptr || leaves == nullptr)
     return "forest: an array is missing";
   if (features != nullptr && features_f32 != nullptr)
@@ -361,6 +503,7 @@ const char* FlatForestView::check(std::uint32_t* where) const {
 std::uint32_t FlatForestView::evaluate_tree(std::uint32_t t, const FeatureContext& ctx,
                                             const Eigen::Vector3f& p,
                                             const Eigen::Matrix3f& R) const {
+  if (compact()) return walk_compact(*this, t, ctx, p, R);
   if (exact()) return walk(*this, ExactFeatures{features_f32}, t, ctx, p, R);
   return walk(*this, QuantisedFeatures{features, offset_step}, t, ctx, p, R);
 }
@@ -371,7 +514,11 @@ int add_votes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::V
               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
               float min_weight) {
   int pushed = 0;
-  if (f.exact()) {
+  if (f.compact()) {
+    for (std::uint32_t t = 0; t < f.num_trees; ++t)
+      pushed +=
+          push_votes(f, walk_compact(f, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);
+  } else if (f.exact()) {
     const ExactFeatures fs{f.features_f32};
     for (std::uint32_t t = 0; t < f.num_trees; ++t)
       pushed += push_votes(f, walk(f, fs, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);
@@ -394,7 +541,7 @@ void evaluate_batch(const FlatForestView& f, const FeatureContext& ctx, const Ei
   if (!simd_ok) how = Traversal::kLanes;
   if (how != Traversal::kLanes) {
     const TraversalInput in = traversal_input(f, ctx, p, R, r_stride, n, leaf_out);
-    const bool q = !f.exact();
+    const int q = encoding_of(f);
 #if defined(PALMTREE_HAVE_AVX2_KERNEL) && !defined(PALMTREE_SIMD_SCALAR)
     if (how == Traversal::kSimd && detail::cpu_has_avx2()) return detail::run_traversal_avx2(in, q);
 #endif

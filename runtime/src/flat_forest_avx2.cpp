@@ -90,11 +90,13 @@ struct Avx2 {
 
 namespace detail {
 
-void run_traversal_avx2(const TraversalInput& in, bool quantised) {
-  if (quantised)
-    run_traversal<Avx2, true>(in);
+void run_traversal_avx2(const TraversalInput& in, int encoding) {
+  if (encoding == kTkCompact)
+    run_traversal<Avx2, kTkCompact>(in);
+  else if (encoding == kTkQuantised)
+    run_traversal<Avx2, kTkQuantised>(in);
   else
-    run_traversal<Avx2, false>(in);
+    run_traversal<Avx2, kTkExact>(in);
 }
 
 void run_normal_tree_avx2(const NormalTreeInput& in) { run_normal_tree<Avx2>(in); }

@@ -17,6 +17,7 @@ static_assert(sizeof(fb::FeatureQ) == sizeof(FlatFeature) && alignof(fb::Feature
 static_assert(sizeof(fb::FeatureF32) == sizeof(FlatFeatureF32) && alignof(fb::FeatureF32) == 16);
 static_assert(sizeof(fb::Vote) == sizeof(LeafVote) && alignof(fb::Vote) == 16);
 static_assert(sizeof(fb::Vec3) == 12);
+static_assert(sizeof(fb::VoteQ) == sizeof(CompactVote));
 
 bool in_range(float v, float lo, float hi) { return std::isfinite(v) && v >= lo && v <= hi; }
 
@@ -31,12 +32,59 @@ T read_le(const std::uint8_t* p) {
 
 // Maps one stored forest onto `out`. Returns nullptr (fine; *present says whether the stage
 // has a forest) or a static message; *where gets the offending index.
+// A compact forest (Forest.units; `compact_ok`: the file's schema version allows it).
+const char* map_compact(const fb::Forest* f, FlatForestView* out, bool compact_ok,
+                        std::uint32_t* where) {
+  const auto* tb = f->tree_begin();
+  const auto* units = f->units();
+  const auto* votes = f->votes();
+  if (!compact_ok) return "compact units in a schema version 1 file (needs version 2)";
+  if ((f->nodes() != nullptr && f->nodes()->size() != 0) ||
+      (f->leaves() != nullptr && f->leaves()->size() != 0) ||
+      (f->features_q() != nullptr && f->features_q()->size() != 0) ||
+      (f->features_f32() != nullptr && f->features_f32()->size() != 0))
+    return "compact units together with nodes, features or leaves";
+  if (tb == nullptr || tb->size() < 2 || tb->size() - 1 > flat::kMaxTrees)
+    return "tree_begin: tree count not in [1, 64]";
+  if (units->size() % 4 != 0) return "units: count not a multiple of 4 (8-byte units)";
+  if (units->size() / 4 > flat::kMaxNodes) return "units: more than 2^28";
+  const std::uint32_t nj = f->num_joints();
+  if (nj == 0 || nj > flat::kMaxJoints) return "num_joints not in [1, 64]";
+  const bool has_votes = votes != nullptr && votes->size() != 0;
+  if (has_votes && votes->size() % nj != 0) return "votes: count not a multiple of num_joints";
+  if (has_votes && votes->size() / nj != f->num_leaves())
+    return "votes: count not num_leaves * num_joints";
+  if (f->kind() > static_cast<std::uint8_t>(FeatureKind::kNormalDirection))
+    return "kind: unknown feature kind";
+  if (!aligned(tb->Data(), 4) || !aligned(units->Data(), 16) ||
+      (has_votes && !aligned(votes->Data(), 16)))
+    return "an array is not aligned in the image (units and votes 16 bytes)";
+  out->tree_begin = reinterpret_cast<const std::uint32_t*>(tb->Data());
+  out->num_trees = tb->size() - 1;
+  out->units = reinterpret_cast<const std::uint16_t*>(units->Data());
+  out->num_units = units->size() / 4;
+  out->num_nodes = f->num_nodes();
+  out->num_leaves = f->num_leaves();
+  out->num_joints = nj;
+  out->kind = static_cast<FeatureKind>(f->kind());
+  out->offset_step = f->offset_step_mm();
+  out->threshold_step = f->threshold_step();
+  out->vote_step = f->vote_step_mm();
+  out->votes = has_votes ? reinterpret_cast<const CompactVote*>(votes->Data()) : nullptr;
+  return out->check(where);
+}
+
 const char* map_forest(const fb::Forest* f, FlatForestView* out, bool* present,
-                       std::uint32_t* where) {
+                       std::uint32_t* where, bool compact_ok) {
   *present = false;
   *where = 0;
   *out = FlatForestView{};
   if (f == nullptr) return nullptr;
+  if (f->units() != nullptr && f->units()->size() != 0) {
+    *present = true;
+    return map_compact(f, out, compact_ok, where);
+  }
+  if (f->votes() != nullptr && f->votes()->size() != 0) return "votes without compact units";
   const auto* tb = f->tree_begin();
   const auto* nodes = f->nodes();
   const auto* leaves = f->leaves();
@@ -165,9 +213,11 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
         "model: the flatbuffer does not verify (flatbuffers Verifier: offsets, sizes or "
         "alignment out of bounds)");
   const fb::Model* m = fb::GetModel(buf);
-  if (m->schema_version() != ptm::kSchemaVersion)
-    return fail("model field schema_version: %u not supported (this runtime reads %u)",
-                m->schema_version(), ptm::kSchemaVersion);
+  if (m->schema_version() != ptm::kSchemaVersion &&
+      m->schema_version() != ptm::kSchemaVersionCompact)
+    return fail("model field schema_version: %u not supported (this runtime reads %u and %u)",
+                m->schema_version(), ptm::kSchemaVersion, ptm::kSchemaVersionCompact);
+  const bool compact_ok = m->schema_version() == ptm::kSchemaVersionCompact;
 
   PoseModelView& v = view_;
   if (m->feature() > kMaxSplitFeatures)
@@ -308,7 +358,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
       std::snprintf(label, sizeof(label), "%s[%d]", name, finger);
     else
       std::snprintf(label, sizeof(label), "%s", name);
-    if (const char* why = map_forest(f, &fv, &present, &where))
+    if (const char* why = map_forest(f, &fv, &present, &where, compact_ok))
       return fail("model field %s (forest): %s (index %u)", label, bare(why), where);
     if (!present) {
       if (required)

@@ -76,6 +76,7 @@ void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Ve
 bool StageForest::only_kind(FeatureKind kind) const {
   const auto k = static_cast<std::uint32_t>(kind);
   if (flat != nullptr) {
+    if (flat->compact()) return flat->kind == kind;  // one kind a compact forest
     for (std::uint32_t i = 0; i < flat->num_nodes; ++i)
       if (!flat->nodes[i].is_leaf() && flat->nodes[i].kind() != k) return false;
     return true;
@@ -422,7 +423,7 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
         const Eigen::Matrix3f& R = sc.R[i];
         float sw = 0.f, sx = 0.f;
         for (int t = 0; t < trees; ++t) {
-          const LeafVote& lv = f.leaf(leaves[(i - i0) * trees + t])[0];
+          const LeafVote lv = f.vote(leaves[(i - i0) * trees + t], 0);
           if (!(lv.weight > 0.f)) continue;
           const Eigen::Vector3f o(lv.offset[0], lv.offset[1], lv.offset[2]);
           const Eigen::Vector3f pos = p + R * o;

@@ -31,20 +31,23 @@ struct TraversalInput {
   std::uint32_t trees;
   const float* features;  // the feature records (4 floats quantised, 8 exact); null if none
   std::uint32_t num_features;
-  float offset_step;          // quantised encoding
-  const float* p;             // point i: p[3 i .. 3 i + 2], mm
-  const float* R;             // frame of point i: R[9 i r_stride ..], column-major
-  int r_stride;               // 0: one shared frame
-  int n;                      // points
-  float fx, fy, cx, cy;       // full-image intrinsics
-  int u0, v0, width, height;  // buffer crop; width * height < 2^24
-  const float* texels;        // 4 floats per buffer pixel
-  std::uint32_t* leaf_out;    // n * trees: point i, tree t at i * trees + t
+  float offset_step;           // quantised and compact encodings
+  const std::uint16_t* units;  // compact encoding: 8-byte units (flat_forest.h), else null
+  float threshold_step;        // compact encoding
+  std::uint32_t kind_bits;     // compact encoding: the forest's FeatureKind << 29
+  const float* p;              // point i: p[3 i .. 3 i + 2], mm
+  const float* R;              // frame of point i: R[9 i r_stride ..], column-major
+  int r_stride;                // 0: one shared frame
+  int n;                       // points
+  float fx, fy, cx, cy;        // full-image intrinsics
+  int u0, v0, width, height;   // buffer crop; width * height < 2^24
+  const float* texels;         // 4 floats per buffer pixel
+  std::uint32_t* leaf_out;     // n * trees: point i, tree t at i * trees + t
 };
 
 // The AVX2 kernel (8 lanes), in flat_forest_avx2.cpp, built on x86-64 only
 // (PALMTREE_HAVE_AVX2_KERNEL); call only when the CPU has AVX2 (cpu_has_avx2()).
-void run_traversal_avx2(const TraversalInput& in, bool quantised);
+void run_traversal_avx2(const TraversalInput& in, int encoding);  // kTkExact, ...
 bool cpu_has_avx2();
 
 }  // namespace detail
@@ -60,9 +63,14 @@ inline constexpr std::uint32_t kTkKindMask = 3u << 29;
 inline constexpr std::uint32_t kTkOffsetMask = (1u << 29) - 1;
 inline constexpr std::uint32_t kTkDepthKind = 1u << 29;      // FeatureKind::kDepthDifference << 29
 inline constexpr std::uint32_t kTkDirectionKind = 2u << 29;  // kNormalDirection << 29
-inline constexpr float kTkNormalMiss = 2.0f;                 // features.h kNormalMiss
-inline constexpr float kTkMinProbeDepth = 1.0f;              // features.h kMinProbeDepth
-inline constexpr float kTkBackground = 1000.0f;              // features.h kDepthBackgroundOffset
+// The encodings (template argument of run_traversal).
+inline constexpr int kTkExact = 0;      // FlatNode + FlatFeatureF32
+inline constexpr int kTkQuantised = 1;  // FlatNode + FlatFeature
+inline constexpr int kTkCompact = 2;    // 8-byte units, splits of 2 (flat_forest.h)
+inline constexpr std::uint16_t kTkUnitLeaf = 0x8000;
+inline constexpr float kTkNormalMiss = 2.0f;     // features.h kNormalMiss
+inline constexpr float kTkMinProbeDepth = 1.0f;  // features.h kMinProbeDepth
+inline constexpr float kTkBackground = 1000.0f;  // features.h kDepthBackgroundOffset
 // Groups in flight, measured with bench_forest (mcp / wrist forest, AVX2): 3 groups 2.6x / 2.9x
 // the training layout, 4 2.9x / 3.2x, 6 3.0x / 3.3x, 8 2.9x / 3.3x; prefetching the next
 // features or the probed texels was no faster. About 5 KB of stack with 8 lanes.
@@ -95,8 +103,10 @@ struct TraversalGroup {
 #define PALMTREE_TRAVERSAL_NOIPA
 #endif
 
-template <class B, bool kQuantised>
+template <class B, int kEnc>
 PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
+  constexpr bool kQuantised = kEnc == kTkQuantised;
+  constexpr bool kCompact = kEnc == kTkCompact;
   using f = typename B::f;
   using iv = typename B::i;
   using m = typename B::m;
@@ -111,7 +121,7 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   // Lanes whose job is done read feature 0, or this record when there is none.
   alignas(16) static constexpr float kNoFeature[8] = {};
   constexpr std::size_t kStride = kQuantised ? 4 : 8;  // floats per feature record
-  const float* feat0 = in.num_features > 0 ? in.features : kNoFeature;
+  const float* feat0 = !kCompact && in.num_features > 0 ? in.features : kNoFeature;
   Group groups[kTkGroups];
   // Lane l of g takes the next job, or goes idle (stays where it is, never steps again).
   auto assign = [&](Group& g, int l) {
@@ -154,19 +164,44 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
           ht = B::set1(static_cast<float>(in.height)), zero = B::set1(0.f), one = B::set1(1.f),
           min_depth = B::set1(kTkMinProbeDepth), quarter = B::set1(0.25f),
           miss = B::set1(kTkNormalMiss), bg_off = B::set1(kTkBackground),
-          step = B::set1(in.offset_step);
-  const iv ones = B::set1_i(1);
+          step = B::set1(in.offset_step), thr_step = B::set1(in.threshold_step);
+  const iv ones = B::set1_i(kCompact ? 2 : 1);  // the left child's distance
   const iv offset_mask = B::set1_i(static_cast<std::int32_t>(kTkOffsetMask));
   const iv kind_mask = B::set1_i(static_cast<std::int32_t>(kTkKindMask));
   const iv depth_kind = B::set1_i(static_cast<std::int32_t>(kTkDepthKind));
   const iv direction_kind = B::set1_i(static_cast<std::int32_t>(kTkDirectionKind));
   const char* tex = reinterpret_cast<const char*>(in.texels);
   const std::uint32_t* nodes = in.nodes;
+  const std::uint16_t* units = in.units;
 
   while (alive_lanes > 0) {
     // (1) nodes; a lane at a leaf finishes its job and takes the next one.
     for (Group& g : groups) {
       std::uint32_t kinds = 0;
+      if constexpr (kCompact) {
+        // The unit's first u16: a leaf's bit 15, or a split's right offset (its kind is the
+        // forest's); the lane's result is the leaf's unit.
+        for (int l = 0; l < L; ++l) {
+          const std::uint16_t* u = units + 4 * static_cast<std::size_t>(g.cur[l]);
+          if ((u[0] & kTkUnitLeaf) != 0) [[unlikely]] {
+            bool live = g.alive[l] != 0;
+            while (live && (u[0] & kTkUnitLeaf) != 0) {
+              in.leaf_out[g.job[l]] = static_cast<std::uint32_t>(g.cur[l]);
+              live = assign(g, l);
+              u = units + 4 * static_cast<std::size_t>(g.cur[l]);
+            }
+            if (!live || (u[0] & kTkUnitLeaf) != 0) {
+              g.fp[l] = feat0;
+              g.link[l] = 0;
+              continue;
+            }
+          }
+          g.fp[l] = reinterpret_cast<const float*>(u);
+          g.link[l] = static_cast<std::int32_t>(u[0] | in.kind_bits);
+        }
+        g.kinds = in.kind_bits;
+        continue;
+      }
       for (int l = 0; l < L; ++l) {
         const std::uint32_t* nd = nodes + 2 * static_cast<std::size_t>(g.cur[l]);
         if ((nd[1] & kTkLeafBit) != 0) [[unlikely]] {
@@ -193,7 +228,22 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
     // (2) features and probes.
     for (Group& g : groups) {
       f d1x, d1y, d1z, d2x, d2y, d2z, thr;
-      if constexpr (kQuantised) {
+      if constexpr (kCompact) {
+        // A split's 16 bytes: {offset, threshold}, {d1x, d1y}, {d1z, d2x}, {d2y, d2z}.
+        f w0, w1, w2, w3;
+        B::gather(g.fp, 0, w0, w1, w2, w3);
+        auto lo = [&](f w) {
+          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w)))), step);
+        };
+        auto hi = [&](f w) { return B::mul(B::to_float(B::template sra<16>(B::as_int(w))), step); };
+        d1x = lo(w1);
+        d1y = hi(w1);
+        d1z = lo(w2);
+        d2x = hi(w2);
+        d2y = lo(w3);
+        d2z = hi(w3);
+        thr = B::mul(B::to_float(B::template sra<16>(B::as_int(w0))), thr_step);
+      } else if constexpr (kQuantised) {
         f w0, w1, w2, w3;
         B::gather(g.fp, 0, w0, w1, w2, w3);
         auto lo = [&](f w) {

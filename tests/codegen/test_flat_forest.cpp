@@ -2,7 +2,10 @@
 // dequantised offsets), the lock-step paths, the flattener's limits and the semantic checks.
 #include <palmtree/codegen/flatten.h>
 #include <palmtree/flat_forest.h>
+#include <palmtree/model.h>
+#include <palmtree/palmtree_generated.h>
 #include <palmtree/pipeline.h>
+#include <palmtree/train/forest_train.h>
 #include <palmtree/train/pose_model.h>
 #include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
@@ -184,6 +187,136 @@ TEST_CASE("flat forest: evaluates exactly like the dequantised training layout",
       CHECK(differ_from_float == 0);  // exact encoding: the trained forest itself
     }
   }
+}
+
+namespace {
+// A copy of forest `f` with its thresholds and leaf votes on the compact grids (what the trainer
+// gives since 24 Dec 2026, forest_train.h).
+Forest on_compact_grid(const Forest& f) {
+  Forest g = f;
+  for (ForestNode& n : g.nodes)
+    if (!n.is_leaf())
+      n.threshold = snap_to_grid(n.threshold,
+                                 n.kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference)
+                                     ? kDepthThresholdGridMm
+                                     : kNormalThresholdGrid);
+  snap_leaves(g);
+  return g;
+}
+}  // namespace
+
+TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 bytes a node",
+          "[codegen]") {
+  const PoseModel& pm = default_model().model();
+  const auto frames = prepared_frames(3);
+  REQUIRE(frames.size() >= 2);
+  FlattenOptions compact;
+  compact.compact = true;
+  std::size_t compared = 0;
+  for (const Forest* src : {&pm.wrist, &pm.mcp, &pm.tip[3], &pm.hand_class}) {
+    REQUIRE(src->num_trees() > 0);
+    // A forest trained before the grids stays in its encoding, saying why.
+    FlattenStats st0;
+    const FlatForest old = flatten_forest(src->view(), "old forest", &st0, compact);
+    CHECK_FALSE(old.compact);
+    CHECK(st0.not_compact.find("compact grid") != std::string::npos);
+    // Lossy (--quantise): rounded onto the grids, within half a step.
+    FlattenOptions lossy = compact;
+    lossy.quantise = true;
+    FlattenStats stl;
+    const FlatForest rounded = flatten_forest(src->view(), "lossy forest", &stl, lossy);
+    REQUIRE(rounded.compact);
+    CHECK(stl.max_threshold_error <= 0.5f * rounded.threshold_step);
+    CHECK(stl.max_vote_error_mm <= 0.5f * rounded.vote_step);
+
+    const Forest grid = on_compact_grid(*src);
+    FlattenStats st;
+    const FlatForest ff = flatten_forest(grid.view(), "grid forest", &st, compact);
+    INFO(st.not_compact);
+    REQUIRE(ff.compact);
+    REQUIRE(st.compact);
+    CHECK(st.max_threshold_error == 0.f);
+    CHECK(st.max_vote_error_mm == 0.f);
+    const FlatForestView fv = ff.view();
+    REQUIRE(fv.validate());
+    REQUIRE(fv.compact());
+    CHECK(fv.num_nodes == grid.nodes.size());
+    // Bytes a node: (16 a split + 8 a leaf) / 2 with one joint; the tables' votes on top.
+    const double per_node = static_cast<double>(ff.bytes()) / fv.num_nodes;
+    if (fv.num_joints == 1)
+      CHECK(per_node <= 12.01);
+    else
+      CHECK(per_node <= 12.01 + 8.0 * fv.num_joints / 2.0 + 0.01);
+    const ForestView tv = grid.view();
+    const Forest dq = dequantised_forest(ff);
+    const ForestView dv = dq.view();
+    REQUIRE(dv.validate());
+    for (const PreparedFrame& f : frames) {
+      const FeatureContext ctx = f.ctx();
+      std::vector<Eigen::Vector3f> p;
+      std::vector<Eigen::Matrix3f> R;
+      for (std::size_t i = 0; i < f.points.size(); i += 5) {
+        const LocalFrame lf = wrist_point_frame(f.points[i]);
+        if (!lf.valid) continue;
+        p.push_back(f.points[i].p);
+        R.push_back(lf.R);
+      }
+      const int n = static_cast<int>(p.size());
+      REQUIRE(n > 10);
+      std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
+      for (const Traversal how : {Traversal::kAuto, Traversal::kLanes, Traversal::kSimdScalar}) {
+        evaluate_batch(fv, ctx, p.data(), R.data(), 1, n, batch.data(), how);
+        for (int i = 0; i < n; ++i)
+          for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+            const std::uint32_t a = fv.evaluate_tree(t, ctx, p[i], R[i]);
+            REQUIRE(batch[static_cast<std::size_t>(i) * fv.num_trees + t] == a);
+            const std::uint32_t b = tv.evaluate_tree(t, ctx, p[i], R[i]);
+            const std::uint32_t c = dv.evaluate_tree(t, ctx, p[i], R[i]);
+            for (std::uint32_t k = 0; k < fv.num_joints; ++k) {
+              const LeafVote va = fv.vote(a, k), vb = tv.leaf(b)[k], vc = dv.leaf(c)[k];
+              REQUIRE(std::memcmp(&va, &vb, sizeof(LeafVote)) == 0);
+              REQUIRE(std::memcmp(&va, &vc, sizeof(LeafVote)) == 0);
+            }
+            ++compared;
+          }
+      }
+    }
+  }
+  CHECK(compared > 1000);
+}
+
+TEST_CASE("flat forest: a compact pose model is written as schema version 2, gives the same poses",
+          "[codegen]") {
+  PoseModel m = default_model().model();
+  for (Forest* f : {&m.wrist, &m.mcp, &m.scale, &m.hand_class}) *f = on_compact_grid(*f);
+  for (int k = 0; k < 5; ++k)
+    for (Forest* f : {&m.pip[k], &m.dip[k], &m.tip[k]}) *f = on_compact_grid(*f);
+  for (Forest& f : m.refine) f = on_compact_grid(f);
+  FlattenOptions opts;
+  opts.compact = true;
+  const FlatPoseModel flat(m, opts);
+  for (const auto& e : flat.entries()) {
+    INFO(e.name << ": " << e.stats.not_compact);
+    CHECK(e.forest->compact);
+  }
+  const AlignedVector<std::uint8_t> img = write_ptm(m, flat);
+  Model rt;
+  INFO(rt.error());
+  REQUIRE(rt.load(img.data(), img.size()));
+  const PoseComparison c = compare_pipelines(m.view(), rt.view(), 6, 31);
+  CHECK(c.found >= 4);
+  CHECK(c.within(0.f));
+  // The same image claiming schema version 1 is refused, naming the forest.
+  AlignedVector<std::uint8_t> v1 = img;
+  const auto* root = flatbuffers::GetRoot<flatbuffers::Table>(v1.data() + ptm::kHeaderBytes);
+  const std::size_t at =
+      static_cast<std::size_t>(root->GetAddressOf(fb::Model::VT_SCHEMA_VERSION) - v1.data());
+  REQUIRE(v1[at] == 2);
+  v1[at] = 1;
+  seal_ptm(v1);
+  Model r1;
+  CHECK_FALSE(r1.load(v1.data(), v1.size()));
+  CHECK(std::string(r1.error()).find("needs version 2") != std::string::npos);
 }
 
 namespace {

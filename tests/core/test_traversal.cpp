@@ -11,6 +11,7 @@
 #include <cmath>
 #include <cstdint>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "../full_tree.h"
@@ -53,7 +54,13 @@ struct HandForest {
   }
 };
 
-HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
+// Steps of the compact encoding's grids (forest_train.h repeats them for the trainer).
+constexpr float kNormalGrid = 0x1p-13f, kDepthGrid = 0x1p-4f, kVoteGrid = 0x1p-5f;
+
+// kind_only >= 0: every split of that FeatureKind; on_grid: thresholds and leaf votes on the
+// compact grids (so the compact layout holds the same forest).
+HandForest hand_forest(int trees, int depth, std::uint64_t seed, int kind_only = -1,
+                       bool on_grid = false) {
   std::mt19937_64 rng(seed);
   std::uniform_int_distribution<int> q(-30000, 30000);
   std::uniform_real_distribution<float> u01(0.f, 1.f), thr_n(-1.f, 2.1f), thr_d(-1200.f, 1200.f);
@@ -64,10 +71,18 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
     palmtree::test::for_each_full_tree_node(base, depth, [&](std::uint32_t i, std::uint32_t right) {
       if (right == 0) {
         f.nodes[i] = FlatNode{static_cast<std::uint32_t>(f.leaves.size()), flat::kLeafBit};
-        f.leaves.push_back({LeafVote{{u01(rng), u01(rng), u01(rng)}, u01(rng)}});
+        LeafVote v{{u01(rng), u01(rng), u01(rng)}, u01(rng)};
+        if (on_grid) {
+          for (float& o : v.offset) o = std::nearbyint(300.f * (o - 0.5f) / kVoteGrid) * kVoteGrid;
+          v.weight = std::nearbyint(v.weight * 32767.f) / 32767.f;
+        }
+        f.leaves.push_back({v});
         return;
       }
-      const float k = u01(rng);
+      const float k = kind_only == 0   ? 0.5f
+                      : kind_only == 1 ? 0.f
+                      : kind_only == 2 ? 0.9f
+                                       : u01(rng);
       const bool depth_kind = k < 0.4f;
       const bool direction_kind = k >= 0.7f;
       // Offsets of up to 300 mm (quantised steps of 0.01 mm), half of them within 15 mm; a
@@ -85,6 +100,10 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
       fe.threshold = fq.threshold = !depth_kind       ? thr_n(rng)
                                     : u01(rng) < 0.5f ? thr_d(rng)
                                                       : -1000.f + 0.05f * thr_d(rng);
+      if (on_grid) {
+        const float g = depth_kind ? kDepthGrid : kNormalGrid;
+        fe.threshold = fq.threshold = std::nearbyint(fe.threshold / g) * g;
+      }
       const std::uint32_t kind =
           static_cast<std::uint32_t>(depth_kind       ? FeatureKind::kDepthDifference
                                      : direction_kind ? FeatureKind::kNormalDirection
@@ -97,6 +116,71 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed) {
     f.tree_begin.push_back(static_cast<std::uint32_t>(f.nodes.size()));
   }
   return f;
+}
+
+// The compact encoding of a one-kind HandForest (flat_forest.h): splits of 2 units, leaves of
+// 1 with the vote inline.
+struct CompactForest {
+  struct alignas(16) Block {
+    std::uint16_t u[8];
+  };
+  std::vector<Block> blocks;
+  std::vector<std::uint32_t> tree_begin;
+  std::uint32_t units = 0, nodes = 0, leaves = 0;
+  FeatureKind kind{};
+  float step = 0.f, thr_step = 0.f, vote_step = kVoteGrid;
+  std::uint16_t* u(std::uint32_t i) { return blocks.data()->u + 4 * static_cast<std::size_t>(i); }
+  FlatForestView view() const {
+    FlatForestView v;
+    v.units = blocks.data()->u;
+    v.num_units = units;
+    v.tree_begin = tree_begin.data();
+    v.num_trees = static_cast<std::uint32_t>(tree_begin.size() - 1);
+    v.num_nodes = nodes;
+    v.num_leaves = leaves;
+    v.num_joints = 1;
+    v.kind = kind;
+    v.offset_step = step;
+    v.threshold_step = thr_step;
+    v.vote_step = vote_step;
+    return v;
+  }
+};
+
+CompactForest to_compact(const HandForest& hf, FeatureKind kind) {
+  CompactForest c;
+  c.kind = kind;
+  c.step = hf.step;
+  c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
+  const std::size_t n = hf.nodes.size();
+  std::vector<std::uint32_t> pos(n + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 1u : 2u);
+  c.units = pos[n];
+  c.nodes = static_cast<std::uint32_t>(n);
+  c.blocks.resize((c.units + 1) / 2 + 1);
+  for (std::size_t i = 0; i < n; ++i) {
+    const FlatNode& nd = hf.nodes[i];
+    std::uint16_t* u = c.u(pos[i]);
+    if (nd.is_leaf()) {
+      const LeafVote& v = hf.leaves[nd.index].v;
+      u[0] = static_cast<std::uint16_t>(0x8000 | std::lround(v.weight * 32767.f));
+      for (int k = 0; k < 3; ++k)
+        u[1 + k] = static_cast<std::uint16_t>(
+            static_cast<std::int16_t>(std::lround(v.offset[k] / kVoteGrid)));
+      ++c.leaves;
+      continue;
+    }
+    const FlatFeature& q = hf.quant[nd.index];
+    u[0] = static_cast<std::uint16_t>(pos[i + nd.right_offset()] - pos[i]);
+    u[1] = static_cast<std::uint16_t>(
+        static_cast<std::int16_t>(std::lround(q.threshold / c.thr_step)));
+    for (int k = 0; k < 3; ++k) {
+      u[2 + k] = static_cast<std::uint16_t>(q.d1[k]);
+      u[5 + k] = static_cast<std::uint16_t>(q.d2[k]);
+    }
+  }
+  for (std::uint32_t b : hf.tree_begin) c.tree_begin.push_back(pos[b]);
+  return c;
 }
 
 // One tree testing features 0..count-1 of a point against the point's own values: feature 2i
@@ -258,4 +342,79 @@ TEST_CASE("traversal: every backend computes each feature kind's value bit for b
   // Real values and misses both among them.
   CHECK(misses > 10);
   CHECK(misses < values / 2);
+}
+
+TEST_CASE("traversal: the compact layout gives the same forest's votes on every backend",
+          "[core][traversal]") {
+  INFO("SIMD traversal backend: " << simd_traversal_name());
+  std::mt19937 g(44);
+  std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
+  const RandomScene scene(g, 0.1f, 250.f, 400.f, 0.85f);
+  const FeatureContext& ctx = scene.ctx;
+  std::vector<Eigen::Vector3f> p;
+  std::vector<Eigen::Matrix3f> R;
+  for (int i = 0; i < 120; ++i) {
+    const float z = i % 10 == 0 ? 2.f + 3.f * u01(g) : 250.f + 400.f * u01(g);
+    p.emplace_back(sym(g) * 0.5f * z, sym(g) * 0.4f * z, z);
+    R.push_back(Eigen::Quaternionf(sym(g), sym(g), sym(g), sym(g)).normalized().toRotationMatrix());
+  }
+  std::size_t compared = 0;
+  for (const int kind : {0, 1, 2}) {
+    const HandForest hf = hand_forest(3, 7, 70 + static_cast<std::uint64_t>(kind), kind, true);
+    const FlatForestView ref = hf.view(true);
+    REQUIRE(ref.validate());
+    const CompactForest cf = to_compact(hf, static_cast<FeatureKind>(kind));
+    const FlatForestView fv = cf.view();
+    INFO("kind " << kind << ": " << (fv.check() ? fv.check() : "valid"));
+    REQUIRE(fv.validate());
+    // One joint: 16 bytes a split, 8 a leaf.
+    CHECK(static_cast<double>(fv.num_units) * 8.0 / fv.num_nodes <= 12.01);
+    for (const Traversal how :
+         {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
+      std::vector<std::uint32_t> got(p.size() * fv.num_trees, 0xFFFFFFFFu);
+      evaluate_batch(fv, ctx, p.data(), R.data(), 1, static_cast<int>(p.size()), got.data(), how);
+      for (std::size_t i = 0; i < p.size(); ++i)
+        for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+          INFO("traversal " << static_cast<int>(how) << ", point " << i << ", tree " << t);
+          const std::uint32_t unit = fv.evaluate_tree(t, ctx, p[i], R[i]);
+          REQUIRE(got[i * fv.num_trees + t] == unit);
+          const LeafVote a = fv.vote(unit, 0);
+          const LeafVote b = ref.vote(ref.evaluate_tree(t, ctx, p[i], R[i]), 0);
+          REQUIRE(a.weight == b.weight);
+          for (int c = 0; c < 3; ++c) REQUIRE(a.offset[c] == b.offset[c]);
+          ++compared;
+        }
+    }
+  }
+  CHECK(compared == 3 * 4 * 120 * 3);
+}
+
+TEST_CASE("traversal: hostile compact units are rejected with a reason", "[core][traversal]") {
+  const HandForest hf = hand_forest(2, 4, 9, 2, true);
+  const CompactForest good = to_compact(hf, FeatureKind::kNormalDirection);
+  REQUIRE(good.view().validate());
+  auto expect = [&](const char* what, auto&& edit) {
+    CompactForest c = good;
+    FlatForestView v = c.view();
+    edit(c, v);
+    const char* why = v.check();
+    INFO(what);
+    REQUIRE(why != nullptr);
+    CHECK(std::string(why).find(what) != std::string::npos);
+  };
+  expect("offset < 3", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 2; });
+  expect("beyond the end", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 0x7FFF; });
+  expect("follow its left subtree", [](CompactForest& c, FlatForestView&) { c.u(0)[0] += 1; });
+  expect("-32768", [](CompactForest& c, FlatForestView&) { c.u(0)[3] = 0x8000; });
+  expect("node count", [](CompactForest&, FlatForestView& v) { v.num_nodes += 1; });
+  expect("unknown feature kind",
+         [](CompactForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
+  expect("threshold_step", [](CompactForest&, FlatForestView& v) { v.threshold_step = 0.f; });
+  expect("vote_step", [](CompactForest&, FlatForestView& v) { v.vote_step = 1.f; });
+  expect("vote table", [](CompactForest&, FlatForestView& v) { v.num_joints = 2; });
+  expect("together with nodes",
+         [&](CompactForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
+  expect("unit count", [](CompactForest&, FlatForestView& v) { v.num_units = 0; });
+  // A leaf where the tree's last unit should be a leaf: the root split made a leaf.
+  expect("unreachable", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 0x8000; });
 }

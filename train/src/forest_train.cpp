@@ -403,6 +403,15 @@ class Trainer {
           float* t = s.thr.data() + static_cast<std::size_t>(c) * T;
           for (std::size_t k = 0; k < np; ++k)
             std::memcpy(&t[k], cands[k].second + 4 * static_cast<std::size_t>(c), 4);
+          if (P_.compact_grid) {
+            // On the compact grid before the statistics, so the split the stats choose is the
+            // one the partition and the model file apply.
+            const float g = s.cand[static_cast<std::size_t>(c)].kind ==
+                                    static_cast<std::uint8_t>(FeatureKind::kDepthDifference)
+                                ? kDepthThresholdGridMm
+                                : kNormalThresholdGrid;
+            for (std::size_t k = 0; k < np; ++k) t[k] = snap_to_grid(t[k], g);
+          }
           std::sort(t, t + np);
           s.nt[static_cast<std::size_t>(c)] = static_cast<std::uint8_t>(std::unique(t, t + np) - t);
         }
@@ -1065,7 +1074,20 @@ Forest train_forest(const ForestTrainSet& set, SplitFeatures kind, const ForestT
   Trainer tr(set, kind, params, progress, group);
   Forest f = tr.run(stats);
   if (f.nodes.empty()) throw Error("train_forest: no samples");
+  if (params.compact_grid) snap_leaves(f);
   return f;
+}
+
+float snap_to_grid(float v, float grid) {
+  const float q = std::clamp(std::nearbyint(v / grid), -32767.0f, 32767.0f);
+  return q * grid + 0.0f;  // + 0: -0 becomes +0, as the int16 steps give it back
+}
+
+void snap_leaves(Forest& f) {
+  for (LeafVote& lv : f.leaves) {
+    for (float& o : lv.offset) o = snap_to_grid(o, kVoteGridMm);
+    lv.weight = std::nearbyint(lv.weight * kWeightGridSteps) / kWeightGridSteps;
+  }
 }
 
 }  // namespace palmtree::train

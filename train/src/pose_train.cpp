@@ -649,6 +649,7 @@ PoseModel Trainer::run() {
     const double icpt = n > 0 ? sy / n - slope * sx / n : 0.0;
     for (LeafVote& lv : m_.scale.leaves)
       lv.offset[0] = static_cast<float>(kScaleUnit * (icpt + slope * lv.offset[0] / kScaleUnit));
+    snap_leaves(m_.scale);  // back on the compact grid
     info_["scale_calibration"] = {{"slope", slope}, {"intercept", icpt}, {"frames", n}};
     say("scale: calibrated on " + std::to_string(static_cast<int>(n)) + " frames: slope " +
         std::to_string(slope) + ", intercept " + std::to_string(icpt));

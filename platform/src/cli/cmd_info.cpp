@@ -29,6 +29,7 @@ struct ForestStats {
   std::uint64_t bytes = 0;       // nodes, features, leaf votes and tree table
   std::uint32_t kinds[3] = {0, 0, 0};
   bool quantised = false;
+  bool compact = false;
 };
 
 // Depth of every tree in [begin, end) by an explicit stack: `right(i)` is split i's right
@@ -68,7 +69,42 @@ void node_stats(const std::uint32_t* tree_begin, std::uint32_t trees, std::uint3
     s.depth = std::max(s.depth, tree_depth(tree_begin[t], tree_begin[t + 1], is_leaf, right));
 }
 
+// A compact() forest: its units walked from each root (a split is 2 units, its left child the
+// unit after them).
+ForestStats compact_stats(const FlatForestView& f) {
+  ForestStats s;
+  s.trees = f.num_trees;
+  s.joints = f.num_joints;
+  s.nodes = f.num_nodes;
+  s.quantised = true;
+  s.compact = true;
+  for (std::uint32_t t = 0; t < f.num_trees; ++t) {
+    std::vector<std::pair<std::uint32_t, std::uint32_t>> stack{{f.tree_begin[t], 0}};
+    while (!stack.empty()) {
+      const auto [i, d] = stack.back();
+      stack.pop_back();
+      const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
+      if ((u[0] & flat::kUnitLeaf) != 0) {
+        ++s.leaves;
+        s.depth = std::max(s.depth, d);
+        continue;
+      }
+      ++s.splits;
+      ++s.kinds[static_cast<int>(f.kind)];
+      stack.push_back({i + u[0], d + 1});
+      stack.push_back({i + 2, d + 1});
+    }
+  }
+  s.leaf_table = f.num_joints > 1 ? f.num_leaves : s.leaves;
+  s.bytes =
+      std::uint64_t{f.num_units} * 8 +
+      (f.num_joints > 1 ? std::uint64_t{f.num_leaves} * f.num_joints * sizeof(CompactVote) : 0) +
+      (std::uint64_t{f.num_trees} + 1) * 4;
+  return s;
+}
+
 ForestStats flat_stats(const FlatForestView& f) {
+  if (f.compact()) return compact_stats(f);
   ForestStats s;
   s.trees = f.num_trees;
   s.joints = f.num_joints;
@@ -172,7 +208,10 @@ nlohmann::json describe(const std::string& path, std::uintmax_t file_bytes, cons
   if (ptm != nullptr) {
     j["format"] = "ptm";
     j["header_version"] = ptm::kHeaderVersion;
-    j["schema_version"] = ptm::kSchemaVersion;
+    // Version 2 exactly when a forest is compact (the loader refuses anything else).
+    bool compact = false;
+    for (const ForestStats& f : model_stats(v)) compact = compact || f.compact;
+    j["schema_version"] = compact ? ptm::kSchemaVersionCompact : ptm::kSchemaVersion;
   } else {
     j["format"] = "ptpm";
   }
@@ -204,6 +243,7 @@ nlohmann::json describe(const std::string& path, std::uintmax_t file_bytes, cons
                       {"bytes", s.bytes},
                       {"bytes_per_node", s.nodes > 0 ? double(s.bytes) / s.nodes : 0.0},
                       {"quantised", s.quantised},
+                      {"compact", s.compact},
                       {"feature_kinds", kinds_json(s.kinds)}});
     total.nodes += s.nodes;
     total.splits += s.splits;

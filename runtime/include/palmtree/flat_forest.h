@@ -14,6 +14,18 @@
 //    Exactly one of `features` / `features_f32` is set.
 //  * leaves: a leaf node's `index` points into the deduplicated leaf table; leaf l's votes are
 //    leaves[l * num_joints + k] (LeafVote of forest.h: offset o~ in mm, weight in [0, 1]).
+//
+// The compact encoding (added 24 Dec 2026; `units` set, nodes / features / leaves unset): one
+// array of 8-byte units (4 x u16) in pre-order, every split of the forest of one feature kind
+// (`kind`):
+//  * a split is 2 units: u[0] = the right child's offset in units (3 .. 0x7FFF; bit 15 clear),
+//    u[1] = the threshold as int16 steps of `threshold_step`, u[2..4] = delta1 and u[5..7] =
+//    delta2 as int16 steps of `offset_step`. Its left child is the unit 2 further on.
+//  * a leaf is 1 unit, u[0] bit 15 set. With one joint the vote is inline: u[0] = 0x8000 |
+//    round(weight * 32767), u[1..3] = the offset as int16 steps of `vote_step`. With more, u[1]
+//    = 0 and u[2..3] = a little-endian u32 index into `votes` (num_joints CompactVotes a leaf).
+//  So a one-joint forest takes (16 + 8) / 2 = 12 bytes a node. tree_begin counts units, and the
+//  leaf "index" the traversals return is the leaf's unit (read it with vote()).
 // Features are evaluated by features.h's rules (same probes, same miss values); only the probe
 // offsets are the dequantised ones.
 //
@@ -51,6 +63,11 @@ inline constexpr float kMaxThreshold = 1.0e6f;  // |threshold|
 inline constexpr float kMaxVoteMm = 10000.0f;   // |leaf offset component|
 inline constexpr std::size_t kAlign = 16;       // every array's alignment
 inline constexpr int kLanes = 16;               // lock-step lanes (point, tree) per batch
+// The compact encoding (see the top of this file).
+inline constexpr std::uint16_t kUnitLeaf = 0x8000;       // u[0] bit 15: a leaf unit
+inline constexpr std::uint32_t kUnitMaxOffset = 0x7FFF;  // a split's right-child offset, units
+inline constexpr float kInlineWeightSteps = 32767.0f;    // one-joint leaf: weight * this
+inline constexpr float kTableWeightSteps = 32767.0f;     // CompactVote::weight / this
 }  // namespace flat
 
 struct FlatNode {
@@ -77,6 +94,13 @@ struct alignas(16) FlatFeatureF32 {
 };
 static_assert(sizeof(FlatFeatureF32) == 32);
 
+// A vote of the compact encoding's table (forests of several joints): 8 bytes.
+struct CompactVote {
+  std::int16_t offset[3];  // steps of vote_step mm, local frame
+  std::uint16_t weight;    // weight * 32767
+};
+static_assert(sizeof(CompactVote) == 8);
+
 struct FlatForestView {
   const FlatNode* nodes = nullptr;
   std::uint32_t num_nodes = 0;
@@ -89,7 +113,17 @@ struct FlatForestView {
   std::uint32_t num_leaves = 0;
   std::uint32_t num_joints = 0;
   float offset_step = 0.0f;  // mm per quantisation step (quantised encoding; 0 when exact)
+  // The compact encoding (nodes, features and leaves null): num_units 8-byte units; tree_begin
+  // counts units; num_nodes counts the nodes (splits and leaves); num_leaves the leaf units
+  // (one joint) or the `votes` table's leaves (several joints).
+  const std::uint16_t* units = nullptr;
+  std::uint32_t num_units = 0;
+  FeatureKind kind = FeatureKind::kNormalDifference;  // every split's
+  float threshold_step = 0.0f;                        // mm (depth) or 1 (normals) per step
+  float vote_step = 0.0f;                             // mm per step of a vote offset
+  const CompactVote* votes = nullptr;                 // num_leaves * num_joints (joints > 1)
   bool exact() const { return features_f32 != nullptr; }
+  bool compact() const { return units != nullptr; }
 
   // Semantic check: pointers set (one feature encoding) and 16-byte aligned (nodes: 8), sizes
   // and counts within the
@@ -101,6 +135,25 @@ struct FlatForestView {
   const char* check(std::uint32_t* where = nullptr) const;
   bool validate() const { return check() == nullptr; }
 
+  // Vote k of the leaf a traversal returned (any encoding).
+  LeafVote vote(std::uint32_t l, std::uint32_t k) const {
+    if (!compact()) return leaves[static_cast<std::size_t>(l) * num_joints + k];
+    const std::uint16_t* u = units + 4 * static_cast<std::size_t>(l);
+    LeafVote v;
+    if (num_joints == 1) {
+      for (int c = 0; c < 3; ++c)
+        v.offset[c] = static_cast<float>(static_cast<std::int16_t>(u[1 + c])) * vote_step;
+      v.weight = static_cast<float>(u[0] & 0x7FFF) / flat::kInlineWeightSteps;
+      return v;
+    }
+    const std::uint32_t t =
+        static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
+    const CompactVote& q = votes[static_cast<std::size_t>(t) * num_joints + k];
+    for (int c = 0; c < 3; ++c) v.offset[c] = static_cast<float>(q.offset[c]) * vote_step;
+    v.weight = static_cast<float>(q.weight) / flat::kTableWeightSteps;
+    return v;
+  }
+  // Leaf l's votes (the uncompressed encodings only: compact() forests have no LeafVote table).
   const LeafVote* leaf(std::uint32_t l) const {
     return leaves + static_cast<std::size_t>(l) * num_joints;
   }

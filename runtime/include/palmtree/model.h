@@ -29,6 +29,9 @@ inline constexpr char kMagic[4] = {'P', 'T', 'M', 'F'};
 inline constexpr std::uint32_t kHeaderVersion = 1;
 inline constexpr std::size_t kHeaderBytes = 32;
 inline constexpr std::uint32_t kSchemaVersion = 1;
+// Files with a forest in the compact encoding (flat_forest.h) carry this version instead; the
+// runtime reads both.
+inline constexpr std::uint32_t kSchemaVersionCompact = 2;
 inline constexpr char kFileIdentifier[5] = "PTM1";
 inline constexpr std::size_t kAlign = 16;
 inline constexpr std::size_t kMaxBytes = std::size_t{1} << 31;  // 2 GiB

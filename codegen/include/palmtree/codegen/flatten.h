@@ -49,11 +49,21 @@ struct FlatForest {
   AlignedVector<LeafVote> leaves;  // num_leaves * num_joints, deduplicated
   std::uint32_t num_joints = 0;
   float offset_step = 0.0f;
+  // The compact encoding (flat_forest.h; nodes, features and leaves empty, tree_begin in units).
+  bool compact = false;
+  AlignedVector<std::uint16_t> units;  // 4 per unit
+  AlignedVector<CompactVote> votes;    // joints > 1
+  FeatureKind kind = FeatureKind::kNormalDifference;
+  float threshold_step = 0.0f;
+  float vote_step = 0.0f;
+  std::uint32_t compact_nodes = 0;   // splits and leaves
+  std::uint32_t compact_leaves = 0;  // leaf units (one joint) or table leaves
 
   std::uint32_t num_trees() const {
     return tree_begin.empty() ? 0 : static_cast<std::uint32_t>(tree_begin.size() - 1);
   }
   std::uint32_t num_leaves() const {
+    if (compact) return compact_leaves;
     return num_joints ? static_cast<std::uint32_t>(leaves.size() / num_joints) : 0;
   }
   FlatForestView view() const;
@@ -67,6 +77,13 @@ struct FlattenOptions {
   // (kOffsetGridMm, as trained since 17 Dec 2026) is still written with int16 features, on
   // that grid: exact; any other forest with float32 features.
   bool quantise = false;
+  // The compact encoding (12-byte nodes on one-joint forests, flat_forest.h): thresholds as
+  // int16 steps of a power of two (max |threshold| / 32767 rounded up), leaf votes as int16 steps
+  // of a power of two, weights in 15 (inline) or 16 (table) bits. Lossy: codegen's
+  // equivalence check bounds the joints' moves. A forest it cannot encode (splits of two kinds,
+  // offsets off the int16 grid, a right child beyond 0x7FFF units) keeps the other encoding
+  // (FlattenStats::compact says which).
+  bool compact = false;
 };
 
 struct FlattenStats {
@@ -78,6 +95,10 @@ struct FlattenStats {
   float offset_step = 0.0f;          // mm (0: exact encoding)
   float max_offset_abs = 0.0f;       // mm, largest |delta component| of the input
   float max_offset_error_mm = 0.0f;  // measured max |dequantised - delta| (0 when exact)
+  bool compact = false;              // written in the compact encoding
+  std::string not_compact;           // why not, when FlattenOptions::compact asked for it
+  float max_threshold_error = 0.0f;  // compact: max |dequantised - threshold|
+  float max_vote_error_mm = 0.0f;    // compact: max |dequantised - vote offset component|
 };
 
 // Flattens a validated ForestView (throws Error if it does not validate or exceeds a limit).

@@ -68,6 +68,18 @@ struct ForestTrainSet {
 // The default probe-offset grid: 1/64 mm (int16 steps cover +-512 mm).
 inline constexpr float kOffsetGridMm = 1.0f / 64.0f;
 
+// The compact grids (the .ptm's compact encoding stores values on them exactly: int16 steps of
+// a power of two; runtime/include/palmtree/flat_forest.h): split thresholds of the normal
+// features (values in [-1, 1], 2 for a miss) on 2^-13, of the depth difference on 2^-4 mm,
+// leaf vote offsets on 2^-5 mm (+-1 m), vote weights on k / 32767.
+inline constexpr float kNormalThresholdGrid = 0x1p-13f;
+inline constexpr float kDepthThresholdGridMm = 0x1p-4f;
+inline constexpr float kVoteGridMm = 0x1p-5f;
+inline constexpr float kWeightGridSteps = 32767.0f;
+// v on `grid`: the nearest multiple (exact in float for a power-of-two grid), within 32767
+// steps (clamped beyond), +0 for zero.
+float snap_to_grid(float v, float grid);
+
 struct ForestTrainParams {
   int num_trees = 3;
   int max_depth = 20;               // root has depth 0; nodes at max_depth become leaves
@@ -79,6 +91,8 @@ struct ForestTrainParams {
   // (kOffsetGridMm, a power of two) every offset is q * step exactly with |q| <= 32767, so the
   // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md).
   float offset_grid = kOffsetGridMm;
+  // Thresholds and leaf votes on the compact grids above (exact in the compact encoding).
+  bool compact_grid = true;
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
   float mixed_depth_fraction = 0.5f;  // kMixed, kDirectionDepth: share of depth candidates
   int max_split_samples = 2048;       // split search on at most this many random node samples
@@ -150,6 +164,9 @@ bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 // params.mixed_depth_fraction, else a normal direction.
 // With a Comm of several ranks, every rank calls it with its own shard of the samples (ids
 // set) and the same params, and gets the same forest.
+// The forest's leaf votes on the compact grids (kVoteGridMm, kWeightGridSteps).
+void snap_leaves(Forest& f);
+
 Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
                     const ForestTrainParams& params, const ForestProgress& progress = {},
                     ForestTrainStats* stats = nullptr, Comm* comm = nullptr);
