@@ -3,7 +3,7 @@
 count, with the issue's target side by side, in one run of this script.
 
   bench/instructions.py [--build build/release] [--frames 10,40] [--seed 2000]
-                        [--aarch64 build/cross/aarch64/palmtree]
+                        [--aarch64 build/cross/aarch64/palmtree] [--model M.ptm ...]
 
 The frames: the held-out cross-model set (`palmtree synth --family cross`: another hand
 surface, shapes and sensors than the bundled model's training), made once into a temporary
@@ -17,6 +17,8 @@ start-up and model loading. Printed per frame:
               stages the forests' traversal and the mean shift
 With --aarch64 (a cross-built palmtree), the same two runs under qemu-aarch64 with the
 instruction-counting plugin (../shared/tools/qemu-insn) give the aarch64 figure.
+With --model (repeatable), each model's figures in turn, on the same frames (default: the
+bundled model).
 Target: at most 18 M instructions per frame on x86-64 and on aarch64.
 """
 import argparse
@@ -53,9 +55,13 @@ def run(cmd, **kw):
     return r
 
 
-def callgrind(palmtree, data, n, out):
+def model_args(model):
+    return ["--model", model] if model else []
+
+
+def callgrind(palmtree, data, n, out, model=""):
     r = run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", palmtree, "profile",
-             "--dataset", data, "--limit", str(n), "--threads", "1"])
+             "--dataset", data, "--limit", str(n), "--threads", "1"] + model_args(model))
     total = int(re.search(r"Collected : (\d+)", r.stderr).group(1))
     ann = run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", out]).stdout
     parts = {}
@@ -70,9 +76,10 @@ def callgrind(palmtree, data, n, out):
     return total, parts
 
 
-def qemu(palmtree, plugin, data, n):
+def qemu(palmtree, plugin, data, n, model=""):
     r = run(["qemu-aarch64", "-plugin", plugin, "-d", "plugin", "-L", "/usr/aarch64-linux-gnu",
-             palmtree, "profile", "--dataset", data, "--limit", str(n), "--threads", "1"])
+             palmtree, "profile", "--dataset", data, "--limit", str(n), "--threads", "1"] +
+            model_args(model))
     m = re.search(r"insns: (\d+)", r.stdout + r.stderr)
     if not m:
         sys.exit("instructions.py: no 'insns:' line from the qemu plugin")
@@ -85,6 +92,7 @@ def main():
     ap.add_argument("--frames", default="10,40")
     ap.add_argument("--seed", type=int, default=2000)
     ap.add_argument("--aarch64", default="")
+    ap.add_argument("--model", action="append", default=[])
     a = ap.parse_args()
     n1, n2 = (int(x) for x in a.frames.split(","))
     palmtree = os.path.join(a.build, "palmtree")
@@ -95,32 +103,34 @@ def main():
         data = os.path.join(tmp, "cross")
         run([palmtree, "synth", "--out", data, "--frames", str(n2), "--seed", str(a.seed),
              "--family", "cross"])
-        t1, p1 = callgrind(palmtree, data, n1, os.path.join(tmp, "cg1"))
-        t2, p2 = callgrind(palmtree, data, n2, os.path.join(tmp, "cg2"))
-        d = n2 - n1
-        print(f"instructions per frame, x86-64 (callgrind), {d} cross-model frames "
-              f"(seed {a.seed}), 1 thread: ({n2} frames - {n1} frames) / {d}")
-        print(f"{'part':<16} {'M/frame':>9} {'share':>7}")
-        per = (t2 - t1) / d
-        print(f"{'process':<16} {per / 1e6:9.2f} {'':>7}")
-        est = (p2.get("estimate", 0) - p1.get("estimate", 0)) / d
-        for name, _ in PARTS:
-            v = (p2.get(name, 0) - p1.get(name, 0)) / d
-            share = f"{100 * v / est:6.1f}%" if est > 0 else ""
-            print(f"{name:<16} {v / 1e6:9.2f} {share:>7}")
-        print(f"target: at most {TARGET / 1e6:.0f} M per frame: estimate {est / 1e6:.2f} M "
-              f"({'met' if est <= TARGET else 'NOT met'}), whole process {per / 1e6:.2f} M "
-              f"({'met' if per <= TARGET else 'NOT met'})")
-        if a.aarch64:
-            plugin = os.path.join(tmp, "libinsn.so")
-            here = os.path.dirname(os.path.abspath(__file__))
-            src = os.path.join(here, "..", "..", "shared", "tools", "qemu-insn", "insn.c")
-            run(["gcc", "-shared", "-fPIC", "-O2", "-o", plugin, src])
-            q1 = qemu(a.aarch64, plugin, data, n1)
-            q2 = qemu(a.aarch64, plugin, data, n2)
-            pq = (q2 - q1) / d
-            print(f"aarch64 (qemu-insn), whole process: {pq / 1e6:.2f} M per frame "
-                  f"({'met' if pq <= TARGET else 'NOT met'})")
+        for model in a.model or [""]:
+            t1, p1 = callgrind(palmtree, data, n1, os.path.join(tmp, "cg1"), model)
+            t2, p2 = callgrind(palmtree, data, n2, os.path.join(tmp, "cg2"), model)
+            d = n2 - n1
+            print(f"model: {model or 'the bundled one'}")
+            print(f"instructions per frame, x86-64 (callgrind), {d} cross-model frames "
+                  f"(seed {a.seed}), 1 thread: ({n2} frames - {n1} frames) / {d}")
+            print(f"{'part':<16} {'M/frame':>9} {'share':>7}")
+            per = (t2 - t1) / d
+            print(f"{'process':<16} {per / 1e6:9.2f} {'':>7}")
+            est = (p2.get("estimate", 0) - p1.get("estimate", 0)) / d
+            for name, _ in PARTS:
+                v = (p2.get(name, 0) - p1.get(name, 0)) / d
+                share = f"{100 * v / est:6.1f}%" if est > 0 else ""
+                print(f"{name:<16} {v / 1e6:9.2f} {share:>7}")
+            print(f"target: at most {TARGET / 1e6:.0f} M per frame: estimate {est / 1e6:.2f} M "
+                  f"({'met' if est <= TARGET else 'NOT met'}), whole process {per / 1e6:.2f} M "
+                  f"({'met' if per <= TARGET else 'NOT met'})")
+            if a.aarch64:
+                plugin = os.path.join(tmp, "libinsn.so")
+                here = os.path.dirname(os.path.abspath(__file__))
+                src = os.path.join(here, "..", "..", "shared", "tools", "qemu-insn", "insn.c")
+                run(["gcc", "-shared", "-fPIC", "-O2", "-o", plugin, src])
+                q1 = qemu(a.aarch64, plugin, data, n1, model)
+                q2 = qemu(a.aarch64, plugin, data, n2, model)
+                pq = (q2 - q1) / d
+                print(f"aarch64 (qemu-insn), whole process: {pq / 1e6:.2f} M per frame "
+                      f"({'met' if pq <= TARGET else 'NOT met'})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
