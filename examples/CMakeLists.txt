@@ -17,7 +17,7 @@ elseif(NOT CMAKE_CROSSCOMPILING AND TARGET palmtree-codegen)
   add_custom_command(
     OUTPUT ${_fw_gen}/default_model.cpp ${_fw_gen}/default_model.h
     COMMAND ${CMAKE_COMMAND} -E make_directory ${_fw_gen}
-    COMMAND palmtree-codegen ${PALMTREE_FIRMWARE_MODEL} --cpp ${_fw_gen} --name default_model
+    COMMAND palmtree-codegen ${PALMTREE_FIRMWARE_MODEL} --compact --cpp ${_fw_gen} --name default_model
             --check-frames 0
     DEPENDS palmtree-codegen ${PALMTREE_FIRMWARE_MODEL}
     COMMENT "palmtree-codegen --cpp: the firmware's model array"

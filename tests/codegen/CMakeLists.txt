@@ -4,7 +4,7 @@
 set(PALMTREE_CODEGEN_TEST_GEN ${CMAKE_CURRENT_BINARY_DIR}/generated)
 add_custom_command(
   OUTPUT ${PALMTREE_CODEGEN_TEST_GEN}/test_model.cpp ${PALMTREE_CODEGEN_TEST_GEN}/test_model.h
-  COMMAND palmtree-codegen ${PALMTREE_MODELS_DIR}/default.ptpm --cpp ${PALMTREE_CODEGEN_TEST_GEN}
+  COMMAND palmtree-codegen ${PALMTREE_MODELS_DIR}/default.ptpm --compact --cpp ${PALMTREE_CODEGEN_TEST_GEN}
           --name test_model --check-frames 2
   DEPENDS palmtree-codegen ${PALMTREE_MODELS_DIR}/default.ptpm
   COMMENT "palmtree-codegen --cpp: default.ptpm -> test_model.cpp/.h"

@@ -461,36 +461,48 @@ TEST_CASE("training is deterministic for any thread count, and blobs round-trip"
                   palmtree::train::Error);
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(b1.data(), b1.size() - 1),
                   palmtree::train::Error);
-  // A right-child index pointing backwards (node 0 is a split: its kind byte, 7 f32, then its
-  // `right` field at 24 + 4*(T+1) + 29).
-  bad = b1;
-  const std::size_t node0 = 24 + 4 * (f1.num_trees() + 1);
-  REQUIRE(f1.nodes[0].kind != palmtree::kLeafNode);
-  bad[node0 + 29] = 0;
-  bad[node0 + 30] = bad[node0 + 31] = bad[node0 + 32] = 0;
-  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
-                  palmtree::train::Error);
-  // Version 2 stores a leaf in 5 bytes and a split in 33.
+  // Version 4 (the trainer's pre-order): a leaf is its tag byte; a split its tag, 6 float
+  // offsets (off the grid here) and its threshold as int16 steps of the compact grid; votes of 8
+  // bytes (on the compact grids); no right-child or leaf indices (rebuilt from the pre-order).
+  const std::size_t node0 = 24 + 4 * (f1.num_trees() + 1);  // versions 1-3: no flags word
+  const std::size_t node4 = node0 + 4;
   std::size_t leaves = 0;
   for (const auto& n : f1.nodes) leaves += n.is_leaf() ? 1 : 0;
-  CHECK(b1.size() == node0 + 5 * leaves + 33 * (f1.nodes.size() - leaves) + 16 * f1.leaves.size());
-  // A leaf's kind byte turned into a split kind: the nodes no longer fit the header's counts.
-  std::size_t at = node0, first_leaf = 0;
+  CHECK(b1[4] == 4);
+  CHECK(b1.size() == node4 + leaves + 27 * (f1.nodes.size() - leaves) + 8 * f1.leaves.size());
+  CHECK(std::memcmp(r.nodes.data(), f1.nodes.data(),
+                    sizeof(palmtree::ForestNode) * f1.nodes.size()) == 0);
+  CHECK(std::memcmp(r.leaves.data(), f1.leaves.data(),
+                    sizeof(palmtree::LeafVote) * f1.leaves.size()) == 0);
+  // A leaf's tag turned into a split kind, or the first split's into a leaf: the pre-order no
+  // longer fits the header's counts or ends a tree in a split.
+  REQUIRE(f1.nodes[0].kind != palmtree::kLeafNode);
+  std::size_t at = node4, first_leaf = 0;
   while (!f1.nodes[first_leaf].is_leaf()) {
-    at += 33;
+    at += 27;
     ++first_leaf;
   }
   bad = b1;
   bad[at] = static_cast<std::uint8_t>(FeatureKind::kNormalDifference);
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
                   palmtree::train::Error);
+  bad = b1;
+  bad[node4] = palmtree::kLeafNode;
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
+  bad = b1;
+  bad[24] = 0x02;  // an unknown flag
+  CHECK_THROWS_AS(palmtree::train::Forest::deserialize(bad.data(), bad.size()),
+                  palmtree::train::Error);
   // Version 1 blobs (36 bytes per node, written before 14 Dec 2026) still load, to the same nodes.
-  std::vector<std::uint8_t> v1(b1.begin(), b1.begin() + static_cast<std::ptrdiff_t>(node0));
+  std::vector<std::uint8_t> v1(b1.begin(), b1.begin() + 24);  // magic, version, counts
   v1[4] = 1;
   const auto put = [&v1](const void* p, std::size_t n) {
     const auto* c = static_cast<const std::uint8_t*>(p);
     v1.insert(v1.end(), c, c + n);
   };
+  put(f1.tree_begin.data(), 4 * f1.tree_begin.size());
+  REQUIRE(v1.size() == node0);
   for (const auto& n : f1.nodes) {
     put(n.delta1, 12);
     put(n.delta2, 12);
@@ -501,11 +513,11 @@ TEST_CASE("training is deterministic for any thread count, and blobs round-trip"
   }
   put(f1.leaves.data(), 16 * f1.leaves.size());
   const palmtree::train::Forest old = palmtree::train::Forest::deserialize(v1.data(), v1.size());
-  CHECK(old.serialize() == b1);
+  CHECK(old.serialize() == b1);  // written again as version 4
   CHECK_THROWS_AS(palmtree::train::Forest::deserialize(v1.data(), v1.size() - 16),
                   palmtree::train::Error);
-  // On the default offset grid every split's offsets are int16 steps, and version 3 stores
-  // such a split in 21 bytes; read back, the nodes are the same bit for bit.
+  // On the default offset grid every split's offsets are int16 steps, and version 4 stores
+  // such a split in 15 bytes; read back, the nodes are the same bit for bit.
   P.offset_grid = palmtree::train::kOffsetGridMm;
   const auto g = palmtree::train::train_forest(d.set, FeatureKind::kNormalDifference, P);
   std::size_t g_leaves = 0;
@@ -517,8 +529,8 @@ TEST_CASE("training is deterministic for any thread count, and blobs round-trip"
       CHECK(palmtree::train::offsets_on_grid(n, q));
   }
   const std::vector<std::uint8_t> bg = g.serialize();
-  const std::size_t g0 = 24 + 4 * (g.num_trees() + 1);
-  CHECK(bg.size() == g0 + 5 * g_leaves + 21 * (g.nodes.size() - g_leaves) + 16 * g.leaves.size());
+  const std::size_t g0 = 28 + 4 * (g.num_trees() + 1);
+  CHECK(bg.size() == g0 + g_leaves + 15 * (g.nodes.size() - g_leaves) + 8 * g.leaves.size());
   const palmtree::train::Forest gr = palmtree::train::Forest::deserialize(bg.data(), bg.size());
   REQUIRE(gr.nodes.size() == g.nodes.size());
   CHECK(std::memcmp(gr.nodes.data(), g.nodes.data(),

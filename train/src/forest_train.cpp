@@ -866,8 +866,33 @@ struct Reader {
 // Version 3: a split node whose six offsets lie on the kOffsetGridMm grid (|q| <= 32767) is
 // stored with its kind byte's bit 7 set and the offsets as int16 steps (21 bytes instead of
 // 33); any other split as in version 2. Versions 1 and 2 still load.
-constexpr std::uint32_t kBlobVersion = 3;
+// Version 4 (written since 24 Dec 2026 for forests in pre-order with their leaves numbered in
+// pre-order, as the trainer assembles them; any other forest is written as version 3): the
+// structure is implicit, so a leaf is its tag byte alone and a split has no right child (the
+// reader rebuilds both from the pre-order); a split whose threshold lies on its kind's compact
+// grid (kNormalThresholdGrid, kDepthThresholdGridMm) has bit 6 of its tag set and the threshold
+// as int16 steps; header flag bit 0: every vote on the compact grids, stored as int16 steps of
+// kVoteGridMm and the weight as u16 k of k / kWeightGridSteps (8 bytes instead of 16). A forest
+// of one joint trained on the grids: (15 + 1 + 8) / 2 = 12 bytes a node.
+constexpr std::uint32_t kBlobVersion = 4;
 constexpr std::uint8_t kGridBit = 0x80;
+constexpr std::uint8_t kThresholdGridBit = 0x40;
+constexpr std::uint32_t kVotesOnGrid = 1;
+
+// v as int16 steps of a power-of-two grid, bit for bit (no -0), or false.
+bool on_grid(float v, float grid, std::int16_t* q) {
+  const float x = v / grid;
+  if (!(std::fabs(x) <= 32767.0f) || std::nearbyint(x) != x) return false;
+  const float back = static_cast<float>(static_cast<int>(x)) * grid;
+  if (std::memcmp(&back, &v, sizeof(float)) != 0) return false;
+  *q = static_cast<std::int16_t>(x);
+  return true;
+}
+
+float threshold_grid(std::uint8_t kind) {
+  return kind == static_cast<std::uint8_t>(FeatureKind::kDepthDifference) ? kDepthThresholdGridMm
+                                                                          : kNormalThresholdGrid;
+}
 }  // namespace
 
 bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]) {
@@ -912,10 +937,88 @@ ForestView Forest::view() const {
 }
 
 std::vector<std::uint8_t> Forest::serialize() const {
+  // Version 4 when the structure is the implicit pre-order one.
+  bool implicit = !nodes.empty();
+  {
+    std::uint32_t leaf = 0;
+    for (std::uint32_t t = 0; implicit && t < num_trees(); ++t) {
+      std::vector<std::uint32_t> pending;
+      for (std::uint32_t i = tree_begin[t]; implicit && i < tree_begin[t + 1]; ++i) {
+        const ForestNode& n = nodes[i];
+        if (!n.is_leaf()) {
+          pending.push_back(i);
+          continue;
+        }
+        implicit = n.right == leaf++;
+        if (i + 1 < tree_begin[t + 1]) {
+          implicit = implicit && !pending.empty() && nodes[pending.back()].right == i + 1;
+          if (!pending.empty()) pending.pop_back();
+        }
+      }
+      implicit = implicit && pending.empty();
+    }
+    implicit = implicit && leaf == num_leaves();
+  }
+  if (implicit) {
+    bool votes_grid = true;
+    for (const LeafVote& l : leaves) {
+      std::int16_t q = 0;
+      for (float o : l.offset) votes_grid = votes_grid && on_grid(o, kVoteGridMm, &q);
+      const float k = std::nearbyint(l.weight * kWeightGridSteps);
+      votes_grid =
+          votes_grid && k >= 0.f && k <= kWeightGridSteps && k / kWeightGridSteps == l.weight;
+    }
+    std::vector<std::uint8_t> b;
+    b.reserve(28 + 4 * tree_begin.size() + 15 * nodes.size() + 8 * leaves.size());
+    for (char c : {'P', 'T', 'F', 'R'}) b.push_back(static_cast<std::uint8_t>(c));
+    put_u32(b, 4);
+    put_u32(b, num_trees());
+    put_u32(b, static_cast<std::uint32_t>(nodes.size()));
+    put_u32(b, num_leaves());
+    put_u32(b, num_joints);
+    put_u32(b, votes_grid ? kVotesOnGrid : 0);
+    for (std::uint32_t t : tree_begin) put_u32(b, t);
+    for (const ForestNode& n : nodes) {
+      if (n.is_leaf()) {
+        b.push_back(n.kind);
+        continue;
+      }
+      std::int16_t q[6], tq = 0;
+      const bool grid = offsets_on_grid(n, q);
+      const bool tgrid = on_grid(n.threshold, threshold_grid(n.kind), &tq);
+      b.push_back(static_cast<std::uint8_t>(n.kind | (grid ? kGridBit : 0) |
+                                            (tgrid ? kThresholdGridBit : 0)));
+      if (grid) {
+        for (std::int16_t x : q) put_i16(b, x);
+      } else {
+        for (float f : n.delta1) put_f32(b, f);
+        for (float f : n.delta2) put_f32(b, f);
+      }
+      if (tgrid)
+        put_i16(b, tq);
+      else
+        put_f32(b, n.threshold);
+    }
+    for (const LeafVote& l : leaves) {
+      if (votes_grid) {
+        for (float o : l.offset) {
+          std::int16_t q = 0;
+          on_grid(o, kVoteGridMm, &q);
+          put_i16(b, q);
+        }
+        put_i16(b, static_cast<std::int16_t>(
+                       static_cast<std::uint16_t>(std::nearbyint(l.weight * kWeightGridSteps))));
+      } else {
+        for (float f : l.offset) put_f32(b, f);
+        put_f32(b, l.weight);
+      }
+    }
+    return b;
+  }
   std::vector<std::uint8_t> b;
   b.reserve(24 + 4 * tree_begin.size() + 33 * nodes.size() + 16 * leaves.size());
   for (char c : {'P', 'T', 'F', 'R'}) b.push_back(static_cast<std::uint8_t>(c));
-  put_u32(b, kBlobVersion);
+  put_u32(b, 3);
   put_u32(b, num_trees());
   put_u32(b, static_cast<std::uint32_t>(nodes.size()));
   put_u32(b, num_leaves());
@@ -942,6 +1045,79 @@ std::vector<std::uint8_t> Forest::serialize() const {
   return b;
 }
 
+namespace {
+
+// Version 4's body (after the counts): flags, tree_begin, tags and values in pre-order, votes.
+Forest deserialize_v4(Reader& r, std::uint32_t nt, std::uint32_t nn, std::uint32_t nl,
+                      std::uint32_t nj) {
+  const std::uint32_t flags = r.u32();
+  if ((flags & ~kVotesOnGrid) != 0) throw Error("forest blob: unknown flags");
+  const std::uint64_t vote_bytes = ((flags & kVotesOnGrid) != 0 ? 8ull : 16ull) * nl * nj;
+  if (4ull * (nt + 1) + nn + vote_bytes > r.left || nl > nn)
+    throw Error("forest blob: size does not match its header");
+  Forest f;
+  f.num_joints = nj;
+  f.tree_begin.resize(nt + 1);
+  for (auto& t : f.tree_begin) t = r.u32();
+  if (f.tree_begin[0] != 0 || f.tree_begin[nt] != nn)
+    throw Error("forest blob: tree_begin must start at 0 and end at the node count");
+  for (std::uint32_t t = 0; t < nt; ++t)
+    if (!(f.tree_begin[t] < f.tree_begin[t + 1])) throw Error("forest blob: an empty tree");
+  f.nodes.resize(nn);
+  std::uint32_t leaf = 0;
+  std::vector<std::uint32_t> pending;
+  for (std::uint32_t t = 0; t < nt; ++t) {
+    const std::uint32_t e = f.tree_begin[t + 1];
+    for (std::uint32_t i = f.tree_begin[t]; i < e; ++i) {
+      ForestNode& n = f.nodes[i];
+      n = ForestNode{};
+      const std::uint8_t tag = r.u8();
+      if (tag == kLeafNode) {
+        n.kind = kLeafNode;
+        n.right = leaf++;
+        if (leaf > nl) throw Error("forest blob: more leaves than its header says");
+        if (i + 1 < e) {
+          if (pending.empty()) throw Error("forest blob: nodes after the end of a tree");
+          f.nodes[pending.back()].right = i + 1;
+          pending.pop_back();
+        }
+        continue;
+      }
+      n.kind = static_cast<std::uint8_t>(tag & ~(kGridBit | kThresholdGridBit));
+      if (n.kind > static_cast<std::uint8_t>(FeatureKind::kNormalDirection))
+        throw Error("forest blob: unknown node kind");
+      float* d[6] = {&n.delta1[0], &n.delta1[1], &n.delta1[2],
+                     &n.delta2[0], &n.delta2[1], &n.delta2[2]};
+      if ((tag & kGridBit) != 0)
+        for (float* x : d) *x = static_cast<float>(r.i16()) * kOffsetGridMm;
+      else
+        for (float* x : d) *x = r.f32();
+      n.threshold = (tag & kThresholdGridBit) != 0
+                        ? static_cast<float>(r.i16()) * threshold_grid(n.kind)
+                        : r.f32();
+      pending.push_back(i);
+      if (i + 1 == e) throw Error("forest blob: a tree ends in a split");
+    }
+    if (!pending.empty()) throw Error("forest blob: a split without its right child");
+  }
+  if (leaf != nl) throw Error("forest blob: fewer leaves than its header says");
+  if (r.left != vote_bytes) throw Error("forest blob: size does not match its nodes");
+  f.leaves.resize(static_cast<std::size_t>(nl) * nj);
+  for (LeafVote& l : f.leaves) {
+    if ((flags & kVotesOnGrid) != 0) {
+      for (float& x : l.offset) x = static_cast<float>(r.i16()) * kVoteGridMm + 0.0f;
+      l.weight = static_cast<float>(static_cast<std::uint16_t>(r.i16())) / kWeightGridSteps;
+    } else {
+      for (float& x : l.offset) x = r.f32();
+      l.weight = r.f32();
+    }
+  }
+  if (!f.view().validate()) throw Error("forest blob: structure fails validation");
+  return f;
+}
+
+}  // namespace
+
 Forest Forest::deserialize(const std::uint8_t* data, std::size_t size) {
   if (data == nullptr || size < 28 || std::memcmp(data, "PTFR", 4) != 0) {
     throw Error("forest blob: bad magic or too short");
@@ -952,6 +1128,7 @@ Forest Forest::deserialize(const std::uint8_t* data, std::size_t size) {
     throw Error("forest blob: unsupported version " + std::to_string(version));
   const std::uint32_t nt = r.u32(), nn = r.u32(), nl = r.u32(), nj = r.u32();
   if (nt == 0 || nj == 0 || nj > 64) throw Error("forest blob: bad tree or joint count");
+  if (version == 4) return deserialize_v4(r, nt, nn, nl, nj);
   const std::uint64_t votes = 16ull * nl * nj;
   const std::uint64_t fixed = 4ull * (nt + 1) + votes;
   if (version == 1 ? fixed + 36ull * nn != r.left
