@@ -193,11 +193,14 @@ void bench_pair(const char* label, const ForestView& tree, const FlatForestView&
           const std::uint32_t ta = tree.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]);
           if (how == Traversal::kLanes) splits += depth_of[ta];
           const LeafVote* a = tree.leaf(ta);
-          const LeafVote* b = flat.leaf(flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]));
+          const std::uint32_t lb = flat.evaluate_tree(t, c, s.pts.p[i], s.pts.R[i]);
           const std::uint32_t ld = leaves[i * flat.num_trees + t];
-          if (ld >= flat.num_leaves || std::memcmp(a, b, sizeof(LeafVote) * tree.num_joints) != 0 ||
-              std::memcmp(a, flat.leaf(ld), sizeof(LeafVote) * tree.num_joints) != 0)
-            ++mismatches;
+          bool same = ld == lb;
+          for (std::uint32_t k = 0; same && k < tree.num_joints; ++k) {
+            const LeafVote v = flat.vote(lb, k);  // any encoding (compact: the leaf's unit)
+            same = std::memcmp(&a[k], &v, sizeof(LeafVote)) == 0;
+          }
+          if (!same) ++mismatches;
         }
     }
   }
@@ -300,18 +303,24 @@ int main(int argc, char** argv) {
     FlattenOptions qo;
     qo.quantise = true;
     const FlatPoseModel quant(lm.model(), qo);
-    std::size_t nodes = 0, flat_bytes = 0, q_bytes = 0, tree_bytes = 0;
+    FlattenOptions co;
+    co.compact = true;  // exact: forests off the compact grids keep their encoding
+    const FlatPoseModel comp(lm.model(), co);
+    std::size_t nodes = 0, flat_bytes = 0, q_bytes = 0, c_bytes = 0, c_forests = 0, tree_bytes = 0;
     for (std::size_t e = 0; e < exact.entries().size(); ++e) {
       const FlatForest& f = *exact.entries()[e].forest;
       nodes += f.nodes.size();
       flat_bytes += f.bytes();
       q_bytes += quant.entries()[e].forest->bytes();
+      c_bytes += comp.entries()[e].forest->bytes();
+      c_forests += comp.entries()[e].forest->compact ? 1 : 0;
       const FlatForestView v = f.view();
       tree_bytes += v.num_nodes * sizeof(ForestNode) + (v.num_trees + 1) * 4 +
                     static_cast<std::size_t>(v.num_leaves) * v.num_joints * sizeof(LeafVote);
     }
     const auto ptm_exact = write_ptm(lm.model(), exact);
     const auto ptm_quant = write_ptm(lm.model(), quant);
+    const auto ptm_comp = write_ptm(lm.model(), comp);
     std::printf("model %s: %zu nodes in %zu forests\n", model.c_str(), nodes,
                 exact.entries().size());
     std::printf("  %-44s %12s %12s\n", "layout", "bytes/node", "total bytes");
@@ -321,9 +330,15 @@ int main(int argc, char** argv) {
                 static_cast<double>(flat_bytes) / static_cast<double>(nodes), flat_bytes);
     std::printf("  %-44s %12.2f %12zu\n", "flat quantised (8-byte nodes, 16-byte feat.)",
                 static_cast<double>(q_bytes) / static_cast<double>(nodes), q_bytes);
-    std::printf("  .ptpm file %zu bytes, .ptm exact %zu bytes, .ptm quantised %zu bytes\n",
-                static_cast<std::size_t>(std::filesystem::file_size(model)), ptm_exact.size(),
-                ptm_quant.size());
+    std::printf("  %-44s %12.2f %12zu  (%zu of %zu forests compact)\n",
+                "flat compact (16-byte splits, 8-byte leaves)",
+                static_cast<double>(c_bytes) / static_cast<double>(nodes), c_bytes, c_forests,
+                comp.entries().size());
+    std::printf(
+        "  .ptpm file %zu bytes, .ptm exact %zu bytes, .ptm quantised %zu bytes, .ptm compact "
+        "%zu bytes\n",
+        static_cast<std::size_t>(std::filesystem::file_size(model)), ptm_exact.size(),
+        ptm_quant.size(), ptm_comp.size());
     std::printf(
         "  (nodes: 8 bytes flat vs 36 training; a split adds a feature, a leaf its votes)\n");
 
@@ -331,6 +346,12 @@ int main(int argc, char** argv) {
                scenes, runs);
     bench_pair("default model, wrist forest", lm.view().wrist.tree, *exact.view().wrist.flat,
                scenes, runs);
+    if (comp.wrist()->compact) {
+      bench_pair("default model, mcp forest, compact", lm.view().mcp.tree, *comp.view().mcp.flat,
+                 scenes, runs);
+      bench_pair("default model, wrist forest, compact", lm.view().wrist.tree,
+                 *comp.view().wrist.flat, scenes, runs);
+    }
     if (depth > 0) {
       const Forest deep = random_forest(2, depth, 5);
       const FlatForest fd = flatten_forest(deep.view(), "deep");

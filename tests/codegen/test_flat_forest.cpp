@@ -12,6 +12,7 @@
 
 #include "../full_tree.h"
 
+#include <cmath>
 #include <cstring>
 #include <memory>
 #include <random>
@@ -215,16 +216,20 @@ TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 byt
   std::size_t compared = 0;
   for (const Forest* src : {&pm.wrist, &pm.mcp, &pm.tip[3], &pm.hand_class}) {
     REQUIRE(src->num_trees() > 0);
-    // A forest trained before the grids stays in its encoding, saying why.
+    // A forest off the grids (as those trained before 24 Dec 2026: here its thresholds moved
+    // by an ulp) stays in its encoding, saying why.
+    Forest off = *src;
+    for (ForestNode& n : off.nodes)
+      if (!n.is_leaf()) n.threshold = std::nextafter(n.threshold, 1e30f);
     FlattenStats st0;
-    const FlatForest old = flatten_forest(src->view(), "old forest", &st0, compact);
+    const FlatForest old = flatten_forest(off.view(), "old forest", &st0, compact);
     CHECK_FALSE(old.compact);
     CHECK(st0.not_compact.find("compact grid") != std::string::npos);
     // Lossy (--quantise): rounded onto the grids, within half a step.
     FlattenOptions lossy = compact;
     lossy.quantise = true;
     FlattenStats stl;
-    const FlatForest rounded = flatten_forest(src->view(), "lossy forest", &stl, lossy);
+    const FlatForest rounded = flatten_forest(off.view(), "lossy forest", &stl, lossy);
     REQUIRE(rounded.compact);
     CHECK(stl.max_threshold_error <= 0.5f * rounded.threshold_step);
     CHECK(stl.max_vote_error_mm <= 0.5f * rounded.vote_step);

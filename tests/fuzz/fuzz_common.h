@@ -50,8 +50,7 @@ inline void seal_ntree(AlignedImage& img) {
 
 // Loads a .ptm input (byte 0: the re-seal switch). A failure must say why, and a model that
 // loads must validate; anything else traps. True when the model loaded.
-inline bool load_model(const std::uint8_t* data, std::size_t size, AlignedImage& img,
-                       palmtree::Model& m) {
+inline bool load_model(const std::uint8_t* data, AlignedImage& img, palmtree::Model& m) {
   if ((data[0] & 1) != 0) seal_ptm(img);
   if (!m.load(img.data(), img.size)) {
     if (m.error()[0] == '\0') __builtin_trap();

@@ -7,6 +7,6 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (size < 1) return 0;
   fuzz::AlignedImage img(data + 1, size - 1);
   palmtree::Model m;
-  fuzz::load_model(data, size, img, m);
+  fuzz::load_model(data, img, m);
   return 0;
 }

@@ -11,7 +11,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (size < 1) return 0;
   fuzz::AlignedImage img(data + 1, size - 1);
   palmtree::Model m;
-  if (!fuzz::load_model(data, size, img, m)) return 0;
+  if (!fuzz::load_model(data, img, m)) return 0;
   static const fuzz::DiscScene scene;
   constexpr int kW = fuzz::DiscScene::kW, kH = fuzz::DiscScene::kH;
   const palmtree::Intrinsics K{60.f, 60.f, 32.f, 24.f, kW, kH};

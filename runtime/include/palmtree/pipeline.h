@@ -141,7 +141,7 @@ struct FingerTally {
 struct HandCheck {
   bool enabled = true;
   float flip_below = 0.5f;
-  float flip_margin = 0.05f;
+  float flip_margin = 0.0f;
   float no_hand_below = 0.2f;
   int points = 128;
 };
