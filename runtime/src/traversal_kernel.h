@@ -228,35 +228,26 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
     // (2) features and probes.
     for (Group& g : groups) {
       f d1x, d1y, d1z, d2x, d2y, d2z, thr;
-      if constexpr (kCompact) {
-        // A split's 16 bytes: {offset, threshold}, {d1x, d1y}, {d1z, d2x}, {d2y, d2z}.
-        f w0, w1, w2, w3;
-        B::gather(g.fp, 0, w0, w1, w2, w3);
-        auto lo = [&](f w) {
-          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w)))), step);
+      if constexpr (kQuantised || kCompact) {
+        // 16 bytes a lane. Quantised: {d1x, d1y}, {d1z, d2x}, {d2y, d2z}, f32 threshold.
+        // Compact (a split's own units): {offset, int16 threshold}, then the same three words.
+        f w[4];
+        B::gather(g.fp, 0, w[0], w[1], w[2], w[3]);
+        auto lo = [&](f x) {
+          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(x)))), step);
         };
-        auto hi = [&](f w) { return B::mul(B::to_float(B::template sra<16>(B::as_int(w))), step); };
-        d1x = lo(w1);
-        d1y = hi(w1);
-        d1z = lo(w2);
-        d2x = hi(w2);
-        d2y = lo(w3);
-        d2z = hi(w3);
-        thr = B::mul(B::to_float(B::template sra<16>(B::as_int(w0))), thr_step);
-      } else if constexpr (kQuantised) {
-        f w0, w1, w2, w3;
-        B::gather(g.fp, 0, w0, w1, w2, w3);
-        auto lo = [&](f w) {
-          return B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w)))), step);
-        };
-        auto hi = [&](f w) { return B::mul(B::to_float(B::template sra<16>(B::as_int(w))), step); };
-        d1x = lo(w0);
-        d1y = hi(w0);
-        d1z = lo(w1);
-        d2x = hi(w1);
-        d2y = lo(w2);
-        d2z = hi(w2);
-        thr = w3;
+        auto hi = [&](f x) { return B::mul(B::to_float(B::template sra<16>(B::as_int(x))), step); };
+        constexpr int o = kCompact ? 1 : 0;  // the first offset word
+        d1x = lo(w[o]);
+        d1y = hi(w[o]);
+        d1z = lo(w[o + 1]);
+        d2x = hi(w[o + 1]);
+        d2y = lo(w[o + 2]);
+        d2z = hi(w[o + 2]);
+        if constexpr (kCompact)
+          thr = B::mul(B::to_float(B::template sra<16>(B::as_int(w[0]))), thr_step);
+        else
+          thr = w[3];
       } else {
         f unused;
         B::gather(g.fp, 0, d1x, d1y, d1z, d2x);

@@ -898,14 +898,8 @@ float threshold_grid(std::uint8_t kind) {
 bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]) {
   if (n.is_leaf()) return false;
   const float d[6] = {n.delta1[0], n.delta1[1], n.delta1[2], n.delta2[0], n.delta2[1], n.delta2[2]};
-  for (int c = 0; c < 6; ++c) {
-    const float x = d[c] / kOffsetGridMm;
-    if (!(std::fabs(x) <= 32767.0f) || std::nearbyint(x) != x) return false;
-    // Bit for bit (a -0 offset is not stored as a step: it would read back as +0).
-    const float back = static_cast<float>(static_cast<int>(x)) * kOffsetGridMm;
-    if (std::memcmp(&back, &d[c], sizeof(float)) != 0) return false;
-    q[c] = static_cast<std::int16_t>(x);
-  }
+  for (int c = 0; c < 6; ++c)
+    if (!on_grid(d[c], kOffsetGridMm, &q[c])) return false;  // bit for bit: a -0 is not
   return true;
 }
 
