@@ -17,9 +17,16 @@ if(PALMTREE_WITH_LIBCAMERA AND NOT CMAKE_CROSSCOMPILING)
   endif()
 endif()
 if(LIBCAMERA_FOUND)
-  target_link_libraries(palmtree_platform PUBLIC PkgConfig::LIBCAMERA)
+  # libcamera (and GnuTLS, LTTng ... behind it) only in the module that opens cameras
+  # (train/module.h): palmtree_platform does not link it.
+  palmtree_add_module(palmtree-libcamera ${CMAKE_CURRENT_SOURCE_DIR}/modules/libcamera_module.cpp
+                      ${CMAKE_CURRENT_SOURCE_DIR}/src/libcamera_format.cpp)
+  target_include_directories(palmtree-libcamera PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/include
+                             $<TARGET_PROPERTY:palmtree_runtime,INTERFACE_INCLUDE_DIRECTORIES>)
+  target_link_libraries(palmtree-libcamera PRIVATE PkgConfig::LIBCAMERA)
+  add_dependencies(palmtree_platform palmtree-libcamera)
   target_compile_definitions(palmtree_platform PUBLIC PALMTREE_HAVE_LIBCAMERA=1)
-  message(STATUS "libcamera ${LIBCAMERA_VERSION}: the libcamera source is built")
+  message(STATUS "libcamera ${LIBCAMERA_VERSION}: the libcamera source is built (module)")
 else()
   message(STATUS "libcamera not found (or disabled): the libcamera source is not built")
 endif()

@@ -74,3 +74,11 @@ endif()
 if(TARGET test_training AND PALMTREE_MPI)
   target_compile_definitions(test_training PRIVATE PALMTREE_TEST_HAVE_MPI=1)
 endif()
+
+# The CLI links neither libcamera nor libmatio (nor what they pull in): they are plugin modules
+# (train/module.h), loaded only by the commands that use them.
+if(CMAKE_READELF)
+  add_test(NAME "modules: the palmtree executable needs no libcamera, libmatio or HDF5"
+           COMMAND sh -c "out=$(\"$0\" -d \"$1\") && echo \"$out\" | grep -q 'NEEDED.*libc\\.so' && ! echo \"$out\" | grep -E 'NEEDED.*(libcamera|libmatio|libhdf5|libgnutls)'"
+                   ${CMAKE_READELF} $<TARGET_FILE:palmtree>)
+endif()

@@ -17,10 +17,31 @@ if(NOT CMAKE_CROSSCOMPILING)
     pkg_check_modules(MATIO QUIET IMPORTED_TARGET GLOBAL matio)
   endif()
 endif()
+# Plugin modules (train/module.h) are built next to the palmtree executable; module.cpp also
+# searches this directory, for the tests and benchmarks that live elsewhere in the tree.
+set(PALMTREE_MODULE_DIR ${CMAKE_BINARY_DIR} CACHE INTERNAL "where the plugin modules are built")
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/module.cpp PROPERTIES
+                            COMPILE_DEFINITIONS PALMTREE_MODULE_BUILD_DIR="${PALMTREE_MODULE_DIR}"
+                            SKIP_UNITY_BUILD_INCLUSION ON)
+target_link_libraries(palmtree_train PUBLIC ${CMAKE_DL_LIBS})
+
+# palmtree_add_module(NAME SOURCES...): a plugin module libNAME.so in PALMTREE_MODULE_DIR that
+# exports only its entry points (default visibility) and leaves no symbol undefined.
+function(palmtree_add_module name)
+  add_library(${name} MODULE ${ARGN})
+  set_target_properties(${name} PROPERTIES PREFIX "lib" LIBRARY_OUTPUT_DIRECTORY
+                        ${PALMTREE_MODULE_DIR} CXX_VISIBILITY_PRESET hidden
+                        VISIBILITY_INLINES_HIDDEN ON UNITY_BUILD OFF)
+  target_link_options(${name} PRIVATE -Wl,--no-undefined)
+endfunction()
+
 if(MATIO_FOUND)
   target_compile_definitions(palmtree_train PRIVATE PALMTREE_HAVE_MATIO=1)
-  target_link_libraries(palmtree_train PRIVATE PkgConfig::MATIO)
-  message(STATUS "palmtree: NYU .mat reader with libmatio ${MATIO_VERSION}")
+  # libmatio (and HDF5 behind it) only in the module that reads the .mat files.
+  palmtree_add_module(palmtree-nyu-mat ${CMAKE_CURRENT_SOURCE_DIR}/modules/nyu_mat_module.cpp)
+  target_link_libraries(palmtree-nyu-mat PRIVATE PkgConfig::MATIO)
+  add_dependencies(palmtree_train palmtree-nyu-mat)
+  message(STATUS "palmtree: NYU .mat reader with libmatio ${MATIO_VERSION} (module)")
 else()
   message(STATUS "palmtree: libmatio not found (or cross build): NYU .mat reader compiled out")
 endif()

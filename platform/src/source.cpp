@@ -57,15 +57,6 @@ bool to_millimetres(std::span<const std::uint16_t> raw, float unit_mm, std::span
   return true;
 }
 
-std::string fourcc_to_string(std::uint32_t f) {
-  std::string s(4, ' ');
-  for (int i = 0; i < 4; ++i) {
-    const char c = static_cast<char>((f >> (8 * i)) & 0xFF);
-    s[static_cast<std::size_t>(i)] = (c >= 32 && c < 127) ? c : '?';
-  }
-  return s;
-}
-
 // ---- Specs --------------------------------------------------------------------------------------
 
 bool SourceSpec::has(const std::string& key) const {

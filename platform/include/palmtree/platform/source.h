@@ -182,6 +182,13 @@ void register_source_factory(SourceKind kind, SourceFactory factory);
 Intrinsics default_intrinsics(int w, int h);
 
 // "Z16 " style string for a V4L2 fourcc (non-printable bytes as '?').
-std::string fourcc_to_string(std::uint32_t fourcc);
+inline std::string fourcc_to_string(std::uint32_t fourcc) {
+  std::string s(4, ' ');
+  for (int i = 0; i < 4; ++i) {
+    const char c = static_cast<char>((fourcc >> (8 * i)) & 0xFF);
+    s[static_cast<std::size_t>(i)] = (c >= 32 && c < 127) ? c : '?';
+  }
+  return s;
+}
 
 }  // namespace palmtree::platform
