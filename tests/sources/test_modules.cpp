@@ -17,13 +17,6 @@ using palmtree::test::contains;
 
 namespace {
 
-std::string maps() {
-  std::ifstream in("/proc/self/maps");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
-
 // Sets PALMTREE_MODULE_DIR for the scope.
 struct ModuleDir {
   explicit ModuleDir(const std::string& d) { ::setenv("PALMTREE_MODULE_DIR", d.c_str(), 1); }
@@ -56,6 +49,15 @@ TEST_CASE("modules: the search order and a missing module's message", "[modules]
 }
 
 #ifdef PALMTREE_HAVE_LIBCAMERA
+namespace {
+std::string maps() {
+  std::ifstream in("/proc/self/maps");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+}  // namespace
+
 TEST_CASE("modules: libcamera is mapped only once a libcamera source is made", "[modules]") {
   // Each test case runs in a process of its own (catch_discover_tests).
   CHECK_FALSE(contains(maps(), "libcamera"));
