@@ -957,7 +957,27 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     // The tracker's plausibility check: a joint faster than max_speed, or a finger bone far
     // from the stream's length, takes the last frame's bone from its (new) parent.
     int reest = 0;
-    if (sc.track && T.frames > 0 && seeded) {
+    bool held = false;
+    // The tracker's frame check: a pose whose joints moved on average more than hold_mm plus
+    // hold_step_factor times the track's usual step (the running mean of its accepted frames'
+    // mean joint step) is an outlier of this frame (a finger or the whole hand read another
+    // way), and the last frame's pose is held in its place, for at most max_holds frames in a
+    // row; then the new pose is taken (the hand did move that far).
+    if (sc.track && T.frames > 0 && seeded && sc.hold_mm > 0.f) {
+      float step = 0.f;
+      for (int j = 0; j < kNumJoints; ++j)
+        step += (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm();
+      step /= static_cast<float>(kNumJoints);
+      if (step > sc.hold_mm + sc.hold_step_factor * T.step_mm && T.holds < sc.max_holds) {
+        raw = T.raw;
+        held = true;
+        ++T.holds;
+      } else {
+        T.holds = 0;
+        T.step_mm = T.frames > 1 ? 0.8f * T.step_mm + 0.2f * step : step;
+      }
+    }
+    if (sc.track && T.frames > 0 && seeded && !held) {
       const float reach = sc.max_speed_mm_s * dt + sc.jump_slack_mm;
       const bool bones = T.bones.ready(sc.bone_frames);
       for (int j = 1; j < kNumJoints; ++j) {
@@ -979,7 +999,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         }
       }
     }
-    if (reest == 0) T.bones.update(raw, sc.bone_window);
+    if (reest == 0 && !held) T.bones.update(raw, sc.bone_window);
     T.raw = raw;
     Joints filt = raw;
     if (sc.filter == SmoothFilter::kOneEuro) {
@@ -1014,6 +1034,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     H.joints_raw = raw;
     H.confidence = e.confidence;
     H.reestimated = reest;
+    H.held = held;
     H.sides_run = n_sides;
     H.wrist_chains = e.wrist_chains;
     H.wrist_tracked = e.wrist_tracked;

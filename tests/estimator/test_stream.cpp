@@ -206,7 +206,7 @@ TEST_CASE(
   Estimator est;
   create_stream(est, StreamConfig{});
   double err = 0;
-  int tracked = 0, found = 0, ids = 0;
+  int tracked = 0, found = 0, ids = 0, held = 0;
   for (const auto& s : frames) {
     StreamEstimate e;
     const Status st = est.track(s.frame.view(), s.ts, &e);
@@ -214,6 +214,7 @@ TEST_CASE(
     REQUIRE(e.num_hands == 1);
     ++found;
     tracked += e.hand[0].tracked;
+    held += e.hand[0].held;
     ids = std::max(ids, e.hand[0].track_id);
     err += mean_error(e.hand[0].joints, s.truth.joints[0]);
     CHECK(e.hand[0].side == HandSide::kRight);
@@ -221,6 +222,7 @@ TEST_CASE(
   CHECK(found == n);
   CHECK(tracked == n - 1);  // every frame after the first
   CHECK(ids == 1);          // one track all along
+  CHECK(held <= n / 10);    // the outlier hold seldom fires on smooth motion
   CHECK(err / n < 20.0);
 }
 
@@ -234,6 +236,7 @@ TEST_CASE("stream: a joint that jumps implausibly far in one frame is re-estimat
   frames[5].frame = gen.render(moved);
   StreamConfig sc;
   sc.filter = SmoothFilter::kNone;
+  sc.hold_mm = 0.f;  // the re-estimation alone (the hold, tested below, would keep the pose)
   Estimator est;
   create_stream(est, sc);
   StreamEstimate e;
@@ -255,6 +258,58 @@ TEST_CASE("stream: a joint that jumps implausibly far in one frame is re-estimat
     kept += (was - now).norm() < 1e-3f;
   }
   CHECK(kept >= 10);
+}
+
+TEST_CASE("stream: a frame whose pose jumps is held, at most max_holds frames in a row",
+          "[stream]") {
+  // Frames 0-4 still; from frame 5 on the same hand 160 mm to the side.
+  auto frames = synth_stream("synth?seed=22&motion=static", 9);
+  auto s = open_synth("synth?seed=22&motion=static");
+  train::SynthGenerator gen(train::SynthConfig{}, 22);
+  for (int i = 5; i < 9; ++i) {
+    train::SynthSample moved = s->sample(static_cast<std::uint64_t>(i));
+    moved.view.position.x() += 160.f;
+    frames[static_cast<std::size_t>(i)].frame = gen.render(moved);
+  }
+  StreamConfig sc;
+  sc.filter = SmoothFilter::kNone;
+  REQUIRE(sc.hold_mm > 0.f);
+  REQUIRE(sc.max_holds == 2);
+  Estimator est;
+  create_stream(est, sc);
+  StreamEstimate e;
+  for (int i = 0; i < 5; ++i) {
+    REQUIRE(est.track(frames[static_cast<std::size_t>(i)].frame.view(),
+                      frames[static_cast<std::size_t>(i)].ts, &e) == Status::kOk);
+    CHECK_FALSE(e.hand[0].held);
+  }
+  const Joints before = e.hand[0].joints_raw;
+  for (int i = 5; i < 9; ++i) {
+    REQUIRE(est.track(frames[static_cast<std::size_t>(i)].frame.view(),
+                      frames[static_cast<std::size_t>(i)].ts, &e) == Status::kOk);
+    REQUIRE(e.num_hands == 1);
+    const double moved = mean_error(e.hand[0].joints_raw, before);
+    if (i < 7) {
+      // Held: the last pose, exactly.
+      CHECK(e.hand[0].held);
+      CHECK(moved == 0.0);
+    } else {
+      // Then taken: the hand did move.
+      CHECK_FALSE(e.hand[0].held);
+      CHECK(moved > 100.0);
+      CHECK(mean_error(e.hand[0].joints_raw, frames[static_cast<std::size_t>(i)].frame.joints) <
+            40.0);
+    }
+  }
+  // Off: the jump is taken at once.
+  sc.hold_mm = 0.f;
+  Estimator off;
+  create_stream(off, sc);
+  for (int i = 0; i < 6; ++i)
+    REQUIRE(off.track(frames[static_cast<std::size_t>(i)].frame.view(),
+                      frames[static_cast<std::size_t>(i)].ts, &e) == Status::kOk);
+  CHECK_FALSE(e.hand[0].held);
+  CHECK(mean_error(e.hand[0].joints_raw, before) > 100.0);
 }
 
 TEST_CASE("stream: a hand that leaves is reported lost and found again the frame it is back",

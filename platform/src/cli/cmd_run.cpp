@@ -53,6 +53,7 @@ struct RunArgs {
   float finger_speed_share = StreamConfig{}.finger_speed_share;
   float wrist_sigma_mm = StreamConfig{}.wrist_sigma_mm;
   float contest_margin = StreamConfig{}.contest_margin;
+  float hold_mm = StreamConfig{}.hold_mm;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -110,7 +111,7 @@ double percentile(std::vector<float> v, double p) {
 
 // What has been printed so far, for the live summary and the final table.
 struct Tally {
-  std::uint64_t frames = 0, found = 0, tracked = 0, reestimated = 0, left = 0, lost = 0;
+  std::uint64_t frames = 0, found = 0, tracked = 0, reestimated = 0, held = 0, left = 0, lost = 0;
   std::array<std::vector<float>, kNumStages> stage;  // over frames with a hand
   std::vector<float> total, latency;                 // over every frame
   double confidence_sum = 0.0;
@@ -127,10 +128,10 @@ void print_table(std::FILE* out, const Tally& t, double seconds, const platform:
       static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(st.timeouts));
   std::fprintf(out,
                "hands tracked from the last frame %llu, reported left %llu, joints "
-               "re-estimated %llu, tracks lost %llu\n",
+               "re-estimated %llu, poses held %llu, tracks lost %llu\n",
                static_cast<unsigned long long>(t.tracked), static_cast<unsigned long long>(t.left),
                static_cast<unsigned long long>(t.reestimated),
-               static_cast<unsigned long long>(t.lost));
+               static_cast<unsigned long long>(t.held), static_cast<unsigned long long>(t.lost));
   if (t.error_frames > 0)
     std::fprintf(out, "mean joint error against the synthetic truth: %.1f mm over %llu hands\n",
                  t.error_sum / static_cast<double>(t.error_frames),
@@ -193,6 +194,7 @@ void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth
   j["track_id"] = h.track_id;
   j["tracked"] = h.tracked;
   j["reestimated"] = h.reestimated;
+  j["held"] = h.held;
   j["wrist_chains"] = h.wrist_chains;
   j["wrist_tracked"] = h.wrist_tracked;
   j["hand_points"] = h.hand_points;
@@ -277,6 +279,7 @@ int run_live(const RunArgs& a) {
   stream.finger_speed_share = a.finger_speed_share;
   stream.wrist_sigma_mm = a.wrist_sigma_mm;
   stream.contest_margin = a.contest_margin;
+  stream.hold_mm = a.hold_mm;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -373,6 +376,7 @@ int run_live(const RunArgs& a) {
         tally.tracked += h.tracked;
         tally.left += h.side == HandSide::kLeft;
         tally.reestimated += static_cast<std::uint64_t>(h.reestimated);
+        tally.held += h.held;
       }
     }
     tally.total.push_back(r.total_us);
@@ -578,6 +582,11 @@ const Registrar reg_run(
       sub.add_option("--finger-prior", a->finger_prior_mm,
                      "Tracking: mm of distance from the last frame's finger that cost one "
                      "hypothesis margin (0: off)")
+          ->capture_default_str();
+      sub.add_option("--hold-mm", a->hold_mm,
+                     "Tracking: a frame whose joints moved on average more than this (plus twice "
+                     "the track's usual step) keeps the last pose, at most 2 frames in a row "
+                     "(0: off)")
           ->capture_default_str();
       return [a] { return run_live(*a); };
     });

@@ -175,6 +175,8 @@ class Estimator {
     int frames = 0;            // frames since the track started
     int since_side_check = 0;
     Joints raw = zeroed_joints();  // the last frame's raw joints (original camera frame)
+    int holds = 0;                 // frames in a row whose pose was held (hold_mm)
+    float step_mm = 0.f;           // running mean of the accepted frames' mean joint step
     std::array<OneEuroFilter3, kNumJoints> filter{};
     BoneModel bones{};
     SegmentRoi roi{};  // where to look first (original image)

@@ -119,6 +119,13 @@ struct StreamConfig {
   float max_speed_mm_s = 3000.f;
   float jump_slack_mm = 20.f;
   float bone_min = 0.6f, bone_max = 1.6f;
+  // Tracking: a pose whose joints moved on average more than hold_mm + hold_step_factor x the
+  // track's running mean step in one frame is held (the last frame's pose kept), for at most
+  // max_holds frames in a row (hold_mm 0: off). hold_mm chosen among 15, 20, 25 and 30 mm on
+  // seeds 4-13 and 20-24 (bench/stream.py).
+  float hold_mm = 20.f;
+  float hold_step_factor = 2.f;
+  int max_holds = 2;
   // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)) (0: the frame's own wrist
   // unless the two are apart, then the contest below).
   float wrist_sigma_mm = 40.f;
@@ -161,6 +168,7 @@ struct StreamHand {
       zeroed_joints();  // the frame's own estimate (after the tracker's re-estimation)
   std::array<float, kNumJoints> confidence{};
   int reestimated = 0;  // joints the tracker re-estimated on this frame
+  bool held = false;    // the frame's pose was an outlier and the last one was kept (hold_mm)
   int sides_run = 0;    // 1, or 2 when both sides were estimated
   // The chosen side's run: chains of stages after the wrist (Estimate::wrist_chains), and
   // whether the tracked wrist won (Estimate::wrist_tracked).
