@@ -977,6 +977,29 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         T.step_mm = T.frames > 1 ? 0.8f * T.step_mm + 0.2f * step : step;
       }
     }
+    // The same for each finger on its own: its PIP, DIP and TIP moved on average more than
+    // finger_hold_mm (+ hold_step_factor x the finger's usual step) about its MCP keep their
+    // last offsets from the MCP, for at most max_holds frames in a row.
+    int fingers_held = 0;
+    if (sc.track && T.frames > 0 && seeded && !held && sc.finger_hold_mm > 0.f) {
+      for (int k = 0; k < kNumFingers; ++k) {
+        const std::size_t m = static_cast<std::size_t>(finger_joint(k, 0));
+        float st = 0.f;
+        for (std::size_t q = 1; q < 4; ++q)
+          st += ((raw[m + q] - raw[m]) - (T.raw[m + q] - T.raw[m])).norm();
+        st /= 3.f;
+        auto& fh = T.finger_holds[static_cast<std::size_t>(k)];
+        float& fs = T.finger_step[static_cast<std::size_t>(k)];
+        if (st > sc.finger_hold_mm + sc.hold_step_factor * fs && fh < sc.max_holds) {
+          for (std::size_t q = 1; q < 4; ++q) raw[m + q] = raw[m] + (T.raw[m + q] - T.raw[m]);
+          ++fh;
+          ++fingers_held;
+        } else {
+          fh = 0;
+          fs = T.frames > 1 ? 0.8f * fs + 0.2f * st : st;
+        }
+      }
+    }
     if (sc.track && T.frames > 0 && seeded && !held) {
       const float reach = sc.max_speed_mm_s * dt + sc.jump_slack_mm;
       const bool bones = T.bones.ready(sc.bone_frames);
@@ -999,7 +1022,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         }
       }
     }
-    if (reest == 0 && !held) T.bones.update(raw, sc.bone_window);
+    if (reest == 0 && !held && fingers_held == 0) T.bones.update(raw, sc.bone_window);
     T.raw = raw;
     Joints filt = raw;
     if (sc.filter == SmoothFilter::kOneEuro) {
@@ -1035,6 +1058,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     H.confidence = e.confidence;
     H.reestimated = reest;
     H.held = held;
+    H.fingers_held = fingers_held;
     H.sides_run = n_sides;
     H.wrist_chains = e.wrist_chains;
     H.wrist_tracked = e.wrist_tracked;

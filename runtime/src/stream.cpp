@@ -126,6 +126,7 @@ const char* StreamConfig::check() const {
   if (!finite_in(max_speed_mm_s, 1.f, 1e6f)) return "max_speed_mm_s must be in [1, 1e6]";
   if (!finite_in(jump_slack_mm, 0.f, 1e4f)) return "jump_slack_mm must be in [0, 1e4]";
   if (!finite_in(hold_mm, 0.f, 1e4f)) return "hold_mm must be in [0, 1e4]";
+  if (!finite_in(finger_hold_mm, 0.f, 1e4f)) return "finger_hold_mm must be in [0, 1e4]";
   if (!finite_in(hold_step_factor, 0.f, 100.f)) return "hold_step_factor must be in [0, 100]";
   if (max_holds < 0 || max_holds > 1000) return "max_holds must be in [0, 1000]";
   if (!finite_in(bone_min, 0.f, 1.f) || !finite_in(bone_max, 1.f, 100.f))

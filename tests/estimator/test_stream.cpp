@@ -312,6 +312,66 @@ TEST_CASE("stream: a frame whose pose jumps is held, at most max_holds frames in
   CHECK(mean_error(e.hand[0].joints_raw, before) > 100.0);
 }
 
+TEST_CASE("stream: a finger that flips for a frame keeps its last offsets from its MCP",
+          "[stream]") {
+  // Frames 0-5 still; on frame 4 the index finger curls into the palm, a flip no finger makes
+  // and undoes within 33 ms.
+  auto frames = synth_stream("synth?seed=22&motion=static", 6);
+  auto s = open_synth("synth?seed=22&motion=static");
+  train::SynthGenerator gen(train::SynthConfig{}, 22);
+  train::SynthSample curled = s->sample(4);
+  curled.pose.finger[0][1] = 85.f;
+  curled.pose.finger[0][2] = 95.f;
+  curled.pose.finger[0][3] = 60.f;
+  frames[4].frame = gen.render(curled);
+  const int m = finger_joint(0, 0);
+  auto offsets = [&](const Joints& j) {
+    std::array<Eigen::Vector3f, 3> o;
+    for (int q = 1; q < 4; ++q) o[static_cast<std::size_t>(q - 1)] = j[m + q] - j[m];
+    return o;
+  };
+  auto moved = [&](const Joints& a, const Joints& b) {
+    const auto oa = offsets(a), ob = offsets(b);
+    double d = 0;
+    for (int q = 0; q < 3; ++q)
+      d += (oa[static_cast<std::size_t>(q)] - ob[static_cast<std::size_t>(q)]).norm();
+    return d / 3;
+  };
+  StreamConfig sc;
+  sc.filter = SmoothFilter::kNone;
+  REQUIRE(sc.finger_hold_mm > 0.f);
+  // Off: the curled frame's index finger moves well past the hold's threshold.
+  StreamConfig off = sc;
+  off.finger_hold_mm = 0.f;
+  Estimator est_off;
+  create_stream(est_off, off);
+  StreamEstimate e;
+  Joints before{};
+  for (int i = 0; i < 5; ++i) {
+    if (i == 4) before = e.hand[0].joints_raw;
+    REQUIRE(est_off.track(frames[static_cast<std::size_t>(i)].frame.view(),
+                          frames[static_cast<std::size_t>(i)].ts, &e) == Status::kOk);
+    CHECK(e.hand[0].fingers_held == 0);
+  }
+  const double moved_off = moved(e.hand[0].joints_raw, before);
+  INFO("index finger moved " << moved_off << " mm about its MCP without the hold");
+  REQUIRE(moved_off > 3 * sc.finger_hold_mm);
+  // On: held on the curled frame, exactly the last offsets.
+  Estimator est;
+  create_stream(est, sc);
+  for (int i = 0; i < 6; ++i) {
+    if (i == 4) before = e.hand[0].joints_raw;
+    REQUIRE(est.track(frames[static_cast<std::size_t>(i)].frame.view(),
+                      frames[static_cast<std::size_t>(i)].ts, &e) == Status::kOk);
+    if (i == 4) {
+      CHECK(e.hand[0].fingers_held >= 1);
+      CHECK(moved(e.hand[0].joints_raw, before) < 1e-3);
+    }
+  }
+  // The next frame (the finger as before) is taken as it comes.
+  CHECK(e.hand[0].fingers_held == 0);
+}
+
 TEST_CASE("stream: a hand that leaves is reported lost and found again the frame it is back",
           "[stream]") {
   const auto hand = synth_stream("synth?seed=23", 10);

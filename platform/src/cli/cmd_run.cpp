@@ -54,6 +54,7 @@ struct RunArgs {
   float wrist_sigma_mm = StreamConfig{}.wrist_sigma_mm;
   float contest_margin = StreamConfig{}.contest_margin;
   float hold_mm = StreamConfig{}.hold_mm;
+  float finger_hold_mm = StreamConfig{}.finger_hold_mm;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -111,7 +112,8 @@ double percentile(std::vector<float> v, double p) {
 
 // What has been printed so far, for the live summary and the final table.
 struct Tally {
-  std::uint64_t frames = 0, found = 0, tracked = 0, reestimated = 0, held = 0, left = 0, lost = 0;
+  std::uint64_t frames = 0, found = 0, tracked = 0, reestimated = 0, held = 0, fingers_held = 0,
+                left = 0, lost = 0;
   std::array<std::vector<float>, kNumStages> stage;  // over frames with a hand
   std::vector<float> total, latency;                 // over every frame
   double confidence_sum = 0.0;
@@ -126,12 +128,13 @@ void print_table(std::FILE* out, const Tally& t, double seconds, const platform:
       static_cast<unsigned long long>(t.frames), static_cast<unsigned long long>(t.found), seconds,
       seconds > 0 ? static_cast<double>(t.frames) / seconds : 0.0,
       static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(st.timeouts));
-  std::fprintf(out,
-               "hands tracked from the last frame %llu, reported left %llu, joints "
-               "re-estimated %llu, poses held %llu, tracks lost %llu\n",
-               static_cast<unsigned long long>(t.tracked), static_cast<unsigned long long>(t.left),
-               static_cast<unsigned long long>(t.reestimated),
-               static_cast<unsigned long long>(t.held), static_cast<unsigned long long>(t.lost));
+  std::fprintf(
+      out,
+      "hands tracked from the last frame %llu, reported left %llu, joints "
+      "re-estimated %llu, poses held %llu, fingers held %llu, tracks lost %llu\n",
+      static_cast<unsigned long long>(t.tracked), static_cast<unsigned long long>(t.left),
+      static_cast<unsigned long long>(t.reestimated), static_cast<unsigned long long>(t.held),
+      static_cast<unsigned long long>(t.fingers_held), static_cast<unsigned long long>(t.lost));
   if (t.error_frames > 0)
     std::fprintf(out, "mean joint error against the synthetic truth: %.1f mm over %llu hands\n",
                  t.error_sum / static_cast<double>(t.error_frames),
@@ -195,6 +198,7 @@ void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth
   j["tracked"] = h.tracked;
   j["reestimated"] = h.reestimated;
   j["held"] = h.held;
+  j["fingers_held"] = h.fingers_held;
   j["wrist_chains"] = h.wrist_chains;
   j["wrist_tracked"] = h.wrist_tracked;
   j["hand_points"] = h.hand_points;
@@ -280,6 +284,7 @@ int run_live(const RunArgs& a) {
   stream.wrist_sigma_mm = a.wrist_sigma_mm;
   stream.contest_margin = a.contest_margin;
   stream.hold_mm = a.hold_mm;
+  stream.finger_hold_mm = a.finger_hold_mm;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -377,6 +382,7 @@ int run_live(const RunArgs& a) {
         tally.left += h.side == HandSide::kLeft;
         tally.reestimated += static_cast<std::uint64_t>(h.reestimated);
         tally.held += h.held;
+        tally.fingers_held += static_cast<std::uint64_t>(h.fingers_held);
       }
     }
     tally.total.push_back(r.total_us);
@@ -587,6 +593,11 @@ const Registrar reg_run(
                      "Tracking: a frame whose joints moved on average more than this (plus twice "
                      "the track's usual step) keeps the last pose, at most 2 frames in a row "
                      "(0: off)")
+          ->capture_default_str();
+      sub.add_option("--finger-hold-mm", a->finger_hold_mm,
+                     "Tracking: a finger whose joints moved on average more than this about its "
+                     "MCP (plus twice its usual step) keeps its last offsets from the MCP, at "
+                     "most 2 frames in a row (0: off)")
           ->capture_default_str();
       return [a] { return run_live(*a); };
     });

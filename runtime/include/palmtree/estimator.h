@@ -177,6 +177,8 @@ class Estimator {
     Joints raw = zeroed_joints();  // the last frame's raw joints (original camera frame)
     int holds = 0;                 // frames in a row whose pose was held (hold_mm)
     float step_mm = 0.f;           // running mean of the accepted frames' mean joint step
+    std::array<int, kNumFingers> finger_holds{};   // the same per finger (finger_hold_mm)
+    std::array<float, kNumFingers> finger_step{};  // and its running mean step about its MCP
     std::array<OneEuroFilter3, kNumJoints> filter{};
     BoneModel bones{};
     SegmentRoi roi{};  // where to look first (original image)

@@ -124,6 +124,10 @@ struct StreamConfig {
   // max_holds frames in a row (hold_mm 0: off). hold_mm chosen among 15, 20, 25 and 30 mm on
   // seeds 4-13 and 20-24 (bench/stream.py).
   float hold_mm = 20.f;
+  // The same per finger: a finger whose PIP, DIP and TIP moved on average more than
+  // finger_hold_mm + hold_step_factor x its usual step about its MCP keeps its last offsets
+  // from the MCP (0: off). Chosen among 6, 10, 15, 20 and 30 mm on the same seeds.
+  float finger_hold_mm = 10.f;
   float hold_step_factor = 2.f;
   int max_holds = 2;
   // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)) (0: the frame's own wrist
@@ -167,9 +171,10 @@ struct StreamHand {
   Joints joints_raw =
       zeroed_joints();  // the frame's own estimate (after the tracker's re-estimation)
   std::array<float, kNumJoints> confidence{};
-  int reestimated = 0;  // joints the tracker re-estimated on this frame
-  bool held = false;    // the frame's pose was an outlier and the last one was kept (hold_mm)
-  int sides_run = 0;    // 1, or 2 when both sides were estimated
+  int reestimated = 0;   // joints the tracker re-estimated on this frame
+  bool held = false;     // the frame's pose was an outlier and the last one was kept (hold_mm)
+  int fingers_held = 0;  // fingers whose last offsets from their MCP were kept (finger_hold_mm)
+  int sides_run = 0;     // 1, or 2 when both sides were estimated
   // The chosen side's run: chains of stages after the wrist (Estimate::wrist_chains), and
   // whether the tracked wrist won (Estimate::wrist_tracked).
   int wrist_chains = 0;
