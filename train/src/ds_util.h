@@ -4,6 +4,7 @@
 #include <palmtree/train/frame.h>
 #include <palmtree/train/png_io.h>
 
+#include <array>
 #include <cerrno>
 #include <cmath>
 #include <cstdint>
@@ -146,6 +147,71 @@ inline void check_intrinsics(const Intrinsics& K, const std::string& what) {
   if (!(std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy) &&
         K.fx > 0 && K.fy > 0))
     throw Error(what + ": bad focal length / principal point in intrinsics");
+}
+
+// The uvd label files (ICVL's, NYU's text labels): one frame a line, a name, then 3 x N values
+// u v d with d > 0, back-projected with K into Label::xyz. name_required (ICVL): the first token
+// is the image's name; otherwise a first token that does not start like a number is taken as
+// the name. A malformed line throws naming the file and line, or with skip_bad is skipped and
+// counted in *skipped. Label: {name, uvd[N], xyz[N]}.
+template <class Label, std::size_t N>
+std::vector<Label> read_uvd_labels(const std::string& path, bool skip_bad, std::size_t* skipped,
+                                   const Intrinsics& K, bool name_required,
+                                   const std::array<const char*, N>& joint_names) {
+  check_intrinsics(K, path);
+  const auto lines = read_lines(path, kMaxLabelBytes);
+  std::vector<Label> out;
+  std::vector<float> v;
+  std::string what;
+  std::size_t bad = 0;
+  for (std::size_t ln = 0; ln < lines.size(); ++ln) {
+    const std::string& l = lines[ln];
+    if (is_blank(l)) continue;
+    Label lab;
+    const char* s = l.c_str();
+    const std::size_t b = l.find_first_not_of(" \t");
+    const char c0 = l[b];
+    const bool named =
+        name_required || !((c0 >= '0' && c0 <= '9') || c0 == '-' || c0 == '+' || c0 == '.');
+    bool ok = true;
+    if (named) {
+      const std::size_t e = l.find_first_of(" \t", b);
+      lab.name = l.substr(b, e == std::string::npos ? std::string::npos : e - b);
+      s = e == std::string::npos ? "" : l.c_str() + e;
+      if (name_required && e == std::string::npos) {
+        what = "no values after the image name";
+        ok = false;
+      }
+    }
+    ok = ok && parse_floats(s, v, &what);
+    if (ok && v.size() != 3 * N) {
+      // Appended piecewise: GCC 12 on 32-bit ARM flags "literal" + std::string&& with a false
+      // -Wrestrict (GCC bug 105329).
+      what = "expected ";
+      what += std::to_string(3 * N);
+      what += " values (";
+      what += std::to_string(N);
+      what += " joints x u v d), got ";
+      what += std::to_string(v.size());
+      ok = false;
+    }
+    for (std::size_t k = 0; ok && k < N; ++k) {
+      lab.uvd[k] = Eigen::Vector3f(v[3 * k], v[3 * k + 1], v[3 * k + 2]);
+      if (!(lab.uvd[k].z() > 0.0f)) {
+        what = "joint " + std::to_string(k) + " (" + joint_names[k] + ") has depth <= 0";
+        ok = false;
+      }
+      lab.xyz[k] = K.backproject(lab.uvd[k].x(), lab.uvd[k].y(), lab.uvd[k].z());
+    }
+    if (!ok) {
+      if (!skip_bad) throw Error(path + ": line " + std::to_string(ln + 1) + ": " + what);
+      ++bad;
+      continue;
+    }
+    out.push_back(std::move(lab));
+  }
+  if (skipped) *skipped = bad;
+  return out;
 }
 
 // Defined in msra.cpp: the optional extras of MSRA frame `number` in `dir` (normals, labels),

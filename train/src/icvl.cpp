@@ -25,47 +25,8 @@ Frame read_icvl_depth(const std::string& path, const Intrinsics& K) {
 
 std::vector<IcvlLabel> read_icvl_labels(const std::string& path, bool skip_bad,
                                         std::size_t* skipped, const Intrinsics& K) {
-  ds::check_intrinsics(K, path);
-  const auto lines = ds::read_lines(path, ds::kMaxLabelBytes);
-  std::vector<IcvlLabel> out;
-  std::vector<float> v;
-  std::string what;
-  std::size_t bad = 0;
-  for (std::size_t ln = 0; ln < lines.size(); ++ln) {
-    const std::string& l = lines[ln];
-    if (ds::is_blank(l)) continue;
-    std::size_t b = l.find_first_not_of(" \t");
-    std::size_t e = l.find_first_of(" \t", b);
-    IcvlLabel lab;
-    lab.name = l.substr(b, e == std::string::npos ? std::string::npos : e - b);
-    bool ok = e != std::string::npos && ds::parse_floats(l.c_str() + e, v, &what);
-    if (e == std::string::npos) what = "no values after the image name";
-    if (ok && v.size() != 3 * kIcvlNumJoints) {
-      // Appended piecewise: GCC 12 on 32-bit ARM flags "literal" + std::string&& with a false
-      // -Wrestrict (GCC bug 105329).
-      what = "expected ";
-      what += std::to_string(3 * kIcvlNumJoints);
-      what += " values (16 joints x u v d), got ";
-      what += std::to_string(v.size());
-      ok = false;
-    }
-    for (int k = 0; ok && k < kIcvlNumJoints; ++k) {
-      lab.uvd[k] = Eigen::Vector3f(v[3 * k], v[3 * k + 1], v[3 * k + 2]);
-      if (!(lab.uvd[k].z() > 0.0f)) {
-        what = "joint " + std::to_string(k) + " (" + kIcvlJointNames[k] + ") has depth <= 0";
-        ok = false;
-      }
-      lab.xyz[k] = K.backproject(lab.uvd[k].x(), lab.uvd[k].y(), lab.uvd[k].z());
-    }
-    if (!ok) {
-      if (!skip_bad) throw Error(path + ": line " + std::to_string(ln + 1) + ": " + what);
-      ++bad;
-      continue;
-    }
-    out.push_back(std::move(lab));
-  }
-  if (skipped) *skipped = bad;
-  return out;
+  return ds::read_uvd_labels<IcvlLabel>(path, skip_bad, skipped, K, /*name_required=*/true,
+                                        kIcvlJointNames);
 }
 
 Keypoints icvl_keypoints(const IcvlLabel& label) {

@@ -43,51 +43,12 @@ Frame read_nyu_depth(const std::string& path, const Intrinsics& K) {
   return ds::frame_from_nyu_rgb(read_png(path), path, K);
 }
 
+// NYU: v = cy - fy y_nyu / z. Our frame has y down: y = (v - cy) z / fy = -y_nyu, which is
+// what the back-projection of the uvd gives.
 std::vector<NyuLabels> read_nyu_labels(const std::string& path, bool skip_bad, std::size_t* skipped,
                                        const Intrinsics& K) {
-  ds::check_intrinsics(K, path);
-  const auto lines = ds::read_lines(path, ds::kMaxLabelBytes);
-  std::vector<NyuLabels> out;
-  std::vector<float> v;
-  std::string what;
-  std::size_t bad = 0;
-  for (std::size_t ln = 0; ln < lines.size(); ++ln) {
-    const std::string& l = lines[ln];
-    if (ds::is_blank(l)) continue;
-    NyuLabels lab;
-    const char* s = l.c_str();
-    // An optional leading name (not starting like a number).
-    const std::size_t b = l.find_first_not_of(" \t");
-    const char c0 = l[b];
-    if (!((c0 >= '0' && c0 <= '9') || c0 == '-' || c0 == '+' || c0 == '.')) {
-      const std::size_t e = l.find_first_of(" \t", b);
-      lab.name = l.substr(b, e == std::string::npos ? std::string::npos : e - b);
-      s = e == std::string::npos ? "" : l.c_str() + e;
-    }
-    bool ok = ds::parse_floats(s, v, &what);
-    if (ok && v.size() != 3 * kNyuNumJoints) {
-      what = "expected " + std::to_string(3 * kNyuNumJoints) + " values (14 joints x u v d), got " +
-             std::to_string(v.size());
-      ok = false;
-    }
-    for (int k = 0; ok && k < kNyuNumJoints; ++k) {
-      lab.uvd[k] = Eigen::Vector3f(v[3 * k], v[3 * k + 1], v[3 * k + 2]);
-      if (!(lab.uvd[k].z() > 0.0f)) {
-        what = "joint " + std::to_string(k) + " (" + kNyuJointNames[k] + ") has depth <= 0";
-        ok = false;
-      }
-      // NYU: v = cy - fy y_nyu / z. Our frame has y down: y = (v - cy) z / fy = -y_nyu.
-      lab.xyz[k] = K.backproject(lab.uvd[k].x(), lab.uvd[k].y(), lab.uvd[k].z());
-    }
-    if (!ok) {
-      if (!skip_bad) throw Error(path + ": line " + std::to_string(ln + 1) + ": " + what);
-      ++bad;
-      continue;
-    }
-    out.push_back(std::move(lab));
-  }
-  if (skipped) *skipped = bad;
-  return out;
+  return ds::read_uvd_labels<NyuLabels>(path, skip_bad, skipped, K, /*name_required=*/false,
+                                        kNyuJointNames);
 }
 
 Keypoints nyu_keypoints(const NyuLabels& labels) {
