@@ -72,40 +72,6 @@ void run_once(Config& c, const std::vector<train::Frame>& frames) {
   for (int k = 0; k < kNumStages; ++k) c.stage_p50[k].push_back(c.est.profiler().stage(k).p50);
 }
 
-// A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
-class AnyPoseModel {
- public:
-  explicit AnyPoseModel(const std::string& path) {
-    if (path.size() < 4 || path.compare(path.size() - 4, 4, ".ptm") != 0) {
-      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
-      return;
-    }
-    std::FILE* f = std::fopen(path.c_str(), "rb");
-    if (f == nullptr) throw train::Error(path + ": cannot open");
-    std::fseek(f, 0, SEEK_END);
-    const long n = std::ftell(f);
-    std::fseek(f, 0, SEEK_SET);
-    storage_.resize(static_cast<std::size_t>(n > 0 ? n : 0) / 16 + 1);  // 16-byte aligned
-    auto* bytes = reinterpret_cast<std::uint8_t*>(storage_.data());
-    const bool read = n > 0 && std::fread(bytes, 1, static_cast<std::size_t>(n), f) ==
-                                   static_cast<std::size_t>(n);
-    std::fclose(f);
-    if (!read) throw train::Error(path + ": cannot read");
-    ptm_ = std::make_unique<Model>();
-    if (!ptm_->load(bytes, static_cast<std::size_t>(n)))
-      throw train::Error(path + ": " + ptm_->error());
-  }
-  const PoseModelView& view() const { return ptm_ ? ptm_->view() : ptpm_->view(); }
-
- private:
-  struct alignas(16) Block {
-    std::uint8_t b[16];
-  };
-  std::vector<Block> storage_;
-  std::unique_ptr<Model> ptm_;
-  std::unique_ptr<train::LoadedPoseModel> ptpm_;
-};
-
 // The bundled models: $PALMTREE_MODELS_DIR or the source tree's models/.
 std::string models_dir() {
   if (const char* env = std::getenv("PALMTREE_MODELS_DIR")) return env;
@@ -129,7 +95,7 @@ int main(int argc, char** argv) {
   app.add_option("--model", model_path, "Pose model (.ptm or .ptpm; default: models/default.ptm)");
   CLI11_PARSE(app, argc, argv);
 
-  const AnyPoseModel model(model_path);
+  const train::PoseModelFile model(model_path);
   const train::SynthGenerator gen(train::SynthConfig{}, seed);
   std::vector<train::Frame> frames;
   for (int i = 0; i < frames_n; ++i) frames.push_back(gen.render(static_cast<std::uint64_t>(i)));

@@ -352,6 +352,16 @@ PoseModelView PoseModel::view() const {
   return v;
 }
 
+PoseModelFile::PoseModelFile(const std::string& path) : path_(path) {
+  if (path.size() >= 4 && path.compare(path.size() - 4, 4, ".ptm") == 0) {
+    bytes_ = read_aligned_file(path);
+    model_ = std::make_unique<Model>();
+    if (!model_->load(bytes_.data(), bytes_.size())) throw Error(path + ": " + model_->error());
+  } else {
+    ptpm_ = std::make_unique<LoadedPoseModel>(path);
+  }
+}
+
 LoadedPoseModel::LoadedPoseModel(PoseModel m) : model_(std::move(m)) {
   const PoseModel& p = model_;
   if (p.normal_method == NormalMethod::kTree) {

@@ -64,40 +64,6 @@ StreamFrames read_source(const std::string& spec, int limit) {
   return out;
 }
 
-// A pose model from a .ptm image (palmtree::Model, used in place) or a .ptpm file.
-class AnyPoseModel {
- public:
-  explicit AnyPoseModel(const std::string& path) {
-    if (path.size() < 4 || path.compare(path.size() - 4, 4, ".ptm") != 0) {
-      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
-      return;
-    }
-    std::FILE* f = std::fopen(path.c_str(), "rb");
-    if (f == nullptr) throw train::Error(path + ": cannot open");
-    std::fseek(f, 0, SEEK_END);
-    const long n = std::ftell(f);
-    std::fseek(f, 0, SEEK_SET);
-    storage_.resize(static_cast<std::size_t>(n > 0 ? n : 0) / 16 + 1);  // 16-byte aligned
-    auto* bytes = reinterpret_cast<std::uint8_t*>(storage_.data());
-    const bool read = n > 0 && std::fread(bytes, 1, static_cast<std::size_t>(n), f) ==
-                                   static_cast<std::size_t>(n);
-    std::fclose(f);
-    if (!read) throw train::Error(path + ": cannot read");
-    ptm_ = std::make_unique<Model>();
-    if (!ptm_->load(bytes, static_cast<std::size_t>(n)))
-      throw train::Error(path + ": " + ptm_->error());
-  }
-  const PoseModelView& view() const { return ptm_ ? ptm_->view() : ptpm_->view(); }
-
- private:
-  struct alignas(16) Block {
-    std::uint8_t b[16];
-  };
-  std::vector<Block> storage_;
-  std::unique_ptr<Model> ptm_;
-  std::unique_ptr<train::LoadedPoseModel> ptpm_;
-};
-
 int run_profile(const ProfileArgs& a) {
   if (a.threads < 1 || a.threads > ThreadPool::kMaxThreads)
     throw train::Error("--threads must be in [1, " + std::to_string(ThreadPool::kMaxThreads) + "]");
@@ -130,7 +96,7 @@ int run_profile(const ProfileArgs& a) {
     max_h = std::max(max_h, f.height());
   }
   const std::string model_path = a.model.empty() ? models_dir() + "/default.ptm" : a.model;
-  const AnyPoseModel model(model_path);
+  const train::PoseModelFile model(model_path);
 
   EstimatorConfig cfg;
   cfg.max_width = max_w;

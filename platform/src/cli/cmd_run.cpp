@@ -71,35 +71,6 @@ struct Slot {
   bool busy = false;  // holds a frame that has not been printed yet
 };
 
-// The model: a runtime .ptm (palmtree::Model, verified and used in place, as on the device) or a
-// training-side .ptpm (train::LoadedPoseModel). Throws train::Error naming the file.
-class RunModel {
- public:
-  explicit RunModel(const std::string& path) {
-    if (path.size() >= 4 && path.compare(path.size() - 4, 4, ".ptm") == 0) {
-      std::ifstream f(path, std::ios::binary);
-      if (!f) throw train::Error(path + ": cannot open");
-      const std::vector<char> data((std::istreambuf_iterator<char>(f)),
-                                   std::istreambuf_iterator<char>());
-      bytes_.resize(data.size() + ptm::kAlign);
-      const auto base = reinterpret_cast<std::uintptr_t>(bytes_.data());
-      const std::size_t off = (ptm::kAlign - base % ptm::kAlign) % ptm::kAlign;
-      std::copy(data.begin(), data.end(), bytes_.begin() + static_cast<std::ptrdiff_t>(off));
-      model_ = std::make_unique<Model>();
-      if (!model_->load(bytes_.data() + off, data.size()))
-        throw train::Error(path + ": " + model_->error());
-    } else {
-      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
-    }
-  }
-  const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
-
- private:
-  std::vector<std::uint8_t> bytes_;
-  std::unique_ptr<Model> model_;
-  std::unique_ptr<train::LoadedPoseModel> ptpm_;
-};
-
 double percentile(std::vector<float> v, double p) {
   if (v.empty()) return 0.0;
   std::sort(v.begin(), v.end());
@@ -288,7 +259,7 @@ int run_live(const RunArgs& a) {
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
-  const RunModel model(model_path);
+  const train::PoseModelFile model(model_path);
   auto* synth = dynamic_cast<platform::SynthSource*>(src.get());
   platform::SourceStatus s = src->open();
   if (s.ok()) s = src->start();

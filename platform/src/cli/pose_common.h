@@ -22,30 +22,8 @@ namespace palmtree::cli {
 // The bundled default pose model: the runtime's flatbuffer model (codegen of default.ptpm).
 inline std::string default_pose_model() { return models_dir() + "/default.ptm"; }
 
-// A pose model file for the commands: a runtime .ptm (verified by palmtree::Model, used in
-// place: what the device runs) or a training-side .ptpm (train::LoadedPoseModel). Throws
-// train::Error naming the file and the reason.
-class PoseModelFile {
- public:
-  explicit PoseModelFile(const std::string& path) : path_(path) {
-    if (path.size() >= 4 && path.compare(path.size() - 4, 4, ".ptm") == 0) {
-      bytes_ = train::read_aligned_file(path);
-      model_ = std::make_unique<Model>();
-      if (!model_->load(bytes_.data(), bytes_.size()))
-        throw train::Error(path + ": " + model_->error());
-    } else {
-      ptpm_ = std::make_unique<train::LoadedPoseModel>(path);
-    }
-  }
-  const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
-  train::AlignedVector<std::uint8_t> bytes_;
-  std::unique_ptr<Model> model_;
-  std::unique_ptr<train::LoadedPoseModel> ptpm_;
-};
+// A pose model file for the commands (.ptm or .ptpm): train/pose_model.h.
+using train::PoseModelFile;
 
 // The runtime settings the pose commands (estimate, eval, profile) can turn off: the second
 // wrist hypothesis and the finger stages' free-space check (docs/pipeline.md), applied to a

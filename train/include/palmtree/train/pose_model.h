@@ -3,7 +3,9 @@
 // file format (.ptpm) and the training of all stages (docs/pipeline.md).
 #pragma once
 
+#include <palmtree/model.h>
 #include <palmtree/pipeline.h>
+#include <palmtree/train/aligned.h>
 #include <palmtree/train/forest_train.h>
 #include <palmtree/train/frame.h>
 #include <palmtree/train/normal_tree_train.h>
@@ -73,6 +75,24 @@ class LoadedPoseModel {
   PoseModel model_;
   std::unique_ptr<NormalTreeHandle> tree_;
   PoseModelView view_;
+};
+
+// A pose model file for the host tools: a runtime .ptm (verified by palmtree::Model and used in
+// place, as on the device) or a training-side .ptpm (LoadedPoseModel), by the file's extension.
+// Throws Error naming the file and the reason.
+class PoseModelFile {
+ public:
+  explicit PoseModelFile(const std::string& path);
+  PoseModelFile(const PoseModelFile&) = delete;
+  PoseModelFile& operator=(const PoseModelFile&) = delete;
+  const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+  AlignedVector<std::uint8_t> bytes_;
+  std::unique_ptr<Model> model_;
+  std::unique_ptr<LoadedPoseModel> ptpm_;
 };
 
 // ---- training --------------------------------------------------------------------------------
