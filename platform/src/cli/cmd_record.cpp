@@ -12,6 +12,7 @@
 #include <thread>
 
 #include "command.h"
+#include "source_loop.h"
 #include "stop_signals.h"
 
 namespace palmtree::cli {
@@ -57,9 +58,7 @@ int run_record(const RecordArgs& a) {
   const auto t0 = Clock::now();
   const auto deadline =
       t0 + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(a.seconds));
-  std::uint64_t timeouts = 0, errors = 0, reconnects = 0;
-  int consecutive_errors = 0;
-  int waited_ms = 0;  // time spent waiting for the current frame
+  SourceLoop loop("palmtree record", a.timeout_ms, a.reconnect_s, a.quiet, /*same_unit=*/true);
   int rc = 0;
   std::string reason = "interrupted";
   for (;;) {
@@ -75,7 +74,7 @@ int run_record(const RecordArgs& a) {
     }
     // Wait in slices of <= 200 ms so Ctrl-C and --seconds are honoured promptly; a timeout is
     // counted once --timeout-ms passed without a frame.
-    int slice = std::min(200, a.timeout_ms - waited_ms);
+    int slice = loop.slice();
     if (a.seconds > 0.0) {
       const auto left =
           std::chrono::duration_cast<std::chrono::milliseconds>(deadline - now).count();
@@ -84,70 +83,11 @@ int run_record(const RecordArgs& a) {
     const auto t_call = Clock::now();
     s = src->next(frame, slice);
     if (s.ok()) {
-      waited_ms = 0;
-      consecutive_errors = 0;
+      loop.frame();
       writer.write(frame);
       continue;
     }
-    if (s.code == SourceCode::kTimeout) {
-      waited_ms += std::max(
-          1, static_cast<int>(
-                 std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - t_call)
-                     .count()));
-      if (waited_ms >= a.timeout_ms) {
-        ++timeouts;
-        waited_ms = 0;
-        if (!a.quiet)
-          std::fprintf(stderr, "palmtree record: warning: no frame for %d ms (stalled)\n",
-                       a.timeout_ms);
-      }
-      continue;
-    }
-    if (s.code == SourceCode::kEnd) {
-      reason = "source ended";
-      break;
-    }
-    if (s.code == SourceCode::kDisconnected) {
-      std::fprintf(stderr, "palmtree record: warning: %s\n", s.message.c_str());
-      bool back = false;
-      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                                            std::chrono::duration<double>(a.reconnect_s));
-      while (a.reconnect_s > 0.0 && !stop.requested() && Clock::now() < until) {
-        std::this_thread::sleep_for(std::chrono::milliseconds(100));
-        platform::SourceStatus r = src->reopen();
-        if (r.ok()) {
-          back = true;
-          break;
-        }
-        if (r.code != SourceCode::kDisconnected) {
-          std::fprintf(stderr, "palmtree record: error: %s\n", r.message.c_str());
-          break;
-        }
-      }
-      if (!back) {
-        reason = "device disconnected";
-        rc = 3;
-        break;
-      }
-      const platform::SourceInfo again = src->info();
-      if (again.width != info.width || again.height != info.height ||
-          again.unit_mm != info.unit_mm) {
-        std::fprintf(stderr, "palmtree record: error: the device came back with another format\n");
-        reason = "format changed";
-        rc = 1;
-        break;
-      }
-      ++reconnects;
-      if (!a.quiet) std::fprintf(stderr, "palmtree record: reconnected\n");
-      continue;
-    }
-    ++errors;
-    std::fprintf(stderr, "palmtree record: warning: %s\n", s.message.c_str());
-    if (++consecutive_errors >= 5) {
-      reason = "repeated errors";
-      rc = 1;
-      break;
-    }
+    if (!loop.handle(*src, s, t_call, info, stop, &reason, &rc)) break;
   }
   stop.restore();
   const double secs = std::chrono::duration<double>(Clock::now() - t0).count();
@@ -161,9 +101,9 @@ int run_record(const RecordArgs& a) {
       static_cast<unsigned long long>(writer.frames()), info.width, info.height,
       static_cast<double>(info.unit_mm), a.out.c_str(), secs,
       secs > 0 ? static_cast<double>(writer.frames()) / secs : 0.0,
-      static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(timeouts),
-      static_cast<unsigned long long>(errors), static_cast<unsigned long long>(reconnects),
-      reason.c_str());
+      static_cast<unsigned long long>(st.drops), static_cast<unsigned long long>(loop.timeouts()),
+      static_cast<unsigned long long>(loop.errors()),
+      static_cast<unsigned long long>(loop.reconnects()), reason.c_str());
   return rc;
 }
 

@@ -29,6 +29,7 @@
 #include <vector>
 
 #include "pose_common.h"
+#include "source_loop.h"
 #include "stop_signals.h"
 
 namespace palmtree::cli {
@@ -383,9 +384,7 @@ int run_live(const RunArgs& a) {
   frame.reserve(info.width, info.height);
   const auto t0 = Clock::now();
   std::uint64_t submitted = 0;
-  std::uint64_t errors = 0;
-  int consecutive_errors = 0;
-  int waited_ms = 0;
+  SourceLoop loop("palmtree run", a.timeout_ms, a.reconnect_s, a.quiet, /*same_unit=*/false);
   int rc = 0;
   std::string reason = "interrupted";
   std::size_t last_slot = 0;
@@ -395,12 +394,10 @@ int run_live(const RunArgs& a) {
       reason = "frame limit reached";
       break;
     }
-    const int slice = std::min(200, a.timeout_ms - waited_ms);
     const auto t_call = Clock::now();
-    s = src->next(frame, slice);
+    s = src->next(frame, loop.slice());
     if (s.ok()) {
-      waited_ms = 0;
-      consecutive_errors = 0;
+      loop.frame();
       if (frame.width != info.width || frame.height != info.height) {
         std::fprintf(stderr, "palmtree run: error: the source changed its frame size to %dx%d\n",
                      frame.width, frame.height);
@@ -426,62 +423,7 @@ int run_live(const RunArgs& a) {
       ++submitted;
       continue;
     }
-    if (s.code == SourceCode::kTimeout) {
-      waited_ms += std::max(
-          1, static_cast<int>(
-                 std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - t_call)
-                     .count()));
-      if (waited_ms >= a.timeout_ms) {
-        waited_ms = 0;
-        if (!a.quiet)
-          std::fprintf(stderr, "palmtree run: warning: no frame for %d ms (stalled)\n",
-                       a.timeout_ms);
-      }
-      continue;
-    }
-    if (s.code == SourceCode::kEnd) {
-      reason = "source ended";
-      break;
-    }
-    if (s.code == SourceCode::kDisconnected) {
-      std::fprintf(stderr, "palmtree run: warning: %s\n", s.message.c_str());
-      bool back = false;
-      const auto until = Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                                            std::chrono::duration<double>(a.reconnect_s));
-      while (a.reconnect_s > 0.0 && !stop.requested() && Clock::now() < until) {
-        std::this_thread::sleep_for(std::chrono::milliseconds(100));
-        const platform::SourceStatus r = src->reopen();
-        if (r.ok()) {
-          back = true;
-          break;
-        }
-        if (r.code != SourceCode::kDisconnected) {
-          std::fprintf(stderr, "palmtree run: error: %s\n", r.message.c_str());
-          break;
-        }
-      }
-      if (!back) {
-        reason = "device disconnected";
-        rc = 3;
-        break;
-      }
-      const platform::SourceInfo again = src->info();
-      if (again.width != info.width || again.height != info.height) {
-        std::fprintf(stderr, "palmtree run: error: the device came back with another format\n");
-        reason = "format changed";
-        rc = 1;
-        break;
-      }
-      if (!a.quiet) std::fprintf(stderr, "palmtree run: reconnected\n");
-      continue;
-    }
-    ++errors;
-    std::fprintf(stderr, "palmtree run: warning: %s\n", s.message.c_str());
-    if (++consecutive_errors >= 5) {
-      reason = "repeated errors";
-      rc = 1;
-      break;
-    }
+    if (!loop.handle(*src, s, t_call, info, stop, &reason, &rc)) break;
   }
   // Print what is still in flight, oldest first.
   for (std::uint64_t k = 0; k < slots.size(); ++k)
@@ -495,7 +437,7 @@ int run_live(const RunArgs& a) {
   if (!json) std::printf("\n");
   std::fprintf(report, "palmtree run: stopped: %s\n", reason.c_str());
   print_table(report, tally, secs, st);
-  errors += estimator_errors;
+  const std::uint64_t errors = loop.errors() + estimator_errors;
   if (st.disconnects > 0 || st.reconnects > 0 || errors > 0)
     std::fprintf(report, "disconnects %llu, reconnects %llu, errors %llu\n",
                  static_cast<unsigned long long>(st.disconnects),
