@@ -39,14 +39,15 @@ class SourceLoop {
   }
   // next() gave status s (not kOk) after it was called at t_call. True: go on with the loop;
   // false: stop, with *reason and *rc (0, 1 or 3: disconnected) set.
-  bool handle(platform::DepthSource& src, const platform::SourceStatus& s,
-              Clock::time_point t_call, const platform::SourceInfo& info, const StopSignals& stop,
-              std::string* reason, int* rc) {
+  bool handle(platform::DepthSource& src, const platform::SourceStatus& s, Clock::time_point t_call,
+              const platform::SourceInfo& info, const StopSignals& stop, std::string* reason,
+              int* rc) {
     using platform::SourceCode;
     if (s.code == SourceCode::kTimeout) {
-      waited_ms_ += std::max(1, static_cast<int>(std::chrono::duration_cast<std::chrono::milliseconds>(
-                                                     Clock::now() - t_call)
-                                                     .count()));
+      waited_ms_ += std::max(
+          1, static_cast<int>(
+                 std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - t_call)
+                     .count()));
       if (waited_ms_ >= timeout_ms_) {
         ++timeouts_;
         waited_ms_ = 0;
