@@ -954,8 +954,6 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       T.left_logodds = lo;
     }
     T.side = side;
-    // The tracker's plausibility check: a joint faster than max_speed, or a finger bone far
-    // from the stream's length, takes the last frame's bone from its (new) parent.
     int reest = 0;
     bool held = false;
     // The tracker's frame check: a pose whose joints moved on average more than hold_mm plus
@@ -1000,6 +998,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         }
       }
     }
+    // The tracker's plausibility check: a joint faster than max_speed, or a finger bone far
+    // from the stream's length, takes the last frame's bone from its (new) parent.
     if (sc.track && T.frames > 0 && seeded && !held) {
       const float reach = sc.max_speed_mm_s * dt + sc.jump_slack_mm;
       const bool bones = T.bones.ready(sc.bone_frames);
