@@ -966,13 +966,9 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       for (int j = 0; j < kNumJoints; ++j)
         step += (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm();
       step /= static_cast<float>(kNumJoints);
-      if (step > sc.hold_mm + sc.hold_step_factor * T.step_mm && T.holds < sc.max_holds) {
+      if (T.hand_hold.hold(step, sc.hold_mm, sc, T.frames == 1)) {
         raw = T.raw;
         held = true;
-        ++T.holds;
-      } else {
-        T.holds = 0;
-        T.step_mm = T.frames > 1 ? 0.8f * T.step_mm + 0.2f * step : step;
       }
     }
     // The same for each finger on its own: its PIP, DIP and TIP moved on average more than
@@ -986,15 +982,10 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
         for (std::size_t q = 1; q < 4; ++q)
           st += ((raw[m + q] - raw[m]) - (T.raw[m + q] - T.raw[m])).norm();
         st /= 3.f;
-        auto& fh = T.finger_holds[static_cast<std::size_t>(k)];
-        float& fs = T.finger_step[static_cast<std::size_t>(k)];
-        if (st > sc.finger_hold_mm + sc.hold_step_factor * fs && fh < sc.max_holds) {
+        if (T.finger_hold[static_cast<std::size_t>(k)].hold(st, sc.finger_hold_mm, sc,
+                                                            T.frames == 1)) {
           for (std::size_t q = 1; q < 4; ++q) raw[m + q] = raw[m] + (T.raw[m + q] - T.raw[m]);
-          ++fh;
           ++fingers_held;
-        } else {
-          fh = 0;
-          fs = T.frames > 1 ? 0.8f * fs + 0.2f * st : st;
         }
       }
     }

@@ -339,16 +339,12 @@ int run(const InfoArgs& a) {
   const std::uintmax_t bytes = std::filesystem::file_size(a.model, ec);
   if (ec) throw train::Error(a.model + ": cannot read (" + ec.message() + ")");
   nlohmann::json j;
-  if (a.model.size() >= 4 && a.model.compare(a.model.size() - 4, 4, ".ptm") == 0) {
-    const train::AlignedVector<std::uint8_t> image = train::read_aligned_file(a.model);
-    Model m;
-    if (!m.load(image.data(), image.size())) throw train::Error(a.model + ": " + m.error());
-    j = describe(a.model, bytes, m.view(), &m,
-                 m.info() != nullptr ? std::string(m.info(), m.info_bytes()) : std::string());
-  } else {
-    const train::LoadedPoseModel lm(a.model);
-    j = describe(a.model, bytes, lm.view(), nullptr, lm.model().info);
-  }
+  const train::PoseModelFile file(a.model);
+  if (const Model* m = file.runtime_model())
+    j = describe(a.model, bytes, m->view(), m,
+                 m->info() != nullptr ? std::string(m->info(), m->info_bytes()) : std::string());
+  else
+    j = describe(a.model, bytes, file.view(), nullptr, file.training_model()->model().info);
   if (a.json)
     std::printf("%s\n", j.dump().c_str());  // one line, as the other commands' --json
   else

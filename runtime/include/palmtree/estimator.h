@@ -167,6 +167,23 @@ class Estimator {
   struct Lane;
   struct Work;
   // One hand's track (stream.h).
+  // The tracker's outlier hold of one part (the hand, or a finger): a step beyond threshold_mm
+  // + hold_step_factor x the part's usual step (the running mean of its accepted steps) is held,
+  // at most max_holds frames in a row.
+  struct HoldGate {
+    int holds = 0;  // frames in a row held
+    float step_mm = 0.f;
+    // True: hold this frame. first: the track's first compared frame (its step starts the mean).
+    bool hold(float step, float threshold_mm, const StreamConfig& sc, bool first) {
+      if (step > threshold_mm + sc.hold_step_factor * step_mm && holds < sc.max_holds) {
+        ++holds;
+        return true;
+      }
+      holds = 0;
+      step_mm = first ? step : 0.8f * step_mm + 0.2f * step;
+      return false;
+    }
+  };
   struct Track {
     bool active = false;
     int id = -1;
@@ -175,10 +192,8 @@ class Estimator {
     int frames = 0;            // frames since the track started
     int since_side_check = 0;
     Joints raw = zeroed_joints();  // the last frame's raw joints (original camera frame)
-    int holds = 0;                 // frames in a row whose pose was held (hold_mm)
-    float step_mm = 0.f;           // running mean of the accepted frames' mean joint step
-    std::array<int, kNumFingers> finger_holds{};   // the same per finger (finger_hold_mm)
-    std::array<float, kNumFingers> finger_step{};  // and its running mean step about its MCP
+    HoldGate hand_hold{};          // hold_mm
+    std::array<HoldGate, kNumFingers> finger_hold{};  // finger_hold_mm, steps about the MCP
     std::array<OneEuroFilter3, kNumJoints> filter{};
     BoneModel bones{};
     SegmentRoi roi{};  // where to look first (original image)

@@ -87,6 +87,9 @@ class PoseModelFile {
   PoseModelFile& operator=(const PoseModelFile&) = delete;
   const PoseModelView& view() const { return model_ ? model_->view() : ptpm_->view(); }
   const std::string& path() const { return path_; }
+  // The loaded form: exactly one is not null.
+  const Model* runtime_model() const { return model_.get(); }
+  const LoadedPoseModel* training_model() const { return ptpm_.get(); }
 
  private:
   std::string path_;
