@@ -571,7 +571,7 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
       static_cast<std::uint8_t>(m.finger_mode), &pca, &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv,
       anglev, fallbackv, m.pip_lateral_limit, &cam, wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,
       refinev.IsNull() && tiprefinev.IsNull() ? nullptr : &rs, refinev, tiprefinev, m.scale_norm,
-      scalef, classf, gesturef.IsNull() ? nullptr : &gs, gesturet, gesturef);
+      scalef, classf, gesturef.IsNull() ? nullptr : &gs, gesturet, gesturef, m.wrist_cut_mm);
   b.Finish(root, fb::ModelIdentifier());
   const std::size_t n = b.GetSize();
   if (n % ptm::kAlign != 0) throw Error("ptm: flatbuffer size not a multiple of 16 (internal)");

@@ -419,6 +419,10 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
   if (!map(m->hand_class(), &v.hand_class, "hand_class", -1, 1, false)) return false;
   if (!v.hand_class.only_kind(FeatureKind::kDepthDifference))
     return fail("model field hand_class: a split that is not a depth difference");
+  v.wrist_cut_mm = m->wrist_cut();
+  if (!in_range(v.wrist_cut_mm, 0.f, 500.f)) return fail("model field wrist_cut: not in [0, 500]");
+  if (v.wrist_cut_mm > 0.f && !v.has_hand_class())
+    return fail("model field wrist_cut: a wrist cut without a hand_class forest");
 
   // Gestures: absent (older files, or trained without them), or the forest with its settings
   // and 17 x 15 template joints; required by finger mode classify.

@@ -128,6 +128,8 @@ bool PoseModelView::validate() const {
       (!forest_ok(hand_class, 1) || !hand_class.only_kind(FeatureKind::kDepthDifference)))
     return false;
   if (!(hand_check.points >= 1 && hand_check.points <= (1 << 16))) return false;
+  if (!(wrist_cut_mm >= 0.f && wrist_cut_mm <= 500.f) || (wrist_cut_mm > 0.f && !has_hand_class()))
+    return false;
   if (has_gesture() && !forest_ok(gesture, kNumGestures)) return false;
   for (const auto& g : gesture_template)
     for (const auto& t : g)
@@ -966,6 +968,11 @@ bool FramePrep::init(int max_w, int max_h, const PoseModelView& m) {
   if (m.has_hand_class()) {
     alt_mask_.assign(px, 0);
     class_votes_.assign(static_cast<std::size_t>(m.hand_class.num_trees()), Vote{});
+    if (m.wrist_cut_mm > 0.f) {
+      cut_s_.assign(kWristCutPoints, 0.f);
+      cut_p_.assign(kWristCutPoints, 0.f);
+      cut_order_.assign(kWristCutPoints, 0);
+    }
   }
   return true;
 }
@@ -979,6 +986,21 @@ Eigen::Matrix3f hand_class_frame(const Eigen::Vector3f& axis) {
   return R;
 }
 
+float FramePrep::hand_probability(const FeatureContext& ctx, const Eigen::Vector3f& p,
+                                  const Eigen::Matrix3f& R) {
+  VoteBuffer buf(class_votes_.data(), static_cast<int>(class_votes_.size()));
+  cast_votes(m_->hand_class, ctx, &p, &R, 0, 1, &buf);
+  float pw = 0.f, n = 0.f;
+  for (int j = 0; j < buf.count; ++j) {
+    const Vote& vt = buf.data[j];
+    if (!(vt.weight >= 0.f && vt.weight <= 1.f) || !vt.pos.allFinite()) continue;
+    const bool hand = R.col(0).dot(vt.pos - p) > 0.5f * kHandClassUnit;
+    pw += hand ? vt.weight : 1.f - vt.weight;
+    n += 1.f;
+  }
+  return n > 0.f ? pw / n : -1.f;
+}
+
 float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
                             const SegmentResult& seg, const Eigen::Vector3f& axis) {
   if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found) return -1.f;
@@ -986,7 +1008,6 @@ float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
   const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
   const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
   const Eigen::Matrix3f R = hand_class_frame(axis);
-  VoteBuffer buf(class_votes_.data(), static_cast<int>(class_votes_.size()));
   double sum = 0;
   int scored = 0, seen = 0;
   for (int v = seg.v_min; v <= seg.v_max; ++v)
@@ -995,24 +1016,114 @@ float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
       if (!mask[i] || (seen++ % stride) != 0) continue;
       const float z = depth.depth[i];
       if (!(z > 0.f) || !std::isfinite(z)) continue;
-      const Eigen::Vector3f p =
-          depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
-      buf.clear();
-      cast_votes(m_->hand_class, ctx, &p, &R, 0, 1, &buf);
-      float pw = 0.f, n = 0.f;
-      for (int j = 0; j < buf.count; ++j) {
-        const Vote& vt = buf.data[j];
-        if (!(vt.weight >= 0.f && vt.weight <= 1.f) || !vt.pos.allFinite()) continue;
-        const bool hand = R.col(0).dot(vt.pos - p) > 0.5f * kHandClassUnit;
-        pw += hand ? vt.weight : 1.f - vt.weight;
-        n += 1.f;
-      }
-      if (n > 0.f) {
-        sum += pw / n;
+      const float pr = hand_probability(
+          ctx, depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z), R);
+      if (pr >= 0.f) {
+        sum += pr;
         ++scored;
       }
     }
   return scored > 0 ? static_cast<float>(sum / scored) : -1.f;
+}
+
+void FramePrep::cut_at_wrist(const DepthView& depth) {
+  wrist_depth_mm_ = -1.f;
+  if (!(m_->wrist_cut_mm > 0.f) || !m_->has_hand_class() || cut_s_.size() == 0 || !seg_.found)
+    return;
+  const Eigen::Vector3f a = seg_.axis;
+  if (!(a.squaredNorm() > 0.5f) || !a.allFinite()) return;
+  const int w = depth.width();
+  const int stride = std::max(1, seg_.pixels / kWristCutPoints);
+  const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
+  const Eigen::Matrix3f R = hand_class_frame(a);
+  // The scored pixels: s = p . a (larger toward the fingertips) and their hand probability.
+  int k = 0, seen = 0;
+  for (int v = seg_.v_min; v <= seg_.v_max && k < kWristCutPoints; ++v)
+    for (int u = seg_.u_min; u <= seg_.u_max && k < kWristCutPoints; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      if (!mask_[i] || (seen++ % stride) != 0) continue;
+      const float z = depth.depth[i];
+      if (!(z > 0.f) || !std::isfinite(z)) continue;
+      const Eigen::Vector3f p =
+          depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      const float pr = hand_probability(ctx, p, R);
+      if (pr < 0.f) continue;
+      cut_s_[static_cast<std::size_t>(k)] = p.dot(a);
+      cut_p_[static_cast<std::size_t>(k++)] = pr;
+    }
+  if (k < 16) return;
+  // The fingertip end: the scored pixels' largest s but for the top 1 % (stray pixels).
+  float tip = -std::numeric_limits<float>::infinity();
+  {
+    float top[4];
+    const int keep = std::clamp(k / 100, 1, 4);
+    std::fill(top, top + keep, -std::numeric_limits<float>::infinity());
+    for (int j = 0; j < k; ++j) {
+      float x = cut_s_[static_cast<std::size_t>(j)];
+      for (int q = 0; q < keep; ++q)
+        if (x > top[q]) std::swap(x, top[q]);
+    }
+    tip = top[keep - 1];
+  }
+  // The scored pixels by their distance from the fingertip end, nearest first.
+  for (int j = 0; j < k; ++j) {
+    cut_s_[static_cast<std::size_t>(j)] = tip - cut_s_[static_cast<std::size_t>(j)];
+    cut_order_[static_cast<std::size_t>(j)] = j;
+  }
+  std::sort(cut_order_.data(), cut_order_.data() + k, [&](int x, int y) {
+    return cut_s_[static_cast<std::size_t>(x)] < cut_s_[static_cast<std::size_t>(y)];
+  });
+  // The wrist: the distance c that best splits the pixels into hand before it and not hand past
+  // it, i.e. maximises the sum over the pixels nearer than c of (p - 0.5); at least
+  // kWristCutMinMm, and only where pixels past it read as not hand (a gain over no cut).
+  double acc = 0, best = 0;
+  float cut = -1.f;
+  for (int j = 0; j < k; ++j) {
+    const std::size_t o = static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j)]);
+    acc += cut_p_[o] - 0.5f;
+    const float d = cut_s_[o];
+    const float next =
+        j + 1 < k ? cut_s_[static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j + 1)])]
+                  : d;
+    if (d >= kWristCutMinMm && acc > best + 1e-6 && j + 1 < k) {
+      best = acc;
+      cut = 0.5f * (d + next);
+    }
+  }
+  // No cut when nothing past it reads as not hand: the total is then at least as large.
+  if (cut < 0.f || !(best > acc + 0.5 * kWristCutMinGain)) return;
+  wrist_depth_mm_ = cut;
+  wrist_plane_mm_ = tip - wrist_depth_mm_;
+  const float s_min = tip - wrist_depth_mm_ - m_->wrist_cut_mm;
+  // Drop the pixels past the cut; the segmentation's figures follow the mask.
+  Eigen::Vector3d c = Eigen::Vector3d::Zero();
+  int kept = 0, u0 = w, v0 = depth.height(), u1 = -1, v1 = -1;
+  for (int v = seg_.v_min; v <= seg_.v_max; ++v)
+    for (int u = seg_.u_min; u <= seg_.u_max; ++u) {
+      const std::size_t i = static_cast<std::size_t>(v) * w + u;
+      if (!mask_[i]) continue;
+      const float z = depth.depth[i];
+      const Eigen::Vector3f p =
+          depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
+      if (z > 0.f && std::isfinite(z) && p.dot(a) < s_min) {
+        mask_[i] = 0;
+        continue;
+      }
+      c += p.cast<double>();
+      ++kept;
+      u0 = std::min(u0, u);
+      u1 = std::max(u1, u);
+      v0 = std::min(v0, v);
+      v1 = std::max(v1, v);
+    }
+  if (kept == 0) return;  // (cannot happen: the tip end's pixels stay)
+  seg_.pixels = kept;
+  seg_.centroid = (c / kept).cast<float>();
+  seg_.u_min = u0;
+  seg_.u_max = u1;
+  seg_.v_min = v0;
+  seg_.v_max = v1;
+  seg_.trimmed = true;
 }
 
 bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const SegmentRoi* roi,
@@ -1020,7 +1131,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   num_points_ = 0;
   seg_ = SegmentResult{};
   seg_us_ = normals_us_ = 0;
-  hand_score_ = -1.f;
+  hand_score_ = wrist_depth_mm_ = -1.f;
   end_flipped_ = no_hand_ = false;
   if (m_ == nullptr || depth.depth == nullptr || depth.width() <= 0 || depth.height() <= 0 ||
       depth.width() > max_w_ || depth.height() > max_h_)
@@ -1037,8 +1148,13 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
       const HandCheck& hc = m_->hand_check;
       hand_score_ = score_hand(depth, mask_.data(), seg_, seg_.axis);
       // An untrimmed blob's axis is a guess (toward its nearer end): both ways.
-      if (!seg_.trimmed)
-        hand_score_ = std::max(hand_score_, score_hand(depth, mask_.data(), seg_, -seg_.axis));
+      if (!seg_.trimmed) {
+        const float back = score_hand(depth, mask_.data(), seg_, -seg_.axis);
+        if (back > hand_score_) {
+          hand_score_ = back;
+          seg_.axis = -seg_.axis;  // toward the end that reads as the hand
+        }
+      }
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
         const SegmentResult other =
             segmenter_.run(depth, alt_mask_.data(), true, roi, nullptr, exclude);
@@ -1054,6 +1170,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
         no_hand_ = true;
         seg_.found = false;
       }
+      cut_at_wrist(depth);
     }
   }
   seg_us_ = micros_since(t0);

@@ -149,7 +149,7 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
   w.raw(kMagic, 4);
   const std::uint8_t extras =
       static_cast<std::uint8_t>((scale_norm ? 1u : 0u) | (hand_class.num_trees() ? 2u : 0u) |
-                                (gesture.num_trees() ? 4u : 0u));
+                                (gesture.num_trees() ? 4u : 0u) | (wrist_cut_mm > 0.f ? 8u : 0u));
   w.u32(extras ? 4u : 3u);
   w.raw("\0\0\0\0\0\0\0\0", 8);  // length, patched below
   w.u32(0);                      // crc, patched below
@@ -193,6 +193,7 @@ std::vector<std::uint8_t> PoseModel::serialize() const {
         for (const auto& t : g) w.vec3(t);
       write_forest(w, gesture);
     }
+    if (wrist_cut_mm > 0.f) w.f32(wrist_cut_mm);
   }
   w.blob(normal_tree);
   w.blob(std::vector<std::uint8_t>(info.begin(), info.end()));
@@ -270,7 +271,7 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
     for (Forest& f : m.tip_refine) f = read_forest(r, name, "tip_refine_forest");
   if (version >= 4) {
     const std::uint8_t extras = r.u8("extras");
-    if (extras == 0 || extras > 7) r.fail("extras", "not 1 to 7 in a version 4 file");
+    if (extras == 0 || extras > 15) r.fail("extras", "not 1 to 15 in a version 4 file");
     m.scale_norm = (extras & 1u) != 0;
     if (m.scale_norm) m.scale = read_forest(r, name, "scale_forest");
     if (extras & 2u) m.hand_class = read_forest(r, name, "hand_class_forest");
@@ -281,6 +282,11 @@ PoseModel PoseModel::deserialize(const std::uint8_t* data, std::size_t size,
       m.gesture = read_forest(r, name, "gesture_forest");
       if (m.gesture.num_joints != kNumGestures)
         r.fail("gesture_forest", "not one joint per gesture class");
+    }
+    if (extras & 8u) {
+      m.wrist_cut_mm = r.f32("wrist_cut", 0.f, 500.f);
+      if (!(m.wrist_cut_mm > 0.f)) r.fail("wrist_cut", "0 although flagged");
+      if (m.hand_class.num_trees() == 0) r.fail("wrist_cut", "without a hand_class forest");
     }
   }
   if (m.finger_mode == FingerMode::kClassify && m.gesture.num_trees() == 0)
@@ -346,6 +352,7 @@ PoseModelView PoseModel::view() const {
   v.scale_norm = p.scale_norm;
   if (p.scale.num_trees()) v.scale = p.scale.view();
   if (p.hand_class.num_trees()) v.hand_class = p.hand_class.view();
+  v.wrist_cut_mm = p.wrist_cut_mm;
   if (p.gesture.num_trees()) v.gesture = p.gesture.view();
   v.gesture_template = p.gesture_template;
   v.gesture_s = p.gesture_s;

@@ -515,7 +515,11 @@ PoseModel Trainer::run() {
     tree_ = std::make_unique<NormalTreeHandle>(m_.normal_tree.data(), m_.normal_tree.size(),
                                                cfg_.normal_tree_path);
   }
+  m_.segment.hand_length = cfg_.trim_length;
+  if (cfg_.wrist_cut_mm > 0.f && !cfg_.hand_class)
+    throw Error("the wrist cut needs the learned hand localisation (hand_class)");
   if (cfg_.hand_class) train_hand_class();
+  m_.wrist_cut_mm = cfg_.wrist_cut_mm;  // (the stages train on the masks it cuts)
   prepare();
   statics();
   const std::size_t F = frames_.size();
@@ -930,6 +934,8 @@ PoseModel Trainer::run() {
   info_["seed"] = cfg_.seed;
   info_["scale_norm"] = cfg_.scale_norm;
   info_["hand_class"] = cfg_.hand_class;
+  info_["trim_length"] = cfg_.trim_length;
+  info_["wrist_cut_mm"] = cfg_.wrist_cut_mm;
   m_.info = info_.dump();
   return std::move(m_);
 }

@@ -2,10 +2,13 @@
 #include <palmtree/train/frame_ops.h>
 #include <palmtree/train/metrics.h>
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <thread>
+#include <vector>
 
 #include "family_options.h"
 #include "pose_common.h"
@@ -25,6 +28,7 @@ struct EvalArgs {
   bool oracle_mask = false;
   bool oracle_palm = false;
   bool no_tip_refine = false;
+  float trim_length = -1.f, wrist_cut = -1.f;
   bool json_joints = false;
   RuntimeSwitches switches;
 };
@@ -44,12 +48,26 @@ int run_eval(const EvalArgs& a) {
   const PoseModelFile model(model_path);
   PoseModelView view = model.view();
   if (a.no_tip_refine) view.tip_refine = {};
+  if (a.trim_length >= 0.f) {
+    if (!(a.trim_length >= 50.f && a.trim_length <= 1000.f))
+      throw train::Error("--trim-length must be in [50, 1000] mm");
+    view.segment.hand_length = a.trim_length;
+  }
+  if (a.wrist_cut >= 0.f) {
+    if (!(a.wrist_cut <= 500.f)) throw train::Error("--wrist-cut must be in [0, 500] mm");
+    if (a.wrist_cut > 0.f && !view.has_hand_class())
+      throw train::Error(model_path + ": --wrist-cut needs a model with a hand_class forest");
+    view.wrist_cut_mm = a.wrist_cut;
+  }
   a.switches.apply(view);
   train::PoseMetrics metrics;
   PosePipeline pipe;
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
       finger_frames = 0, finger_switches = 0, switched_frames = 0, no_hand = 0, flipped = 0;
   nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
+  // The learned wrist cut's wrist along the blob's axis less the true wrist's (mm; positive:
+  // toward the fingertips), on the frames it cut.
+  std::vector<float> cut_err;
   auto joints_json = [](const Joints& js) {
     nlohmann::json a = nlohmann::json::array();
     for (const auto& p : js) a.push_back({p.x(), p.y(), p.z()});
@@ -95,6 +113,9 @@ int run_eval(const EvalArgs& a) {
     if (!r.found) ++missed;
     no_hand += pipe.prep().no_hand() ? 1 : 0;
     flipped += pipe.prep().end_flipped() ? 1 : 0;
+    if (pipe.prep().wrist_depth_mm() >= 0.f)
+      cut_err.push_back(pipe.prep().wrist_plane_mm() -
+                        f.joints[kWrist].dot(pipe.prep().segment().axis));
     if (r.wrist_chains > 1) ++retried;
     if (r.wrist_alternative) ++alternative;
     finger_moves += r.finger_moves;
@@ -128,6 +149,20 @@ int run_eval(const EvalArgs& a) {
     std::printf(
         "learned hand localisation: the blob's other end kept on %d frames, no hand on %d%s\n",
         flipped, no_hand, view.hand_check.enabled ? "" : " (--no-hand-check)");
+  if (view.wrist_cut_mm > 0.f && view.hand_check.enabled) {
+    std::vector<float> e = cut_err;
+    float mean = 0.f;
+    for (float& x : e) {
+      mean += x;
+      x = std::abs(x);
+    }
+    std::sort(e.begin(), e.end());
+    std::printf(
+        "learned wrist cut (%.0f mm past the wrist found): made on %zu frames; the wrist found "
+        "%.1f mm toward the fingertips on average, median distance %.1f mm\n",
+        view.wrist_cut_mm, e.size(), e.empty() ? 0.f : mean / static_cast<float>(e.size()),
+        e.empty() ? 0.f : e[e.size() / 2]);
+  }
   std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
               view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   if (view.finger_check.enabled)
@@ -222,6 +257,11 @@ Registrar reg_eval(
                    "Diagnostic: the finger stages from the true wrist and MCPs");
       sub.add_flag("--no-tip-refine", a->no_tip_refine,
                    "Diagnostic: skip the model's fingertip refinement");
+      sub.add_option("--trim-length", a->trim_length,
+                     "Diagnostic: run with this forearm trim (mm) instead of the model's");
+      sub.add_option("--wrist-cut", a->wrist_cut,
+                     "Diagnostic: run with this learned wrist cut (mm past the wrist; 0: none) "
+                     "instead of the model's");
       a->switches.add_flags(sub);
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: models/default.ptm");

@@ -29,6 +29,7 @@ struct TrainArgs {
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
   float dist_min = -1.f, dist_max = -1.f;
+  float trim_length = SegmentParams{}.hand_length, wrist_cut = 0.f;
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
                                 train::SynthConfig{}.sigma_scale_max};
   std::uint64_t seed = 1;
@@ -77,6 +78,7 @@ void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm
   j["stages"] = {a.no_refine, a.tip_refine, a.scale_norm, a.hand_class, a.gestures};
   j["gesture"] = {a.gesture_trees, a.gesture_depth, a.gesture_min_leaf, a.gesture_samples};
   j["synthetic"] = {a.dist_min, a.dist_max, a.sigma.first, a.sigma.second, a.limit};
+  j["segment"] = {a.trim_length, a.wrist_cut};
   const FamilyOptions& f = a.fam;
   j["family"] = {f.family,           f.surface,       f.ellipsoid_fraction,
                  f.hand_length,      f.forearm,       f.proportions,
@@ -199,6 +201,13 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
   cfg.refine_tips = a.tip_refine;
   cfg.scale_norm = a.scale_norm;
   cfg.hand_class = a.hand_class;
+  if (!(a.trim_length >= 50.f && a.trim_length <= 1000.f))
+    throw train::Error("--trim-length must be in [50, 1000] mm");
+  if (!(a.wrist_cut >= 0.f && a.wrist_cut <= 500.f))
+    throw train::Error("--wrist-cut must be in [0, 500] mm");
+  if (a.wrist_cut > 0.f && !a.hand_class) throw train::Error("--wrist-cut needs --hand-class");
+  cfg.trim_length = a.trim_length;
+  cfg.wrist_cut_mm = a.wrist_cut;
   cfg.work_dir = a.work_dir;
   cfg.resume = a.resume;
   if (a.resume && a.work_dir.empty()) throw train::Error("--resume needs --work-dir");
@@ -348,6 +357,12 @@ Registrar reg_train(
                    "Learned hand localisation: a hand / not-hand pixel forest that picks the "
                    "blob's hand end and refuses blobs without a hand (needs part labels: "
                    "synthetic frames)");
+      sub.add_option("--trim-length", a->trim_length,
+                     "Forearm trim: mm kept from the fingertip end along the blob's axis "
+                     "(default 170; with --wrist-cut only a bound)");
+      sub.add_option("--wrist-cut", a->wrist_cut,
+                     "With --hand-class: the learned wrist cut, mm kept past the wrist the hand "
+                     "classifier finds (0: none, the default; docs/pipeline.md)");
       sub.add_option("--threads", a->threads, "Training threads");
       sub.add_option("--dist-min", a->dist_min,
                      "Synthetic: nearest hand distance (mm, default 200)");

@@ -138,6 +138,9 @@ struct FingerTally {
 // end scores below flip_below, the blob's other end is segmented and scored too, and kept when
 // it scores higher by more than flip_margin; when the kept one scores below no_hand_below the
 // frame has no hand.
+inline constexpr int kWristCutPoints = 256;
+inline constexpr float kWristCutMinMm = 60.f;   // the wrist is never nearer the fingertip end
+inline constexpr float kWristCutMinGain = 4.f;  // pixels' worth of "not hand" past the cut
 struct HandCheck {
   bool enabled = true;
   float flip_below = 0.5f;
@@ -246,6 +249,16 @@ struct PoseModelView {
   // does (HandCheck).
   StageForest hand_class;
   bool has_hand_class() const { return !hand_class.empty(); }
+  // The learned wrist cut (optional, added 24 Dec 2026; 0, off, in older files). With
+  // hand_class, after the hand check: FramePrep scores up to kWristCutPoints of the mask's
+  // pixels with the hand classifier, orders them by their distance from the fingertip end along
+  // the blob's axis, takes the wrist where the hand gives way to the arm (the distance that best
+  // splits them into hand before and not hand past it: the largest sum of p - 0.5 over the
+  // pixels before it, at least kWristCutMinMm from the end and kWristCutMinGain pixels' worth
+  // above no cut), and drops the mask's pixels more than wrist_cut_mm past it. The forearm trim
+  // (SegmentParams::hand_length) is then only a bound: one length does not fit hands of 140 and
+  // 235 mm.
+  float wrist_cut_mm = 0.f;
   // Gestures (optional, added 23 Dec 2026): a classification forest over the hand's points in
   // the palm frame at the palm fit's scale (palm_context), kNumGestures joints, one per gesture
   // class, each of whose votes has x kGestureUnit for a point of that class and 0 for any other
@@ -563,8 +576,18 @@ class FramePrep {
   // hand_class_frame(axis); -1 when none votes.
   float score_hand(const DepthView& depth, const std::uint8_t* mask, const SegmentResult& seg,
                    const Eigen::Vector3f& axis);
+  // The last frame's learned wrist cut (PoseModelView::wrist_cut_mm): the wrist's distance from
+  // the fingertip end along segment().axis (mm), -1 when no cut was made; and the wrist's
+  // position along that axis (p . axis of the wrist's plane, mm).
+  float wrist_depth_mm() const { return wrist_depth_mm_; }
+  float wrist_plane_mm() const { return wrist_plane_mm_; }
 
  private:
+  // The hand probability of the point p (hand_class's votes in frame R); -1 when none votes.
+  float hand_probability(const FeatureContext& ctx, const Eigen::Vector3f& p,
+                         const Eigen::Matrix3f& R);
+  void cut_at_wrist(const DepthView& depth);
+
   const PoseModelView* m_ = nullptr;
   int max_w_ = 0, max_h_ = 0;
   Segmenter segmenter_;
@@ -582,6 +605,9 @@ class FramePrep {
   float seg_us_ = 0, normals_us_ = 0;
   Buffer<std::uint8_t> alt_mask_;  // the other end's mask (with hand_class)
   Buffer<Vote> class_votes_;       // one point's hand_class votes
+  Buffer<float> cut_s_, cut_p_;    // the wrist cut's scored pixels: position along the axis, p
+  Buffer<int> cut_order_;          // and their order by distance from the fingertip end
+  float wrist_depth_mm_ = -1.f, wrist_plane_mm_ = 0.f;
   float hand_score_ = -1.f;
   bool end_flipped_ = false, no_hand_ = false;
 };

@@ -41,6 +41,7 @@ struct PoseModel {
   bool scale_norm = false;
   Forest scale;
   Forest hand_class;  // the learned hand localisation (PoseModelView::hand_class); empty: none
+  float wrist_cut_mm = 0.f;  // the learned wrist cut (PoseModelView::wrist_cut_mm); 0: none
   // Gestures (PoseModelView::gesture, gesture_template); empty forest: none.
   Forest gesture;
   GestureTemplates gesture_template = zero_gesture_templates();
@@ -127,6 +128,10 @@ struct PoseTrainConfig {
   // (real datasets) are skipped by it.
   bool hand_class = false;
   int class_samples = 32;
+  // The forearm trim's length (SegmentParams::hand_length, mm) and, with hand_class, the learned
+  // wrist cut (PoseModelView::wrist_cut_mm; 0: none).
+  float trim_length = SegmentParams{}.hand_length;
+  float wrist_cut_mm = 0.f;
   int threads = 2;
   std::uint64_t seed = 1;
   std::string work_dir;  // per-stage checkpoints; empty: none
