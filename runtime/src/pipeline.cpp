@@ -1033,7 +1033,8 @@ void FramePrep::cut_at_wrist(const DepthView& depth) {
   const Eigen::Vector3f a = seg_.axis;
   if (!(a.squaredNorm() > 0.5f) || !a.allFinite()) return;
   const int w = depth.width();
-  const int stride = std::max(1, seg_.pixels / kWristCutPoints);
+  // (Rounded up, so that the samples span the whole mask before the buffer is full.)
+  const int stride = std::max(1, (seg_.pixels + kWristCutPoints - 1) / kWristCutPoints);
   const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
   const Eigen::Matrix3f R = hand_class_frame(a);
   // The scored pixels: s = p . a (larger toward the fingertips) and their hand probability.
@@ -1097,7 +1098,7 @@ void FramePrep::cut_at_wrist(const DepthView& depth) {
   const float s_min = tip - wrist_depth_mm_ - m_->wrist_cut_mm;
   // Drop the pixels past the cut; the segmentation's figures follow the mask.
   Eigen::Vector3d c = Eigen::Vector3d::Zero();
-  int kept = 0, u0 = w, v0 = depth.height(), u1 = -1, v1 = -1;
+  int kept = 0, measured_n = 0, u0 = w, v0 = depth.height(), u1 = -1, v1 = -1;
   for (int v = seg_.v_min; v <= seg_.v_max; ++v)
     for (int u = seg_.u_min; u <= seg_.u_max; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
@@ -1105,20 +1106,23 @@ void FramePrep::cut_at_wrist(const DepthView& depth) {
       const float z = depth.depth[i];
       const Eigen::Vector3f p =
           depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
-      if (z > 0.f && std::isfinite(z) && p.dot(a) < s_min) {
+      const bool measured = z > 0.f && std::isfinite(z);
+      if (measured && p.dot(a) < s_min) {
         mask_[i] = 0;
         continue;
       }
-      c += p.cast<double>();
+      if (measured) {
+        c += p.cast<double>();
+        ++measured_n;
+      }
       ++kept;
       u0 = std::min(u0, u);
       u1 = std::max(u1, u);
       v0 = std::min(v0, v);
       v1 = std::max(v1, v);
     }
-  if (kept == 0) return;  // (cannot happen: the tip end's pixels stay)
-  seg_.pixels = kept;
-  seg_.centroid = (c / kept).cast<float>();
+  seg_.pixels = kept;  // (at least the fingertip end's pixels: they lie before the cut)
+  if (measured_n > 0) seg_.centroid = (c / measured_n).cast<float>();
   seg_.u_min = u0;
   seg_.u_max = u1;
   seg_.v_min = v0;

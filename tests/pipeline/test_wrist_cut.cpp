@@ -100,10 +100,9 @@ TEST_CASE("learned wrist cut: the mask ends wrist_cut_mm past the wrist the clas
   REQUIRE(frames >= 50);
   INFO(cuts << " cuts on " << frames << " frames; " << long_cut << " of " << long_arms
             << " with 400 forearm pixels or more; " << near << " within 40 mm");
-            << near << " within 40 mm");
-            CHECK(long_arms >= 15);
-            CHECK(long_cut >= long_arms * 7 / 10);
-            CHECK(near >= cuts * 3 / 4);
+  CHECK(long_arms >= 15);
+  CHECK(long_cut >= long_arms * 7 / 10);
+  CHECK(near >= cuts * 3 / 4);
 }
 
 TEST_CASE("learned wrist cut: the .ptpm and .ptm files carry it", "[pipeline][wristcut]") {
