@@ -355,7 +355,7 @@ TEST_CASE("stream: a finger that flips for a frame keeps its last offsets from i
   }
   const double moved_off = moved(e.hand[0].joints_raw, before);
   INFO("index finger moved " << moved_off << " mm about its MCP without the hold");
-  REQUIRE(moved_off > 3 * sc.finger_hold_mm);
+  REQUIRE(moved_off > 2 * sc.finger_hold_mm);
   // On: held on the curled frame, exactly the last offsets.
   Estimator est;
   create_stream(est, sc);

@@ -50,12 +50,13 @@ const RealFrame kFrames[] = {
      std::array<float, 4>{476.007f, 476.007f, 313.683f, 242.755f}, 278, 342, 40, 0, 205, 195, 330,
      305, 205, 195, 330, 260},
     // HANDS2017 frame 30: a V sign seen from the side, index and middle up at rows 110-175,
-    // the other fingers curled on the palm, the forearm down-left to row 440. The model of
-    // 23 Dec 2026 puts the skeleton on the hand (the model before put the wrist on the
-    // forearm at (206, 407)) but too small: its hand scale reads 0.86, the wrist lands about
-    // 60 px short of the read wrist, in the palm.
+    // the other fingers curled on the palm, the forearm down-left to row 440. The models of
+    // 23 Dec 2026 put the skeleton on the hand (the model before put the wrist on the forearm
+    // at (206, 407)) but too small, the wrist about 60 px short of the read wrist, in the palm;
+    // the model of 24 Dec 2026 (session 25, the 260 mm forearm trim) puts the wrist at about
+    // (287, 255), 30 px from the read one, so the wrist radius is now required of it too.
     {"hands17_image_D00000030.png", 1.0f,
-     std::array<float, 4>{475.066f, 475.066f, 315.945f, 245.287f}, 258, 262, 45, 290, 240, 95, 370,
+     std::array<float, 4>{475.066f, 475.066f, 315.945f, 245.287f}, 258, 262, 45, 0, 240, 95, 370,
      245, 270, 95, 365, 185},
 };
 
