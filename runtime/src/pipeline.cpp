@@ -1001,28 +1001,41 @@ float FramePrep::hand_probability(const FeatureContext& ctx, const Eigen::Vector
   return n > 0.f ? pw / n : -1.f;
 }
 
-float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
-                            const SegmentResult& seg, const Eigen::Vector3f& axis) {
-  if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found) return -1.f;
+namespace {
+// Calls fn(p) with the 3D point of every stride-th pixel of `mask` in seg's box (raster order)
+// whose depth is measured; stops when fn returns false.
+template <class Fn>
+void for_sampled_mask_points(const DepthView& depth, const std::uint8_t* mask,
+                             const SegmentResult& seg, int stride, Fn&& fn) {
   const int w = depth.width();
-  const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
-  const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
-  const Eigen::Matrix3f R = hand_class_frame(axis);
-  double sum = 0;
-  int scored = 0, seen = 0;
+  int seen = 0;
   for (int v = seg.v_min; v <= seg.v_max; ++v)
     for (int u = seg.u_min; u <= seg.u_max; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!mask[i] || (seen++ % stride) != 0) continue;
       const float z = depth.depth[i];
       if (!(z > 0.f) || !std::isfinite(z)) continue;
-      const float pr = hand_probability(
-          ctx, depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z), R);
-      if (pr >= 0.f) {
-        sum += pr;
-        ++scored;
-      }
+      if (!fn(depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z))) return;
     }
+}
+}  // namespace
+
+float FramePrep::score_hand(const DepthView& depth, const std::uint8_t* mask,
+                            const SegmentResult& seg, const Eigen::Vector3f& axis) {
+  if (m_ == nullptr || !m_->has_hand_class() || class_votes_.size() == 0 || !seg.found) return -1.f;
+  const int stride = std::max(1, seg.pixels / std::max(1, m_->hand_check.points));
+  const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
+  const Eigen::Matrix3f R = hand_class_frame(axis);
+  double sum = 0;
+  int scored = 0;
+  for_sampled_mask_points(depth, mask, seg, stride, [&](const Eigen::Vector3f& p) {
+    const float pr = hand_probability(ctx, p, R);
+    if (pr >= 0.f) {
+      sum += pr;
+      ++scored;
+    }
+    return true;
+  });
   return scored > 0 ? static_cast<float>(sum / scored) : -1.f;
 }
 
@@ -1038,59 +1051,40 @@ void FramePrep::cut_at_wrist(const DepthView& depth) {
   const FeatureContext ctx = FeatureContext::full(depth, nullptr, nullptr);
   const Eigen::Matrix3f R = hand_class_frame(a);
   // The scored pixels: s = p . a (larger toward the fingertips) and their hand probability.
-  int k = 0, seen = 0;
-  for (int v = seg_.v_min; v <= seg_.v_max && k < kWristCutPoints; ++v)
-    for (int u = seg_.u_min; u <= seg_.u_max && k < kWristCutPoints; ++u) {
-      const std::size_t i = static_cast<std::size_t>(v) * w + u;
-      if (!mask_[i] || (seen++ % stride) != 0) continue;
-      const float z = depth.depth[i];
-      if (!(z > 0.f) || !std::isfinite(z)) continue;
-      const Eigen::Vector3f p =
-          depth.K.backproject(static_cast<float>(u), static_cast<float>(v), z);
-      const float pr = hand_probability(ctx, p, R);
-      if (pr < 0.f) continue;
+  int k = 0;
+  for_sampled_mask_points(depth, mask_.data(), seg_, stride, [&](const Eigen::Vector3f& p) {
+    const float pr = hand_probability(ctx, p, R);
+    if (pr >= 0.f) {
       cut_s_[static_cast<std::size_t>(k)] = p.dot(a);
       cut_p_[static_cast<std::size_t>(k++)] = pr;
     }
-  if (k < 16) return;
-  // The fingertip end: the scored pixels' largest s but for the top 1 % (stray pixels).
-  float tip = -std::numeric_limits<float>::infinity();
-  {
-    float top[4];
-    const int keep = std::clamp(k / 100, 1, 4);
-    std::fill(top, top + keep, -std::numeric_limits<float>::infinity());
-    for (int j = 0; j < k; ++j) {
-      float x = cut_s_[static_cast<std::size_t>(j)];
-      for (int q = 0; q < keep; ++q)
-        if (x > top[q]) std::swap(x, top[q]);
-    }
-    tip = top[keep - 1];
-  }
-  // The scored pixels by their distance from the fingertip end, nearest first.
-  for (int j = 0; j < k; ++j) {
-    cut_s_[static_cast<std::size_t>(j)] = tip - cut_s_[static_cast<std::size_t>(j)];
-    cut_order_[static_cast<std::size_t>(j)] = j;
-  }
-  std::sort(cut_order_.data(), cut_order_.data() + k, [&](int x, int y) {
-    return cut_s_[static_cast<std::size_t>(x)] < cut_s_[static_cast<std::size_t>(y)];
+    return k < kWristCutPoints;
   });
+  if (k < 16) return;
+  // Nearest the fingertips first; the fingertip end is the keep-th largest s (the top 1 %, at
+  // most 4 pixels, are taken as strays), and the pixels' distances from it follow this order.
+  for (int j = 0; j < k; ++j) cut_order_[static_cast<std::size_t>(j)] = j;
+  std::sort(cut_order_.data(), cut_order_.data() + k, [&](int x, int y) {
+    return cut_s_[static_cast<std::size_t>(x)] > cut_s_[static_cast<std::size_t>(y)];
+  });
+  auto s_at = [&](int j) {
+    return cut_s_[static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j)])];
+  };
+  const float tip = s_at(std::clamp(k / 100, 1, 4) - 1);
   // The wrist: the distance c that best splits the pixels into hand before it and not hand past
   // it, i.e. maximises the sum over the pixels nearer than c of (p - 0.5); at least
   // kWristCutMinMm, and only where pixels past it read as not hand (a gain over no cut).
   double acc = 0, best = 0;
   float cut = -1.f;
-  for (int j = 0; j < k; ++j) {
-    const std::size_t o = static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j)]);
-    acc += cut_p_[o] - 0.5f;
-    const float d = cut_s_[o];
-    const float next =
-        j + 1 < k ? cut_s_[static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j + 1)])]
-                  : d;
-    if (d >= kWristCutMinMm && acc > best + 1e-6 && j + 1 < k) {
+  for (int j = 0; j + 1 < k; ++j) {
+    acc += cut_p_[static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(j)])] - 0.5f;
+    const float d = tip - s_at(j);
+    if (d >= kWristCutMinMm && acc > best + 1e-6) {
       best = acc;
-      cut = 0.5f * (d + next);
+      cut = 0.5f * (d + tip - s_at(j + 1));
     }
   }
+  acc += cut_p_[static_cast<std::size_t>(cut_order_[static_cast<std::size_t>(k - 1)])] - 0.5f;
   // No cut when nothing past it reads as not hand: the total is then at least as large.
   if (cut < 0.f || !(best > acc + 0.5 * kWristCutMinGain)) return;
   wrist_depth_mm_ = cut;
