@@ -328,13 +328,18 @@ void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoin
   const FeatureContext& ctx = hctx;
   if (m.has_refine() && parallel && pool_.size() > 1) {
     // The six refinement forests are independent given the palm: one task each, as the fingers.
-    JointEstimate refined[6];
-    auto refine = [&](int j, int thread) {
-      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-      refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
-    };
-    for_each_task(pool_, 6, refine);
-    palm = refit_palm(m, refined, wrist, mcp);
+    // Each pass as refine_palm's.
+    const int passes = refine_passes(m);
+    for (int pass = 0; pass < passes; ++pass) {
+      const FeatureContext c = pass == 0 ? ctx : palm_context(m, ctx, palm);
+      JointEstimate refined[6];
+      auto refine = [&](int j, int thread) {
+        StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
+        refine_palm_joint(m, c, pts, n, palm, j, sc, &refined[j]);
+      };
+      for_each_task(pool_, 6, refine);
+      palm = refit_palm(m, refined, wrist, mcp);
+    }
     joints[kWrist] = wrist.pos;
     confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
   } else if (m.has_refine()) {

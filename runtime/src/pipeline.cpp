@@ -607,12 +607,22 @@ void template_fingers(const PoseModelView& m, const PalmPose& palm, const Gestur
     }
 }
 
+int refine_passes(const PoseModelView& m) {
+  return std::clamp(m.refine_passes, 1, PoseModelView::kMaxRefinePasses);
+}
+
 PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, StageScratch& sc, JointEstimate& wrist,
                      JointEstimate* mcp) {
-  JointEstimate refined[6];
-  for (int j = 0; j < 6; ++j) refine_palm_joint(m, ctx, pts, n, palm, j, sc, &refined[j]);
-  return refit_palm(m, refined, wrist, mcp);
+  PalmPose out = palm;
+  const int passes = refine_passes(m);
+  for (int pass = 0; pass < passes; ++pass) {
+    const FeatureContext c = pass == 0 ? ctx : palm_context(m, ctx, out);
+    JointEstimate refined[6];
+    for (int j = 0; j < 6; ++j) refine_palm_joint(m, c, pts, n, out, j, sc, &refined[j]);
+    out = refit_palm(m, refined, wrist, mcp);
+  }
+  return out;
 }
 
 Eigen::Vector3f constrain_pip(const PoseModelView& m, int finger, const PalmPose& palm,

@@ -388,6 +388,65 @@ TEST_CASE("pipeline: the palm and fingertip refinements train, round-trip and ar
   CHECK(no_tips.validate());
 }
 
+TEST_CASE("pipeline: the palm refinement's passes compose, are bounded and move the palm",
+          "[pipeline]") {
+  const PoseModelView base = tiny_model().view();
+  REQUIRE(base.has_refine());
+  CHECK(base.refine_passes == 2);  // the default
+  PoseModelView one = base, two = base;
+  one.refine_passes = 1;
+  FramePrep prep;
+  REQUIRE(prep.init(320, 240, base));
+  StageScratch sc;
+  sc.reserve(5, base.max_points() * 2, base.max_points());
+  SynthGenerator gen(narrow_views(), 997);
+  int frames = 0, moved = 0;
+  for (std::uint64_t i = 0; i < 8; ++i) {
+    const Frame f = gen.render(i);
+    if (!prep.run(f.view())) continue;
+    ++frames;
+    const FeatureContext ctx = prep.context(f.view());
+    const HandPoint* pts = prep.points();
+    const int n = prep.num_points();
+    JointEstimate wrist;
+    run_wrist_stage(base.wrist, ctx, pts, n, base.wrist_s, sc, &wrist);
+    REQUIRE(wrist.valid);
+    JointEstimate mcp[5];
+    run_mcp_stage(base.mcp, ctx, pts, n, wrist.pos, base.mcp_s, sc, mcp);
+    const PalmPose fitted = fit_palm(base, wrist.pos, mcp);
+    const FeatureContext hctx = palm_context(base, ctx, fitted);
+    // Two passes: a pass, then a pass from its palm in the context of its scale.
+    JointEstimate w1 = wrist, w2 = wrist, w_two = wrist;
+    JointEstimate m1[5], m_two[5];
+    std::copy(mcp, mcp + 5, m1);
+    std::copy(mcp, mcp + 5, m_two);
+    const PalmPose p1 = refine_palm(one, hctx, pts, n, fitted, sc, w1, m1);
+    w2 = w1;
+    const PalmPose p2 = refine_palm(one, palm_context(one, hctx, p1), pts, n, p1, sc, w2, m1);
+    const PalmPose pt = refine_palm(two, hctx, pts, n, fitted, sc, w_two, m_two);
+    CHECK(pt.wrist == p2.wrist);
+    for (int k = 0; k < 5; ++k) {
+      CHECK(pt.mcp[k] == p2.mcp[k]);
+      CHECK(m_two[k].confidence == m1[k].confidence);
+    }
+    CHECK(w_two.pos == w2.pos);
+    moved += (p2.wrist - p1.wrist).norm() > 0.01f;
+    for (int k = 0; k < 5; ++k) moved += (p2.mcp[k] - p1.mcp[k]).norm() > 0.01f;
+  }
+  REQUIRE(frames >= 5);
+  CHECK(moved > 0);  // the second pass is not a fixed point of the first
+  // Out of range counts are clamped to [1, kMaxRefinePasses].
+  PoseModelView v = base;
+  v.refine_passes = 0;
+  CHECK(refine_passes(v) == 1);
+  v.refine_passes = -3;
+  CHECK(refine_passes(v) == 1);
+  v.refine_passes = 99;
+  CHECK(refine_passes(v) == PoseModelView::kMaxRefinePasses);
+  v.refine_passes = 3;
+  CHECK(refine_passes(v) == 3);
+}
+
 TEST_CASE("pipeline: version 1 and 2 pose model files (before the refinements) still load",
           "[pipeline]") {
   // A version 2 file is a version 3 one without the five tip_refine forest blobs (the last

@@ -118,6 +118,12 @@ TEST_CASE("cli: train-gesture adds a gesture forest, and classify drops the fing
       run("eval --synth 2 --gesture-tau -3", "train_cli_gesture_bad5.log", &status);
   CHECK(status != 0);
   CHECK(tau.find("--gesture-tau") != std::string::npos);
+  for (const char* bad : {"0", "5"}) {
+    const std::string passes = run(std::string("eval --synth 2 --refine-passes ") + bad,
+                                   "train_cli_refine_bad.log", &status);
+    CHECK(status != 0);
+    CHECK(passes.find("--refine-passes must be in [1, 4]") != std::string::npos);
+  }
   const std::string ok =
       run("eval --model " + out + " --synth 4 --poses gestures --gesture-points 32",
           "train_cli_gesture_ok.log", &status);

@@ -35,7 +35,10 @@ struct RuntimeSwitches {
   bool no_hand_check = false;
   float gesture_tau = -1.f;
   int gesture_points = 0;
+  int refine_passes = -1;  // -1: not given (the view's)
   void add_flags(CLI::App& sub) {
+    sub.add_option("--refine-passes", refine_passes,
+                   "Palm refinement: passes of the six refine forests (1-4; default 2)");
     sub.add_option("--gesture-points", gesture_points,
                    "Gesture forest: hand points classified per frame (default: the model's, 128)");
     sub.add_option("--gesture-tau", gesture_tau,
@@ -59,6 +62,11 @@ struct RuntimeSwitches {
     if (gesture_points < 0 || gesture_points > 65536)
       throw train::Error("--gesture-points must be in [1, 65536]");
     if (gesture_points > 0) view.gesture_s.max_points = gesture_points;
+    if (refine_passes != -1 &&
+        (refine_passes < 1 || refine_passes > PoseModelView::kMaxRefinePasses))
+      throw train::Error("--refine-passes must be in [1, " +
+                         std::to_string(PoseModelView::kMaxRefinePasses) + "]");
+    if (refine_passes > 0) view.refine_passes = refine_passes;
     if (gesture_tau == 0.f) view.gesture_fusion.enabled = false;
     if (gesture_tau > 0.f) view.gesture_fusion.tau_mm = gesture_tau;
     if (gesture_tau < 0.f && gesture_tau != -1.f)

@@ -86,7 +86,12 @@ struct HandPoint {
 struct WristRetry {
   bool enabled = true;
   float retry_below = 0.5f;
-  float margin = 0.02f;
+  // Since 24 Dec 2026 0.05 (0.02 before), with the palm refinement's second pass. On the
+  // tuning seeds (cross 777 / 778, random 777, cross + clutter 777, default 777) margins of
+  // 0.02, 0.03 and 0.05 tie (65.20, 65.18 and 65.41 mm summed); at 0.02 and 0.03 the HANDS2017
+  // real frame, as read and with its principal point 20 px to the right, took a second chain
+  // whose palm lies on the fingers (by 0.022 and 0.036). The real frame chose within the tie.
+  float margin = 0.05f;
   float separation = 3.f;
   bool wants(float first_confidence) const { return enabled && first_confidence < retry_below; }
   bool prefers(float first_confidence, float second_confidence) const {
@@ -275,6 +280,13 @@ struct PoseModelView {
   HandCheck hand_check{};          // runtime setting (see HandCheck), not read from the model file
   WristRetry wrist_retry{};        // runtime setting (see WristRetry), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
+  // Passes of the palm refinement (a runtime setting, not in the model file; 1-4). Each pass
+  // after the first runs the six refine forests again from the palm the last one fitted, in the
+  // context of its scale. Measured on the tuning seeds with the bundled model (24 Dec 2026), a
+  // second pass took the cross-model error from 14.86 / 13.80 mm to 13.33 / 12.85; a third
+  // gained nothing. Training fits the finger stages' palms with the same passes.
+  int refine_passes = 2;
+  static constexpr int kMaxRefinePasses = 4;
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
 
@@ -447,7 +459,9 @@ void template_fingers(const PoseModelView& m, const PalmPose& palm, const Gestur
 // Palm refinement (PoseModelView::refine; call only when m.has_refine()): runs the six refine
 // forests from `palm` (wrist near palm.wrist in the palm frame, MCP k near palm.mcp[k] in
 // pip_frame of finger k), replaces `wrist` and `mcp` by the estimates that are valid (the others
-// keep their values), and returns the template fitted to them.
+// keep their values), and returns the template fitted to them; m.refine_passes times, each pass
+// after the first from the last fit in its context (refine_context). `ctx` is the first pass's:
+// palm_context of `palm`.
 PalmPose refine_palm(const PoseModelView& m, const FeatureContext& ctx, const HandPoint* pts, int n,
                      const PalmPose& palm, StageScratch& scratch, JointEstimate& wrist,
                      JointEstimate* mcp /*5*/);
@@ -467,6 +481,9 @@ void refine_palm_joint(const PoseModelView& m, const FeatureContext& ctx, const 
                        JointEstimate* out);
 PalmPose refit_palm(const PoseModelView& m, const JointEstimate* refined /*6*/,
                     JointEstimate& wrist, JointEstimate* mcp /*5*/);
+// The passes refine_palm runs (m.refine_passes clamped to [1, kMaxRefinePasses]) and pass p's
+// context (p >= 1: palm_context of the palm pass p - 1 fitted; pass 0 uses the caller's).
+int refine_passes(const PoseModelView& m);
 
 // Where finger k's fingertip refinement looks (PoseModelView::tip_refine): the TIP estimate and
 // the chain frame of eq. (12) along dip -> tip with the palm normal. Training samples its points
