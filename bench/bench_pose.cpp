@@ -35,7 +35,7 @@ struct Row {
   double train_s = 0;
 };
 
-void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frames, Row& row) {
+void evaluate(const PoseModelView& view, const SynthGenerator& gen, int frames, Row& row) {
   PosePipeline pipes[2];
   int sizes[2][2] = {{0, 0}, {0, 0}};
   for (int i = 0; i < frames; ++i) {
@@ -44,14 +44,14 @@ void evaluate(const LoadedPoseModel& model, const SynthGenerator& gen, int frame
       const Frame f = rotate_frame_90(f0, q);
       const int k = q % 2;
       if (sizes[k][0] != f.width()) {
-        if (!pipes[k].init(model.view(), f.width(), f.height()))
+        if (!pipes[k].init(view, f.width(), f.height()))
           throw Error("cannot initialise the pipeline");
         sizes[k][0] = f.width();
         sizes[k][1] = f.height();
       }
       const PoseResult r = pipes[k].estimate(f.view());
       row.m[q].add(r.joints, f.joints, r.total_us / 1000.0);
-      if (f0.gesture >= 0 && model.view().has_gesture())
+      if (f0.gesture >= 0 && view.has_gesture())
         row.m[q].add_gesture(f0.gesture, r.gesture);
     }
   }
@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   int train_frames = 400, test_frames = 100, trees = 2, depth = 14, threads = 2;
   std::uint64_t seed = 7, test_seed = 4242;
   std::vector<std::string> models;
+  std::vector<int> passes;
   app.add_option("--train", train_frames, "Synthetic training frames per model");
   app.add_option("--test", test_frames, "Held-out synthetic frames");
   app.add_option("--trees", trees, "Trees per stage");
@@ -72,11 +73,20 @@ int main(int argc, char** argv) {
   app.add_option("--seed", seed, "Training seed");
   app.add_option("--test-seed", test_seed, "Held-out seed");
   app.add_option("--model", models, "Evaluate these saved models instead of training");
+  app.add_option("--refine-passes", passes,
+                 "With --model: each model once per palm refinement pass count given (1-4), "
+                 "side by side (default: the runtime's)")
+      ->check(CLI::Range(1, PoseModelView::kMaxRefinePasses));
   CLI11_PARSE(app, argc, argv);
+  if (!passes.empty() && models.empty()) {
+    std::fprintf(stderr, "bench_pose: --refine-passes needs --model\n");
+    return 2;
+  }
 
   const SynthConfig views;  // MSRA-like viewpoints
   std::vector<Row> rows;
   std::vector<std::unique_ptr<LoadedPoseModel>> loaded;
+  std::vector<PoseModelView> row_views;  // per row: its model's view, with its settings
   if (models.empty()) {
     for (SplitFeatures kind : {SplitFeatures::kNormal, SplitFeatures::kDepth, SplitFeatures::kMixed,
                                SplitFeatures::kDirection, SplitFeatures::kDirectionDepth}) {
@@ -92,6 +102,7 @@ int main(int argc, char** argv) {
                       [&](std::size_t i) { return gen.render(i); }};
       const auto t0 = std::chrono::steady_clock::now();
       loaded.push_back(std::make_unique<LoadedPoseModel>(train_pose_model(cfg, src)));
+      row_views.push_back(loaded.back()->view());
       Row r;
       r.name = kind == SplitFeatures::kNormal      ? "normal difference"
                : kind == SplitFeatures::kDepth     ? "depth difference"
@@ -104,9 +115,17 @@ int main(int argc, char** argv) {
   } else {
     for (const std::string& m : models) {
       loaded.push_back(std::make_unique<LoadedPoseModel>(m));
-      Row r;
-      r.name = m;
-      rows.push_back(std::move(r));
+      for (int p : passes.empty() ? std::vector<int>{0} : passes) {
+        PoseModelView v = loaded.back()->view();
+        Row r;
+        r.name = m;
+        if (p > 0) {
+          v.refine_passes = p;
+          r.name += " (" + std::to_string(p) + (p == 1 ? " pass)" : " passes)");
+        }
+        row_views.push_back(v);
+        rows.push_back(std::move(r));
+      }
     }
   }
   const SynthGenerator test_gen(views, test_seed);
@@ -114,8 +133,8 @@ int main(int argc, char** argv) {
   apply_family("cross", cross_views);
   const SynthGenerator cross_gen(cross_views, test_seed);
   for (std::size_t k = 0; k < rows.size(); ++k) {
-    evaluate(*loaded[k], test_gen, test_frames, rows[k]);
-    evaluate_synthetic(loaded[k]->view(), cross_gen, test_frames, rows[k].cross);
+    evaluate(row_views[k], test_gen, test_frames, rows[k]);
+    evaluate_synthetic(row_views[k], cross_gen, test_frames, rows[k].cross);
   }
 
   std::printf(

@@ -4,6 +4,7 @@ count, with the issue's target side by side, in one run of this script.
 
   bench/instructions.py [--build build/release] [--frames 10,40] [--seed 2000]
                         [--aarch64 build/cross/aarch64/palmtree] [--model M.ptm ...]
+                        [--args "PROFILE OPTIONS" ...]
 
 The frames: the held-out cross-model set (`palmtree synth --family cross`: another hand
 surface, shapes and sensors than the bundled model's training), made once into a temporary
@@ -18,12 +19,15 @@ start-up and model loading. Printed per frame:
 With --aarch64 (a cross-built palmtree), the same two runs under qemu-aarch64 with the
 instruction-counting plugin (../shared/tools/qemu-insn) give the aarch64 figure.
 With --model (repeatable), each model's figures in turn, on the same frames (default: the
-bundled model).
+bundled model). With --args (repeatable), each model's figures once per set of runtime options
+given to `palmtree profile` (e.g. --args "" --args "--refine-passes 1": today's settings and one
+refinement pass side by side).
 Target: at most 18 M instructions per frame on x86-64 and on aarch64.
 """
 import argparse
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -59,9 +63,10 @@ def model_args(model):
     return ["--model", model] if model else []
 
 
-def callgrind(palmtree, data, n, out, model=""):
+def callgrind(palmtree, data, n, out, model="", extra=()):
     r = run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", palmtree, "profile",
-             "--dataset", data, "--limit", str(n), "--threads", "1"] + model_args(model))
+             "--dataset", data, "--limit", str(n), "--threads", "1"] + model_args(model) +
+            list(extra))
     total = int(re.search(r"Collected : (\d+)", r.stderr).group(1))
     ann = run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", out]).stdout
     parts = {}
@@ -76,10 +81,10 @@ def callgrind(palmtree, data, n, out, model=""):
     return total, parts
 
 
-def qemu(palmtree, plugin, data, n, model=""):
+def qemu(palmtree, plugin, data, n, model="", extra=()):
     r = run(["qemu-aarch64", "-plugin", plugin, "-d", "plugin", "-L", "/usr/aarch64-linux-gnu",
              palmtree, "profile", "--dataset", data, "--limit", str(n), "--threads", "1"] +
-            model_args(model))
+            model_args(model) + list(extra))
     m = re.search(r"insns: (\d+)", r.stdout + r.stderr)
     if not m:
         sys.exit("instructions.py: no 'insns:' line from the qemu plugin")
@@ -93,6 +98,7 @@ def main():
     ap.add_argument("--seed", type=int, default=2000)
     ap.add_argument("--aarch64", default="")
     ap.add_argument("--model", action="append", default=[])
+    ap.add_argument("--args", action="append", default=[])
     a = ap.parse_args()
     n1, n2 = (int(x) for x in a.frames.split(","))
     palmtree = os.path.join(a.build, "palmtree")
@@ -103,11 +109,13 @@ def main():
         data = os.path.join(tmp, "cross")
         run([palmtree, "synth", "--out", data, "--frames", str(n2), "--seed", str(a.seed),
              "--family", "cross"])
-        for model in a.model or [""]:
-            t1, p1 = callgrind(palmtree, data, n1, os.path.join(tmp, "cg1"), model)
-            t2, p2 = callgrind(palmtree, data, n2, os.path.join(tmp, "cg2"), model)
+        for model, args in [(m, x) for m in a.model or [""] for x in a.args or [""]]:
+            extra = shlex.split(args)
+            t1, p1 = callgrind(palmtree, data, n1, os.path.join(tmp, "cg1"), model, extra)
+            t2, p2 = callgrind(palmtree, data, n2, os.path.join(tmp, "cg2"), model, extra)
             d = n2 - n1
-            print(f"model: {model or 'the bundled one'}")
+            print(f"model: {model or 'the bundled one'}" +
+                  (f", profile options: {args}" if args else ""))
             print(f"instructions per frame, x86-64 (callgrind), {d} cross-model frames "
                   f"(seed {a.seed}), 1 thread: ({n2} frames - {n1} frames) / {d}")
             print(f"{'part':<16} {'M/frame':>9} {'share':>7}")
@@ -126,8 +134,8 @@ def main():
                 here = os.path.dirname(os.path.abspath(__file__))
                 src = os.path.join(here, "..", "..", "shared", "tools", "qemu-insn", "insn.c")
                 run(["gcc", "-shared", "-fPIC", "-O2", "-o", plugin, src])
-                q1 = qemu(a.aarch64, plugin, data, n1, model)
-                q2 = qemu(a.aarch64, plugin, data, n2, model)
+                q1 = qemu(a.aarch64, plugin, data, n1, model, extra)
+                q2 = qemu(a.aarch64, plugin, data, n2, model, extra)
                 pq = (q2 - q1) / d
                 print(f"aarch64 (qemu-insn), whole process: {pq / 1e6:.2f} M per frame "
                       f"({'met' if pq <= TARGET else 'NOT met'})")
