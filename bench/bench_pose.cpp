@@ -51,8 +51,7 @@ void evaluate(const PoseModelView& view, const SynthGenerator& gen, int frames, 
       }
       const PoseResult r = pipes[k].estimate(f.view());
       row.m[q].add(r.joints, f.joints, r.total_us / 1000.0);
-      if (f0.gesture >= 0 && view.has_gesture())
-        row.m[q].add_gesture(f0.gesture, r.gesture);
+      if (f0.gesture >= 0 && view.has_gesture()) row.m[q].add_gesture(f0.gesture, r.gesture);
     }
   }
 }
