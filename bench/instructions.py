@@ -43,7 +43,7 @@ PARTS = [
     ("  hand score", r"palmtree::FramePrep::score_hand\("),
     ("  scale", r"palmtree::hand_scale\("),
     ("  wrist", r"palmtree::run_wrist_stage\("),
-    ("  mcp", r"palmtree::Estimator::run_mcp\("),
+    ("  mcp", r"palmtree::run_mcp_stage\("),
     ("  palm refine", r"palmtree::refine_palm\("),
     ("  fingers", r"palmtree::run_finger_stages\("),
     ("  (traversal)", r"palmtree::evaluate_batch\("),

@@ -3,6 +3,8 @@
 #include <palmtree/flat_forest.h>
 #include <palmtree/model.h>
 
+#include "pose_chain.h"
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -24,18 +26,11 @@ double seconds_now() {
   return std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
 }
 
-constexpr int kMcpJoints = 5;
+using detail::kMcpJoints;
 
 bool intrinsics_ok(const Intrinsics& K) {
   return std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) && std::isfinite(K.cy) &&
          K.fx > 0.f && K.fy > 0.f && K.width > 0 && K.height > 0;
-}
-
-// Runs f(task, thread) for every task on the pool (a captureless trampoline: no allocation).
-template <class F>
-void for_each_task(ThreadPool& pool, int count, F& f) {
-  pool.parallel_for(
-      count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
 }
 
 }  // namespace
@@ -253,142 +248,6 @@ Status Estimator::load_lane(Lane& lane, const DepthView* fview, const std::uint1
   return Status::kOk;
 }
 
-void Estimator::run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
-                        const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out) {
-  const PoseModelView& m = *m_;
-  const StageForest& f = m.mcp;
-  StageScratch& sc = lane.scratch;
-  if (!parallel || parts_ <= 1) {
-    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_s, sc, out);
-    return;
-  }
-  // The same selection as run_mcp_stage, then the selected points in parts_ contiguous ranges,
-  // each voting into its own buffers; concatenated in part order the votes are exactly the
-  // serial stage's (point order, then tree order), so the mean shifts see the same input.
-  const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
-  const int sel = select_points(pts, n, PointFilter::kInterior, wrist,
-                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data(), &ctx);
-  const int* idx = sc.indices.data();
-  const int parts = parts_;
-  auto vote_part = [&](int part, int) {
-    VoteBuffer* b = &part_buffers_[static_cast<std::size_t>(part) * kMcpJoints];
-    for (int k = 0; k < kMcpJoints; ++k) b[k].clear();
-    const int lo = static_cast<int>(static_cast<long long>(sel) * part / parts);
-    const int hi = static_cast<int>(static_cast<long long>(sel) * (part + 1) / parts);
-    // Each part fills its own range [lo, hi) of the scratch point and frame arrays.
-    Eigen::Vector3f* pp = sc.p.data() + lo;
-    Eigen::Matrix3f* RR = sc.R.data() + lo;
-    const int k = mcp_frames(pts, idx, lo, hi, wrist, pp, RR);
-    scale_points(pp, k, ctx.scale);
-    cast_votes(f, ctx, pp, RR, 1, k, b);
-  };
-  for_each_task(pool_, parts, vote_part);
-  for (int k = 0; k < kMcpJoints; ++k) {
-    VoteBuffer& dst = sc.buffers[k];
-    dst.clear();
-    for (int p = 0; p < parts; ++p) {
-      const VoteBuffer& src = part_buffers_[static_cast<std::size_t>(p) * kMcpJoints + k];
-      const int room = std::min(src.count, dst.capacity - dst.count);
-      std::copy(src.data, src.data + room, dst.data + dst.count);
-      dst.count += room;
-      dst.dropped += src.dropped + (src.count - room);
-    }
-  }
-  unscale_votes(sc.buffers.data(), kMcpJoints, ctx.scale);
-  auto shift_joint = [&](int k, int) {
-    MeanShiftParams mp;
-    mp.bandwidth = m.mcp_s.bandwidth_mm * ctx.scale;
-    mp.tolerance *= ctx.scale;
-    const VoteBuffer& b = sc.buffers[k];
-    const MeanShiftResult r = mean_shift(b.data, b.count, mp);
-    out[k].pos = r.mode;
-    out[k].confidence = r.confidence();
-    out[k].valid = r.valid;
-  };
-  for_each_task(pool_, kMcpJoints, shift_joint);
-}
-
-void Estimator::run_chain(Lane& lane, const FeatureContext& ctx0, const HandPoint* pts, int n,
-                          JointEstimate wrist, bool parallel, Joints& joints,
-                          std::array<float, kNumJoints>& confidence, float* stage_us,
-                          FingerTally* tally, GestureEstimate* gesture, const Joints* prior,
-                          float prior_mm) {
-  const PoseModelView& m = *m_;
-  joints[kWrist] = wrist.pos;
-  confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-
-  auto t0 = Clock::now();
-  JointEstimate mcp[kMcpJoints];
-  run_mcp(lane, ctx0, pts, n, wrist.pos, parallel, mcp);
-  stage_us[kStageMcp] += micros_since(t0);
-
-  t0 = Clock::now();
-  PalmPose palm = fit_palm(m, wrist.pos, mcp);
-  const FeatureContext hctx = palm_context(m, ctx0, palm);
-  const FeatureContext& ctx = hctx;
-  if (m.has_refine() && parallel && pool_.size() > 1) {
-    // The six refinement forests are independent given the palm: one task each, as the fingers.
-    // Each pass as refine_palm's.
-    const int passes = refine_passes(m);
-    for (int pass = 0; pass < passes; ++pass) {
-      const FeatureContext c = pass == 0 ? ctx : palm_context(m, ctx, palm);
-      JointEstimate refined[6];
-      auto refine = [&](int j, int thread) {
-        StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-        refine_palm_joint(m, c, pts, n, palm, j, sc, &refined[j]);
-      };
-      for_each_task(pool_, 6, refine);
-      palm = refit_palm(m, refined, wrist, mcp);
-    }
-    joints[kWrist] = wrist.pos;
-    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-  } else if (m.has_refine()) {
-    palm = refine_palm(m, ctx, pts, n, palm, lane.scratch, wrist, mcp);
-    joints[kWrist] = wrist.pos;
-    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-  }
-  for (int k = 0; k < kNumFingers; ++k) {
-    joints[finger_joint(k, 0)] = palm.mcp[k];
-    confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
-  }
-  // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
-  *gesture = classify_gesture(m, palm_context(m, ctx0, palm), pts, n, palm, lane.scratch);
-  stage_us[kStagePalm] += micros_since(t0);
-
-  if (m.finger_mode == FingerMode::kClassify) {
-    t0 = Clock::now();
-    template_fingers(m, palm, *gesture, joints, confidence.data());
-    stage_us[kStagePip] += micros_since(t0);
-  } else if (!parallel || pool_.size() <= 1) {
-    run_finger_stages(m, ctx, pts, n, palm, lane.scratch, joints, confidence.data(),
-                      &stage_us[kStagePip], tally, prior, prior_mm);
-  } else {
-    // Fingers are independent given the palm: one task per finger, each thread with its own
-    // scratch (no state carries between stages), each finger writing only its own joints.
-    t0 = Clock::now();
-    float finger_us[kNumFingers][3] = {};
-    FingerAlternative alt[kNumFingers];
-    auto finger = [&](int k, int thread) {
-      StageScratch& sc = thread == 0 ? lane.scratch : finger_scratch_[thread];
-      run_finger(m, ctx, pts, n, palm, k, sc, joints, confidence.data(), finger_us[k], nullptr,
-                 &alt[k], prior, prior_mm);
-    };
-    for_each_task(pool_, kNumFingers, finger);
-    float resolve_us[3] = {0, 0, 0};
-    resolve_fingers(m, ctx, pts, n, palm, alt, lane.scratch, joints, confidence.data(), resolve_us,
-                    tally, prior, prior_mm);
-    // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
-    // proportion to their summed per-finger times.
-    const float wall = micros_since(t0);
-    float sum[3] = {resolve_us[0], resolve_us[1], resolve_us[2]};
-    for (int k = 0; k < kNumFingers; ++k)
-      for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
-    const float all = sum[0] + sum[1] + sum[2];
-    for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
-  }
-  fuse_gesture(m, palm, joints, *gesture);
-}
-
 void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::uint8_t* component,
                          const std::uint8_t* exclude) {
   Estimate& r = lane.result;
@@ -405,90 +264,30 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
     r.total_us = micros_since(t_all);
     return;
   }
-  const PoseModelView& m = *m_;
-  FeatureContext ctx = lane.prep.context(lane.view);
-  const HandPoint* pts = lane.prep.points();
-  const int n = lane.prep.num_points();
-
-  auto t0 = Clock::now();
-  ctx.scale = hand_scale(m, ctx, pts, n, lane.scratch);
-  r.hand_scale = ctx.scale;
-  JointEstimate wrist, alt;
-  bool contest = false;  // tracking: alt is the frame's own wrist, wrist the tracked one
-  run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, lane.scratch, &wrist);
+  detail::ChainWorkers workers{&pool_, finger_scratch_.data(), parts_, part_buffers_.data()};
+  detail::WristHint wh;
   if (hint != nullptr) {
-    // Tracking: the last wrist's mode against the frame's, each scored by its support times
-    // the motion prior; the stages run from the winner.
-    const float bw = m.wrist_s.bandwidth_mm * ctx.scale;
-    const JointEstimate near = mode_near(lane.scratch.buffers[0], hint->wrist, bw);
-    const float inv = 1.f / (2.f * stream_cfg_.wrist_sigma_mm * stream_cfg_.wrist_sigma_mm);
-    const auto score = [&](const JointEstimate& e) {
-      return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
-    };
-    const float apart = m.wrist_retry.separation * m.wrist_s.bandwidth_mm * ctx.scale;
-    if (near.valid && wrist.valid && (near.pos - wrist.pos).norm() > apart) {
-      // The two disagree: a chain from each, the tracked one kept unless the frame's own
-      // explains the hand clearly better (contest_margin in mean joint confidence).
-      alt = wrist;
-      wrist = near;
-      contest = true;
-      r.wrist_tracked = true;
-    } else if (near.valid &&
-               (!wrist.valid || (stream_cfg_.wrist_sigma_mm > 0.f && score(near) > score(wrist)))) {
-      r.wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
-      wrist = near;
-    }
-    if (!wrist.valid)
-      wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
-    else if (!contest && m.wrist_retry.enabled)
-      // As per frame: a low-confidence pose is tried again from the votes' second mode.
-      alt = alternative_wrist(lane.scratch.buffers[0], wrist.pos, m.wrist_s,
-                              m.wrist_retry.separation);
-  } else if (!wrist.valid) {
-    wrist.pos = lane.prep.segment().found ? lane.prep.segment().centroid : pts[0].p;
-  } else if (m.wrist_retry.enabled) {
-    alt =
-        alternative_wrist(lane.scratch.buffers[0], wrist.pos, m.wrist_s, m.wrist_retry.separation);
+    wh.wrist = hint->wrist;
+    wh.prior = &hint->prior;
+    wh.wrist_sigma_mm = stream_cfg_.wrist_sigma_mm;
+    wh.contest_margin = stream_cfg_.contest_margin;
+    wh.finger_prior_mm = stream_cfg_.finger_prior_mm;
   }
-  r.stage_us[kStageWrist] = micros_since(t0);
-
-  FingerTally tally;
-  GestureEstimate gesture;
-  // Tracking: the last joints carried by the wrist's motion, the fingers' prior.
-  Joints prior;
-  if (hint != nullptr) {
-    const Eigen::Vector3f shift = wrist.pos - hint->wrist;
-    for (int j = 0; j < kNumJoints; ++j)
-      prior[static_cast<std::size_t>(j)] = hint->prior[static_cast<std::size_t>(j)] + shift;
-  }
-  run_chain(lane, ctx, pts, n, wrist, parallel, r.joints, r.confidence, r.stage_us.data(), &tally,
-            &gesture, hint != nullptr && stream_cfg_.finger_prior_mm > 0.f ? &prior : nullptr,
-            stream_cfg_.finger_prior_mm);
-  r.wrist_chains = 1;
-  if (alt.valid && (contest || m.wrist_retry.wants(mean_confidence(r.confidence)))) {
-    Joints joints = zeroed_joints();
-    std::array<float, kNumJoints> confidence{};
-    FingerTally second;
-    GestureEstimate second_gesture;
-    run_chain(lane, ctx, pts, n, alt, parallel, joints, confidence, r.stage_us.data(), &second,
-              &second_gesture);
-    r.wrist_chains = 2;
-    const float c1 = mean_confidence(r.confidence), c2 = mean_confidence(confidence);
-    if (contest ? c2 > c1 + stream_cfg_.contest_margin : m.wrist_retry.prefers(c1, c2)) {
-      r.wrist_tracked = false;
-      r.joints = joints;
-      r.confidence = confidence;
-      tally = second;
-      gesture = second_gesture;
-      r.wrist_alternative = true;
-    }
-  }
-  r.finger_moves = tally.moved;
-  r.finger_switches = tally.switched;
-  r.gesture = gesture.gesture;
-  r.gesture_p = gesture.p;
+  detail::PoseOutcome o;
+  detail::estimate_prepared(*m_, lane.prep, lane.view, lane.scratch, parallel ? &workers : nullptr,
+                            nullptr, hint != nullptr ? &wh : nullptr, r.stage_us.data(), &o);
+  r.joints = o.joints;
+  r.confidence = o.confidence;
+  r.hand_scale = o.hand_scale;
+  r.wrist_chains = o.wrist_chains;
+  r.wrist_alternative = o.wrist_alternative;
+  r.wrist_tracked = o.wrist_tracked;
+  r.finger_moves = o.finger_moves;
+  r.finger_switches = o.finger_switches;
+  r.gesture = o.gesture.gesture;
+  r.gesture_p = o.gesture.p;
   r.status = Status::kOk;
-  r.hand_points = n;
+  r.hand_points = lane.prep.num_points();
   r.total_us = micros_since(t_all);
 }
 

@@ -1,6 +1,8 @@
 #include <palmtree/flat_forest.h>
 #include <palmtree/pipeline.h>
 
+#include "pose_chain.h"
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -1311,101 +1313,22 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
     r.total_us = micros_since(t_all);
     return r;
   }
-  const PoseModelView& m = *m_;
-  FeatureContext ctx = prep_.context(depth);
-  const HandPoint* pts = prep_.points();
-  const int n = prep_.num_points();
-
-  auto t0 = Clock::now();
-  JointEstimate wrist, alt;
-  if (given != nullptr) {
-    wrist = {(*given)[kWrist], 1.f, true};
-  } else {
-    ctx.scale = hand_scale(m, ctx, pts, n, scratch_);
-    r.hand_scale = ctx.scale;
-    run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, scratch_, &wrist);
-    if (!wrist.valid) {
-      wrist.pos = prep_.segment().found ? prep_.segment().centroid : pts[0].p;
-    } else if (m.wrist_retry.enabled) {
-      alt = alternative_wrist(scratch_.buffers[0], wrist.pos, m.wrist_s, m.wrist_retry.separation);
-    }
-  }
-  r.stage_us[kStageWrist] = micros_since(t0);
-
-  FingerTally tally;
-  GestureEstimate gesture;
-  run_chain(ctx, pts, n, wrist, given, r.joints, r.confidence, r.stage_us.data(), &tally, &gesture);
-  r.wrist_chains = 1;
-  if (alt.valid && m.wrist_retry.wants(r.mean_confidence())) {
-    Joints joints;
-    for (auto& j : joints) j.setZero();
-    std::array<float, kNumJoints> confidence{};
-    FingerTally second;
-    GestureEstimate second_gesture;
-    run_chain(ctx, pts, n, alt, nullptr, joints, confidence, r.stage_us.data(), &second,
-              &second_gesture);
-    r.wrist_chains = 2;
-    if (m.wrist_retry.prefers(r.mean_confidence(), palmtree::mean_confidence(confidence))) {
-      r.joints = joints;
-      r.confidence = confidence;
-      tally = second;
-      gesture = second_gesture;
-      r.wrist_alternative = true;
-    }
-  }
-  r.finger_moves = tally.moved;
-  r.finger_switches = tally.switched;
-  r.gesture = gesture.gesture;
-  r.gesture_p = gesture.p;
-  r.gesture_probs = gesture.probs;
+  detail::PoseOutcome o;
+  detail::estimate_prepared(*m_, prep_, depth, scratch_, nullptr, given, nullptr, r.stage_us.data(),
+                            &o);
+  r.joints = o.joints;
+  r.confidence = o.confidence;
+  r.hand_scale = o.hand_scale;
+  r.wrist_chains = o.wrist_chains;
+  r.wrist_alternative = o.wrist_alternative;
+  r.finger_moves = o.finger_moves;
+  r.finger_switches = o.finger_switches;
+  r.gesture = o.gesture.gesture;
+  r.gesture_p = o.gesture.p;
+  r.gesture_probs = o.gesture.probs;
   r.found = true;
   r.total_us = micros_since(t_all);
   return r;
-}
-
-void PosePipeline::run_chain(const FeatureContext& ctx, const HandPoint* pts, int n,
-                             JointEstimate wrist, const Joints* given, Joints& joints,
-                             std::array<float, kNumJoints>& confidence, float* stage_us,
-                             FingerTally* tally, GestureEstimate* gesture) {
-  const PoseModelView& m = *m_;
-  joints[kWrist] = wrist.pos;
-  confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-
-  auto t0 = Clock::now();
-  JointEstimate mcp[5];
-  if (given != nullptr) {
-    for (int k = 0; k < 5; ++k) mcp[k] = {(*given)[finger_joint(k, 0)], 1.f, true};
-  } else {
-    run_mcp_stage(m.mcp, ctx, pts, n, wrist.pos, m.mcp_s, scratch_, mcp);
-  }
-  stage_us[kStageMcp] += micros_since(t0);
-
-  t0 = Clock::now();
-  PalmPose palm = fit_palm(m, wrist.pos, mcp);
-  const FeatureContext hctx = palm_context(m, ctx, palm);
-  if (m.has_refine() && given == nullptr) {
-    palm = refine_palm(m, hctx, pts, n, palm, scratch_, wrist, mcp);
-    joints[kWrist] = wrist.pos;
-    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
-  }
-  for (int k = 0; k < 5; ++k) {
-    joints[finger_joint(k, 0)] = palm.mcp[k];
-    confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
-  }
-  // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
-  const FeatureContext gctx = palm_context(m, ctx, palm);
-  *gesture = classify_gesture(m, gctx, pts, n, palm, scratch_);
-  stage_us[kStagePalm] += micros_since(t0);
-
-  if (m.finger_mode == FingerMode::kClassify) {
-    t0 = Clock::now();
-    template_fingers(m, palm, *gesture, joints, confidence.data());
-    stage_us[kStagePip] += micros_since(t0);
-    return;
-  }
-  run_finger_stages(m, hctx, pts, n, palm, scratch_, joints, confidence.data(),
-                    &stage_us[kStagePip], tally);
-  fuse_gesture(m, palm, joints, *gesture);
 }
 
 }  // namespace palmtree

@@ -31,7 +31,8 @@ struct GestureFrame {
   bool used = false;
 };
 
-// The palm the runtime fits on a prepared frame (PosePipeline::run_chain's first chain).
+// The palm the runtime fits on a prepared frame (the first chain of detail::estimate_prepared,
+// runtime/src/pose_chain.cpp).
 PalmPose runtime_palm(const PoseModelView& v, const FramePrep& prep, const DepthView& depth,
                       StageScratch& sc, float* scale) {
   FeatureContext ctx = prep.context(depth);

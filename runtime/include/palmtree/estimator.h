@@ -218,13 +218,6 @@ class Estimator {
   // skeleton and nearer it than `self`'s (all pixels so near without self).
   void exclusion_mask(const DepthView& view, const Track& other, const Track* self,
                       bool mirrored_view, std::uint8_t* out) const;
-  // The stages after the wrist from `wrist`; adds to stage_us (mcp, palm, pip, dip, tip).
-  void run_chain(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
-                 JointEstimate wrist, bool parallel, Joints& joints,
-                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
-                 GestureEstimate* gesture, const Joints* prior = nullptr, float prior_mm = 20.f);
-  void run_mcp(Lane& lane, const FeatureContext& ctx, const HandPoint* pts, int n,
-               const Eigen::Vector3f& wrist, bool parallel, JointEstimate* out);
   // kAcrossFrames scheduling: the oldest queued lane, claimed for the calling thread (null if
   // none); a worker's job runs claimed lanes until none is queued.
   Lane* claim();

@@ -645,9 +645,8 @@ struct PoseResult {
   // its fingers whose second PIP hypothesis won, 0-5.
   int finger_moves = 0;
   int finger_switches = 0;
-  // Scale normalisation (PoseModelView::scale_norm): hand_scale()'s estimate, and the scale of
-  // the reported pose's palm fit (both 1 without it).
-  float hand_scale = 1.f, palm_scale = 1.f;
+  // Scale normalisation (PoseModelView::scale_norm): hand_scale()'s estimate (1 without it).
+  float hand_scale = 1.f;
   // The hand's gesture (PoseModelView::gesture; -1 and 0 without the forest): an index into
   // kGestureNames and its probability.
   int gesture = -1;
@@ -671,12 +670,9 @@ class PosePipeline {
   const FramePrep& prep() const { return prep_; }
 
  private:
+  // Prepares the frame and runs the stages on it (detail::estimate_prepared, pose_chain.h: the
+  // orchestration Estimator runs too).
   PoseResult run(const DepthView& depth, const std::uint8_t* mask, const Joints* given);
-  // The stages after the wrist from `wrist` (or the given palm): joints, confidences; adds to
-  // stage_us (mcp, palm, pip, dip, tip).
-  void run_chain(const FeatureContext& ctx, const HandPoint* pts, int n, JointEstimate wrist,
-                 const Joints* given, Joints& joints, std::array<float, kNumJoints>& confidence,
-                 float* stage_us, FingerTally* tally, GestureEstimate* gesture);
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;

@@ -1,0 +1,264 @@
+#include "pose_chain.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+namespace palmtree::detail {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+float micros_since(Clock::time_point t0) {
+  return std::chrono::duration<float, std::micro>(Clock::now() - t0).count();
+}
+
+// Runs f(task, thread) for every task on the pool (a captureless trampoline: no allocation).
+template <class F>
+void for_each_task(ThreadPool& pool, int count, F& f) {
+  pool.parallel_for(
+      count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
+}
+
+// One frame's stages after the wrist, with what they share.
+struct Chain {
+  const PoseModelView& m;
+  const FeatureContext& ctx;  // the frame's, at the hand scale
+  const HandPoint* pts;
+  int n;
+  StageScratch& sc;
+  const ChainWorkers* workers;  // null or a pool of one thread: serial
+
+  bool parallel() const {
+    return workers != nullptr && workers->pool != nullptr && workers->pool->size() > 1;
+  }
+  StageScratch& scratch_of(int thread) const {
+    return thread == 0 ? sc : workers->thread_scratch[thread];
+  }
+  void mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const;
+  void run(JointEstimate wrist, const Joints* given, Joints& joints,
+           std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
+           GestureEstimate* gesture, const Joints* prior, float prior_mm) const;
+};
+
+void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const {
+  const StageForest& f = m.mcp;
+  if (!parallel() || workers->parts <= 1) {
+    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_s, sc, out);
+    return;
+  }
+  // The same selection as run_mcp_stage, then the selected points in `parts` contiguous
+  // ranges, each voting into its own buffers; concatenated in part order the votes are exactly
+  // the serial stage's (point order, then tree order), so the mean shifts see the same input.
+  const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
+  const int sel = select_points(pts, n, PointFilter::kInterior, wrist,
+                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data(), &ctx);
+  const int* idx = sc.indices.data();
+  const int parts = workers->parts;
+  VoteBuffer* part_buffers = workers->part_buffers;
+  auto vote_part = [&](int part, int) {
+    VoteBuffer* b = &part_buffers[static_cast<std::size_t>(part) * kMcpJoints];
+    for (int k = 0; k < kMcpJoints; ++k) b[k].clear();
+    const int lo = static_cast<int>(static_cast<long long>(sel) * part / parts);
+    const int hi = static_cast<int>(static_cast<long long>(sel) * (part + 1) / parts);
+    // Each part fills its own range [lo, hi) of the scratch point and frame arrays.
+    Eigen::Vector3f* pp = sc.p.data() + lo;
+    Eigen::Matrix3f* RR = sc.R.data() + lo;
+    const int k = mcp_frames(pts, idx, lo, hi, wrist, pp, RR);
+    scale_points(pp, k, ctx.scale);
+    cast_votes(f, ctx, pp, RR, 1, k, b);
+  };
+  for_each_task(*workers->pool, parts, vote_part);
+  for (int k = 0; k < kMcpJoints; ++k) {
+    VoteBuffer& dst = sc.buffers[k];
+    dst.clear();
+    for (int p = 0; p < parts; ++p) {
+      const VoteBuffer& src = part_buffers[static_cast<std::size_t>(p) * kMcpJoints + k];
+      const int room = std::min(src.count, dst.capacity - dst.count);
+      std::copy(src.data, src.data + room, dst.data + dst.count);
+      dst.count += room;
+      dst.dropped += src.dropped + (src.count - room);
+    }
+  }
+  unscale_votes(sc.buffers.data(), kMcpJoints, ctx.scale);
+  auto shift_joint = [&](int k, int) {
+    MeanShiftParams mp;
+    mp.bandwidth = m.mcp_s.bandwidth_mm * ctx.scale;
+    mp.tolerance *= ctx.scale;
+    const VoteBuffer& b = sc.buffers[k];
+    const MeanShiftResult r = mean_shift(b.data, b.count, mp);
+    out[k].pos = r.mode;
+    out[k].confidence = r.confidence();
+    out[k].valid = r.valid;
+  };
+  for_each_task(*workers->pool, kMcpJoints, shift_joint);
+}
+
+void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
+                std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
+                GestureEstimate* gesture, const Joints* prior, float prior_mm) const {
+  joints[kWrist] = wrist.pos;
+  confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+
+  auto t0 = Clock::now();
+  JointEstimate mcp[kMcpJoints];
+  if (given != nullptr) {
+    for (int k = 0; k < kMcpJoints; ++k) mcp[k] = {(*given)[finger_joint(k, 0)], 1.f, true};
+  } else {
+    mcp_stage(wrist.pos, mcp);
+  }
+  stage_us[kStageMcp] += micros_since(t0);
+
+  t0 = Clock::now();
+  PalmPose palm = fit_palm(m, wrist.pos, mcp);
+  // The refinement and the fingers work at the first fit's scale, as training has them.
+  const FeatureContext hctx = palm_context(m, ctx, palm);
+  if (m.has_refine() && given == nullptr) {
+    if (parallel()) {
+      // The six refinement forests are independent given the palm: one task each, as the
+      // fingers; each pass as refine_palm's.
+      const int passes = refine_passes(m);
+      for (int pass = 0; pass < passes; ++pass) {
+        const FeatureContext c = pass == 0 ? hctx : palm_context(m, hctx, palm);
+        JointEstimate refined[6];
+        auto refine = [&](int j, int thread) {
+          refine_palm_joint(m, c, pts, n, palm, j, scratch_of(thread), &refined[j]);
+        };
+        for_each_task(*workers->pool, 6, refine);
+        palm = refit_palm(m, refined, wrist, mcp);
+      }
+    } else {
+      palm = refine_palm(m, hctx, pts, n, palm, sc, wrist, mcp);
+    }
+    joints[kWrist] = wrist.pos;
+    confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
+  }
+  for (int k = 0; k < kNumFingers; ++k) {
+    joints[finger_joint(k, 0)] = palm.mcp[k];
+    confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
+  }
+  // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
+  *gesture = classify_gesture(m, palm_context(m, ctx, palm), pts, n, palm, sc);
+  stage_us[kStagePalm] += micros_since(t0);
+
+  if (m.finger_mode == FingerMode::kClassify) {
+    t0 = Clock::now();
+    template_fingers(m, palm, *gesture, joints, confidence.data());
+    stage_us[kStagePip] += micros_since(t0);
+    return;
+  }
+  if (!parallel()) {
+    run_finger_stages(m, hctx, pts, n, palm, sc, joints, confidence.data(), &stage_us[kStagePip],
+                      tally, prior, prior_mm);
+  } else {
+    // Fingers are independent given the palm: one task per finger, each thread with its own
+    // scratch (no state carries between stages), each finger writing only its own joints.
+    t0 = Clock::now();
+    float finger_us[kNumFingers][3] = {};
+    FingerAlternative alt[kNumFingers];
+    auto finger = [&](int k, int thread) {
+      run_finger(m, hctx, pts, n, palm, k, scratch_of(thread), joints, confidence.data(),
+                 finger_us[k], nullptr, &alt[k], prior, prior_mm);
+    };
+    for_each_task(*workers->pool, kNumFingers, finger);
+    float resolve_us[3] = {0, 0, 0};
+    resolve_fingers(m, hctx, pts, n, palm, alt, sc, joints, confidence.data(), resolve_us, tally,
+                    prior, prior_mm);
+    // The stages overlap in time: the phase's wall time is split over pip, dip and tip in
+    // proportion to their summed per-finger times.
+    const float wall = micros_since(t0);
+    float sum[3] = {resolve_us[0], resolve_us[1], resolve_us[2]};
+    for (int k = 0; k < kNumFingers; ++k)
+      for (int l = 0; l < 3; ++l) sum[l] += finger_us[k][l];
+    const float all = sum[0] + sum[1] + sum[2];
+    for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
+  }
+  fuse_gesture(m, palm, joints, *gesture);
+}
+
+}  // namespace
+
+void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const DepthView& view,
+                       StageScratch& sc, const ChainWorkers* workers, const Joints* given,
+                       const WristHint* hint, float* stage_us, PoseOutcome* out) {
+  *out = PoseOutcome{};
+  FeatureContext ctx = prep.context(view);
+  const HandPoint* pts = prep.points();
+  const int n = prep.num_points();
+  const Eigen::Vector3f fallback = prep.segment().found ? prep.segment().centroid : pts[0].p;
+
+  auto t0 = Clock::now();
+  JointEstimate wrist, alt;
+  bool contest = false;  // tracking: alt is the frame's own wrist, wrist the tracked one
+  if (given != nullptr) {
+    wrist = {(*given)[kWrist], 1.f, true};
+  } else {
+    ctx.scale = hand_scale(m, ctx, pts, n, sc);
+    out->hand_scale = ctx.scale;
+    run_wrist_stage(m.wrist, ctx, pts, n, m.wrist_s, sc, &wrist);
+    if (hint != nullptr) {
+      // Tracking: the last wrist's mode against the frame's, each scored by its support times
+      // the motion prior; the stages run from the winner.
+      const float bw = m.wrist_s.bandwidth_mm * ctx.scale;
+      const JointEstimate near = mode_near(sc.buffers[0], hint->wrist, bw);
+      const float inv = 1.f / (2.f * hint->wrist_sigma_mm * hint->wrist_sigma_mm);
+      const auto score = [&](const JointEstimate& e) {
+        return e.valid ? e.confidence * std::exp(-(e.pos - hint->wrist).squaredNorm() * inv) : -1.f;
+      };
+      const float apart = m.wrist_retry.separation * m.wrist_s.bandwidth_mm * ctx.scale;
+      if (near.valid && wrist.valid && (near.pos - wrist.pos).norm() > apart) {
+        // The two disagree: a chain from each, the tracked one kept unless the frame's own
+        // explains the hand clearly better (contest_margin in mean joint confidence).
+        alt = wrist;
+        wrist = near;
+        contest = true;
+        out->wrist_tracked = true;
+      } else if (near.valid &&
+                 (!wrist.valid || (hint->wrist_sigma_mm > 0.f && score(near) > score(wrist)))) {
+        out->wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
+        wrist = near;
+      }
+    }
+    if (!wrist.valid)
+      wrist.pos = fallback;
+    else if (!contest && m.wrist_retry.enabled)
+      // A low-confidence pose is tried again from the votes' second mode.
+      alt = alternative_wrist(sc.buffers[0], wrist.pos, m.wrist_s, m.wrist_retry.separation);
+  }
+  stage_us[kStageWrist] = micros_since(t0);
+
+  const Chain chain{m, ctx, pts, n, sc, workers};
+  FingerTally tally;
+  // Tracking: the last joints carried by the wrist's motion, the fingers' prior.
+  Joints prior = zeroed_joints();
+  const bool use_prior = hint != nullptr && hint->prior != nullptr && hint->finger_prior_mm > 0.f;
+  if (use_prior) {
+    const Eigen::Vector3f shift = wrist.pos - hint->wrist;
+    for (int j = 0; j < kNumJoints; ++j)
+      prior[static_cast<std::size_t>(j)] = (*hint->prior)[static_cast<std::size_t>(j)] + shift;
+  }
+  chain.run(wrist, given, out->joints, out->confidence, stage_us, &tally, &out->gesture,
+            use_prior ? &prior : nullptr, use_prior ? hint->finger_prior_mm : 20.f);
+  out->wrist_chains = 1;
+  if (alt.valid && (contest || m.wrist_retry.wants(mean_confidence(out->confidence)))) {
+    Joints joints = zeroed_joints();
+    std::array<float, kNumJoints> confidence{};
+    FingerTally second;
+    GestureEstimate second_gesture;
+    chain.run(alt, nullptr, joints, confidence, stage_us, &second, &second_gesture, nullptr, 20.f);
+    out->wrist_chains = 2;
+    const float c1 = mean_confidence(out->confidence), c2 = mean_confidence(confidence);
+    if (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2)) {
+      out->wrist_tracked = false;
+      out->joints = joints;
+      out->confidence = confidence;
+      tally = second;
+      out->gesture = second_gesture;
+      out->wrist_alternative = true;
+    }
+  }
+  out->finger_moves = tally.moved;
+  out->finger_switches = tally.switched;
+}
+
+}  // namespace palmtree::detail
