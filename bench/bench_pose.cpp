@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   std::uint64_t seed = 7, test_seed = 4242;
   std::vector<std::string> models;
   std::vector<int> passes;
+  std::vector<float> mcp_bw;
   app.add_option("--train", train_frames, "Synthetic training frames per model");
   app.add_option("--test", test_frames, "Held-out synthetic frames");
   app.add_option("--trees", trees, "Trees per stage");
@@ -76,9 +77,14 @@ int main(int argc, char** argv) {
                  "With --model: each model once per palm refinement pass count given (1-4), "
                  "side by side (default: the runtime's)")
       ->check(CLI::Range(1, PoseModelView::kMaxRefinePasses));
+  app.add_option("--mcp-bandwidth", mcp_bw,
+                 "With --model: each model (and pass count) once per MCP bandwidth factor given "
+                 "(0.5-4), side by side (default: the runtime's)")
+      ->check(
+          CLI::Range(PoseModelView::kMinMcpBandwidthFactor, PoseModelView::kMaxMcpBandwidthFactor));
   CLI11_PARSE(app, argc, argv);
-  if (!passes.empty() && models.empty()) {
-    std::fprintf(stderr, "bench_pose: --refine-passes needs --model\n");
+  if ((!passes.empty() || !mcp_bw.empty()) && models.empty()) {
+    std::fprintf(stderr, "bench_pose: --refine-passes and --mcp-bandwidth need --model\n");
     return 2;
   }
 
@@ -115,15 +121,25 @@ int main(int argc, char** argv) {
     for (const std::string& m : models) {
       loaded.push_back(std::make_unique<LoadedPoseModel>(m));
       for (int p : passes.empty() ? std::vector<int>{0} : passes) {
-        PoseModelView v = loaded.back()->view();
-        Row r;
-        r.name = m;
-        if (p > 0) {
-          v.refine_passes = p;
-          r.name += " (" + std::to_string(p) + (p == 1 ? " pass)" : " passes)");
+        for (float bw : mcp_bw.empty() ? std::vector<float>{0.f} : mcp_bw) {
+          PoseModelView v = loaded.back()->view();
+          Row r;
+          r.name = m;
+          std::string how;
+          if (p > 0) {
+            v.refine_passes = p;
+            how = std::to_string(p) + (p == 1 ? " pass" : " passes");
+          }
+          if (bw > 0.f) {
+            v.mcp_bandwidth_factor = bw;
+            char b[32];
+            std::snprintf(b, sizeof b, "%smcp bw x%.2g", how.empty() ? "" : ", ", bw);
+            how += b;
+          }
+          if (!how.empty()) r.name += " (" + how + ")";
+          row_views.push_back(v);
+          rows.push_back(std::move(r));
         }
-        row_views.push_back(v);
-        rows.push_back(std::move(r));
       }
     }
   }

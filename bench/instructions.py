@@ -45,7 +45,7 @@ PARTS = [
     ("  wrist", r"palmtree::run_wrist_stage\("),
     ("  mcp", r"palmtree::run_mcp_stage\("),
     ("  palm refine", r"palmtree::refine_palm\("),
-    ("  fingers", r"palmtree::run_finger_stages\("),
+    ("  fingers", r"palmtree::(run_finger|resolve_fingers)\("),
     ("  (traversal)", r"palmtree::evaluate_batch\("),
     ("  (mean shift)", r"palmtree::mean_shift\("),
     ("  (select)", r"palmtree::select_points\("),

@@ -609,6 +609,16 @@ void template_fingers(const PoseModelView& m, const PalmPose& palm, const Gestur
     }
 }
 
+StageSettings PoseModelView::mcp_run_settings() const {
+  StageSettings s = mcp_s;
+  const float f =
+      std::isfinite(mcp_bandwidth_factor)
+          ? std::clamp(mcp_bandwidth_factor, kMinMcpBandwidthFactor, kMaxMcpBandwidthFactor)
+          : 1.f;
+  s.bandwidth_mm *= f;
+  return s;
+}
+
 int refine_passes(const PoseModelView& m) {
   return std::clamp(m.refine_passes, 1, PoseModelView::kMaxRefinePasses);
 }

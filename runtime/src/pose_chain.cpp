@@ -44,7 +44,7 @@ struct Chain {
 void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const {
   const StageForest& f = m.mcp;
   if (!parallel() || workers->parts <= 1) {
-    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_s, sc, out);
+    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_run_settings(), sc, out);
     return;
   }
   // The same selection as run_mcp_stage, then the selected points in `parts` contiguous
@@ -83,7 +83,7 @@ void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const {
   unscale_votes(sc.buffers.data(), kMcpJoints, ctx.scale);
   auto shift_joint = [&](int k, int) {
     MeanShiftParams mp;
-    mp.bandwidth = m.mcp_s.bandwidth_mm * ctx.scale;
+    mp.bandwidth = m.mcp_run_settings().bandwidth_mm * ctx.scale;
     mp.tolerance *= ctx.scale;
     const VoteBuffer& b = sc.buffers[k];
     const MeanShiftResult r = mean_shift(b.data, b.count, mp);

@@ -447,6 +447,44 @@ TEST_CASE("pipeline: the palm refinement's passes compose, are bounded and move 
   CHECK(refine_passes(v) == 3);
 }
 
+TEST_CASE("pipeline: the MCP stage's bandwidth factor scales its mean shift, within bounds",
+          "[pipeline]") {
+  PoseModelView v = tiny_model().view();
+  CHECK(v.mcp_bandwidth_factor == 1.f);  // the default: the model's bandwidth
+  const float file_bw = v.mcp_s.bandwidth_mm;
+  CHECK(v.mcp_run_settings().bandwidth_mm == file_bw);
+  v.mcp_bandwidth_factor = 1.5f;
+  CHECK(v.mcp_run_settings().bandwidth_mm == file_bw * 1.5f);
+  CHECK(v.mcp_run_settings().max_points == v.mcp_s.max_points);
+  CHECK(v.mcp_run_settings().radius_mm == v.mcp_s.radius_mm);
+  v.mcp_bandwidth_factor = 100.f;
+  CHECK(v.mcp_run_settings().bandwidth_mm == file_bw * PoseModelView::kMaxMcpBandwidthFactor);
+  v.mcp_bandwidth_factor = 0.f;
+  CHECK(v.mcp_run_settings().bandwidth_mm == file_bw * PoseModelView::kMinMcpBandwidthFactor);
+  v.mcp_bandwidth_factor = std::numeric_limits<float>::quiet_NaN();
+  CHECK(v.mcp_run_settings().bandwidth_mm == file_bw);
+  // The pipeline runs the MCP stage with it: factors 1 and 2 give other MCPs on some frame.
+  PoseModelView a = tiny_model().view(), b = a;
+  a.mcp_bandwidth_factor = 1.f;
+  b.mcp_bandwidth_factor = 2.f;
+  a.wrist_retry.enabled = b.wrist_retry.enabled = false;
+  PosePipeline pa, pb;
+  REQUIRE(pa.init(a, 320, 240));
+  REQUIRE(pb.init(b, 320, 240));
+  SynthGenerator gen(narrow_views(), 996);
+  int moved = 0, frames = 0;
+  for (std::uint64_t i = 0; i < 6; ++i) {
+    const Frame f = gen.render(i);
+    const PoseResult ra = pa.estimate(f.view()), rb = pb.estimate(f.view());
+    if (!ra.found || !rb.found) continue;
+    ++frames;
+    for (int k = 0; k < 5; ++k)
+      moved += (ra.joints[finger_joint(k, 0)] - rb.joints[finger_joint(k, 0)]).norm() > 0.01f;
+  }
+  REQUIRE(frames >= 4);
+  CHECK(moved > 0);
+}
+
 TEST_CASE("pipeline: version 1 and 2 pose model files (before the refinements) still load",
           "[pipeline]") {
   // A version 2 file is a version 3 one without the five tip_refine forest blobs (the last

@@ -124,6 +124,12 @@ TEST_CASE("cli: train-gesture adds a gesture forest, and classify drops the fing
     CHECK(status != 0);
     CHECK(passes.find("--refine-passes must be in [1, 4]") != std::string::npos);
   }
+  for (const char* bad : {"0.2", "5", "nan"}) {
+    const std::string bw = run(std::string("eval --synth 2 --mcp-bandwidth ") + bad,
+                               "train_cli_mcp_bw_bad.log", &status);
+    CHECK(status != 0);
+    CHECK(bw.find("--mcp-bandwidth") != std::string::npos);
+  }
   const std::string ok =
       run("eval --model " + out + " --synth 4 --poses gestures --gesture-points 32",
           "train_cli_gesture_ok.log", &status);

@@ -43,7 +43,7 @@ PalmPose runtime_palm(const PoseModelView& v, const FramePrep& prep, const Depth
   run_wrist_stage(v.wrist, ctx, pts, n, v.wrist_s, sc, &wrist);
   if (!wrist.valid) wrist.pos = prep.segment().found ? prep.segment().centroid : pts[0].p;
   JointEstimate mcp[5];
-  run_mcp_stage(v.mcp, ctx, pts, n, wrist.pos, v.mcp_s, sc, mcp);
+  run_mcp_stage(v.mcp, ctx, pts, n, wrist.pos, v.mcp_run_settings(), sc, mcp);
   PalmPose palm = fit_palm(v, wrist.pos, mcp);
   if (v.has_refine())
     palm = refine_palm(v, palm_context(v, ctx, palm), pts, n, palm, sc, wrist, mcp);

@@ -740,7 +740,8 @@ PoseModel Trainer::run() {
       frames_[i].points(pts_buf[t]);
       JointEstimate* e = mcp_est[i].data();
       run_mcp_stage(v.mcp, ctx_at(i, hscale[i]), pts_buf[t].data(),
-                    static_cast<int>(pts_buf[t].size()), wrist[i], v.mcp_s, scratch[t], e);
+                    static_cast<int>(pts_buf[t].size()), wrist[i], v.mcp_run_settings(), scratch[t],
+                    e);
       if (!est) {
         for (int k = 0; k < 5; ++k) e[k] = {frames_[i].gt[finger_joint(k, 0)], 1.f, true};
       }

@@ -212,6 +212,7 @@ int run_eval(const EvalArgs& a) {
     j["wrist_alternative"] = alternative;
     j["finger_check"] = view.finger_check.enabled;
     j["refine_passes"] = view.has_refine() ? refine_passes(view) : 0;
+    j["mcp_bandwidth_mm"] = view.mcp_run_settings().bandwidth_mm;
     j["finger_moves"] = finger_moves;
     j["finger_moved_frames"] = finger_frames;
     j["second_pip"] = view.finger_check.enabled && view.finger_check.second_pip;

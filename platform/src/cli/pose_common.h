@@ -35,8 +35,12 @@ struct RuntimeSwitches {
   bool no_hand_check = false;
   float gesture_tau = -1.f;
   int gesture_points = 0;
-  int refine_passes = -1;  // -1: not given (the view's)
+  int refine_passes = -1;      // -1: not given (the view's)
+  float mcp_bandwidth = -1.f;  // -1: not given
   void add_flags(CLI::App& sub) {
+    sub.add_option("--mcp-bandwidth", mcp_bandwidth,
+                   "MCP stage: mean-shift bandwidth as a factor of the model's (0.5-4; default "
+                   "1)");
     sub.add_option("--refine-passes", refine_passes,
                    "Palm refinement: passes of the six refine forests (1-4; default 2)");
     sub.add_option("--gesture-points", gesture_points,
@@ -67,6 +71,10 @@ struct RuntimeSwitches {
       throw train::Error("--refine-passes must be in [1, " +
                          std::to_string(PoseModelView::kMaxRefinePasses) + "]");
     if (refine_passes > 0) view.refine_passes = refine_passes;
+    if (mcp_bandwidth != -1.f && !(mcp_bandwidth >= PoseModelView::kMinMcpBandwidthFactor &&
+                                   mcp_bandwidth <= PoseModelView::kMaxMcpBandwidthFactor))
+      throw train::Error("--mcp-bandwidth must be in [0.5, 4]");
+    if (mcp_bandwidth != -1.f) view.mcp_bandwidth_factor = mcp_bandwidth;
     if (gesture_tau == 0.f) view.gesture_fusion.enabled = false;
     if (gesture_tau > 0.f) view.gesture_fusion.tau_mm = gesture_tau;
     if (gesture_tau < 0.f && gesture_tau != -1.f)

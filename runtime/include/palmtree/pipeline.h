@@ -287,6 +287,14 @@ struct PoseModelView {
   // gained nothing. Training fits the finger stages' palms with the same passes.
   int refine_passes = 2;
   static constexpr int kMaxRefinePasses = 4;
+  // The MCP stage's mean-shift bandwidth is mcp_s.bandwidth_mm times this (a runtime setting,
+  // not in the model file; 0.5-4, default 1). 1.5 won on the tuning seeds and then split the
+  // report sets (docs/pipeline.md, "The MCP stage's bandwidth"), so the default stays 1; a
+  // diagnostic (eval --mcp-bandwidth). Training's palms use it too (mcp_run_settings).
+  float mcp_bandwidth_factor = 1.f;
+  static constexpr float kMinMcpBandwidthFactor = 0.5f, kMaxMcpBandwidthFactor = 4.f;
+  // mcp_s with the bandwidth the MCP stage runs with (the factor clamped to its range).
+  StageSettings mcp_run_settings() const;
   bool has_refine() const { return !refine[0].empty(); }
   bool has_tip_refine() const { return !tip_refine[0].empty(); }
 
