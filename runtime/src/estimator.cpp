@@ -276,16 +276,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
   detail::PoseOutcome o;
   detail::estimate_prepared(*m_, lane.prep, lane.view, lane.scratch, parallel ? &workers : nullptr,
                             nullptr, hint != nullptr ? &wh : nullptr, r.stage_us.data(), &o);
-  r.joints = o.joints;
-  r.confidence = o.confidence;
-  r.hand_scale = o.hand_scale;
-  r.wrist_chains = o.wrist_chains;
-  r.wrist_alternative = o.wrist_alternative;
+  detail::copy_outcome(o, r);
   r.wrist_tracked = o.wrist_tracked;
-  r.finger_moves = o.finger_moves;
-  r.finger_switches = o.finger_switches;
-  r.gesture = o.gesture.gesture;
-  r.gesture_p = o.gesture.p;
   r.status = Status::kOk;
   r.hand_points = lane.prep.num_points();
   r.total_us = micros_since(t_all);

@@ -1326,15 +1326,7 @@ PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
   detail::PoseOutcome o;
   detail::estimate_prepared(*m_, prep_, depth, scratch_, nullptr, given, nullptr, r.stage_us.data(),
                             &o);
-  r.joints = o.joints;
-  r.confidence = o.confidence;
-  r.hand_scale = o.hand_scale;
-  r.wrist_chains = o.wrist_chains;
-  r.wrist_alternative = o.wrist_alternative;
-  r.finger_moves = o.finger_moves;
-  r.finger_switches = o.finger_switches;
-  r.gesture = o.gesture.gesture;
-  r.gesture_p = o.gesture.p;
+  detail::copy_outcome(o, r);
   r.gesture_probs = o.gesture.probs;
   r.found = true;
   r.total_us = micros_since(t_all);

@@ -43,6 +43,20 @@ struct PoseOutcome {
   GestureEstimate gesture;
 };
 
+// The outcome's fields that PoseResult and Estimate share, into either.
+template <class Result>
+void copy_outcome(const PoseOutcome& o, Result& r) {
+  r.joints = o.joints;
+  r.confidence = o.confidence;
+  r.hand_scale = o.hand_scale;
+  r.wrist_chains = o.wrist_chains;
+  r.wrist_alternative = o.wrist_alternative;
+  r.finger_moves = o.finger_moves;
+  r.finger_switches = o.finger_switches;
+  r.gesture = o.gesture.gesture;
+  r.gesture_p = o.gesture.p;
+}
+
 // The stages on a prepared frame (prep.run returned true; its points and the frame `view`).
 // given: the diagnostic palm (PosePipeline::estimate_given_palm: the wrist and MCP stages and
 // the refinement do not run); hint: a stream frame's (Estimator::track). Adds each stage's wall
