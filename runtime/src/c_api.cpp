@@ -2,6 +2,7 @@
 #include <palmtree/estimator.h>
 #include <palmtree/model.h>
 #include <palmtree/palmtree.h>
+#include <palmtree/pipeline.h>
 
 #include <cmath>
 #include <cstdarg>

@@ -1,12 +1,15 @@
 #include <palmtree/crc32c.h>
+#include <palmtree/flat_forest.h>
 #include <palmtree/model.h>
 #include <palmtree/normal_tree.h>
 #include <palmtree/palmtree_generated.h>
+#include <palmtree/pipeline.h>
 
 #include <cmath>
 #include <cstdarg>
 #include <cstdio>
 #include <cstring>
+#include <new>
 
 namespace palmtree {
 
@@ -152,13 +155,32 @@ bool settings_ok(const StageSettings& s) {
 
 }  // namespace
 
+// wrist, mcp, then per finger pip, dip, tip, finger; refine, tip_refine, scale, hand_class,
+// gesture.
+struct Model::Impl {
+  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 3> forests{};
+  PoseModelView view{};
+};
+
+Model::Model() {
+  static_assert(sizeof(Impl) <= kImplBytes, "Model::kImplBytes is too small for Model::Impl");
+  static_assert(alignof(Impl) <= 16, "Model::Impl needs more than 16-byte alignment");
+  new (impl_) Impl();
+}
+Model::~Model() { impl().~Impl(); }
+Model::Impl& Model::impl() { return *std::launder(reinterpret_cast<Impl*>(impl_)); }
+const Model::Impl& Model::impl() const {
+  return *std::launder(reinterpret_cast<const Impl*>(impl_));
+}
+const PoseModelView& Model::view() const { return impl().view; }
+
 bool Model::fail(const char* fmt, ...) {
   va_list ap;
   va_start(ap, fmt);
   std::vsnprintf(error_, sizeof(error_), fmt, ap);
   va_end(ap);
-  forests_ = {};
-  view_ = PoseModelView{};
+  impl().forests = {};
+  impl().view = PoseModelView{};
   intrinsics_ = Intrinsics{};
   info_ = nullptr;
   info_bytes_ = 0;
@@ -169,8 +191,8 @@ bool Model::fail(const char* fmt, ...) {
 bool Model::load(const std::uint8_t* data, std::size_t size) {
   loaded_ = false;
   error_[0] = '\0';
-  forests_ = {};
-  view_ = PoseModelView{};
+  impl().forests = {};
+  impl().view = PoseModelView{};
   if (data == nullptr) return fail("model: no data (null pointer)");
   if (!aligned(data, ptm::kAlign))
     return fail(
@@ -219,7 +241,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
                 m->schema_version(), ptm::kSchemaVersion, ptm::kSchemaVersionCompact);
   const bool compact_ok = m->schema_version() == ptm::kSchemaVersionCompact;
 
-  PoseModelView& v = view_;
+  PoseModelView& v = impl().view;
   if (m->feature() > kMaxSplitFeatures)
     return fail("model field feature: unknown value %u", m->feature());
   if (m->normal_method() > 1)
@@ -350,7 +372,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
   std::size_t slot = 0;
   auto map = [&](const fb::Forest* f, StageForest* stage, const char* name, int finger,
                  std::uint32_t joints, bool required) {
-    FlatForestView& fv = forests_[slot++];
+    FlatForestView& fv = impl().forests[slot++];
     bool present = false;
     std::uint32_t where = 0;
     char label[32];

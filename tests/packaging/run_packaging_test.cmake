@@ -22,11 +22,26 @@ foreach(f config pc lib)
     message(FATAL_ERROR "the install has no ${f} file under ${prefix}")
   endif()
 endforeach()
-if(NOT EXISTS ${prefix}/include/palmtree/pipeline.h OR NOT EXISTS ${prefix}/include/palmtree/types.h
-   OR (EXISTS ${BUILD_DIR}/runtime/generated/palmtree/palmtree_generated.h
-       AND NOT EXISTS ${prefix}/include/palmtree/palmtree_generated.h))
-  message(FATAL_ERROR "the install lacks the runtime headers")
+# Only the API's headers are installed (cmake/install.cmake), and none of them includes a header
+# that is not installed.
+set(api palmtree.h estimator.h model.h types.h arena.h profiler.h stream.h thread_pool.h
+    version.h)
+file(GLOB installed RELATIVE ${prefix}/include/palmtree ${prefix}/include/palmtree/*)
+list(SORT installed)
+set(want ${api})
+list(SORT want)
+if(NOT installed STREQUAL want)
+  message(FATAL_ERROR "installed headers: ${installed}; the API is: ${want}")
 endif()
+foreach(h IN LISTS installed)
+  file(STRINGS ${prefix}/include/palmtree/${h} incs REGEX "^#include <palmtree/")
+  foreach(line IN LISTS incs)
+    string(REGEX REPLACE "^#include <palmtree/([^>]+)>.*" "\\1" inc "${line}")
+    if(NOT inc IN_LIST api)
+      message(FATAL_ERROR "installed palmtree/${h} includes palmtree/${inc}, which is internal")
+    endif()
+  endforeach()
+endforeach()
 message(STATUS "installed: ${config} ${pc} ${lib}")
 
 set(run_prefix "")

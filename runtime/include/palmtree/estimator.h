@@ -24,7 +24,6 @@
 #pragma once
 
 #include <palmtree/arena.h>
-#include <palmtree/pipeline.h>
 #include <palmtree/profiler.h>
 #include <palmtree/stream.h>
 #include <palmtree/thread_pool.h>
@@ -36,7 +35,11 @@
 
 namespace palmtree {
 
-class Model;  // model.h: a verified .ptm image
+class Model;           // model.h: a verified .ptm image
+struct PoseModelView;  // pipeline.h (internal): the stages' forests and settings
+struct StageScratch;   // pipeline.h (internal): a thread's stage buffers
+struct Vote;           // meanshift.h (internal)
+struct VoteBuffer;     // meanshift.h (internal)
 
 enum class Status : int {
   kOk = 0,

@@ -3,7 +3,7 @@
 //
 //   palmtree::Model model;
 //   if (!model.load(data, size)) { puts(model.error()); ... }
-//   PosePipeline pipe; pipe.init(model.view(), w, h);
+//   palmtree::Estimator est; est.create(model, cfg);   // estimator.h
 //
 // load() checks, in order: the 32-byte header (magic, version, length == size), the CRC-32C
 // of the content, 16-byte alignment, the flatbuffers Verifier (identifier "PTM1"), the schema
@@ -14,8 +14,6 @@
 // Never reads outside [data, data + size), whatever the bytes.
 #pragma once
 
-#include <palmtree/flat_forest.h>
-#include <palmtree/pipeline.h>
 #include <palmtree/types.h>
 
 #include <array>
@@ -37,9 +35,12 @@ inline constexpr std::size_t kAlign = 16;
 inline constexpr std::size_t kMaxBytes = std::size_t{1} << 31;  // 2 GiB
 }  // namespace ptm
 
+struct PoseModelView;  // pipeline.h (internal): the stages' forests and settings
+
 class Model {
  public:
-  Model() = default;
+  Model();
+  ~Model();
   Model(const Model&) = delete;  // the view points into this object
   Model& operator=(const Model&) = delete;
 
@@ -49,7 +50,7 @@ class Model {
   bool loaded() const { return loaded_; }
 
   // The pose model (stage forests are flat views into the image). Empty until loaded.
-  const PoseModelView& view() const { return view_; }
+  const PoseModelView& view() const;
   Intrinsics default_intrinsics() const { return intrinsics_; }
   // Why the last load failed, naming the field ("" after a successful load).
   const char* error() const { return error_; }
@@ -60,10 +61,13 @@ class Model {
  private:
   bool fail(const char* fmt, ...) __attribute__((format(printf, 2, 3)));
 
-  // wrist, mcp, then per finger pip, dip, tip, finger; refine, tip_refine, scale, hand_class,
-  // gesture.
-  std::array<FlatForestView, 2 + 4 * 5 + 6 + 5 + 3> forests_{};
-  PoseModelView view_{};
+  // The forest views and the PoseModelView over them (model.cpp), in storage of their own so
+  // that this header needs no internal one (the installed API, docs/device.md "Packaging").
+  struct Impl;
+  Impl& impl();
+  const Impl& impl() const;
+  static constexpr std::size_t kImplBytes = 12288;
+  alignas(16) unsigned char impl_[kImplBytes];
   Intrinsics intrinsics_{};
   const char* info_ = nullptr;
   std::size_t info_bytes_ = 0;

@@ -45,21 +45,6 @@ inline GestureTemplates zero_gesture_templates() {
   return t;
 }
 
-// Stage names, in order, as the profiler reports them.
-enum Stage : int {
-  kStageSegment = 0,
-  kStageNormals,
-  kStageWrist,
-  kStageMcp,
-  kStagePalm,
-  kStagePip,
-  kStageDip,
-  kStageTip,
-  kNumStages
-};
-inline constexpr std::array<const char*, kNumStages> kStageNames = {
-    "segment", "normals", "wrist", "mcp", "palm", "pip", "dip", "tip"};
-
 struct StageSettings {
   int max_points = 256;       // input budget: points are sub-sampled to at most this many
   float bandwidth_mm = 15.f;  // mean-shift bandwidth (Gaussian sigma) of the votes

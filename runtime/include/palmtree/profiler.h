@@ -6,7 +6,7 @@
 #pragma once
 
 #include <palmtree/arena.h>
-#include <palmtree/pipeline.h>
+#include <palmtree/types.h>
 
 #include <cstdint>
 

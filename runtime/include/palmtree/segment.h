@@ -55,14 +55,7 @@ struct SegmentResult {
   int blob_pixels = 0;                                 // band blob size before trimming
 };
 
-// Tracking (stream.h): the region where the last frame's hand was. With one, step 1 keeps the
-// sizeable blob with the most pixels inside it (at least min_pixels; the nearer one on a tie)
-// instead of the nearest blob; the rest (band, trim) is as without it, so the same blob gives
-// the same mask.
-struct SegmentRoi {
-  int u_min = 0, v_min = 0, u_max = -1, v_max = -1;  // inclusive pixel box
-  float z_min = 0.f, z_max = 0.f;                    // mm
-};
+// SegmentRoi (types.h): the tracking region Segmenter::run takes.
 
 class Segmenter {
  public:

@@ -20,7 +20,6 @@
 //  * Two hands: the second hand is searched with the first one's blob removed.
 #pragma once
 
-#include <palmtree/pipeline.h>  // kNumStages
 #include <palmtree/types.h>
 
 #include <array>

@@ -63,6 +63,30 @@ struct DepthView {
   float at(int u, int v) const { return depth[static_cast<std::size_t>(v) * K.width + u]; }
 };
 
+// Tracking (stream.h; segment.h's Segmenter::run): the region where the last frame's hand
+// was. With one, segmentation's step 1 keeps the sizeable blob with the most pixels inside it
+// (at least min_pixels; the nearer one on a tie) instead of the nearest blob; the rest (band,
+// trim) is as without it, so the same blob gives the same mask.
+struct SegmentRoi {
+  int u_min = 0, v_min = 0, u_max = -1, v_max = -1;  // inclusive pixel box
+  float z_min = 0.f, z_max = 0.f;                    // mm
+};
+
+// --- Stages: their names, in order, as the profiler reports them ---
+enum Stage : int {
+  kStageSegment = 0,
+  kStageNormals,
+  kStageWrist,
+  kStageMcp,
+  kStagePalm,
+  kStagePip,
+  kStageDip,
+  kStageTip,
+  kNumStages
+};
+inline constexpr std::array<const char*, kNumStages> kStageNames = {
+    "segment", "normals", "wrist", "mcp", "palm", "pip", "dip", "tip"};
+
 // --- Joints (MSRA order) ---------------------------------------------------------------------
 inline constexpr int kNumJoints = 21;
 inline constexpr int kNumFingers = 5;
