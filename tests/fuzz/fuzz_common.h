@@ -6,6 +6,7 @@
 #include <palmtree/crc32c.h>
 #include <palmtree/model.h>
 #include <palmtree/normal_tree.h>
+#include <palmtree/pipeline.h>
 
 #include <cmath>
 #include <cstdint>
