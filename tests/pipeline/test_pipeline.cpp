@@ -99,6 +99,26 @@ const LoadedPoseModel& tiny_model() {
   return *m;
 }
 
+// Over six frames of `seed` on which both views find the hand: how many MCPs the two views'
+// pipelines put more than 0.01 mm apart (*frames: those frames).
+int mcps_moved(const PoseModelView& va, const PoseModelView& vb, std::uint64_t seed, int* frames) {
+  PosePipeline a, b;
+  REQUIRE(a.init(va, 320, 240));
+  REQUIRE(b.init(vb, 320, 240));
+  SynthGenerator gen(narrow_views(), seed);
+  int moved = 0;
+  *frames = 0;
+  for (std::uint64_t i = 0; i < 6; ++i) {
+    const Frame f = gen.render(i);
+    const PoseResult ra = a.estimate(f.view()), rb = b.estimate(f.view());
+    if (!ra.found || !rb.found) continue;
+    ++*frames;
+    for (int k = 0; k < 5; ++k)
+      moved += (ra.joints[finger_joint(k, 0)] - rb.joints[finger_joint(k, 0)]).norm() > 0.01f;
+  }
+  return moved;
+}
+
 }  // namespace
 
 TEST_CASE("pipeline: select_points is deterministic, bounded and filtered", "[pipeline]") {
@@ -353,19 +373,8 @@ TEST_CASE("pipeline: the palm and fingertip refinements train, round-trip and ar
   for (Forest& f : plain.refine) f = Forest{};
   const LoadedPoseModel without(std::move(plain));
   REQUIRE_FALSE(without.view().has_refine());
-  PosePipeline a, b;
-  REQUIRE(a.init(model.view(), 320, 240));
-  REQUIRE(b.init(without.view(), 320, 240));
-  SynthGenerator gen(narrow_views(), 999);
-  int moved = 0, frames = 0;
-  for (int i = 0; i < 6; ++i) {
-    const Frame f = gen.render(static_cast<std::uint64_t>(i));
-    const PoseResult ra = a.estimate(f.view()), rb = b.estimate(f.view());
-    if (!ra.found || !rb.found) continue;
-    ++frames;
-    for (int k = 0; k < 5; ++k)
-      moved += (ra.joints[finger_joint(k, 0)] - rb.joints[finger_joint(k, 0)]).norm() > 0.01f;
-  }
+  int frames = 0;
+  const int moved = mcps_moved(model.view(), without.view(), 999, &frames);
   REQUIRE(frames >= 4);
   CHECK(moved > 0);
 
@@ -468,19 +477,8 @@ TEST_CASE("pipeline: the MCP stage's bandwidth factor scales its mean shift, wit
   a.mcp_bandwidth_factor = 1.f;
   b.mcp_bandwidth_factor = 2.f;
   a.wrist_retry.enabled = b.wrist_retry.enabled = false;
-  PosePipeline pa, pb;
-  REQUIRE(pa.init(a, 320, 240));
-  REQUIRE(pb.init(b, 320, 240));
-  SynthGenerator gen(narrow_views(), 996);
-  int moved = 0, frames = 0;
-  for (std::uint64_t i = 0; i < 6; ++i) {
-    const Frame f = gen.render(i);
-    const PoseResult ra = pa.estimate(f.view()), rb = pb.estimate(f.view());
-    if (!ra.found || !rb.found) continue;
-    ++frames;
-    for (int k = 0; k < 5; ++k)
-      moved += (ra.joints[finger_joint(k, 0)] - rb.joints[finger_joint(k, 0)]).norm() > 0.01f;
-  }
+  int frames = 0;
+  const int moved = mcps_moved(a, b, 996, &frames);
   REQUIRE(frames >= 4);
   CHECK(moved > 0);
 }
