@@ -22,7 +22,7 @@ using namespace palmtree::codegen;
 struct Args {
   std::string model, flatbuffer, cpp_dir, name;
   bool quantise = false;
-  bool compact = false;
+  bool compact = false, no_dense = false;
   int check_frames = 24;
   std::uint64_t check_seed = 2016;
   float bound_mm = 0.f;
@@ -100,8 +100,9 @@ int run(const Args& a) {
   FlattenOptions opts;
   opts.quantise = a.quantise;
   opts.compact = a.compact;
+  opts.dense = !a.no_dense;
   const FlatPoseModel flat(trained.model(), opts);
-  std::size_t nodes = 0, bytes = 0, on_grid = 0, compact = 0;
+  std::size_t nodes = 0, bytes = 0, on_grid = 0, compact = 0, dense = 0;
   std::printf("%-8s %6s %8s %8s %8s %6s %10s %10s\n", "forest", "trees", "nodes", "leaves", "dedup",
               "depth", "step_mm", "bytes");
   for (const auto& e : flat.entries()) {
@@ -112,12 +113,19 @@ int run(const Args& a) {
     bytes += e.forest->bytes();
     on_grid += e.forest->exact ? 0 : 1;
     compact += e.forest->compact ? 1 : 0;
+    dense += e.forest->dense ? 1 : 0;
     if (a.compact && !e.stats.not_compact.empty())
       std::printf("  %s: not compact: %s\n", e.name.c_str(), e.stats.not_compact.c_str());
+    if (a.compact && !a.no_dense && !e.stats.not_dense.empty())
+      std::printf("  %s: not dense: %s\n", e.name.c_str(), e.stats.not_dense.c_str());
   }
-  const char* encoding = compact == flat.entries().size() ? "compact: 8-byte units"
-                         : compact > 0                    ? "compact and int16 features"
-                         : opts.quantise                  ? "quantised int16 offsets"
+  const std::size_t forests = flat.entries().size();
+  const char* encoding = dense == forests ? "dense: 4-byte words, int8 offsets"
+                         : dense > 0 && dense + compact == forests ? "dense and compact"
+                         : dense > 0          ? "dense, compact and int16 features"
+                         : compact == forests ? "compact: 8-byte units"
+                         : compact > 0        ? "compact and int16 features"
+                         : opts.quantise      ? "quantised int16 offsets"
                          : on_grid == flat.entries().size()
                              ? "exact: int16 offsets on the training grid"
                          : on_grid == 0 ? "exact float32 offsets"
@@ -172,7 +180,11 @@ int main(int argc, char** argv) {
   app.add_flag("--compact", a.compact,
                "the compact encoding: 12 bytes a node on one-joint forests (exact for forests "
                "trained on the compact grids, since 24 Dec 2026; others keep their encoding, "
-               "or with --quantise are rounded onto it)");
+               "or with --quantise are rounded onto it); the dense encoding, 10 bytes a node, "
+               "for a forest whose offsets are int8 steps (trained on the 1 mm grid, since 25 "
+               "Dec 2026)");
+  app.add_flag("--no-dense", a.no_dense,
+               "with --compact: 8-byte units for every compact forest, never the dense encoding");
   app.add_option("--check-frames", a.check_frames,
                  "synthetic frames of the equivalence check (0: skip it)")
       ->capture_default_str();

@@ -37,8 +37,31 @@ std::int16_t to_steps(float v, float step) {
   return static_cast<std::int16_t>(std::clamp<long>(q, -flat::kOffsetSteps, flat::kOffsetSteps));
 }
 
-// Rewrites a quantised flat forest in the compact encoding; returns "" or why it cannot.
-std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy) {
+// The dense encoding's offset step for a quantised forest: offset_step * 2^j for the largest j
+// that divides every offset's int16 steps; true when every offset is then within +-127 steps.
+bool dense_step(const FlatForest& f, int* shift) {
+  int j = 14, max_q = 0;
+  for (const FlatFeature& ft : f.features)
+    for (int c = 0; c < 6; ++c) {
+      const int q = c < 3 ? ft.d1[c] : ft.d2[c - 3];
+      max_q = std::max(max_q, std::abs(q));
+      while (j > 0 && q % (1 << j) != 0) --j;
+    }
+  *shift = j;
+  return (max_q >> j) <= flat::kByteOffsetSteps;
+}
+
+std::uint32_t u16(std::int16_t q) { return static_cast<std::uint16_t>(q); }
+
+// The int8 of q / 2^shift (exact: dense_step checked it), at bit `at` of a word.
+std::uint32_t byte_at(std::int16_t q, int shift, int at) {
+  return static_cast<std::uint32_t>(static_cast<std::uint8_t>(static_cast<std::int8_t>(q >> shift)))
+         << at;
+}
+
+// Rewrites a quantised flat forest in the compact encoding, or in the dense one when `dense`
+// and its offsets allow (flat_forest.h); returns "" or why it cannot be compact.
+std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy, bool dense) {
   if (f.exact) return "its offsets are not on an int16 grid (exact encoding)";
   const std::size_t n = f.nodes.size();
   bool have_kind = false;
@@ -77,44 +100,74 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy) {
                "compact encoding)";
     }
   }
-  // Each node's unit: a split takes 2, a leaf 1.
-  std::vector<std::uint32_t> pos(n + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (f.nodes[i].is_leaf() ? 1u : 2u);
-  if (pos[n] > flat::kMaxNodes) return "more than 2^28 units";
-  AlignedVector<std::uint16_t> units(4 * static_cast<std::size_t>(pos[n]), 0);
+  int shift = 0;
+  if (dense && !dense_step(f, &shift)) {
+    st.not_dense = "its offsets are beyond +-127 steps of every power-of-two step";
+    dense = false;
+  }
   const bool table = f.num_joints > 1;
+  // Each node's unit or word: a split takes 2 units or 3 words, a leaf 1 unit, or 2 words (one
+  // joint) or 1.
+  const std::uint32_t split_size = dense ? 3u : 2u, leaf_size = dense && !table ? 2u : 1u;
+  std::vector<std::uint32_t> pos(n + 1, 0);
+  for (std::size_t i = 0; i < n; ++i)
+    pos[i + 1] = pos[i] + (f.nodes[i].is_leaf() ? leaf_size : split_size);
+  if (pos[n] > flat::kMaxNodes) return "more than 2^28 units";
+  AlignedVector<std::uint16_t> units(dense ? 0 : 4 * static_cast<std::size_t>(pos[n]), 0);
+  AlignedVector<std::uint32_t> words(dense ? pos[n] : 0, 0);
   float thr_err = 0.0f, vote_err = 0.0f;
+  auto vote_q = [&](float v) {
+    const std::int16_t q = to_steps(v, vs);
+    vote_err = std::max(vote_err, std::fabs(static_cast<float>(q) * vs - v));
+    return q;
+  };
   for (std::size_t i = 0; i < n; ++i) {
     const FlatNode& nd = f.nodes[i];
-    std::uint16_t* u = units.data() + 4 * static_cast<std::size_t>(pos[i]);
+    std::uint16_t* u = dense ? nullptr : units.data() + 4 * static_cast<std::size_t>(pos[i]);
+    std::uint32_t* w = dense ? words.data() + pos[i] : nullptr;
     if (nd.is_leaf()) {
       if (table) {
-        u[0] = flat::kUnitLeaf;
-        u[2] = static_cast<std::uint16_t>(nd.index & 0xFFFF);
-        u[3] = static_cast<std::uint16_t>(nd.index >> 16);
+        if (dense) {
+          w[0] = flat::kWordLeaf | nd.index;  // index < 2^28 (kMaxNodes)
+        } else {
+          u[0] = flat::kUnitLeaf;
+          u[2] = static_cast<std::uint16_t>(nd.index & 0xFFFF);
+          u[3] = static_cast<std::uint16_t>(nd.index >> 16);
+        }
       } else {
         const LeafVote& lv = f.leaves[nd.index];
-        const long w = std::lround(lv.weight * flat::kInlineWeightSteps);
-        u[0] = static_cast<std::uint16_t>(flat::kUnitLeaf | static_cast<std::uint16_t>(w));
-        for (int c = 0; c < 3; ++c) {
-          const std::int16_t q = to_steps(lv.offset[c], vs);
-          vote_err = std::max(vote_err, std::fabs(static_cast<float>(q) * vs - lv.offset[c]));
-          u[1 + c] = static_cast<std::uint16_t>(q);
+        const auto wq =
+            static_cast<std::uint16_t>(std::lround(lv.weight * flat::kInlineWeightSteps));
+        const std::int16_t q[3] = {vote_q(lv.offset[0]), vote_q(lv.offset[1]),
+                                   vote_q(lv.offset[2])};
+        if (dense) {
+          w[0] = flat::kWordLeaf | static_cast<std::uint32_t>(wq) << 16 | u16(q[0]);
+          w[1] = u16(q[1]) | u16(q[2]) << 16;
+        } else {
+          u[0] = static_cast<std::uint16_t>(flat::kUnitLeaf | wq);
+          for (int c = 0; c < 3; ++c) u[1 + c] = static_cast<std::uint16_t>(q[c]);
         }
       }
       continue;
     }
     const std::uint32_t off = pos[i + nd.right_offset()] - pos[i];
-    if (off > flat::kUnitMaxOffset)
+    if (!dense && off > flat::kUnitMaxOffset)
       return "a right child lies " + std::to_string(off) + " units on (more than 0x7FFF)";
     const FlatFeature& ft = f.features[nd.index];
     const std::int16_t tq = to_steps(ft.threshold, ts);
     thr_err = std::max(thr_err, std::fabs(static_cast<float>(tq) * ts - ft.threshold));
-    u[0] = static_cast<std::uint16_t>(off);
-    u[1] = static_cast<std::uint16_t>(tq);
-    for (int c = 0; c < 3; ++c) {
-      u[2 + c] = static_cast<std::uint16_t>(ft.d1[c]);
-      u[5 + c] = static_cast<std::uint16_t>(ft.d2[c]);
+    if (dense) {
+      w[0] = off;
+      w[1] = u16(tq) | byte_at(ft.d1[0], shift, 16) | byte_at(ft.d1[1], shift, 24);
+      w[2] = byte_at(ft.d1[2], shift, 0) | byte_at(ft.d2[0], shift, 8) |
+             byte_at(ft.d2[1], shift, 16) | byte_at(ft.d2[2], shift, 24);
+    } else {
+      u[0] = static_cast<std::uint16_t>(off);
+      u[1] = static_cast<std::uint16_t>(tq);
+      for (int c = 0; c < 3; ++c) {
+        u[2 + c] = static_cast<std::uint16_t>(ft.d1[c]);
+        u[5 + c] = static_cast<std::uint16_t>(ft.d2[c]);
+      }
     }
   }
   AlignedVector<CompactVote> votes;
@@ -122,30 +175,30 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy) {
     votes.resize(f.leaves.size());
     for (std::size_t j = 0; j < f.leaves.size(); ++j) {
       const LeafVote& lv = f.leaves[j];
-      for (int c = 0; c < 3; ++c) {
-        votes[j].offset[c] = to_steps(lv.offset[c], vs);
-        vote_err = std::max(vote_err,
-                            std::fabs(static_cast<float>(votes[j].offset[c]) * vs - lv.offset[c]));
-      }
+      for (int c = 0; c < 3; ++c) votes[j].offset[c] = vote_q(lv.offset[c]);
       votes[j].weight =
           static_cast<std::uint16_t>(std::lround(lv.weight * flat::kTableWeightSteps));
     }
   }
-  std::uint32_t leaf_units = 0;
-  for (const FlatNode& nd : f.nodes) leaf_units += nd.is_leaf() ? 1u : 0u;
-  f.compact_leaves = table ? f.num_leaves() : leaf_units;
+  std::uint32_t leaf_nodes = 0;
+  for (const FlatNode& nd : f.nodes) leaf_nodes += nd.is_leaf() ? 1u : 0u;
+  f.compact_leaves = table ? f.num_leaves() : leaf_nodes;
   f.compact_nodes = static_cast<std::uint32_t>(n);
   for (auto& b : f.tree_begin) b = pos[b];
   f.units = std::move(units);
+  f.words = std::move(words);
   f.votes = std::move(votes);
   f.kind = static_cast<FeatureKind>(kind);
   f.threshold_step = ts;
   f.vote_step = vs;
-  f.compact = true;
+  if (dense) f.offset_step *= static_cast<float>(1 << shift);
+  f.compact = !dense;
+  f.dense = dense;
   f.nodes.clear();
   f.features.clear();
   f.leaves.clear();
   st.compact = true;
+  st.dense = dense;
   st.max_threshold_error = thr_err;
   st.max_vote_error_mm = vote_err;
   return "";
@@ -155,11 +208,16 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy) {
 
 FlatForestView FlatForest::view() const {
   FlatForestView v;
-  if (compact) {
+  if (compact || dense) {
     v.tree_begin = tree_begin.data();
     v.num_trees = num_trees();
-    v.units = units.data();
-    v.num_units = static_cast<std::uint32_t>(units.size() / 4);
+    if (dense) {
+      v.words = words.data();
+      v.num_words = static_cast<std::uint32_t>(words.size());
+    } else {
+      v.units = units.data();
+      v.num_units = static_cast<std::uint32_t>(units.size() / 4);
+    }
     v.num_nodes = compact_nodes;
     v.num_leaves = compact_leaves;
     v.num_joints = num_joints;
@@ -189,9 +247,9 @@ FlatForestView FlatForest::view() const {
 }
 
 std::size_t FlatForest::bytes() const {
-  if (compact)
-    return units.size() * sizeof(std::uint16_t) + votes.size() * sizeof(CompactVote) +
-           tree_begin.size() * sizeof(std::uint32_t);
+  if (compact || dense)
+    return units.size() * sizeof(std::uint16_t) + words.size() * sizeof(std::uint32_t) +
+           votes.size() * sizeof(CompactVote) + tree_begin.size() * sizeof(std::uint32_t);
   return nodes.size() * sizeof(FlatNode) + features.size() * sizeof(FlatFeature) +
          features_f32.size() * sizeof(FlatFeatureF32) + leaves.size() * sizeof(LeafVote) +
          tree_begin.size() * sizeof(std::uint32_t);
@@ -330,7 +388,7 @@ FlatForest flatten_forest(const ForestView& in, const std::string& name, Flatten
     fail(name, std::string("flattened forest fails its check: ") + why + " (index " +
                    std::to_string(where) + ")");
   if (opts.compact) {
-    st.not_compact = make_compact(out, st, opts.quantise);
+    st.not_compact = make_compact(out, st, opts.quantise, opts.dense);
     if (const char* why = out.view().check(&where))
       fail(name, std::string("compact forest fails its check: ") + why + " (index " +
                      std::to_string(where) + ")");
@@ -341,39 +399,60 @@ FlatForest flatten_forest(const ForestView& in, const std::string& name, Flatten
 
 namespace {
 
-// dequantised_forest of a compact forest: the units read in order (pre-order; a split is 2).
+// dequantised_forest of a compact or dense forest: the units or words read in order
+// (pre-order; a split is 2 units or 3 words, a leaf 1 unit or 1-2 words).
 Forest dequantised_compact(const FlatForest& f) {
   const FlatForestView v = f.view();
   Forest out;
   out.num_joints = f.num_joints;
-  const std::size_t nu = f.units.size() / 4;
+  const std::size_t nu = f.dense ? f.words.size() : f.units.size() / 4;
+  auto is_leaf = [&](std::uint32_t u) {
+    return f.dense ? (f.words[u] & flat::kWordLeaf) != 0
+                   : (f.units[4 * static_cast<std::size_t>(u)] & flat::kUnitLeaf) != 0;
+  };
+  const std::uint32_t split_size = f.dense ? 3 : 2,
+                      leaf_size = f.dense && f.num_joints == 1 ? 2 : 1;
   std::vector<std::uint32_t> node_of(nu + 1, 0);
   std::vector<std::uint32_t> unit_of;
   for (std::uint32_t u = 0; u < nu;) {
     node_of[u] = static_cast<std::uint32_t>(unit_of.size());
     unit_of.push_back(u);
-    u += (f.units[4 * static_cast<std::size_t>(u)] & flat::kUnitLeaf) != 0 ? 1 : 2;
+    u += is_leaf(u) ? leaf_size : split_size;
   }
   node_of[nu] = static_cast<std::uint32_t>(unit_of.size());
   for (std::uint32_t b : f.tree_begin) out.tree_begin.push_back(node_of[b]);
   out.nodes.resize(unit_of.size());
   for (std::size_t i = 0; i < unit_of.size(); ++i) {
     const std::uint32_t u = unit_of[i];
-    const std::uint16_t* w = f.units.data() + 4 * static_cast<std::size_t>(u);
     ForestNode& o = out.nodes[i];
     std::memset(&o, 0, sizeof(o));
-    if ((w[0] & flat::kUnitLeaf) != 0) {
+    if (is_leaf(u)) {
       o.kind = kLeafNode;
       o.right = static_cast<std::uint32_t>(out.leaves.size() / f.num_joints);
       for (std::uint32_t k = 0; k < f.num_joints; ++k) out.leaves.push_back(v.vote(u, k));
       continue;
     }
-    for (int c = 0; c < 3; ++c) {
-      o.delta1[c] = static_cast<float>(static_cast<std::int16_t>(w[2 + c])) * f.offset_step;
-      o.delta2[c] = static_cast<float>(static_cast<std::int16_t>(w[5 + c])) * f.offset_step;
+    std::uint32_t right = 0;
+    std::int32_t q[7];  // delta1, delta2 in steps, the threshold in steps
+    if (f.dense) {
+      const std::uint32_t* w = f.words.data() + u;
+      const int at[6][2] = {{1, 16}, {1, 24}, {2, 0}, {2, 8}, {2, 16}, {2, 24}};
+      for (int c = 0; c < 6; ++c)
+        q[c] = static_cast<std::int8_t>(static_cast<std::uint8_t>(w[at[c][0]] >> at[c][1]));
+      q[6] = static_cast<std::int16_t>(w[1] & 0xFFFF);
+      right = w[0];
+    } else {
+      const std::uint16_t* w = f.units.data() + 4 * static_cast<std::size_t>(u);
+      for (int c = 0; c < 6; ++c) q[c] = static_cast<std::int16_t>(w[2 + c]);
+      q[6] = static_cast<std::int16_t>(w[1]);
+      right = w[0];
     }
-    o.threshold = static_cast<float>(static_cast<std::int16_t>(w[1])) * f.threshold_step;
-    o.right = node_of[u + w[0]];
+    for (int c = 0; c < 3; ++c) {
+      o.delta1[c] = static_cast<float>(q[c]) * f.offset_step;
+      o.delta2[c] = static_cast<float>(q[3 + c]) * f.offset_step;
+    }
+    o.threshold = static_cast<float>(q[6]) * f.threshold_step;
+    o.right = node_of[u + right];
     o.kind = static_cast<std::uint8_t>(f.kind);
   }
   return out;
@@ -382,7 +461,7 @@ Forest dequantised_compact(const FlatForest& f) {
 }  // namespace
 
 Forest dequantised_forest(const FlatForest& f) {
-  if (f.compact) return dequantised_compact(f);
+  if (f.compact || f.dense) return dequantised_compact(f);
   const FlatForestView v = f.view();
   Forest out;
   out.num_joints = f.num_joints;
@@ -457,11 +536,18 @@ namespace {
 flatbuffers::Offset<fb::Forest> write_forest(flatbuffers::FlatBufferBuilder& b,
                                              const FlatForest* f) {
   if (f == nullptr) return fb::CreateForest(b);
-  if (f->compact) {
+  if (f->compact || f->dense) {
     b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);
     const auto tb = b.CreateVector(f->tree_begin.data(), f->tree_begin.size());
-    b.ForceVectorAlignment(f->units.size(), sizeof(std::uint16_t), flat::kAlign);
-    const auto units = b.CreateVector(f->units.data(), f->units.size());
+    flatbuffers::Offset<flatbuffers::Vector<std::uint16_t>> units = 0;
+    flatbuffers::Offset<flatbuffers::Vector<std::uint32_t>> words = 0;
+    if (f->dense) {
+      b.ForceVectorAlignment(f->words.size(), sizeof(std::uint32_t), flat::kAlign);
+      words = b.CreateVector(f->words.data(), f->words.size());
+    } else {
+      b.ForceVectorAlignment(f->units.size(), sizeof(std::uint16_t), flat::kAlign);
+      units = b.CreateVector(f->units.data(), f->units.size());
+    }
     flatbuffers::Offset<flatbuffers::Vector<const fb::VoteQ*>> votes = 0;
     if (!f->votes.empty()) {
       b.ForceVectorAlignment(f->votes.size(), sizeof(CompactVote), flat::kAlign);
@@ -470,7 +556,7 @@ flatbuffers::Offset<fb::Forest> write_forest(flatbuffers::FlatBufferBuilder& b,
     }
     return fb::CreateForest(b, f->num_joints, f->offset_step, tb, 0, 0, 0, 0, units,
                             static_cast<std::uint8_t>(f->kind), f->threshold_step, f->vote_step,
-                            f->compact_nodes, f->compact_leaves, votes);
+                            f->compact_nodes, f->compact_leaves, votes, words);
   }
   // Every array 16-byte aligned (structs of 16 bytes are by their own alignment).
   b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);
@@ -502,8 +588,11 @@ fb::StageSettings settings(const StageSettings& s) {
 AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& flat,
                                       const Intrinsics& K) {
   flatbuffers::FlatBufferBuilder b(1 << 20);
-  bool any_compact = false;
-  for (const auto& e : flat.entries()) any_compact = any_compact || e.forest->compact;
+  bool any_compact = false, any_dense = false;
+  for (const auto& e : flat.entries()) {
+    any_compact = any_compact || e.forest->compact;
+    any_dense = any_dense || e.forest->dense;
+  }
   const auto wrist = write_forest(b, flat.wrist());
   const auto mcp = write_forest(b, flat.mcp());
   std::vector<flatbuffers::Offset<fb::Forest>> pip, dip, tip, finger;
@@ -566,7 +655,10 @@ AlignedVector<std::uint8_t> write_ptm(const PoseModel& m, const FlatPoseModel& f
                           rs = settings(m.refine_s), gs = settings(m.gesture_s);
   const fb::CameraIntrinsics cam(K.fx, K.fy, K.cx, K.cy, K.width, K.height);
   const auto root = fb::CreateModel(
-      b, any_compact ? ptm::kSchemaVersionCompact : ptm::kSchemaVersion,
+      b,
+      any_dense     ? ptm::kSchemaVersionDense
+      : any_compact ? ptm::kSchemaVersionCompact
+                    : ptm::kSchemaVersion,
       static_cast<std::uint8_t>(m.feature), static_cast<std::uint8_t>(m.normal_method),
       static_cast<std::uint8_t>(m.finger_mode), &pca, &seg, &ws, &ms, &ps, &ds, &ts, &fs, palmv,
       anglev, fallbackv, m.pip_lateral_limit, &cam, wrist, mcp, pipv, dipv, tipv, fingerv, nt, info,

@@ -152,16 +152,19 @@ void run_lanes_with(const FlatForestView& f, const Features& features, const Fea
 
 std::uint32_t walk_compact(const FlatForestView& f, std::uint32_t t, const FeatureContext& ctx,
                            const Eigen::Vector3f& p, const Eigen::Matrix3f& R);
+std::uint32_t walk_dense(const FlatForestView& f, std::uint32_t t, const FeatureContext& ctx,
+                         const Eigen::Vector3f& p, const Eigen::Matrix3f& R);
 
 void run_lanes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::Vector3f* const* pt,
                const Eigen::Matrix3f* const* fr, std::uint32_t* cur, int count) {
-  if (f.compact()) {
-    // Compact forests: one lane after the other (the lock-step lanes read FlatNodes; callers
-    // with probe texels take the SIMD kernel, which reads compact units).
+  if (f.compact() || f.dense()) {
+    // Compact and dense forests: one lane after the other (the lock-step lanes read FlatNodes;
+    // callers with probe texels take the SIMD kernel, which reads units and words).
     for (int l = 0; l < count; ++l) {
       std::uint32_t t = 0;
       while (t + 1 < f.num_trees && f.tree_begin[t + 1] <= cur[l]) ++t;
-      cur[l] = walk_compact(f, t, ctx, *pt[l], *fr[l]);
+      cur[l] = f.dense() ? walk_dense(f, t, ctx, *pt[l], *fr[l])
+                         : walk_compact(f, t, ctx, *pt[l], *fr[l]);
     }
     return;
   }
@@ -195,6 +198,7 @@ TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ct
   in.num_features = f.num_features;
   in.offset_step = f.offset_step;
   in.units = f.units;
+  in.words = f.words;
   in.threshold_step = f.threshold_step;
   in.kind_bits = static_cast<std::uint32_t>(f.kind) << flat::kKindShift;
   in.p = p->data();
@@ -216,7 +220,9 @@ TraversalInput traversal_input(const FlatForestView& f, const FeatureContext& ct
 
 template <class B>
 void run_simd(const TraversalInput& in, int encoding) {
-  if (encoding == kTkCompact)
+  if (encoding == kTkDense)
+    run_traversal<B, kTkDense>(in);
+  else if (encoding == kTkCompact)
     run_traversal<B, kTkCompact>(in);
   else if (encoding == kTkQuantised)
     run_traversal<B, kTkQuantised>(in);
@@ -225,7 +231,7 @@ void run_simd(const TraversalInput& in, int encoding) {
 }
 
 int encoding_of(const FlatForestView& f) {
-  return f.compact() ? kTkCompact : f.exact() ? kTkExact : kTkQuantised;
+  return f.dense() ? kTkDense : f.compact() ? kTkCompact : f.exact() ? kTkExact : kTkQuantised;
 }
 
 // One pixel down tree t, the encoding fixed at compile time (no per-node dispatch).
@@ -258,6 +264,28 @@ std::uint32_t walk_compact(const FlatForestView& f, std::uint32_t t, const Featu
     const float thr = static_cast<float>(static_cast<std::int16_t>(u[1])) * f.threshold_step;
     const float v = evaluate_feature(ctx, f.kind, p, R, d1, d2);
     i = v < thr ? i + 2 : i + u[0];
+  }
+}
+
+// The int8 at bits [shift, shift + 8) of w.
+inline float byte_at(std::uint32_t w, int shift) {
+  return static_cast<float>(static_cast<std::int8_t>(static_cast<std::uint8_t>(w >> shift)));
+}
+
+// One pixel down tree t of a dense() forest: returns the leaf's word.
+std::uint32_t walk_dense(const FlatForestView& f, std::uint32_t t, const FeatureContext& ctx,
+                         const Eigen::Vector3f& p, const Eigen::Matrix3f& R) {
+  std::uint32_t i = f.tree_begin[t];
+  for (;;) {
+    const std::uint32_t* w = f.words + i;
+    if ((w[0] & flat::kWordLeaf) != 0) return i;
+    const float s = f.offset_step;
+    const float d1[3] = {byte_at(w[1], 16) * s, byte_at(w[1], 24) * s, byte_at(w[2], 0) * s};
+    const float d2[3] = {byte_at(w[2], 8) * s, byte_at(w[2], 16) * s, byte_at(w[2], 24) * s};
+    const float thr =
+        static_cast<float>(static_cast<std::int16_t>(w[1] & 0xFFFF)) * f.threshold_step;
+    const float v = evaluate_feature(ctx, f.kind, p, R, d1, d2);
+    i = v < thr ? i + 3 : i + w[0];
   }
 }
 
@@ -299,37 +327,125 @@ bool step_ok(float step, float max_mm) {
          step * static_cast<float>(flat::kOffsetSteps) <= max_mm;
 }
 
-// FlatForestView::check for the compact encoding.
-const char* check_compact(const FlatForestView& f, std::uint32_t& at) {
+// The checks the compact and the dense encodings share, before their trees (array, count: their
+// units or words).
+const char* check_packed_header(const FlatForestView& f, const void* array, std::uint32_t count,
+                                bool dense) {
   if (f.nodes != nullptr || f.features != nullptr || f.features_f32 != nullptr ||
-      f.leaves != nullptr)
-    return "forest: compact units together with nodes, features or leaves";
+      f.leaves != nullptr || (f.units != nullptr && f.words != nullptr))
+    return "forest: compact units or dense words together with nodes, features, leaves or each "
+           "other";
   if (f.tree_begin == nullptr) return "forest: an array is missing";
-  if (!aligned(f.units, flat::kAlign) || !aligned(f.tree_begin, 4) ||
+  if (!aligned(array, flat::kAlign) || !aligned(f.tree_begin, 4) ||
       (f.votes != nullptr && !aligned(f.votes, flat::kAlign)))
-    return "forest: an array is not aligned (units and votes 16 bytes)";
+    return "forest: an array is not aligned (units, words and votes 16 bytes)";
   if (f.num_trees == 0 || f.num_trees > flat::kMaxTrees) return "forest: tree count not in [1, 64]";
   if (f.num_joints == 0 || f.num_joints > flat::kMaxJoints)
     return "forest: joint count not in [1, 64]";
-  if (f.num_units == 0 || f.num_units > flat::kMaxNodes)
-    return "forest: unit count not in [1, 2^28]";
+  if (count == 0 || count > flat::kMaxNodes)
+    return dense ? "forest: word count not in [1, 2^28]" : "forest: unit count not in [1, 2^28]";
   const auto k = static_cast<std::uint32_t>(f.kind);
   if (k != static_cast<std::uint32_t>(FeatureKind::kNormalDifference) &&
       k != static_cast<std::uint32_t>(FeatureKind::kDepthDifference) &&
       k != static_cast<std::uint32_t>(FeatureKind::kNormalDirection))
     return "forest: unknown feature kind";
-  if (!step_ok(f.offset_step, flat::kMaxOffsetMm))
+  if (dense) {
+    if (!(std::isfinite(f.offset_step) && f.offset_step >= flat::kMinOffsetMm &&
+          f.offset_step * static_cast<float>(flat::kByteOffsetSteps) <= flat::kMaxOffsetMm))
+      return "forest: offset_step not in [2^-60, 1000 / 127] mm";
+  } else if (!step_ok(f.offset_step, flat::kMaxOffsetMm)) {
     return "forest: offset_step not in [2^-60, 1000 / 32767] mm";
+  }
   if (!step_ok(f.threshold_step, flat::kMaxThreshold))
     return "forest: threshold_step not in [2^-60, 1e6 / 32767]";
   if (!step_ok(f.vote_step, flat::kMaxVoteMm))
     return "forest: vote_step not in [2^-60, 10000 / 32767] mm";
   const bool table = f.num_joints > 1;
   if (table != (f.votes != nullptr)) return "forest: vote table present iff joints > 1";
-  if (table && (f.num_leaves == 0 || f.num_leaves > f.num_units))
-    return "forest: leaf count not in [1, units]";
-  if (f.tree_begin[0] != 0 || f.tree_begin[f.num_trees] != f.num_units)
-    return "forest: tree_begin must start at 0 and end at the unit count";
+  if (table && (f.num_leaves == 0 || f.num_leaves > count))
+    return dense ? "forest: leaf count not in [1, words]" : "forest: leaf count not in [1, units]";
+  if (f.tree_begin[0] != 0 || f.tree_begin[f.num_trees] != count)
+    return dense ? "forest: tree_begin must start at 0 and end at the word count"
+                 : "forest: tree_begin must start at 0 and end at the unit count";
+  return nullptr;
+}
+
+// The vote table's offsets (forests of several joints).
+const char* check_vote_table(const FlatForestView& f, std::uint32_t& at) {
+  const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
+  for (std::size_t j = 0; j < nv; ++j) {
+    at = static_cast<std::uint32_t>(j / f.num_joints);
+    for (int c = 0; c < 3; ++c)
+      if (f.votes[j].offset[c] == -32768)
+        return "forest: leaf vote offset -32768 (outside +-32767 steps)";
+  }
+  return nullptr;
+}
+
+// FlatForestView::check for the dense encoding: its trees walked as check_compact walks units.
+const char* check_dense(const FlatForestView& f, std::uint32_t& at) {
+  if (const char* why = check_packed_header(f, f.words, f.num_words, true)) return why;
+  const bool table = f.num_joints > 1;
+  std::uint32_t nodes = 0, leaves = 0;
+  for (std::uint32_t t = 0; t < f.num_trees; ++t) {
+    const std::uint32_t b = f.tree_begin[t];
+    const std::uint32_t e = f.tree_begin[t + 1];
+    at = t;
+    if (!(b < e) || e > f.num_words) return "forest: tree_begin not strictly increasing";
+    std::uint32_t stack[flat::kMaxDepth];
+    std::uint32_t depth = 0;
+    std::uint32_t i = b;
+    for (;;) {
+      at = i;
+      const std::uint32_t* w = f.words + i;
+      ++nodes;
+      if ((w[0] & flat::kWordLeaf) != 0) {
+        ++leaves;
+        std::uint32_t size = 1;
+        if (table) {
+          if ((w[0] & flat::kWordMaxIndex) >= f.num_leaves)
+            return "forest: leaf index out of range";
+        } else {
+          size = 2;
+          if (e - i < 2) return "forest: leaf past the end of its tree";
+          if ((w[0] & 0xFFFF) == 0x8000 || (w[1] & 0xFFFF) == 0x8000 || (w[1] >> 16) == 0x8000)
+            return "forest: leaf vote offset -32768 (outside +-32767 steps)";
+        }
+        if (depth == 0) {
+          if (i + size != e) return "forest: words after the end of a tree (unreachable)";
+          break;
+        }
+        const std::uint32_t r = stack[--depth];
+        if (r != i + size) return "forest: right child does not follow its left subtree";
+        i = r;
+        continue;
+      }
+      if (e - i < 5) return "forest: split too near the end of its tree";
+      const std::uint32_t off = w[0];
+      if (off < 4) return "forest: right child not forward (offset < 4 words)";
+      if (off >= e - i) return "forest: right child beyond the end of its tree";
+      if (((w[1] >> 16) & 0xFF) == 0x80 || (w[1] >> 24) == 0x80)
+        return "forest: feature offset -128 (outside +-127 steps)";
+      for (int c = 0; c < 32; c += 8)
+        if (((w[2] >> c) & 0xFF) == 0x80)
+          return "forest: feature offset -128 (outside +-127 steps)";
+      if (depth >= flat::kMaxDepth) return "forest: tree deeper than 64 levels";
+      stack[depth++] = i + off;
+      i += 3;  // left child; i + 3 < e since off >= 4 and i + off < e
+    }
+  }
+  if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
+  if (!table && leaves != f.num_leaves) return "forest: leaf count differs from the trees'";
+  if (table)
+    if (const char* why = check_vote_table(f, at)) return why;
+  at = 0;
+  return nullptr;
+}
+
+// FlatForestView::check for the compact encoding.
+const char* check_compact(const FlatForestView& f, std::uint32_t& at) {
+  if (const char* why = check_packed_header(f, f.units, f.num_units, false)) return why;
+  const bool table = f.num_joints > 1;
   std::uint32_t nodes = 0, leaf_units = 0;
   for (std::uint32_t t = 0; t < f.num_trees; ++t) {
     const std::uint32_t b = f.tree_begin[t];
@@ -377,15 +493,8 @@ const char* check_compact(const FlatForestView& f, std::uint32_t& at) {
   }
   if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
   if (!table && leaf_units != f.num_leaves) return "forest: leaf count differs from the trees'";
-  if (table) {
-    const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
-    for (std::size_t j = 0; j < nv; ++j) {
-      at = static_cast<std::uint32_t>(j / f.num_joints);
-      for (int c = 0; c < 3; ++c)
-        if (f.votes[j].offset[c] == -32768)
-          return "forest: leaf vote offset -32768 (outside +-32767 steps)";
-    }
-  }
+  if (table)
+    if (const char* why = check_vote_table(f, at)) return why;
   at = 0;
   return nullptr;
 }
@@ -396,8 +505,10 @@ const char* FlatForestView::check(std::uint32_t* where) const {
   std::uint32_t dummy = 0;
   std::uint32_t& at = where != nullptr ? *where : dummy;
   at = 0;
+  if (words != nullptr) return check_dense(*this, at);
   if (units != nullptr) return check_compact(*this, at);
-  if (votes != nullptr || num_units != 0) return "forest: compact fields without compact units";
+  if (votes != nullptr || num_units != 0 || num_words != 0)
+    return "forest: compact or dense fields without units or words";
   if (nodes == nullptr || tree_begin == nullptr || leaves == nullptr)
     return "forest: an array is missing";
   if (features != nullptr && features_f32 != nullptr)
@@ -503,6 +614,7 @@ const char* FlatForestView::check(std::uint32_t* where) const {
 std::uint32_t FlatForestView::evaluate_tree(std::uint32_t t, const FeatureContext& ctx,
                                             const Eigen::Vector3f& p,
                                             const Eigen::Matrix3f& R) const {
+  if (dense()) return walk_dense(*this, t, ctx, p, R);
   if (compact()) return walk_compact(*this, t, ctx, p, R);
   if (exact()) return walk(*this, ExactFeatures{features_f32}, t, ctx, p, R);
   return walk(*this, QuantisedFeatures{features, offset_step}, t, ctx, p, R);
@@ -514,7 +626,11 @@ int add_votes(const FlatForestView& f, const FeatureContext& ctx, const Eigen::V
               const Eigen::Matrix3f& R, VoteBuffer* per_joint, float point_weight,
               float min_weight) {
   int pushed = 0;
-  if (f.compact()) {
+  if (f.dense()) {
+    for (std::uint32_t t = 0; t < f.num_trees; ++t)
+      pushed +=
+          push_votes(f, walk_dense(f, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);
+  } else if (f.compact()) {
     for (std::uint32_t t = 0; t < f.num_trees; ++t)
       pushed +=
           push_votes(f, walk_compact(f, t, ctx, p, R), p, R, per_joint, point_weight, min_weight);

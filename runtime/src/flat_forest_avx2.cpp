@@ -91,7 +91,9 @@ struct Avx2 {
 namespace detail {
 
 void run_traversal_avx2(const TraversalInput& in, int encoding) {
-  if (encoding == kTkCompact)
+  if (encoding == kTkDense)
+    run_traversal<Avx2, kTkDense>(in);
+  else if (encoding == kTkCompact)
     run_traversal<Avx2, kTkCompact>(in);
   else if (encoding == kTkQuantised)
     run_traversal<Avx2, kTkQuantised>(in);

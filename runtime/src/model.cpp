@@ -35,22 +35,33 @@ T read_le(const std::uint8_t* p) {
 
 // Maps one stored forest onto `out`. Returns nullptr (fine; *present says whether the stage
 // has a forest) or a static message; *where gets the offending index.
-// A compact forest (Forest.units; `compact_ok`: the file's schema version allows it).
-const char* map_compact(const fb::Forest* f, FlatForestView* out, bool compact_ok,
-                        std::uint32_t* where) {
+// A compact forest (Forest.units) or a dense one (Forest.words); `version`: the file's schema
+// version (compact needs 2 or more, dense 3).
+const char* map_packed(const fb::Forest* f, FlatForestView* out, std::uint32_t version,
+                       std::uint32_t* where) {
   const auto* tb = f->tree_begin();
   const auto* units = f->units();
+  const auto* words = f->words();
   const auto* votes = f->votes();
-  if (!compact_ok) return "compact units in a schema version 1 file (needs version 2)";
+  const bool dense = words != nullptr && words->size() != 0;
+  if (dense && version < ptm::kSchemaVersionDense)
+    return "dense words in a schema version 1 or 2 file (needs version 3)";
+  if (!dense && version < ptm::kSchemaVersionCompact)
+    return "compact units in a schema version 1 file (needs version 2)";
   if ((f->nodes() != nullptr && f->nodes()->size() != 0) ||
       (f->leaves() != nullptr && f->leaves()->size() != 0) ||
       (f->features_q() != nullptr && f->features_q()->size() != 0) ||
-      (f->features_f32() != nullptr && f->features_f32()->size() != 0))
-    return "compact units together with nodes, features or leaves";
+      (f->features_f32() != nullptr && f->features_f32()->size() != 0) ||
+      (dense && units != nullptr && units->size() != 0))
+    return "compact units or dense words together with nodes, features, leaves or each other";
   if (tb == nullptr || tb->size() < 2 || tb->size() - 1 > flat::kMaxTrees)
     return "tree_begin: tree count not in [1, 64]";
-  if (units->size() % 4 != 0) return "units: count not a multiple of 4 (8-byte units)";
-  if (units->size() / 4 > flat::kMaxNodes) return "units: more than 2^28";
+  if (dense) {
+    if (words->size() > flat::kMaxNodes) return "words: more than 2^28";
+  } else {
+    if (units->size() % 4 != 0) return "units: count not a multiple of 4 (8-byte units)";
+    if (units->size() / 4 > flat::kMaxNodes) return "units: more than 2^28";
+  }
   const std::uint32_t nj = f->num_joints();
   if (nj == 0 || nj > flat::kMaxJoints) return "num_joints not in [1, 64]";
   const bool has_votes = votes != nullptr && votes->size() != 0;
@@ -59,13 +70,18 @@ const char* map_compact(const fb::Forest* f, FlatForestView* out, bool compact_o
     return "votes: count not num_leaves * num_joints";
   if (f->kind() > static_cast<std::uint8_t>(FeatureKind::kNormalDirection))
     return "kind: unknown feature kind";
-  if (!aligned(tb->Data(), 4) || !aligned(units->Data(), 16) ||
-      (has_votes && !aligned(votes->Data(), 16)))
-    return "an array is not aligned in the image (units and votes 16 bytes)";
+  const void* array = dense ? static_cast<const void*>(words->Data()) : units->Data();
+  if (!aligned(tb->Data(), 4) || !aligned(array, 16) || (has_votes && !aligned(votes->Data(), 16)))
+    return "an array is not aligned in the image (units, words and votes 16 bytes)";
   out->tree_begin = reinterpret_cast<const std::uint32_t*>(tb->Data());
   out->num_trees = tb->size() - 1;
-  out->units = reinterpret_cast<const std::uint16_t*>(units->Data());
-  out->num_units = units->size() / 4;
+  if (dense) {
+    out->words = reinterpret_cast<const std::uint32_t*>(words->Data());
+    out->num_words = words->size();
+  } else {
+    out->units = reinterpret_cast<const std::uint16_t*>(units->Data());
+    out->num_units = units->size() / 4;
+  }
   out->num_nodes = f->num_nodes();
   out->num_leaves = f->num_leaves();
   out->num_joints = nj;
@@ -78,16 +94,18 @@ const char* map_compact(const fb::Forest* f, FlatForestView* out, bool compact_o
 }
 
 const char* map_forest(const fb::Forest* f, FlatForestView* out, bool* present,
-                       std::uint32_t* where, bool compact_ok) {
+                       std::uint32_t* where, std::uint32_t version) {
   *present = false;
   *where = 0;
   *out = FlatForestView{};
   if (f == nullptr) return nullptr;
-  if (f->units() != nullptr && f->units()->size() != 0) {
+  if ((f->units() != nullptr && f->units()->size() != 0) ||
+      (f->words() != nullptr && f->words()->size() != 0)) {
     *present = true;
-    return map_compact(f, out, compact_ok, where);
+    return map_packed(f, out, version, where);
   }
-  if (f->votes() != nullptr && f->votes()->size() != 0) return "votes without compact units";
+  if (f->votes() != nullptr && f->votes()->size() != 0)
+    return "votes without compact units or dense words";
   const auto* tb = f->tree_begin();
   const auto* nodes = f->nodes();
   const auto* leaves = f->leaves();
@@ -235,11 +253,10 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
         "model: the flatbuffer does not verify (flatbuffers Verifier: offsets, sizes or "
         "alignment out of bounds)");
   const fb::Model* m = fb::GetModel(buf);
-  if (m->schema_version() != ptm::kSchemaVersion &&
-      m->schema_version() != ptm::kSchemaVersionCompact)
-    return fail("model field schema_version: %u not supported (this runtime reads %u and %u)",
-                m->schema_version(), ptm::kSchemaVersion, ptm::kSchemaVersionCompact);
-  const bool compact_ok = m->schema_version() == ptm::kSchemaVersionCompact;
+  const std::uint32_t schema = m->schema_version();
+  if (schema < ptm::kSchemaVersion || schema > ptm::kSchemaVersionDense)
+    return fail("model field schema_version: %u not supported (this runtime reads %u to %u)",
+                schema, ptm::kSchemaVersion, ptm::kSchemaVersionDense);
 
   PoseModelView& v = impl().view;
   if (m->feature() > kMaxSplitFeatures)
@@ -380,7 +397,7 @@ bool Model::load(const std::uint8_t* data, std::size_t size) {
       std::snprintf(label, sizeof(label), "%s[%d]", name, finger);
     else
       std::snprintf(label, sizeof(label), "%s", name);
-    if (const char* why = map_forest(f, &fv, &present, &where, compact_ok))
+    if (const char* why = map_forest(f, &fv, &present, &where, schema))
       return fail("model field %s (forest): %s (index %u)", label, bare(why), where);
     if (!present) {
       if (required)

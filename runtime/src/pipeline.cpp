@@ -78,7 +78,7 @@ void cast_votes(const StageForest& f, const FeatureContext& ctx, const Eigen::Ve
 bool StageForest::only_kind(FeatureKind kind) const {
   const auto k = static_cast<std::uint32_t>(kind);
   if (flat != nullptr) {
-    if (flat->compact()) return flat->kind == kind;  // one kind a compact forest
+    if (flat->compact() || flat->dense()) return flat->kind == kind;  // one kind a forest
     for (std::uint32_t i = 0; i < flat->num_nodes; ++i)
       if (!flat->nodes[i].is_leaf() && flat->nodes[i].kind() != k) return false;
     return true;

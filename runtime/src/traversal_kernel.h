@@ -20,6 +20,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <type_traits>
 
 namespace palmtree {
 namespace detail {
@@ -33,8 +34,9 @@ struct TraversalInput {
   std::uint32_t num_features;
   float offset_step;           // quantised and compact encodings
   const std::uint16_t* units;  // compact encoding: 8-byte units (flat_forest.h), else null
-  float threshold_step;        // compact encoding
-  std::uint32_t kind_bits;     // compact encoding: the forest's FeatureKind << 29
+  const std::uint32_t* words;  // dense encoding: 4-byte words (flat_forest.h), else null
+  float threshold_step;        // compact and dense encodings
+  std::uint32_t kind_bits;     // compact and dense encodings: the forest's FeatureKind << 29
   const float* p;              // point i: p[3 i .. 3 i + 2], mm
   const float* R;              // frame of point i: R[9 i r_stride ..], column-major
   int r_stride;                // 0: one shared frame
@@ -67,7 +69,9 @@ inline constexpr std::uint32_t kTkDirectionKind = 2u << 29;  // kNormalDirection
 inline constexpr int kTkExact = 0;      // FlatNode + FlatFeatureF32
 inline constexpr int kTkQuantised = 1;  // FlatNode + FlatFeature
 inline constexpr int kTkCompact = 2;    // 8-byte units, splits of 2 (flat_forest.h)
+inline constexpr int kTkDense = 3;      // 4-byte words, splits of 3, int8 offsets (flat_forest.h)
 inline constexpr std::uint16_t kTkUnitLeaf = 0x8000;
+inline constexpr std::uint32_t kTkWordLeaf = 1u << 31;
 inline constexpr float kTkNormalMiss = 2.0f;     // features.h kNormalMiss
 inline constexpr float kTkMinProbeDepth = 1.0f;  // features.h kMinProbeDepth
 inline constexpr float kTkBackground = 1000.0f;  // features.h kDepthBackgroundOffset
@@ -107,6 +111,7 @@ template <class B, int kEnc>
 PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   constexpr bool kQuantised = kEnc == kTkQuantised;
   constexpr bool kCompact = kEnc == kTkCompact;
+  constexpr bool kDense = kEnc == kTkDense;
   using f = typename B::f;
   using iv = typename B::i;
   using m = typename B::m;
@@ -121,7 +126,7 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   // Lanes whose job is done read feature 0, or this record when there is none.
   alignas(16) static constexpr float kNoFeature[8] = {};
   constexpr std::size_t kStride = kQuantised ? 4 : 8;  // floats per feature record
-  const float* feat0 = !kCompact && in.num_features > 0 ? in.features : kNoFeature;
+  const float* feat0 = !kCompact && !kDense && in.num_features > 0 ? in.features : kNoFeature;
   Group groups[kTkGroups];
   // Lane l of g takes the next job, or goes idle (stays where it is, never steps again).
   auto assign = [&](Group& g, int l) {
@@ -165,7 +170,7 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
           min_depth = B::set1(kTkMinProbeDepth), quarter = B::set1(0.25f),
           miss = B::set1(kTkNormalMiss), bg_off = B::set1(kTkBackground),
           step = B::set1(in.offset_step), thr_step = B::set1(in.threshold_step);
-  const iv ones = B::set1_i(kCompact ? 2 : 1);  // the left child's distance
+  const iv ones = B::set1_i(kDense ? 3 : kCompact ? 2 : 1);  // the left child's distance
   const iv offset_mask = B::set1_i(static_cast<std::int32_t>(kTkOffsetMask));
   const iv kind_mask = B::set1_i(static_cast<std::int32_t>(kTkKindMask));
   const iv depth_kind = B::set1_i(static_cast<std::int32_t>(kTkDepthKind));
@@ -173,12 +178,36 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
   const char* tex = reinterpret_cast<const char*>(in.texels);
   const std::uint32_t* nodes = in.nodes;
   const std::uint16_t* units = in.units;
+  const std::uint32_t* words = in.words;
 
   while (alive_lanes > 0) {
     // (1) nodes; a lane at a leaf finishes its job and takes the next one.
     for (Group& g : groups) {
       std::uint32_t kinds = 0;
-      if constexpr (kCompact) {
+      if constexpr (kDense) {
+        // The word's bit 31: a leaf; else the split's right offset (its kind is the forest's);
+        // the lane's result is the leaf's word.
+        for (int l = 0; l < L; ++l) {
+          const std::uint32_t* w = words + g.cur[l];
+          if ((w[0] & kTkWordLeaf) != 0) [[unlikely]] {
+            bool live = g.alive[l] != 0;
+            while (live && (w[0] & kTkWordLeaf) != 0) {
+              in.leaf_out[g.job[l]] = static_cast<std::uint32_t>(g.cur[l]);
+              live = assign(g, l);
+              w = words + g.cur[l];
+            }
+            if (!live || (w[0] & kTkWordLeaf) != 0) {
+              g.fp[l] = feat0;
+              g.link[l] = 0;
+              continue;
+            }
+          }
+          g.fp[l] = reinterpret_cast<const float*>(w);
+          g.link[l] = static_cast<std::int32_t>(w[0] | in.kind_bits);
+        }
+        g.kinds = in.kind_bits;
+        continue;
+      } else if constexpr (kCompact) {
         // The unit's first u16: a leaf's bit 15, or a split's right offset (its kind is the
         // forest's); the lane's result is the leaf's unit.
         for (int l = 0; l < L; ++l) {
@@ -228,7 +257,32 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
     // (2) features and probes.
     for (Group& g : groups) {
       f d1x, d1y, d1z, d2x, d2y, d2z, thr;
-      if constexpr (kQuantised || kCompact) {
+      if constexpr (kDense) {
+        // 16 bytes a lane from the split's first word (12 bytes and the left child's first
+        // word, unused): {offset}, {int16 threshold, d1x, d1y}, {d1z, d2x, d2y, d2z} (int8).
+        f w[4];
+        B::gather(g.fp, 0, w[0], w[1], w[2], w[3]);
+        auto byte = [&](f x, auto shift) {
+          constexpr int kShl = 24 - decltype(shift)::value;
+          const iv xi = B::as_int(x);
+          if constexpr (kShl == 0)
+            return B::mul(B::to_float(B::template sra<24>(xi)), step);
+          else
+            return B::mul(B::to_float(B::template sra<24>(B::template shl<kShl>(xi))), step);
+        };
+        using S0 = std::integral_constant<int, 0>;
+        using S8 = std::integral_constant<int, 8>;
+        using S16 = std::integral_constant<int, 16>;
+        using S24 = std::integral_constant<int, 24>;
+        d1x = byte(w[1], S16{});
+        d1y = byte(w[1], S24{});
+        d1z = byte(w[2], S0{});
+        d2x = byte(w[2], S8{});
+        d2y = byte(w[2], S16{});
+        d2z = byte(w[2], S24{});
+        thr = B::mul(B::to_float(B::template sra<16>(B::template shl<16>(B::as_int(w[1])))),
+                     thr_step);
+      } else if constexpr (kQuantised || kCompact) {
         // 16 bytes a lane. Quantised: {d1x, d1y}, {d1z, d2x}, {d2y, d2z}, f32 threshold.
         // Compact (a split's own units): {offset, int16 threshold}, then the same three words.
         f w[4];

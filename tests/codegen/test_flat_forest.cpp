@@ -204,6 +204,18 @@ Forest on_compact_grid(const Forest& f) {
   snap_leaves(g);
   return g;
 }
+// The same with the probe offsets on the trainer's 1 mm grid too (forests trained since 25 Dec
+// 2026: the dense encoding holds them).
+Forest on_dense_grid(const Forest& f) {
+  Forest g = on_compact_grid(f);
+  for (ForestNode& n : g.nodes)
+    if (!n.is_leaf())
+      for (int c = 0; c < 3; ++c) {
+        n.delta1[c] = std::nearbyint(n.delta1[c]) + 0.0f;
+        n.delta2[c] = std::nearbyint(n.delta2[c]) + 0.0f;
+      }
+  return g;
+}
 }  // namespace
 
 TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 bytes a node",
@@ -666,4 +678,102 @@ TEST_CASE("flat forest: FramePrep's probe texels are the frame's, cleared betwee
     ++checked;
   }
   CHECK(checked >= 3);
+}
+
+TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly, 10 bytes a node",
+          "[codegen]") {
+  PoseModel m = default_model().model();
+  for (Forest* f : {&m.wrist, &m.mcp, &m.scale, &m.hand_class}) *f = on_dense_grid(*f);
+  for (int k = 0; k < 5; ++k)
+    for (Forest* f : {&m.pip[k], &m.dip[k], &m.tip[k]}) *f = on_dense_grid(*f);
+  for (Forest& f : m.refine) f = on_dense_grid(f);
+  FlattenOptions opts;
+  opts.compact = true;
+  const FlatPoseModel flat(m, opts);
+  for (const auto& e : flat.entries()) {
+    INFO(e.name << ": " << e.stats.not_compact << e.stats.not_dense);
+    REQUIRE(e.forest->dense);
+    CHECK(e.stats.dense);
+    const FlatForestView v = e.forest->view();
+    REQUIRE(v.dense());
+    REQUIRE(v.validate());
+    // Bytes a node: (12 a split + 8 a leaf) / 2 with one joint; (12 + 4) / 2 and the vote table
+    // with more.
+    const double per_node = static_cast<double>(e.forest->bytes()) / v.num_nodes;
+    if (v.num_joints == 1)
+      CHECK(per_node <= 10.01);
+    else
+      CHECK(per_node <= 8.01 + 8.0 * v.num_joints / 2.0 + 0.01);
+    // The same forest: the dequantised one is the one flattened, node for node.
+    const Forest dq = dequantised_forest(*e.forest);
+    REQUIRE(dq.nodes.size() == v.num_nodes);
+  }
+  // The 1 mm offsets on the flat forests of the bundled (1/64 mm) model stay 8-byte units.
+  {
+    FlattenStats st;
+    const FlatForest old =
+        flatten_forest(on_compact_grid(default_model().model().wrist).view(), "wrist", &st, opts);
+    CHECK(old.compact);
+    CHECK_FALSE(old.dense);
+    CHECK(st.not_dense.find("+-127") != std::string::npos);
+  }
+  const AlignedVector<std::uint8_t> img = write_ptm(m, flat);
+  Model rt;
+  INFO(rt.error());
+  REQUIRE(rt.load(img.data(), img.size()));
+  const PoseComparison c = compare_pipelines(m.view(), rt.view(), 6, 31);
+  CHECK(c.found >= 4);
+  CHECK(c.within(0.f));
+  // Every backend's leaves are the training layout's, on a frame's points.
+  const auto frames = prepared_frames(2);
+  std::size_t compared = 0;
+  const FlatForestView fv = flat.entries()[0].forest->view();  // the wrist
+  const ForestView tv = m.wrist.view();
+  for (const PreparedFrame& f : frames) {
+    const FeatureContext ctx = f.ctx();
+    std::vector<Eigen::Vector3f> p;
+    std::vector<Eigen::Matrix3f> R;
+    for (std::size_t i = 0; i < f.points.size(); i += 5) {
+      const LocalFrame lf = wrist_point_frame(f.points[i]);
+      if (!lf.valid) continue;
+      p.push_back(f.points[i].p);
+      R.push_back(lf.R);
+    }
+    const int n = static_cast<int>(p.size());
+    std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
+    for (const Traversal how :
+         {Traversal::kAuto, Traversal::kLanes, Traversal::kSimd4, Traversal::kSimdScalar}) {
+      evaluate_batch(fv, ctx, p.data(), R.data(), 1, n, batch.data(), how);
+      for (int i = 0; i < n; ++i)
+        for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+          const std::uint32_t a = batch[static_cast<std::size_t>(i) * fv.num_trees + t];
+          REQUIRE(a == fv.evaluate_tree(t, ctx, p[i], R[i]));
+          const LeafVote va = fv.vote(a, 0), vb = tv.leaf(tv.evaluate_tree(t, ctx, p[i], R[i]))[0];
+          REQUIRE(std::memcmp(&va, &vb, sizeof(LeafVote)) == 0);
+          ++compared;
+        }
+    }
+  }
+  CHECK(compared > 1000);
+  // The same image claiming schema version 2 is refused, naming what it needs.
+  AlignedVector<std::uint8_t> v2 = img;
+  const auto* root = flatbuffers::GetRoot<flatbuffers::Table>(v2.data() + ptm::kHeaderBytes);
+  const std::size_t at =
+      static_cast<std::size_t>(root->GetAddressOf(fb::Model::VT_SCHEMA_VERSION) - v2.data());
+  REQUIRE(v2[at] == 3);
+  v2[at] = 2;
+  seal_ptm(v2);
+  Model r2;
+  CHECK_FALSE(r2.load(v2.data(), v2.size()));
+  CHECK(std::string(r2.error()).find("needs version 3") != std::string::npos);
+  // --no-dense: the same forests in 8-byte units, the same poses.
+  FlattenOptions units = opts;
+  units.dense = false;
+  const FlatPoseModel flat_units(m, units);
+  for (const auto& e : flat_units.entries()) CHECK(e.forest->compact);
+  const AlignedVector<std::uint8_t> img_units = write_ptm(m, flat_units);
+  CHECK(img_units.size() > img.size() + img.size() / 20);
+  Model ru;
+  REQUIRE(ru.load(img_units.data(), img_units.size()));
+  CHECK(compare_pipelines(rt.view(), ru.view(), 4, 32).within(0.f));
 }

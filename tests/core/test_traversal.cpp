@@ -58,13 +58,19 @@ struct HandForest {
 constexpr float kNormalGrid = 0x1p-13f, kDepthGrid = 0x1p-4f, kVoteGrid = 0x1p-5f;
 
 // kind_only >= 0: every split of that FeatureKind; on_grid: thresholds and leaf votes on the
-// compact grids (so the compact layout holds the same forest).
+// compact grids (so the compact layout holds the same forest); byte_grid: offsets in steps of
+// 1/64 mm that are multiples of 64 within +-127 mm (so the dense layout's int8 steps of 1 mm
+// hold them).
 HandForest hand_forest(int trees, int depth, std::uint64_t seed, int kind_only = -1,
-                       bool on_grid = false) {
+                       bool on_grid = false, bool byte_grid = false) {
   std::mt19937_64 rng(seed);
-  std::uniform_int_distribution<int> q(-30000, 30000);
+  std::uniform_int_distribution<int> q(-30000, 30000), q8(-127, 127);
   std::uniform_real_distribution<float> u01(0.f, 1.f), thr_n(-1.f, 2.1f), thr_d(-1200.f, 1200.f);
   HandForest f;
+  if (byte_grid) f.step = 1.f / 64.f;
+  auto offset = [&](int scale) {
+    return static_cast<std::int16_t>(byte_grid ? 64 * (q8(rng) / scale) : q(rng) / scale);
+  };
   for (int t = 0; t < trees; ++t) {
     const std::uint32_t base = static_cast<std::uint32_t>(f.nodes.size());
     f.nodes.resize(base + (2u << depth) - 1);
@@ -92,8 +98,8 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed, int kind_only =
       FlatFeature fq{};
       FlatFeatureF32 fe{};
       for (int c = 0; c < 3; ++c) {
-        fq.d1[c] = static_cast<std::int16_t>(q(rng) / scale);
-        fq.d2[c] = static_cast<std::int16_t>(no_direction ? 0 : q(rng) / scale);
+        fq.d1[c] = offset(scale);
+        fq.d2[c] = no_direction ? std::int16_t{0} : offset(scale);
         fe.d1[c] = static_cast<float>(fq.d1[c]) * f.step;
         fe.d2[c] = static_cast<float>(fq.d2[c]) * f.step;
       }
@@ -178,6 +184,73 @@ CompactForest to_compact(const HandForest& hf, FeatureKind kind) {
       u[2 + k] = static_cast<std::uint16_t>(q.d1[k]);
       u[5 + k] = static_cast<std::uint16_t>(q.d2[k]);
     }
+  }
+  for (std::uint32_t b : hf.tree_begin) c.tree_begin.push_back(pos[b]);
+  return c;
+}
+
+// The dense encoding of a one-kind HandForest on the byte grid (flat_forest.h): splits of 3
+// words, leaves of 2 with the vote inline, offsets int8 steps of 1 mm.
+struct DenseForest {
+  struct alignas(16) Block {
+    std::uint32_t w[4];
+  };
+  std::vector<Block> blocks;
+  std::vector<std::uint32_t> tree_begin;
+  std::uint32_t words = 0, nodes = 0, leaves = 0;
+  FeatureKind kind{};
+  float step = 1.f, thr_step = 0.f, vote_step = kVoteGrid;
+  std::uint32_t* w(std::uint32_t i) { return blocks.data()->w + i; }
+  FlatForestView view() const {
+    FlatForestView v;
+    v.words = blocks.data()->w;
+    v.num_words = words;
+    v.tree_begin = tree_begin.data();
+    v.num_trees = static_cast<std::uint32_t>(tree_begin.size() - 1);
+    v.num_nodes = nodes;
+    v.num_leaves = leaves;
+    v.num_joints = 1;
+    v.kind = kind;
+    v.offset_step = step;
+    v.threshold_step = thr_step;
+    v.vote_step = vote_step;
+    return v;
+  }
+};
+
+DenseForest to_dense(const HandForest& hf, FeatureKind kind) {
+  DenseForest c;
+  c.kind = kind;
+  c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
+  const std::size_t n = hf.nodes.size();
+  std::vector<std::uint32_t> pos(n + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 2u : 3u);
+  c.words = pos[n];
+  c.nodes = static_cast<std::uint32_t>(n);
+  c.blocks.resize(c.words / 4 + 1);
+  const auto u16 = [](long v) {
+    return static_cast<std::uint32_t>(static_cast<std::uint16_t>(static_cast<std::int16_t>(v)));
+  };
+  const auto u8 = [](std::int16_t q, int at) {
+    return static_cast<std::uint32_t>(static_cast<std::uint8_t>(static_cast<std::int8_t>(q / 64)))
+           << at;
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    const FlatNode& nd = hf.nodes[i];
+    std::uint32_t* w = c.w(pos[i]);
+    if (nd.is_leaf()) {
+      const LeafVote& v = hf.leaves[nd.index].v;
+      w[0] = 0x80000000u | static_cast<std::uint32_t>(std::lround(v.weight * 32767.f)) << 16 |
+             u16(std::lround(v.offset[0] / kVoteGrid));
+      w[1] = u16(std::lround(v.offset[1] / kVoteGrid)) | u16(std::lround(v.offset[2] / kVoteGrid))
+                                                             << 16;
+      ++c.leaves;
+      continue;
+    }
+    const FlatFeature& q = hf.quant[nd.index];
+    w[0] = pos[i + nd.right_offset()] - pos[i];
+    w[1] = u16(std::lround(q.threshold / c.thr_step)) | u8(q.d1[0], 16) | u8(q.d1[1], 24);
+    w[2] = u8(q.d1[2], 0) | u8(q.d2[0], 8) | u8(q.d2[1], 16) | u8(q.d2[2], 24);
   }
   for (std::uint32_t b : hf.tree_begin) c.tree_begin.push_back(pos[b]);
   return c;
@@ -417,4 +490,94 @@ TEST_CASE("traversal: hostile compact units are rejected with a reason", "[core]
   expect("unit count", [](CompactForest&, FlatForestView& v) { v.num_units = 0; });
   // A leaf where the tree's last unit should be a leaf: the root split made a leaf.
   expect("unreachable", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 0x8000; });
+}
+
+TEST_CASE("traversal: the dense layout gives the same forest's votes on every backend",
+          "[core][traversal]") {
+  INFO("SIMD traversal backend: " << simd_traversal_name());
+  std::mt19937 g(45);
+  std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
+  const RandomScene scene(g, 0.1f, 250.f, 400.f, 0.85f);
+  const FeatureContext& ctx = scene.ctx;
+  std::vector<Eigen::Vector3f> p;
+  std::vector<Eigen::Matrix3f> R;
+  for (int i = 0; i < 120; ++i) {
+    const float z = i % 10 == 0 ? 2.f + 3.f * u01(g) : 250.f + 400.f * u01(g);
+    p.emplace_back(sym(g) * 0.5f * z, sym(g) * 0.4f * z, z);
+    R.push_back(Eigen::Quaternionf(sym(g), sym(g), sym(g), sym(g)).normalized().toRotationMatrix());
+  }
+  std::size_t compared = 0, right = 0;
+  for (const int kind : {0, 1, 2}) {
+    const HandForest hf =
+        hand_forest(3, 7, 80 + static_cast<std::uint64_t>(kind), kind, true, true);
+    const FlatForestView ref = hf.view(true);
+    REQUIRE(ref.validate());
+    const DenseForest df = to_dense(hf, static_cast<FeatureKind>(kind));
+    const FlatForestView fv = df.view();
+    INFO("kind " << kind << ": " << (fv.check() ? fv.check() : "valid"));
+    REQUIRE(fv.validate());
+    REQUIRE(fv.dense());
+    // One joint: 12 bytes a split, 8 a leaf.
+    CHECK(static_cast<double>(fv.num_words) * 4.0 / fv.num_nodes <= 10.01);
+    for (const Traversal how :
+         {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
+      std::vector<std::uint32_t> got(p.size() * fv.num_trees, 0xFFFFFFFFu);
+      evaluate_batch(fv, ctx, p.data(), R.data(), 1, static_cast<int>(p.size()), got.data(), how);
+      for (std::size_t i = 0; i < p.size(); ++i)
+        for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+          INFO("traversal " << static_cast<int>(how) << ", point " << i << ", tree " << t);
+          const std::uint32_t word = fv.evaluate_tree(t, ctx, p[i], R[i]);
+          REQUIRE(got[i * fv.num_trees + t] == word);
+          const std::uint32_t leaf = ref.evaluate_tree(t, ctx, p[i], R[i]);
+          const LeafVote a = fv.vote(word, 0);
+          const LeafVote b = ref.vote(leaf, 0);
+          REQUIRE(a.weight == b.weight);
+          for (int c = 0; c < 3; ++c) REQUIRE(a.offset[c] == b.offset[c]);
+          // Not all the way down the left spine: the right children are reached too.
+          right += leaf != ref.nodes[ref.tree_begin[t]].index ? 1 : 0;
+          ++compared;
+        }
+    }
+  }
+  CHECK(compared == 3 * 4 * 120 * 3);
+  CHECK(right > compared / 2);
+}
+
+TEST_CASE("traversal: hostile dense words are rejected with a reason", "[core][traversal]") {
+  const HandForest hf = hand_forest(2, 4, 9, 2, true, true);
+  const DenseForest good = to_dense(hf, FeatureKind::kNormalDirection);
+  REQUIRE(good.view().validate());
+  auto expect = [&](const char* what, auto&& edit) {
+    DenseForest c = good;
+    FlatForestView v = c.view();
+    edit(c, v);
+    const char* why = v.check();
+    INFO(what);
+    REQUIRE(why != nullptr);
+    CHECK(std::string(why).find(what) != std::string::npos);
+  };
+  expect("offset < 4", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 3; });
+  expect("beyond the end", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 0x0FFFFFFF; });
+  expect("follow its left subtree", [](DenseForest& c, FlatForestView&) { c.w(0)[0] += 1; });
+  expect("-128", [](DenseForest& c, FlatForestView&) {
+    c.w(0)[1] = (c.w(0)[1] & 0x00FFFFFF) | 0x80000000u;
+  });
+  expect("-128",
+         [](DenseForest& c, FlatForestView&) { c.w(0)[2] = (c.w(0)[2] & 0xFFFF00FF) | 0x8000u; });
+  expect("-32768", [](DenseForest& c, FlatForestView&) { c.w(3 * 4)[1] = 0x8000u; });
+  expect("node count", [](DenseForest&, FlatForestView& v) { v.num_nodes += 1; });
+  expect("leaf count", [](DenseForest&, FlatForestView& v) { v.num_leaves += 1; });
+  expect("unknown feature kind",
+         [](DenseForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
+  expect("offset_step not in [2^-60, 1000 / 127]",
+         [](DenseForest&, FlatForestView& v) { v.offset_step = 8.f; });
+  expect("vote table", [](DenseForest&, FlatForestView& v) { v.num_joints = 2; });
+  expect("together with", [&](DenseForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
+  expect("word count", [](DenseForest&, FlatForestView& v) { v.num_words = 0; });
+  expect("unreachable", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 0x80000000u; });
+  // The last leaf's second word cut off: the tree ends inside a leaf.
+  expect("end", [](DenseForest& c, FlatForestView& v) {
+    v.num_words -= 1;
+    c.tree_begin.back() -= 1;
+  });
 }

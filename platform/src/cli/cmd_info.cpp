@@ -30,6 +30,7 @@ struct ForestStats {
   std::uint32_t kinds[3] = {0, 0, 0};
   bool quantised = false;
   bool compact = false;
+  bool dense = false;
 };
 
 // Depth of every tree in [begin, end) by an explicit stack: `right(i)` is split i's right
@@ -69,42 +70,43 @@ void node_stats(const std::uint32_t* tree_begin, std::uint32_t trees, std::uint3
     s.depth = std::max(s.depth, tree_depth(tree_begin[t], tree_begin[t + 1], is_leaf, right));
 }
 
-// A compact() forest: its units walked from each root (a split is 2 units, its left child the
-// unit after them).
+// A compact() or dense() forest: its units or words walked from each root (a split is 2 units or
+// 3 words, its left child the unit or word after them).
 ForestStats compact_stats(const FlatForestView& f) {
   ForestStats s;
   s.trees = f.num_trees;
   s.joints = f.num_joints;
   s.nodes = f.num_nodes;
   s.quantised = true;
-  s.compact = true;
+  s.compact = f.compact();
+  s.dense = f.dense();
   for (std::uint32_t t = 0; t < f.num_trees; ++t) {
     std::vector<std::pair<std::uint32_t, std::uint32_t>> stack{{f.tree_begin[t], 0}};
     while (!stack.empty()) {
       const auto [i, d] = stack.back();
       stack.pop_back();
-      const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
-      if ((u[0] & flat::kUnitLeaf) != 0) {
+      const std::uint32_t head = f.dense() ? f.words[i] : f.units[4 * static_cast<std::size_t>(i)];
+      if ((head & (f.dense() ? flat::kWordLeaf : flat::kUnitLeaf)) != 0) {
         ++s.leaves;
         s.depth = std::max(s.depth, d);
         continue;
       }
       ++s.splits;
       ++s.kinds[static_cast<int>(f.kind)];
-      stack.push_back({i + u[0], d + 1});
-      stack.push_back({i + 2, d + 1});
+      stack.push_back({i + head, d + 1});
+      stack.push_back({i + (f.dense() ? 3 : 2), d + 1});
     }
   }
   s.leaf_table = f.num_joints > 1 ? f.num_leaves : s.leaves;
   s.bytes =
-      std::uint64_t{f.num_units} * 8 +
+      std::uint64_t{f.num_units} * 8 + std::uint64_t{f.num_words} * 4 +
       (f.num_joints > 1 ? std::uint64_t{f.num_leaves} * f.num_joints * sizeof(CompactVote) : 0) +
       (std::uint64_t{f.num_trees} + 1) * 4;
   return s;
 }
 
 ForestStats flat_stats(const FlatForestView& f) {
-  if (f.compact()) return compact_stats(f);
+  if (f.compact() || f.dense()) return compact_stats(f);
   ForestStats s;
   s.trees = f.num_trees;
   s.joints = f.num_joints;
@@ -208,10 +210,15 @@ nlohmann::json describe(const std::string& path, std::uintmax_t file_bytes, cons
   if (ptm != nullptr) {
     j["format"] = "ptm";
     j["header_version"] = ptm::kHeaderVersion;
-    // Version 2 exactly when a forest is compact (the loader refuses anything else).
-    bool compact = false;
-    for (const ForestStats& f : model_stats(v)) compact = compact || f.compact;
-    j["schema_version"] = compact ? ptm::kSchemaVersionCompact : ptm::kSchemaVersion;
+    // Version 3 exactly when a forest is dense, else 2 when one is compact (as codegen writes).
+    bool compact = false, dense = false;
+    for (const ForestStats& f : model_stats(v)) {
+      compact = compact || f.compact;
+      dense = dense || f.dense;
+    }
+    j["schema_version"] = dense     ? ptm::kSchemaVersionDense
+                          : compact ? ptm::kSchemaVersionCompact
+                                    : ptm::kSchemaVersion;
   } else {
     j["format"] = "ptpm";
   }
@@ -244,6 +251,7 @@ nlohmann::json describe(const std::string& path, std::uintmax_t file_bytes, cons
                       {"bytes_per_node", s.nodes > 0 ? double(s.bytes) / s.nodes : 0.0},
                       {"quantised", s.quantised},
                       {"compact", s.compact},
+                      {"dense", s.dense},
                       {"feature_kinds", kinds_json(s.kinds)}});
     total.nodes += s.nodes;
     total.splits += s.splits;

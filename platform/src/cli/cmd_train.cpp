@@ -4,6 +4,7 @@
 #include <sys/resource.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -28,6 +29,7 @@ struct TrainArgs {
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
+  float offset_grid = train::kCompactOffsetGridMm;
   float dist_min = -1.f, dist_max = -1.f;
   float trim_length = SegmentParams{}.hand_length, wrist_cut = 0.f;
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
@@ -73,6 +75,7 @@ void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm
   j["depth"] = a.depth;
   j["candidates"] = a.candidates;
   j["min_leaf"] = a.min_leaf;
+  j["offset_grid"] = a.offset_grid;
   j["bagging"] = a.bagging;
   j["samples"] = {a.wrist_samples, a.mcp_samples, a.finger_samples};
   j["stages"] = {a.no_refine, a.tip_refine, a.scale_norm, a.hand_class, a.gestures};
@@ -191,6 +194,12 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
   cfg.forest.max_depth = a.depth;
   cfg.forest.candidate_features = a.candidates;
   cfg.forest.min_samples_leaf = a.min_leaf;
+  // A power of two from the storage grid (1/64 mm) to 8 mm: every offset stays on the grid the
+  // forest blob stores.
+  if (!(a.offset_grid >= train::kOffsetGridMm && a.offset_grid <= 8.f) ||
+      std::exp2(std::round(std::log2(a.offset_grid))) != a.offset_grid)
+    throw train::Error("--offset-grid must be a power of two from 0.015625 to 8 mm");
+  cfg.forest.offset_grid = a.offset_grid;
   cfg.forest.bootstrap = a.bagging;
   cfg.threads = a.threads;
   cfg.seed = a.seed;
@@ -340,6 +349,10 @@ Registrar reg_train(
       sub.add_option("--depth", a->depth, "Maximum tree depth");
       sub.add_option("--candidates", a->candidates, "Candidate features per node");
       sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");
+      sub.add_option("--offset-grid", a->offset_grid,
+                     "Probe offsets drawn on this grid (mm, a power of two; the default 1 mm "
+                     "makes int8 offsets: the .ptm's dense encoding)")
+          ->capture_default_str();
       sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
       sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
       sub.add_option("--finger-samples", a->finger_samples, "Points per frame and finger stage");

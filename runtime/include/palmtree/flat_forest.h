@@ -26,6 +26,19 @@
 //    = 0 and u[2..3] = a little-endian u32 index into `votes` (num_joints CompactVotes a leaf).
 //  So a one-joint forest takes (16 + 8) / 2 = 12 bytes a node. tree_begin counts units, and the
 //  leaf "index" the traversals return is the leaf's unit (read it with vote()).
+//
+// The dense encoding (added 25 Dec 2026; `words` set, nodes / features / leaves / units unset):
+// the compact encoding with int8 probe offsets in 4-byte words, for a forest of one feature kind
+// whose offsets are within +-127 steps of a power-of-two step (the trainer's 1 mm grid):
+//  * a split is 3 words: w[0] = the right child's distance in words (4 .. 2^28; bit 31 clear),
+//    w[1] = the threshold as int16 steps of `threshold_step` (bits 0-15), then delta1 x and y
+//    as int8 steps of `offset_step` (bits 16-23, 24-31); w[2] = delta1 z, delta2 x, y, z as
+//    int8 (bits 0-7, ..., 24-31). Its left child is the word 3 further on.
+//  * a leaf has bit 31 of w[0] set. With one joint it is 2 words, the vote inline: w[0] =
+//    0x80000000 | round(weight * 32767) << 16 | the offset's x, w[1] = its y | z << 16 (int16
+//    steps of `vote_step`). With more, 1 word: w[0] = 0x80000000 | an index into `votes`.
+//  So a one-joint forest takes (12 + 8) / 2 = 10 bytes a node and the 5-joint MCP forest
+//  (12 + 4 + 40) / 2 = 28. tree_begin counts words; the leaf "index" is the leaf's word.
 // Features are evaluated by features.h's rules (same probes, same miss values); only the probe
 // offsets are the dequantised ones.
 //
@@ -68,6 +81,11 @@ inline constexpr std::uint16_t kUnitLeaf = 0x8000;       // u[0] bit 15: a leaf 
 inline constexpr std::uint32_t kUnitMaxOffset = 0x7FFF;  // a split's right-child offset, units
 inline constexpr float kInlineWeightSteps = 32767.0f;    // one-joint leaf: weight * this
 inline constexpr float kTableWeightSteps = 32767.0f;     // CompactVote::weight / this
+// The dense encoding (see the top of this file).
+inline constexpr std::uint32_t kWordLeaf = 1u << 31;           // w[0] bit 31: a leaf
+inline constexpr std::uint32_t kWordMaxOffset = 1u << 28;      // a split's right-child distance
+inline constexpr int kByteOffsetSteps = 127;                   // |int8 offset| <= this
+inline constexpr std::uint32_t kWordMaxIndex = kWordLeaf - 1;  // a table leaf's vote index
 }  // namespace flat
 
 struct FlatNode {
@@ -122,8 +140,13 @@ struct FlatForestView {
   float threshold_step = 0.0f;                        // mm (depth) or 1 (normals) per step
   float vote_step = 0.0f;                             // mm per step of a vote offset
   const CompactVote* votes = nullptr;                 // num_leaves * num_joints (joints > 1)
+  // The dense encoding (nodes, features, leaves and units null; kind, the steps, votes and the
+  // counts as in the compact one): num_words 4-byte words; tree_begin counts words.
+  const std::uint32_t* words = nullptr;
+  std::uint32_t num_words = 0;
   bool exact() const { return features_f32 != nullptr; }
   bool compact() const { return units != nullptr; }
+  bool dense() const { return words != nullptr; }
 
   // Semantic check: pointers set (one feature encoding) and 16-byte aligned (nodes: 8), sizes
   // and counts within the
@@ -137,23 +160,40 @@ struct FlatForestView {
 
   // Vote k of the leaf a traversal returned (any encoding).
   LeafVote vote(std::uint32_t l, std::uint32_t k) const {
-    if (!compact()) return leaves[static_cast<std::size_t>(l) * num_joints + k];
-    const std::uint16_t* u = units + 4 * static_cast<std::size_t>(l);
     LeafVote v;
-    if (num_joints == 1) {
-      for (int c = 0; c < 3; ++c)
-        v.offset[c] = static_cast<float>(static_cast<std::int16_t>(u[1 + c])) * vote_step;
-      v.weight = static_cast<float>(u[0] & 0x7FFF) / flat::kInlineWeightSteps;
-      return v;
+    std::uint32_t t = 0;  // the vote table's leaf
+    if (dense()) {
+      const std::uint32_t* w = words + l;
+      if (num_joints == 1) {
+        const auto i16 = [](std::uint32_t x) {
+          return static_cast<float>(static_cast<std::int16_t>(x & 0xFFFF));
+        };
+        v.offset[0] = i16(w[0]) * vote_step;
+        v.offset[1] = i16(w[1]) * vote_step;
+        v.offset[2] = i16(w[1] >> 16) * vote_step;
+        v.weight = static_cast<float>((w[0] >> 16) & 0x7FFF) / flat::kInlineWeightSteps;
+        return v;
+      }
+      t = w[0] & flat::kWordMaxIndex;
+    } else if (!compact()) {
+      return leaves[static_cast<std::size_t>(l) * num_joints + k];
+    } else {
+      const std::uint16_t* u = units + 4 * static_cast<std::size_t>(l);
+      if (num_joints == 1) {
+        for (int c = 0; c < 3; ++c)
+          v.offset[c] = static_cast<float>(static_cast<std::int16_t>(u[1 + c])) * vote_step;
+        v.weight = static_cast<float>(u[0] & 0x7FFF) / flat::kInlineWeightSteps;
+        return v;
+      }
+      t = static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
     }
-    const std::uint32_t t =
-        static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
     const CompactVote& q = votes[static_cast<std::size_t>(t) * num_joints + k];
     for (int c = 0; c < 3; ++c) v.offset[c] = static_cast<float>(q.offset[c]) * vote_step;
     v.weight = static_cast<float>(q.weight) / flat::kTableWeightSteps;
     return v;
   }
-  // Leaf l's votes (the uncompressed encodings only: compact() forests have no LeafVote table).
+  // Leaf l's votes (the uncompressed encodings only: compact() and dense() forests have no
+  // LeafVote table).
   const LeafVote* leaf(std::uint32_t l) const {
     return leaves + static_cast<std::size_t>(l) * num_joints;
   }

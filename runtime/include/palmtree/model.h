@@ -27,9 +27,10 @@ inline constexpr char kMagic[4] = {'P', 'T', 'M', 'F'};
 inline constexpr std::uint32_t kHeaderVersion = 1;
 inline constexpr std::size_t kHeaderBytes = 32;
 inline constexpr std::uint32_t kSchemaVersion = 1;
-// Files with a forest in the compact encoding (flat_forest.h) carry this version instead; the
-// runtime reads both.
+// Files with a forest in the compact encoding (flat_forest.h) carry this version instead, and
+// files with one in the dense encoding the next; the runtime reads all three.
 inline constexpr std::uint32_t kSchemaVersionCompact = 2;
+inline constexpr std::uint32_t kSchemaVersionDense = 3;
 inline constexpr char kFileIdentifier[5] = "PTM1";
 inline constexpr std::size_t kAlign = 16;
 inline constexpr std::size_t kMaxBytes = std::size_t{1} << 31;  // 2 GiB

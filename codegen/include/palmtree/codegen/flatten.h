@@ -58,12 +58,16 @@ struct FlatForest {
   float vote_step = 0.0f;
   std::uint32_t compact_nodes = 0;   // splits and leaves
   std::uint32_t compact_leaves = 0;  // leaf units (one joint) or table leaves
+  // The dense encoding (flat_forest.h; as compact, with words instead of units, tree_begin in
+  // words, offset_step the int8 offsets' step).
+  bool dense = false;
+  AlignedVector<std::uint32_t> words;
 
   std::uint32_t num_trees() const {
     return tree_begin.empty() ? 0 : static_cast<std::uint32_t>(tree_begin.size() - 1);
   }
   std::uint32_t num_leaves() const {
-    if (compact) return compact_leaves;
+    if (compact || dense) return compact_leaves;
     return num_joints ? static_cast<std::uint32_t>(leaves.size() / num_joints) : 0;
   }
   FlatForestView view() const;
@@ -84,6 +88,10 @@ struct FlattenOptions {
   // offsets off the int16 grid, a right child beyond 0x7FFF units) keeps the other encoding
   // (FlattenStats::compact says which).
   bool compact = false;
+  // With compact: the dense encoding (10-byte nodes on one-joint forests) for a forest whose
+  // offsets are all within +-127 steps of a power-of-two step (as the trainer's 1 mm grid gives
+  // them, since 25 Dec 2026); other forests keep 8-byte units (FlattenStats::dense says which).
+  bool dense = true;
 };
 
 struct FlattenStats {
@@ -95,8 +103,10 @@ struct FlattenStats {
   float offset_step = 0.0f;          // mm (0: exact encoding)
   float max_offset_abs = 0.0f;       // mm, largest |delta component| of the input
   float max_offset_error_mm = 0.0f;  // measured max |dequantised - delta| (0 when exact)
-  bool compact = false;              // written in the compact encoding
+  bool compact = false;              // written in the compact encoding (or the dense one)
   std::string not_compact;           // why not, when FlattenOptions::compact asked for it
+  bool dense = false;                // written in the dense encoding
+  std::string not_dense;             // why not, when compact but FlattenOptions::dense asked
   float max_threshold_error = 0.0f;  // compact: max |dequantised - threshold|
   float max_vote_error_mm = 0.0f;    // compact: max |dequantised - vote offset component|
 };

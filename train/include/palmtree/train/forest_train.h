@@ -65,8 +65,13 @@ struct ForestTrainSet {
   std::size_t size() const { return samples.size(); }
 };
 
-// The default probe-offset grid: 1/64 mm (int16 steps cover +-512 mm).
+// The probe-offset storage grid: 1/64 mm (int16 steps cover +-512 mm). The forest blob and the
+// flat layout store offsets as int16 steps of it.
 inline constexpr float kOffsetGridMm = 1.0f / 64.0f;
+// The grid probe offsets are drawn on by default since 25 Dec 2026: 1 mm, a multiple of the
+// storage grid, so that the offset range's +-100 mm are int8 steps and a forest of one feature
+// kind fits the .ptm's dense encoding (10-byte nodes; runtime flat_forest.h).
+inline constexpr float kCompactOffsetGridMm = 1.0f;
 
 // The compact grids (the .ptm's compact encoding stores values on them exactly: int16 steps of
 // a power of two; runtime/include/palmtree/flat_forest.h): split thresholds of the normal
@@ -87,10 +92,11 @@ struct ForestTrainParams {
   int candidate_features = 300;     // random (delta1, delta2) pairs tried per node
   int thresholds_per_feature = 10;  // thresholds drawn from the node's feature values
   float offset_range = 100.0f;      // mm: probe offsets uniform in [-r, r]^3 (local frame)
-  // Probe offsets are drawn on a grid of this step (mm; 0: continuous). On the default grid
-  // (kOffsetGridMm, a power of two) every offset is q * step exactly with |q| <= 32767, so the
-  // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md).
-  float offset_grid = kOffsetGridMm;
+  // Probe offsets are drawn on a grid of this step (mm; 0: continuous). On a power-of-two grid
+  // of at least kOffsetGridMm every offset is q * kOffsetGridMm exactly with |q| <= 32767, so the
+  // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md); on the
+  // default 1 mm grid with offset_range <= 127 mm also as int8 steps (the dense encoding).
+  float offset_grid = kCompactOffsetGridMm;
   // Thresholds and leaf votes on the compact grids above (exact in the compact encoding).
   bool compact_grid = true;
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
