@@ -192,6 +192,7 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy, bool dense
   f.threshold_step = ts;
   f.vote_step = vs;
   if (dense) f.offset_step *= static_cast<float>(1 << shift);
+  st.offset_step = f.offset_step;
   f.compact = !dense;
   f.dense = dense;
   f.nodes.clear();

@@ -34,16 +34,14 @@ const AlignedVector<std::uint8_t>& image() {
   return img;
 }
 
-// A tiny trained model, 3.8 KB: the fuzzer's seed tests/fuzz/corpus/fuzz_model/tiny_exact
-// without its first byte (the fuzzer's mode byte). Small enough that every prefix and every
-// byte can be tried behind a re-sealed header; the bundled-size image gets a sample.
-const AlignedVector<std::uint8_t>& tiny_image() {
-  static const AlignedVector<std::uint8_t> img = [] {
-    const AlignedVector<std::uint8_t> f = read_aligned_file(
-        std::string(PALMTREE_TEST_DATA_DIR) + "/../fuzz/corpus/fuzz_model/tiny_exact");
-    return AlignedVector<std::uint8_t>(f.begin() + 1, f.end());
-  }();
-  return img;
+// A tiny trained model: the fuzzer's seed tests/fuzz/corpus/fuzz_model/NAME without its first
+// byte (the fuzzer's mode byte): tiny_exact (3.8 KB, exact features) or tiny_dense (8.2 KB,
+// schema version 3, every forest dense). Small enough that every prefix and every byte can be
+// tried behind a re-sealed header; the bundled-size image gets a sample.
+AlignedVector<std::uint8_t> tiny_image(const char* name = "tiny_exact") {
+  const AlignedVector<std::uint8_t> f = read_aligned_file(
+      std::string(PALMTREE_TEST_DATA_DIR) + "/../fuzz/corpus/fuzz_model/" + name);
+  return AlignedVector<std::uint8_t>(f.begin() + 1, f.end());
 }
 
 std::string load_error(const AlignedVector<std::uint8_t>& img) {
@@ -319,12 +317,13 @@ TEST_CASE("model: misaligned, empty and foreign data are rejected clearly", "[co
 
 TEST_CASE("model: every truncation is rejected", "[codegen]") {
   const AlignedVector<std::uint8_t>& img = image();
-  const AlignedVector<std::uint8_t>& tiny = tiny_image();
+  const AlignedVector<std::uint8_t> tiny = tiny_image(), dense = tiny_image("tiny_dense");
   Model m;
-  // The length field catches a plain prefix: every prefix of the tiny model; of the
+  // The length field catches a plain prefix: every prefix of the tiny models; of the
   // bundled-size image every prefix within 64 KiB of either end and 20,000 in between.
-  for (std::size_t n = 0; n < tiny.size(); ++n)
-    if (m.load(tiny.data(), n)) FAIL("a " << n << "-byte prefix of the tiny model loaded");
+  for (const AlignedVector<std::uint8_t>* t : {&tiny, &dense})
+    for (std::size_t n = 0; n < t->size(); ++n)
+      if (m.load(t->data(), n)) FAIL("a " << n << "-byte prefix of a tiny model loaded");
   std::mt19937 rng(1);
   const std::size_t edge = std::min<std::size_t>(img.size(), 65536);
   for (std::size_t k = 0; k < edge; ++k) {
@@ -343,6 +342,8 @@ TEST_CASE("model: every truncation is rejected", "[codegen]") {
   // tail padding (under 16 bytes) may be cut from a model that still loads, and it must then
   // validate.
   REQUIRE(m.load(tiny.data(), tiny.size()));
+  REQUIRE(m.load(dense.data(), dense.size()));
+  REQUIRE(m.view().wrist.flat->dense());
   int trials = 0, loaded = 0;
   auto prefix = [&](const AlignedVector<std::uint8_t>& src, std::size_t n) {
     AlignedVector<std::uint8_t> t(src.begin(), src.begin() + static_cast<std::ptrdiff_t>(n));
@@ -358,10 +359,11 @@ TEST_CASE("model: every truncation is rejected", "[codegen]") {
     }
   };
   for (std::size_t n = ptm::kHeaderBytes; n < tiny.size(); ++n) prefix(tiny, n);
+  for (std::size_t n = ptm::kHeaderBytes; n < dense.size(); ++n) prefix(dense, n);
   for (int i = 0; i < 60 / kTrialDivisor; ++i)
     prefix(img, i < 20 ? 32 + static_cast<std::size_t>(i) : 32 + rng() % (img.size() - 32));
   CHECK(trials > 3000);
-  CHECK(loaded < 16);
+  CHECK(loaded < 32);  // under 16 bytes of tail padding a model
 }
 
 TEST_CASE("model: flipped bits are rejected", "[codegen]") {
@@ -393,17 +395,21 @@ TEST_CASE("model: flipped bits are rejected", "[codegen]") {
     }
     x[bit / 8] = orig[bit / 8];
   };
-  const AlignedVector<std::uint8_t>& tiny = tiny_image();
-  AlignedVector<std::uint8_t> tt(tiny.begin(), tiny.end());
+  const AlignedVector<std::uint8_t> tiny = tiny_image(), dense = tiny_image("tiny_dense");
+  AlignedVector<std::uint8_t> tt(tiny.begin(), tiny.end()), td(dense.begin(), dense.end());
   for (std::size_t byte = ptm::kHeaderBytes; byte < tiny.size(); ++byte)
     flip(tt, tiny, 8 * byte + rng() % 8);
+  for (std::size_t byte = ptm::kHeaderBytes; byte < dense.size(); ++byte)
+    flip(td, dense, 8 * byte + rng() % 8);
   for (int i = 0; i < 60 / kTrialDivisor; ++i)
     flip(t, img, (32 * 8) + rng() % ((img.size() - 32) * 8));
   seal_ptm(t);
   CHECK(m.load(t.data(), t.size()));
   seal_ptm(tt);
   CHECK(m.load(tt.data(), tt.size()));
-  CHECK(resealed > 3000);
+  seal_ptm(td);
+  CHECK(m.load(td.data(), td.size()));
+  CHECK(resealed > 11000);
   WARN("re-sealed single-bit flips that still load (values within range): " << loaded << " / "
                                                                             << resealed);
 }
