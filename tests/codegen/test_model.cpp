@@ -39,8 +39,8 @@ const AlignedVector<std::uint8_t>& image() {
 // schema version 3, every forest dense). Small enough that every prefix and every byte can be
 // tried behind a re-sealed header; the bundled-size image gets a sample.
 AlignedVector<std::uint8_t> tiny_image(const char* name = "tiny_exact") {
-  const AlignedVector<std::uint8_t> f = read_aligned_file(
-      std::string(PALMTREE_TEST_DATA_DIR) + "/../fuzz/corpus/fuzz_model/" + name);
+  const AlignedVector<std::uint8_t> f =
+      read_aligned_file(std::string(PALMTREE_TEST_DATA_DIR) + "/../fuzz/corpus/fuzz_model/" + name);
   return AlignedVector<std::uint8_t>(f.begin() + 1, f.end());
 }
 
