@@ -305,8 +305,13 @@ int main(int argc, char** argv) {
     const FlatPoseModel quant(lm.model(), qo);
     FlattenOptions co;
     co.compact = true;  // exact: forests off the compact grids keep their encoding
+    co.dense = false;   // 8-byte units
     const FlatPoseModel comp(lm.model(), co);
-    std::size_t nodes = 0, flat_bytes = 0, q_bytes = 0, c_bytes = 0, c_forests = 0, tree_bytes = 0;
+    FlattenOptions dno = co;
+    dno.dense = true;  // forests on the 1 mm offset grid in 4-byte words, others as comp
+    const FlatPoseModel dense(lm.model(), dno);
+    std::size_t nodes = 0, flat_bytes = 0, q_bytes = 0, c_bytes = 0, c_forests = 0, tree_bytes = 0,
+                d_bytes = 0, d_forests = 0;
     for (std::size_t e = 0; e < exact.entries().size(); ++e) {
       const FlatForest& f = *exact.entries()[e].forest;
       nodes += f.nodes.size();
@@ -314,6 +319,8 @@ int main(int argc, char** argv) {
       q_bytes += quant.entries()[e].forest->bytes();
       c_bytes += comp.entries()[e].forest->bytes();
       c_forests += comp.entries()[e].forest->compact ? 1 : 0;
+      d_bytes += dense.entries()[e].forest->bytes();
+      d_forests += dense.entries()[e].forest->dense ? 1 : 0;
       const FlatForestView v = f.view();
       tree_bytes += v.num_nodes * sizeof(ForestNode) + (v.num_trees + 1) * 4 +
                     static_cast<std::size_t>(v.num_leaves) * v.num_joints * sizeof(LeafVote);
@@ -321,6 +328,7 @@ int main(int argc, char** argv) {
     const auto ptm_exact = write_ptm(lm.model(), exact);
     const auto ptm_quant = write_ptm(lm.model(), quant);
     const auto ptm_comp = write_ptm(lm.model(), comp);
+    const auto ptm_dense = write_ptm(lm.model(), dense);
     std::printf("model %s: %zu nodes in %zu forests\n", model.c_str(), nodes,
                 exact.entries().size());
     std::printf("  %-44s %12s %12s\n", "layout", "bytes/node", "total bytes");
@@ -334,11 +342,15 @@ int main(int argc, char** argv) {
                 "flat compact (16-byte splits, 8-byte leaves)",
                 static_cast<double>(c_bytes) / static_cast<double>(nodes), c_bytes, c_forests,
                 comp.entries().size());
+    std::printf("  %-44s %12.2f %12zu  (%zu of %zu forests dense)\n",
+                "flat dense (12-byte splits, int8 offsets)",
+                static_cast<double>(d_bytes) / static_cast<double>(nodes), d_bytes, d_forests,
+                dense.entries().size());
     std::printf(
         "  .ptpm file %zu bytes, .ptm exact %zu bytes, .ptm quantised %zu bytes, .ptm compact "
-        "%zu bytes\n",
+        "%zu bytes, .ptm dense %zu bytes\n",
         static_cast<std::size_t>(std::filesystem::file_size(model)), ptm_exact.size(),
-        ptm_quant.size(), ptm_comp.size());
+        ptm_quant.size(), ptm_comp.size(), ptm_dense.size());
     std::printf(
         "  (nodes: 8 bytes flat vs 36 training; a split adds a feature, a leaf its votes)\n");
 
@@ -351,6 +363,12 @@ int main(int argc, char** argv) {
                  scenes, runs);
       bench_pair("default model, wrist forest, compact", lm.view().wrist.tree,
                  *comp.view().wrist.flat, scenes, runs);
+    }
+    if (dense.wrist()->dense) {
+      bench_pair("default model, mcp forest, dense", lm.view().mcp.tree, *dense.view().mcp.flat,
+                 scenes, runs);
+      bench_pair("default model, wrist forest, dense", lm.view().wrist.tree,
+                 *dense.view().wrist.flat, scenes, runs);
     }
     if (depth > 0) {
       const Forest deep = random_forest(2, depth, 5);

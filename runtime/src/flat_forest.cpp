@@ -370,131 +370,129 @@ const char* check_packed_header(const FlatForestView& f, const void* array, std:
   return nullptr;
 }
 
-// The vote table's offsets (forests of several joints).
-const char* check_vote_table(const FlatForestView& f, std::uint32_t& at) {
-  const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
-  for (std::size_t j = 0; j < nv; ++j) {
-    at = static_cast<std::uint32_t>(j / f.num_joints);
-    for (int c = 0; c < 3; ++c)
-      if (f.votes[j].offset[c] == -32768)
-        return "forest: leaf vote offset -32768 (outside +-32767 steps)";
+// One node of a compact (8-byte units) or dense (4-byte words) forest at unit or word i of a
+// tree ending at e: its checks, its size and (a split) its right child's distance.
+struct PackedNode {
+  const char* error = nullptr;
+  bool leaf = false;
+  std::uint32_t size = 0, right = 0;
+};
+
+// Reads only within the tree: a node's checks stop at the first that fails.
+PackedNode compact_node(const FlatForestView& f, std::uint32_t i, std::uint32_t e) {
+  PackedNode n;
+  const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
+  n.leaf = (u[0] & flat::kUnitLeaf) != 0;
+  n.size = n.leaf ? 1 : 2;
+  auto fail = [&](const char* why) {
+    n.error = why;
+    return n;
+  };
+  if (n.leaf) {
+    if (f.num_joints > 1) {
+      if (u[0] != flat::kUnitLeaf || u[1] != 0)
+        return fail("forest: leaf unit with reserved bits set");
+      const std::uint32_t l =
+          static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
+      if (l >= f.num_leaves) return fail("forest: leaf index out of range");
+    } else {
+      for (int c = 1; c < 4; ++c)
+        if (u[c] == 0x8000) return fail("forest: leaf vote offset -32768 (outside +-32767 steps)");
+    }
+    return n;
   }
-  return nullptr;
+  n.right = u[0];
+  if (e - i < 4) return fail("forest: split too near the end of its tree");
+  if (n.right < 3) return fail("forest: right child not forward (offset < 3 units)");
+  for (int c = 2; c < 8; ++c)
+    if (u[c] == 0x8000) return fail("forest: feature offset -32768 (outside +-32767 steps)");
+  return n;
 }
 
-// FlatForestView::check for the dense encoding: its trees walked as check_compact walks units.
-const char* check_dense(const FlatForestView& f, std::uint32_t& at) {
-  if (const char* why = check_packed_header(f, f.words, f.num_words, true)) return why;
+PackedNode dense_node(const FlatForestView& f, std::uint32_t i, std::uint32_t e) {
+  PackedNode n;
+  const std::uint32_t* w = f.words + i;
+  n.leaf = (w[0] & flat::kWordLeaf) != 0;
+  auto fail = [&](const char* why) {
+    n.error = why;
+    return n;
+  };
+  if (n.leaf) {
+    n.size = f.num_joints > 1 ? 1 : 2;
+    if (f.num_joints > 1) {
+      if ((w[0] & flat::kWordMaxIndex) >= f.num_leaves)
+        return fail("forest: leaf index out of range");
+    } else {
+      if (e - i < 2) return fail("forest: leaf past the end of its tree");
+      if ((w[0] & 0xFFFF) == 0x8000 || (w[1] & 0xFFFF) == 0x8000 || (w[1] >> 16) == 0x8000)
+        return fail("forest: leaf vote offset -32768 (outside +-32767 steps)");
+    }
+    return n;
+  }
+  n.size = 3;
+  n.right = w[0];
+  if (e - i < 5) return fail("forest: split too near the end of its tree");
+  if (n.right < 4) return fail("forest: right child not forward (offset < 4 words)");
+  for (int c = 16; c < 64; c += 8)
+    if (((c < 32 ? w[1] >> c : w[2] >> (c - 32)) & 0xFF) == 0x80)
+      return fail("forest: feature offset -128 (outside +-127 steps)");
+  return n;
+}
+
+// FlatForestView::check for the compact and dense encodings: every tree walked in pre-order
+// with an explicit stack (every unit or word reached once, the right child exactly after its
+// left subtree), the counts the view states, the vote table.
+const char* check_packed(const FlatForestView& f, std::uint32_t& at) {
+  const bool dense = f.dense();
+  const std::uint32_t count = dense ? f.num_words : f.num_units;
+  if (const char* why =
+          check_packed_header(f, dense ? static_cast<const void*>(f.words) : f.units, count, dense))
+    return why;
   const bool table = f.num_joints > 1;
   std::uint32_t nodes = 0, leaves = 0;
   for (std::uint32_t t = 0; t < f.num_trees; ++t) {
     const std::uint32_t b = f.tree_begin[t];
     const std::uint32_t e = f.tree_begin[t + 1];
     at = t;
-    if (!(b < e) || e > f.num_words) return "forest: tree_begin not strictly increasing";
+    if (!(b < e) || e > count) return "forest: tree_begin not strictly increasing";
     std::uint32_t stack[flat::kMaxDepth];
     std::uint32_t depth = 0;
     std::uint32_t i = b;
     for (;;) {
       at = i;
-      const std::uint32_t* w = f.words + i;
+      const PackedNode n = dense ? dense_node(f, i, e) : compact_node(f, i, e);
+      if (n.error != nullptr) return n.error;
       ++nodes;
-      if ((w[0] & flat::kWordLeaf) != 0) {
+      if (n.leaf) {
         ++leaves;
-        std::uint32_t size = 1;
-        if (table) {
-          if ((w[0] & flat::kWordMaxIndex) >= f.num_leaves)
-            return "forest: leaf index out of range";
-        } else {
-          size = 2;
-          if (e - i < 2) return "forest: leaf past the end of its tree";
-          if ((w[0] & 0xFFFF) == 0x8000 || (w[1] & 0xFFFF) == 0x8000 || (w[1] >> 16) == 0x8000)
-            return "forest: leaf vote offset -32768 (outside +-32767 steps)";
-        }
         if (depth == 0) {
-          if (i + size != e) return "forest: words after the end of a tree (unreachable)";
+          if (i + n.size != e)
+            return dense ? "forest: words after the end of a tree (unreachable)"
+                         : "forest: units after the end of a tree (unreachable)";
           break;
         }
         const std::uint32_t r = stack[--depth];
-        if (r != i + size) return "forest: right child does not follow its left subtree";
+        if (r != i + n.size) return "forest: right child does not follow its left subtree";
         i = r;
         continue;
       }
-      if (e - i < 5) return "forest: split too near the end of its tree";
-      const std::uint32_t off = w[0];
-      if (off < 4) return "forest: right child not forward (offset < 4 words)";
-      if (off >= e - i) return "forest: right child beyond the end of its tree";
-      if (((w[1] >> 16) & 0xFF) == 0x80 || (w[1] >> 24) == 0x80)
-        return "forest: feature offset -128 (outside +-127 steps)";
-      for (int c = 0; c < 32; c += 8)
-        if (((w[2] >> c) & 0xFF) == 0x80)
-          return "forest: feature offset -128 (outside +-127 steps)";
+      if (n.right >= e - i) return "forest: right child beyond the end of its tree";
       if (depth >= flat::kMaxDepth) return "forest: tree deeper than 64 levels";
-      stack[depth++] = i + off;
-      i += 3;  // left child; i + 3 < e since off >= 4 and i + off < e
+      stack[depth++] = i + n.right;
+      i += n.size;  // left child; before e since right > size and i + right < e
     }
   }
   if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
   if (!table && leaves != f.num_leaves) return "forest: leaf count differs from the trees'";
-  if (table)
-    if (const char* why = check_vote_table(f, at)) return why;
-  at = 0;
-  return nullptr;
-}
-
-// FlatForestView::check for the compact encoding.
-const char* check_compact(const FlatForestView& f, std::uint32_t& at) {
-  if (const char* why = check_packed_header(f, f.units, f.num_units, false)) return why;
-  const bool table = f.num_joints > 1;
-  std::uint32_t nodes = 0, leaf_units = 0;
-  for (std::uint32_t t = 0; t < f.num_trees; ++t) {
-    const std::uint32_t b = f.tree_begin[t];
-    const std::uint32_t e = f.tree_begin[t + 1];
-    at = t;
-    if (!(b < e) || e > f.num_units) return "forest: tree_begin not strictly increasing";
-    std::uint32_t stack[flat::kMaxDepth];
-    std::uint32_t depth = 0;
-    std::uint32_t i = b;
-    for (;;) {
-      at = i;
-      const std::uint16_t* u = f.units + 4 * static_cast<std::size_t>(i);
-      ++nodes;
-      if ((u[0] & flat::kUnitLeaf) != 0) {
-        ++leaf_units;
-        if (table) {
-          if (u[0] != flat::kUnitLeaf || u[1] != 0)
-            return "forest: leaf unit with reserved bits set";
-          const std::uint32_t l =
-              static_cast<std::uint32_t>(u[2]) | (static_cast<std::uint32_t>(u[3]) << 16);
-          if (l >= f.num_leaves) return "forest: leaf index out of range";
-        } else {
-          for (int c = 1; c < 4; ++c)
-            if (u[c] == 0x8000) return "forest: leaf vote offset -32768 (outside +-32767 steps)";
-        }
-        if (depth == 0) {
-          if (i + 1 != e) return "forest: units after the end of a tree (unreachable)";
-          break;
-        }
-        const std::uint32_t r = stack[--depth];
-        if (r != i + 1) return "forest: right child does not follow its left subtree";
-        i = r;
-        continue;
-      }
-      if (e - i < 4) return "forest: split too near the end of its tree";
-      const std::uint32_t off = u[0];
-      if (off < 3) return "forest: right child not forward (offset < 3 units)";
-      if (off >= e - i) return "forest: right child beyond the end of its tree";
-      for (int c = 2; c < 8; ++c)
-        if (u[c] == 0x8000) return "forest: feature offset -32768 (outside +-32767 steps)";
-      if (depth >= flat::kMaxDepth) return "forest: tree deeper than 64 levels";
-      stack[depth++] = i + off;
-      i += 2;  // left child; i + 2 < e since off >= 3 and i + off < e
+  if (table) {
+    const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
+    for (std::size_t j = 0; j < nv; ++j) {
+      at = static_cast<std::uint32_t>(j / f.num_joints);
+      for (int c = 0; c < 3; ++c)
+        if (f.votes[j].offset[c] == -32768)
+          return "forest: leaf vote offset -32768 (outside +-32767 steps)";
     }
   }
-  if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
-  if (!table && leaf_units != f.num_leaves) return "forest: leaf count differs from the trees'";
-  if (table)
-    if (const char* why = check_vote_table(f, at)) return why;
   at = 0;
   return nullptr;
 }
@@ -505,8 +503,7 @@ const char* FlatForestView::check(std::uint32_t* where) const {
   std::uint32_t dummy = 0;
   std::uint32_t& at = where != nullptr ? *where : dummy;
   at = 0;
-  if (words != nullptr) return check_dense(*this, at);
-  if (units != nullptr) return check_compact(*this, at);
+  if (words != nullptr || units != nullptr) return check_packed(*this, at);
   if (votes != nullptr || num_units != 0 || num_words != 0)
     return "forest: compact or dense fields without units or words";
   if (nodes == nullptr || tree_begin == nullptr || leaves == nullptr)

@@ -184,49 +184,40 @@ PALMTREE_TRAVERSAL_NOIPA void run_traversal(const TraversalInput& in) {
     // (1) nodes; a lane at a leaf finishes its job and takes the next one.
     for (Group& g : groups) {
       std::uint32_t kinds = 0;
-      if constexpr (kDense) {
-        // The word's bit 31: a leaf; else the split's right offset (its kind is the forest's);
-        // the lane's result is the leaf's word.
+      if constexpr (kDense || kCompact) {
+        // A node's first word (dense: a leaf's bit 31) or its unit's first u16 (compact: a
+        // leaf's bit 15); a split's is its right offset (its kind is the forest's). The lane's
+        // result is the leaf's word or unit.
+        auto node = [&](std::int32_t i) {
+          if constexpr (kDense)
+            return reinterpret_cast<const float*>(words + i);
+          else
+            return reinterpret_cast<const float*>(units + 4 * static_cast<std::size_t>(i));
+        };
+        auto head = [&](const float* at) -> std::uint32_t {
+          if constexpr (kDense)
+            return *reinterpret_cast<const std::uint32_t*>(at);
+          else
+            return *reinterpret_cast<const std::uint16_t*>(at);
+        };
+        constexpr std::uint32_t kLeaf = kDense ? kTkWordLeaf : kTkUnitLeaf;
         for (int l = 0; l < L; ++l) {
-          const std::uint32_t* w = words + g.cur[l];
-          if ((w[0] & kTkWordLeaf) != 0) [[unlikely]] {
+          const float* at = node(g.cur[l]);
+          if ((head(at) & kLeaf) != 0) [[unlikely]] {
             bool live = g.alive[l] != 0;
-            while (live && (w[0] & kTkWordLeaf) != 0) {
+            while (live && (head(at) & kLeaf) != 0) {
               in.leaf_out[g.job[l]] = static_cast<std::uint32_t>(g.cur[l]);
               live = assign(g, l);
-              w = words + g.cur[l];
+              at = node(g.cur[l]);
             }
-            if (!live || (w[0] & kTkWordLeaf) != 0) {
+            if (!live || (head(at) & kLeaf) != 0) {
               g.fp[l] = feat0;
               g.link[l] = 0;
               continue;
             }
           }
-          g.fp[l] = reinterpret_cast<const float*>(w);
-          g.link[l] = static_cast<std::int32_t>(w[0] | in.kind_bits);
-        }
-        g.kinds = in.kind_bits;
-        continue;
-      } else if constexpr (kCompact) {
-        // The unit's first u16: a leaf's bit 15, or a split's right offset (its kind is the
-        // forest's); the lane's result is the leaf's unit.
-        for (int l = 0; l < L; ++l) {
-          const std::uint16_t* u = units + 4 * static_cast<std::size_t>(g.cur[l]);
-          if ((u[0] & kTkUnitLeaf) != 0) [[unlikely]] {
-            bool live = g.alive[l] != 0;
-            while (live && (u[0] & kTkUnitLeaf) != 0) {
-              in.leaf_out[g.job[l]] = static_cast<std::uint32_t>(g.cur[l]);
-              live = assign(g, l);
-              u = units + 4 * static_cast<std::size_t>(g.cur[l]);
-            }
-            if (!live || (u[0] & kTkUnitLeaf) != 0) {
-              g.fp[l] = feat0;
-              g.link[l] = 0;
-              continue;
-            }
-          }
-          g.fp[l] = reinterpret_cast<const float*>(u);
-          g.link[l] = static_cast<std::int32_t>(u[0] | in.kind_bits);
+          g.fp[l] = at;
+          g.link[l] = static_cast<std::int32_t>(head(at) | in.kind_bits);
         }
         g.kinds = in.kind_bits;
         continue;

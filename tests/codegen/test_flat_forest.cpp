@@ -216,6 +216,20 @@ Forest on_dense_grid(const Forest& f) {
       }
   return g;
 }
+// The load error of `img` re-sealed with its schema version `from` (checked) claimed as `to`.
+std::string error_as_version(const AlignedVector<std::uint8_t>& img, std::uint8_t from,
+                             std::uint8_t to) {
+  AlignedVector<std::uint8_t> v = img;
+  const auto* root = flatbuffers::GetRoot<flatbuffers::Table>(v.data() + ptm::kHeaderBytes);
+  const std::size_t at =
+      static_cast<std::size_t>(root->GetAddressOf(fb::Model::VT_SCHEMA_VERSION) - v.data());
+  if (v[at] != from) return "schema version is not " + std::to_string(from);
+  v[at] = to;
+  seal_ptm(v);
+  Model m;
+  if (m.load(v.data(), v.size())) return "loaded";
+  return m.error();
+}
 }  // namespace
 
 TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 bytes a node",
@@ -324,16 +338,7 @@ TEST_CASE("flat forest: a compact pose model is written as schema version 2, giv
   CHECK(c.found >= 4);
   CHECK(c.within(0.f));
   // The same image claiming schema version 1 is refused, naming the forest.
-  AlignedVector<std::uint8_t> v1 = img;
-  const auto* root = flatbuffers::GetRoot<flatbuffers::Table>(v1.data() + ptm::kHeaderBytes);
-  const std::size_t at =
-      static_cast<std::size_t>(root->GetAddressOf(fb::Model::VT_SCHEMA_VERSION) - v1.data());
-  REQUIRE(v1[at] == 2);
-  v1[at] = 1;
-  seal_ptm(v1);
-  Model r1;
-  CHECK_FALSE(r1.load(v1.data(), v1.size()));
-  CHECK(std::string(r1.error()).find("needs version 2") != std::string::npos);
+  CHECK_THAT(error_as_version(img, 2, 1), Catch::Contains("needs version 2"));
 }
 
 namespace {
@@ -755,17 +760,9 @@ TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly,
     }
   }
   CHECK(compared > 1000);
-  // The same image claiming schema version 2 is refused, naming what it needs.
-  AlignedVector<std::uint8_t> v2 = img;
-  const auto* root = flatbuffers::GetRoot<flatbuffers::Table>(v2.data() + ptm::kHeaderBytes);
-  const std::size_t at =
-      static_cast<std::size_t>(root->GetAddressOf(fb::Model::VT_SCHEMA_VERSION) - v2.data());
-  REQUIRE(v2[at] == 3);
-  v2[at] = 2;
-  seal_ptm(v2);
-  Model r2;
-  CHECK_FALSE(r2.load(v2.data(), v2.size()));
-  CHECK(std::string(r2.error()).find("needs version 3") != std::string::npos);
+  // The same image claiming schema version 2 or 4 is refused, naming what it needs.
+  CHECK_THAT(error_as_version(img, 3, 2), Catch::Contains("needs version 3"));
+  CHECK_THAT(error_as_version(img, 3, 4), Catch::Contains("not supported"));
   // --no-dense: the same forests in 8-byte units, the same poses.
   FlattenOptions units = opts;
   units.dense = false;

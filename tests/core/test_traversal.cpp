@@ -124,22 +124,30 @@ HandForest hand_forest(int trees, int depth, std::uint64_t seed, int kind_only =
   return f;
 }
 
-// The compact encoding of a one-kind HandForest (flat_forest.h): splits of 2 units, leaves of
-// 1 with the vote inline.
-struct CompactForest {
-  struct alignas(16) Block {
+// A one-kind HandForest in the compact encoding (flat_forest.h: splits of 2 8-byte units,
+// leaves of 1 with the vote inline) or the dense one (splits of 3 4-byte words, leaves of 2).
+struct PackedForest {
+  union alignas(16) Block {
     std::uint16_t u[8];
+    std::uint32_t w[4];
   };
   std::vector<Block> blocks;
   std::vector<std::uint32_t> tree_begin;
-  std::uint32_t units = 0, nodes = 0, leaves = 0;
+  bool dense = false;
+  std::uint32_t count = 0, nodes = 0, leaves = 0;  // count: units or words
   FeatureKind kind{};
   float step = 0.f, thr_step = 0.f, vote_step = kVoteGrid;
   std::uint16_t* u(std::uint32_t i) { return blocks.data()->u + 4 * static_cast<std::size_t>(i); }
+  std::uint32_t* w(std::uint32_t i) { return blocks.data()->w + i; }
   FlatForestView view() const {
     FlatForestView v;
-    v.units = blocks.data()->u;
-    v.num_units = units;
+    if (dense) {
+      v.words = blocks.data()->w;
+      v.num_words = count;
+    } else {
+      v.units = blocks.data()->u;
+      v.num_units = count;
+    }
     v.tree_begin = tree_begin.data();
     v.num_trees = static_cast<std::uint32_t>(tree_begin.size() - 1);
     v.num_nodes = nodes;
@@ -153,17 +161,17 @@ struct CompactForest {
   }
 };
 
-CompactForest to_compact(const HandForest& hf, FeatureKind kind) {
-  CompactForest c;
+PackedForest to_compact(const HandForest& hf, FeatureKind kind) {
+  PackedForest c;
   c.kind = kind;
   c.step = hf.step;
   c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
   const std::size_t n = hf.nodes.size();
   std::vector<std::uint32_t> pos(n + 1, 0);
   for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 1u : 2u);
-  c.units = pos[n];
+  c.count = pos[n];
   c.nodes = static_cast<std::uint32_t>(n);
-  c.blocks.resize((c.units + 1) / 2 + 1);
+  c.blocks.resize((c.count + 1) / 2 + 1);
   for (std::size_t i = 0; i < n; ++i) {
     const FlatNode& nd = hf.nodes[i];
     std::uint16_t* u = c.u(pos[i]);
@@ -189,45 +197,19 @@ CompactForest to_compact(const HandForest& hf, FeatureKind kind) {
   return c;
 }
 
-// The dense encoding of a one-kind HandForest on the byte grid (flat_forest.h): splits of 3
-// words, leaves of 2 with the vote inline, offsets int8 steps of 1 mm.
-struct DenseForest {
-  struct alignas(16) Block {
-    std::uint32_t w[4];
-  };
-  std::vector<Block> blocks;
-  std::vector<std::uint32_t> tree_begin;
-  std::uint32_t words = 0, nodes = 0, leaves = 0;
-  FeatureKind kind{};
-  float step = 1.f, thr_step = 0.f, vote_step = kVoteGrid;
-  std::uint32_t* w(std::uint32_t i) { return blocks.data()->w + i; }
-  FlatForestView view() const {
-    FlatForestView v;
-    v.words = blocks.data()->w;
-    v.num_words = words;
-    v.tree_begin = tree_begin.data();
-    v.num_trees = static_cast<std::uint32_t>(tree_begin.size() - 1);
-    v.num_nodes = nodes;
-    v.num_leaves = leaves;
-    v.num_joints = 1;
-    v.kind = kind;
-    v.offset_step = step;
-    v.threshold_step = thr_step;
-    v.vote_step = vote_step;
-    return v;
-  }
-};
-
-DenseForest to_dense(const HandForest& hf, FeatureKind kind) {
-  DenseForest c;
+// The dense encoding of a one-kind HandForest on the byte grid: offsets int8 steps of 1 mm.
+PackedForest to_dense(const HandForest& hf, FeatureKind kind) {
+  PackedForest c;
+  c.dense = true;
+  c.step = 1.f;
   c.kind = kind;
   c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
   const std::size_t n = hf.nodes.size();
   std::vector<std::uint32_t> pos(n + 1, 0);
   for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 2u : 3u);
-  c.words = pos[n];
+  c.count = pos[n];
   c.nodes = static_cast<std::uint32_t>(n);
-  c.blocks.resize(c.words / 4 + 1);
+  c.blocks.resize(c.count / 4 + 1);
   const auto u16 = [](long v) {
     return static_cast<std::uint32_t>(static_cast<std::uint16_t>(static_cast<std::int16_t>(v)));
   };
@@ -417,7 +399,7 @@ TEST_CASE("traversal: every backend computes each feature kind's value bit for b
   CHECK(misses < values / 2);
 }
 
-TEST_CASE("traversal: the compact layout gives the same forest's votes on every backend",
+TEST_CASE("traversal: the compact and dense layouts give the same forest's votes on every backend",
           "[core][traversal]") {
   INFO("SIMD traversal backend: " << simd_traversal_name());
   std::mt19937 g(44);
@@ -431,43 +413,52 @@ TEST_CASE("traversal: the compact layout gives the same forest's votes on every 
     p.emplace_back(sym(g) * 0.5f * z, sym(g) * 0.4f * z, z);
     R.push_back(Eigen::Quaternionf(sym(g), sym(g), sym(g), sym(g)).normalized().toRotationMatrix());
   }
-  std::size_t compared = 0;
-  for (const int kind : {0, 1, 2}) {
-    const HandForest hf = hand_forest(3, 7, 70 + static_cast<std::uint64_t>(kind), kind, true);
-    const FlatForestView ref = hf.view(true);
-    REQUIRE(ref.validate());
-    const CompactForest cf = to_compact(hf, static_cast<FeatureKind>(kind));
-    const FlatForestView fv = cf.view();
-    INFO("kind " << kind << ": " << (fv.check() ? fv.check() : "valid"));
-    REQUIRE(fv.validate());
-    // One joint: 16 bytes a split, 8 a leaf.
-    CHECK(static_cast<double>(fv.num_units) * 8.0 / fv.num_nodes <= 12.01);
-    for (const Traversal how :
-         {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
-      std::vector<std::uint32_t> got(p.size() * fv.num_trees, 0xFFFFFFFFu);
-      evaluate_batch(fv, ctx, p.data(), R.data(), 1, static_cast<int>(p.size()), got.data(), how);
-      for (std::size_t i = 0; i < p.size(); ++i)
-        for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
-          INFO("traversal " << static_cast<int>(how) << ", point " << i << ", tree " << t);
-          const std::uint32_t unit = fv.evaluate_tree(t, ctx, p[i], R[i]);
-          REQUIRE(got[i * fv.num_trees + t] == unit);
-          const LeafVote a = fv.vote(unit, 0);
-          const LeafVote b = ref.vote(ref.evaluate_tree(t, ctx, p[i], R[i]), 0);
-          REQUIRE(a.weight == b.weight);
-          for (int c = 0; c < 3; ++c) REQUIRE(a.offset[c] == b.offset[c]);
-          ++compared;
-        }
+  std::size_t compared = 0, right = 0;
+  for (const bool dense : {false, true})
+    for (const int kind : {0, 1, 2}) {
+      const HandForest hf =
+          hand_forest(3, 7, 70 + static_cast<std::uint64_t>(kind) + 10 * dense, kind, true, dense);
+      const FlatForestView ref = hf.view(true);
+      REQUIRE(ref.validate());
+      const PackedForest cf = dense ? to_dense(hf, static_cast<FeatureKind>(kind))
+                                    : to_compact(hf, static_cast<FeatureKind>(kind));
+      const FlatForestView fv = cf.view();
+      INFO("dense " << dense << ", kind " << kind << ": " << (fv.check() ? fv.check() : "valid"));
+      REQUIRE(fv.validate());
+      REQUIRE(fv.dense() == dense);
+      // One joint: 16 (compact) or 12 (dense) bytes a split, 8 a leaf.
+      CHECK(static_cast<double>(cf.count) * (dense ? 4.0 : 8.0) / fv.num_nodes <=
+            (dense ? 10.01 : 12.01));
+      for (const Traversal how :
+           {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
+        std::vector<std::uint32_t> got(p.size() * fv.num_trees, 0xFFFFFFFFu);
+        evaluate_batch(fv, ctx, p.data(), R.data(), 1, static_cast<int>(p.size()), got.data(), how);
+        for (std::size_t i = 0; i < p.size(); ++i)
+          for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
+            INFO("traversal " << static_cast<int>(how) << ", point " << i << ", tree " << t);
+            const std::uint32_t unit = fv.evaluate_tree(t, ctx, p[i], R[i]);
+            REQUIRE(got[i * fv.num_trees + t] == unit);
+            const std::uint32_t leaf = ref.evaluate_tree(t, ctx, p[i], R[i]);
+            const LeafVote a = fv.vote(unit, 0);
+            const LeafVote b = ref.vote(leaf, 0);
+            REQUIRE(a.weight == b.weight);
+            for (int c = 0; c < 3; ++c) REQUIRE(a.offset[c] == b.offset[c]);
+            // Not all the way down the left spine: right children are reached too.
+            right += leaf != ref.nodes[ref.tree_begin[t] + 7].index ? 1 : 0;
+            ++compared;
+          }
+      }
     }
-  }
-  CHECK(compared == 3 * 4 * 120 * 3);
+  CHECK(compared == 2 * 3 * 4 * 120 * 3);
+  CHECK(right > compared / 2);
 }
 
 TEST_CASE("traversal: hostile compact units are rejected with a reason", "[core][traversal]") {
   const HandForest hf = hand_forest(2, 4, 9, 2, true);
-  const CompactForest good = to_compact(hf, FeatureKind::kNormalDirection);
+  const PackedForest good = to_compact(hf, FeatureKind::kNormalDirection);
   REQUIRE(good.view().validate());
   auto expect = [&](const char* what, auto&& edit) {
-    CompactForest c = good;
+    PackedForest c = good;
     FlatForestView v = c.view();
     edit(c, v);
     const char* why = v.check();
@@ -475,80 +466,29 @@ TEST_CASE("traversal: hostile compact units are rejected with a reason", "[core]
     REQUIRE(why != nullptr);
     CHECK(std::string(why).find(what) != std::string::npos);
   };
-  expect("offset < 3", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 2; });
-  expect("beyond the end", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 0x7FFF; });
-  expect("follow its left subtree", [](CompactForest& c, FlatForestView&) { c.u(0)[0] += 1; });
-  expect("-32768", [](CompactForest& c, FlatForestView&) { c.u(0)[3] = 0x8000; });
-  expect("node count", [](CompactForest&, FlatForestView& v) { v.num_nodes += 1; });
+  expect("offset < 3", [](PackedForest& c, FlatForestView&) { c.u(0)[0] = 2; });
+  expect("beyond the end", [](PackedForest& c, FlatForestView&) { c.u(0)[0] = 0x7FFF; });
+  expect("follow its left subtree", [](PackedForest& c, FlatForestView&) { c.u(0)[0] += 1; });
+  expect("-32768", [](PackedForest& c, FlatForestView&) { c.u(0)[3] = 0x8000; });
+  expect("node count", [](PackedForest&, FlatForestView& v) { v.num_nodes += 1; });
   expect("unknown feature kind",
-         [](CompactForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
-  expect("threshold_step", [](CompactForest&, FlatForestView& v) { v.threshold_step = 0.f; });
-  expect("vote_step", [](CompactForest&, FlatForestView& v) { v.vote_step = 1.f; });
-  expect("vote table", [](CompactForest&, FlatForestView& v) { v.num_joints = 2; });
+         [](PackedForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
+  expect("threshold_step", [](PackedForest&, FlatForestView& v) { v.threshold_step = 0.f; });
+  expect("vote_step", [](PackedForest&, FlatForestView& v) { v.vote_step = 1.f; });
+  expect("vote table", [](PackedForest&, FlatForestView& v) { v.num_joints = 2; });
   expect("together with nodes",
-         [&](CompactForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
-  expect("unit count", [](CompactForest&, FlatForestView& v) { v.num_units = 0; });
+         [&](PackedForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
+  expect("unit count", [](PackedForest&, FlatForestView& v) { v.num_units = 0; });
   // A leaf where the tree's last unit should be a leaf: the root split made a leaf.
-  expect("unreachable", [](CompactForest& c, FlatForestView&) { c.u(0)[0] = 0x8000; });
-}
-
-TEST_CASE("traversal: the dense layout gives the same forest's votes on every backend",
-          "[core][traversal]") {
-  INFO("SIMD traversal backend: " << simd_traversal_name());
-  std::mt19937 g(45);
-  std::uniform_real_distribution<float> u01(0.f, 1.f), sym(-1.f, 1.f);
-  const RandomScene scene(g, 0.1f, 250.f, 400.f, 0.85f);
-  const FeatureContext& ctx = scene.ctx;
-  std::vector<Eigen::Vector3f> p;
-  std::vector<Eigen::Matrix3f> R;
-  for (int i = 0; i < 120; ++i) {
-    const float z = i % 10 == 0 ? 2.f + 3.f * u01(g) : 250.f + 400.f * u01(g);
-    p.emplace_back(sym(g) * 0.5f * z, sym(g) * 0.4f * z, z);
-    R.push_back(Eigen::Quaternionf(sym(g), sym(g), sym(g), sym(g)).normalized().toRotationMatrix());
-  }
-  std::size_t compared = 0, right = 0;
-  for (const int kind : {0, 1, 2}) {
-    const HandForest hf =
-        hand_forest(3, 7, 80 + static_cast<std::uint64_t>(kind), kind, true, true);
-    const FlatForestView ref = hf.view(true);
-    REQUIRE(ref.validate());
-    const DenseForest df = to_dense(hf, static_cast<FeatureKind>(kind));
-    const FlatForestView fv = df.view();
-    INFO("kind " << kind << ": " << (fv.check() ? fv.check() : "valid"));
-    REQUIRE(fv.validate());
-    REQUIRE(fv.dense());
-    // One joint: 12 bytes a split, 8 a leaf.
-    CHECK(static_cast<double>(fv.num_words) * 4.0 / fv.num_nodes <= 10.01);
-    for (const Traversal how :
-         {Traversal::kLanes, Traversal::kSimd, Traversal::kSimd4, Traversal::kSimdScalar}) {
-      std::vector<std::uint32_t> got(p.size() * fv.num_trees, 0xFFFFFFFFu);
-      evaluate_batch(fv, ctx, p.data(), R.data(), 1, static_cast<int>(p.size()), got.data(), how);
-      for (std::size_t i = 0; i < p.size(); ++i)
-        for (std::uint32_t t = 0; t < fv.num_trees; ++t) {
-          INFO("traversal " << static_cast<int>(how) << ", point " << i << ", tree " << t);
-          const std::uint32_t word = fv.evaluate_tree(t, ctx, p[i], R[i]);
-          REQUIRE(got[i * fv.num_trees + t] == word);
-          const std::uint32_t leaf = ref.evaluate_tree(t, ctx, p[i], R[i]);
-          const LeafVote a = fv.vote(word, 0);
-          const LeafVote b = ref.vote(leaf, 0);
-          REQUIRE(a.weight == b.weight);
-          for (int c = 0; c < 3; ++c) REQUIRE(a.offset[c] == b.offset[c]);
-          // Not all the way down the left spine: the right children are reached too.
-          right += leaf != ref.nodes[ref.tree_begin[t]].index ? 1 : 0;
-          ++compared;
-        }
-    }
-  }
-  CHECK(compared == 3 * 4 * 120 * 3);
-  CHECK(right > compared / 2);
+  expect("unreachable", [](PackedForest& c, FlatForestView&) { c.u(0)[0] = 0x8000; });
 }
 
 TEST_CASE("traversal: hostile dense words are rejected with a reason", "[core][traversal]") {
   const HandForest hf = hand_forest(2, 4, 9, 2, true, true);
-  const DenseForest good = to_dense(hf, FeatureKind::kNormalDirection);
+  const PackedForest good = to_dense(hf, FeatureKind::kNormalDirection);
   REQUIRE(good.view().validate());
   auto expect = [&](const char* what, auto&& edit) {
-    DenseForest c = good;
+    PackedForest c = good;
     FlatForestView v = c.view();
     edit(c, v);
     const char* why = v.check();
@@ -556,27 +496,27 @@ TEST_CASE("traversal: hostile dense words are rejected with a reason", "[core][t
     REQUIRE(why != nullptr);
     CHECK(std::string(why).find(what) != std::string::npos);
   };
-  expect("offset < 4", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 3; });
-  expect("beyond the end", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 0x0FFFFFFF; });
-  expect("follow its left subtree", [](DenseForest& c, FlatForestView&) { c.w(0)[0] += 1; });
-  expect("-128", [](DenseForest& c, FlatForestView&) {
+  expect("offset < 4", [](PackedForest& c, FlatForestView&) { c.w(0)[0] = 3; });
+  expect("beyond the end", [](PackedForest& c, FlatForestView&) { c.w(0)[0] = 0x0FFFFFFF; });
+  expect("follow its left subtree", [](PackedForest& c, FlatForestView&) { c.w(0)[0] += 1; });
+  expect("-128", [](PackedForest& c, FlatForestView&) {
     c.w(0)[1] = (c.w(0)[1] & 0x00FFFFFF) | 0x80000000u;
   });
   expect("-128",
-         [](DenseForest& c, FlatForestView&) { c.w(0)[2] = (c.w(0)[2] & 0xFFFF00FF) | 0x8000u; });
-  expect("-32768", [](DenseForest& c, FlatForestView&) { c.w(3 * 4)[1] = 0x8000u; });
-  expect("node count", [](DenseForest&, FlatForestView& v) { v.num_nodes += 1; });
-  expect("leaf count", [](DenseForest&, FlatForestView& v) { v.num_leaves += 1; });
+         [](PackedForest& c, FlatForestView&) { c.w(0)[2] = (c.w(0)[2] & 0xFFFF00FF) | 0x8000u; });
+  expect("-32768", [](PackedForest& c, FlatForestView&) { c.w(3 * 4)[1] = 0x8000u; });
+  expect("node count", [](PackedForest&, FlatForestView& v) { v.num_nodes += 1; });
+  expect("leaf count", [](PackedForest&, FlatForestView& v) { v.num_leaves += 1; });
   expect("unknown feature kind",
-         [](DenseForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
+         [](PackedForest&, FlatForestView& v) { v.kind = static_cast<FeatureKind>(3); });
   expect("offset_step not in [2^-60, 1000 / 127]",
-         [](DenseForest&, FlatForestView& v) { v.offset_step = 8.f; });
-  expect("vote table", [](DenseForest&, FlatForestView& v) { v.num_joints = 2; });
-  expect("together with", [&](DenseForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
-  expect("word count", [](DenseForest&, FlatForestView& v) { v.num_words = 0; });
-  expect("unreachable", [](DenseForest& c, FlatForestView&) { c.w(0)[0] = 0x80000000u; });
+         [](PackedForest&, FlatForestView& v) { v.offset_step = 8.f; });
+  expect("vote table", [](PackedForest&, FlatForestView& v) { v.num_joints = 2; });
+  expect("together with", [&](PackedForest&, FlatForestView& v) { v.nodes = hf.nodes.data(); });
+  expect("word count", [](PackedForest&, FlatForestView& v) { v.num_words = 0; });
+  expect("unreachable", [](PackedForest& c, FlatForestView&) { c.w(0)[0] = 0x80000000u; });
   // The last leaf's second word cut off: the tree ends inside a leaf.
-  expect("end", [](DenseForest& c, FlatForestView& v) {
+  expect("end", [](PackedForest& c, FlatForestView& v) {
     v.num_words -= 1;
     c.tree_begin.back() -= 1;
   });
