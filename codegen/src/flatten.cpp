@@ -171,7 +171,29 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy, bool dense
     }
   }
   AlignedVector<CompactVote> votes;
-  if (table) {
+  AlignedVector<std::uint16_t> class_votes;
+  // A classification forest (every vote (0, 0, 0) or (U, 0, 0) for one U > 0, the gesture
+  // forest's): dense, its votes as one u16 each.
+  float class_unit = 0.0f;
+  bool classes = dense && table;
+  for (const LeafVote& lv : f.leaves) {
+    if (!classes) break;
+    if (lv.offset[1] != 0.0f || lv.offset[2] != 0.0f || lv.offset[0] < 0.0f ||
+        std::signbit(lv.offset[0]) || std::signbit(lv.offset[1]) || std::signbit(lv.offset[2]))
+      classes = false;
+    else if (lv.offset[0] > 0.0f && class_unit == 0.0f)
+      class_unit = lv.offset[0];
+    else if (lv.offset[0] > 0.0f && lv.offset[0] != class_unit)
+      classes = false;
+  }
+  classes = classes && class_unit > 0.0f && class_unit <= flat::kMaxVoteMm;
+  if (classes) {
+    class_votes.resize(f.leaves.size());
+    for (std::size_t j = 0; j < f.leaves.size(); ++j)
+      class_votes[j] =
+          static_cast<std::uint16_t>((f.leaves[j].offset[0] > 0.0f ? 0x8000 : 0) |
+                                     std::lround(f.leaves[j].weight * flat::kTableWeightSteps));
+  } else if (table) {
     votes.resize(f.leaves.size());
     for (std::size_t j = 0; j < f.leaves.size(); ++j) {
       const LeafVote& lv = f.leaves[j];
@@ -188,6 +210,8 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy, bool dense
   f.units = std::move(units);
   f.words = std::move(words);
   f.votes = std::move(votes);
+  f.class_votes = std::move(class_votes);
+  f.class_unit = classes ? class_unit : 0.0f;
   f.kind = static_cast<FeatureKind>(kind);
   f.threshold_step = ts;
   f.vote_step = vs;
@@ -227,6 +251,8 @@ FlatForestView FlatForest::view() const {
     v.threshold_step = threshold_step;
     v.vote_step = vote_step;
     v.votes = votes.empty() ? nullptr : votes.data();
+    v.class_votes = class_votes.empty() ? nullptr : class_votes.data();
+    v.class_unit = class_unit;
     return v;
   }
   v.nodes = nodes.data();
@@ -250,7 +276,8 @@ FlatForestView FlatForest::view() const {
 std::size_t FlatForest::bytes() const {
   if (compact || dense)
     return units.size() * sizeof(std::uint16_t) + words.size() * sizeof(std::uint32_t) +
-           votes.size() * sizeof(CompactVote) + tree_begin.size() * sizeof(std::uint32_t);
+           votes.size() * sizeof(CompactVote) + class_votes.size() * sizeof(std::uint16_t) +
+           tree_begin.size() * sizeof(std::uint32_t);
   return nodes.size() * sizeof(FlatNode) + features.size() * sizeof(FlatFeature) +
          features_f32.size() * sizeof(FlatFeatureF32) + leaves.size() * sizeof(LeafVote) +
          tree_begin.size() * sizeof(std::uint32_t);
@@ -555,9 +582,15 @@ flatbuffers::Offset<fb::Forest> write_forest(flatbuffers::FlatBufferBuilder& b,
       votes = b.CreateVectorOfStructs(reinterpret_cast<const fb::VoteQ*>(f->votes.data()),
                                       f->votes.size());
     }
+    flatbuffers::Offset<flatbuffers::Vector<std::uint16_t>> class_votes = 0;
+    if (!f->class_votes.empty()) {
+      b.ForceVectorAlignment(f->class_votes.size(), sizeof(std::uint16_t), flat::kAlign);
+      class_votes = b.CreateVector(f->class_votes.data(), f->class_votes.size());
+    }
     return fb::CreateForest(b, f->num_joints, f->offset_step, tb, 0, 0, 0, 0, units,
                             static_cast<std::uint8_t>(f->kind), f->threshold_step, f->vote_step,
-                            f->compact_nodes, f->compact_leaves, votes, words);
+                            f->compact_nodes, f->compact_leaves, votes, words, class_votes,
+                            f->class_unit);
   }
   // Every array 16-byte aligned (structs of 16 bytes are by their own alignment).
   b.ForceVectorAlignment(f->tree_begin.size(), sizeof(std::uint32_t), flat::kAlign);

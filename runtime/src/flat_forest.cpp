@@ -332,12 +332,14 @@ bool step_ok(float step, float max_mm) {
 const char* check_packed_header(const FlatForestView& f, const void* array, std::uint32_t count,
                                 bool dense) {
   if (f.nodes != nullptr || f.features != nullptr || f.features_f32 != nullptr ||
-      f.leaves != nullptr || (f.units != nullptr && f.words != nullptr))
+      f.leaves != nullptr || (f.units != nullptr && f.words != nullptr) ||
+      (f.votes != nullptr && f.class_votes != nullptr))
     return "forest: compact units or dense words together with nodes, features, leaves or each "
-           "other";
+           "other (or two vote tables)";
   if (f.tree_begin == nullptr) return "forest: an array is missing";
   if (!aligned(array, flat::kAlign) || !aligned(f.tree_begin, 4) ||
-      (f.votes != nullptr && !aligned(f.votes, flat::kAlign)))
+      (f.votes != nullptr && !aligned(f.votes, flat::kAlign)) ||
+      (f.class_votes != nullptr && !aligned(f.class_votes, flat::kAlign)))
     return "forest: an array is not aligned (units, words and votes 16 bytes)";
   if (f.num_trees == 0 || f.num_trees > flat::kMaxTrees) return "forest: tree count not in [1, 64]";
   if (f.num_joints == 0 || f.num_joints > flat::kMaxJoints)
@@ -361,7 +363,11 @@ const char* check_packed_header(const FlatForestView& f, const void* array, std:
   if (!step_ok(f.vote_step, flat::kMaxVoteMm))
     return "forest: vote_step not in [2^-60, 10000 / 32767] mm";
   const bool table = f.num_joints > 1;
-  if (table != (f.votes != nullptr)) return "forest: vote table present iff joints > 1";
+  if (table != (f.votes != nullptr || f.class_votes != nullptr))
+    return "forest: vote table present iff joints > 1";
+  if (f.class_votes != nullptr && (!dense || !(std::isfinite(f.class_unit) && f.class_unit > 0.0f &&
+                                               f.class_unit <= flat::kMaxVoteMm)))
+    return "forest: class votes without dense words or with class_unit not in (0, 10000] mm";
   if (table && (f.num_leaves == 0 || f.num_leaves > count))
     return dense ? "forest: leaf count not in [1, words]" : "forest: leaf count not in [1, units]";
   if (f.tree_begin[0] != 0 || f.tree_begin[f.num_trees] != count)
@@ -484,7 +490,7 @@ const char* check_packed(const FlatForestView& f, std::uint32_t& at) {
   }
   if (nodes != f.num_nodes) return "forest: node count differs from the trees' nodes";
   if (!table && leaves != f.num_leaves) return "forest: leaf count differs from the trees'";
-  if (table) {
+  if (f.votes != nullptr) {
     const std::size_t nv = static_cast<std::size_t>(f.num_leaves) * f.num_joints;
     for (std::size_t j = 0; j < nv; ++j) {
       at = static_cast<std::uint32_t>(j / f.num_joints);
@@ -504,7 +510,7 @@ const char* FlatForestView::check(std::uint32_t* where) const {
   std::uint32_t& at = where != nullptr ? *where : dummy;
   at = 0;
   if (words != nullptr || units != nullptr) return check_packed(*this, at);
-  if (votes != nullptr || num_units != 0 || num_words != 0)
+  if (votes != nullptr || class_votes != nullptr || num_units != 0 || num_words != 0)
     return "forest: compact or dense fields without units or words";
   if (nodes == nullptr || tree_begin == nullptr || leaves == nullptr)
     return "forest: an array is missing";

@@ -43,6 +43,7 @@ const char* map_packed(const fb::Forest* f, FlatForestView* out, std::uint32_t v
   const auto* units = f->units();
   const auto* words = f->words();
   const auto* votes = f->votes();
+  const auto* class_votes = f->class_votes();
   const bool dense = words != nullptr && words->size() != 0;
   if (dense && version < ptm::kSchemaVersionDense)
     return "dense words in a schema version 1 or 2 file (needs version 3)";
@@ -65,13 +66,19 @@ const char* map_packed(const fb::Forest* f, FlatForestView* out, std::uint32_t v
   const std::uint32_t nj = f->num_joints();
   if (nj == 0 || nj > flat::kMaxJoints) return "num_joints not in [1, 64]";
   const bool has_votes = votes != nullptr && votes->size() != 0;
+  const bool has_class = class_votes != nullptr && class_votes->size() != 0;
   if (has_votes && votes->size() % nj != 0) return "votes: count not a multiple of num_joints";
   if (has_votes && votes->size() / nj != f->num_leaves())
     return "votes: count not num_leaves * num_joints";
+  if (has_class && (!dense || has_votes)) return "class_votes: without dense words or with votes";
+  if (has_class && (class_votes->size() % nj != 0 || class_votes->size() / nj != f->num_leaves()))
+    return "class_votes: count not num_leaves * num_joints";
   if (f->kind() > static_cast<std::uint8_t>(FeatureKind::kNormalDirection))
     return "kind: unknown feature kind";
   const void* array = dense ? static_cast<const void*>(words->Data()) : units->Data();
-  if (!aligned(tb->Data(), 4) || !aligned(array, 16) || (has_votes && !aligned(votes->Data(), 16)))
+  if (!aligned(tb->Data(), 4) || !aligned(array, 16) ||
+      (has_votes && !aligned(votes->Data(), 16)) ||
+      (has_class && !aligned(class_votes->Data(), 16)))
     return "an array is not aligned in the image (units, words and votes 16 bytes)";
   out->tree_begin = reinterpret_cast<const std::uint32_t*>(tb->Data());
   out->num_trees = tb->size() - 1;
@@ -90,6 +97,9 @@ const char* map_packed(const fb::Forest* f, FlatForestView* out, std::uint32_t v
   out->threshold_step = f->threshold_step();
   out->vote_step = f->vote_step_mm();
   out->votes = has_votes ? reinterpret_cast<const CompactVote*>(votes->Data()) : nullptr;
+  out->class_votes =
+      has_class ? reinterpret_cast<const std::uint16_t*>(class_votes->Data()) : nullptr;
+  out->class_unit = f->class_unit();
   return out->check(where);
 }
 
@@ -104,7 +114,8 @@ const char* map_forest(const fb::Forest* f, FlatForestView* out, bool* present,
     *present = true;
     return map_packed(f, out, version, where);
   }
-  if (f->votes() != nullptr && f->votes()->size() != 0)
+  if ((f->votes() != nullptr && f->votes()->size() != 0) ||
+      (f->class_votes() != nullptr && f->class_votes()->size() != 0))
     return "votes without compact units or dense words";
   const auto* tb = f->tree_begin();
   const auto* nodes = f->nodes();

@@ -763,6 +763,43 @@ TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly,
   // The same image claiming schema version 2 or 4 is refused, naming what it needs.
   CHECK_THAT(error_as_version(img, 3, 2), Catch::Contains("needs version 3"));
   CHECK_THAT(error_as_version(img, 3, 4), Catch::Contains("not supported"));
+  // A classification forest (every vote (0, 0, 0) or (100, 0, 0), as the gesture forest's): its
+  // votes as one u16 each, the same votes, 2 bytes a vote instead of 8; hostile tables refused.
+  {
+    PoseModel mc = m;
+    for (std::size_t j = 0; j < mc.mcp.leaves.size(); ++j) {
+      LeafVote& lv = mc.mcp.leaves[j];
+      lv.offset[0] = j % 3 == 0 ? kGestureUnit : 0.0f;
+      lv.offset[1] = lv.offset[2] = 0.0f;
+    }
+    const FlatPoseModel fc(mc, opts);
+    const FlatForest& cf = *fc.mcp();
+    REQUIRE(cf.dense);
+    REQUIRE(cf.class_votes.size() == cf.num_leaves() * 5);
+    CHECK(cf.votes.empty());
+    CHECK(cf.class_unit == kGestureUnit);
+    CHECK(cf.bytes() * 2 < flat.mcp()->bytes());
+    const FlatForestView cv = cf.view();
+    REQUIRE(cv.validate());
+    const Forest dq = dequantised_forest(cf);
+    REQUIRE(dq.leaves.size() == cf.num_leaves() * 5);
+    std::size_t ones = 0;
+    for (const LeafVote& lv : dq.leaves) ones += lv.offset[0] == kGestureUnit ? 1 : 0;
+    CHECK(ones > 0);
+    CHECK(ones < dq.leaves.size());
+    const AlignedVector<std::uint8_t> ic = write_ptm(mc, fc);
+    Model rc;
+    INFO(rc.error());
+    REQUIRE(rc.load(ic.data(), ic.size()));
+    REQUIRE(rc.view().mcp.flat->class_votes != nullptr);
+    CHECK(compare_pipelines(mc.view(), rc.view(), 4, 33).within(0.f));
+    FlatForestView bad = cv;
+    bad.class_unit = 0.f;
+    CHECK_THAT(bad.check(), Catch::Contains("class_unit"));
+    bad = cv;
+    bad.votes = flat.mcp()->votes.data();
+    CHECK_THAT(bad.check(), Catch::Contains("two vote tables"));
+  }
   // --no-dense: the same forests in 8-byte units, the same poses.
   FlattenOptions units = opts;
   units.dense = false;

@@ -98,10 +98,11 @@ ForestStats compact_stats(const FlatForestView& f) {
     }
   }
   s.leaf_table = f.num_joints > 1 ? f.num_leaves : s.leaves;
-  s.bytes =
-      std::uint64_t{f.num_units} * 8 + std::uint64_t{f.num_words} * 4 +
-      (f.num_joints > 1 ? std::uint64_t{f.num_leaves} * f.num_joints * sizeof(CompactVote) : 0) +
-      (std::uint64_t{f.num_trees} + 1) * 4;
+  s.bytes = std::uint64_t{f.num_units} * 8 + std::uint64_t{f.num_words} * 4 +
+            (f.num_joints > 1 ? std::uint64_t{f.num_leaves} * f.num_joints *
+                                    (f.class_votes != nullptr ? 2 : sizeof(CompactVote))
+                              : 0) +
+            (std::uint64_t{f.num_trees} + 1) * 4;
   return s;
 }
 

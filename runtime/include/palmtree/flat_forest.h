@@ -39,6 +39,9 @@
 //    steps of `vote_step`). With more, 1 word: w[0] = 0x80000000 | an index into `votes`.
 //  So a one-joint forest takes (12 + 8) / 2 = 10 bytes a node and the 5-joint MCP forest
 //  (12 + 4 + 40) / 2 = 28. tree_begin counts words; the leaf "index" is the leaf's word.
+//  A dense forest of several joints whose every vote is (0, 0, 0) or (class_unit, 0, 0) (the
+//  classification forests: gestures) may instead have `class_votes`, one u16 a joint: bit 15
+//  the offset (class_unit along x, else 0), bits 0-14 the weight * 32767 (2 bytes a vote).
 // Features are evaluated by features.h's rules (same probes, same miss values); only the probe
 // offsets are the dequantised ones.
 //
@@ -144,6 +147,10 @@ struct FlatForestView {
   // counts as in the compact one): num_words 4-byte words; tree_begin counts words.
   const std::uint32_t* words = nullptr;
   std::uint32_t num_words = 0;
+  // Dense forests of several joints: the class-vote table instead of `votes` (num_leaves *
+  // num_joints u16) and its one offset, mm along x.
+  const std::uint16_t* class_votes = nullptr;
+  float class_unit = 0.0f;
   bool exact() const { return features_f32 != nullptr; }
   bool compact() const { return units != nullptr; }
   bool dense() const { return words != nullptr; }
@@ -175,6 +182,13 @@ struct FlatForestView {
         return v;
       }
       t = w[0] & flat::kWordMaxIndex;
+      if (class_votes != nullptr) {
+        const std::uint16_t q = class_votes[static_cast<std::size_t>(t) * num_joints + k];
+        v.offset[0] = (q & 0x8000) != 0 ? class_unit : 0.0f;
+        v.offset[1] = v.offset[2] = 0.0f;
+        v.weight = static_cast<float>(q & 0x7FFF) / flat::kTableWeightSteps;
+        return v;
+      }
     } else if (!compact()) {
       return leaves[static_cast<std::size_t>(l) * num_joints + k];
     } else {

@@ -62,6 +62,8 @@ struct FlatForest {
   // words, offset_step the int8 offsets' step).
   bool dense = false;
   AlignedVector<std::uint32_t> words;
+  AlignedVector<std::uint16_t> class_votes;  // instead of votes: a classification forest
+  float class_unit = 0.0f;
 
   std::uint32_t num_trees() const {
     return tree_begin.empty() ? 0 : static_cast<std::uint32_t>(tree_begin.size() - 1);
