@@ -29,7 +29,7 @@ struct TrainArgs {
   int synth = 0, trees = 5, depth = 20, threads = 2, limit = 0;
   int wrist_samples = 48, mcp_samples = 64, finger_samples = 24, candidates = 200;
   int min_leaf = 20;
-  float offset_grid = train::kCompactOffsetGridMm;
+  float offset_grid = train::kOffsetGridMm;  // train-gesture: kCompactOffsetGridMm
   float dist_min = -1.f, dist_max = -1.f;
   float trim_length = SegmentParams{}.hand_length, wrist_cut = 0.f;
   std::pair<float, float> sigma{train::SynthConfig{}.sigma_scale_min,
@@ -41,6 +41,14 @@ struct TrainArgs {
   bool quiet = false, bagging = false, no_refine = false, tip_refine = false, scale_norm = false,
        hand_class = false;
 };
+
+// --offset-grid: a power of two from the storage grid (1/64 mm) to 8 mm, so that every offset
+// stays on the grid the forest blob stores.
+float checked_offset_grid(float mm) {
+  if (!(mm >= train::kOffsetGridMm && mm <= 8.f) || std::exp2(std::round(std::log2(mm))) != mm)
+    throw train::Error("--offset-grid must be a power of two from 0.015625 to 8 mm");
+  return mm;
+}
 
 // Runs a training command on the process's ranks (train::world()). Under mpirun, a rank's
 // failure is reported to every rank (Comm::fail), which then all throw RankFailed.
@@ -75,7 +83,7 @@ void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm
   j["depth"] = a.depth;
   j["candidates"] = a.candidates;
   j["min_leaf"] = a.min_leaf;
-  j["offset_grid"] = a.offset_grid;
+  if (a.offset_grid != train::kOffsetGridMm) j["offset_grid"] = a.offset_grid;  // older dirs
   j["bagging"] = a.bagging;
   j["samples"] = {a.wrist_samples, a.mcp_samples, a.finger_samples};
   j["stages"] = {a.no_refine, a.tip_refine, a.scale_norm, a.hand_class, a.gestures};
@@ -194,12 +202,7 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
   cfg.forest.max_depth = a.depth;
   cfg.forest.candidate_features = a.candidates;
   cfg.forest.min_samples_leaf = a.min_leaf;
-  // A power of two from the storage grid (1/64 mm) to 8 mm: every offset stays on the grid the
-  // forest blob stores.
-  if (!(a.offset_grid >= train::kOffsetGridMm && a.offset_grid <= 8.f) ||
-      std::exp2(std::round(std::log2(a.offset_grid))) != a.offset_grid)
-    throw train::Error("--offset-grid must be a power of two from 0.015625 to 8 mm");
-  cfg.forest.offset_grid = a.offset_grid;
+  cfg.forest.offset_grid = checked_offset_grid(a.offset_grid);
   cfg.forest.bootstrap = a.bagging;
   cfg.threads = a.threads;
   cfg.seed = a.seed;
@@ -350,8 +353,8 @@ Registrar reg_train(
       sub.add_option("--candidates", a->candidates, "Candidate features per node");
       sub.add_option("--min-leaf", a->min_leaf, "Minimum samples per leaf");
       sub.add_option("--offset-grid", a->offset_grid,
-                     "Probe offsets drawn on this grid (mm, a power of two; the default 1 mm "
-                     "makes int8 offsets: the .ptm's dense encoding)")
+                     "Probe offsets drawn on this grid (mm, a power of two; 1 mm makes int8 "
+                     "offsets: the .ptm's dense encoding, 10 bytes a node)")
           ->capture_default_str();
       sub.add_option("--wrist-samples", a->wrist_samples, "Edge points sampled per frame (wrist)");
       sub.add_option("--mcp-samples", a->mcp_samples, "Points sampled per frame (MCP)");
@@ -417,6 +420,7 @@ int run_train_gesture_ranks(const GestureArgs& g, train::Comm& comm) {
   }
   train::ForestTrainParams base;
   base.candidate_features = a.candidates;
+  base.offset_grid = checked_offset_grid(a.offset_grid);
   std::optional<SplitFeatures> feature;
   if (!g.feature.empty()) feature = parse_feature(g.feature);
   base.bootstrap = a.bagging;
@@ -493,6 +497,11 @@ Registrar reg_train_gesture(
           ->check(CLI::IsMember({"keep", "classify"}))
           ->capture_default_str();
       add_gesture_options(sub, a);
+      a->offset_grid = train::kCompactOffsetGridMm;
+      sub.add_option("--offset-grid", a->offset_grid,
+                     "Gesture forest: probe offsets drawn on this grid (mm, a power of two; the "
+                     "default 1 mm makes its .ptm forest dense, with class votes)")
+          ->capture_default_str();
       sub.add_option("--feature", g->feature,
                      "Gesture forest split feature (normal, depth, mixed, direction, "
                      "direction-depth; default: the model's)");

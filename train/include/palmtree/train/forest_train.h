@@ -68,9 +68,10 @@ struct ForestTrainSet {
 // The probe-offset storage grid: 1/64 mm (int16 steps cover +-512 mm). The forest blob and the
 // flat layout store offsets as int16 steps of it.
 inline constexpr float kOffsetGridMm = 1.0f / 64.0f;
-// The grid probe offsets are drawn on by default since 25 Dec 2026: 1 mm, a multiple of the
-// storage grid, so that the offset range's +-100 mm are int8 steps and a forest of one feature
-// kind fits the .ptm's dense encoding (10-byte nodes; runtime flat_forest.h).
+// A coarser grid for the .ptm's dense encoding (10-byte nodes; runtime flat_forest.h): 1 mm, a
+// multiple of the storage grid, so that the offset range's +-100 mm are int8 steps. Not the
+// pose stages' default: on 8,000 frames it cost 0.8 and 1.7 mm of cross-model error over two
+// seeds (docs/model-format.md, "The dense encoding"); the gesture forest's default (train-gesture).
 inline constexpr float kCompactOffsetGridMm = 1.0f;
 
 // The compact grids (the .ptm's compact encoding stores values on them exactly: int16 steps of
@@ -95,8 +96,9 @@ struct ForestTrainParams {
   // Probe offsets are drawn on a grid of this step (mm; 0: continuous). On a power-of-two grid
   // of at least kOffsetGridMm every offset is q * kOffsetGridMm exactly with |q| <= 32767, so the
   // forest blob and the flat layout store it as int16 without loss (docs/fcrf.md); on the
-  // default 1 mm grid with offset_range <= 127 mm also as int8 steps (the dense encoding).
-  float offset_grid = kCompactOffsetGridMm;
+  // 1 mm grid (kCompactOffsetGridMm) with offset_range <= 127 mm also as int8 steps (the dense
+  // encoding).
+  float offset_grid = kOffsetGridMm;
   // Thresholds and leaf votes on the compact grids above (exact in the compact encoding).
   bool compact_grid = true;
   float zero_delta_fraction = 0.25f;  // probability that delta1 = 0 (probe at p itself)
