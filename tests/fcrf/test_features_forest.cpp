@@ -548,6 +548,35 @@ TEST_CASE("training is deterministic for any thread count, and blobs round-trip"
   const palmtree::train::Forest mr = palmtree::train::Forest::deserialize(bm.data(), bm.size());
   CHECK(std::signbit(mr.nodes[first_split].delta2[0]));
 
+  // A classification forest (every vote (0, 0, 0) or (100, 0, 0), two joints here; the gesture
+  // forest's) stores each vote in 2 bytes, the same votes bit for bit; a bad class offset throws.
+  palmtree::train::Forest cls = g;
+  cls.num_joints = 2;
+  cls.leaves.clear();
+  for (std::size_t l = 0; l < g.leaves.size() / g.num_joints; ++l)
+    for (int k = 0; k < 2; ++k) {
+      palmtree::LeafVote v = g.leaves[l * g.num_joints];
+      v.offset[0] = (l + static_cast<std::size_t>(k)) % 3 == 0 ? 100.0f : 0.0f;
+      v.offset[1] = v.offset[2] = 0.0f;
+      cls.leaves.push_back(v);
+    }
+  REQUIRE(cls.view().validate());
+  const std::vector<std::uint8_t> bc = cls.serialize();
+  palmtree::train::Forest not_cls = cls;
+  not_cls.leaves[1].offset[1] = palmtree::train::kVoteGridMm;  // one vote off the classes
+  const std::vector<std::uint8_t> bn = not_cls.serialize();
+  CHECK(bc.size() + 6 * cls.leaves.size() == bn.size() + 4);
+  const palmtree::train::Forest cr = palmtree::train::Forest::deserialize(bc.data(), bc.size());
+  REQUIRE(cr.leaves.size() == cls.leaves.size());
+  CHECK(std::memcmp(cr.leaves.data(), cls.leaves.data(),
+                    cls.leaves.size() * sizeof(palmtree::LeafVote)) == 0);
+  std::vector<std::uint8_t> bad_unit = bc;
+  const std::size_t unit_at = 28;  // magic, version, 4 counts, flags, then the unit
+  REQUIRE(bad_unit.size() > unit_at + 4);
+  std::memset(bad_unit.data() + unit_at, 0, 4);
+  CHECK_THROWS_WITH(palmtree::train::Forest::deserialize(bad_unit.data(), bad_unit.size()),
+                    Catch::Contains("class vote offset"));
+
   // Depth difference forests train too.
   P.num_trees = 1;
   const auto fd = palmtree::train::train_forest(d.set, FeatureKind::kDepthDifference, P);

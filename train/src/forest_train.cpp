@@ -873,11 +873,34 @@ struct Reader {
 // grid (kNormalThresholdGrid, kDepthThresholdGridMm) has bit 6 of its tag set and the threshold
 // as int16 steps; header flag bit 0: every vote on the compact grids, stored as int16 steps of
 // kVoteGridMm and the weight as u16 k of k / kWeightGridSteps (8 bytes instead of 16). A forest
-// of one joint trained on the grids: (15 + 1 + 8) / 2 = 12 bytes a node.
+// of one joint trained on the grids: (15 + 1 + 8) / 2 = 12 bytes a node. Flag bit 1 (since 25
+// Dec 2026; with bit 0): a classification forest of several joints whose every vote is (0, 0, 0)
+// or (U, 0, 0) for one U (the gesture forest's), U as f32 after the flags and each vote as a
+// u16, bit 15 its offset and bits 0-14 k (2 bytes instead of 8).
 constexpr std::uint32_t kBlobVersion = 4;
 constexpr std::uint8_t kGridBit = 0x80;
 constexpr std::uint8_t kThresholdGridBit = 0x40;
 constexpr std::uint32_t kVotesOnGrid = 1;
+constexpr std::uint32_t kClassVotes = 2;
+
+bool is_pos_zero(float v) {
+  const float z = 0.0f;
+  return std::memcmp(&v, &z, sizeof(float)) == 0;
+}
+
+// The one class offset U of a forest of several joints whose votes are all (+0, +0, +0) or
+// (U, +0, +0) with U > 0, or 0 when they are not.
+float class_unit(const std::vector<LeafVote>& leaves, std::uint32_t joints) {
+  if (joints < 2) return 0.0f;
+  float u = 0.0f;
+  for (const LeafVote& l : leaves) {
+    if (!is_pos_zero(l.offset[1]) || !is_pos_zero(l.offset[2])) return 0.0f;
+    if (is_pos_zero(l.offset[0])) continue;
+    if (!(l.offset[0] > 0.0f) || (u != 0.0f && l.offset[0] != u)) return 0.0f;
+    u = l.offset[0];
+  }
+  return u;
+}
 
 // v as int16 steps of a power-of-two grid, bit for bit (no -0), or false.
 bool on_grid(float v, float grid, std::int16_t* q) {
@@ -962,6 +985,7 @@ std::vector<std::uint8_t> Forest::serialize() const {
       votes_grid =
           votes_grid && k >= 0.f && k <= kWeightGridSteps && k / kWeightGridSteps == l.weight;
     }
+    const float unit = votes_grid ? class_unit(leaves, num_joints) : 0.0f;
     std::vector<std::uint8_t> b;
     b.reserve(28 + 4 * tree_begin.size() + 15 * nodes.size() + 8 * leaves.size());
     for (char c : {'P', 'T', 'F', 'R'}) b.push_back(static_cast<std::uint8_t>(c));
@@ -970,7 +994,8 @@ std::vector<std::uint8_t> Forest::serialize() const {
     put_u32(b, static_cast<std::uint32_t>(nodes.size()));
     put_u32(b, num_leaves());
     put_u32(b, num_joints);
-    put_u32(b, votes_grid ? kVotesOnGrid : 0);
+    put_u32(b, (votes_grid ? kVotesOnGrid : 0) | (unit > 0.0f ? kClassVotes : 0));
+    if (unit > 0.0f) put_f32(b, unit);
     for (std::uint32_t t : tree_begin) put_u32(b, t);
     for (const ForestNode& n : nodes) {
       if (n.is_leaf()) {
@@ -994,7 +1019,11 @@ std::vector<std::uint8_t> Forest::serialize() const {
         put_f32(b, n.threshold);
     }
     for (const LeafVote& l : leaves) {
-      if (votes_grid) {
+      if (unit > 0.0f) {
+        const auto k = static_cast<std::uint16_t>(std::nearbyint(l.weight * kWeightGridSteps));
+        put_i16(b, static_cast<std::int16_t>(
+                       static_cast<std::uint16_t>(k | (is_pos_zero(l.offset[0]) ? 0 : 0x8000))));
+      } else if (votes_grid) {
         for (float o : l.offset) {
           std::int16_t q = 0;
           on_grid(o, kVoteGridMm, &q);
@@ -1045,8 +1074,20 @@ namespace {
 Forest deserialize_v4(Reader& r, std::uint32_t nt, std::uint32_t nn, std::uint32_t nl,
                       std::uint32_t nj) {
   const std::uint32_t flags = r.u32();
-  if ((flags & ~kVotesOnGrid) != 0) throw Error("forest blob: unknown flags");
-  const std::uint64_t vote_bytes = ((flags & kVotesOnGrid) != 0 ? 8ull : 16ull) * nl * nj;
+  if ((flags & ~(kVotesOnGrid | kClassVotes)) != 0) throw Error("forest blob: unknown flags");
+  const bool classes = (flags & kClassVotes) != 0;
+  float unit = 0.0f;
+  if (classes) {
+    if ((flags & kVotesOnGrid) == 0 || nj < 2 || r.left < 4)
+      throw Error("forest blob: class votes without grid votes or joints, or truncated");
+    unit = r.f32();
+    if (!(std::isfinite(unit) && unit > 0.0f && unit <= 10000.0f))
+      throw Error("forest blob: class vote offset not in (0, 10000] mm");
+  }
+  const std::uint64_t vote_bytes = (classes                       ? 2ull
+                                    : (flags & kVotesOnGrid) != 0 ? 8ull
+                                                                  : 16ull) *
+                                   nl * nj;
   if (4ull * (nt + 1) + nn + vote_bytes > r.left || nl > nn)
     throw Error("forest blob: size does not match its header");
   Forest f;
@@ -1098,7 +1139,12 @@ Forest deserialize_v4(Reader& r, std::uint32_t nt, std::uint32_t nn, std::uint32
   if (r.left != vote_bytes) throw Error("forest blob: size does not match its nodes");
   f.leaves.resize(static_cast<std::size_t>(nl) * nj);
   for (LeafVote& l : f.leaves) {
-    if ((flags & kVotesOnGrid) != 0) {
+    if (classes) {
+      const auto q = static_cast<std::uint16_t>(r.i16());
+      l.offset[0] = (q & 0x8000) != 0 ? unit : 0.0f;
+      l.offset[1] = l.offset[2] = 0.0f;
+      l.weight = static_cast<float>(q & 0x7FFF) / kWeightGridSteps;
+    } else if ((flags & kVotesOnGrid) != 0) {
       for (float& x : l.offset) x = static_cast<float>(r.i16()) * kVoteGridMm + 0.0f;
       l.weight = static_cast<float>(static_cast<std::uint16_t>(r.i16())) / kWeightGridSteps;
     } else {
