@@ -325,6 +325,7 @@ TEST_CASE("flat forest: a compact pose model is written as schema version 2, giv
   for (Forest& f : m.refine) f = on_compact_grid(f);
   FlattenOptions opts;
   opts.compact = true;
+  opts.dense = false;  // the gesture forest (1 mm grid) too in 8-byte units
   const FlatPoseModel flat(m, opts);
   for (const auto& e : flat.entries()) {
     INFO(e.name << ": " << e.stats.not_compact);

@@ -29,6 +29,9 @@ struct RealFrame {
   // fingertip nearest the fingers' far end inside a smaller box around the far end.
   float u0, v0, u1, v1;
   float tip_u0, tip_v0, tip_u1, tip_v1;
+  // The MSRA gesture the frame shows, when it is one the bundled model must read (its gesture
+  // forest, since 25 Dec 2026); null: any gesture.
+  const char* gesture = nullptr;
 };
 
 // Read from the depth (docs/datasets.md): the arm enters from the bottom (NYU, SR305 frame 0,
@@ -36,16 +39,19 @@ struct RealFrame {
 const RealFrame kFrames[] = {
     // NYU test frame 1: open right hand, fingers up, forearm down-left.
     {"depth_1_0000001.png", std::nullopt, std::nullopt, 192, 312, 35, 0, 150, 150, 275, 270, 150,
-     150, 270, 215},
-    // SR305: spread hand, forearm from the left, fingers to the right.
+     150, 270, 215, "5"},
+    // SR305: spread hand, forearm from the left, fingers to the right (the sequence's label:
+    // gesture 1, open palm with the fingers apart: MSRA's "5").
     {"sr305_20210326-230536_110.png", 0.125f,
      std::array<float, 4>{476.007f, 476.007f, 313.683f, 242.755f}, 238, 258, 40, 0, 265, 135, 405,
-     315, 330, 135, 405, 315},
-    // SR305: hand held out to the left, forearm from the right.
+     315, 330, 135, 405, 315, "5"},
+    // SR305: hand held out to the left, forearm from the right (the same sequence).
     {"sr305_20210326-230536_30.png", 0.125f,
      std::array<float, 4>{476.007f, 476.007f, 313.683f, 242.755f}, 338, 305, 40, 0, 190, 250, 305,
-     395, 190, 250, 260, 395},
-    // SR305: hand up, fingers spread, forearm down.
+     395, 190, 250, 260, 395, "5"},
+    // SR305: hand up, fingers spread, forearm down (its sequence: non-gesture).
+    // HANDS2017 below shows a "2" (V sign); the model reads "4" (docs/pipeline.md, "Gestures").
+
     {"sr305_20210326-231615_0.png", 0.125f,
      std::array<float, 4>{476.007f, 476.007f, 313.683f, 242.755f}, 278, 342, 40, 0, 205, 195, 330,
      305, 205, 195, 330, 260},
@@ -104,6 +110,11 @@ TEST_CASE(
     CHECK(mean.y() >= rf.v0);
     CHECK(mean.y() <= rf.v1);
     CHECK(far_in >= 1);
+    // Every found hand carries a gesture; the open palms read "5".
+    CHECK(r.gesture >= 0);
+    CHECK(r.gesture_p > 0.f);
+    if (rf.gesture != nullptr)
+      CHECK(std::string(gesture_name(static_cast<Gesture>(r.gesture))) == rf.gesture);
   }
 }
 

@@ -374,12 +374,16 @@ TEST_CASE("info: the bundled model's stages, nodes and bytes, as .ptm and .ptpm"
     std::uint64_t kinds = 0;
     for (const auto& [k, c] : s.at("feature_kinds").items()) kinds += c.get<std::uint64_t>();
     CHECK(kinds == s.at("splits").get<std::uint64_t>());
-    // The bundled model's forests are compact (schema version 2): 12 bytes a node with one
-    // joint (16 a split, 8 a leaf, the tree table's 8 bytes on top), more with a vote table.
-    CHECK(s.at("compact").get<bool>());
+    // The bundled model's pose forests are compact: 12 bytes a node with one joint (16 a split,
+    // 8 a leaf, the tree table's 8 bytes on top), more with a vote table; its gesture forest
+    // (1 mm offsets, since 25 Dec 2026) dense with class votes: (12 + 4) / 2 + 17 x 2 / 2.
+    const bool gesture = s.at("stage") == "gesture";
+    CHECK(s.at(gesture ? "dense" : "compact").get<bool>());
     if (s.at("joints").get<int>() == 1) CHECK(s.at("bytes_per_node").get<double>() <= 12.01);
+    if (gesture) CHECK(s.at("bytes_per_node").get<double>() <= 25.01);
   }
-  CHECK(j.at("schema_version").get<int>() == 2);
+  CHECK(j.at("gesture").get<bool>());
+  CHECK(j.at("schema_version").get<int>() == 3);
   CHECK(stages[0].at("stage") == "hand_class");
   CHECK(nodes == j.at("nodes").get<std::uint64_t>());
   CHECK(bytes == j.at("forest_bytes").get<std::uint64_t>());
