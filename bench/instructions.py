@@ -46,6 +46,7 @@ PARTS = [
     ("  mcp", r"palmtree::run_mcp_stage\("),
     ("  palm refine", r"palmtree::refine_palm\("),
     ("  fingers", r"palmtree::(run_finger|resolve_fingers)\("),
+    ("  gesture", r"palmtree::classify_gesture\("),
     ("  (traversal)", r"palmtree::evaluate_batch\("),
     ("  (mean shift)", r"palmtree::mean_shift\("),
     ("  (select)", r"palmtree::select_points\("),
