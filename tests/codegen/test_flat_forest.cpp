@@ -40,6 +40,16 @@ struct PreparedFrame {
   FeatureContext ctx() const {
     return FeatureContext::full(frame.view(), normals.data(), mask.data());
   }
+  // Every step-th hand point with a valid wrist frame, and that frame.
+  void wrist_points(std::size_t step, std::vector<Eigen::Vector3f>& p,
+                    std::vector<Eigen::Matrix3f>& R) const {
+    for (std::size_t i = 0; i < points.size(); i += step) {
+      const LocalFrame lf = wrist_point_frame(points[i]);
+      if (!lf.valid) continue;
+      p.push_back(points[i].p);
+      R.push_back(lf.R);
+    }
+  }
 };
 
 std::vector<PreparedFrame> prepared_frames(int n) {
@@ -120,12 +130,7 @@ TEST_CASE("flat forest: evaluates exactly like the dequantised training layout",
         const FeatureContext ctx = f.ctx();
         std::vector<Eigen::Vector3f> p;
         std::vector<Eigen::Matrix3f> R;
-        for (std::size_t i = 0; i < f.points.size(); i += 7) {
-          const LocalFrame lf = wrist_point_frame(f.points[i]);
-          if (!lf.valid) continue;
-          p.push_back(f.points[i].p);
-          R.push_back(lf.R);
-        }
+        f.wrist_points(7, p, R);
         const int n = static_cast<int>(p.size());
         REQUIRE(n > 10);
         std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
@@ -286,12 +291,7 @@ TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 byt
       const FeatureContext ctx = f.ctx();
       std::vector<Eigen::Vector3f> p;
       std::vector<Eigen::Matrix3f> R;
-      for (std::size_t i = 0; i < f.points.size(); i += 5) {
-        const LocalFrame lf = wrist_point_frame(f.points[i]);
-        if (!lf.valid) continue;
-        p.push_back(f.points[i].p);
-        R.push_back(lf.R);
-      }
+      f.wrist_points(5, p, R);
       const int n = static_cast<int>(p.size());
       REQUIRE(n > 10);
       std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
@@ -618,12 +618,7 @@ TEST_CASE("flat forest: the SIMD traversal over probe texels gives evaluate_tree
         ctx.texels = texels.data();
         std::vector<Eigen::Vector3f> p;
         std::vector<Eigen::Matrix3f> R;
-        for (std::size_t i = 0; i < f.points.size(); i += 11) {
-          const LocalFrame lf = wrist_point_frame(f.points[i]);
-          if (!lf.valid) continue;
-          p.push_back(f.points[i].p);
-          R.push_back(lf.R);
-        }
+        f.wrist_points(11, p, R);
         // Points close to the camera: wide offsets put probes behind it (q.z < 1 mm).
         for (int k = 0; k < 6; ++k) {
           p.push_back(Eigen::Vector3f(5.f * k - 10.f, 3.f, 2.f + 40.f * k));
@@ -739,12 +734,7 @@ TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly,
     const FeatureContext ctx = f.ctx();
     std::vector<Eigen::Vector3f> p;
     std::vector<Eigen::Matrix3f> R;
-    for (std::size_t i = 0; i < f.points.size(); i += 5) {
-      const LocalFrame lf = wrist_point_frame(f.points[i]);
-      if (!lf.valid) continue;
-      p.push_back(f.points[i].p);
-      R.push_back(lf.R);
-    }
+    f.wrist_points(5, p, R);
     const int n = static_cast<int>(p.size());
     std::vector<std::uint32_t> batch(static_cast<std::size_t>(n) * fv.num_trees);
     for (const Traversal how :

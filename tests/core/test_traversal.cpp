@@ -453,19 +453,25 @@ TEST_CASE("traversal: the compact and dense layouts give the same forest's votes
   CHECK(right > compared / 2);
 }
 
+namespace {
+// A copy of `good` edited by edit(copy, its view) must fail check() with a message naming `what`.
+template <class Edit>
+void expect_rejected(const PackedForest& good, const char* what, Edit&& edit) {
+  PackedForest c = good;
+  FlatForestView v = c.view();
+  edit(c, v);
+  const char* why = v.check();
+  INFO(what);
+  REQUIRE(why != nullptr);
+  CHECK(std::string(why).find(what) != std::string::npos);
+}
+}  // namespace
+
 TEST_CASE("traversal: hostile compact units are rejected with a reason", "[core][traversal]") {
   const HandForest hf = hand_forest(2, 4, 9, 2, true);
   const PackedForest good = to_compact(hf, FeatureKind::kNormalDirection);
   REQUIRE(good.view().validate());
-  auto expect = [&](const char* what, auto&& edit) {
-    PackedForest c = good;
-    FlatForestView v = c.view();
-    edit(c, v);
-    const char* why = v.check();
-    INFO(what);
-    REQUIRE(why != nullptr);
-    CHECK(std::string(why).find(what) != std::string::npos);
-  };
+  auto expect = [&](const char* what, auto&& edit) { expect_rejected(good, what, edit); };
   expect("offset < 3", [](PackedForest& c, FlatForestView&) { c.u(0)[0] = 2; });
   expect("beyond the end", [](PackedForest& c, FlatForestView&) { c.u(0)[0] = 0x7FFF; });
   expect("follow its left subtree", [](PackedForest& c, FlatForestView&) { c.u(0)[0] += 1; });
@@ -487,15 +493,7 @@ TEST_CASE("traversal: hostile dense words are rejected with a reason", "[core][t
   const HandForest hf = hand_forest(2, 4, 9, 2, true, true);
   const PackedForest good = to_dense(hf, FeatureKind::kNormalDirection);
   REQUIRE(good.view().validate());
-  auto expect = [&](const char* what, auto&& edit) {
-    PackedForest c = good;
-    FlatForestView v = c.view();
-    edit(c, v);
-    const char* why = v.check();
-    INFO(what);
-    REQUIRE(why != nullptr);
-    CHECK(std::string(why).find(what) != std::string::npos);
-  };
+  auto expect = [&](const char* what, auto&& edit) { expect_rejected(good, what, edit); };
   expect("offset < 4", [](PackedForest& c, FlatForestView&) { c.w(0)[0] = 3; });
   expect("beyond the end", [](PackedForest& c, FlatForestView&) { c.w(0)[0] = 0x0FFFFFFF; });
   expect("follow its left subtree", [](PackedForest& c, FlatForestView&) { c.w(0)[0] += 1; });
