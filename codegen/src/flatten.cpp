@@ -37,18 +37,21 @@ std::int16_t to_steps(float v, float step) {
   return static_cast<std::int16_t>(std::clamp<long>(q, -flat::kOffsetSteps, flat::kOffsetSteps));
 }
 
-// The dense encoding's offset step for a quantised forest: offset_step * 2^j for the largest j
-// that divides every offset's int16 steps; true when every offset is then within +-127 steps.
+// The dense encoding's offset step for a quantised forest: offset_step * 2^j for the smallest j
+// that puts every offset within +-127 steps; true when 2^j divides every offset's int16 steps
+// (a forest without splits, or with only zero offsets: j = 0).
 bool dense_step(const FlatForest& f, int* shift) {
-  int j = 14, max_q = 0;
+  int max_q = 0, divides = 15;  // 2^divides divides every offset
   for (const FlatFeature& ft : f.features)
     for (int c = 0; c < 6; ++c) {
       const int q = c < 3 ? ft.d1[c] : ft.d2[c - 3];
       max_q = std::max(max_q, std::abs(q));
-      while (j > 0 && q % (1 << j) != 0) --j;
+      while (divides > 0 && q % (1 << divides) != 0) --divides;
     }
+  int j = 0;
+  while ((max_q >> j) > flat::kByteOffsetSteps) ++j;
   *shift = j;
-  return (max_q >> j) <= flat::kByteOffsetSteps;
+  return j <= divides;
 }
 
 std::uint32_t u16(std::int16_t q) { return static_cast<std::uint16_t>(q); }
@@ -172,21 +175,10 @@ std::string make_compact(FlatForest& f, FlattenStats& st, bool lossy, bool dense
   }
   AlignedVector<CompactVote> votes;
   AlignedVector<std::uint16_t> class_votes;
-  // A classification forest (every vote (0, 0, 0) or (U, 0, 0) for one U > 0, the gesture
-  // forest's): dense, its votes as one u16 each.
-  float class_unit = 0.0f;
-  bool classes = dense && table;
-  for (const LeafVote& lv : f.leaves) {
-    if (!classes) break;
-    if (lv.offset[1] != 0.0f || lv.offset[2] != 0.0f || lv.offset[0] < 0.0f ||
-        std::signbit(lv.offset[0]) || std::signbit(lv.offset[1]) || std::signbit(lv.offset[2]))
-      classes = false;
-    else if (lv.offset[0] > 0.0f && class_unit == 0.0f)
-      class_unit = lv.offset[0];
-    else if (lv.offset[0] > 0.0f && lv.offset[0] != class_unit)
-      classes = false;
-  }
-  classes = classes && class_unit > 0.0f && class_unit <= flat::kMaxVoteMm;
+  // A classification forest (the gesture forest's votes): dense, its votes as one u16 each.
+  const float class_unit =
+      dense ? class_vote_unit(f.leaves.data(), f.leaves.size(), f.num_joints) : 0.0f;
+  const bool classes = class_unit > 0.0f;
   if (classes) {
     class_votes.resize(f.leaves.size());
     for (std::size_t j = 0; j < f.leaves.size(); ++j)

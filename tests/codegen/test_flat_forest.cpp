@@ -221,6 +221,15 @@ Forest on_dense_grid(const Forest& f) {
       }
   return g;
 }
+// The bundled pose model with every pose forest (not the gesture forest) passed through `snap`.
+PoseModel snapped_model(Forest (*snap)(const Forest&)) {
+  PoseModel m = default_model().model();
+  for (Forest* f : {&m.wrist, &m.mcp, &m.scale, &m.hand_class}) *f = snap(*f);
+  for (int k = 0; k < 5; ++k)
+    for (Forest* f : {&m.pip[k], &m.dip[k], &m.tip[k]}) *f = snap(*f);
+  for (Forest& f : m.refine) f = snap(f);
+  return m;
+}
 // The load error of `img` re-sealed with its schema version `from` (checked) claimed as `to`.
 std::string error_as_version(const AlignedVector<std::uint8_t>& img, std::uint8_t from,
                              std::uint8_t to) {
@@ -318,11 +327,7 @@ TEST_CASE("flat forest: the compact layout is exact on the compact grids, 12 byt
 
 TEST_CASE("flat forest: a compact pose model is written as schema version 2, gives the same poses",
           "[codegen]") {
-  PoseModel m = default_model().model();
-  for (Forest* f : {&m.wrist, &m.mcp, &m.scale, &m.hand_class}) *f = on_compact_grid(*f);
-  for (int k = 0; k < 5; ++k)
-    for (Forest* f : {&m.pip[k], &m.dip[k], &m.tip[k]}) *f = on_compact_grid(*f);
-  for (Forest& f : m.refine) f = on_compact_grid(f);
+  const PoseModel m = snapped_model(on_compact_grid);
   FlattenOptions opts;
   opts.compact = true;
   opts.dense = false;  // the gesture forest (1 mm grid) too in 8-byte units
@@ -683,11 +688,7 @@ TEST_CASE("flat forest: FramePrep's probe texels are the frame's, cleared betwee
 
 TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly, 10 bytes a node",
           "[codegen]") {
-  PoseModel m = default_model().model();
-  for (Forest* f : {&m.wrist, &m.mcp, &m.scale, &m.hand_class}) *f = on_dense_grid(*f);
-  for (int k = 0; k < 5; ++k)
-    for (Forest* f : {&m.pip[k], &m.dip[k], &m.tip[k]}) *f = on_dense_grid(*f);
-  for (Forest& f : m.refine) f = on_dense_grid(f);
+  const PoseModel m = snapped_model(on_dense_grid);
   FlattenOptions opts;
   opts.compact = true;
   const FlatPoseModel flat(m, opts);
@@ -708,6 +709,27 @@ TEST_CASE("flat forest: the dense layout holds forests on the 1 mm grid exactly,
     // The same forest: the dequantised one is the one flattened, node for node.
     const Forest dq = dequantised_forest(*e.forest);
     REQUIRE(dq.nodes.size() == v.num_nodes);
+  }
+  // Offsets all on a coarse grid (multiples of 16 mm here) take the smallest step that holds
+  // them (1 mm), not the largest that divides them (16 mm: beyond the int8 range's 1000 mm).
+  {
+    Forest coarse = m.wrist;
+    for (ForestNode& n : coarse.nodes)
+      if (!n.is_leaf())
+        for (int c = 0; c < 3; ++c) {
+          n.delta1[c] = 16.f * std::nearbyint(n.delta1[c] / 16.f) + 0.0f;
+          n.delta2[c] = 16.f * std::nearbyint(n.delta2[c] / 16.f) + 0.0f;
+        }
+    FlattenStats st;
+    const FlatForest fc = flatten_forest(coarse.view(), "coarse", &st, opts);
+    REQUIRE(fc.dense);
+    CHECK(fc.offset_step == 1.f);
+    REQUIRE(fc.view().validate());
+    const Forest dq = dequantised_forest(fc);
+    REQUIRE(dq.nodes.size() == coarse.nodes.size());
+    for (std::size_t i = 0; i < dq.nodes.size(); ++i)
+      if (!coarse.nodes[i].is_leaf())
+        REQUIRE(std::memcmp(dq.nodes[i].delta2, coarse.nodes[i].delta2, 12) == 0);
   }
   // The 1 mm offsets on the flat forests of the bundled (1/64 mm) model stay 8-byte units.
   {

@@ -161,17 +161,28 @@ struct PackedForest {
   }
 };
 
-PackedForest to_compact(const HandForest& hf, FeatureKind kind) {
-  PackedForest c;
+// The header of hf's packed forest (compact: splits of 2 units, leaves of 1; dense: 3 words and
+// 2) and each node's first unit or word (pos[i], pos[n] = the count).
+std::vector<std::uint32_t> start_packed(const HandForest& hf, FeatureKind kind, bool dense,
+                                        PackedForest& c) {
+  c.dense = dense;
   c.kind = kind;
-  c.step = hf.step;
+  c.step = dense ? 1.f : hf.step;
   c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
   const std::size_t n = hf.nodes.size();
   std::vector<std::uint32_t> pos(n + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 1u : 2u);
+  for (std::size_t i = 0; i < n; ++i)
+    pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 1u : 2u) + (dense ? 1u : 0u);
   c.count = pos[n];
   c.nodes = static_cast<std::uint32_t>(n);
-  c.blocks.resize((c.count + 1) / 2 + 1);
+  c.blocks.resize(c.count / (dense ? 4 : 2) + 1);
+  return pos;
+}
+
+PackedForest to_compact(const HandForest& hf, FeatureKind kind) {
+  PackedForest c;
+  const std::vector<std::uint32_t> pos = start_packed(hf, kind, false, c);
+  const std::size_t n = hf.nodes.size();
   for (std::size_t i = 0; i < n; ++i) {
     const FlatNode& nd = hf.nodes[i];
     std::uint16_t* u = c.u(pos[i]);
@@ -200,16 +211,8 @@ PackedForest to_compact(const HandForest& hf, FeatureKind kind) {
 // The dense encoding of a one-kind HandForest on the byte grid: offsets int8 steps of 1 mm.
 PackedForest to_dense(const HandForest& hf, FeatureKind kind) {
   PackedForest c;
-  c.dense = true;
-  c.step = 1.f;
-  c.kind = kind;
-  c.thr_step = kind == FeatureKind::kDepthDifference ? kDepthGrid : kNormalGrid;
+  const std::vector<std::uint32_t> pos = start_packed(hf, kind, true, c);
   const std::size_t n = hf.nodes.size();
-  std::vector<std::uint32_t> pos(n + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) pos[i + 1] = pos[i] + (hf.nodes[i].is_leaf() ? 2u : 3u);
-  c.count = pos[n];
-  c.nodes = static_cast<std::uint32_t>(n);
-  c.blocks.resize(c.count / 4 + 1);
   const auto u16 = [](long v) {
     return static_cast<std::uint32_t>(static_cast<std::uint16_t>(static_cast<std::int16_t>(v)));
   };

@@ -888,20 +888,6 @@ bool is_pos_zero(float v) {
   return std::memcmp(&v, &z, sizeof(float)) == 0;
 }
 
-// The one class offset U of a forest of several joints whose votes are all (+0, +0, +0) or
-// (U, +0, +0) with U > 0, or 0 when they are not.
-float class_unit(const std::vector<LeafVote>& leaves, std::uint32_t joints) {
-  if (joints < 2) return 0.0f;
-  float u = 0.0f;
-  for (const LeafVote& l : leaves) {
-    if (!is_pos_zero(l.offset[1]) || !is_pos_zero(l.offset[2])) return 0.0f;
-    if (is_pos_zero(l.offset[0])) continue;
-    if (!(l.offset[0] > 0.0f) || (u != 0.0f && l.offset[0] != u)) return 0.0f;
-    u = l.offset[0];
-  }
-  return u;
-}
-
 // v as int16 steps of a power-of-two grid, bit for bit (no -0), or false.
 bool on_grid(float v, float grid, std::int16_t* q) {
   const float x = v / grid;
@@ -917,6 +903,20 @@ float threshold_grid(std::uint8_t kind) {
                                                                           : kNormalThresholdGrid;
 }
 }  // namespace
+
+float class_vote_unit(const LeafVote* votes, std::size_t n, std::uint32_t joints) {
+  if (joints < 2) return 0.0f;
+  float u = 0.0f;
+  for (std::size_t j = 0; j < n; ++j) {
+    const LeafVote& l = votes[j];
+    if (!is_pos_zero(l.offset[1]) || !is_pos_zero(l.offset[2])) return 0.0f;
+    if (is_pos_zero(l.offset[0])) continue;
+    if (!(l.offset[0] > 0.0f && l.offset[0] <= 10000.0f) || (u != 0.0f && l.offset[0] != u))
+      return 0.0f;
+    u = l.offset[0];
+  }
+  return u;
+}
 
 bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]) {
   if (n.is_leaf()) return false;
@@ -985,7 +985,8 @@ std::vector<std::uint8_t> Forest::serialize() const {
       votes_grid =
           votes_grid && k >= 0.f && k <= kWeightGridSteps && k / kWeightGridSteps == l.weight;
     }
-    const float unit = votes_grid ? class_unit(leaves, num_joints) : 0.0f;
+    const float unit =
+        votes_grid ? class_vote_unit(leaves.data(), leaves.size(), num_joints) : 0.0f;
     std::vector<std::uint8_t> b;
     b.reserve(28 + 4 * tree_begin.size() + 15 * nodes.size() + 8 * leaves.size());
     for (char c : {'P', 'T', 'F', 'R'}) b.push_back(static_cast<std::uint8_t>(c));

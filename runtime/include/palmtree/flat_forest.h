@@ -86,7 +86,6 @@ inline constexpr float kInlineWeightSteps = 32767.0f;    // one-joint leaf: weig
 inline constexpr float kTableWeightSteps = 32767.0f;     // CompactVote::weight / this
 // The dense encoding (see the top of this file).
 inline constexpr std::uint32_t kWordLeaf = 1u << 31;           // w[0] bit 31: a leaf
-inline constexpr std::uint32_t kWordMaxOffset = 1u << 28;      // a split's right-child distance
 inline constexpr int kByteOffsetSteps = 127;                   // |int8 offset| <= this
 inline constexpr std::uint32_t kWordMaxIndex = kWordLeaf - 1;  // a table leaf's vote index
 }  // namespace flat
