@@ -786,7 +786,9 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       }
     }
     // The tracker's plausibility check: a joint faster than max_speed, or a finger bone far
-    // from the stream's length, takes the last frame's bone from its (new) parent.
+    // from the stream's length, takes the last frame's bone from its (new) parent, for at most
+    // max_reestimates frames in a row (unbounded, a stale bone length or a wrong pose taken
+    // once locked a joint onto its old bone for the rest of the stream).
     if (sc.track && T.frames > 0 && seeded && !held) {
       const float reach = sc.max_speed_mm_s * dt + sc.jump_slack_mm;
       const bool bones = T.bones.ready(sc.bone_frames);
@@ -803,9 +805,13 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
           const float l = bone_length(raw, j);
           bad = L > 0.f && (l < sc.bone_min * L || l > sc.bone_max * L);
         }
-        if (bad) {
+        std::uint8_t& run = T.reestimated[static_cast<std::size_t>(j)];
+        if (bad && run < sc.max_reestimates) {
           raw[static_cast<std::size_t>(j)] = carry;
           ++reest;
+          ++run;
+        } else {
+          run = 0;
         }
       }
     }

@@ -129,6 +129,7 @@ const char* StreamConfig::check() const {
   if (!finite_in(finger_hold_mm, 0.f, 1e4f)) return "finger_hold_mm must be in [0, 1e4]";
   if (!finite_in(hold_step_factor, 0.f, 100.f)) return "hold_step_factor must be in [0, 100]";
   if (max_holds < 0 || max_holds > 1000) return "max_holds must be in [0, 1000]";
+  if (max_reestimates < 0 || max_reestimates > 255) return "max_reestimates must be in [0, 255]";
   if (!finite_in(bone_min, 0.f, 1.f) || !finite_in(bone_max, 1.f, 100.f))
     return "bone_min must be in [0, 1] and bone_max in [1, 100]";
   if (!finite_in(wrist_sigma_mm, 0.f, 1e4f)) return "wrist_sigma_mm must be in [0, 1e4]";

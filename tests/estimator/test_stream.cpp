@@ -260,6 +260,53 @@ TEST_CASE("stream: a joint that jumps implausibly far in one frame is re-estimat
   CHECK(kept >= 10);
 }
 
+TEST_CASE("stream: a joint is re-estimated at most max_reestimates frames in a row", "[stream]") {
+  // Bone bounds so tight that every finger bone is out of them on almost every frame: each such
+  // joint takes the last frame's bone from its parent (the same vector, to the bit), but not on
+  // more than max_reestimates frames in a row. Without the bound it would carry one bone on.
+#ifdef PALMTREE_EMULATED
+  const int n = 10;
+#else
+  const int n = 24;
+#endif
+  const auto frames = synth_stream("synth?seed=23", n);
+  const auto longest_carry = [&](int max_reestimates) {
+    StreamConfig sc;
+    sc.filter = SmoothFilter::kNone;
+    sc.hold_mm = 0.f;
+    sc.finger_hold_mm = 0.f;
+    sc.bone_frames = 1;
+    sc.bone_min = 0.999f;
+    sc.bone_max = 1.001f;
+    sc.max_reestimates = max_reestimates;
+    Estimator est;
+    create_stream(est, sc);
+    std::array<int, kNumJoints> run{};
+    int longest = 0, total = 0;
+    Joints last{};
+    for (int i = 0; i < n; ++i) {
+      StreamEstimate e;
+      const auto& f = frames[static_cast<std::size_t>(i)];
+      REQUIRE(est.track(f.frame.view(), f.ts, &e) == Status::kOk);
+      REQUIRE(e.num_hands == 1);
+      const Joints& raw = e.hand[0].joints_raw;
+      total += e.hand[0].reestimated;
+      for (int j = 1; i > 0 && j < kNumJoints; ++j) {
+        const int p = kJointParent[j];
+        const bool carried = ((raw[j] - raw[p]) - (last[j] - last[p])).norm() < 1e-4f;
+        run[j] = carried ? run[j] + 1 : 0;
+        longest = std::max(longest, run[j]);
+      }
+      last = raw;
+    }
+    CHECK((total > 0) == (max_reestimates > 0));
+    return longest;
+  };
+  CHECK(longest_carry(2) <= 2);
+  CHECK(longest_carry(255) > 2);
+  CHECK(longest_carry(0) == 0);
+}
+
 TEST_CASE("stream: a frame whose pose jumps is held, at most max_holds frames in a row",
           "[stream]") {
   // Frames 0-4 still; from frame 5 on the same hand 160 mm to the side.
@@ -444,6 +491,10 @@ TEST_CASE("stream: bad input gets a clear error", "[stream]") {
   sc = StreamConfig{};
   sc.euro.beta = 1e9f;
   CHECK(est.set_stream(sc) == Status::kBadArgument);
+  sc = StreamConfig{};
+  sc.max_reestimates = 256;
+  CHECK(est.set_stream(sc) == Status::kBadArgument);
+  CHECK(std::string(est.error()).find("max_reestimates") != std::string::npos);
   REQUIRE(est.set_stream(StreamConfig{}) == Status::kOk);
   CHECK(est.track(frames[0].view(), 0, nullptr) == Status::kBadArgument);
 

@@ -54,6 +54,7 @@ struct RunArgs {
   float contest_margin = StreamConfig{}.contest_margin;
   float hold_mm = StreamConfig{}.hold_mm;
   float finger_hold_mm = StreamConfig{}.finger_hold_mm;
+  int max_reestimates = StreamConfig{}.max_reestimates;
 };
 
 // The frame being estimated: its depth in mm, what the source said about it, its estimate.
@@ -255,6 +256,7 @@ int run_live(const RunArgs& a) {
   stream.contest_margin = a.contest_margin;
   stream.hold_mm = a.hold_mm;
   stream.finger_hold_mm = a.finger_hold_mm;
+  stream.max_reestimates = a.max_reestimates;
   if (const char* why = stream.check(); why[0] != '\0') throw train::Error(why);
   auto src = platform::make_source(a.source);  // spec errors first, before the model loads
   const std::string model_path = a.model.empty() ? default_pose_model() : a.model;
@@ -509,6 +511,10 @@ const Registrar reg_run(
                      "Tracking: a finger whose joints moved on average more than this about its "
                      "MCP (plus twice its usual step) keeps its last offsets from the MCP, at "
                      "most 2 frames in a row (0: off)")
+          ->capture_default_str();
+      sub.add_option("--max-reestimates", a->max_reestimates,
+                     "Tracking: frames in a row a joint that jumped (speed, bone length) may take "
+                     "the last frame's bone; then it is taken as estimated (0-255)")
           ->capture_default_str();
       return [a] { return run_live(*a); };
     });

@@ -196,7 +196,8 @@ class Estimator {
     int since_side_check = 0;
     Joints raw = zeroed_joints();  // the last frame's raw joints (original camera frame)
     HoldGate hand_hold{};          // hold_mm
-    std::array<HoldGate, kNumFingers> finger_hold{};  // finger_hold_mm, steps about the MCP
+    std::array<HoldGate, kNumFingers> finger_hold{};     // finger_hold_mm, steps about the MCP
+    std::array<std::uint8_t, kNumJoints> reestimated{};  // frames in a row each was re-estimated
     std::array<OneEuroFilter3, kNumJoints> filter{};
     BoneModel bones{};
     SegmentRoi roi{};  // where to look first (original image)

@@ -118,6 +118,9 @@ struct StreamConfig {
   float max_speed_mm_s = 3000.f;
   float jump_slack_mm = 20.f;
   float bone_min = 0.6f, bone_max = 1.6f;
+  // ... for at most max_reestimates frames in a row; then the joint is taken as estimated (the
+  // hand did move so, or the running bone length is stale).
+  int max_reestimates = 2;
   // Tracking: a pose whose joints moved on average more than hold_mm + hold_step_factor x the
   // track's running mean step in one frame is held (the last frame's pose kept), for at most
   // max_holds frames in a row (hold_mm 0: off). hold_mm chosen among 15, 20, 25 and 30 mm on
