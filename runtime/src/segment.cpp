@@ -131,8 +131,9 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
                      : kIneligible;
   }
   std::int32_t next = 0;
-  std::int32_t best = -1;
-  Blob best_blob;
+  std::int32_t best = -1, small = -1;
+  Blob best_blob, small_blob;
+  const double small_area = static_cast<double>(P.small_area_fraction) * P.min_area * fxfy;
   for (std::size_t i = 0; i < n; ++i) {
     if (labels_[i] != kEligible) continue;
     const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump, roi);
@@ -152,7 +153,16 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       best = next;
       best_blob = b;
     }
+    if (!sizeable && P.small_area_fraction > 0.f && b.size >= P.min_pixels &&
+        b.area_px >= small_area && (small < 0 || b.area_px > small_blob.area_px)) {
+      small = next;
+      small_blob = b;
+    }
     ++next;
+  }
+  if (best < 0 && roi == nullptr && small >= 0) {
+    best = small;
+    best_blob = small_blob;
   }
   if (best < 0) return res;
   res.near_depth = best_blob.near;

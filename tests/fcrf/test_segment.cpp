@@ -144,6 +144,50 @@ TEST_CASE("segmentation of empty frames and bad setups", "[fcrf][segment]") {
   CHECK_FALSE(s2.run(DepthView{zero.data(), K}, mask.data()).found);
 }
 
+TEST_CASE("segmentation: with no sizeable blob, the largest of at least a fraction of min_area",
+          "[fcrf][segment]") {
+  // A hand pointing at the camera shows less than min_area (2500 mm^2): here a sphere of about
+  // 1500 mm^2 seen from the front at 450 mm, and a speck of 200 mm^2 nearer at 300 mm.
+  const Intrinsics K = Intrinsics::msra();
+  std::vector<Blob> blobs = {{Vector3f(0, 0, 450), Vector3f(0, 0, 450), 22, 1},
+                             {Vector3f(-60, -40, 300), Vector3f(-60, -40, 300), 8, 0}};
+  std::vector<float> depth;
+  std::vector<int> label;
+  render_blobs(K, blobs, 0.0f, depth, label);
+  std::vector<std::uint8_t> mask(depth.size());
+  palmtree::SegmentParams p;
+  REQUIRE(p.small_area_fraction == 0.5f);
+  {
+    SegFixture f(320, 240, p);
+    const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+    REQUIRE(r.found);
+    const auto c = count_mask(label, mask);
+    const float area = mask_area_mm2(mask, depth, K);
+    std::printf("small blob: %d of %d px kept, %.0f mm^2, near %.0f mm\n", c.hand_in, c.hand, area,
+                r.near_depth);
+    CHECK(area < p.min_area);
+    CHECK(area > p.small_area_fraction * p.min_area);
+    CHECK(c.hand_in == c.hand);  // the sphere, not the nearer speck
+    CHECK(c.other_in == 0);
+  }
+  // Off (fraction 0), or a fraction whose area the sphere does not reach: no blob, as before.
+  for (const float fraction : {0.f, 0.9f}) {
+    p.small_area_fraction = fraction;
+    SegFixture f(320, 240, p);
+    CHECK_FALSE(f.seg.run(DepthView{depth.data(), K}, mask.data()).found);
+  }
+  // A sizeable blob, even a farther one, wins over the small one.
+  p = palmtree::SegmentParams{};
+  blobs.push_back({Vector3f(0, 60, 700), Vector3f(0, 120, 700), 40, 2});
+  render_blobs(K, blobs, 0.0f, depth, label);
+  SegFixture f(320, 240, p);
+  const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+  REQUIRE(r.found);
+  const auto c = count_mask(label, mask);
+  CHECK(c.arm_in > 0);
+  CHECK(c.hand_in == 0);
+}
+
 TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segment]") {
   const Intrinsics K = Intrinsics::msra();
   // Hand: palm + 4 fingers at ~450 mm; forearm from the wrist going down and away to the image

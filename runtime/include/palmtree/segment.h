@@ -38,6 +38,10 @@ struct SegmentParams {
   float band = 250.0f;        // mm behind the nearest point of the chosen blob
   float min_area = 2500.0f;   // mm^2 of fronto-parallel surface for a sizeable blob
   int min_pixels = 40;        // and at least this many pixels
+  // When no blob is sizeable: the blob with the largest area of those with at least min_pixels
+  // pixels and small_area_fraction x min_area (a hand pointing at the camera shows less than
+  // min_area; 0: none). A runtime setting, not in the model file.
+  float small_area_fraction = 0.5f;
   bool trim_forearm = true;
   float hand_length = 170.0f;  // mm kept from the fingertip end along the main axis
   float end_slice = 40.0f;     // mm at each end examined by the arm-end heuristic
