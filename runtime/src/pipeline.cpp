@@ -193,15 +193,17 @@ void ball_rows(const HandPoint* pts, int n, const Eigen::Vector3f& centre, float
 }  // namespace
 
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
-                  float radius, int budget, int* out, const FeatureContext* rows) {
+                  float radius, int budget, int* out, const FeatureContext* rows,
+                  const Eigen::Vector4f* half) {
   if (budget <= 0 || n <= 0) return 0;
   const float r2 = radius * radius;
   auto eligible = [&](const HandPoint& h) {
     if (filter == PointFilter::kEdge && !h.edge) return false;
     if (filter == PointFilter::kInterior && h.edge) return false;
+    if (half != nullptr && !(half->head<3>().dot(h.p) + half->w() <= 0.f)) return false;
     return radius <= 0.f || (h.p - centre).squaredNorm() <= r2;
   };
-  if (rows != nullptr && filter == PointFilter::kAll && radius <= 0.f) {
+  if (rows != nullptr && filter == PointFilter::kAll && radius <= 0.f && half == nullptr) {
     // Every point eligible: the strided choice below, computed directly.
     const int take = std::min(n, budget);
     for (int j = 0; j < take; ++j) out[j] = static_cast<int>(((2LL * j + 1) * n) / (2LL * take));
@@ -281,10 +283,10 @@ int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandP
 
 int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& sc,
-                  JointEstimate* out) {
+                  JointEstimate* out, const Eigen::Vector4f* half) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
   const int m = select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm * ctx.scale,
-                              budget, sc.indices.data(), &ctx);
+                              budget, sc.indices.data(), &ctx, half);
   clear_votes(sc, f.num_joints());
   const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
   vote_and_shift(f, ctx, sc.R.data(), 1, k, s, sc, out);
@@ -1011,7 +1013,13 @@ Eigen::Matrix3f hand_class_frame(const Eigen::Vector3f& axis) {
 float FramePrep::hand_probability(const FeatureContext& ctx, const Eigen::Vector3f& p,
                                   const Eigen::Matrix3f& R) {
   VoteBuffer buf(class_votes_.data(), static_cast<int>(class_votes_.size()));
-  cast_votes(m_->hand_class, ctx, &p, &R, 0, 1, &buf);
+  return palmtree::hand_probability(*m_, ctx, p, R, buf);
+}
+
+float hand_probability(const PoseModelView& m, const FeatureContext& ctx, const Eigen::Vector3f& p,
+                       const Eigen::Matrix3f& R, VoteBuffer& buf) {
+  buf.clear();
+  cast_votes(m.hand_class, ctx, &p, &R, 0, 1, &buf);
   float pw = 0.f, n = 0.f;
   for (int j = 0; j < buf.count; ++j) {
     const Vote& vt = buf.data[j];

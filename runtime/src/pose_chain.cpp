@@ -20,6 +20,29 @@ void for_each_task(ThreadPool& pool, int count, F& f) {
       count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
 }
 
+// PalmFlip's score: the mean hand probability of the pose's MCPs and PIPs, each in
+// hand_class_frame of the wrist -> middle MCP direction; mirrored: of the same points mirrored
+// through the wrist, in the opposite direction's frame. -1 when none votes.
+float palm_hand_score(const PoseModelView& m, const FeatureContext& ctx, const Joints& j,
+                      bool mirrored, StageScratch& sc) {
+  const Eigen::Vector3f w = j[kWrist];
+  const Eigen::Vector3f ax = (j[finger_joint(kMiddle, 0)] - w).normalized();
+  if (!ax.allFinite()) return -1.f;
+  const Eigen::Matrix3f R = hand_class_frame(mirrored ? Eigen::Vector3f(-ax) : ax);
+  float sum = 0.f;
+  int count = 0;
+  for (int k = 0; k < kNumFingers; ++k)
+    for (int l = 0; l < 2; ++l) {
+      const Eigen::Vector3f q = j[static_cast<std::size_t>(finger_joint(k, l))];
+      const float p =
+          hand_probability(m, ctx, mirrored ? Eigen::Vector3f(2.f * w - q) : q, R, sc.buffers[0]);
+      if (p < 0.f) continue;
+      sum += p;
+      ++count;
+    }
+  return count > 0 ? sum / static_cast<float>(count) : -1.f;
+}
+
 // One frame's stages after the wrist, with what they share.
 struct Chain {
   const PoseModelView& m;
@@ -35,24 +58,29 @@ struct Chain {
   StageScratch& scratch_of(int thread) const {
     return thread == 0 ? sc : workers->thread_scratch[thread];
   }
-  void mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const;
+  void mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
+                 const Eigen::Vector4f* half) const;
+  // half (optional): the MCP stage's points (select_points), PalmFlip's second run.
   void run(JointEstimate wrist, const Joints* given, Joints& joints,
            std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
-           GestureEstimate* gesture, const Joints* prior, float prior_mm) const;
+           GestureEstimate* gesture, const Joints* prior, float prior_mm,
+           const Eigen::Vector4f* half = nullptr) const;
 };
 
-void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const {
+void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
+                      const Eigen::Vector4f* half) const {
   const StageForest& f = m.mcp;
   if (!parallel() || workers->parts <= 1) {
-    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_run_settings(), sc, out);
+    run_mcp_stage(f, ctx, pts, n, wrist, m.mcp_run_settings(), sc, out, half);
     return;
   }
   // The same selection as run_mcp_stage, then the selected points in `parts` contiguous
   // ranges, each voting into its own buffers; concatenated in part order the votes are exactly
   // the serial stage's (point order, then tree order), so the mean shifts see the same input.
   const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
-  const int sel = select_points(pts, n, PointFilter::kInterior, wrist,
-                                m.mcp_s.radius_mm * ctx.scale, budget, sc.indices.data(), &ctx);
+  const int sel =
+      select_points(pts, n, PointFilter::kInterior, wrist, m.mcp_s.radius_mm * ctx.scale, budget,
+                    sc.indices.data(), &ctx, half);
   const int* idx = sc.indices.data();
   const int parts = workers->parts;
   VoteBuffer* part_buffers = workers->part_buffers;
@@ -96,7 +124,8 @@ void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out) const {
 
 void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
-                GestureEstimate* gesture, const Joints* prior, float prior_mm) const {
+                GestureEstimate* gesture, const Joints* prior, float prior_mm,
+                const Eigen::Vector4f* half) const {
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
 
@@ -105,7 +134,7 @@ void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
   if (given != nullptr) {
     for (int k = 0; k < kMcpJoints; ++k) mcp[k] = {(*given)[finger_joint(k, 0)], 1.f, true};
   } else {
-    mcp_stage(wrist.pos, mcp);
+    mcp_stage(wrist.pos, mcp, half);
   }
   stage_us[kStageMcp] += micros_since(t0);
 
@@ -255,6 +284,34 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
       tally = second;
       out->gesture = second_gesture;
       out->wrist_alternative = true;
+    }
+  }
+  // PalmFlip: a palm read backwards, along the forearm.
+  const PalmFlip& pf = m.palm_flip;
+  if (pf.enabled && given == nullptr && m.has_hand_class() && m.hand_check.enabled) {
+    // (The classifier reads the frame's depth as FramePrep's hand check does.)
+    const FeatureContext cls = FeatureContext::full(view, nullptr, nullptr);
+    const float here = palm_hand_score(m, cls, out->joints, false, sc);
+    const float there = palm_hand_score(m, cls, out->joints, true, sc);
+    if (here >= 0.f && there > here + pf.try_margin) {
+      const Eigen::Vector3f w = out->joints[kWrist];
+      const Eigen::Vector3f ax = (out->joints[finger_joint(kMiddle, 0)] - w).normalized();
+      const Eigen::Vector4f half(ax.x(), ax.y(), ax.z(), -ax.dot(w));
+      Joints joints = zeroed_joints();
+      std::array<float, kNumJoints> confidence{};
+      FingerTally third;
+      GestureEstimate third_gesture;
+      chain.run(JointEstimate{w, out->confidence[kWrist], true}, nullptr, joints, confidence,
+                stage_us, &third, &third_gesture, nullptr, 20.f, &half);
+      out->palm_flip_tried = true;
+      if (palm_hand_score(m, cls, joints, false, sc) > here + pf.keep_margin &&
+          mean_confidence(confidence) > mean_confidence(out->confidence)) {
+        out->joints = joints;
+        out->confidence = confidence;
+        tally = third;
+        out->gesture = third_gesture;
+        out->palm_flipped = true;
+      }
     }
   }
   out->finger_moves = tally.moved;

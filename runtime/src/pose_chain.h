@@ -37,6 +37,7 @@ struct PoseOutcome {
   std::array<float, kNumJoints> confidence{};
   int wrist_chains = 0;
   bool wrist_alternative = false;
+  bool palm_flip_tried = false, palm_flipped = false;  // PalmFlip's second run: ran, won
   bool wrist_tracked = false;
   int finger_moves = 0, finger_switches = 0;
   float hand_scale = 1.f;
@@ -51,6 +52,8 @@ void copy_outcome(const PoseOutcome& o, Result& r) {
   r.hand_scale = o.hand_scale;
   r.wrist_chains = o.wrist_chains;
   r.wrist_alternative = o.wrist_alternative;
+  r.palm_flip_tried = o.palm_flip_tried;
+  r.palm_flipped = o.palm_flipped;
   r.finger_moves = o.finger_moves;
   r.finger_switches = o.finger_switches;
   r.gesture = o.gesture.gesture;

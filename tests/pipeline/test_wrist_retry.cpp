@@ -160,3 +160,52 @@ TEST_CASE("wrist retry: on the real NYU frame the bundled model keeps the hand's
   // The FCRF issue's target for this frame: fingertips within 20 mm (docs/pipeline.md).
   CHECK(e.fingertips_mm < 20.0);
 }
+
+namespace {
+double mean_joint_error(const Joints& a, const Joints& b) {
+  double e = 0;
+  for (int j = 0; j < kNumJoints; ++j) e += (a[j] - b[j]).norm();
+  return e / kNumJoints;
+}
+}  // namespace
+
+TEST_CASE("palm flip: a palm read along the forearm runs again on the hand's side, else unchanged",
+          "[pipeline][wrist_retry]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  REQUIRE(model.view().has_hand_class());
+  PoseModelView on = model.view(), off = model.view();
+  REQUIRE(on.palm_flip.enabled);
+  off.palm_flip.enabled = false;
+  PosePipeline p_on, p_off;
+  REQUIRE(p_on.init(on, 320, 240));
+  REQUIRE(p_off.init(off, 320, 240));
+  // A tuning frame (cross family, seed 777, frame 41; not a reported set): a fist seen from its
+  // back, whose palm the stages put along the forearm (191 mm off on average).
+  SynthConfig cc;
+  REQUIRE(apply_family("cross", cc));
+  const Frame f = SynthGenerator(cc, 777).render(41);
+  const PoseResult a = p_off.estimate(f.view());
+  const PoseResult b = p_on.estimate(f.view());
+  REQUIRE(a.found);
+  REQUIRE(b.found);
+  CHECK_FALSE(a.palm_flip_tried);
+  CHECK(mean_joint_error(a.joints, f.joints) > 100.0);
+  CHECK(b.palm_flip_tried);
+  CHECK(b.palm_flipped);
+  CHECK(mean_joint_error(b.joints, f.joints) < 30.0);
+  CHECK(b.mean_confidence() > a.mean_confidence());
+  // Frames whose palm points the right way: the check does not run again, the same joints.
+  SynthGenerator gen(SynthConfig{}, 4711);
+#ifdef PALMTREE_EMULATED
+  const int frames = 3;
+#else
+  const int frames = 10;
+#endif
+  for (int i = 0; i < frames; ++i) {
+    INFO("frame " << i);
+    const Frame g = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult x = p_off.estimate(g.view()), y = p_on.estimate(g.view());
+    CHECK_FALSE(y.palm_flip_tried);
+    CHECK(same_joints(x, y));
+  }
+}

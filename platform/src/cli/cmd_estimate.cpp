@@ -29,6 +29,8 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["hand_points"] = r.hand_points;
   j["wrist_chains"] = r.wrist_chains;
   j["wrist_alternative"] = r.wrist_alternative;
+  j["palm_flip_tried"] = r.palm_flip_tried;
+  j["palm_flipped"] = r.palm_flipped;
   j["finger_moves"] = r.finger_moves;
   j["finger_switches"] = r.finger_switches;
   j["hand_scale"] = r.hand_scale;
@@ -109,6 +111,10 @@ int run_estimate(const EstimateArgs& a) {
     if (view.has_hand_class() && view.hand_check.enabled)
       std::printf("  learned hand localisation: hand score %.2f%s\n", pipe.prep().hand_score(),
                   pipe.prep().end_flipped() ? ", the blob's other end kept" : "");
+    if (r.palm_flip_tried)
+      std::printf("  palm direction check: %s\n",
+                  r.palm_flipped ? "the palm read along the forearm, run again on the hand's side"
+                                 : "run again on the other side, not taken");
     if (view.scale_norm) std::printf("  hand scale %.3f\n", r.hand_scale);
     if (r.gesture >= 0)
       std::printf("  gesture \"%s\" (p %.2f)\n", kGestureNames[static_cast<std::size_t>(r.gesture)],

@@ -62,8 +62,9 @@ int run_eval(const EvalArgs& a) {
   a.switches.apply(view);
   train::PoseMetrics metrics;
   PosePipeline pipe;
-  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, finger_moves = 0,
-      finger_frames = 0, finger_switches = 0, switched_frames = 0, no_hand = 0, flipped = 0;
+  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, flip_tried = 0,
+      flip_taken = 0, finger_moves = 0, finger_frames = 0, finger_switches = 0, switched_frames = 0,
+      no_hand = 0, flipped = 0;
   nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
   // The learned wrist cut's wrist along the blob's axis less the true wrist's (mm; positive:
   // toward the fingertips), on the frames it cut.
@@ -118,6 +119,8 @@ int run_eval(const EvalArgs& a) {
                         f.joints[kWrist].dot(pipe.prep().segment().axis));
     if (r.wrist_chains > 1) ++retried;
     if (r.wrist_alternative) ++alternative;
+    flip_tried += r.palm_flip_tried ? 1 : 0;
+    flip_taken += r.palm_flipped ? 1 : 0;
     finger_moves += r.finger_moves;
     finger_frames += r.finger_moves > 0;
     finger_switches += r.finger_switches;
@@ -126,6 +129,7 @@ int run_eval(const EvalArgs& a) {
     if (f.gesture >= 0 && view.has_gesture()) metrics.add_gesture(f.gesture, r.gesture);
     if (!a.json.empty()) {
       nlohmann::json e = {{"wrist_alternative", r.wrist_alternative},
+                          {"palm_flipped", r.palm_flipped},
                           {"finger_moves", r.finger_moves},
                           {"finger_switches", r.finger_switches},
                           {"hand_scale", r.hand_scale}};
@@ -165,6 +169,8 @@ int run_eval(const EvalArgs& a) {
   }
   std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
               view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
+  if (view.palm_flip.enabled && view.has_hand_class() && view.hand_check.enabled)
+    std::printf("palm direction check: tried on %d frames, taken on %d\n", flip_tried, flip_taken);
   if (view.finger_check.enabled)
     std::printf("finger free-space check: moved %d joints on %d frames\n", finger_moves,
                 finger_frames);
@@ -210,6 +216,8 @@ int run_eval(const EvalArgs& a) {
     j["oracle_palm"] = a.oracle_palm;
     j["wrist_retried"] = retried;
     j["wrist_alternative"] = alternative;
+    j["palm_flip_tried"] = flip_tried;
+    j["palm_flipped"] = flip_taken;
     j["finger_check"] = view.finger_check.enabled;
     j["refine_passes"] = view.has_refine() ? refine_passes(view) : 0;
     j["mcp_bandwidth_mm"] = view.mcp_run_settings().bandwidth_mm;

@@ -33,6 +33,7 @@ struct RuntimeSwitches {
   bool no_finger_check = false;
   bool no_second_pip = false;
   bool no_hand_check = false;
+  bool no_palm_flip = false;
   float gesture_tau = -1.f;
   int gesture_points = 0;
   int refine_passes = -1;      // -1: not given (the view's)
@@ -52,6 +53,9 @@ struct RuntimeSwitches {
                  "Do not use the model's learned hand localisation (the arm-end rule alone)");
     sub.add_flag("--no-wrist-retry", no_wrist_retry,
                  "Never try the second wrist hypothesis (one chain of stages per frame)");
+    sub.add_flag("--no-palm-flip", no_palm_flip,
+                 "Skip the palm's direction check (a palm read along the forearm, run again on "
+                 "the hand's side; docs/pipeline.md)");
     sub.add_flag("--no-finger-check", no_finger_check,
                  "Skip the finger check: the free-space check and the second PIP hypothesis "
                  "(docs/pipeline.md)");
@@ -63,6 +67,7 @@ struct RuntimeSwitches {
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
     if (no_hand_check) view.hand_check.enabled = false;
+    if (no_palm_flip) view.palm_flip.enabled = false;
     if (gesture_points < 0 || gesture_points > 65536)
       throw train::Error("--gesture-points must be in [1, 65536]");
     if (gesture_points > 0) view.gesture_s.max_points = gesture_points;

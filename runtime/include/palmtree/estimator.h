@@ -84,6 +84,8 @@ struct Estimate {
   // the alternative wrist; stage times add both), and whether the alternative's pose won.
   int wrist_chains = 0;
   bool wrist_alternative = false;
+  // The palm's direction check (PalmFlip): its second run ran; its pose was kept.
+  bool palm_flip_tried = false, palm_flipped = false;
   int finger_moves = 0;     // as PoseResult's: joints the free-space check moved
   int finger_switches = 0;  // and fingers whose second PIP hypothesis won
   // Scale normalisation (PoseModelView::scale_norm): the hand-scale forest's estimate (1

@@ -84,6 +84,20 @@ struct WristRetry {
   }
 };
 
+// The palm's direction check (a runtime setting, not in the model file; needs the learned hand
+// localisation): a palm whose MCPs point from the wrist along the forearm, the hand read
+// backwards, leaves the hand's pixels behind the wrist. The hand classifier scores the pose's
+// MCPs and PIPs, and the same points mirrored through the wrist (each in hand_class_frame of
+// its side's direction); when the mirrored points read as more hand by more than try_margin,
+// the stages after the wrist run again with the MCP stage's points on the mirrored side only,
+// and that pose is kept when its own MCPs and PIPs read as more hand by keep_margin and its
+// mean joint confidence is higher.
+struct PalmFlip {
+  bool enabled = true;
+  float try_margin = 0.1f;
+  float keep_margin = 0.1f;
+};
+
 // The free-space check of the finger stages: a depth camera sees through empty space, so a
 // bone that would lie in front of the observed surface, where the camera sees farther, is wrong
 // (the true joints of the training sets never are; about a third of the fingers whose tip is
@@ -264,6 +278,7 @@ struct PoseModelView {
   GestureFusion gesture_fusion{};  // runtime setting (see GestureFusion), not in the model file
   HandCheck hand_check{};          // runtime setting (see HandCheck), not read from the model file
   WristRetry wrist_retry{};        // runtime setting (see WristRetry), not read from the model file
+  PalmFlip palm_flip{};            // runtime setting (see PalmFlip), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
   // Passes of the palm refinement (a runtime setting, not in the model file; 1-4). Each pass
   // after the first runs the six refine forests again from the palm the last one fitted, in the
@@ -298,8 +313,10 @@ struct PoseModelView {
 // the pixel index), and an unfiltered whole-list choice is computed without a pass: the same
 // indices as without it, at a fraction of the cost.
 enum class PointFilter : std::uint8_t { kAll, kEdge, kInterior };
+// half (optional): only points p with half.head<3>() . p + half.w() <= 0.
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
-                  float radius, int budget, int* out, const FeatureContext* rows = nullptr);
+                  float radius, int budget, int* out, const FeatureContext* rows = nullptr,
+                  const Eigen::Vector4f* half = nullptr);
 
 // Per-thread scratch for running stages: vote storage for up to `joints` x `capacity` votes
 // and an index list. Sized once.
@@ -348,9 +365,14 @@ int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen
 // Returns the number of points used.
 int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                     const StageSettings& s, StageScratch& scratch, JointEstimate* out);
+// half (optional): the points select_points keeps with it (PalmFlip).
 int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& scratch,
-                  JointEstimate* out);
+                  JointEstimate* out, const Eigen::Vector4f* half = nullptr);
+// The hand probability of the point p: hand_class's votes in frame R (buf holds them; at
+// least one per tree); -1 when none votes.
+float hand_probability(const PoseModelView& m, const FeatureContext& ctx, const Eigen::Vector3f& p,
+                       const Eigen::Matrix3f& R, VoteBuffer& buf);
 // Points near `centre` (s.radius_mm), all with frame R.
 int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts,
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
@@ -634,6 +656,8 @@ struct PoseResult {
   // wrist (the stage times then add both); wrist_alternative: the second chain's pose won.
   int wrist_chains = 0;
   bool wrist_alternative = false;
+  // The palm's direction check (PalmFlip): its second run ran; its pose was kept.
+  bool palm_flip_tried = false, palm_flipped = false;
   // Finger joints of the reported pose that the free-space check moved (FingerCheck), 0-15, and
   // its fingers whose second PIP hypothesis won, 0-5.
   int finger_moves = 0;
