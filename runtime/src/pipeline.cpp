@@ -192,29 +192,17 @@ void ball_rows(const HandPoint* pts, int n, const Eigen::Vector3f& centre, float
 }
 }  // namespace
 
-int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
-                  float radius, int budget, int* out, const FeatureContext* rows,
-                  const Eigen::Vector4f* half) {
-  if (budget <= 0 || n <= 0) return 0;
-  const float r2 = radius * radius;
-  auto eligible = [&](const HandPoint& h) {
-    if (filter == PointFilter::kEdge && !h.edge) return false;
-    if (filter == PointFilter::kInterior && h.edge) return false;
-    if (half != nullptr && !(half->head<3>().dot(h.p) + half->w() <= 0.f)) return false;
-    return radius <= 0.f || (h.p - centre).squaredNorm() <= r2;
-  };
-  if (rows != nullptr && filter == PointFilter::kAll && radius <= 0.f && half == nullptr) {
-    // Every point eligible: the strided choice below, computed directly.
-    const int take = std::min(n, budget);
-    for (int j = 0; j < take; ++j) out[j] = static_cast<int>(((2LL * j + 1) * n) / (2LL * take));
-    return take;
-  }
-  int lo = 0, hi = n;
-  if (rows != nullptr && radius > 0.f) ball_rows(pts, n, centre, radius, *rows, &lo, &hi);
+namespace {
+// The evenly strided choice of up to `budget` of the points in [lo, hi) that `eligible` keeps:
+// eligible point number floor((j + 0.5) * count / budget).
+// (Inlined into select_points, so that each use is compiled with its own test: a call per
+// selection cost the stages a third more instructions.)
+template <class Eligible>
+[[gnu::always_inline]] inline int strided_choice(const HandPoint* pts, int lo, int hi, int budget,
+                                                 int* out, Eligible eligible) {
   int count = 0;
   for (int i = lo; i < hi; ++i) count += eligible(pts[i]) ? 1 : 0;
   if (count == 0) return 0;
-  // Evenly strided: take eligible point number floor((j + 0.5) * count / budget).
   const int take = std::min(count, budget);
   int j = 0, seen = 0;
   long long next = static_cast<long long>(count) / (2LL * take);
@@ -227,6 +215,33 @@ int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::
     ++seen;
   }
   return j;
+}
+}  // namespace
+
+int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
+                  float radius, int budget, int* out, const FeatureContext* rows,
+                  const Eigen::Vector4f* half) {
+  if (budget <= 0 || n <= 0) return 0;
+  const float r2 = radius * radius;
+  auto eligible = [&](const HandPoint& h) {
+    if (filter == PointFilter::kEdge && !h.edge) return false;
+    if (filter == PointFilter::kInterior && h.edge) return false;
+    return radius <= 0.f || (h.p - centre).squaredNorm() <= r2;
+  };
+  if (rows != nullptr && filter == PointFilter::kAll && radius <= 0.f && half == nullptr) {
+    // Every point eligible: the strided choice below, computed directly.
+    const int take = std::min(n, budget);
+    for (int j = 0; j < take; ++j) out[j] = static_cast<int>(((2LL * j + 1) * n) / (2LL * take));
+    return take;
+  }
+  int lo = 0, hi = n;
+  if (rows != nullptr && radius > 0.f) ball_rows(pts, n, centre, radius, *rows, &lo, &hi);
+  if (half == nullptr) return strided_choice(pts, lo, hi, budget, out, eligible);
+  // (Its own loop: the half-space test would slow every stage's selection.)
+  const Eigen::Vector3f hn = half->head<3>();
+  const float hw = half->w();
+  return strided_choice(pts, lo, hi, budget, out,
+                        [&](const HandPoint& h) { return hn.dot(h.p) + hw <= 0.f && eligible(h); });
 }
 
 void StageScratch::reserve(int joints, int capacity, int max_points) {
