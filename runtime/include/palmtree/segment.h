@@ -6,7 +6,9 @@
 //     neighbours join when their depths differ by less than max_jump. A component is sizeable
 //     when it has at least min_pixels pixels and a metric area (each pixel counting
 //     z^2 / (fx fy) mm^2) of at least min_area; z_near is its nearest depth. The sizeable
-//     component with the smallest z_near is the hand's surface.
+//     component with the smallest z_near is the hand's surface. When none is sizeable, the
+//     component with the largest area of those with min_pixels and at least
+//     small_area_fraction x min_area is (a hand pointing at the camera).
 //  2. Depth band: its pixels with depth <= z_near + band are labelled again; the component
 //     holding the nearest pixel is kept (or the largest band component if that one is not
 //     sizeable).
