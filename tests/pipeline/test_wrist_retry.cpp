@@ -189,7 +189,10 @@ TEST_CASE("palm flip: a palm read along the forearm runs again on the hand's sid
   REQUIRE(a.found);
   REQUIRE(b.found);
   CHECK_FALSE(a.palm_flip_tried);
-  if (b.palm_flipped) CHECK(b.mean_confidence() > a.mean_confidence());
+  if (b.palm_flipped) {
+    CHECK(b.mean_confidence() > a.mean_confidence());
+    CHECK(mean_joint_error(b.joints, f.joints) < mean_joint_error(a.joints, f.joints));
+  }
 #ifndef PALMTREE_EMULATED
   // (On x86-64, the reference. Under qemu, aarch64's float paths take another chain on this
   // frame, 100 mm off, whose mirror does not read as more hand: the check does not run.)
