@@ -23,10 +23,15 @@ void for_each_task(ThreadPool& pool, int count, F& f) {
 // PalmFlip's score: the mean hand probability of the pose's MCPs and PIPs, each in
 // hand_class_frame of the wrist -> middle MCP direction; mirrored: of the same points mirrored
 // through the wrist, in the opposite direction's frame. -1 when none votes.
+// The pose's direction from the wrist to the middle MCP (unit).
+Eigen::Vector3f palm_direction(const Joints& j) {
+  return (j[finger_joint(kMiddle, 0)] - j[kWrist]).normalized();
+}
+
 float palm_hand_score(const PoseModelView& m, const FeatureContext& ctx, const Joints& j,
                       bool mirrored, StageScratch& sc) {
   const Eigen::Vector3f w = j[kWrist];
-  const Eigen::Vector3f ax = (j[finger_joint(kMiddle, 0)] - w).normalized();
+  const Eigen::Vector3f ax = palm_direction(j);
   if (!ax.allFinite()) return -1.f;
   const Eigen::Matrix3f R = hand_class_frame(mirrored ? Eigen::Vector3f(-ax) : ax);
   float sum = 0.f;
@@ -295,7 +300,7 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
     const float there = palm_hand_score(m, cls, out->joints, true, sc);
     if (here >= 0.f && there > here + pf.try_margin) {
       const Eigen::Vector3f w = out->joints[kWrist];
-      const Eigen::Vector3f ax = (out->joints[finger_joint(kMiddle, 0)] - w).normalized();
+      const Eigen::Vector3f ax = palm_direction(out->joints);
       const Eigen::Vector4f half(ax.x(), ax.y(), ax.z(), -ax.dot(w));
       Joints joints = zeroed_joints();
       std::array<float, kNumJoints> confidence{};

@@ -1,3 +1,4 @@
+#include <palmtree/flat_forest.h>
 #include <palmtree/meanshift.h>
 #include <palmtree/train/comm.h>
 #include <palmtree/train/forest_train.h>
@@ -911,7 +912,7 @@ float class_vote_unit(const LeafVote* votes, std::size_t n, std::uint32_t joints
     const LeafVote& l = votes[j];
     if (!is_pos_zero(l.offset[1]) || !is_pos_zero(l.offset[2])) return 0.0f;
     if (is_pos_zero(l.offset[0])) continue;
-    if (!(l.offset[0] > 0.0f && l.offset[0] <= 10000.0f) || (u != 0.0f && l.offset[0] != u))
+    if (!(l.offset[0] > 0.0f && l.offset[0] <= flat::kMaxVoteMm) || (u != 0.0f && l.offset[0] != u))
       return 0.0f;
     u = l.offset[0];
   }
@@ -1082,7 +1083,7 @@ Forest deserialize_v4(Reader& r, std::uint32_t nt, std::uint32_t nn, std::uint32
     if ((flags & kVotesOnGrid) == 0 || nj < 2 || r.left < 4)
       throw Error("forest blob: class votes without grid votes or joints, or truncated");
     unit = r.f32();
-    if (!(std::isfinite(unit) && unit > 0.0f && unit <= 10000.0f))
+    if (!(std::isfinite(unit) && unit > 0.0f && unit <= flat::kMaxVoteMm))
       throw Error("forest blob: class vote offset not in (0, 10000] mm");
   }
   const std::uint64_t vote_bytes = (classes                       ? 2ull

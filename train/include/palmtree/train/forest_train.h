@@ -164,8 +164,9 @@ struct Forest {
 bool offsets_on_grid(const ForestNode& n, std::int16_t q[6]);
 
 // The one class offset U of a classification forest's votes (several joints, every vote
-// (+0, +0, +0) or (U, +0, +0) with 0 < U <= 10000 mm, as the gesture forest's): U, else 0. Such
-// votes are stored as class votes, 2 bytes each (the forest blob; the .ptm's dense encoding).
+// (+0, +0, +0) or (U, +0, +0) with 0 < U <= flat::kMaxVoteMm (10000 mm), as the gesture forest's):
+// U, else 0. Such votes are stored as class votes, 2 bytes each (the forest blob; the .ptm's dense
+// encoding).
 float class_vote_unit(const LeafVote* votes, std::size_t n, std::uint32_t joints);
 
 // Trains a forest. Throws Error on inconsistent input (no samples, bad context index, a
