@@ -175,9 +175,18 @@ float density_at(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3
   return sw;
 }
 
-float density(const Vote* votes, int n, const Kernel& k, const Eigen::Vector3f& m,
+// The support at m: the kernel-weighted sum of the weights, through shift's kernels (the SIMD
+// ones when every vote is usable: a fifth of the scalar loop's instructions; the same bits on
+// every backend).
+float density(const Vote* votes, int n, const Kernel& k, bool scalar, const Eigen::Vector3f& m,
               bool all_usable) {
-  return all_usable ? density_at<false>(votes, n, k, m) : density_at<true>(votes, n, k, m);
+  Eigen::Vector3f unused;
+  float dens = 0.0f;
+  if (all_usable)
+    shift<false>(votes, n, k, scalar, m, unused, dens);
+  else
+    shift<true>(votes, n, k, scalar, m, unused, dens);
+  return dens;
 }
 
 // One seed's climb, m moved in place: mean-shift steps until one is shorter than the tolerance
@@ -274,8 +283,12 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
 
   // --- climb ---------------------------------------------------------------------------------
   // A seed whose path comes within merge distance of an earlier seed's mode would climb to the
-  // same mode: it stops there and is not counted again (same result, fewer iterations).
-  const float merge2 = 0.01f * h * h;  // (h / 10)^2
+  // same mode: it stops there and is not counted again (same result, fewer iterations). Half a
+  // bandwidth (a tenth until 25 Dec 2026): two modes of a Gaussian density with this bandwidth
+  // lie at least about two bandwidths apart (two equal clusters give one mode when nearer), so
+  // a point within h / 2 of a mode is in its basin; it saves a twentieth of the frame's
+  // instructions and leaves the tuning sets' errors as they were (docs/runtime.md).
+  const float merge2 = 0.25f * h * h;  // (h / 2)^2
   Eigen::Vector3f modes[kMaxMeanShiftSeeds];
   int nmodes = 0;
   bool have = false;
@@ -290,7 +303,7 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
                               });
     if (merged) continue;
     modes[nmodes++] = m;
-    const float support = density(votes, n, k, m, all_usable);
+    const float support = density(votes, n, k, params.scalar_kernels, m, all_usable);
     if (!have || support > res.support) {
       res.mode = m;
       res.support = support;
@@ -335,7 +348,7 @@ MeanShiftResult mean_shift_from(const Vote* votes, int n, const Eigen::Vector3f&
         [](const Eigen::Vector3f&) { return false; });
   res.mode = m;
   res.iterations = it;
-  res.support = density(votes, n, k, m, all_usable);
+  res.support = density(votes, n, k, params.scalar_kernels, m, all_usable);
   res.valid = res.support > 0.0f;
   return res;
 }
