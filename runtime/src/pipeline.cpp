@@ -199,11 +199,25 @@ namespace {
 // selection cost the stages a third more instructions.)
 template <class Eligible>
 [[gnu::always_inline]] inline int strided_choice(const HandPoint* pts, int lo, int hi, int budget,
-                                                 int* out, Eligible eligible) {
+                                                 int* out, int* scratch, int cap,
+                                                 Eligible eligible) {
   int count = 0;
-  for (int i = lo; i < hi; ++i) count += eligible(pts[i]) ? 1 : 0;
+  if (scratch != nullptr && cap > 0) {
+    for (int i = lo; i < hi; ++i) {
+      if (!eligible(pts[i])) continue;
+      if (count < cap) scratch[count] = i;
+      ++count;
+    }
+  } else {
+    for (int i = lo; i < hi; ++i) count += eligible(pts[i]) ? 1 : 0;
+  }
   if (count == 0) return 0;
   const int take = std::min(count, budget);
+  if (scratch != nullptr && count <= cap) {
+    // The eligible points are all in the scratch: the choice is read from it.
+    for (int j = 0; j < take; ++j) out[j] = scratch[((2LL * j + 1) * count) / (2LL * take)];
+    return take;
+  }
   int j = 0, seen = 0;
   long long next = static_cast<long long>(count) / (2LL * take);
   for (int i = lo; i < hi && j < take; ++i) {
@@ -220,7 +234,7 @@ template <class Eligible>
 
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
                   float radius, int budget, int* out, const FeatureContext* rows,
-                  const Eigen::Vector4f* half) {
+                  const Eigen::Vector4f* half, int* scratch, int scratch_cap) {
   if (budget <= 0 || n <= 0) return 0;
   const float r2 = radius * radius;
   auto eligible = [&](const HandPoint& h) {
@@ -236,11 +250,12 @@ int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::
   }
   int lo = 0, hi = n;
   if (rows != nullptr && radius > 0.f) ball_rows(pts, n, centre, radius, *rows, &lo, &hi);
-  if (half == nullptr) return strided_choice(pts, lo, hi, budget, out, eligible);
+  if (half == nullptr)
+    return strided_choice(pts, lo, hi, budget, out, scratch, scratch_cap, eligible);
   // (Its own loop: the half-space test would slow every stage's selection.)
   const Eigen::Vector3f hn = half->head<3>();
   const float hw = half->w();
-  return strided_choice(pts, lo, hi, budget, out,
+  return strided_choice(pts, lo, hi, budget, out, scratch, scratch_cap,
                         [&](const HandPoint& h) { return hn.dot(h.p) + hw <= 0.f && eligible(h); });
 }
 
@@ -253,6 +268,7 @@ void StageScratch::reserve(int joints, int capacity, int max_points) {
   p.assign(static_cast<std::size_t>(max_points), Eigen::Vector3f::Zero());
   values.assign(static_cast<std::size_t>(max_points), 0.f);
   R.assign(static_cast<std::size_t>(max_points), Eigen::Matrix3f::Identity());
+  eligible.assign(static_cast<std::size_t>(kEligibleScratch), 0);
 }
 
 LocalFrame wrist_point_frame(const HandPoint& h) { return wrist_frame(h.n); }
@@ -287,8 +303,7 @@ int mcp_frames(const HandPoint* pts, const int* idx, int lo, int hi, const Eigen
 int run_wrist_stage(const StageForest& f, const FeatureContext& ctx, const HandPoint* pts, int n,
                     const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
-  const int m = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
-                              sc.indices.data(), &ctx);
+  const int m = sc.select(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget, &ctx);
   clear_votes(sc, f.num_joints());
   const int k =
       collect_frames(pts, sc.indices.data(), 0, m, wrist_point_frame, sc.p.data(), sc.R.data());
@@ -300,8 +315,8 @@ int run_mcp_stage(const StageForest& f, const FeatureContext& ctx, const HandPoi
                   const Eigen::Vector3f& wrist, const StageSettings& s, StageScratch& sc,
                   JointEstimate* out, const Eigen::Vector4f* half) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
-  const int m = select_points(pts, n, PointFilter::kInterior, wrist, s.radius_mm * ctx.scale,
-                              budget, sc.indices.data(), &ctx, half);
+  const int m =
+      sc.select(pts, n, PointFilter::kInterior, wrist, s.radius_mm * ctx.scale, budget, &ctx, half);
   clear_votes(sc, f.num_joints());
   const int k = mcp_frames(pts, sc.indices.data(), 0, m, wrist, sc.p.data(), sc.R.data());
   vote_and_shift(f, ctx, sc.R.data(), 1, k, s, sc, out);
@@ -312,8 +327,7 @@ int run_shared_frame_stage(const StageForest& f, const FeatureContext& ctx, cons
                            int n, const Eigen::Vector3f& centre, const Eigen::Matrix3f& R,
                            const StageSettings& s, StageScratch& sc, JointEstimate* out) {
   const int budget = std::min<int>(s.max_points, static_cast<int>(sc.indices.size()));
-  const int m = select_points(pts, n, PointFilter::kAll, centre, s.radius_mm * ctx.scale, budget,
-                              sc.indices.data(), &ctx);
+  const int m = sc.select(pts, n, PointFilter::kAll, centre, s.radius_mm * ctx.scale, budget, &ctx);
   clear_votes(sc, f.num_joints());
   for (int i = 0; i < m; ++i) sc.p[i] = pts[sc.indices[i]].p;
   vote_and_shift(f, ctx, &R, 0, m, s, sc, out);
@@ -422,8 +436,7 @@ float hand_scale(const PoseModelView& m, const FeatureContext& ctx, const HandPo
   c.scale = 1.f;
   const int budget = std::min(
       {kScalePoints, static_cast<int>(sc.indices.size()), static_cast<int>(sc.values.size())});
-  const int sel = select_points(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget,
-                                sc.indices.data(), &ctx);
+  const int sel = sc.select(pts, n, PointFilter::kEdge, Eigen::Vector3f::Zero(), 0.f, budget, &ctx);
   const int k =
       collect_frames(pts, sc.indices.data(), 0, sel, wrist_point_frame, sc.p.data(), sc.R.data());
   int got = 0;
@@ -524,8 +537,8 @@ GestureEstimate classify_gesture(const PoseModelView& m, const FeatureContext& c
       std::min<int>(m.gesture_s.max_points,
                     std::min(static_cast<int>(sc.indices.size()), static_cast<int>(sc.p.size())));
   const Eigen::Vector3f centre = 0.5f * (palm.wrist + palm.mcp[kMiddle]);
-  const int k = select_points(pts, n, PointFilter::kAll, centre, m.gesture_s.radius_mm * ctx.scale,
-                              budget, sc.indices.data(), &ctx);
+  const int k =
+      sc.select(pts, n, PointFilter::kAll, centre, m.gesture_s.radius_mm * ctx.scale, budget, &ctx);
   const Eigen::Matrix3f& R = palm.frame.R;
   const Eigen::Vector3f x_axis = R.col(0);
   for (int i = 0; i < k; ++i) sc.p[i] = scaled_point(pts[sc.indices[i]].p, ctx.scale);

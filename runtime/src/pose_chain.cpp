@@ -83,9 +83,8 @@ void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
   // ranges, each voting into its own buffers; concatenated in part order the votes are exactly
   // the serial stage's (point order, then tree order), so the mean shifts see the same input.
   const int budget = std::min<int>(m.mcp_s.max_points, static_cast<int>(sc.indices.size()));
-  const int sel =
-      select_points(pts, n, PointFilter::kInterior, wrist, m.mcp_s.radius_mm * ctx.scale, budget,
-                    sc.indices.data(), &ctx, half);
+  const int sel = sc.select(pts, n, PointFilter::kInterior, wrist, m.mcp_s.radius_mm * ctx.scale,
+                            budget, &ctx, half);
   const int* idx = sc.indices.data();
   const int parts = workers->parts;
   VoteBuffer* part_buffers = workers->part_buffers;

@@ -143,6 +143,24 @@ TEST_CASE("pipeline: select_points is deterministic, bounded and filtered", "[pi
   const int nr = select_points(pts.data(), 1000, PointFilter::kInterior,
                                Eigen::Vector3f(500, 0, 400), 20.f, 500, a.data());
   CHECK(nr == 36);  // 480..520 (41 points) minus the edge points 480, 490, ..., 520
+
+  // With an eligible-point scratch (large enough, and too small: the second pass), the same
+  // indices as without one, for every filter and budget.
+  std::vector<int> scratch(1000, -7), c(1000);
+  for (const int cap : {1000, 300, 40}) {
+    for (const PointFilter f : {PointFilter::kAll, PointFilter::kEdge, PointFilter::kInterior}) {
+      for (const int budget : {1, 64, 500}) {
+        CAPTURE(cap, static_cast<int>(f), budget);
+        const Eigen::Vector3f centre(600, 0, 400);
+        const int n1 = select_points(pts.data(), 1000, f, centre, 250.f, budget, a.data());
+        const int n2 = select_points(pts.data(), 1000, f, centre, 250.f, budget, c.data(), nullptr,
+                                     nullptr, scratch.data(), cap);
+        REQUIRE(n1 > 0);
+        REQUIRE(n2 == n1);
+        CHECK(std::equal(a.begin(), a.begin() + n1, c.begin()));
+      }
+    }
+  }
 }
 
 TEST_CASE("pipeline: a tiny trained model beats the mean pose at the centroid", "[pipeline]") {

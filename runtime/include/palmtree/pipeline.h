@@ -314,9 +314,13 @@ struct PoseModelView {
 // indices as without it, at a fraction of the cost.
 enum class PointFilter : std::uint8_t { kAll, kEdge, kInterior };
 // half (optional): only points p with half.head<3>() . p + half.w() <= 0.
+// scratch (optional, scratch_cap ints): the eligible points' indices are kept there as they are
+// counted, and the choice is read from them instead of a second pass over the points (when they
+// fit; the same indices either way).
 int select_points(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
                   float radius, int budget, int* out, const FeatureContext* rows = nullptr,
-                  const Eigen::Vector4f* half = nullptr);
+                  const Eigen::Vector4f* half = nullptr, int* scratch = nullptr,
+                  int scratch_cap = 0);
 
 // Per-thread scratch for running stages: vote storage for up to `joints` x `capacity` votes
 // and an index list. Sized once.
@@ -327,7 +331,16 @@ struct StageScratch {
   Buffer<Eigen::Vector3f> p;  // the selected points and their frames (max_points each)
   Buffer<Eigen::Matrix3f> R;
   Buffer<float> values;  // max_points: hand_scale's per-point scales
+  Buffer<int> eligible;  // kEligibleScratch: select_points' scratch
+  static constexpr int kEligibleScratch = 2048;
   void reserve(int joints, int capacity, int max_points);
+  // select_points with this scratch's index list (out) and eligible-point scratch.
+  int select(const HandPoint* pts, int n, PointFilter filter, const Eigen::Vector3f& centre,
+             float radius, int budget, const FeatureContext* rows,
+             const Eigen::Vector4f* half = nullptr) {
+    return select_points(pts, n, filter, centre, radius, budget, indices.data(), rows, half,
+                         eligible.data(), static_cast<int>(eligible.size()));
+  }
 };
 
 // Scale normalisation (FeatureContext::scale): a point in units of the hand's scale, the
