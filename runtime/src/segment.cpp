@@ -124,17 +124,26 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   const float fxfy = view.K.fx * view.K.fy;
 
   // --- 1. components over all measured pixels ----------------------------------------------
-  for (std::size_t i = 0; i < n; ++i) {
-    const float z = d[i];
-    labels_[i] = (z >= P.min_depth && z <= P.max_depth && (exclude == nullptr || !exclude[i]))
-                     ? kEligible
-                     : kIneligible;
-  }
+  // (Two branch-free loops, so that each vectorises.)
+  const float zlo = P.min_depth, zhi = P.max_depth;
+  for (std::size_t i = 0; i < n; ++i)
+    labels_[i] = (d[i] >= zlo) & (d[i] <= zhi) ? kEligible : kIneligible;
+  if (exclude != nullptr)
+    for (std::size_t i = 0; i < n; ++i) labels_[i] = exclude[i] ? kIneligible : labels_[i];
   std::int32_t next = 0;
   std::int32_t best = -1, small = -1;
   Blob best_blob, small_blob;
   const double small_area = static_cast<double>(P.small_area_fraction) * P.min_area * fxfy;
   for (std::size_t i = 0; i < n; ++i) {
+    // Blocks of 8 without an eligible pixel are skipped at once (a vectorised test).
+    if ((i & 7) == 0 && i + 8 <= n) {
+      int any = 0;
+      for (int k = 0; k < 8; ++k) any |= labels_[i + k] == kEligible;
+      if (!any) {
+        i += 7;
+        continue;
+      }
+    }
     if (labels_[i] != kEligible) continue;
     const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump, roi);
     // Sizeable: enough pixels and enough metric (fronto-parallel) area, each pixel counting
