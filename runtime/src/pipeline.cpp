@@ -1237,41 +1237,48 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   // mask pixel's texel completed in place by probe_texel's rule.
   float* T = texels_.data();
   int got = 0;
-  // The rows the texel pass visits: a segmented mask's all lie in the hand pixels' box (PCA),
-  // a given mask's may be anywhere (a mask pixel without a valid depth still gets its texel).
-  int rows0 = 0, rows1 = h;
+  // The box the texel pass visits: a segmented mask's pixels all lie in the hand pixels' box
+  // (PCA), a given mask's may be anywhere (a mask pixel without a valid depth still gets its
+  // texel).
+  int rows0 = 0, rows1 = h, cols0 = 0, cols1 = w;
   if (m_->normal_method == NormalMethod::kPca) {
-    // Only the rows of the hand's box are computed (and zeroed first); the rows the last frame
-    // wrote outside them are zeroed here, so the texels are zero off the mask as compute()
-    // would leave them, without clearing the whole frame.
+    // Only the hand's box is computed (and zeroed first).
     // (A segmented mask lies within the segmenter's box; a given one may be anywhere.)
     const bool boxed = mask == nullptr;
     if (!pca_.prepare(depth, mask_.data(), boxed ? seg_.v_min : 0, boxed ? seg_.v_max + 1 : -1)) {
       normals_us_ = micros_since(t0);
       return false;
     }
-    int v0 = 0, v1 = 0;
+    int v0 = 0, v1 = 0, c0 = 0, c1 = 0;
     pca_.box_rows(&v0, &v1);
+    pca_.box_cols(&c0, &c1);
     if (dirty_w_ != w) {  // another frame size: its rows are laid out differently
       dirty_v0_ = 0;
       dirty_v1_ = max_h_;  // (max_h_ rows of any width <= max_w_ lie inside the buffers)
+      dirty_u0_ = 0;
+      dirty_u1_ = w;
     }
-    auto clear = [&](int a, int b) {
-      if (a >= b) return;
-      const std::size_t first = static_cast<std::size_t>(a) * w,
-                        last = static_cast<std::size_t>(b) * w;
-      std::fill(T + 4 * first, T + 4 * last, 0.f);
-      std::fill(edge_.data() + first, edge_.data() + last, std::uint8_t{0});
-    };
-    clear(dirty_v0_, std::min(dirty_v1_, v0));
-    clear(std::max(dirty_v0_, v1), dirty_v1_);
-    got = pca_.compute_rows(v0, v1, T, edge_.data(), 4);
+    // The box the last frame wrote (texels, edge flags) is zeroed, then compute_rows zeroes
+    // this frame's hand box and writes it: the texels are zero off the mask as compute() would
+    // leave them, without clearing the whole frame. A given mask's texels may lie anywhere in
+    // the box's rows (whole rows written, as before).
+    for (int v = dirty_v0_; v < dirty_v1_; ++v) {
+      const std::size_t a = static_cast<std::size_t>(v) * w + dirty_u0_,
+                        b = static_cast<std::size_t>(v) * w + dirty_u1_;
+      std::fill(T + 4 * a, T + 4 * b, 0.f);
+      std::fill(edge_.data() + a, edge_.data() + b, std::uint8_t{0});
+    }
+    got = pca_.compute_rows(v0, v1, T, edge_.data(), 4, boxed);
     if (boxed) {
       rows0 = v0;
       rows1 = v1;
+      cols0 = c0;
+      cols1 = c1;
     }
     dirty_v0_ = rows0;
     dirty_v1_ = rows1;
+    dirty_u0_ = cols0;
+    dirty_u1_ = cols1;
     dirty_w_ = w;
   } else {
     got = tree_.compute(depth, mask_.data(), T, edge_.data(), 4);
@@ -1288,7 +1295,7 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
   const int stride = (got + max_hand_points_ - 1) / max_hand_points_;
   int seen = 0;
   for (int v = rows0; v < rows1; ++v) {
-    for (int u = 0; u < w; ++u) {
+    for (int u = cols0; u < cols1; ++u) {
       const std::size_t i = static_cast<std::size_t>(v) * w + u;
       if (!mask_[i]) continue;
       float* t = T + 4 * i;

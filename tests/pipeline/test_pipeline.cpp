@@ -683,4 +683,27 @@ TEST_CASE("pipeline: FramePrep texels stay zero off the mask from frame to frame
       }
     }
   }
+  // Segmented hands (FramePrep's own mask: only the hand's box is cleared and written, the
+  // last frame's box zeroed first) in other rows and columns from frame to frame.
+  int segmented = 0;
+  for (const Shot& s : shots) {
+    INFO("segmented frame " << s.w << "x" << s.h << " hand " << s.x0 << "," << s.y0);
+    const Intrinsics K{60.f, 60.f, s.w / 2.f, s.h / 2.f, s.w, s.h};
+    std::vector<float> depth(static_cast<std::size_t>(s.w) * s.h, 0.f);
+    for (int y = s.y0; y < s.y1; ++y)
+      for (int x = s.x0; x < s.x1; ++x)
+        depth[y * s.w + x] = 420.f + 0.3f * x - 0.2f * y + 4.f * std::sin(0.3f * x * y);
+    const DepthView dv{depth.data(), K};
+    FramePrep fresh;
+    REQUIRE(fresh.init(64, 48, v));
+    const bool found = fresh.run(dv, nullptr);
+    REQUIRE(prep.run(dv, nullptr) == found);
+    if (!found) continue;
+    ++segmented;
+    REQUIRE(prep.num_points() == fresh.num_points());
+    CHECK(std::memcmp(prep.texels(), fresh.texels(), 4 * depth.size() * sizeof(float)) == 0);
+    for (std::size_t i = 0; i < depth.size(); ++i)
+      if (!prep.mask()[i]) REQUIRE(prep.texels()[4 * i + 3] == 0.f);
+  }
+  CHECK(segmented >= 4);
 }

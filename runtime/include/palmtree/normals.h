@@ -138,8 +138,15 @@ class PcaNormals {
     *v0 = fr_.v0;
     *v1 = fr_.bw > 0 ? fr_.v0 + fr_.bh : fr_.v0;
   }
+  // After prepare(): the columns [*u0, *u1) of the hand pixels' box.
+  void box_cols(int* u0, int* u1) const {
+    *u0 = fr_.u0;
+    *u1 = fr_.u0 + fr_.bw;
+  }
+  // box_only: the caller keeps the buffers zero outside the hand box's columns in these rows,
+  // so only the box's columns are zeroed first (the same results, a fraction of the clearing).
   int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr,
-                   int stride = 3);
+                   int stride = 3, bool box_only = false);
 
   const NormalStats& stats() const { return stats_; }
   const PcaNormalParams& params() const { return params_; }

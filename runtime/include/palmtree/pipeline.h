@@ -644,7 +644,7 @@ class FramePrep {
   Buffer<HandPoint> points_;
   int max_hand_points_ = 0;
   // PCA: the rows of texels_ and edge_ the last frame wrote (the rest is zero), and its width.
-  int dirty_v0_ = 0, dirty_v1_ = 0, dirty_w_ = 0;
+  int dirty_v0_ = 0, dirty_v1_ = 0, dirty_u0_ = 0, dirty_u1_ = 0, dirty_w_ = 0;
   int num_points_ = 0;
   SegmentResult seg_{};
   float seg_us_ = 0, normals_us_ = 0;
