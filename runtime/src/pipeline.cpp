@@ -757,7 +757,9 @@ bool keep_in_view(const FeatureContext& ctx, const Eigen::Vector3f& parent, Vote
 }
 
 namespace {
-float segment_dist2(const Eigen::Vector3f& p, const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
+[[gnu::always_inline]] inline float segment_dist2(const Eigen::Vector3f& p,
+                                                  const Eigen::Vector3f& a,
+                                                  const Eigen::Vector3f& b) {
   const Eigen::Vector3f ab = b - a;
   const float l2 = ab.squaredNorm();
   const float t = l2 > 0.f ? std::clamp((p - a).dot(ab) / l2, 0.f, 1.f) : 0.f;
