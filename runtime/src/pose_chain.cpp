@@ -66,10 +66,12 @@ struct Chain {
   void mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
                  const Eigen::Vector4f* half) const;
   // half (optional): the MCP stage's points (select_points), PalmFlip's second run.
-  void run(JointEstimate wrist, const Joints* given, Joints& joints,
+  // palm_floor (optional, >= 0): stop after the palm when its confidence (palm_confidence) is
+  // below it, the fingers not run; returns false then.
+  bool run(JointEstimate wrist, const Joints* given, Joints& joints,
            std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
            GestureEstimate* gesture, const Joints* prior, float prior_mm,
-           const Eigen::Vector4f* half = nullptr) const;
+           const Eigen::Vector4f* half = nullptr, float palm_floor = -1.f) const;
 };
 
 void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
@@ -126,10 +128,17 @@ void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
   for_each_task(*workers->pool, kMcpJoints, shift_joint);
 }
 
-void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
+// The mean confidence of the wrist and the five MCPs.
+float palm_confidence(const std::array<float, kNumJoints>& c) {
+  float s = c[kWrist];
+  for (int k = 0; k < kNumFingers; ++k) s += c[static_cast<std::size_t>(finger_joint(k, 0))];
+  return s / (1.f + kNumFingers);
+}
+
+bool Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
                 GestureEstimate* gesture, const Joints* prior, float prior_mm,
-                const Eigen::Vector4f* half) const {
+                const Eigen::Vector4f* half, float palm_floor) const {
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
 
@@ -170,6 +179,10 @@ void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
     joints[finger_joint(k, 0)] = palm.mcp[k];
     confidence[finger_joint(k, 0)] = mcp[k].valid ? mcp[k].confidence : 0.f;
   }
+  if (palm_floor >= 0.f && palm_confidence(confidence) < palm_floor) {
+    stage_us[kStagePalm] += micros_since(t0);
+    return false;
+  }
   // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
   *gesture = classify_gesture(m, palm_context(m, ctx, palm), pts, n, palm, sc);
   stage_us[kStagePalm] += micros_since(t0);
@@ -178,7 +191,7 @@ void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
     t0 = Clock::now();
     template_fingers(m, palm, *gesture, joints, confidence.data());
     stage_us[kStagePip] += micros_since(t0);
-    return;
+    return true;
   }
   if (!parallel()) {
     run_finger_stages(m, hctx, pts, n, palm, sc, joints, confidence.data(), &stage_us[kStagePip],
@@ -207,6 +220,7 @@ void Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
     for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
   }
   fuse_gesture(m, palm, joints, *gesture);
+  return true;
 }
 
 }  // namespace
@@ -278,10 +292,16 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
     std::array<float, kNumJoints> confidence{};
     FingerTally second;
     GestureEstimate second_gesture;
-    chain.run(alt, nullptr, joints, confidence, stage_us, &second, &second_gesture, nullptr, 20.f);
+    // (A tracked contest always runs to the end.)
+    const float floor = !contest && m.wrist_retry.palm_stop >= 0.f
+                            ? palm_confidence(out->confidence) - m.wrist_retry.palm_stop
+                            : -1.f;
+    const bool whole = chain.run(alt, nullptr, joints, confidence, stage_us, &second,
+                                 &second_gesture, nullptr, 20.f, nullptr, floor);
     out->wrist_chains = 2;
+    out->wrist_stopped = !whole;
     const float c1 = mean_confidence(out->confidence), c2 = mean_confidence(confidence);
-    if (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2)) {
+    if (whole && (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2))) {
       out->wrist_tracked = false;
       out->joints = joints;
       out->confidence = confidence;

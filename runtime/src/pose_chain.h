@@ -36,6 +36,7 @@ struct PoseOutcome {
   Joints joints = zeroed_joints();
   std::array<float, kNumJoints> confidence{};
   int wrist_chains = 0;
+  bool wrist_stopped = false;  // the second chain stopped after its palm (WristRetry::palm_stop)
   bool wrist_alternative = false;
   bool palm_flip_tried = false, palm_flipped = false;  // PalmFlip's second run: ran, won
   bool wrist_tracked = false;
@@ -51,6 +52,7 @@ void copy_outcome(const PoseOutcome& o, Result& r) {
   r.confidence = o.confidence;
   r.hand_scale = o.hand_scale;
   r.wrist_chains = o.wrist_chains;
+  r.wrist_stopped = o.wrist_stopped;
   r.wrist_alternative = o.wrist_alternative;
   r.palm_flip_tried = o.palm_flip_tried;
   r.palm_flipped = o.palm_flipped;

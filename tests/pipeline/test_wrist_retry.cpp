@@ -139,6 +139,53 @@ TEST_CASE("wrist retry: the pipeline reports the more confident chain, and off i
   CHECK(taken < tried);  // on synthetic hands the first wrist is mostly right
 }
 
+TEST_CASE("wrist retry: a second chain whose palm reads far less stops after it, the first kept",
+          "[pipeline][wrist_retry]") {
+  const LoadedPoseModel model(std::string(PALMTREE_MODELS_DIR) + "/default.ptpm");
+  PoseModelView stop = model.view(), full = model.view(), off = model.view();
+  REQUIRE(stop.wrist_retry.palm_stop > 0.f);  // the default stops
+  full.wrist_retry.palm_stop = -1.f;          // every second chain to the end, as before
+  off.wrist_retry.enabled = false;
+  PosePipeline p_stop, p_full, p_off;
+  REQUIRE(p_stop.init(stop, 320, 240));
+  REQUIRE(p_full.init(full, 320, 240));
+  REQUIRE(p_off.init(off, 320, 240));
+  // Cross-family tuning frames (seed 778; not a reported set): about a third retry.
+  SynthConfig cc;
+  REQUIRE(apply_family("cross", cc));
+  SynthGenerator gen(cc, 778);
+#ifdef PALMTREE_EMULATED
+  const int frames = 12;
+#else
+  const int frames = 40;
+#endif
+  int stopped = 0, whole = 0;
+  for (int i = 0; i < frames; ++i) {
+    INFO("frame " << i);
+    const Frame f = gen.render(static_cast<std::uint64_t>(i));
+    const PoseResult a = p_stop.estimate(f.view());
+    const PoseResult b = p_full.estimate(f.view());
+    const PoseResult c = p_off.estimate(f.view());
+    if (!a.found) continue;
+    CHECK_FALSE(b.wrist_stopped);
+    CHECK(a.wrist_chains == b.wrist_chains);  // the same frames retry
+    if (a.wrist_stopped) {
+      ++stopped;
+      CHECK(a.wrist_chains == 2);
+      CHECK_FALSE(a.wrist_alternative);
+      CHECK(same_joints(a, c));  // the first chain's pose
+    } else {
+      whole += a.wrist_chains == 2;
+      CHECK(same_joints(a, b));  // a chain that went on gives what it gave before
+    }
+  }
+  INFO("stopped " << stopped << ", second chains to the end " << whole);
+#ifndef PALMTREE_EMULATED
+  CHECK(stopped >= 2);
+  CHECK(whole >= 2);
+#endif
+}
+
 TEST_CASE("wrist retry: on the real NYU frame the bundled model keeps the hand's wrist",
           "[pipeline][wrist_retry]") {
   const LoadedFrame lf =

@@ -62,7 +62,7 @@ int run_eval(const EvalArgs& a) {
   a.switches.apply(view);
   train::PoseMetrics metrics;
   PosePipeline pipe;
-  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, alternative = 0, flip_tried = 0,
+  int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, stopped = 0, alternative = 0, flip_tried = 0,
       flip_taken = 0, finger_moves = 0, finger_frames = 0, finger_switches = 0, switched_frames = 0,
       no_hand = 0, flipped = 0;
   nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
@@ -118,6 +118,7 @@ int run_eval(const EvalArgs& a) {
       cut_err.push_back(pipe.prep().wrist_plane_mm() -
                         f.joints[kWrist].dot(pipe.prep().segment().axis));
     if (r.wrist_chains > 1) ++retried;
+    if (r.wrist_stopped) ++stopped;
     if (r.wrist_alternative) ++alternative;
     flip_tried += r.palm_flip_tried ? 1 : 0;
     flip_taken += r.palm_flipped ? 1 : 0;
@@ -167,8 +168,9 @@ int run_eval(const EvalArgs& a) {
         view.wrist_cut_mm, e.size(), e.empty() ? 0.f : mean / static_cast<float>(e.size()),
         e.empty() ? 0.f : e[e.size() / 2]);
   }
-  std::printf("second wrist hypothesis: tried on %d frames, taken on %d%s\n", retried, alternative,
-              view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
+  std::printf(
+      "second wrist hypothesis: tried on %d frames (stopped after the palm on %d), taken on %d%s\n",
+      retried, stopped, alternative, view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   if (view.palm_flip.enabled && view.has_hand_class() && view.hand_check.enabled)
     std::printf("palm direction check: tried on %d frames, taken on %d\n", flip_tried, flip_taken);
   if (view.finger_check.enabled)
@@ -215,6 +217,7 @@ int run_eval(const EvalArgs& a) {
     j["oracle_mask"] = a.oracle_mask;
     j["oracle_palm"] = a.oracle_palm;
     j["wrist_retried"] = retried;
+    j["wrist_stopped"] = stopped;
     j["wrist_alternative"] = alternative;
     j["palm_flip_tried"] = flip_tried;
     j["palm_flipped"] = flip_taken;

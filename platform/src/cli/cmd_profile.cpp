@@ -113,11 +113,12 @@ int run_profile(const ProfileArgs& a) {
   if (est.create(view, cfg) != Status::kOk) throw train::Error(model_path + ": " + est.error());
   if (stream && est.set_stream(sc) != Status::kOk) throw train::Error(est.error());
 
-  int no_hand = 0, retried = 0;
+  int no_hand = 0, retried = 0, stopped = 0;
   Estimate e;
   auto count = [&](Status st) {
     no_hand += st == Status::kNoHand;
     retried += e.wrist_chains > 1;
+    stopped += e.wrist_stopped ? 1 : 0;
   };
   StreamEstimate se;
   int tracked = 0, runs = 0;
@@ -164,8 +165,9 @@ int run_profile(const ProfileArgs& a) {
   if (no_hand)
     std::printf("frames without a hand: %d (their stages after normals are 0)\n", no_hand);
   if (!stream)
-    std::printf("second wrist hypothesis tried on %d of %zu frames%s\n", retried, total,
-                view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
+    std::printf(
+        "second wrist hypothesis tried on %d of %zu frames (stopped after the palm on %d)%s\n",
+        retried, total, stopped, view.wrist_retry.enabled ? "" : " (--no-wrist-retry)");
   std::printf("%-10s %9s %9s %9s\n", "stage", "p50 ms", "p95 ms", "p99 ms");
   nlohmann::json stages = nlohmann::json::object();
   for (int s = 0; s < kNumStages; ++s) {
@@ -214,6 +216,7 @@ int run_profile(const ProfileArgs& a) {
     j["total_ms"] = {{"p50", t.p50}, {"p95", t.p95}, {"p99", t.p99}};
     j["stages"] = stages;
     j["wrist_retried"] = retried;
+    j["wrist_stopped"] = stopped;
     if (split_p50_1 > 0) {
       const double speedup = t.p50 > 0 ? split_p50_1 / t.p50 : 0.0;
       j["split"] = {{"p50_1_thread_ms", split_p50_1},

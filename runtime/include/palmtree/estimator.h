@@ -83,6 +83,7 @@ struct Estimate {
   // As PoseResult's: chains of stages after the wrist that ran (1, or 2 when WristRetry tried
   // the alternative wrist; stage times add both), and whether the alternative's pose won.
   int wrist_chains = 0;
+  bool wrist_stopped = false;  // the second chain stopped after its palm (WristRetry::palm_stop)
   bool wrist_alternative = false;
   // The palm's direction check (PalmFlip): its second run ran; its pose was kept.
   bool palm_flip_tried = false, palm_flipped = false;

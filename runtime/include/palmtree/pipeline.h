@@ -78,6 +78,12 @@ struct WristRetry {
   // whose palm lies on the fingers (by 0.022 and 0.036). The real frame chose within the tie.
   float margin = 0.05f;
   float separation = 3.f;
+  // The second chain stops after the palm (its fingers not run, the first pose kept) when its
+  // palm's mean confidence (the wrist and the five MCPs) is below the first chain's by more
+  // than this. Since 25 Dec 2026: on 1,500 tuning frames (cross 777-779, random 777, cross +
+  // clutter 777) 395 second chains ran, 49 won; 137 palms were 0.1 below, none of them won
+  // (0.05: 203, one won). A negative value: always to the end, as before.
+  float palm_stop = 0.1f;
   bool wants(float first_confidence) const { return enabled && first_confidence < retry_below; }
   bool prefers(float first_confidence, float second_confidence) const {
     return second_confidence > first_confidence + margin;
@@ -666,8 +672,10 @@ struct PoseResult {
   float total_us = 0;
   int hand_points = 0;
   // Chains of stages after the wrist that ran: 1, or 2 when WristRetry tried the alternative
-  // wrist (the stage times then add both); wrist_alternative: the second chain's pose won.
+  // wrist (the stage times then add both); wrist_alternative: the second chain's pose won;
+  // wrist_stopped: the second chain stopped after its palm (WristRetry::palm_stop).
   int wrist_chains = 0;
+  bool wrist_stopped = false;
   bool wrist_alternative = false;
   // The palm's direction check (PalmFlip): its second run ran; its pose was kept.
   bool palm_flip_tried = false, palm_flipped = false;
