@@ -292,15 +292,18 @@ MeanShiftResult mean_shift(const Vote* votes, int n, const MeanShiftParams& para
   Eigen::Vector3f modes[kMaxMeanShiftSeeds];
   int nmodes = 0;
   bool have = false;
+  auto near_mode = [&](const Eigen::Vector3f& x) {
+    for (int q = 0; q < nmodes; ++q)
+      if ((x - modes[q]).squaredNorm() < merge2) return true;
+    return false;
+  };
   for (int s = 0; s < ns; ++s) {
     Eigen::Vector3f m = seeds[s];
+    // A seed that starts within merge distance of a mode is that mode's (no climb).
+    if (near_mode(m)) continue;
     int it = 0;
-    const bool merged = climb(votes, n, k, params.scalar_kernels, all_usable, tol2, max_iter, m,
-                              &it, [&](const Eigen::Vector3f& x) {
-                                for (int q = 0; q < nmodes; ++q)
-                                  if ((x - modes[q]).squaredNorm() < merge2) return true;
-                                return false;
-                              });
+    const bool merged =
+        climb(votes, n, k, params.scalar_kernels, all_usable, tol2, max_iter, m, &it, near_mode);
     if (merged) continue;
     modes[nmodes++] = m;
     const float support = density(votes, n, k, params.scalar_kernels, m, all_usable);
