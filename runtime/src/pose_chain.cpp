@@ -68,10 +68,17 @@ struct Chain {
   // half (optional): the MCP stage's points (select_points), PalmFlip's second run.
   // palm_floor (optional, >= 0): stop after the palm when its confidence (palm_confidence) is
   // below it, the fingers not run; returns false then.
+  // palm_out (optional): the chain's palm, and then, with progressive or whole fingers, the
+  // gesture is left to gesture_of (it changes no joint or confidence: a chain that may lose
+  // need not classify).
   bool run(JointEstimate wrist, const Joints* given, Joints& joints,
            std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
            GestureEstimate* gesture, const Joints* prior, float prior_mm,
-           const Eigen::Vector4f* half = nullptr, float palm_floor = -1.f) const;
+           const Eigen::Vector4f* half = nullptr, float palm_floor = -1.f,
+           PalmPose* palm_out = nullptr) const;
+  // The gesture of a chain's joints on its palm (classify_gesture, then fuse_gesture), its
+  // time in the palm stage's.
+  GestureEstimate gesture_of(const PalmPose& palm, const Joints& joints, float* stage_us) const;
 };
 
 void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
@@ -138,7 +145,7 @@ float palm_confidence(const std::array<float, kNumJoints>& c) {
 bool Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
                 std::array<float, kNumJoints>& confidence, float* stage_us, FingerTally* tally,
                 GestureEstimate* gesture, const Joints* prior, float prior_mm,
-                const Eigen::Vector4f* half, float palm_floor) const {
+                const Eigen::Vector4f* half, float palm_floor, PalmPose* palm_out) const {
   joints[kWrist] = wrist.pos;
   confidence[kWrist] = wrist.valid ? wrist.confidence : 0.f;
 
@@ -184,7 +191,9 @@ bool Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
     return false;
   }
   // The gesture (its time in the palm stage's) and, with FingerMode::kClassify, its template.
-  *gesture = classify_gesture(m, palm_context(m, ctx, palm), pts, n, palm, sc);
+  const bool defer = palm_out != nullptr && m.finger_mode != FingerMode::kClassify;
+  if (palm_out != nullptr) *palm_out = palm;
+  if (!defer) *gesture = classify_gesture(m, palm_context(m, ctx, palm), pts, n, palm, sc);
   stage_us[kStagePalm] += micros_since(t0);
 
   if (m.finger_mode == FingerMode::kClassify) {
@@ -219,8 +228,17 @@ bool Chain::run(JointEstimate wrist, const Joints* given, Joints& joints,
     const float all = sum[0] + sum[1] + sum[2];
     for (int l = 0; l < 3; ++l) stage_us[kStagePip + l] += all > 0.f ? wall * sum[l] / all : 0.f;
   }
-  fuse_gesture(m, palm, joints, *gesture);
+  if (!defer) fuse_gesture(m, palm, joints, *gesture);
   return true;
+}
+
+GestureEstimate Chain::gesture_of(const PalmPose& palm, const Joints& joints,
+                                  float* stage_us) const {
+  const auto t0 = Clock::now();
+  GestureEstimate g = classify_gesture(m, palm_context(m, ctx, palm), pts, n, palm, sc);
+  fuse_gesture(m, palm, joints, g);
+  stage_us[kStagePalm] += micros_since(t0);
+  return g;
 }
 
 }  // namespace
@@ -296,8 +314,9 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
     const float floor = !contest && m.wrist_retry.palm_stop >= 0.f
                             ? palm_confidence(out->confidence) - m.wrist_retry.palm_stop
                             : -1.f;
+    PalmPose second_palm;
     const bool whole = chain.run(alt, nullptr, joints, confidence, stage_us, &second,
-                                 &second_gesture, nullptr, 20.f, nullptr, floor);
+                                 &second_gesture, nullptr, 20.f, nullptr, floor, &second_palm);
     out->wrist_chains = 2;
     out->wrist_stopped = !whole;
     const float c1 = mean_confidence(out->confidence), c2 = mean_confidence(confidence);
@@ -306,7 +325,9 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
       out->joints = joints;
       out->confidence = confidence;
       tally = second;
-      out->gesture = second_gesture;
+      out->gesture = m.finger_mode == FingerMode::kClassify
+                         ? second_gesture
+                         : chain.gesture_of(second_palm, joints, stage_us);
       out->wrist_alternative = true;
     }
   }
@@ -325,15 +346,18 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
       std::array<float, kNumJoints> confidence{};
       FingerTally third;
       GestureEstimate third_gesture;
+      PalmPose third_palm;
       chain.run(JointEstimate{w, out->confidence[kWrist], true}, nullptr, joints, confidence,
-                stage_us, &third, &third_gesture, nullptr, 20.f, &half);
+                stage_us, &third, &third_gesture, nullptr, 20.f, &half, -1.f, &third_palm);
       out->palm_flip_tried = true;
       if (palm_hand_score(m, cls, joints, false, sc) > here + pf.keep_margin &&
           mean_confidence(confidence) > mean_confidence(out->confidence)) {
         out->joints = joints;
         out->confidence = confidence;
         tally = third;
-        out->gesture = third_gesture;
+        out->gesture = m.finger_mode == FingerMode::kClassify
+                           ? third_gesture
+                           : chain.gesture_of(third_palm, joints, stage_us);
         out->palm_flipped = true;
       }
     }
