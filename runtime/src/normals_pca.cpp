@@ -587,19 +587,13 @@ bool PcaNormals::pca_normal(int u, int v, float n[3]) const {
 }
 
 int PcaNormals::compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out, int stride,
-                             bool box_only) {
+                             bool zeroed) {
   const Frame& f = fr_;
   if (!prepared_ || !normals_out || y0 < 0 || y1 > f.h || y0 > y1 || (stride != 3 && stride != 4))
     return -1;
   const int W = f.w;
   const std::size_t S = static_cast<std::size_t>(stride);
-  if (box_only) {
-    for (int v = y0; v < y1 && f.bw > 0; ++v) {
-      const std::size_t a = static_cast<std::size_t>(v) * W + f.u0, b = a + f.bw;
-      std::fill(normals_out + S * a, normals_out + S * b, 0.f);
-      if (edge_out) std::fill(edge_out + a, edge_out + b, std::uint8_t{0});
-    }
-  } else {
+  if (!zeroed) {
     const std::size_t first = static_cast<std::size_t>(y0) * W,
                       last = static_cast<std::size_t>(y1) * W;
     std::fill(normals_out + S * first, normals_out + S * last, 0.f);

@@ -1260,17 +1260,17 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
       dirty_u0_ = 0;
       dirty_u1_ = w;
     }
-    // The box the last frame wrote (texels, edge flags) is zeroed, then compute_rows zeroes
-    // this frame's hand box and writes it: the texels are zero off the mask as compute() would
-    // leave them, without clearing the whole frame. A given mask's texels may lie anywhere in
-    // the box's rows (whole rows written, as before).
+    // Only the box the last frame wrote (texels, edge flags) is non-zero: zeroed, the buffers
+    // are zero everywhere, and compute_rows writes this frame's box without clearing it again.
+    // The texels are then zero off the mask as compute() would leave them, without clearing
+    // the whole frame. (A given mask's box is the whole frame.)
     for (int v = dirty_v0_; v < dirty_v1_; ++v) {
       const std::size_t a = static_cast<std::size_t>(v) * w + dirty_u0_,
                         b = static_cast<std::size_t>(v) * w + dirty_u1_;
       std::fill(T + 4 * a, T + 4 * b, 0.f);
       std::fill(edge_.data() + a, edge_.data() + b, std::uint8_t{0});
     }
-    got = pca_.compute_rows(v0, v1, T, edge_.data(), 4, boxed);
+    got = pca_.compute_rows(v0, v1, T, edge_.data(), 4, /*zeroed=*/true);
     if (boxed) {
       rows0 = v0;
       rows1 = v1;

@@ -20,13 +20,14 @@ void for_each_task(ThreadPool& pool, int count, F& f) {
       count, [](void* c, int task, int thread) { (*static_cast<F*>(c))(task, thread); }, &f);
 }
 
-// PalmFlip's score: the mean hand probability of the pose's MCPs and PIPs, each in
-// hand_class_frame of the wrist -> middle MCP direction; mirrored: of the same points mirrored
-// through the wrist, in the opposite direction's frame. -1 when none votes.
 // The pose's direction from the wrist to the middle MCP (unit).
 Eigen::Vector3f palm_direction(const Joints& j) {
   return (j[finger_joint(kMiddle, 0)] - j[kWrist]).normalized();
 }
+
+// PalmFlip's score: the mean hand probability of the pose's MCPs and PIPs, each in
+// hand_class_frame of the wrist -> middle MCP direction; mirrored: of the same points mirrored
+// through the wrist, in the opposite direction's frame. -1 when none votes.
 
 float palm_hand_score(const PoseModelView& m, const FeatureContext& ctx, const Joints& j,
                       bool mirrored, StageScratch& sc) {
@@ -79,6 +80,30 @@ struct Chain {
   // The gesture of a chain's joints on its palm (classify_gesture, then fuse_gesture), its
   // time in the palm stage's.
   GestureEstimate gesture_of(const PalmPose& palm, const Joints& joints, float* stage_us) const;
+};
+
+// A second or third chain's pose (wrist retry, palm flip), run with its gesture left to the end.
+struct Rival {
+  Joints joints = zeroed_joints();
+  std::array<float, kNumJoints> confidence{};
+  FingerTally tally;
+  GestureEstimate gesture;
+  PalmPose palm;
+  // Chain::run from `wrist` (see there for half and palm_floor); false when it stopped.
+  bool run(const Chain& chain, const JointEstimate& wrist, float* stage_us,
+           const Eigen::Vector4f* half, float palm_floor) {
+    return chain.run(wrist, nullptr, joints, confidence, stage_us, &tally, &gesture, nullptr, 20.f,
+                     half, palm_floor, &palm);
+  }
+  // Its pose reported instead of the one in out (and its tally), with its gesture now.
+  void adopt(const Chain& chain, float* stage_us, PoseOutcome* out, FingerTally* out_tally) const {
+    out->joints = joints;
+    out->confidence = confidence;
+    *out_tally = tally;
+    out->gesture = chain.m.finger_mode == FingerMode::kClassify
+                       ? gesture
+                       : chain.gesture_of(palm, joints, stage_us);
+  }
 };
 
 void Chain::mcp_stage(const Eigen::Vector3f& wrist, JointEstimate* out,
@@ -306,28 +331,18 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
             use_prior ? &prior : nullptr, use_prior ? hint->finger_prior_mm : 20.f);
   out->wrist_chains = 1;
   if (alt.valid && (contest || m.wrist_retry.wants(mean_confidence(out->confidence)))) {
-    Joints joints = zeroed_joints();
-    std::array<float, kNumJoints> confidence{};
-    FingerTally second;
-    GestureEstimate second_gesture;
     // (A tracked contest always runs to the end.)
     const float floor = !contest && m.wrist_retry.palm_stop >= 0.f
                             ? palm_confidence(out->confidence) - m.wrist_retry.palm_stop
                             : -1.f;
-    PalmPose second_palm;
-    const bool whole = chain.run(alt, nullptr, joints, confidence, stage_us, &second,
-                                 &second_gesture, nullptr, 20.f, nullptr, floor, &second_palm);
+    Rival second;
+    const bool whole = second.run(chain, alt, stage_us, nullptr, floor);
     out->wrist_chains = 2;
     out->wrist_stopped = !whole;
-    const float c1 = mean_confidence(out->confidence), c2 = mean_confidence(confidence);
+    const float c1 = mean_confidence(out->confidence), c2 = mean_confidence(second.confidence);
     if (whole && (contest ? c2 > c1 + hint->contest_margin : m.wrist_retry.prefers(c1, c2))) {
       out->wrist_tracked = false;
-      out->joints = joints;
-      out->confidence = confidence;
-      tally = second;
-      out->gesture = m.finger_mode == FingerMode::kClassify
-                         ? second_gesture
-                         : chain.gesture_of(second_palm, joints, stage_us);
+      second.adopt(chain, stage_us, out, &tally);
       out->wrist_alternative = true;
     }
   }
@@ -342,22 +357,12 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
       const Eigen::Vector3f w = out->joints[kWrist];
       const Eigen::Vector3f ax = palm_direction(out->joints);
       const Eigen::Vector4f half(ax.x(), ax.y(), ax.z(), -ax.dot(w));
-      Joints joints = zeroed_joints();
-      std::array<float, kNumJoints> confidence{};
-      FingerTally third;
-      GestureEstimate third_gesture;
-      PalmPose third_palm;
-      chain.run(JointEstimate{w, out->confidence[kWrist], true}, nullptr, joints, confidence,
-                stage_us, &third, &third_gesture, nullptr, 20.f, &half, -1.f, &third_palm);
+      Rival third;
+      third.run(chain, JointEstimate{w, out->confidence[kWrist], true}, stage_us, &half, -1.f);
       out->palm_flip_tried = true;
-      if (palm_hand_score(m, cls, joints, false, sc) > here + pf.keep_margin &&
-          mean_confidence(confidence) > mean_confidence(out->confidence)) {
-        out->joints = joints;
-        out->confidence = confidence;
-        tally = third;
-        out->gesture = m.finger_mode == FingerMode::kClassify
-                           ? third_gesture
-                           : chain.gesture_of(third_palm, joints, stage_us);
+      if (palm_hand_score(m, cls, third.joints, false, sc) > here + pf.keep_margin &&
+          mean_confidence(third.confidence) > mean_confidence(out->confidence)) {
+        third.adopt(chain, stage_us, out, &tally);
         out->palm_flipped = true;
       }
     }

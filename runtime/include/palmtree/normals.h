@@ -143,10 +143,10 @@ class PcaNormals {
     *u0 = fr_.u0;
     *u1 = fr_.u0 + fr_.bw;
   }
-  // box_only: the caller keeps the buffers zero outside the hand box's columns in these rows,
-  // so only the box's columns are zeroed first (the same results, a fraction of the clearing).
+  // zeroed: the caller's buffers are already zero in these rows, so nothing is cleared first
+  // (the same results; a caller that knows which pixels it wrote last clears only those).
   int compute_rows(int y0, int y1, float* normals_out, std::uint8_t* edge_out = nullptr,
-                   int stride = 3, bool box_only = false);
+                   int stride = 3, bool zeroed = false);
 
   const NormalStats& stats() const { return stats_; }
   const PcaNormalParams& params() const { return params_; }
