@@ -33,7 +33,7 @@ struct Config {
   const char* name;
   int threads;
   Parallelism mode;
-  int slots;  // kAcrossFrames: frames in flight (0: threads)
+  int slots;  // kAcrossFrames: frames in flight (0: default_slots(threads))
   Estimator est;
   std::vector<double> p50_ms, fps, cpu_ms;     // per run
   std::vector<std::vector<double>> stage_p50;  // per stage, per run
@@ -100,12 +100,15 @@ int main(int argc, char** argv) {
   std::vector<train::Frame> frames;
   for (int i = 0; i < frames_n; ++i) frames.push_back(gen.render(static_cast<std::uint64_t>(i)));
 
-  char extra[48];
-  std::snprintf(extra, sizeof extra, "pipelined, %d slots", threads + 1);
-  Config cfgs[4] = {{"1 thread", 1, Parallelism::kWithinFrame, 0, {}, {}, {}, {}, {}},
+  char fewer[48], more[48], dflt[48];
+  std::snprintf(fewer, sizeof fewer, "pipelined, %d slots", threads);
+  std::snprintf(more, sizeof more, "pipelined, %d slots", threads + 1);
+  std::snprintf(dflt, sizeof dflt, "pipelined (default %d)", default_slots(threads));
+  Config cfgs[5] = {{"1 thread", 1, Parallelism::kWithinFrame, 0, {}, {}, {}, {}, {}},
                     {"split frame", threads, Parallelism::kWithinFrame, 0, {}, {}, {}, {}, {}},
-                    {"pipelined", threads, Parallelism::kAcrossFrames, 0, {}, {}, {}, {}, {}},
-                    {extra, threads, Parallelism::kAcrossFrames, threads + 1, {}, {}, {}, {}, {}}};
+                    {fewer, threads, Parallelism::kAcrossFrames, threads, {}, {}, {}, {}, {}},
+                    {more, threads, Parallelism::kAcrossFrames, threads + 1, {}, {}, {}, {}, {}},
+                    {dflt, threads, Parallelism::kAcrossFrames, 0, {}, {}, {}, {}, {}}};
   for (Config& c : cfgs) {
     EstimatorConfig ec;
     ec.threads = c.threads;
@@ -149,6 +152,12 @@ int main(int argc, char** argv) {
     std::printf("%-24s %8d %12.2f %10.1f %9.2fx %9.2fx %10.2f %8.2f-%.2fx\n", c.name, c.threads,
                 lat, fps, fps / base_fps, base_lat / lat, median(c.cpu_ms), lo, hi);
   }
+  const double split = median(cfgs[1].p50_ms) / base_lat, pipe = median(cfgs[4].fps) / base_fps;
+  std::printf("target: split frame p50 at most 0.6x of 1 thread: %.2fx, %s\n", split,
+              split <= 0.6 ? "met" : "NOT met");
+  std::printf(
+      "target: pipelined (default slots) at least 1.85x the frames/s of 1 thread: %.2fx, %s\n",
+      pipe, pipe >= 1.85 ? "met" : "NOT met");
   std::printf("\nper-stage p50 ms (%s vs %s, %d threads)\n%-10s %10s %12s\n", cfgs[0].name,
               cfgs[1].name, threads, "stage", "1 thread", "split frame");
   for (int k = 0; k < kNumStages; ++k)

@@ -151,7 +151,7 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
     budget_ = model.max_points();
     trees_ = static_cast<int>(model.max_trees());
     const bool across = cfg.parallelism == Parallelism::kAcrossFrames;
-    num_lanes_ = across ? (cfg.slots > 0 ? cfg.slots : cfg.threads) : 1;
+    num_lanes_ = across ? (cfg.slots > 0 ? cfg.slots : default_slots(cfg.threads)) : 1;
     parts_ = across ? 1 : cfg.threads;
     lane_store_.assign(sizeof(Lane) * static_cast<std::size_t>(num_lanes_), 0);
     lanes_ = reinterpret_cast<Lane*>(lane_store_.data());

@@ -82,7 +82,7 @@ static void check_switch(const unsigned char* model, size_t size, palmtree_confi
 
 int main(void) {
   const char* path = PALMTREE_MODELS_DIR "/default.ptm";
-  size_t size = 0, need = 0;
+  size_t size = 0, need = 0, need2 = 0;
   void* raw = NULL;
   unsigned char* model = read_aligned(path, &size, &raw);
   palmtree_config cfg;
@@ -177,7 +177,13 @@ int main(void) {
   /* Everything in a caller block; too small a block is refused. */
   cfg.threads = 2;
   cfg.pipelined = 1;
+  /* The default slots (0: threads + 2) take two more frame preparations than 2 slots. */
+  CHECK(cfg.slots == 0);
   CHECK(palmtree_bytes_needed(model, size, &cfg, &need) == PALMTREE_OK);
+  cfg.slots = 2;
+  CHECK(palmtree_bytes_needed(model, size, &cfg, &need2) == PALMTREE_OK);
+  CHECK(need > need2 + 2 * 320 * 240 * 4);
+  need = need2;
   CHECK(need > 320 * 240 * 4);
   block = malloc(need);
   CHECK(palmtree_create(model, size, &cfg, block, need / 2, &in_block) == PALMTREE_ARENA_TOO_SMALL);

@@ -117,7 +117,7 @@ TEST_CASE(
       REQUIRE(est.threads() == threads);
       REQUIRE(est.slots() == (mode == Parallelism::kWithinFrame ? 1
                               : run.slots > 0                   ? run.slots
-                                                                : threads));
+                                                                : default_slots(threads)));
       // estimate() runs on slot 0 whatever the slot count: once per mode and thread count.
       for (std::size_t i = 0; i < (run.slots == 0 ? frames.size() : 0); ++i) {
         Estimate e;

@@ -254,7 +254,7 @@ Registrar reg_profile(
                    "splitting each frame (latency)");
       sub.add_option("--slots", a->slots,
                      "With --pipelined: frames in flight, threads .. 64 (default: "
-                     "threads; threads + 1 keeps the threads busy)");
+                     "threads + 2, which keeps the threads busy)");
       sub.add_option("--model", a->model,
                      "Pose model (.ptm or .ptpm); default: the bundled default.ptm");
       a->switches.add_flags(sub);

@@ -17,8 +17,9 @@
 //    order, its five joints' mean shifts, the five fingers) -- lower latency.
 //  * Parallelism::kAcrossFrames: up to slots() frames in flight (submit/collect), each with its
 //    own buffers, run by whichever thread is free (the workers, and the caller inside
-//    collect()) in submission order -- higher throughput. cfg.slots > threads (e.g. threads + 1)
-//    keeps every thread busy when frames take unequal times, for one more frame's buffers.
+//    collect()) in submission order -- higher throughput. The default, threads + 2 slots, keeps
+//    every thread busy when frames take unequal times (threads slots run them in lock-step
+//    pairs), for two more frames' buffers.
 // The joints and confidences are bit-identical whatever the thread count and mode, and equal to
 // PosePipeline's (the same stage functions, the votes in the same order).
 #pragma once
@@ -58,13 +59,18 @@ const char* status_name(Status s);
 
 enum class Parallelism : std::uint8_t { kWithinFrame = 0, kAcrossFrames = 1 };
 
+// kAcrossFrames' slots when EstimatorConfig::slots is 0: two more than the threads. With as many
+// slots as threads the threads run frames in lock-step pairs (bench_runtime: 1.6x the frames/s
+// of 1 thread on 2 threads, 1.9x with 4 slots).
+constexpr int default_slots(int threads) { return threads + 2; }
+
 struct EstimatorConfig {
   int max_width = 320;  // largest frame estimate() accepts
   int max_height = 240;
   int threads = 2;  // in [1, ThreadPool::kMaxThreads]; 1: no worker thread
   Parallelism parallelism = Parallelism::kWithinFrame;
-  // kAcrossFrames: frames in flight, in [threads, 64] (0: threads). Each slot holds one frame's
-  // buffers (Estimator::bytes_needed grows by one lane each).
+  // kAcrossFrames: frames in flight, in [threads, 64] (0: default_slots(threads), threads + 2).
+  // Each slot holds one frame's buffers (Estimator::bytes_needed grows by one lane each).
   int slots = 0;
   int profile_frames = 1024;  // profiler ring (0: no profiling)
   // Streams (track(), stream.h): a mirrored copy of the frame and the hands' blob masks are

@@ -59,9 +59,9 @@ typedef struct palmtree_config {
   int pipelined;             /* 0: split each frame over the threads (latency, default);
                                 1: up to `slots` frames in flight (submit/collect) */
   int profile_frames;        /* profiler ring size (default 1024; 0 = off) */
-  int slots;                 /* pipelined: frames in flight, threads .. 64 (0 = threads, the
-                                default); threads + 1 keeps the threads busy when frames take
-                                unequal times, for one more frame's buffers */
+  int slots;                 /* pipelined: frames in flight, threads .. 64 (0, the default:
+                                threads + 2, which keeps the threads busy when frames take
+                                unequal times; each slot holds one frame's buffers) */
   int wrist_retry;           /* 1 (default): a low-confidence pose is estimated again from the
                                 wrist votes' second mode, the more confident one reported (a
                                 retried frame costs up to twice its stages after the wrist);
