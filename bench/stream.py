@@ -12,6 +12,8 @@ were) and their mean:
             filtered <= 1.0 mm
   moving    300 frames: mean truth error tracked + filtered against --no-track --filter none;
             target ratio <= 0.9; with the frames beyond 40 mm
+  fingers   the same with motion=fingers (the palm held, the fingers moving): a smoother that
+            follows the palm's motion must not lag the fingers (no target; the ratio shown)
   left      hand=left against the same right-hand sequence: error ratio (target <= 1.15) and
             frames reported "left" (target >= 95 %)
   two       hands=2: frames with both hands found (target >= 95 %), identity swaps (a track id
@@ -87,6 +89,9 @@ def main():
         r["mv_nt"], e_nt = mean_error(f_nt)
         r["mv_tr40"] = sum(e > 40 for e in e_tr) / max(1, len(e_tr))
         r["mv_nt40"] = sum(e > 40 for e in e_nt) / max(1, len(e_nt))
+        fg = mv + "&motion=fingers"
+        r["fg_tr"], _ = mean_error(run(a.build, fg, a.extra))
+        r["fg_nt"], _ = mean_error(run(a.build, fg, per_frame + a.extra))
         r["p50_tr"] = statistics.median(f["total_us"] for f in f_tr)
         r["p50_nt"] = statistics.median(f["total_us"] for f in f_nt)
         f_left = run(a.build, mv + "&hand=left", a.extra)
@@ -133,9 +138,13 @@ def main():
         r["left_ratio"] = r["left_err"] / r["mv_nt"]
         r["left_ratio_tr"] = r["left_err"] / r["mv_tr"]
         r["p50_ratio"] = r["p50_tr"] / r["p50_nt"]
+        r["fg_ratio"] = r["fg_tr"] / r["fg_nt"]
     show("moving: ratio (target <= 0.9)", "mv_ratio")
     show("moving: frames > 40 mm tracked", "mv_tr40")
     show("moving: frames > 40 mm per-frame", "mv_nt40")
+    show("fingers: error tracked+filtered (mm)", "fg_tr")
+    show("fingers: error --no-track --filter none", "fg_nt")
+    show("fingers: ratio", "fg_ratio")
     show("left: error tracked+filtered (mm)", "left_err")
     show("left: ratio to the right hand's (<= 1.15)", "left_ratio_tr")
     show("left: frames reported left (>= 0.95)", "left_frac")

@@ -80,8 +80,10 @@ SynthOptions synth_options_from_spec(const SourceSpec& spec) {
   const std::string motion = spec.get("motion", "moving");
   if (motion == "static")
     o.still = true;
+  else if (motion == "fingers")
+    o.fingers_only = true;
   else if (motion != "moving")
-    spec_error(spec, "motion=" + motion + " (known: moving, static)");
+    spec_error(spec, "motion=" + motion + " (known: moving, static, fingers)");
   const std::string hand = spec.get("hand", "right");
   if (hand == "left")
     o.left = true;
@@ -172,6 +174,7 @@ std::string SynthSource::description() const {
   if (opts_.clutter) d += ", clutter";
   if (!opts_.noise) d += ", no noise";
   if (opts_.still) d += ", static";
+  if (opts_.fingers_only) d += ", fingers moving";
   if (opts_.left) d += ", left hand";
   if (opts_.hands == 2) d += ", two hands";
   if (opts_.leave) d += ", leaves the view";
@@ -195,7 +198,10 @@ train::SynthSample SynthSource::sample_hand(std::uint64_t i, int hand) const {
   const std::uint64_t k = i / per_key_;
   const float u = static_cast<float>(i % per_key_) / static_cast<float>(per_key_);
   const float t = u * u * (3.0f - 2.0f * u);  // smoothstep: zero velocity at the keyframes
-  return train::SynthGenerator::blend(keyframe(k, hand), keyframe(k + 1, hand), t, noise);
+  train::SynthSample s =
+      train::SynthGenerator::blend(keyframe(k, hand), keyframe(k + 1, hand), t, noise);
+  if (opts_.fingers_only) s.view = keyframe(0, hand).view;  // the palm held, the fingers move
+  return s;
 }
 
 train::SynthSample SynthSource::sample(std::uint64_t i) const { return sample_hand(i, 0); }

@@ -3,7 +3,7 @@
 //
 //   synth[?fps=30&seed=1&w=320&h=240&clutter=0|1&noise=0|1&speed=realtime|fast&period=1.0
 //         &poses=mixed|gestures|random&frames=N&unit=1&fx=..&fy=..&cx=..&cy=..
-//         &motion=moving|static&hand=right|left&hands=1|2&leave=0|1]
+//         &motion=moving|static|fingers&hand=right|left&hands=1|2&leave=0|1]
 //
 // Motion: keyframe k is SynthGenerator(seed).sample(k) (a random articulation or gesture and a
 // random viewpoint); frame i lies between keyframes k = i / F and k + 1 with F = period * fps
@@ -61,10 +61,11 @@ struct SynthOptions {
   float unit_mm = 1.0f;
   bool has_intrinsics = false;  // fx fy cx cy given; otherwise the MSRA camera scaled to w
   Intrinsics K{};
-  bool still = false;  // motion=static
-  bool left = false;   // hand=left
-  int hands = 1;       // 1 or 2
-  bool leave = false;  // leave=1
+  bool still = false;         // motion=static
+  bool fingers_only = false;  // motion=fingers: keyframe 0's viewpoint, the articulation moves
+  bool left = false;          // hand=left
+  int hands = 1;              // 1 or 2
+  bool leave = false;         // leave=1
 };
 
 // The hands of one synthetic frame: how many are in view, and each one's joints and side.
