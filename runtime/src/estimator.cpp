@@ -271,6 +271,8 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
     wh.prior = &hint->prior;
     wh.wrist_sigma_mm = stream_cfg_.wrist_sigma_mm;
     wh.contest_margin = stream_cfg_.contest_margin;
+    wh.wrist_damp = stream_cfg_.wrist_damp;
+    wh.wrist_damp_mm = stream_cfg_.wrist_damp_mm;
     wh.finger_prior_mm = stream_cfg_.finger_prior_mm;
   }
   detail::PoseOutcome o;
@@ -626,8 +628,10 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
   for (int oi = 0; oi < n_order && searched < sc.hands; ++oi) {
     Track& T = tracks_[static_cast<std::size_t>(order[oi])];
     ++searched;
-    if (gap)
+    if (gap) {
       for (auto& f : T.filter) f.reset();
+      T.motion.reset();
+    }
     const bool seeded = sc.track && T.active;
     HandSide sides[2];
     int n_sides = 0;
@@ -818,9 +822,23 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     if (reest == 0 && !held && fingers_held == 0) T.bones.update(raw, sc.bone_window);
     T.raw = raw;
     Joints filt = raw;
-    if (sc.filter == SmoothFilter::kOneEuro) {
-      // The palm (wrist and MCPs) first, on their own speeds; then the fingers, their cutoff
-      // partly on the palm's mean speed.
+    T.motion.push(raw, dt);
+    if (sc.filter == SmoothFilter::kOneEuro && sc.palm_window_s > 0.f) {
+      // Every cutoff on the palm's speed over its window; the fingers' plus a share of their
+      // own speed about the palm (MotionHistory).
+      const float palm = T.motion.palm_speed(sc.palm_window_s, sc.palm_windows);
+      for (int j = 0; j < kNumJoints; ++j) {
+        const bool finger = j != kWrist && (j - 1) % 4 != 0;
+        const float v =
+            finger ? palm + sc.finger_speed_share *
+                                T.motion.joint_speed(j, sc.joint_window_s, sc.joint_windows)
+                   : palm;
+        filt[static_cast<std::size_t>(j)] = T.filter[static_cast<std::size_t>(j)].filter(
+            raw[static_cast<std::size_t>(j)], dt, sc.euro, v, 0.f);
+      }
+    } else if (sc.filter == SmoothFilter::kOneEuro) {
+      // palm_window_s 0: the palm (wrist and MCPs) first, on their own speeds; then the fingers,
+      // their cutoff partly on the palm's mean speed.
       float palm_speed = 0.f;
       for (int j = 0; j < kNumJoints; ++j) {
         if (j != kWrist && (j - 1) % 4 != 0) continue;

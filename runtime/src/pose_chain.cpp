@@ -308,6 +308,9 @@ void estimate_prepared(const PoseModelView& m, const FramePrep& prep, const Dept
         out->wrist_tracked = (near.pos - wrist.pos).norm() > 1e-3f || !wrist.valid;
         wrist = near;
       }
+      // A wrist near the last one is pulled part of the way back (StreamConfig::wrist_damp).
+      if (!contest && wrist.valid && (wrist.pos - hint->wrist).norm() < hint->wrist_damp_mm)
+        wrist.pos += hint->wrist_damp * (hint->wrist - wrist.pos);
     }
     if (!wrist.valid)
       wrist.pos = fallback;

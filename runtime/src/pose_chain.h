@@ -29,6 +29,7 @@ struct WristHint {
   const Joints* prior = nullptr;  // the last joints (before the wrist's shift)
   float wrist_sigma_mm = 0.f;     // StreamConfig's
   float contest_margin = 0.f;
+  float wrist_damp = 0.f, wrist_damp_mm = 0.f;
   float finger_prior_mm = 0.f;
 };
 

@@ -42,6 +42,66 @@ Eigen::Vector3f OneEuroFilter3::filter(const Eigen::Vector3f& x, float dt_s, con
   return x_;
 }
 
+void MotionHistory::push(const Joints& j, float dt_s) {
+  clock_ = count_ == 0 ? 0.0 : clock_ + ((std::isfinite(dt_s) && dt_s > 0.f) ? dt_s : kDefaultDt);
+  Eigen::Vector3f c = Eigen::Vector3f::Zero();
+  for (int f = 0; f < kNumFingers; ++f) c += j[static_cast<std::size_t>(finger_joint(f, 0))];
+  c /= static_cast<float>(kNumFingers);
+  const std::size_t p = static_cast<std::size_t>(count_ % kPalmFrames);
+  t_[p] = clock_;
+  centre_[p] = c;
+  Joints& L = local_[static_cast<std::size_t>(count_ % kJointFrames)];
+  for (std::size_t k = 0; k < L.size(); ++k) L[k] = j[k] - c;
+  ++count_;
+}
+
+int MotionHistory::window_start(int end, float window_s, int reach) const {
+  const int newest = count_ - 1 - end;
+  if (newest < 0) return -1;
+  const double t_end = t_[static_cast<std::size_t>(newest % kPalmFrames)];
+  int best = -1;
+  // (1e-4 s of slack: a window of exactly k frame times reaches k frames back.)
+  for (int i = newest - 1; i >= 0 && newest - i < reach; --i) {
+    if (t_end - t_[static_cast<std::size_t>(i % kPalmFrames)] > window_s + 1e-4) break;
+    best = i;
+  }
+  return best;
+}
+
+float MotionHistory::palm_speed(float window_s, int windows) const {
+  float best = -1.f;
+  for (int m = 0; m < windows; ++m) {
+    const int s = window_start(m, window_s, kPalmFrames - m);
+    if (s < 0) break;
+    const std::size_t a = static_cast<std::size_t>((count_ - 1 - m) % kPalmFrames);
+    const std::size_t b = static_cast<std::size_t>(s % kPalmFrames);
+    const double span = t_[a] - t_[b];
+    if (!(span > 0.0)) continue;
+    const float v = static_cast<float>((centre_[a] - centre_[b]).norm() / span);
+    best = best < 0.f ? v : std::min(best, v);
+  }
+  return best < 0.f ? 0.f : best;
+}
+
+float MotionHistory::joint_speed(int joint, float window_s, int windows) const {
+  float best = -1.f;
+  for (int m = 0; m < windows; ++m) {
+    const int s = window_start(m, window_s, kJointFrames - m);  // (frames local_ still holds)
+    if (s < 0) break;
+    const int e = count_ - 1 - m;
+    const double span = t_[static_cast<std::size_t>(e % kPalmFrames)] -
+                        t_[static_cast<std::size_t>(s % kPalmFrames)];
+    if (!(span > 0.0)) continue;
+    const std::size_t jj = static_cast<std::size_t>(joint);
+    const float v = static_cast<float>((local_[static_cast<std::size_t>(e % kJointFrames)][jj] -
+                                        local_[static_cast<std::size_t>(s % kJointFrames)][jj])
+                                           .norm() /
+                                       span);
+    best = best < 0.f ? v : std::min(best, v);
+  }
+  return best < 0.f ? 0.f : best;
+}
+
 float bone_length(const Joints& j, int joint) {
   const int parent = kJointParent[static_cast<std::size_t>(joint)];
   return parent < 0
@@ -121,6 +181,12 @@ const char* StreamConfig::check() const {
   if (hands < 1 || hands > kMaxHands) return "hands must be 1 or 2";
   if (!finite_in(bone_weight, 0.f, 1.f)) return "bone_weight must be in [0, 1]";
   if (!finite_in(finger_speed_share, 0.f, 1.f)) return "finger_speed_share must be in [0, 1]";
+  if (!finite_in(palm_window_s, 0.f, 10.f)) return "palm_window_s must be in [0, 10]";
+  if (!finite_in(joint_window_s, 0.f, 10.f)) return "joint_window_s must be in [0, 10]";
+  if (palm_windows < 1 || palm_windows > MotionHistory::kPalmFrames / 2)
+    return "palm_windows must be in [1, 32]";
+  if (joint_windows < 1 || joint_windows > MotionHistory::kJointFrames / 2)
+    return "joint_windows must be in [1, 12]";
   if (bone_frames < 1 || bone_frames > 100000) return "bone_frames must be in [1, 100000]";
   if (bone_window < 1 || bone_window > 100000) return "bone_window must be in [1, 100000]";
   if (!finite_in(max_speed_mm_s, 1.f, 1e6f)) return "max_speed_mm_s must be in [1, 1e6]";
@@ -133,6 +199,8 @@ const char* StreamConfig::check() const {
   if (!finite_in(bone_min, 0.f, 1.f) || !finite_in(bone_max, 1.f, 100.f))
     return "bone_min must be in [0, 1] and bone_max in [1, 100]";
   if (!finite_in(wrist_sigma_mm, 0.f, 1e4f)) return "wrist_sigma_mm must be in [0, 1e4]";
+  if (!finite_in(wrist_damp, 0.f, 1.f)) return "wrist_damp must be in [0, 1]";
+  if (!finite_in(wrist_damp_mm, 0.f, 1e4f)) return "wrist_damp_mm must be in [0, 1e4]";
   if (!finite_in(finger_prior_mm, 0.f, 1e4f)) return "finger_prior_mm must be in [0, 1e4]";
   if (!finite_in(contest_margin, -1.f, 1.f)) return "contest_margin must be in [-1, 1]";
   if (!finite_in(hand_radius_mm, 1.f, 500.f)) return "hand_radius_mm must be in [1, 500]";

@@ -96,6 +96,7 @@ TEST_CASE("stream: One Euro ramp lags less with a higher beta and its parameters
   // min_cutoff whatever this point does; moving, it opens as with its own speed.
   const auto lag_other = [](float other_speed) {
     OneEuroParams p;
+    p.min_cutoff = 1.f;
     p.beta = 0.05f;
     OneEuroFilter3 f;
     float last = 0;
@@ -157,6 +158,61 @@ TEST_CASE(
   r = longer;
   regularise_bones(bones, 0.f, &r);
   CHECK(r[kIndexTip] == longer[kIndexTip]);
+}
+
+TEST_CASE("stream: the motion history's palm and joint speeds over their windows", "[stream]") {
+  // A hand whose MCPs' centroid moves along x at v mm/s, a flickering wrist (two positions 30
+  // mm apart, frame by frame), a still index tip about the palm except for one frame's spike,
+  // and a middle tip moving about the palm at 90 mm/s.
+  const auto hand = [](float x, int i) {
+    Joints j = zeroed_joints();
+    for (int f = 0; f < kNumFingers; ++f)
+      j[finger_joint(f, 0)] = Eigen::Vector3f(x + 20.f * static_cast<float>(f), 0.f, 400.f);
+    j[kWrist] = Eigen::Vector3f(x, i % 2 == 0 ? -80.f : -50.f, 400.f);
+    j[finger_joint(0, 3)] = Eigen::Vector3f(x, 90.f, 400.f);
+    j[finger_joint(1, 3)] = Eigen::Vector3f(x + 20.f, 90.f + 3.f * static_cast<float>(i), 400.f);
+    return j;
+  };
+  for (const float fps : {30.f, 60.f}) {
+    for (const float v : {0.f, 300.f}) {
+      MotionHistory m;
+      CHECK(m.palm_speed(0.667f) == 0.f);
+      Joints last{};
+      for (int i = 0; i < 60; ++i) {
+        last = hand(v * static_cast<float>(i) / fps, i * 30 / static_cast<int>(fps));
+        m.push(last, 1.f / fps);
+      }
+      CHECK(m.palm_speed(0.667f) == Approx(v).margin(1e-2));  // (the wrist is not in it)
+      CHECK(m.palm_speed(0.667f, 5) == Approx(v).margin(1e-2));
+      CHECK(m.joint_speed(finger_joint(0, 3), 0.167f, 3) == Approx(0.f).margin(1e-2));
+      // 3 mm a frame at 30 fps (at 60 fps every other frame moves 3 mm: the same mean speed).
+      CHECK(m.joint_speed(finger_joint(1, 3), 0.167f, 3) == Approx(90.f).epsilon(0.05));
+      // One frame's spike of the index tip: the least of the three windows ignores it.
+      last[finger_joint(0, 3)].y() += 40.f;
+      m.push(last, 1.f / fps);
+      CHECK(m.joint_speed(finger_joint(0, 3), 0.167f, 1) > 100.f);
+      CHECK(m.joint_speed(finger_joint(0, 3), 0.167f, 3) < 1.f);
+    }
+  }
+  // A palm that flickers between two places at random: over one window it seems to move, the
+  // least of five windows sees it still.
+  MotionHistory flick;
+  std::uint32_t r = 12345;
+  for (int i = 0; i < 60; ++i) {
+    r = r * 1103515245u + 12345u;
+    flick.push(hand((r >> 16) % 2 == 0 ? 0.f : 30.f, 0), 1.f / 30.f);
+  }
+  CHECK(flick.palm_speed(0.667f, 5) < 1.f);
+  // Before a second frame, and after reset: no speed.
+  MotionHistory m;
+  m.push(hand(0.f, 0), 1.f / 30.f);
+  CHECK(m.palm_speed(0.667f) == 0.f);
+  CHECK(m.joint_speed(kWrist, 0.167f, 3) == 0.f);
+  m.push(hand(10.f, 1), 1.f / 30.f);
+  CHECK(m.palm_speed(0.667f) == Approx(300.f).margin(1e-2));
+  m.reset();
+  m.push(hand(20.f, 2), 0.f);  // (a non-positive dt is 1/30 s)
+  CHECK(m.palm_speed(0.667f) == 0.f);
 }
 
 TEST_CASE("stream: a mirrored right hand estimated as left gives the mirrored joints", "[stream]") {
@@ -491,6 +547,22 @@ TEST_CASE("stream: bad input gets a clear error", "[stream]") {
   sc = StreamConfig{};
   sc.euro.beta = 1e9f;
   CHECK(est.set_stream(sc) == Status::kBadArgument);
+  sc = StreamConfig{};
+  sc.wrist_damp = 1.5f;
+  CHECK(est.set_stream(sc) == Status::kBadArgument);
+  CHECK(std::string(est.error()).find("wrist_damp") != std::string::npos);
+  sc = StreamConfig{};
+  sc.palm_window_s = -1.f;
+  CHECK(est.set_stream(sc) == Status::kBadArgument);
+  CHECK(std::string(est.error()).find("palm_window_s") != std::string::npos);
+  sc = StreamConfig{};
+  sc.palm_windows = 33;
+  CHECK(est.set_stream(sc) == Status::kBadArgument);
+  CHECK(std::string(est.error()).find("palm_windows") != std::string::npos);
+  sc = StreamConfig{};
+  sc.joint_windows = 0;
+  CHECK(est.set_stream(sc) == Status::kBadArgument);
+  CHECK(std::string(est.error()).find("joint_windows") != std::string::npos);
   sc = StreamConfig{};
   sc.max_reestimates = 256;
   CHECK(est.set_stream(sc) == Status::kBadArgument);

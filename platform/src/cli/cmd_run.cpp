@@ -50,7 +50,10 @@ struct RunArgs {
   int hands = 1;
   float finger_prior_mm = StreamConfig{}.finger_prior_mm;
   float finger_speed_share = StreamConfig{}.finger_speed_share;
+  float palm_window_s = StreamConfig{}.palm_window_s;
   float wrist_sigma_mm = StreamConfig{}.wrist_sigma_mm;
+  float wrist_damp = StreamConfig{}.wrist_damp;
+  float wrist_damp_mm = StreamConfig{}.wrist_damp_mm;
   float contest_margin = StreamConfig{}.contest_margin;
   float hold_mm = StreamConfig{}.hold_mm;
   float finger_hold_mm = StreamConfig{}.finger_hold_mm;
@@ -181,6 +184,7 @@ void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth
     const Joints& t = truth->joints[static_cast<std::size_t>(truth_index)];
     j["truth_error_mm"] = mean_error(h.joints, t);
     j["truth_error_raw_mm"] = mean_error(h.joints_raw, t);
+    if (std::getenv("PT_TRUTH")) j["truth_joints"] = joints_json(t);
     j["truth_hand"] = truth->left[static_cast<std::size_t>(truth_index)] ? "left" : "right";
   }
 }
@@ -252,7 +256,10 @@ int run_live(const RunArgs& a) {
   stream.euro.d_cutoff = a.d_cutoff;
   stream.finger_prior_mm = a.finger_prior_mm;
   stream.finger_speed_share = a.finger_speed_share;
+  stream.palm_window_s = a.palm_window_s;
   stream.wrist_sigma_mm = a.wrist_sigma_mm;
+  stream.wrist_damp = a.wrist_damp;
+  stream.wrist_damp_mm = a.wrist_damp_mm;
   stream.contest_margin = a.contest_margin;
   stream.hold_mm = a.hold_mm;
   stream.finger_hold_mm = a.finger_hold_mm;
@@ -490,13 +497,25 @@ const Registrar reg_run(
                      "Tracking: the last wrist's motion prior, mm (0: the frame's own wrist "
                      "unless it jumps; then a chain from each)")
           ->capture_default_str();
+      sub.add_option("--wrist-damp", a->wrist_damp,
+                     "Tracking: a wrist near the last one is pulled this share of the way back "
+                     "to it (0: off; 0-1)")
+          ->capture_default_str();
+      sub.add_option("--wrist-damp-mm", a->wrist_damp_mm,
+                     "Tracking: the distance from the last wrist within which --wrist-damp acts")
+          ->capture_default_str();
       sub.add_option("--contest-margin", a->contest_margin,
                      "Tracking: when the last wrist and the frame's own disagree, the mean "
                      "confidence by which the frame's own chain must win")
           ->capture_default_str();
       sub.add_option("--finger-speed-share", a->finger_speed_share,
-                     "One Euro: the share of a finger joint's own speed in its cutoff (the rest "
-                     "is the palm's)")
+                     "One Euro: a finger joint's cutoff speed is the palm's plus this share of "
+                     "its own about the palm (with --palm-window 0: this share of its own, the "
+                     "rest the palm joints')")
+          ->capture_default_str();
+      sub.add_option("--palm-window", a->palm_window_s,
+                     "One Euro: seconds over which the palm's speed is measured (0: each "
+                     "joint's own low-passed speed, the published filter)")
           ->capture_default_str();
       sub.add_option("--finger-prior", a->finger_prior_mm,
                      "Tracking: mm of distance from the last frame's finger that cost one "

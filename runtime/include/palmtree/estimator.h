@@ -208,6 +208,7 @@ class Estimator {
     std::array<HoldGate, kNumFingers> finger_hold{};     // finger_hold_mm, steps about the MCP
     std::array<std::uint8_t, kNumJoints> reestimated{};  // frames in a row each was re-estimated
     std::array<OneEuroFilter3, kNumJoints> filter{};
+    MotionHistory motion{};  // the cutoffs' speeds (StreamConfig::palm_window_s)
     BoneModel bones{};
     SegmentRoi roi{};  // where to look first (original image)
   };

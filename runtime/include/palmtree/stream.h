@@ -29,11 +29,11 @@ namespace palmtree {
 
 // ---- One Euro filter -----------------------------------------------------------------------
 struct OneEuroParams {
-  // Defaults chosen on synth seeds 11 and 12 (bench/stream.py --seeds 11,12), not on the
-  // seeds the benchmark reports.
-  float min_cutoff = 1.0f;  // Hz: the cutoff at rest (lower: less jitter, more lag)
-  float beta = 0.05f;       // 1/mm: the cutoff rises by beta x speed (mm/s) (higher: less lag)
-  float d_cutoff = 0.3f;    // Hz: the speed estimate's own low-pass
+  // Defaults chosen with StreamConfig's motion speeds on synth seeds 4-13 and 20-34
+  // (bench/stream.py), not on the seeds the benchmark reports (before session 30: 1 Hz, 0.05).
+  float min_cutoff = 0.2f;  // Hz: the cutoff at rest (lower: less jitter, more lag)
+  float beta = 0.3f;        // 1/mm: the cutoff rises by beta x speed (mm/s) (higher: less lag)
+  float d_cutoff = 0.3f;    // Hz: the speed estimate's own low-pass (palm_window_s 0)
   // min_cutoff in (0, 1000], beta in [0, 100], d_cutoff in (0, 1000].
   bool valid() const;
 };
@@ -60,6 +60,35 @@ class OneEuroFilter3 {
   Eigen::Vector3f x_ = Eigen::Vector3f::Zero();
   Eigen::Vector3f dx_ = Eigen::Vector3f::Zero();
   bool primed_ = false;
+};
+
+// ---- Motion --------------------------------------------------------------------------------
+// A track's recent motion, for the One Euro cutoffs (StreamConfig::palm_window_s): the palm's
+// speed as the displacement of the MCPs' centroid over a window, and each joint's own speed
+// about that centroid over a short one, each the least of its last few windows. A joint
+// flickering between two modes gets nowhere over a window, while a moving hand does; so on a
+// still hand the cutoffs stay low however much a wrist or a finger flickers.
+class MotionHistory {
+ public:
+  static constexpr int kPalmFrames = 64;   // the palm window's reach (0.67 s up to 95 fps)
+  static constexpr int kJointFrames = 24;  // the joints' windows' reach
+  void reset() { count_ = 0; }
+  // The frame's joints, dt_s after the last push (a non-positive or non-finite dt: 1/30 s).
+  void push(const Joints& j, float dt_s);
+  // mm/s: the least over the `windows` latest windows of at most window_s each (ending at the
+  // newest frame, the one before, ...); 0 before a second frame.
+  float palm_speed(float window_s, int windows = 1) const;
+  float joint_speed(int joint, float window_s, int windows) const;
+
+ private:
+  // The frame `back` frames before the newest that is the farthest within window_s of frame
+  // `end` (`end` frames before the newest), within `reach` frames; -1 if none.
+  int window_start(int end, float window_s, int reach) const;
+  std::array<double, kPalmFrames> t_{};
+  std::array<Eigen::Vector3f, kPalmFrames> centre_{};
+  std::array<Joints, kJointFrames> local_{};  // joints minus the centre
+  double clock_ = 0.0;
+  int count_ = 0;  // frames pushed since reset
 };
 
 // ---- Bones ---------------------------------------------------------------------------------
@@ -107,10 +136,18 @@ struct StreamConfig {
   // Bones: the running lengths are used once they have bone_frames frames, pulling each finger
   // bone by bone_weight (0: off).
   float bone_weight = 0.5f;
-  // The finger joints' One Euro cutoff follows finger_speed_share x their own speed plus the
-  // rest x the palm's (the mean speed of the wrist and the MCPs): a finger flickering between
-  // two modes on a still hand then does not open its own cutoff. 1: the published filter.
-  float finger_speed_share = 0.3f;  // chosen on seeds 11-13 (bench/stream.py)
+  // The One Euro cutoffs' speed (MotionHistory): every joint's is the palm's, the least over
+  // palm_windows windows of palm_window_s (the MCPs' centroid's displacement); a finger
+  // joint's adds finger_speed_share x its own about the palm, the least over joint_windows
+  // windows of joint_window_s. Chosen on
+  // seeds 4-13 and 20-34 with the defaults of OneEuroParams (session 30). palm_window_s 0: each
+  // joint's own low-passed speed (the published filter), the fingers' mixed with the palm
+  // joints' mean speed as finger_speed_share : 1 - finger_speed_share (before session 30).
+  float palm_window_s = 0.667f;
+  int palm_windows = 5;
+  float joint_window_s = 0.167f;
+  int joint_windows = 3;
+  float finger_speed_share = 0.2f;
   int bone_frames = 10;
   int bone_window = 120;
   // Tracking: a joint moving faster than max_speed_mm_s (plus jump_slack_mm) in one frame, or
@@ -135,6 +172,12 @@ struct StreamConfig {
   // The last wrist's motion prior: exp(-d^2 / (2 wrist_sigma_mm^2)) (0: the frame's own wrist
   // unless the two are apart, then the contest below).
   float wrist_sigma_mm = 40.f;
+  // Tracking: a wrist within wrist_damp_mm of the last frame's is pulled wrist_damp of the way
+  // back to it (0: off) before the stages run from it. A still hand's wrist votes often lie
+  // along a ridge up the forearm, and their mode wanders along it from frame to frame, taking
+  // the whole chain with it. Chosen among 0.3-0.7 and 15-100 mm on seeds 4-13 and 20-34.
+  float wrist_damp = 0.5f;
+  float wrist_damp_mm = 60.f;
   // The fingers' prior (resolve_fingers): a finger's hypothesis loses FingerCheck's
   // second_margin per finger_prior_mm of its mean distance from the last frame's (0: off).
   float finger_prior_mm = 20.f;
