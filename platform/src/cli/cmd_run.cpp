@@ -184,7 +184,7 @@ void hand_json(const StreamHand& h, const platform::SynthTruth* truth, int truth
     const Joints& t = truth->joints[static_cast<std::size_t>(truth_index)];
     j["truth_error_mm"] = mean_error(h.joints, t);
     j["truth_error_raw_mm"] = mean_error(h.joints_raw, t);
-    if (std::getenv("PT_TRUTH")) j["truth_joints"] = joints_json(t);
+    j["truth_joints"] = joints_json(t);
     j["truth_hand"] = truth->left[static_cast<std::size_t>(truth_index)] ? "left" : "right";
   }
 }
