@@ -692,9 +692,11 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       const bool ok0 = res[0].status == Status::kOk, ok1 = res[1].status == Status::kOk;
       const float c0 = ok0 ? mean_confidence(res[0].confidence) : 0.f;
       const float c1 = ok1 ? mean_confidence(res[1].confidence) : 0.f;
+      bool against = false;
       if (ok0 && ok1) {
         // Evidence for left: the confidence gap, bounded per frame; the track's sum, bounded.
         const float e = std::clamp(20.f * (c1 - c0), -2.f, 2.f);
+        against = T.active && e * T.left_logodds < 0.f;
         T.left_logodds = std::clamp((T.active ? T.left_logodds : 0.f) + e, -8.f, 8.f);
       } else if (ok1 != ok0) {
         T.left_logodds =
@@ -702,7 +704,9 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       }
       pick = T.left_logodds > 0.f ? 1 : 0;
       if (!(ok0 && ok1)) pick = ok1 ? 1 : 0;
-      T.since_side_check = 0;
+      // Evidence against the track's side: both sides again on the next frame, until it stops
+      // (a side read wrong at the start turned only after some 60 frames of checks 15 apart).
+      T.since_side_check = against ? sc.side_check : 0;
     } else {
       ++T.since_side_check;
       if (sc.hand != HandSide::kAuto) T.left_logodds = sc.hand == HandSide::kLeft ? 8.f : -8.f;
