@@ -22,12 +22,15 @@ namespace {
 
 namespace lc = libcamera;
 
-// libcamera allows one CameraManager per process: shared by every source, started once.
+// libcamera allows one CameraManager at a time: shared by every source while one holds it, and
+// stopped (its threads joined) when the last one lets go, so that none runs on at exit (where
+// LeakSanitizer's stop-the-world once crashed on them: `palmtree run --source libcamera:...`
+// under ASan, exit 134 instead of 1).
 std::shared_ptr<lc::CameraManager> camera_manager(std::string* error) {
   static std::mutex m;
-  static std::shared_ptr<lc::CameraManager> mgr;
+  static std::weak_ptr<lc::CameraManager> mgr;
   std::lock_guard<std::mutex> lock(m);
-  if (mgr) return mgr;
+  if (auto held = mgr.lock()) return held;
   // libcamera logs INFO/WARN lines to stderr by default; keep errors only unless asked.
   ::setenv("LIBCAMERA_LOG_LEVELS", "*:ERROR", 0);
   auto cm = std::make_shared<lc::CameraManager>();
@@ -37,7 +40,7 @@ std::shared_ptr<lc::CameraManager> camera_manager(std::string* error) {
     return nullptr;
   }
   mgr = cm;
-  return mgr;
+  return cm;
 }
 
 const char* kNoCameraHint =

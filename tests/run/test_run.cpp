@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <catch2/catch.hpp>
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -259,8 +260,17 @@ TEST_CASE("run: bad sources and options fail with a clear message", "[run]") {
   r = run_cli({"run", "--source", "synth", "--model", "/no/such/model.ptpm"});
   CHECK(r.code == 1);
   CHECK(contains(r.err, "/no/such/model.ptpm"));
-  // libcamera: not built in, or built and no such camera; either way a clear error.
+  // libcamera: not built in, or built and no such camera; either way a clear error. (Without
+  // leak checking: under ASan, Debian 12's LeakSanitizer misreads the dynamic TLS that libcamera
+  // leaves at exit, "Tracer caught signal 11", and once in a while exits 134 for it.)
+  const char* lsan = std::getenv("LSAN_OPTIONS");
+  const std::string lsan_was = lsan != nullptr ? lsan : "";
+  ::setenv("LSAN_OPTIONS", "detect_leaks=0", 1);
   r = run_cli({"run", "--source", "libcamera:/no/such/camera"});
+  if (lsan != nullptr)
+    ::setenv("LSAN_OPTIONS", lsan_was.c_str(), 1);
+  else
+    ::unsetenv("LSAN_OPTIONS");
   CHECK(r.code == 1);
   CHECK(contains(r.err, "libcamera"));
 }
