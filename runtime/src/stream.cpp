@@ -52,7 +52,10 @@ void MotionHistory::push(const Joints& j, float dt_s) {
   centre_[p] = c;
   Joints& L = local_[static_cast<std::size_t>(count_ % kJointFrames)];
   for (std::size_t k = 0; k < L.size(); ++k) L[k] = j[k] - c;
-  ++count_;
+  // A long stream: the count steps back by a multiple of both rings' lengths (the same slots),
+  // staying above them (every look-back still finds its frames), never overflowing.
+  constexpr int kBoth = kPalmFrames * kJointFrames;
+  if (++count_ >= 1000 * kBoth) count_ -= 999 * kBoth;
 }
 
 int MotionHistory::window_start(int end, float window_s, int reach) const {

@@ -81,14 +81,14 @@ class MotionHistory {
   float joint_speed(int joint, float window_s, int windows) const;
 
  private:
-  // The frame `back` frames before the newest that is the farthest within window_s of frame
-  // `end` (`end` frames before the newest), within `reach` frames; -1 if none.
+  // The oldest frame (its push count) within window_s before frame `end` (`end` frames before
+  // the newest) and fewer than `reach` frames before it; -1 if none.
   int window_start(int end, float window_s, int reach) const;
   std::array<double, kPalmFrames> t_{};
   std::array<Eigen::Vector3f, kPalmFrames> centre_{};
   std::array<Joints, kJointFrames> local_{};  // joints minus the centre
   double clock_ = 0.0;
-  int count_ = 0;  // frames pushed since reset
+  int count_ = 0;  // frames pushed since reset (wrapped by a multiple of both rings' lengths)
 };
 
 // ---- Bones ---------------------------------------------------------------------------------
@@ -139,8 +139,8 @@ struct StreamConfig {
   // The One Euro cutoffs' speed (MotionHistory): every joint's is the palm's, the least over
   // palm_windows windows of palm_window_s (the MCPs' centroid's displacement); a finger
   // joint's adds finger_speed_share x its own about the palm, the least over joint_windows
-  // windows of joint_window_s. Chosen on
-  // seeds 4-13 and 20-34 with the defaults of OneEuroParams (session 30). palm_window_s 0: each
+  // windows of joint_window_s. Chosen on seeds 4-13 and 20-34 with the defaults of
+  // OneEuroParams (session 30). palm_window_s 0: each
   // joint's own low-passed speed (the published filter), the fingers' mixed with the palm
   // joints' mean speed as finger_speed_share : 1 - finger_speed_share (before session 30).
   float palm_window_s = 0.667f;
