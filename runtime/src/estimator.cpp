@@ -826,10 +826,10 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
     if (reest == 0 && !held && fingers_held == 0) T.bones.update(raw, sc.bone_window);
     T.raw = raw;
     Joints filt = raw;
-    T.motion.push(raw, dt);
     if (sc.filter == SmoothFilter::kOneEuro && sc.palm_window_s > 0.f) {
       // Every cutoff on the palm's speed over its window; the fingers' plus a share of their
       // own speed about the palm (MotionHistory).
+      T.motion.push(raw, dt);
       const float palm = T.motion.palm_speed(sc.palm_window_s, sc.palm_windows);
       for (int j = 0; j < kNumJoints; ++j) {
         const bool finger = j != kWrist && (j - 1) % 4 != 0;

@@ -28,7 +28,6 @@ Eigen::Vector3f palm_direction(const Joints& j) {
 // PalmFlip's score: the mean hand probability of the pose's MCPs and PIPs, each in
 // hand_class_frame of the wrist -> middle MCP direction; mirrored: of the same points mirrored
 // through the wrist, in the opposite direction's frame. -1 when none votes.
-
 float palm_hand_score(const PoseModelView& m, const FeatureContext& ctx, const Joints& j,
                       bool mirrored, StageScratch& sc) {
   const Eigen::Vector3f w = j[kWrist];

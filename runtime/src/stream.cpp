@@ -71,38 +71,37 @@ int MotionHistory::window_start(int end, float window_s, int reach) const {
   return best;
 }
 
-float MotionHistory::palm_speed(float window_s, int windows) const {
+template <class Displacement>
+float MotionHistory::least_rate(float window_s, int windows, int reach, Displacement d) const {
   float best = -1.f;
   for (int m = 0; m < windows; ++m) {
-    const int s = window_start(m, window_s, kPalmFrames - m);
-    if (s < 0) break;
-    const std::size_t a = static_cast<std::size_t>((count_ - 1 - m) % kPalmFrames);
-    const std::size_t b = static_cast<std::size_t>(s % kPalmFrames);
-    const double span = t_[a] - t_[b];
-    if (!(span > 0.0)) continue;
-    const float v = static_cast<float>((centre_[a] - centre_[b]).norm() / span);
-    best = best < 0.f ? v : std::min(best, v);
-  }
-  return best < 0.f ? 0.f : best;
-}
-
-float MotionHistory::joint_speed(int joint, float window_s, int windows) const {
-  float best = -1.f;
-  for (int m = 0; m < windows; ++m) {
-    const int s = window_start(m, window_s, kJointFrames - m);  // (frames local_ still holds)
+    const int s = window_start(m, window_s, reach - m);  // (frames the rings still hold)
     if (s < 0) break;
     const int e = count_ - 1 - m;
     const double span = t_[static_cast<std::size_t>(e % kPalmFrames)] -
                         t_[static_cast<std::size_t>(s % kPalmFrames)];
     if (!(span > 0.0)) continue;
-    const std::size_t jj = static_cast<std::size_t>(joint);
-    const float v = static_cast<float>((local_[static_cast<std::size_t>(e % kJointFrames)][jj] -
-                                        local_[static_cast<std::size_t>(s % kJointFrames)][jj])
-                                           .norm() /
-                                       span);
+    const float v = static_cast<float>(d(e, s) / span);
     best = best < 0.f ? v : std::min(best, v);
   }
   return best < 0.f ? 0.f : best;
+}
+
+float MotionHistory::palm_speed(float window_s, int windows) const {
+  return least_rate(window_s, windows, kPalmFrames, [&](int e, int s) {
+    return (centre_[static_cast<std::size_t>(e % kPalmFrames)] -
+            centre_[static_cast<std::size_t>(s % kPalmFrames)])
+        .norm();
+  });
+}
+
+float MotionHistory::joint_speed(int joint, float window_s, int windows) const {
+  const std::size_t jj = static_cast<std::size_t>(joint);
+  return least_rate(window_s, windows, kJointFrames, [&](int e, int s) {
+    return (local_[static_cast<std::size_t>(e % kJointFrames)][jj] -
+            local_[static_cast<std::size_t>(s % kJointFrames)][jj])
+        .norm();
+  });
 }
 
 float bone_length(const Joints& j, int joint) {

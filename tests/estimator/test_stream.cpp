@@ -536,37 +536,23 @@ TEST_CASE("stream: bad input gets a clear error", "[stream]") {
 
   cfg.stream = true;
   REQUIRE(est.create(test::default_model().view(), cfg) == Status::kOk);
-  StreamConfig sc;
-  sc.euro.min_cutoff = 0.f;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("min_cutoff") != std::string::npos);
-  sc = StreamConfig{};
-  sc.hands = 3;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("hands") != std::string::npos);
-  sc = StreamConfig{};
-  sc.euro.beta = 1e9f;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  sc = StreamConfig{};
-  sc.wrist_damp = 1.5f;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("wrist_damp") != std::string::npos);
-  sc = StreamConfig{};
-  sc.palm_window_s = -1.f;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("palm_window_s") != std::string::npos);
-  sc = StreamConfig{};
-  sc.palm_windows = 33;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("palm_windows") != std::string::npos);
-  sc = StreamConfig{};
-  sc.joint_windows = 0;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("joint_windows") != std::string::npos);
-  sc = StreamConfig{};
-  sc.max_reestimates = 256;
-  CHECK(est.set_stream(sc) == Status::kBadArgument);
-  CHECK(std::string(est.error()).find("max_reestimates") != std::string::npos);
+  // Each setting out of range is refused, named in the error (beta's message names the One
+  // Euro parameters together).
+  const auto refused = [&](auto spoil, const char* name) {
+    INFO(name);
+    StreamConfig sc;
+    spoil(sc);
+    CHECK(est.set_stream(sc) == Status::kBadArgument);
+    CHECK(std::string(est.error()).find(name) != std::string::npos);
+  };
+  refused([](StreamConfig& c) { c.euro.min_cutoff = 0.f; }, "min_cutoff");
+  refused([](StreamConfig& c) { c.hands = 3; }, "hands");
+  refused([](StreamConfig& c) { c.euro.beta = 1e9f; }, "beta");
+  refused([](StreamConfig& c) { c.wrist_damp = 1.5f; }, "wrist_damp");
+  refused([](StreamConfig& c) { c.palm_window_s = -1.f; }, "palm_window_s");
+  refused([](StreamConfig& c) { c.palm_windows = 33; }, "palm_windows");
+  refused([](StreamConfig& c) { c.joint_windows = 0; }, "joint_windows");
+  refused([](StreamConfig& c) { c.max_reestimates = 256; }, "max_reestimates");
   REQUIRE(est.set_stream(StreamConfig{}) == Status::kOk);
   CHECK(est.track(frames[0].view(), 0, nullptr) == Status::kBadArgument);
 

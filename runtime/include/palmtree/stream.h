@@ -84,6 +84,11 @@ class MotionHistory {
   // The oldest frame (its push count) within window_s before frame `end` (`end` frames before
   // the newest) and fewer than `reach` frames before it; -1 if none.
   int window_start(int end, float window_s, int reach) const;
+  // The least over `windows` windows (ending at the newest frame, the one before, ...) of d(e, s)
+  // / their time, d the displacement between frames e and s (push counts); `reach` the ring's
+  // length. 0 without a window.
+  template <class Displacement>
+  float least_rate(float window_s, int windows, int reach, Displacement d) const;
   std::array<double, kPalmFrames> t_{};
   std::array<Eigen::Vector3f, kPalmFrames> centre_{};
   std::array<Joints, kJointFrames> local_{};  // joints minus the centre
