@@ -134,6 +134,12 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   std::int32_t best = -1, small = -1;
   Blob best_blob, small_blob;
   const double small_area = static_cast<double>(P.small_area_fraction) * P.min_area * fxfy;
+  // The largest small blobs (not sizeable, but with min_pixels and small_area), by area: one of
+  // them lying more than front_margin in front of the sizeable blob is the hand (below).
+  constexpr int kFront = 8;
+  std::int32_t front[kFront];
+  Blob front_blob[kFront];
+  int n_front = 0;
   for (std::size_t i = 0; i < n; ++i) {
     // Blocks of 8 without an eligible pixel are skipped at once (a vectorised test).
     if ((i & 7) == 0 && i + 8 <= n) {
@@ -163,15 +169,41 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       best_blob = b;
     }
     if (!sizeable && P.small_area_fraction > 0.f && b.size >= P.min_pixels &&
-        b.area_px >= small_area && (small < 0 || b.area_px > small_blob.area_px)) {
-      small = next;
-      small_blob = b;
+        b.area_px >= small_area) {
+      if (small < 0 || b.area_px > small_blob.area_px) {
+        small = next;
+        small_blob = b;
+      }
+      // Kept in order of area, the largest first (the smallest drops out of a full list).
+      int k = -1;
+      if (n_front < kFront)
+        k = n_front++;
+      else if (b.area_px > front_blob[kFront - 1].area_px)
+        k = kFront - 1;
+      if (k >= 0) {
+        for (; k > 0 && front_blob[k - 1].area_px < b.area_px; --k) {
+          front[k] = front[k - 1];
+          front_blob[k] = front_blob[k - 1];
+        }
+        front[k] = next;
+        front_blob[k] = b;
+      }
     }
     ++next;
   }
   if (best < 0 && roi == nullptr && small >= 0) {
     best = small;
     best_blob = small_blob;
+  } else if (best >= 0 && roi == nullptr && P.front_margin > 0.f) {
+    // A hand held close in front of a scene (a body, a table, a wall) can show less than
+    // min_area, or fall apart where a finger occludes the palm by more than max_jump: the
+    // largest small blob lying more than front_margin in front of the sizeable one is taken.
+    for (int k = 0; k < n_front; ++k)
+      if (front_blob[k].near < best_blob.near - P.front_margin) {
+        best = front[k];
+        best_blob = front_blob[k];
+        break;
+      }
   }
   if (best < 0) return res;
   res.near_depth = best_blob.near;

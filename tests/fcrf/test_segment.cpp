@@ -176,16 +176,46 @@ TEST_CASE("segmentation: with no sizeable blob, the largest of at least a fracti
     SegFixture f(320, 240, p);
     CHECK_FALSE(f.seg.run(DepthView{depth.data(), K}, mask.data()).found);
   }
-  // A sizeable blob, even a farther one, wins over the small one.
+  // A sizeable blob, even a farther one, wins over the small one (its nearest point 232 mm
+  // behind the small one's, within front_margin).
   p = palmtree::SegmentParams{};
+  REQUIRE(p.front_margin == 250.f);
   blobs.push_back({Vector3f(0, 60, 700), Vector3f(0, 120, 700), 40, 2});
   render_blobs(K, blobs, 0.0f, depth, label);
+  {
+    SegFixture f(320, 240, p);
+    const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+    REQUIRE(r.found);
+    const auto c = count_mask(label, mask);
+    CHECK(c.arm_in > 0);
+    CHECK(c.hand_in == 0);
+  }
+  // A scene far behind (a body 400 mm behind the small blob): the small blob in front of it is
+  // the hand, unless front_margin is off.
+  blobs.back() = {Vector3f(0, 60, 870), Vector3f(0, 120, 870), 40, 2};
+  render_blobs(K, blobs, 0.0f, depth, label);
+  for (const float margin : {250.f, 0.f}) {
+    p.front_margin = margin;
+    SegFixture f(320, 240, p);
+    const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
+    REQUIRE(r.found);
+    const auto c = count_mask(label, mask);
+    CHECK((c.hand_in == c.hand) == (margin > 0.f));
+    CHECK((c.arm_in > 0) == (margin == 0.f));
+    CHECK(c.other_in == 0);  // never the speck
+  }
+  // Tracking (a region given) keeps its own rule: the sizeable blob in the region.
+  p = palmtree::SegmentParams{};
   SegFixture f(320, 240, p);
-  const SegmentResult r = f.seg.run(DepthView{depth.data(), K}, mask.data());
-  REQUIRE(r.found);
-  const auto c = count_mask(label, mask);
-  CHECK(c.arm_in > 0);
-  CHECK(c.hand_in == 0);
+  palmtree::SegmentRoi roi;
+  roi.u_min = 0;
+  roi.u_max = 319;
+  roi.v_min = 0;
+  roi.v_max = 239;
+  roi.z_min = 0.f;
+  roi.z_max = 2000.f;
+  REQUIRE(f.seg.run(DepthView{depth.data(), K}, mask.data(), false, &roi).found);
+  CHECK(count_mask(label, mask).hand_in == 0);
 }
 
 TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segment]") {

@@ -8,7 +8,9 @@
 //     z^2 / (fx fy) mm^2) of at least min_area; z_near is its nearest depth. The sizeable
 //     component with the smallest z_near is the hand's surface. When none is sizeable, the
 //     component with the largest area of those with min_pixels and at least
-//     small_area_fraction x min_area is (a hand pointing at the camera).
+//     small_area_fraction x min_area is (a hand pointing at the camera). Without a tracking
+//     region, the largest such small blob whose nearest depth lies more than front_margin in
+//     front of the sizeable one's is taken instead (a hand close in front of a scene).
 //  2. Depth band: its pixels with depth <= z_near + band are labelled again; the component
 //     holding the nearest pixel is kept (or the largest band component if that one is not
 //     sizeable).
@@ -44,6 +46,9 @@ struct SegmentParams {
   // pixels and small_area_fraction x min_area (a hand pointing at the camera shows less than
   // min_area; 0: none). A runtime setting, not in the model file.
   float small_area_fraction = 0.5f;
+  // A blob of that kind lying more than front_margin mm in front of the sizeable blob is taken
+  // instead of it (a hand close in front of a scene; 0: never). A runtime setting.
+  float front_margin = 250.0f;
   bool trim_forearm = true;
   float hand_length = 170.0f;  // mm kept from the fingertip end along the main axis
   float end_slice = 40.0f;     // mm at each end examined by the arm-end heuristic
