@@ -12,6 +12,8 @@ namespace {
 
 constexpr std::int32_t kIneligible = -2;
 constexpr std::int32_t kEligible = -1;
+constexpr std::int32_t kFlying = -3;  // measured and in range, but a flying pixel (step 1)
+constexpr std::int32_t kAdded = -4;   // a flying pixel beside the kept blob (step 2)
 
 struct Blob {
   int size = 0;
@@ -130,6 +132,24 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     labels_[i] = (d[i] >= zlo) & (d[i] <= zhi) ? kEligible : kIneligible;
   if (exclude != nullptr)
     for (std::size_t i = 0; i < n; ++i) labels_[i] = exclude[i] ? kIneligible : labels_[i];
+  // Flying pixels: a pixel whose depth lies between its two neighbours along a row or a column,
+  // more than flying_step from each, is a mixed measurement at a depth edge (ToF sensors), not
+  // a surface. They join no component (a chain of them would join a hand to the surface behind
+  // it); those beside the kept blob are given back to it in step 2.
+  if (P.flying_step > 0.f && w >= 3 && h >= 3) {
+    const float t = P.flying_step;
+    auto between = [t](float a, float c, float b) {
+      return a > 0.f && b > 0.f && ((c - a > t && b - c > t) || (a - c > t && c - b > t));
+    };
+    for (int v = 1; v + 1 < h; ++v) {
+      const float* r = d + static_cast<std::size_t>(v) * w;
+      std::int32_t* l = labels_ + static_cast<std::size_t>(v) * w;
+      for (int u = 1; u + 1 < w; ++u)
+        if (l[u] == kEligible &&
+            (between(r[u - 1], r[u], r[u + 1]) || between(r[u - w], r[u], r[u + w])))
+          l[u] = kFlying;
+    }
+  }
   std::int32_t next = 0;
   std::int32_t best = -1, small = -1;
   Blob best_blob, small_blob;
@@ -212,8 +232,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   // From here on only the component's box is read and written: every pixel of it lies there.
   // Outside the box the labels keep step 1's values (component ids and kIneligible, never
   // kEligible, so no fill leaves the box), and no later pass looks at them.
-  const int bu0 = best_blob.u_min, bu1 = best_blob.u_max, bv0 = best_blob.v_min,
-            bv1 = best_blob.v_max;
+  int bu0 = best_blob.u_min, bu1 = best_blob.u_max, bv0 = best_blob.v_min, bv1 = best_blob.v_max;
   // The box's pixels in raster order (the order of a whole-frame pass).
   auto for_box = [&](auto&& f) {
     for (int v = bv0; v <= bv1; ++v)
@@ -223,7 +242,9 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   for_box([&](std::size_t i, int, int) {
     const bool in_best = labels_[i] == best;
     if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
-    labels_[i] = (in_best && d[i] <= zmax) ? kEligible : kIneligible;
+    labels_[i] = (in_best && d[i] <= zmax) ? kEligible
+                 : labels_[i] == kFlying   ? kFlying
+                                           : kIneligible;
   });
   next = 0;
   std::int32_t keep = -1, largest = -1;
@@ -248,6 +269,43 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     keep_size = largest_size;
   }
   if (keep < 0) return res;
+  // The flying pixels within the band beside the kept blob are given back to it (one pixel deep,
+  // as the blob would have had them without step 1's test); the box grows by a pixel for them,
+  // its new ring holding nothing else.
+  {
+    const int u0 = std::max(0, bu0 - 1), u1 = std::min(w - 1, bu1 + 1);
+    const int v0 = std::max(0, bv0 - 1), v1 = std::min(h - 1, bv1 + 1);
+    auto for_grown = [&](auto&& f) {
+      for (int v = v0; v <= v1; ++v)
+        for (int u = u0; u <= u1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+    };
+    for_grown([&](std::size_t i, int u, int v) {
+      const bool ring = u < bu0 || u > bu1 || v < bv0 || v > bv1;
+      if (ring && labels_[i] != kFlying) labels_[i] = kIneligible;  // (step 1's ids)
+    });
+    for_grown([&](std::size_t i, int u, int v) {
+      if (labels_[i] != kFlying || d[i] > zmax) return;
+      int nb[4];
+      neighbours4(static_cast<int>(i), u, v, w, h, nb);
+      for (int j : nb)
+        if (j >= 0 && labels_[j] == keep) {
+          labels_[i] = kAdded;
+          return;
+        }
+    });
+    for (int v = v0; v <= v1; ++v)
+      for (int u = u0; u <= u1; ++u) {
+        const std::size_t i = static_cast<std::size_t>(v) * w + u;
+        if (labels_[i] == kAdded) {
+          labels_[i] = keep;
+          ++keep_size;
+        }
+      }
+    bu0 = u0;
+    bu1 = u1;
+    bv0 = v0;
+    bv1 = v1;
+  }
   res.blob_pixels = keep_size;
 
   // --- 3. main axis and forearm trim ----------------------------------------------------------

@@ -218,6 +218,43 @@ TEST_CASE("segmentation: with no sizeable blob, the largest of at least a fracti
   CHECK(count_mask(label, mask).hand_in == 0);
 }
 
+TEST_CASE("segmentation: flying pixels join nothing, and those beside the hand stay in its mask",
+          "[fcrf][segment]") {
+  // A disc at 450 mm (the hand) before a plane at 690 mm, within the band of 250 mm but not
+  // joined to it (a 240 mm step), and a row of flying pixels from the disc's right edge to the
+  // plane, each step 48 mm (below max_jump).
+  const Intrinsics K = Intrinsics::msra();
+  const int w = K.width, h = K.height;
+  std::vector<float> depth(static_cast<std::size_t>(w) * h, 690.f);
+  std::vector<int> label(depth.size(), 0);
+  const int cu = 160, cv = 120, r = 25;
+  for (int v = 0; v < h; ++v)
+    for (int u = 0; u < w; ++u)
+      if ((u - cu) * (u - cu) + (v - cv) * (v - cv) <= r * r) {
+        depth[static_cast<std::size_t>(v) * w + u] = 450.f;
+        label[static_cast<std::size_t>(v) * w + u] = 1;
+      }
+  const std::size_t first = static_cast<std::size_t>(cv) * w + cu + r + 1;
+  for (int k = 0; k < 4; ++k) depth[first + k] = 450.f + 48.f * (k + 1);
+  std::vector<std::uint8_t> mask(depth.size());
+  palmtree::SegmentParams p;
+  REQUIRE(p.flying_step == 25.f);
+  {
+    SegFixture f(w, h, p);
+    REQUIRE(f.seg.run(DepthView{depth.data(), K}, mask.data()).found);
+    const auto c = count_mask(label, mask);
+    CHECK(c.hand_in == c.hand);
+    CHECK(c.other_in == 1);  // the flying pixel beside the disc, not the others, not the plane
+    CHECK(mask[first] == 1);
+    for (int k = 1; k < 4; ++k) CHECK(mask[first + k] == 0);
+  }
+  // Without the test, the chain joins the plane to the disc.
+  p.flying_step = 0.f;
+  SegFixture f(w, h, p);
+  REQUIRE(f.seg.run(DepthView{depth.data(), K}, mask.data()).found);
+  CHECK(count_mask(label, mask).other_in > 100);
+}
+
 TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segment]") {
   const Intrinsics K = Intrinsics::msra();
   // Hand: palm + 4 fingers at ~450 mm; forearm from the wrist going down and away to the image

@@ -49,6 +49,9 @@ struct SegmentParams {
   // A blob of that kind lying more than front_margin mm in front of the sizeable blob is taken
   // instead of it (a hand close in front of a scene; 0: never). A runtime setting.
   float front_margin = 250.0f;
+  // A pixel whose depth lies more than flying_step mm from both of its neighbours along a row
+  // or a column, between them, is left out (a flying pixel at a depth edge; 0: kept).
+  float flying_step = 25.0f;
   bool trim_forearm = true;
   float hand_length = 170.0f;  // mm kept from the fingertip end along the main axis
   float end_slice = 40.0f;     // mm at each end examined by the arm-end heuristic
