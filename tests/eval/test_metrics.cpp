@@ -71,6 +71,31 @@ TEST_CASE("metrics: errors, success rate and JSON keys", "[eval]") {
   CHECK(std::abs(third["pitch_deg"].get<double>()) < 1e-3);
 }
 
+TEST_CASE("metrics: frames on the wrong blob by the palm centre's error", "[eval]") {
+  PoseMetrics m;
+  CHECK(m.wrong_blob_rate() == 0.0);
+  const Joints gt = flat_hand(400);
+  Joints est = gt;
+  for (int f = 0; f < kNumFingers; ++f)  // fingers far off, the palm right: its own blob
+    est[finger_joint(f, 3)] += Eigen::Vector3f(0, 150, 0);
+  m.add(est, gt, 1.0);
+  est = gt;
+  for (auto& p : est) p += Eigen::Vector3f(0, 0, 99);  // the whole hand 99 mm off
+  m.add(est, gt, 1.0);
+  CHECK(m.wrong_blob_rate() == 0.0);
+  for (auto& p : est) p += Eigen::Vector3f(0, 0, 2);  // 101 mm: another blob
+  m.add(est, gt, 1.0);
+  est = gt;
+  est[kWrist] = Eigen::Vector3f(0, 0, std::nanf(""));  // no estimate at all
+  m.add(est, gt, 1.0);
+  CHECK(m.wrong_blob_rate() == Approx(0.5));
+  const nlohmann::json j = nlohmann::json::parse(m.to_json());
+  CHECK(j["wrong_blob"].get<double>() == Approx(0.5));
+  CHECK(j["per_frame"][2]["palm_mm"].get<double>() == Approx(101.0));
+  CHECK(m.to_text().find("frames on the wrong blob (palm centre > 100 mm off): 50.0%") !=
+        std::string::npos);
+}
+
 TEST_CASE("metrics: palm viewpoint of a palm-facing hand is zero, yaw follows rotation", "[eval]") {
   const Joints gt = flat_hand(400);
   PalmAngles v = palm_viewpoint(gt);

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -114,6 +115,20 @@ void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   ms_.push_back(ms);
   view_.push_back(palm_viewpoint(gt));
   length_.push_back(hand_length(gt));
+  Eigen::Vector3f pe = estimate[kWrist], pt = gt[kWrist];
+  for (int f = 0; f < 5; ++f) {
+    pe += estimate[kIndexMcp + 4 * f];
+    pt += gt[kIndexMcp + 4 * f];
+  }
+  const float off = (pe - pt).norm() / 6.f;
+  palm_off_.push_back(std::isfinite(off) ? off : std::numeric_limits<float>::infinity());
+}
+
+double PoseMetrics::wrong_blob_rate() const {
+  if (palm_off_.empty()) return 0.0;
+  const auto n = std::count_if(palm_off_.begin(), palm_off_.end(),
+                               [](float d) { return !(d <= kWrongBlobMm); });
+  return static_cast<double>(n) / static_cast<double>(palm_off_.size());
 }
 
 std::array<int, kNumJoints> PoseMetrics::failures_by_joint(double threshold_mm) const {
@@ -190,6 +205,7 @@ std::string PoseMetrics::to_json() const {
   j["error_by_yaw"] = bins_json(error_by_yaw());
   j["error_by_pitch"] = bins_json(error_by_pitch());
   j["beyond_80mm"] = beyond_rate(80);
+  j["wrong_blob"] = wrong_blob_rate();
   nlohmann::json lb = nlohmann::json::array();
   for (const LengthBin& b : error_by_hand_length())
     lb.push_back({{"from_mm", b.from_mm},
@@ -219,6 +235,7 @@ std::string PoseMetrics::to_json() const {
                            {"worst_mm", worst_[i]},
                            {"worst_joint", worst_joint_[i]},
                            {"joint_mm", joint_err_[i]},
+                           {"palm_mm", palm_off_[i]},
                            {"yaw_deg", view_[i].yaw_deg},
                            {"pitch_deg", view_[i].pitch_deg}});
   j["per_frame"] = frames_json;
@@ -254,6 +271,9 @@ std::string PoseMetrics::to_text() const {
   print_bins("error by pitch", error_by_pitch());
   std::snprintf(buf, sizeof buf, "frames with a joint more than 80 mm off: %.1f%%\n",
                 100 * beyond_rate(80));
+  o << buf;
+  std::snprintf(buf, sizeof buf, "frames on the wrong blob (palm centre > %.0f mm off): %.1f%%\n",
+                kWrongBlobMm, 100 * wrong_blob_rate());
   o << buf << "error by hand length (mm: mean mm, within 40 mm, frames):";
   for (const LengthBin& b : error_by_hand_length()) {
     std::snprintf(buf, sizeof buf, " %.0f-%.0f: %.1f %.0f%% (%d)", b.from_mm, b.from_mm + 20,

@@ -187,11 +187,12 @@ int run_eval(const EvalArgs& a) {
     std::printf("\ncross-model set (family cross: ellipsoid hand surface, seed %llu):\n%s",
                 static_cast<unsigned long long>(a.seed), cross_metrics.to_text().c_str());
     const bool g = view.has_gesture();
-    std::printf("\n%-12s %9s %9s %9s %10s%s\n", "set", "mean mm", "<=40mm", ">80mm", "no hand",
-                g ? "   gesture" : "");
+    std::printf("\n%-12s %9s %9s %9s %11s %10s%s\n", "set", "mean mm", "<=40mm", ">80mm",
+                "wrong blob", "no hand", g ? "   gesture" : "");
     auto row = [&](const std::string& name, const train::PoseMetrics& pm, int miss) {
-      std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10d", name.c_str(), pm.mean_error_mm(),
-                  100 * pm.success_rate(40), 100 * pm.beyond_rate(80), miss);
+      std::printf("%-12s %9.2f %8.1f%% %8.1f%% %10.1f%% %10d", name.c_str(), pm.mean_error_mm(),
+                  100 * pm.success_rate(40), 100 * pm.beyond_rate(80), 100 * pm.wrong_blob_rate(),
+                  miss);
       if (g && pm.gesture_frames() > 0)
         std::printf(" %8.1f%%", 100 * pm.gesture_accuracy());
       else if (g)

@@ -68,6 +68,11 @@ class PoseMetrics {
   std::vector<LengthBin> error_by_hand_length() const;
   // Fraction of frames with a joint more than `mm` off.
   double beyond_rate(double mm) const { return 1.0 - success_rate(mm); }
+  // Frames on the wrong blob: the estimated palm centre (the mean of the wrist and the five
+  // MCPs) more than kWrongBlobMm from the true one (a skeleton on a hand's own blob, however
+  // wrong its fingers, is nearer). A frame without a hand counts too (its joints are not on it).
+  static constexpr double kWrongBlobMm = 100.0;
+  double wrong_blob_rate() const;
   // Gestures (PoseModelView::gesture): a frame with a true gesture label (Frame::gesture) and
   // the estimate's (-1: none). The accuracy is over the labelled frames added (0 without).
   void add_gesture(int truth, int estimate);
@@ -80,8 +85,9 @@ class PoseMetrics {
 
   // JSON with frames, mean_error_mm, per_joint_mm (21), success_rate {"0","10",...,"80"},
   // ms_per_frame, error_by_yaw, error_by_pitch, failures_40mm (per joint: frames beyond
-  // 40 mm whose worst joint it is) and per_frame ([{mean_mm, worst_mm, worst_joint, joint_mm
-  // (21), yaw_deg, pitch_deg}], the viewpoint of the true palm).
+  // 40 mm whose worst joint it is), wrong_blob (the fraction) and per_frame ([{mean_mm,
+  // worst_mm, worst_joint, joint_mm (21), palm_mm, yaw_deg, pitch_deg}], the viewpoint of the
+  // true palm; palm_mm the palm centre's error).
   std::string to_json() const;
   // Human-readable summary.
   std::string to_text() const;
@@ -96,6 +102,7 @@ class PoseMetrics {
   std::vector<std::array<float, kNumJoints>> joint_err_;
   std::vector<PalmAngles> view_;
   std::vector<float> length_;
+  std::vector<float> palm_off_;  // mm, the palm centre's error
   std::array<double, kNumJoints> joint_sum_{};
   std::vector<Bin> bins(bool yaw, float bin_deg) const;
   int gesture_frames_ = 0, gesture_correct_ = 0;
