@@ -13,7 +13,6 @@ namespace {
 constexpr std::int32_t kIneligible = -2;
 constexpr std::int32_t kEligible = -1;
 constexpr std::int32_t kFlying = -3;  // measured and in range, but a flying pixel (step 1)
-constexpr std::int32_t kAdded = -4;   // a flying pixel beside the kept blob (step 2)
 
 struct Blob {
   int size = 0;
@@ -136,18 +135,32 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   // more than flying_step from each, is a mixed measurement at a depth edge (ToF sensors), not
   // a surface. They join no component (a chain of them would join a hand to the surface behind
   // it); those beside the kept blob are given back to it in step 2.
+  int n_flying = 0;
   if (P.flying_step > 0.f && w >= 3 && h >= 3) {
     const float t = P.flying_step;
+    // (Branch-free, so that a block's tests vectorise.)
     auto between = [t](float a, float c, float b) {
-      return a > 0.f && b > 0.f && ((c - a > t && b - c > t) || (a - c > t && c - b > t));
+      const float lo = c - a, hi = b - c;
+      return (a > 0.f) & (b > 0.f) & ((std::min(lo, hi) > t) | (std::max(lo, hi) < -t));
+    };
+    auto test = [&](const float* r, std::int32_t* l, int u) {
+      const bool fly = (between(r[u - 1], r[u], r[u + 1]) | between(r[u - w], r[u], r[u + w])) &
+                       (l[u] == kEligible);
+      n_flying += fly;
+      l[u] = fly ? kFlying : l[u];
     };
     for (int v = 1; v + 1 < h; ++v) {
       const float* r = d + static_cast<std::size_t>(v) * w;
       std::int32_t* l = labels_ + static_cast<std::size_t>(v) * w;
-      for (int u = 1; u + 1 < w; ++u)
-        if (l[u] == kEligible &&
-            (between(r[u - 1], r[u], r[u + 1]) || between(r[u - w], r[u], r[u + w])))
-          l[u] = kFlying;
+      int u = 1;
+      // Blocks of 8 without an eligible pixel are skipped at once (the background of a hand).
+      for (; u + 8 < w; u += 8) {
+        int any = 0;
+        for (int k = 0; k < 8; ++k) any |= l[u + k] == kEligible;
+        if (!any) continue;
+        for (int k = 0; k < 8; ++k) test(r, l, u + k);
+      }
+      for (; u + 1 < w; ++u) test(r, l, u);
     }
   }
   std::int32_t next = 0;
@@ -270,37 +283,39 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   }
   if (keep < 0) return res;
   // The flying pixels within the band beside the kept blob are given back to it (one pixel deep,
-  // as the blob would have had them without step 1's test); the box grows by a pixel for them,
-  // its new ring holding nothing else.
-  {
+  // as the blob would have had them without step 1's test); the box grows by a pixel for them.
+  if (n_flying > 0) {
     const int u0 = std::max(0, bu0 - 1), u1 = std::min(w - 1, bu1 + 1);
     const int v0 = std::max(0, bv0 - 1), v1 = std::min(h - 1, bv1 + 1);
-    auto for_grown = [&](auto&& f) {
-      for (int v = v0; v <= v1; ++v)
-        for (int u = u0; u <= u1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+    // The new ring's pixels hold step 1's labels: none of them is of the kept blob.
+    auto clear = [&](int u, int v) {
+      std::int32_t& l = labels_[static_cast<std::size_t>(v) * w + u];
+      if (l != kFlying) l = kIneligible;
     };
-    for_grown([&](std::size_t i, int u, int v) {
-      const bool ring = u < bu0 || u > bu1 || v < bv0 || v > bv1;
-      if (ring && labels_[i] != kFlying) labels_[i] = kIneligible;  // (step 1's ids)
-    });
-    for_grown([&](std::size_t i, int u, int v) {
-      if (labels_[i] != kFlying || d[i] > zmax) return;
-      int nb[4];
-      neighbours4(static_cast<int>(i), u, v, w, h, nb);
-      for (int j : nb)
-        if (j >= 0 && labels_[j] == keep) {
-          labels_[i] = kAdded;
-          return;
-        }
-    });
+    for (int u = u0; u <= u1; ++u) {
+      if (v0 < bv0) clear(u, v0);
+      if (v1 > bv1) clear(u, v1);
+    }
+    for (int v = bv0; v <= bv1; ++v) {
+      if (u0 < bu0) clear(u0, v);
+      if (u1 > bu1) clear(u1, v);
+    }
+    // Queued first, then given back: one given back does not put its neighbour beside the blob.
+    int added = 0;
     for (int v = v0; v <= v1; ++v)
       for (int u = u0; u <= u1; ++u) {
-        const std::size_t i = static_cast<std::size_t>(v) * w + u;
-        if (labels_[i] == kAdded) {
-          labels_[i] = keep;
-          ++keep_size;
-        }
+        const int i = v * w + u;
+        if (labels_[i] != kFlying || d[i] > zmax) continue;
+        int nb[4];
+        neighbours4(i, u, v, w, h, nb);
+        for (int j : nb)
+          if (j >= 0 && labels_[j] == keep) {
+            queue_[added++] = i;
+            break;
+          }
       }
+    for (int k = 0; k < added; ++k) labels_[queue_[k]] = keep;
+    keep_size += added;
     bu0 = u0;
     bu1 = u1;
     bv0 = v0;
