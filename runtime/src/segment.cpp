@@ -301,18 +301,18 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       if (u1 > bu1) clear(u1, v);
     }
     // Queued first, then given back: one given back does not put its neighbour beside the blob.
+    // (The blob's pixels lie in the box as it was; past it the labels are step 1's.)
+    auto kept = [&](int u, int v) {
+      return u >= bu0 && u <= bu1 && v >= bv0 && v <= bv1 &&
+             labels_[static_cast<std::size_t>(v) * w + u] == keep;
+    };
     int added = 0;
     for (int v = v0; v <= v1; ++v)
       for (int u = u0; u <= u1; ++u) {
         const int i = v * w + u;
         if (labels_[i] != kFlying || d[i] > zmax) continue;
-        int nb[4];
-        neighbours4(i, u, v, w, h, nb);
-        for (int j : nb)
-          if (j >= 0 && labels_[j] == keep) {
-            queue_[added++] = i;
-            break;
-          }
+        if (kept(u - 1, v) || kept(u + 1, v) || kept(u, v - 1) || kept(u, v + 1))
+          queue_[added++] = i;
       }
     for (int k = 0; k < added; ++k) labels_[queue_[k]] = keep;
     keep_size += added;

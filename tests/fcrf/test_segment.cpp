@@ -255,6 +255,34 @@ TEST_CASE("segmentation: flying pixels join nothing, and those beside the hand s
   CHECK(count_mask(label, mask).other_in > 100);
 }
 
+TEST_CASE("segmentation: a flying pixel beside another blob's pixel is not given back",
+          "[fcrf][segment]") {
+  // The hand, a disc at 450 mm; left of its box a bar at 600 mm, the frame's first component
+  // (step 1's id 0, as the kept blob's id in step 2); between the bar and a lone pixel at 700 mm
+  // inside the hand's box, on a row the disc does not reach, a flying pixel at 650 mm. Beside
+  // no hand pixel, it stays out of the mask (an id compared across the two steps put it in).
+  const Intrinsics K = Intrinsics::msra();
+  const int w = K.width, h = K.height;
+  std::vector<float> depth(static_cast<std::size_t>(w) * h, 0.f);
+  const int cu = 160, cv = 120, r = 30;
+  for (int v = 0; v < h; ++v)
+    for (int u = 0; u < w; ++u)
+      if ((u - cu) * (u - cu) + (v - cv) * (v - cv) <= r * r)
+        depth[static_cast<std::size_t>(v) * w + u] = 450.f;
+  const int bu0 = cu - r, row = cv - r + 3;  // the box's left column; the disc is far from it
+  for (int v = cv - r - 5; v <= row; ++v) depth[static_cast<std::size_t>(v) * w + bu0 - 2] = 600.f;
+  const std::size_t fly = static_cast<std::size_t>(row) * w + bu0 - 1;
+  depth[fly] = 650.f;
+  depth[fly + 1] = 700.f;
+  std::vector<std::uint8_t> mask(depth.size());
+  SegFixture f(w, h);
+  const SegmentResult res = f.seg.run(DepthView{depth.data(), K}, mask.data());
+  REQUIRE(res.found);
+  CHECK(mask[fly] == 0);
+  CHECK(mask[fly + 1] == 0);
+  CHECK(mask[static_cast<std::size_t>(cv) * w + cu] == 1);
+}
+
 TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segment]") {
   const Intrinsics K = Intrinsics::msra();
   // Hand: palm + 4 fingers at ~450 mm; forearm from the wrist going down and away to the image
