@@ -42,41 +42,72 @@ void neighbours4(int i, int u, int v, int w, int h, int nb[4]) {
 // Neighbours with these depths belong to one component (both in range).
 bool joins(float a, float b, float jump) { return std::fabs(a - b) < jump; }
 
-// Breadth-first fill from seed over eligible pixels whose depth steps are below jump.
-Blob fill(const float* d, std::int32_t* labels, std::int32_t* queue, int w, int h, int seed,
+// The component of seed: the eligible pixels joined to it through 4-neighbours whose depths
+// differ by less than jump, each labelled `label`. A scanline fill: a pixel taken from the stack
+// grows into the run of its row's pixels joined to it left and right, and each pixel of the run
+// puts the pixel above and below on the stack when they join it and are eligible, one a run of
+// them joined to each other. Every pixel is labelled when it is first reached, so the stack
+// holds each at most once (at most w * h entries). The blob's figures do not depend on the order:
+// the nearest pixel is the first in raster order of those at the least depth.
+Blob fill(const float* d, std::int32_t* labels, std::int32_t* stack, int w, int h, int seed,
           std::int32_t label, float jump, const SegmentRoi* roi = nullptr) {
   Blob b;
-  int head = 0, tail = 0;
+  int top = 0;
   labels[seed] = label;
-  queue[tail++] = seed;
-  while (head < tail) {
-    const int i = queue[head++];
-    const float di = d[i];
-    ++b.size;
-    b.area_px += static_cast<double>(di) * di;
-    if (di < b.near) {
-      b.near = di;
-      b.near_index = i;
+  stack[top++] = seed;
+  while (top > 0) {
+    const int s = stack[--top];
+    const int v = s / w, us = s - v * w;
+    const float* row = d + static_cast<std::ptrdiff_t>(v) * w;
+    std::int32_t* lab = labels + static_cast<std::ptrdiff_t>(v) * w;
+    // The run through s: left and right while the next pixel is eligible and joins.
+    int u0 = us, u1 = us;
+    while (u0 > 0 && lab[u0 - 1] == kEligible && joins(row[u0 - 1], row[u0], jump)) {
+      lab[--u0] = label;
     }
-    const int v = i / w, u = i - v * w;
-    b.u_min = std::min(b.u_min, u);
-    b.u_max = std::max(b.u_max, u);
+    while (u1 + 1 < w && lab[u1 + 1] == kEligible && joins(row[u1 + 1], row[u1], jump)) {
+      lab[++u1] = label;
+    }
+    const int n = u1 - u0 + 1;
+    b.size += n;
+    b.u_min = std::min(b.u_min, u0);
+    b.u_max = std::max(b.u_max, u1);
     b.v_min = std::min(b.v_min, v);
     b.v_max = std::max(b.v_max, v);
-    if (roi != nullptr && in_roi(roi, u, v, di)) {
-      ++b.roi_px;
-      if (di < b.roi_near) {
-        b.roi_near = di;
-        b.roi_near_index = i;
+    for (int u = u0; u <= u1; ++u) {
+      const float di = row[u];
+      b.area_px += static_cast<double>(di) * di;
+      const int i = v * w + u;
+      if (di < b.near || (di == b.near && i < b.near_index)) {
+        b.near = di;
+        b.near_index = i;
+      }
+      if (roi != nullptr && in_roi(roi, u, v, di)) {
+        ++b.roi_px;
+        if (di < b.roi_near || (di == b.roi_near && i < b.roi_near_index)) {
+          b.roi_near = di;
+          b.roi_near_index = i;
+        }
       }
     }
-    int nb[4];
-    neighbours4(i, u, v, w, h, nb);
-    for (int j : nb) {
-      if (j < 0 || labels[j] != kEligible) continue;
-      if (!joins(d[j], di, jump)) continue;
-      labels[j] = label;
-      queue[tail++] = j;  // each pixel enters once: tail <= w * h
+    // The rows above and below: a new stack entry for each pixel there that joins the run's
+    // pixel beside it, unless it joins the entry just put left of it (its run will reach it).
+    for (int dv = -1; dv <= 1; dv += 2) {
+      const int vv = v + dv;
+      if (vv < 0 || vv >= h) continue;
+      const float* r2 = d + static_cast<std::ptrdiff_t>(vv) * w;
+      std::int32_t* l2 = labels + static_cast<std::ptrdiff_t>(vv) * w;
+      int last = -2;  // the column of the last pixel put on the stack from this row
+      for (int u = u0; u <= u1; ++u) {
+        if (l2[u] != kEligible || !joins(r2[u], row[u], jump)) continue;
+        if (last == u - 1 && joins(r2[u], r2[u - 1], jump)) {
+          last = u;  // (reached from there: left unlabelled for that run to take)
+          continue;
+        }
+        l2[u] = label;
+        stack[top++] = vv * w + u;
+        last = u;
+      }
     }
   }
   return b;
