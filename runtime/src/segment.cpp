@@ -19,6 +19,7 @@ struct Blob {
   double area_px = 0;  // sum of z^2 over the pixels: metric area = area_px / (fx fy)
   float near = std::numeric_limits<float>::infinity();
   int near_index = -1;
+  float far = -std::numeric_limits<float>::infinity();  // its farthest depth
   // Within the tracking region (SegmentRoi): pixels, and the nearest of them.
   int roi_px = 0;
   float roi_near = std::numeric_limits<float>::infinity();
@@ -77,6 +78,7 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* stack, int w, int 
     for (int u = u0; u <= u1; ++u) {
       const float di = row[u];
       b.area_px += static_cast<double>(di) * di;
+      b.far = std::max(b.far, di);
       const int i = v * w + u;
       if (di < b.near || (di == b.near && i < b.near_index)) {
         b.near = di;
@@ -275,7 +277,8 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   // --- 2. depth band within that component ------------------------------------------------
   // From here on only the component's box is read and written: every pixel of it lies there.
   // Outside the box the labels keep step 1's values (component ids and kIneligible, never
-  // kEligible, so no fill leaves the box), and no later pass looks at them.
+  // kEligible, so no fill leaves the box), and no later pass looks at them. Later passes know
+  // the kept blob by its label alone, and other labels in the box are never it.
   int bu0 = best_blob.u_min, bu1 = best_blob.u_max, bv0 = best_blob.v_min, bv1 = best_blob.v_max;
   // The box's pixels in raster order (the order of a whole-frame pass).
   auto for_box = [&](auto&& f) {
@@ -283,34 +286,45 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
       for (int u = bu0; u <= bu1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
   };
   const float zmax = best_blob.near + P.band;
-  for_box([&](std::size_t i, int, int) {
-    const bool in_best = labels_[i] == best;
-    if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
-    labels_[i] = (in_best && d[i] <= zmax) ? kEligible
-                 : labels_[i] == kFlying   ? kFlying
-                                           : kIneligible;
-  });
-  next = 0;
-  std::int32_t keep = -1, largest = -1;
-  int largest_size = 0, keep_size = 0;
-  double keep_area = 0;
-  for_box([&](std::size_t i, int, int) {
-    if (labels_[i] != kEligible) return;
-    const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
-    if (b.size > largest_size) {
-      largest_size = b.size;
-      largest = next;
+  std::int32_t keep = -1;
+  int keep_size = 0;
+  if (best_blob.far <= zmax) {
+    // The whole component lies within the band: it is the band's one component (the same pixels
+    // joined the same way, filled from the same first pixel), kept with step 1's label.
+    if (component_out != nullptr)
+      for_box([&](std::size_t i, int, int) { component_out[i] = labels_[i] == best ? 1 : 0; });
+    keep = best;
+    keep_size = best_blob.size;
+  } else {
+    for_box([&](std::size_t i, int, int) {
+      const bool in_best = labels_[i] == best;
+      if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
+      labels_[i] = (in_best && d[i] <= zmax) ? kEligible
+                   : labels_[i] == kFlying   ? kFlying
+                                             : kIneligible;
+    });
+    next = 0;
+    std::int32_t largest = -1;
+    int largest_size = 0;
+    double keep_area = 0;
+    for_box([&](std::size_t i, int, int) {
+      if (labels_[i] != kEligible) return;
+      const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
+      if (b.size > largest_size) {
+        largest_size = b.size;
+        largest = next;
+      }
+      if (labels_[best_blob.near_index] == next) {
+        keep = next;
+        keep_size = b.size;
+        keep_area = b.area_px;
+      }
+      ++next;
+    });
+    if (keep < 0 || keep_size < P.min_pixels || keep_area < P.min_area * fxfy) {
+      keep = largest;
+      keep_size = largest_size;
     }
-    if (labels_[best_blob.near_index] == next) {
-      keep = next;
-      keep_size = b.size;
-      keep_area = b.area_px;
-    }
-    ++next;
-  });
-  if (keep < 0 || keep_size < P.min_pixels || keep_area < P.min_area * fxfy) {
-    keep = largest;
-    keep_size = largest_size;
   }
   if (keep < 0) return res;
   // The flying pixels within the band beside the kept blob are given back to it (one pixel deep,
