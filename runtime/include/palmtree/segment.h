@@ -3,7 +3,9 @@
 //
 // Algorithm (all in fixed scratch memory given at init, no heap per frame):
 //  1. Connected components (4-connected) over pixels with depth in [min_depth, max_depth];
-//     neighbours join when their depths differ by less than max_jump. A component is sizeable
+//     neighbours join when their depths differ by less than max_jump; a flying pixel (its depth
+//     between its two neighbours' along a row or a column, more than flying_step from each)
+//     joins nothing. A component is sizeable
 //     when it has at least min_pixels pixels and a metric area (each pixel counting
 //     z^2 / (fx fy) mm^2) of at least min_area; z_near is its nearest depth. The sizeable
 //     component with the smallest z_near is the hand's surface. When none is sizeable, the
@@ -13,7 +15,7 @@
 //     front of the sizeable one's is taken instead (a hand close in front of a scene).
 //  2. Depth band: its pixels with depth <= z_near + band are labelled again; the component
 //     holding the nearest pixel is kept (or the largest band component if that one is not
-//     sizeable).
+//     sizeable). The flying pixels within the band beside it are added to it.
 //  3. Forearm trim (if trim_forearm): PCA of the blob's 3D points gives the main axis a;
 //     the ends are the 1st and 99th percentiles of t = (P - centroid) . a. If the extent
 //     exceeds hand_length, the end whose last end_slice mm leave the view (and the other
@@ -50,7 +52,8 @@ struct SegmentParams {
   // instead of it (a hand close in front of a scene; 0: never). A runtime setting.
   float front_margin = 250.0f;
   // A pixel whose depth lies more than flying_step mm from both of its neighbours along a row
-  // or a column, between them, is left out (a flying pixel at a depth edge; 0: kept).
+  // or a column, between them, joins no component (a flying pixel at a depth edge; those beside
+  // the kept blob are added to its mask; 0: no such test). A runtime setting.
   float flying_step = 25.0f;
   bool trim_forearm = true;
   float hand_length = 170.0f;  // mm kept from the fingertip end along the main axis
