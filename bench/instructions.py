@@ -38,7 +38,7 @@ TARGET = 18e6
 # Inclusive cost of these functions (callgrind_annotate --inclusive=yes), by name prefix.
 PARTS = [
     ("estimate", r"palmtree::Estimator::estimate\(palmtree::DepthView"),
-    ("  segment", r"palmtree::Segmenter::run\("),
+    ("  segment", r"palmtree::Segmenter::(run|rerun)\("),
     ("  normals", r"palmtree::PcaNormals::(prepare|compute_rows)\("),
     ("  hand score", r"palmtree::FramePrep::score_hand\("),
     ("  scale", r"palmtree::hand_scale\("),

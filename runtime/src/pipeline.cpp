@@ -1214,8 +1214,8 @@ bool FramePrep::run(const DepthView& depth, const std::uint8_t* mask, const Segm
         }
       }
       if (seg_.trimmed && hand_score_ < hc.flip_below) {
-        const SegmentResult other =
-            segmenter_.run(depth, alt_mask_.data(), true, roi, nullptr, exclude);
+        // (The same blob from the other end: the segmenter repeats only its trim.)
+        const SegmentResult other = segmenter_.rerun(depth, alt_mask_.data(), true);
         const float s = score_hand(depth, alt_mask_.data(), other, other.axis);
         if (other.found && s > hand_score_ + hc.flip_margin) {
           std::copy(alt_mask_.data(), alt_mask_.data() + px, mask_.data());

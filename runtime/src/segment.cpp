@@ -127,6 +127,7 @@ bool Segmenter::init(void* scratch, std::size_t bytes, int max_width, int max_he
                      const SegmentParams& params) {
   labels_ = queue_ = hist_ = nullptr;
   max_w_ = max_h_ = 0;
+  last_ = Kept{};
   if (scratch == nullptr || max_width <= 0 || max_height <= 0) return false;
   if (max_width > (1 << 14) || max_height > (1 << 14)) return false;
   if (reinterpret_cast<std::uintptr_t>(scratch) % alignof(std::int32_t) != 0) return false;
@@ -146,6 +147,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
                              const SegmentRoi* roi, std::uint8_t* component_out,
                              const std::uint8_t* exclude) {
   SegmentResult res;
+  last_ = Kept{};
   const int w = view.width();
   const int h = view.height();
   if (labels_ == nullptr || w <= 0 || h <= 0 || w > max_w_ || h > max_h_) return res;
@@ -367,6 +369,34 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     bv1 = v1;
   }
   res.blob_pixels = keep_size;
+  last_ = Kept{view.depth, w, h, keep, bu0, bu1, bv0, bv1, zmax, res.near_depth, keep_size};
+  return finish(view, mask_out, flip_end);
+}
+
+SegmentResult Segmenter::rerun(const DepthView& view, std::uint8_t* mask_out, bool flip_end) {
+  const int w = view.width(), h = view.height();
+  if (mask_out != nullptr && w > 0 && h > 0 && w <= max_w_ && h <= max_h_)
+    std::memset(mask_out, 0, static_cast<std::size_t>(w) * h);
+  if (labels_ == nullptr || mask_out == nullptr || last_.depth == nullptr ||
+      view.depth != last_.depth || w != last_.w || h != last_.h)
+    return {};
+  return finish(view, mask_out, flip_end);
+}
+
+SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, bool flip_end) {
+  SegmentResult res;
+  res.near_depth = last_.near;
+  res.blob_pixels = last_.size;
+  const int w = last_.w, h = last_.h;
+  const float* d = view.depth;
+  const SegmentParams& P = params_;
+  const std::int32_t keep = last_.label;
+  const float zmax = last_.zmax;
+  const int bu0 = last_.u0, bu1 = last_.u1, bv0 = last_.v0, bv1 = last_.v1;
+  auto for_box = [&](auto&& f) {
+    for (int v = bv0; v <= bv1; ++v)
+      for (int u = bu0; u <= bu1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+  };
 
   // --- 3. main axis and forearm trim ----------------------------------------------------------
   const Intrinsics& K = view.K;

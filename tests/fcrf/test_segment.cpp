@@ -317,6 +317,29 @@ TEST_CASE("segmentation finds the near blob and trims the forearm", "[fcrf][segm
   CHECK(r.axis.y() < -0.5f);  // toward the fingertips (up in the image)
   CHECK((r.centroid - palm).norm() < 50.0f);
   CHECK(r.near_depth == Approx(450 - 35).margin(10));
+
+  // rerun: the same blob from the other end, as run gives it, without its steps 1 and 2.
+  std::vector<std::uint8_t> other(depth.size()), again(depth.size());
+  SegFixture g(320, 240);
+  const SegmentResult o = g.seg.run(DepthView{depth.data(), K}, other.data(), true);
+  REQUIRE(o.found);
+  CHECK(other != mask);  // the other end is another mask
+  const SegmentResult a = f.seg.rerun(DepthView{depth.data(), K}, again.data(), true);
+  REQUIRE(a.found);
+  CHECK(again == other);
+  CHECK(a.pixels == o.pixels);
+  CHECK(a.blob_pixels == o.blob_pixels);
+  CHECK(a.near_depth == o.near_depth);
+  CHECK(a.trimmed == o.trimmed);
+  CHECK((a.centroid - o.centroid).norm() == 0.f);
+  CHECK((a.axis - o.axis).norm() == 0.f);
+  CHECK(f.seg.rerun(DepthView{depth.data(), K}, again.data(), false).pixels == r.pixels);
+  // Another frame's buffer, or no run before: refused.
+  std::vector<float> copy = depth;
+  CHECK_FALSE(f.seg.rerun(DepthView{copy.data(), K}, again.data(), true).found);
+  SegFixture fresh(320, 240);
+  CHECK_FALSE(fresh.seg.rerun(DepthView{depth.data(), K}, again.data(), true).found);
+  CHECK(std::all_of(again.begin(), again.end(), [](std::uint8_t m) { return m == 0; }));
 }
 
 TEST_CASE("segmentation: a close hand's fingertips on the border do not make them the arm",

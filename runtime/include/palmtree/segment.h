@@ -97,8 +97,24 @@ class Segmenter {
   SegmentResult run(const DepthView& depth, std::uint8_t* mask_out, bool flip_end = false,
                     const SegmentRoi* roi = nullptr, std::uint8_t* component_out = nullptr,
                     const std::uint8_t* exclude = nullptr);
+  // The last run's blob again from step 3 on, with this flip_end: what run would give for the
+  // same frame and settings (steps 1 and 2 are not repeated). `depth` must be the last run's
+  // view (the same depth buffer, unchanged, and size); otherwise, or before a run that found a
+  // blob, found = false (with a zeroed mask when mask_out is given and fits).
+  SegmentResult rerun(const DepthView& depth, std::uint8_t* mask_out, bool flip_end);
 
  private:
+  // Steps 3 and 4 on the blob of the last run (last_).
+  SegmentResult finish(const DepthView& depth, std::uint8_t* mask_out, bool flip_end);
+  struct Kept {
+    const float* depth = nullptr;  // the view it was found in (nullptr: none)
+    int w = 0, h = 0;
+    std::int32_t label = -1;  // its label in labels_, within the box
+    int u0 = 0, u1 = -1, v0 = 0, v1 = -1;
+    float zmax = 0.f, near = 0.f;
+    int size = 0;
+  };
+  Kept last_{};
   static constexpr int kAxisBins = 400;  // 5 mm bins over [-1000, 1000) mm
   SegmentParams params_{};
   std::int32_t* labels_ = nullptr;  // max_w * max_h
