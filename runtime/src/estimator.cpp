@@ -18,6 +18,9 @@ namespace palmtree {
 
 namespace {
 
+// A finger's PIP, DIP or TIP: a joint past the palm (not the wrist, not an MCP).
+constexpr bool beyond_palm(int j) { return j != kWrist && (j - 1) % 4 != 0; }
+
 using Clock = std::chrono::steady_clock;
 float micros_since(Clock::time_point t0) {
   return std::chrono::duration<float, std::micro>(Clock::now() - t0).count();
@@ -807,8 +810,7 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
             (T.raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(parent)]);
         bool bad =
             (raw[static_cast<std::size_t>(j)] - T.raw[static_cast<std::size_t>(j)]).norm() > reach;
-        const bool finger_bone = (j - 1) % 4 != 0;  // PIP, DIP, TIP (not wrist -> MCP)
-        if (!bad && bones && finger_bone) {
+        if (!bad && bones && beyond_palm(j)) {
           const float L = T.bones.length[static_cast<std::size_t>(j)];
           const float l = bone_length(raw, j);
           bad = L > 0.f && (l < sc.bone_min * L || l > sc.bone_max * L);
@@ -832,11 +834,10 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       T.motion.push(raw, dt);
       const float palm = T.motion.palm_speed(sc.palm_window_s, sc.palm_windows);
       for (int j = 0; j < kNumJoints; ++j) {
-        const bool finger = j != kWrist && (j - 1) % 4 != 0;
         const float v =
-            finger ? palm + sc.finger_speed_share *
-                                T.motion.joint_speed(j, sc.joint_window_s, sc.joint_windows)
-                   : palm;
+            beyond_palm(j) ? palm + sc.finger_speed_share *
+                                        T.motion.joint_speed(j, sc.joint_window_s, sc.joint_windows)
+                           : palm;
         filt[static_cast<std::size_t>(j)] = T.filter[static_cast<std::size_t>(j)].filter(
             raw[static_cast<std::size_t>(j)], dt, sc.euro, v, 0.f);
       }
@@ -845,13 +846,13 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
       // their cutoff partly on the palm's mean speed.
       float palm_speed = 0.f;
       for (int j = 0; j < kNumJoints; ++j) {
-        if (j != kWrist && (j - 1) % 4 != 0) continue;
+        if (beyond_palm(j)) continue;
         auto& f = T.filter[static_cast<std::size_t>(j)];
         filt[static_cast<std::size_t>(j)] = f.filter(raw[static_cast<std::size_t>(j)], dt, sc.euro);
         palm_speed += f.speed() / 6.f;
       }
       for (int j = 1; j < kNumJoints; ++j) {
-        if ((j - 1) % 4 == 0) continue;
+        if (!beyond_palm(j)) continue;
         filt[static_cast<std::size_t>(j)] = T.filter[static_cast<std::size_t>(j)].filter(
             raw[static_cast<std::size_t>(j)], dt, sc.euro, palm_speed, sc.finger_speed_share);
       }

@@ -115,6 +115,14 @@ Blob fill(const float* d, std::int32_t* labels, std::int32_t* stack, int w, int 
   return b;
 }
 
+// Calls f(i, u, v) for the pixels of the box [u0, u1] x [v0, v1] of a w-wide frame in raster
+// order (the order of a whole-frame pass).
+template <class F>
+void for_box(int u0, int u1, int v0, int v1, int w, F&& f) {
+  for (int v = v0; v <= v1; ++v)
+    for (int u = u0; u <= u1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+}
+
 }  // namespace
 
 std::size_t Segmenter::scratch_bytes(int max_width, int max_height) {
@@ -199,11 +207,12 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     }
   }
   std::int32_t next = 0;
-  std::int32_t best = -1, small = -1;
-  Blob best_blob, small_blob;
+  std::int32_t best = -1;
+  Blob best_blob;
   const double small_area = static_cast<double>(P.small_area_fraction) * P.min_area * fxfy;
-  // The largest small blobs (not sizeable, but with min_pixels and small_area), by area: one of
-  // them lying more than front_margin in front of the sizeable blob is the hand (below).
+  // The largest small blobs (not sizeable, but with min_pixels and small_area), by area, the
+  // first found first on a tie: the largest is the hand when no blob is sizeable, and one lying
+  // more than front_margin in front of the sizeable blob is (below).
   constexpr int kFront = 8;
   std::int32_t front[kFront];
   Blob front_blob[kFront];
@@ -238,10 +247,6 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     }
     if (!sizeable && P.small_area_fraction > 0.f && b.size >= P.min_pixels &&
         b.area_px >= small_area) {
-      if (small < 0 || b.area_px > small_blob.area_px) {
-        small = next;
-        small_blob = b;
-      }
       // Kept in order of area, the largest first (the smallest drops out of a full list).
       int k = -1;
       if (n_front < kFront)
@@ -259,9 +264,9 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     }
     ++next;
   }
-  if (best < 0 && roi == nullptr && small >= 0) {
-    best = small;
-    best_blob = small_blob;
+  if (best < 0 && roi == nullptr && n_front > 0) {
+    best = front[0];
+    best_blob = front_blob[0];
   } else if (best >= 0 && roi == nullptr && P.front_margin > 0.f) {
     // A hand held close in front of a scene (a body, a table, a wall) can show less than
     // min_area, or fall apart where a finger occludes the palm by more than max_jump: the
@@ -282,11 +287,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
   // kEligible, so no fill leaves the box), and no later pass looks at them. Later passes know
   // the kept blob by its label alone, and other labels in the box are never it.
   int bu0 = best_blob.u_min, bu1 = best_blob.u_max, bv0 = best_blob.v_min, bv1 = best_blob.v_max;
-  // The box's pixels in raster order (the order of a whole-frame pass).
-  auto for_box = [&](auto&& f) {
-    for (int v = bv0; v <= bv1; ++v)
-      for (int u = bu0; u <= bu1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
-  };
+  auto in_box = [&](auto&& f) { for_box(bu0, bu1, bv0, bv1, w, f); };
   const float zmax = best_blob.near + P.band;
   std::int32_t keep = -1;
   int keep_size = 0;
@@ -294,11 +295,11 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     // The whole component lies within the band: it is the band's one component (the same pixels
     // joined the same way, filled from the same first pixel), kept with step 1's label.
     if (component_out != nullptr)
-      for_box([&](std::size_t i, int, int) { component_out[i] = labels_[i] == best ? 1 : 0; });
+      in_box([&](std::size_t i, int, int) { component_out[i] = labels_[i] == best ? 1 : 0; });
     keep = best;
     keep_size = best_blob.size;
   } else {
-    for_box([&](std::size_t i, int, int) {
+    in_box([&](std::size_t i, int, int) {
       const bool in_best = labels_[i] == best;
       if (component_out != nullptr) component_out[i] = in_best ? 1 : 0;
       labels_[i] = (in_best && d[i] <= zmax) ? kEligible
@@ -309,7 +310,7 @@ SegmentResult Segmenter::run(const DepthView& view, std::uint8_t* mask_out, bool
     std::int32_t largest = -1;
     int largest_size = 0;
     double keep_area = 0;
-    for_box([&](std::size_t i, int, int) {
+    in_box([&](std::size_t i, int, int) {
       if (labels_[i] != kEligible) return;
       const Blob b = fill(d, labels_, queue_, w, h, static_cast<int>(i), next, P.max_jump);
       if (b.size > largest_size) {
@@ -392,18 +393,14 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
   const SegmentParams& P = params_;
   const std::int32_t keep = last_.label;
   const float zmax = last_.zmax;
-  const int bu0 = last_.u0, bu1 = last_.u1, bv0 = last_.v0, bv1 = last_.v1;
-  auto for_box = [&](auto&& f) {
-    for (int v = bv0; v <= bv1; ++v)
-      for (int u = bu0; u <= bu1; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
-  };
+  auto in_box = [&](auto&& f) { for_box(last_.u0, last_.u1, last_.v0, last_.v1, w, f); };
 
   // --- 3. main axis and forearm trim ----------------------------------------------------------
   const Intrinsics& K = view.K;
   Eigen::Vector3d s1 = Eigen::Vector3d::Zero();
   Eigen::Matrix3d s2 = Eigen::Matrix3d::Zero();
   int cnt = 0;
-  for_box([&](std::size_t i, int u, int v) {
+  in_box([&](std::size_t i, int u, int v) {
     if (labels_[i] != keep) return;
     const Eigen::Vector3d p =
         K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]).cast<double>();
@@ -427,7 +424,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
     constexpr float kBin = 5.0f;
     constexpr float kT0 = -kBin * kAxisBins / 2;
     std::fill(hist_, hist_ + kAxisBins, 0);
-    for_box([&](std::size_t i, int u, int v) {
+    in_box([&](std::size_t i, int u, int v) {
       if (labels_[i] != keep) return;
       const float t =
           (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
@@ -460,7 +457,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
       int border_lo = 0, border_hi = 0, cut_lo = 0, cut_hi = 0, n_lo = 0, n_hi = 0;
       double z_lo = 0.0, z_hi = 0.0;
       const int m = P.border_margin;
-      for_box([&](std::size_t i, int u, int v) {
+      in_box([&](std::size_t i, int u, int v) {
         if (labels_[i] != keep) return;
         const float t =
             (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
@@ -518,7 +515,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   int kept = 0;
   int umin = w, vmin = h, umax = -1, vmax = -1;
-  for_box([&](std::size_t i, int u, int v) {
+  in_box([&](std::size_t i, int u, int v) {
     if (labels_[i] != keep) return;
     const Eigen::Vector3f p = K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]);
     const float t = (p - cf).dot(a);

@@ -116,9 +116,9 @@ void PoseMetrics::add(const Joints& estimate, const Joints& gt, double ms) {
   view_.push_back(palm_viewpoint(gt));
   length_.push_back(hand_length(gt));
   Eigen::Vector3f pe = estimate[kWrist], pt = gt[kWrist];
-  for (int f = 0; f < 5; ++f) {
-    pe += estimate[kIndexMcp + 4 * f];
-    pt += gt[kIndexMcp + 4 * f];
+  for (int f = 0; f < kNumFingers; ++f) {
+    pe += estimate[finger_joint(f, 0)];
+    pt += gt[finger_joint(f, 0)];
   }
   const float off = (pe - pt).norm() / 6.f;
   palm_off_.push_back(std::isfinite(off) ? off : std::numeric_limits<float>::infinity());
