@@ -575,6 +575,27 @@ TEST_CASE("family: generator frames, determinism, invariants, named families",
     }
   }
   CHECK(kinds.size() == static_cast<std::size_t>(kNumSensorKinds));
+  // sensor_kind: every frame with that member, the rest of the frame as drawn.
+  for (int k = 0; k < kNumSensorKinds; ++k) {
+    SynthConfig one = cfg;
+    one.sensor_kind = k;
+    const SynthGenerator g1(one, 31);
+    for (std::uint64_t i = 0; i < 6; ++i) {
+      const SynthSample a = gen.sample(i), b = g1.sample(i);
+      REQUIRE(b.sensor_fam.has_value());
+      CHECK(static_cast<int>(b.sensor_fam->kind) == k);
+      CHECK(b.pose.finger == a.pose.finger);
+      CHECK(b.view.position == a.view.position);
+      CHECK(b.noise_seed == a.noise_seed);
+      CHECK(b.sensor_fam->fly_prob == a.sensor_fam->fly_prob);
+      if (a.sensor_fam->kind == b.sensor_fam->kind)
+        CHECK(gen.render(i).depth == g1.render(i).depth);
+    }
+  }
+  CHECK(sensor_kind_from_name("tof") == static_cast<int>(SensorKind::kToF));
+  CHECK(sensor_kind_from_name("structured-light") ==
+        static_cast<int>(SensorKind::kStructuredLight));
+  CHECK(sensor_kind_from_name("sonar") == -1);
   // Thread safety of the family path.
   std::vector<Frame> par(4);
   std::vector<std::thread> pool;

@@ -1015,7 +1015,7 @@ SynthSample SynthGenerator::sample(std::uint64_t index) const {
   s.sensor.sigma_scale = rng.uniform(cfg_.sigma_scale_min, cfg_.sigma_scale_max);
   s.sensor.dropout = rng.uniform(0.001f, 0.006f);
   s.sensor.speckles = rng.below(12);
-  if (cfg_.sensor_family && cfg_.noise) s.sensor_fam = sample_sensor_family(fam);
+  if (cfg_.sensor_family && cfg_.noise) s.sensor_fam = sample_sensor_family(fam, cfg_.sensor_kind);
   if (cfg_.clutter) {
     const Scene hand = hand_scene(s.shape, s.pose, camera_from_hand(s.shape, v), true, s.surface);
     s.clutter = make_clutter(rng, hand, K);

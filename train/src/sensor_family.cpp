@@ -166,9 +166,17 @@ std::string_view sensor_kind_name(SensorKind k) {
   return "?";
 }
 
-SensorFamilyModel sample_sensor_family(Rng& rng) {
+int sensor_kind_from_name(std::string_view name) {
+  for (int k = 0; k < kNumSensorKinds; ++k)
+    if (sensor_kind_name(static_cast<SensorKind>(k)) == name) return k;
+  return -1;
+}
+
+SensorFamilyModel sample_sensor_family(Rng& rng, int forced_kind) {
   SensorFamilyModel m;
   m.kind = static_cast<SensorKind>(rng.below(kNumSensorKinds));
+  if (forced_kind >= 0 && forced_kind < kNumSensorKinds)
+    m.kind = static_cast<SensorKind>(forced_kind);
   // Gaussian sd at 500 mm, log-uniform: 0.05-2 mm for the Gaussian member, 0.05-0.5 mm under
   // the others.
   const float hi = m.kind == SensorKind::kGaussian ? 2.0f : 0.5f;

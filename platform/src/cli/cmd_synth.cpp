@@ -97,6 +97,10 @@ int run_synth(const SynthArgs& a) {
   meta["proportions"] = cfg.randomise_proportions;
   meta["forearm"] = {cfg.forearm_min, cfg.forearm_max};
   meta["sensor_family"] = cfg.sensor_family;
+  meta["sensor"] =
+      cfg.sensor_kind >= 0
+          ? std::string(train::sensor_kind_name(static_cast<train::SensorKind>(cfg.sensor_kind)))
+          : std::string(cfg.sensor_family ? "drawn" : "none");
   nlohmann::json per_frame = nlohmann::json::array();
 
   platform::Progress progress("synth", a.frames);

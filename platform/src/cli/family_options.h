@@ -18,7 +18,8 @@ struct FamilyOptions {
   std::vector<float> hand_length, forearm;
   bool proportions = false, sensor_family = false, camera_family = false, clutter = false;
   float clutter_fraction = -1.0f;
-  std::string poses;  // "", "random", "gestures", "mixed"
+  std::string poses;   // "", "random", "gestures", "mixed"
+  std::string sensor;  // "": drawn; else one member of the sensor family
 
   void add(CLI::App& sub) {
     sub.add_option("--family", family,
@@ -49,6 +50,11 @@ struct FamilyOptions {
                  "Synthetic: per frame one sensor model of the family (Gaussian, Kinect-v1 "
                  "disparity quantisation, ToF flying pixels, structured-light shadows, holes, "
                  "smoothing)");
+    sub.add_option("--sensor", sensor,
+                   "Synthetic: every frame with this member of the sensor family (the rest of "
+                   "the frame as drawn; implies --sensor-family)")
+        ->check(CLI::IsMember(
+            {"gaussian", "kinect1", "tof", "structured-light", "holes", "smoothing"}));
     sub.add_flag("--camera-family", camera_family,
                  "Synthetic: per-frame cameras (320x240 and 640x480, 60-90 deg)");
     sub.add_flag("--clutter", clutter, "Synthetic: a wall, table and/or torso behind every hand");
@@ -85,6 +91,11 @@ struct FamilyOptions {
     }
     if (proportions) cfg.randomise_proportions = true;
     if (sensor_family) cfg.sensor_family = true;
+    if (!sensor.empty()) {
+      cfg.sensor_family = true;
+      cfg.sensor_kind = train::sensor_kind_from_name(sensor);
+      if (cfg.sensor_kind < 0) throw train::Error("--sensor " + sensor + ": not a sensor member");
+    }
     if (camera_family) cfg.camera_family = true;
     if (clutter) cfg.clutter = true;
     if (clutter_fraction >= 0.0f) {

@@ -200,6 +200,9 @@ struct SynthConfig {
   // Per frame one sensor model of the family (sensor_family.h) replaces SensorModel's noise
   // (only with noise on).
   bool sensor_family = false;
+  // With sensor_family: every frame takes this member (a SensorKind, 0..5) instead of the drawn
+  // one, all else drawn as before (sample_sensor_family's forced_kind); -1: drawn.
+  int sensor_kind = -1;
   // Per frame a camera (camera_intrinsics_family: 320x240 or 640x480, horizontal FoV 60-90
   // deg) and a palm distance U(200, 900) mm instead of K / dist_min..dist_max. The frames' K
   // then vary: in-memory use (eval sets); an MSRA folder holds one camera.

@@ -58,8 +58,12 @@ struct SensorFamilyModel {
   float quantum = 0.0f;
 };
 
-// One member of the family with its parameters (uniform kind).
-SensorFamilyModel sample_sensor_family(Rng& rng);
+// One member of the family with its parameters (uniform kind). forced_kind 0..5 (a SensorKind)
+// takes that member instead of the drawn one, with the same draws from rng otherwise: the frame
+// is the same but for its sensor.
+SensorFamilyModel sample_sensor_family(Rng& rng, int forced_kind = -1);
+// The kind named by sensor_kind_name, or -1.
+int sensor_kind_from_name(std::string_view name);
 
 // Applies the model to a frame rendered without noise (normals needed for the grazing losses).
 // Deterministic in seed.
