@@ -65,6 +65,8 @@ bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
     if (c->wrist_retry != 0 && c->wrist_retry != 1) return false;
     if (c->finger_check != 0 && c->finger_check != 1) return false;
     if (c->stream != 0 && c->stream != 1) return false;
+    if (c->depth_repair != 0 && c->depth_repair != 1) return false;
+    if (c->projector_side < -1 || c->projector_side > 1) return false;
     cfg.stream = c->stream != 0;
     cfg.max_width = c->max_width;
     cfg.max_height = c->max_height;
@@ -98,6 +100,8 @@ palmtree_status build(palmtree_estimator* e, const void* model, std::size_t size
   e->view = e->model.view();
   e->view.wrist_retry.enabled = c == nullptr || c->wrist_retry != 0;
   e->view.finger_check.enabled = c == nullptr || c->finger_check != 0;
+  e->view.depth_repair.enabled = c == nullptr || c->depth_repair != 0;
+  if (c != nullptr) e->view.depth_repair.shadow_side = c->projector_side;
   return from_est(e, e->est.create(e->view, cfg));
 }
 
@@ -129,6 +133,8 @@ void palmtree_config_default(palmtree_config* cfg) {
   cfg->wrist_retry = 1;
   cfg->finger_check = 1;
   cfg->stream = 0;
+  cfg->depth_repair = 1;
+  cfg->projector_side = 0;
 }
 
 void palmtree_stream_config_default(palmtree_stream_config* cfg) {
@@ -219,8 +225,10 @@ palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
-    return fail_thread(PALMTREE_BAD_ARGUMENT,
-                       "pipelined, wrist_retry, finger_check and stream must be 0 or 1");
+    return fail_thread(
+        PALMTREE_BAD_ARGUMENT,
+        "pipelined, wrist_retry, finger_check, stream and depth_repair must be 0 or 1, "
+        "projector_side -1, 0 or 1");
   palmtree::Arena counter(nullptr, 0);
   counter.allocate(sizeof(palmtree_estimator));  // the handle itself
   auto* e = new (std::nothrow) palmtree_estimator();
@@ -244,8 +252,10 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
   if (!to_config(cfg, &c))
-    return fail_thread(PALMTREE_BAD_ARGUMENT,
-                       "pipelined, wrist_retry, finger_check and stream must be 0 or 1");
+    return fail_thread(
+        PALMTREE_BAD_ARGUMENT,
+        "pipelined, wrist_retry, finger_check, stream and depth_repair must be 0 or 1, "
+        "projector_side -1, 0 or 1");
   if (arena == nullptr) {
     auto* e = new (std::nothrow) palmtree_estimator();
     if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");

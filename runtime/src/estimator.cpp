@@ -74,7 +74,8 @@ enum LaneState : int { kFree = 0, kQueued, kRunning, kDone };
 struct Estimator::Lane {
   FramePrep prep;
   StageScratch scratch;
-  Buffer<float> depth;  // submit's copy / 16-bit conversion (max_w x max_h)
+  Buffer<float> depth;        // submit's copy / 16-bit conversion (max_w x max_h)
+  Buffer<float> repair_rows;  // repair_depth's scratch (2 max_w)
   DepthView view{};
   // kFree -> (submit) kQueued -> (claim, by a worker or the caller) kRunning -> kDone ->
   // (collect) kFree. seq orders the queued lanes (submission order).
@@ -164,6 +165,8 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
       ok = ok && l->prep.init(cfg.max_width, cfg.max_height, model);
       l->scratch.reserve(kMcpJoints, budget_ * trees_, budget_);
       l->depth.assign(px, 0.f);
+      if (model.depth_repair.enabled)
+        l->repair_rows.assign(2 * static_cast<std::size_t>(cfg.max_width), 0.f);
     }
     if (!across) {
       finger_scratch_.resize(static_cast<std::size_t>(cfg.threads));
@@ -247,6 +250,15 @@ Status Estimator::load_lane(Lane& lane, const DepthView* fview, const std::uint1
     lane.view = DepthView{lane.depth.data(), K};
   } else {
     lane.view = DepthView{fview->depth, K};
+  }
+  // The repair works on the lane's copy (a float frame is copied for it).
+  if (m_->depth_repair.enabled) {
+    if (lane.view.depth != lane.depth.data()) {
+      std::copy(lane.view.depth, lane.view.depth + px, lane.depth.begin());
+      lane.view = DepthView{lane.depth.data(), K};
+    }
+    repair_depth(lane.depth.data(), K.width, K.height, K.fx, m_->depth_repair,
+                 lane.repair_rows.data());
   }
   return Status::kOk;
 }

@@ -1339,6 +1339,10 @@ bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
   m_ = nullptr;
   if (!model.validate()) return false;
   if (!prep_.init(max_w, max_h, model)) return false;
+  if (model.depth_repair.enabled) {
+    work_.assign(static_cast<std::size_t>(max_w) * max_h, 0.f);
+    rows_.assign(2 * static_cast<std::size_t>(max_w), 0.f);
+  }
   const int budget = model.max_points();
   scratch_.reserve(5, budget * static_cast<int>(model.max_trees()), budget);
   m_ = &model;
@@ -1354,12 +1358,21 @@ PoseResult PosePipeline::estimate_given_palm(const DepthView& depth, const Joint
   return run(depth, mask, &given);
 }
 
-PoseResult PosePipeline::run(const DepthView& depth, const std::uint8_t* mask,
+PoseResult PosePipeline::run(const DepthView& given_depth, const std::uint8_t* mask,
                              const Joints* given) {
   PoseResult r;
   for (auto& j : r.joints) j.setZero();  // Eigen does not zero on value-initialisation
   if (m_ == nullptr) return r;
   const auto t_all = Clock::now();
+  DepthView depth = given_depth;
+  const std::size_t px = static_cast<std::size_t>(std::max(depth.width(), 0)) *
+                         static_cast<std::size_t>(std::max(depth.height(), 0));
+  if (m_->depth_repair.enabled && depth.depth != nullptr && px <= work_.size()) {
+    std::copy(depth.depth, depth.depth + px, work_.data());
+    r.repaired = repair_depth(work_.data(), depth.width(), depth.height(), depth.K.fx,
+                              m_->depth_repair, rows_.data());
+    depth.depth = work_.data();
+  }
   const bool ok = prep_.run(depth, mask);
   r.stage_us[kStageSegment] = prep_.segment_us();
   r.stage_us[kStageNormals] = prep_.normals_us();

@@ -452,12 +452,12 @@ TEST_CASE("train --dataset HANDS2017 --synth N: one model from both, and eval re
   pub_write_text(t.str() + "/Training_Annotation.txt", ann);
   const std::string model = t.str() + "/mix.ptpm";
   const CliRun r =
-      run_cli("train --dataset " + t.str() + " --synth 6 --seed 5 --trees 1 --depth 4 " +
+      run_cli("train --dataset " + t.str() + " --synth 10 --seed 5 --trees 1 --depth 4 " +
               "--candidates 10 --min-leaf 5 --wrist-samples 16 --mcp-samples 16 " +
               "--finger-samples 8 --threads 1 --dist-max 400 --out " + model);
   INFO(r.err);
   REQUIRE(r.rc == 0);
-  CHECK(r.err.find("8 frames: 2 from " + t.str() + " (hands2017), 6 synthetic") !=
+  CHECK(r.err.find("12 frames: 2 from " + t.str() + " (hands2017), 10 synthetic") !=
         std::string::npos);
   CHECK(fs::exists(model));
   const CliRun e = run_cli("eval --dataset " + t.str() + " --model " + model);

@@ -3,6 +3,8 @@
 #include <palmtree/pipeline.h>
 #include <palmtree/profiler.h>
 #include <palmtree/thread_pool.h>
+#include <palmtree/train/frame_ops.h>
+#include <palmtree/train/renderer.h>
 #include <catch2/catch.hpp>
 
 #include <atomic>
@@ -373,4 +375,52 @@ TEST_CASE("estimator: from the bundled .ptm model, the joints of the .ptpm it wa
   Model empty;
   Estimator none;
   CHECK(none.create(empty, EstimatorConfig{}) == Status::kBadModel);
+}
+
+TEST_CASE("estimator: the depth repair on ToF and structured-light frames, as PosePipeline's",
+          "[estimator][depth_repair]") {
+  const auto& model = default_model();
+  std::vector<train::Frame> frames;
+  for (const char* name : {"tof", "structured-light"}) {
+    train::SynthConfig cfg;
+    REQUIRE(train::apply_family("random", cfg));
+    cfg.sensor_kind = train::sensor_kind_from_name(name);
+    const train::SynthGenerator gen(cfg, 77);
+    for (std::uint64_t i = 0; i < 3; ++i) frames.push_back(gen.render(i));
+  }
+  PoseModelView on = model.view(), off = model.view();
+  on.depth_repair.shadow_side = 1;  // the renderer's projector (off by default)
+  off.depth_repair.enabled = false;
+  PosePipeline p_on, p_off;
+  REQUIRE(p_on.init(on, 320, 240));
+  REQUIRE(p_off.init(off, 320, 240));
+  Estimator est;
+  REQUIRE(est.create(on, EstimatorConfig{}) == Status::kOk);
+  int flying = 0, shadow = 0, differ = 0;
+  for (std::size_t i = 0; i < frames.size(); ++i) {
+    INFO("frame " << i);
+    const train::Frame& f = frames[i];
+    const std::vector<float> given = f.depth;
+    const PoseResult r = p_on.estimate(f.view());
+    flying += r.repaired.flying;
+    shadow += r.repaired.shadow;
+    // The same as the pipeline without the repair on the repaired frame (train::repair_frame).
+    train::Frame fixed = f;
+    const DepthRepairCount c = train::repair_frame(on.depth_repair, fixed);
+    CHECK(c.flying == r.repaired.flying);
+    CHECK(c.shadow == r.repaired.shadow);
+    const PoseResult q = p_off.estimate(fixed.view());
+    CHECK(r.found == q.found);
+    CHECK(std::memcmp(r.joints.data(), q.joints.data(), sizeof r.joints) == 0);
+    differ += fixed.depth != f.depth;
+    // The estimator repairs a copy: the caller's frame is left as it was.
+    Estimate e;
+    est.estimate(f.view(), &e);
+    CHECK(f.depth == given);
+    CHECK(e.hand_points == r.hand_points);
+    CHECK(std::memcmp(e.joints.data(), r.joints.data(), sizeof e.joints) == 0);
+  }
+  CHECK(flying > 100);  // the ToF frames' flying pixels
+  CHECK(shadow > 100);  // the structured-light frames' shadows
+  CHECK(differ == static_cast<int>(frames.size()));
 }

@@ -48,11 +48,13 @@ double mean_error(const Joints& a, const Joints& b) {
   return e / kNumJoints;
 }
 
-void create_stream(Estimator& est, const StreamConfig& sc, int threads = 2) {
+// (The estimator keeps a pointer to the view: `view` must outlive it.)
+void create_stream(Estimator& est, const StreamConfig& sc, int threads = 2,
+                   const PoseModelView* view = nullptr) {
   EstimatorConfig cfg;
   cfg.threads = threads;
   cfg.stream = true;
-  REQUIRE(est.create(test::default_model().view(), cfg) == Status::kOk);
+  REQUIRE(est.create(view != nullptr ? *view : test::default_model().view(), cfg) == Status::kOk);
   REQUIRE(est.set_stream(sc) == Status::kOk);
 }
 
@@ -233,10 +235,15 @@ TEST_CASE("stream: a mirrored right hand estimated as left gives the mirrored jo
   sc.track = false;
   sc.filter = SmoothFilter::kNone;
   sc.hand = HandSide::kRight;
+  // The depth repair's shadow fill on, for a projector at +x: the mirrored frame's projector is
+  // on the camera's other side (the fill is not mirror-symmetric; everything else is).
+  PoseModelView plus_side = test::default_model().view(), minus_side = plus_side;
+  plus_side.depth_repair.shadow_side = 1;
+  minus_side.depth_repair.shadow_side = -1;
   Estimator right, left;
-  create_stream(right, sc);
+  create_stream(right, sc, 2, &plus_side);
   sc.hand = HandSide::kLeft;
-  create_stream(left, sc);
+  create_stream(left, sc, 2, &minus_side);
   StreamEstimate r, l;
   REQUIRE(right.track(f.view(), 0, &r) == Status::kOk);
   REQUIRE(left.track(DepthView{m.data(), f.K}, 0, &l) == Status::kOk);

@@ -1,5 +1,8 @@
 #include <palmtree/train/frame_ops.h>
 
+#include <algorithm>
+#include <vector>
+
 namespace palmtree::train {
 
 namespace {
@@ -37,6 +40,13 @@ Frame rotate_frame_90(const Frame& f, int quarter_turns) {
   Frame r = f;
   for (int i = 0; i < q; ++i) r = rotate_once(r);
   return r;
+}
+
+DepthRepairCount repair_frame(const DepthRepair& p, Frame& f) {
+  if (!p.enabled || f.depth.size() != static_cast<std::size_t>(f.width()) * f.height())
+    return DepthRepairCount{};
+  std::vector<float> rows(2 * static_cast<std::size_t>(std::max(f.width(), 0)));
+  return repair_depth(f.depth.data(), f.width(), f.height(), f.K.fx, p, rows.data());
 }
 
 }  // namespace palmtree::train

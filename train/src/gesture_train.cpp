@@ -1,5 +1,6 @@
 // Training of the gesture forest and templates (PoseModelView::gesture; docs/pipeline.md,
 // "Gestures"): the paper's pose-classification variant (section 6) on the runtime's own palm.
+#include <palmtree/train/frame_ops.h>
 #include <palmtree/train/pose_model.h>
 
 #include <algorithm>
@@ -95,7 +96,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
   std::atomic<std::size_t> done{0}, labelled{0};
   detail::parallel_for(mine.size(), cfg.threads, [&](std::size_t li, int t) {
     const std::size_t i = mine[li];
-    const Frame f = src.frame(i);
+    Frame f = src.frame(i);
     if (progress && comm.rank() == 0) progress("gesture frames", ++done, mine.size());
     if (f.gesture < 0 || f.gesture >= kNumGestures || !f.has_joints) return;
     ++labelled;
@@ -123,6 +124,7 @@ GestureTrainStats train_gestures(PoseModel& m, const GestureTrainConfig& cfg,
       s.w = f.width();
       s.h = f.height();
     }
+    repair_frame(v.depth_repair, f);
     if (!s.prep->run(f.view())) return;
     float scale = 1.f;
     const PalmPose palm = runtime_palm(v, *s.prep, f.view(), s.sc, &scale);

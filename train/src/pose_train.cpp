@@ -1,6 +1,7 @@
 // Training of every FCRF stage (docs/pipeline.md). Each stage is trained on the parents the
 // runtime will see: the previous stages' own estimates on the training frames, computed with
 // the runtime's stage functions (pipeline.h) on the runtime's own preprocessing.
+#include <palmtree/train/frame_ops.h>
 #include <palmtree/train/pose_model.h>
 #include <sys/resource.h>
 
@@ -359,6 +360,7 @@ void Trainer::prepare() {
   parallel_for(mine.size(), cfg_.threads, [&](std::size_t i, int t) {
     Frame f = src_.frame(mine[i]);
     if (!f.has_joints) throw Error(f.source + ": training frame has no joints");
+    repair_frame(v.depth_repair, f);
     auto& prep = preps[static_cast<std::size_t>(t)];
     if (!prep || sizes[t] != std::make_pair(f.width(), f.height())) {
       prep = std::make_unique<FramePrep>();

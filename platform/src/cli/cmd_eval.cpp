@@ -65,6 +65,7 @@ int run_eval(const EvalArgs& a) {
   int pipe_w = 0, pipe_h = 0, missed = 0, retried = 0, stopped = 0, alternative = 0, flip_tried = 0,
       flip_taken = 0, finger_moves = 0, finger_frames = 0, finger_switches = 0, switched_frames = 0,
       no_hand = 0, flipped = 0;
+  long long repaired_flying = 0, repaired_shadow = 0;
   nlohmann::json estimates = nlohmann::json::array();  // per frame: estimate and labels, mm
   // The learned wrist cut's wrist along the blob's axis less the true wrist's (mm; positive:
   // toward the fingertips), on the frames it cut.
@@ -124,6 +125,8 @@ int run_eval(const EvalArgs& a) {
     flip_taken += r.palm_flipped ? 1 : 0;
     finger_moves += r.finger_moves;
     finger_frames += r.finger_moves > 0;
+    repaired_flying += r.repaired.flying;
+    repaired_shadow += r.repaired.shadow;
     finger_switches += r.finger_switches;
     switched_frames += r.finger_switches > 0;
     metrics.add(r.joints, f.joints, r.total_us / 1000.0);
@@ -178,6 +181,12 @@ int run_eval(const EvalArgs& a) {
                 finger_frames);
   else
     std::printf("finger free-space check off (--no-finger-check)\n");
+  if (view.depth_repair.enabled)
+    std::printf("depth repair: %.1f flying pixels and %.1f shadow pixels a frame\n",
+                static_cast<double>(repaired_flying) / std::max(metrics.frames(), 1),
+                static_cast<double>(repaired_shadow) / std::max(metrics.frames(), 1));
+  else
+    std::printf("depth repair off\n");
   if (view.finger_check.enabled && view.finger_check.second_pip)
     std::printf("second PIP hypothesis: won on %d fingers of %d frames\n", finger_switches,
                 switched_frames);
@@ -230,6 +239,9 @@ int run_eval(const EvalArgs& a) {
     j["second_pip"] = view.finger_check.enabled && view.finger_check.second_pip;
     j["finger_switches"] = finger_switches;
     j["finger_switched_frames"] = switched_frames;
+    j["depth_repair"] = view.depth_repair.enabled;
+    j["repaired_flying"] = repaired_flying;
+    j["repaired_shadow"] = repaired_shadow;
     for (std::size_t i = 0; i < estimates.size() && i < j["per_frame"].size(); ++i)
       j["per_frame"][i].update(estimates[i]);
     train::write_text_file(a.json, j.dump(2));

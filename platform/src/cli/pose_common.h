@@ -34,6 +34,8 @@ struct RuntimeSwitches {
   bool no_second_pip = false;
   bool no_hand_check = false;
   bool no_palm_flip = false;
+  bool no_depth_repair = false;
+  int projector_side = 0;
   float gesture_tau = -1.f;
   int gesture_points = 0;
   int refine_passes = -1;      // -1: not given (the view's)
@@ -61,11 +63,20 @@ struct RuntimeSwitches {
                  "(docs/pipeline.md)");
     sub.add_flag("--no-second-pip", no_second_pip,
                  "Keep the free-space check, never try a finger's second PIP hypothesis");
+    sub.add_flag("--no-depth-repair", no_depth_repair,
+                 "Do not undo flying pixels and projector shadows before segmentation "
+                 "(docs/pipeline.md, \"Depth repair\")");
+    sub.add_option("--projector-side", projector_side,
+                   "Depth repair: a structured-light sensor's projector side, for the shadow "
+                   "fill: 1 at +x of the camera, -1 at -x, 0 unknown or none (no fill; default)")
+        ->check(CLI::Range(-1, 1));
   }
   void apply(PoseModelView& view) const {
     if (no_wrist_retry) view.wrist_retry.enabled = false;
     if (no_finger_check) view.finger_check.enabled = false;
     if (no_second_pip) view.finger_check.second_pip = false;
+    if (no_depth_repair) view.depth_repair.enabled = false;
+    view.depth_repair.shadow_side = projector_side;
     if (no_hand_check) view.hand_check.enabled = false;
     if (no_palm_flip) view.palm_flip.enabled = false;
     if (gesture_points < 0 || gesture_points > 65536)

@@ -73,6 +73,12 @@ typedef struct palmtree_config {
                                 0: both off (docs/pipeline.md) */
   int stream;                /* 1: size the stream buffers for palmtree_track (6 bytes a pixel
                                 more); 0 (default): palmtree_track is refused */
+  int depth_repair;          /* 1 (default): flying pixels (ToF) and projector shadows
+                                (structured light) are undone on a copy of each frame before
+                                segmentation; 0: off (docs/pipeline.md, "Depth repair") */
+  int projector_side;        /* a structured-light sensor's projector side, for the shadow
+                                fill: 1 at +x of the camera (the shadow left of a near edge),
+                                -1 at -x, 0 (default) unknown or no projector: no fill */
 } palmtree_config;
 
 /* Streams (docs/runtime.md, "Streams"): each frame seeded from the last one's hands, One Euro

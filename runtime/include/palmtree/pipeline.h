@@ -8,6 +8,7 @@
 #pragma once
 
 #include <palmtree/arena.h>
+#include <palmtree/depth_repair.h>
 #include <palmtree/features.h>
 #include <palmtree/forest.h>
 #include <palmtree/frames.h>
@@ -286,6 +287,10 @@ struct PoseModelView {
   WristRetry wrist_retry{};        // runtime setting (see WristRetry), not read from the model file
   PalmFlip palm_flip{};            // runtime setting (see PalmFlip), not read from the model file
   FingerCheck finger_check{};  // runtime setting (see FingerCheck), not read from the model file
+  // Runtime setting (depth_repair.h), not read from the model file: flying pixels and projector
+  // shadows undone on a copy of the frame before segmentation (PosePipeline, Estimator, the
+  // trainers).
+  DepthRepair depth_repair{};
   // Passes of the palm refinement (a runtime setting, not in the model file; 1-4). Each pass
   // after the first runs the six refine forests again from the palm the last one fitted, in the
   // context of its scale. Measured on the tuning seeds with the bundled model (24 Dec 2026), a
@@ -683,6 +688,7 @@ struct PoseResult {
   // its fingers whose second PIP hypothesis won, 0-5.
   int finger_moves = 0;
   int finger_switches = 0;
+  DepthRepairCount repaired{};  // what the depth repair changed (PoseModelView::depth_repair)
   // Scale normalisation (PoseModelView::scale_norm): hand_scale()'s estimate (1 without it).
   float hand_scale = 1.f;
   // The hand's gesture (PoseModelView::gesture; -1 and 0 without the forest): an index into
@@ -714,6 +720,7 @@ class PosePipeline {
   const PoseModelView* m_ = nullptr;
   FramePrep prep_;
   StageScratch scratch_;
+  Buffer<float> work_, rows_;  // the repaired copy of the frame (depth_repair) and its scratch
 };
 
 }  // namespace palmtree
