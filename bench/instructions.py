@@ -13,7 +13,7 @@ for the two frame counts; the difference divided by the difference of the counts
 start-up and model loading. Printed per frame:
   process     the whole command (as the issue measures it: with reading each frame's files)
   estimate    Estimator::estimate, the runtime alone
-  per stage   the estimate's main parts (inclusive): segmentation, normals, the scale and
+  per stage   the estimate's main parts (inclusive): the depth repair, segmentation, normals, the scale and
               wrist stages, the MCP stage, the palm refinement, the fingers; and across
               stages the forests' traversal and the mean shift
 With --aarch64 (a cross-built palmtree), the same two runs under qemu-aarch64 with the
@@ -38,6 +38,7 @@ TARGET = 18e6
 # Inclusive cost of these functions (callgrind_annotate --inclusive=yes), by name prefix.
 PARTS = [
     ("estimate", r"palmtree::Estimator::estimate\(palmtree::DepthView"),
+    ("  depth repair", r"palmtree::repair_depth\("),
     ("  segment", r"palmtree::Segmenter::(run|rerun)\("),
     ("  normals", r"palmtree::PcaNormals::(prepare|compute_rows)\("),
     ("  hand score", r"palmtree::FramePrep::score_hand\("),

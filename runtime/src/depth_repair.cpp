@@ -1,4 +1,5 @@
 #include <palmtree/depth_repair.h>
+#include <palmtree/simd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -9,22 +10,68 @@ namespace palmtree {
 
 namespace {
 
-inline bool measured(float z) { return z > 0.f && z < std::numeric_limits<float>::infinity(); }
+constexpr float kInf = std::numeric_limits<float>::infinity();
 
-// The depth the flying-pixel rule gives z between a and b along one axis (z itself when the
-// rule does not apply).
-inline float fly_axis(float a, float z, float b, float step, float empty_step) {
-  const bool ma = measured(a), mb = measured(b);
-  if (ma && mb) {
-    if (step > 0.f && (std::min(z - a, b - z) > step || std::max(z - a, b - z) < -step))
-      return std::min(a, b);
-    return z;
+inline bool measured(float z) { return z > 0.f && z < kInf; }
+
+// One pixel of the flying-pixel rule: the depth z takes, given its row neighbours a, b and
+// column neighbours c, d as given (z itself when no rule applies).
+inline float fly_pixel(float z, float a, float b, float c, float d, float step, float empty_step) {
+  auto axis = [&](float p, float q) {
+    const bool mp = measured(p), mq = measured(q);
+    const float lo = z - p, hi = q - z;
+    if (mp && mq && ((lo > step && hi > step) || (lo < -step && hi < -step))) return p < q ? p : q;
+    const float n = mp ? p : q;
+    return mp != mq && z - n > empty_step ? n : z;
+  };
+  const float h = axis(a, b), v = axis(c, d);
+  return h < v ? h : v;
+}
+
+// One row of the flying-pixel rule over u in [u0, u1), from the row as given (cur) and the rows
+// above and below as given: out[u] (the row itself, holding cur's values) takes a moved
+// pixel's depth; returns the pixels moved (a moved pixel only ever moves nearer). Four lanes
+// at a time (simd.h), the same values as fly_pixel.
+template <class S>
+int fly_row(const float* up, const float* cur, const float* down, float* out, int u0, int u1,
+            float step, float empty_step) {
+  using F = typename S::f;
+  using M = typename S::m;
+  const F zero = S::set1(0.f), inf = S::set1(kInf), st = S::set1(step), nst = S::set1(-step),
+          es = S::set1(empty_step);
+  int moved = 0, u = u0;
+  for (; u + 4 <= u1; u += 4) {
+    const F z = S::load(cur + u);
+    const M mz = S::mand(S::gt(z, zero), S::lt(z, inf));
+    if (!S::any(mz)) continue;  // nothing measured (a hand's background)
+    auto axis = [&](F p, F q) {
+      const M mp = S::mand(S::gt(p, zero), S::lt(p, inf));
+      const M mq = S::mand(S::gt(q, zero), S::lt(q, inf));
+      const F lo = S::sub(z, p), hi = S::sub(q, z);
+      const M between = S::mand(S::mand(mp, mq), S::mor(S::mand(S::gt(lo, st), S::gt(hi, st)),
+                                                        S::mand(S::lt(lo, nst), S::lt(hi, nst))));
+      const F n = S::select(mp, p, q);
+      const M one = S::mor(S::mand(mp, S::mnot(mq)), S::mand(S::mnot(mp), mq));
+      const M beside = S::mand(one, S::gt(S::sub(z, n), es));
+      return S::select(between, S::min(p, q), S::select(beside, n, z));
+    };
+    const F r = S::min(axis(S::load(cur + u - 1), S::load(cur + u + 1)),
+                       axis(S::load(up + u), S::load(down + u)));
+    const M m = S::mand(mz, S::lt(r, z));
+    const int bits = S::bits(m);
+    if (bits == 0) continue;
+    S::store(out + u, S::select(m, r, z));
+    moved += (bits & 1) + ((bits >> 1) & 1) + ((bits >> 2) & 1) + ((bits >> 3) & 1);
   }
-  if (ma != mb && empty_step > 0.f) {
-    const float n = ma ? a : b;
-    if (z - n > empty_step) return n;
+  for (; u < u1; ++u) {
+    const float z = cur[u];
+    const float r = fly_pixel(z, cur[u - 1], cur[u + 1], up[u], down[u], step, empty_step);
+    if (measured(z) && r < z) {
+      out[u] = r;
+      ++moved;
+    }
   }
-  return z;
+  return moved;
 }
 
 }  // namespace
@@ -34,24 +81,16 @@ DepthRepairCount repair_depth(float* d, int w, int h, float fx, const DepthRepai
   if (d == nullptr || rows == nullptr || w < 3 || h < 3 || !p.enabled) return c;
   const std::size_t W = static_cast<std::size_t>(w);
   if (p.fly_step > 0.f || p.fly_empty_step > 0.f) {
+    // (A rule that is off never fires: its step is infinite.)
+    const float step = p.fly_step > 0.f ? p.fly_step : kInf;
+    const float empty_step = p.fly_empty_step > 0.f ? p.fly_empty_step : kInf;
     float* prev = rows;     // row v - 1 as given
     float* cur = rows + W;  // row v as given
     std::memcpy(prev, d, W * sizeof(float));
     for (int v = 1; v + 1 < h; ++v) {
       float* row = d + static_cast<std::size_t>(v) * W;
-      const float* next = row + W;  // not changed yet
       std::memcpy(cur, row, W * sizeof(float));
-      for (int u = 1; u + 1 < w; ++u) {
-        const float z = cur[u];
-        if (!measured(z)) continue;
-        const float zh = fly_axis(cur[u - 1], z, cur[u + 1], p.fly_step, p.fly_empty_step);
-        const float zv = fly_axis(prev[u], z, next[u], p.fly_step, p.fly_empty_step);
-        const float r = std::min(zh, zv);
-        if (r != z) {
-          row[u] = r;
-          ++c.flying;
-        }
-      }
+      c.flying += fly_row<simd::Native>(prev, cur, row + W, row, 1, w - 1, step, empty_step);
       std::swap(prev, cur);
     }
   }

@@ -75,7 +75,7 @@ struct Estimator::Lane {
   FramePrep prep;
   StageScratch scratch;
   Buffer<float> depth;        // submit's copy / 16-bit conversion (max_w x max_h)
-  Buffer<float> repair_rows;  // repair_depth's scratch (2 max_w)
+  Buffer<float> repair_rows;  // repair_depth's scratch (kRepairScratchRows x max_w)
   DepthView view{};
   // kFree -> (submit) kQueued -> (claim, by a worker or the caller) kRunning -> kDone ->
   // (collect) kFree. seq orders the queued lanes (submission order).
@@ -166,7 +166,7 @@ Status Estimator::create(const PoseModelView& model, const EstimatorConfig& cfg,
       l->scratch.reserve(kMcpJoints, budget_ * trees_, budget_);
       l->depth.assign(px, 0.f);
       if (model.depth_repair.enabled)
-        l->repair_rows.assign(2 * static_cast<std::size_t>(cfg.max_width), 0.f);
+        l->repair_rows.assign(kRepairScratchRows * static_cast<std::size_t>(cfg.max_width), 0.f);
     }
     if (!across) {
       finger_scratch_.resize(static_cast<std::size_t>(cfg.threads));

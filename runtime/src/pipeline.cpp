@@ -1341,7 +1341,7 @@ bool PosePipeline::init(const PoseModelView& model, int max_w, int max_h) {
   if (!prep_.init(max_w, max_h, model)) return false;
   if (model.depth_repair.enabled) {
     work_.assign(static_cast<std::size_t>(max_w) * max_h, 0.f);
-    rows_.assign(2 * static_cast<std::size_t>(max_w), 0.f);
+    rows_.assign(kRepairScratchRows * static_cast<std::size_t>(max_w), 0.f);
   }
   const int budget = model.max_points();
   scratch_.reserve(5, budget * static_cast<int>(model.max_trees()), budget);

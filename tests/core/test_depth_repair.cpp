@@ -2,7 +2,9 @@
 #include <palmtree/depth_repair.h>
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 #include <vector>
 
@@ -18,7 +20,7 @@ struct Img {
   Img(int w_, int h_, float z) : w(w_), h(h_), d(static_cast<std::size_t>(w_) * h_, z) {}
   float& at(int u, int v) { return d[static_cast<std::size_t>(v) * w + u]; }
   DepthRepairCount repair(const DepthRepair& p, float fx = 240.f) {
-    std::vector<float> rows(2 * static_cast<std::size_t>(w), -7.f);
+    std::vector<float> rows(palmtree::kRepairScratchRows * static_cast<std::size_t>(w), -7.f);
     return repair_depth(d.data(), w, h, fx, p, rows.data());
   }
 };
@@ -182,8 +184,69 @@ TEST_CASE("depth repair: missing, NaN and infinite depths; off; degenerate frame
   const std::vector<float> before = f.d;
   CHECK(f.repair(off).flying == 0);
   CHECK(f.d == before);
-  std::vector<float> rows(8);
+  std::vector<float> rows(palmtree::kRepairScratchRows * 4);
   CHECK(repair_depth(nullptr, 4, 4, 240.f, DepthRepair{}, rows.data()).flying == 0);
   std::vector<float> two(2 * 2, 400.f);
   CHECK(repair_depth(two.data(), 2, 2, 240.f, DepthRepair{}, rows.data()).flying == 0);
+}
+
+TEST_CASE("depth repair: random frames against a pixel-by-pixel reference", "[depth_repair]") {
+  // The reference: every interior pixel against its neighbours in the frame as given.
+  auto measured = [](float z) { return z > 0.f && z < std::numeric_limits<float>::infinity(); };
+  auto reference = [&](const std::vector<float>& in, int w, int h, const DepthRepair& p) {
+    std::vector<float> out = in;
+    for (int v = 1; v + 1 < h; ++v)
+      for (int u = 1; u + 1 < w; ++u) {
+        const float z = in[static_cast<std::size_t>(v) * w + u];
+        if (!measured(z)) continue;
+        float r = z;
+        const float nb[2][2] = {{in[static_cast<std::size_t>(v) * w + u - 1],
+                                 in[static_cast<std::size_t>(v) * w + u + 1]},
+                                {in[static_cast<std::size_t>(v - 1) * w + u],
+                                 in[static_cast<std::size_t>(v + 1) * w + u]}};
+        for (const auto& ab : nb) {
+          const float a = ab[0], b = ab[1];
+          if (measured(a) && measured(b)) {
+            const bool between = (z - a > p.fly_step && b - z > p.fly_step) ||
+                                 (a - z > p.fly_step && z - b > p.fly_step);
+            if (p.fly_step > 0.f && between) r = std::min(r, std::min(a, b));
+          } else if (measured(a) != measured(b) && p.fly_empty_step > 0.f) {
+            const float n = measured(a) ? a : b;
+            if (z - n > p.fly_empty_step) r = std::min(r, n);
+          }
+        }
+        out[static_cast<std::size_t>(v) * w + u] = r;
+      }
+    return out;
+  };
+  std::uint32_t s = 12345;
+  auto rnd = [&s]() {
+    s = s * 1664525u + 1013904223u;
+    return static_cast<float>(s >> 8) / 16777216.f;
+  };
+  for (int trial = 0; trial < 40; ++trial) {
+    const int w = 5 + trial % 23, h = 3 + trial % 11;
+    Img im(w, h, 0.f);
+    for (float& z : im.d) {
+      const float q = rnd();
+      z = q < 0.25f  ? 0.f
+          : q < 0.6f ? 400.f + 10.f * rnd()
+          : q < 0.8f ? 700.f
+                     : 400.f + 400.f * rnd();
+    }
+    if (trial % 5 == 0)
+      im.d[static_cast<std::size_t>(w + 1)] = std::numeric_limits<float>::quiet_NaN();
+    DepthRepair p = flying_only();
+    if (trial % 3 == 1) p.fly_empty_step = 0.f;
+    if (trial % 3 == 2) p.fly_step = 0.f;
+    const std::vector<float> want = reference(im.d, w, h, p);
+    int moved = 0;
+    for (std::size_t i = 0; i < want.size(); ++i)
+      moved += measured(im.d[i]) && want[i] != im.d[i] ? 1 : 0;
+    INFO("trial " << trial << " (" << w << " x " << h << ")");
+    const DepthRepairCount c = im.repair(p);
+    CHECK(c.flying == moved);
+    for (std::size_t i = 0; i < want.size(); ++i)
+      CHECK((im.d[i] == want[i] || (std::isnan(im.d[i]) && std::isnan(want[i]))));
+  }
 }

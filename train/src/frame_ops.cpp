@@ -45,7 +45,7 @@ Frame rotate_frame_90(const Frame& f, int quarter_turns) {
 DepthRepairCount repair_frame(const DepthRepair& p, Frame& f) {
   if (!p.enabled || f.depth.size() != static_cast<std::size_t>(f.width()) * f.height())
     return DepthRepairCount{};
-  std::vector<float> rows(2 * static_cast<std::size_t>(std::max(f.width(), 0)));
+  std::vector<float> rows(kRepairScratchRows * static_cast<std::size_t>(std::max(f.width(), 0)));
   return repair_depth(f.depth.data(), f.width(), f.height(), f.K.fx, p, rows.data());
 }
 

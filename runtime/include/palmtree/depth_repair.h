@@ -22,8 +22,8 @@ namespace palmtree {
 
 struct DepthRepair {
   bool enabled = true;
-  float fly_step = 25.f;        // mm (0: no flying pixel between two measured neighbours)
-  float fly_empty_step = 50.f;  // mm (0: none beside an unmeasured neighbour)
+  float fly_step = 25.f;             // mm (0: no flying pixel between two measured neighbours)
+  float fly_empty_step = 50.f;       // mm (0: none beside an unmeasured neighbour)
   float shadow_baseline_mm = 100.f;  // mm (0: no shadow fill)
   float shadow_min_step_mm = 10.f;
   // The projector's side: +1 at +x of the camera (the shadow lies left of a near edge: a run's
@@ -40,8 +40,12 @@ struct DepthRepairCount {
   int shadow = 0;  // missing pixels filled
 };
 
+// Scratch rows repair_depth needs (kRepairScratchRows x w floats).
+inline constexpr int kRepairScratchRows = 2;
+
 // Repairs the w x h depth frame d (mm, row-major; 0 or less, or not finite: missing) in place.
-// rows: scratch of 2 w floats. fx: the camera's horizontal focal length in pixels.
+// rows: scratch of kRepairScratchRows x w floats. fx: the camera's horizontal focal length in
+// pixels.
 DepthRepairCount repair_depth(float* d, int w, int h, float fx, const DepthRepair& p, float* rows);
 
 }  // namespace palmtree
