@@ -4,7 +4,7 @@ count, with the issue's target side by side, in one run of this script.
 
   bench/instructions.py [--build build/release] [--frames 10,40] [--seed 2000]
                         [--aarch64 build/cross/aarch64/palmtree] [--model M.ptm ...]
-                        [--args "PROFILE OPTIONS" ...]
+                        [--args "PROFILE OPTIONS" ...] [--synth-args "SYNTH OPTIONS"]
 
 The frames: the held-out cross-model set (`palmtree synth --family cross`: another hand
 surface, shapes and sensors than the bundled model's training), made once into a temporary
@@ -21,7 +21,8 @@ instruction-counting plugin (../shared/tools/qemu-insn) give the aarch64 figure.
 With --model (repeatable), each model's figures in turn, on the same frames (default: the
 bundled model). With --args (repeatable), each model's figures once per set of runtime options
 given to `palmtree profile` (e.g. --args "" --args "--refine-passes 1": today's settings and one
-refinement pass side by side).
+refinement pass side by side). With --synth-args, more options for the frames' `palmtree synth`
+(e.g. --synth-args="--clutter": whole scenes).
 Target: at most 18 M instructions per frame on x86-64 and on aarch64.
 """
 import argparse
@@ -101,6 +102,7 @@ def main():
     ap.add_argument("--aarch64", default="")
     ap.add_argument("--model", action="append", default=[])
     ap.add_argument("--args", action="append", default=[])
+    ap.add_argument("--synth-args", default="")
     a = ap.parse_args()
     n1, n2 = (int(x) for x in a.frames.split(","))
     palmtree = os.path.join(a.build, "palmtree")
@@ -110,7 +112,7 @@ def main():
     try:
         data = os.path.join(tmp, "cross")
         run([palmtree, "synth", "--out", data, "--frames", str(n2), "--seed", str(a.seed),
-             "--family", "cross"])
+             "--family", "cross"] + shlex.split(a.synth_args))
         for model, args in [(m, x) for m in a.model or [""] for x in a.args or [""]]:
             extra = shlex.split(args)
             t1, p1 = callgrind(palmtree, data, n1, os.path.join(tmp, "cg1"), model, extra)
@@ -119,7 +121,8 @@ def main():
             print(f"model: {model or 'the bundled one'}" +
                   (f", profile options: {args}" if args else ""))
             print(f"instructions per frame, x86-64 (callgrind), {d} cross-model frames "
-                  f"(seed {a.seed}), 1 thread: ({n2} frames - {n1} frames) / {d}")
+                  f"(seed {a.seed}{', synth ' + a.synth_args if a.synth_args else ''}), 1 thread: "
+                  f"({n2} frames - {n1} frames) / {d}")
             print(f"{'part':<16} {'M/frame':>9} {'share':>7}")
             per = (t2 - t1) / d
             print(f"{'process':<16} {per / 1e6:9.2f} {'':>7}")

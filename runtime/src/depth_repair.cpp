@@ -38,12 +38,18 @@ int fly_row(const float* up, const float* cur, const float* down, float* out, in
   using F = typename S::f;
   using M = typename S::m;
   const F zero = S::set1(0.f), inf = S::set1(kInf), st = S::set1(step), nst = S::set1(-step),
-          es = S::set1(empty_step);
+          es = S::set1(empty_step), t0 = S::set1(std::min(step, empty_step));
   int moved = 0, u = u0;
   for (; u + 4 <= u1; u += 4) {
     const F z = S::load(cur + u);
     const M mz = S::mand(S::gt(z, zero), S::lt(z, inf));
     if (!S::any(mz)) continue;  // nothing measured (a hand's background)
+    const F pa = S::load(cur + u - 1), pb = S::load(cur + u + 1), pc = S::load(up + u),
+            pd = S::load(down + u);
+    // A rule can fire only beside a neighbour more than the smaller step away, unmeasured
+    // (0, NaN, infinite: never within it) or not: the rest of a surface is skipped here.
+    auto far = [&](F q) { return S::mnot(S::le(S::max(S::sub(z, q), S::sub(q, z)), t0)); };
+    if (!S::any(S::mand(mz, S::mor(S::mor(far(pa), far(pb)), S::mor(far(pc), far(pd)))))) continue;
     auto axis = [&](F p, F q) {
       const M mp = S::mand(S::gt(p, zero), S::lt(p, inf));
       const M mq = S::mand(S::gt(q, zero), S::lt(q, inf));
@@ -55,8 +61,7 @@ int fly_row(const float* up, const float* cur, const float* down, float* out, in
       const M beside = S::mand(one, S::gt(S::sub(z, n), es));
       return S::select(between, S::min(p, q), S::select(beside, n, z));
     };
-    const F r = S::min(axis(S::load(cur + u - 1), S::load(cur + u + 1)),
-                       axis(S::load(up + u), S::load(down + u)));
+    const F r = S::min(axis(pa, pb), axis(pc, pd));
     const M m = S::mand(mz, S::lt(r, z));
     const int bits = S::bits(m);
     if (bits == 0) continue;
