@@ -1367,14 +1367,16 @@ PoseResult PosePipeline::run(const DepthView& given_depth, const std::uint8_t* m
   DepthView depth = given_depth;
   const std::size_t px = static_cast<std::size_t>(std::max(depth.width(), 0)) *
                          static_cast<std::size_t>(std::max(depth.height(), 0));
+  float repair_us = 0.f;
   if (m_->depth_repair.enabled && depth.depth != nullptr && px <= work_.size()) {
     std::copy(depth.depth, depth.depth + px, work_.data());
     r.repaired = repair_depth(work_.data(), depth.width(), depth.height(), depth.K.fx,
                               m_->depth_repair, rows_.data());
     depth.depth = work_.data();
+    repair_us = micros_since(t_all);
   }
   const bool ok = prep_.run(depth, mask);
-  r.stage_us[kStageSegment] = prep_.segment_us();
+  r.stage_us[kStageSegment] = prep_.segment_us() + repair_us;  // the repair timed with it
   r.stage_us[kStageNormals] = prep_.normals_us();
   r.hand_points = prep_.num_points();
   if (!ok) {

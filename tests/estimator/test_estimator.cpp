@@ -394,8 +394,11 @@ TEST_CASE("estimator: the depth repair on ToF and structured-light frames, as Po
   PosePipeline p_on, p_off;
   REQUIRE(p_on.init(on, 320, 240));
   REQUIRE(p_off.init(off, 320, 240));
-  Estimator est;
+  Estimator est, piped;
   REQUIRE(est.create(on, EstimatorConfig{}) == Status::kOk);
+  EstimatorConfig pc;
+  pc.parallelism = Parallelism::kAcrossFrames;
+  REQUIRE(piped.create(on, pc) == Status::kOk);
   int flying = 0, shadow = 0, differ = 0;
   for (std::size_t i = 0; i < frames.size(); ++i) {
     INFO("frame " << i);
@@ -419,6 +422,13 @@ TEST_CASE("estimator: the depth repair on ToF and structured-light frames, as Po
     CHECK(f.depth == given);
     CHECK(e.hand_points == r.hand_points);
     CHECK(std::memcmp(e.joints.data(), r.joints.data(), sizeof e.joints) == 0);
+    // Pipelined: the repair runs on the thread that runs the frame.
+    REQUIRE(piped.submit(f.view(), i) == Status::kOk);
+    Estimate p;
+    piped.collect(&p);
+    CHECK(f.depth == given);
+    CHECK(p.tag == i);
+    CHECK(std::memcmp(p.joints.data(), r.joints.data(), sizeof p.joints) == 0);
   }
   CHECK(flying > 100);  // the ToF frames' flying pixels
   CHECK(shadow > 100);  // the structured-light frames' shadows
