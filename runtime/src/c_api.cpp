@@ -58,6 +58,11 @@ palmtree_status from_est(palmtree_estimator* e, Status s) {
   return to_c(s);
 }
 
+// to_config's refusal, for palmtree_bytes_needed and palmtree_create.
+constexpr const char* kBadConfig =
+    "pipelined, wrist_retry, finger_check, stream and depth_repair must be 0 or 1, "
+    "projector_side -1, 0 or 1";
+
 bool to_config(const palmtree_config* c, palmtree::EstimatorConfig* out) {
   palmtree::EstimatorConfig cfg;
   if (c != nullptr) {
@@ -224,11 +229,7 @@ palmtree_status palmtree_bytes_needed(const void* model, size_t model_size,
   palmtree_status s = check_model_args(model, model_size);
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
-  if (!to_config(cfg, &c))
-    return fail_thread(
-        PALMTREE_BAD_ARGUMENT,
-        "pipelined, wrist_retry, finger_check, stream and depth_repair must be 0 or 1, "
-        "projector_side -1, 0 or 1");
+  if (!to_config(cfg, &c)) return fail_thread(PALMTREE_BAD_ARGUMENT, "%s", kBadConfig);
   palmtree::Arena counter(nullptr, 0);
   counter.allocate(sizeof(palmtree_estimator));  // the handle itself
   auto* e = new (std::nothrow) palmtree_estimator();
@@ -251,11 +252,7 @@ palmtree_status palmtree_create(const void* model, size_t model_size, const palm
   palmtree_status s = check_model_args(model, model_size);
   if (s != PALMTREE_OK) return s;
   palmtree::EstimatorConfig c;
-  if (!to_config(cfg, &c))
-    return fail_thread(
-        PALMTREE_BAD_ARGUMENT,
-        "pipelined, wrist_retry, finger_check, stream and depth_repair must be 0 or 1, "
-        "projector_side -1, 0 or 1");
+  if (!to_config(cfg, &c)) return fail_thread(PALMTREE_BAD_ARGUMENT, "%s", kBadConfig);
   if (arena == nullptr) {
     auto* e = new (std::nothrow) palmtree_estimator();
     if (e == nullptr) return fail_thread(PALMTREE_OUT_OF_MEMORY, "cannot allocate the handle");

@@ -173,6 +173,22 @@ int main(void) {
   check_switch(model, size, &cfg, &cfg.wrist_retry, 2, "wrist_retry", depth);
   CHECK(cfg.finger_check == 1);
   check_switch(model, size, &cfg, &cfg.finger_check, -1, "finger_check", depth);
+  CHECK(cfg.depth_repair == 1);
+  check_switch(model, size, &cfg, &cfg.depth_repair, 3, "depth_repair", depth);
+  /* The projector side: -1, 0 (the default: no shadow fill) or 1; others refused. */
+  CHECK(cfg.projector_side == 0);
+  {
+    palmtree_estimator* ps = NULL;
+    cfg.projector_side = 2;
+    CHECK(palmtree_create(model, size, &cfg, NULL, 0, &ps) == PALMTREE_BAD_ARGUMENT);
+    CHECK(ps == NULL);
+    CHECK(strstr(palmtree_last_error(NULL), "projector_side") != NULL);
+    cfg.projector_side = -1;
+    CHECK(palmtree_create(model, size, &cfg, NULL, 0, &ps) == PALMTREE_OK);
+    CHECK(palmtree_estimate(ps, depth, NULL) == PALMTREE_OK);
+    palmtree_destroy(ps);
+    cfg.projector_side = 0;
+  }
 
   /* Everything in a caller block; too small a block is refused. */
   cfg.threads = 2;
