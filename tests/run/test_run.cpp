@@ -275,6 +275,44 @@ TEST_CASE("run: bad sources and options fail with a clear message", "[run]") {
   CHECK(contains(r.err, "libcamera"));
 }
 
+TEST_CASE("estimate --json: what the depth repair changed, and --no-depth-repair, --projector-side",
+          "[run][depth_repair]") {
+  TempDir d;
+  const std::string out = (d.path / "tof").string();
+  // A ToF frame (flying pixels) and a structured-light one (shadows), tuning-style seeds.
+  const Result tof = run_cli({"synth", "--out", out, "--frames", "1", "--seed", "5", "--family",
+                              "random", "--sensor", "tof"},
+                             false);
+  REQUIRE(tof.code == 0);
+  const std::string sl_out = (d.path / "sl").string();
+  const Result sl = run_cli({"synth", "--out", sl_out, "--frames", "1", "--seed", "5", "--family",
+                             "random", "--sensor", "structured-light"},
+                            false);
+  REQUIRE(sl.code == 0);
+  auto repaired = [](const std::vector<std::string>& args) {
+    const Result r = run_cli(args);
+    INFO(r.err);
+    REQUIRE(r.code == 0);
+    REQUIRE(r.lines.size() == 1);
+    const json& j = r.lines[0].at("depth_repair");
+    return std::make_pair(j.at("flying").get<int>(), j.at("shadow").get<int>());
+  };
+  const std::string tof_frame = out + "/000000_depth.bin", sl_frame = sl_out + "/000000_depth.bin";
+  const auto on = repaired({"estimate", "--input", tof_frame, "--json"});
+  CHECK(on.first > 20);   // flying pixels moved
+  CHECK(on.second == 0);  // no shadow fill by default
+  const auto off = repaired({"estimate", "--input", tof_frame, "--json", "--no-depth-repair"});
+  CHECK(off.first == 0);
+  CHECK(off.second == 0);
+  const auto fill = repaired({"estimate", "--input", sl_frame, "--json", "--projector-side", "1"});
+  CHECK(fill.second > 20);
+  const auto none = repaired({"estimate", "--input", sl_frame, "--json"});
+  CHECK(none.second == 0);
+  const Result bad = run_cli({"estimate", "--input", sl_frame, "--projector-side", "2"}, false);
+  CHECK(bad.code != 0);
+  CHECK(contains(bad.err, "--projector-side"));
+}
+
 TEST_CASE("estimate: the bundled model on the real NYU frame, against its labels", "[run]") {
   const std::string frame = std::string(PALMTREE_TEST_DATA_DIR) + "/real/depth_1_0000001.png";
   const Result r = run_cli({"estimate", "--input", frame, "--json"});

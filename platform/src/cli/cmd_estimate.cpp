@@ -34,6 +34,8 @@ nlohmann::json pose_json(const PoseResult& r) {
   j["finger_moves"] = r.finger_moves;
   j["finger_switches"] = r.finger_switches;
   j["hand_scale"] = r.hand_scale;
+  // What the depth repair changed in the frame (docs/pipeline.md, "Depth repair").
+  j["depth_repair"] = {{"flying", r.repaired.flying}, {"shadow", r.repaired.shadow}};
   gesture_json(r, j);
   return j;
 }
