@@ -2,6 +2,7 @@
 #include <palmtree/simd.h>
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -66,7 +67,7 @@ int fly_row(const float* up, const float* cur, const float* down, float* out, in
     const int bits = S::bits(m);
     if (bits == 0) continue;
     S::store(out + u, S::select(m, r, z));
-    moved += (bits & 1) + ((bits >> 1) & 1) + ((bits >> 2) & 1) + ((bits >> 3) & 1);
+    moved += std::popcount(static_cast<unsigned>(bits));
   }
   for (; u < u1; ++u) {
     const float z = cur[u];
