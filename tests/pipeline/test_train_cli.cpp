@@ -137,3 +137,31 @@ TEST_CASE("cli: train-gesture adds a gesture forest, and classify drops the fing
   CHECK(ok.find("gesture accuracy") != std::string::npos);
   for (const std::string& f : {base, out, cls}) std::remove(f.c_str());
 }
+
+TEST_CASE("cli: train repairs its frames as the runtime does, or not with --no-depth-repair",
+          "[pipeline][cli][depth_repair]") {
+  // ToF frames (flying pixels at every depth edge): the repair changes the training masks and
+  // normals, so the forests differ; the same arguments give the same forests.
+  const std::string common =
+      "train --synth 12 --seed 3 --trees 1 --depth 5 --min-leaf 20 --candidates 16 --threads 2"
+      " --quiet --family random --sensor tof --out ";
+  const std::string on = "train_cli_repair_on.ptpm", again = "train_cli_repair_again.ptpm",
+                    off = "train_cli_repair_off.ptpm";
+  int status = 0;
+  for (const std::string& args :
+       {common + on, common + again, common + off + " --no-depth-repair"}) {
+    const std::string text = run(args, "train_cli_repair.log", &status);
+    INFO(args << "\n" << text);
+    REQUIRE(status == 0);
+  }
+  const train::PoseModel a = train::PoseModel::load(on), b = train::PoseModel::load(again),
+                         c = train::PoseModel::load(off);
+  for (const std::string& f : {on, again, off}) std::remove(f.c_str());
+  CHECK(a.wrist.serialize() == b.wrist.serialize());
+  CHECK(a.mcp.serialize() == b.mcp.serialize());
+  CHECK(a.wrist.serialize() != c.wrist.serialize());
+  CHECK(a.mcp.serialize() != c.mcp.serialize());
+  // The model records the switch in its training command.
+  CHECK(c.info.find("--no-depth-repair") != std::string::npos);
+  CHECK(a.info.find("--no-depth-repair") == std::string::npos);
+}

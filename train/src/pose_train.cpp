@@ -360,7 +360,7 @@ void Trainer::prepare() {
   parallel_for(mine.size(), cfg_.threads, [&](std::size_t i, int t) {
     Frame f = src_.frame(mine[i]);
     if (!f.has_joints) throw Error(f.source + ": training frame has no joints");
-    repair_frame(v.depth_repair, f);
+    if (cfg_.depth_repair) repair_frame(v.depth_repair, f);
     auto& prep = preps[static_cast<std::size_t>(t)];
     if (!prep || sizes[t] != std::make_pair(f.width(), f.height())) {
       prep = std::make_unique<FramePrep>();

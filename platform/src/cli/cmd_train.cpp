@@ -39,7 +39,7 @@ struct TrainArgs {
   bool gestures = false;
   int gesture_trees = 1, gesture_depth = 16, gesture_min_leaf = 30, gesture_samples = 64;
   bool quiet = false, bagging = false, no_refine = false, tip_refine = false, scale_norm = false,
-       hand_class = false;
+       hand_class = false, no_depth_repair = false;
 };
 
 // --offset-grid: a power of two from the storage grid (1/64 mm) to 8 mm, so that every offset
@@ -90,6 +90,8 @@ void write_work_config(const TrainArgs& a, std::size_t frames, train::Comm& comm
   j["gesture"] = {a.gesture_trees, a.gesture_depth, a.gesture_min_leaf, a.gesture_samples};
   j["synthetic"] = {a.dist_min, a.dist_max, a.sigma.first, a.sigma.second, a.limit};
   j["segment"] = {a.trim_length, a.wrist_cut};
+  if (a.no_depth_repair)
+    j["no_depth_repair"] = true;  // only when set: default dirs keep their record
   const FamilyOptions& f = a.fam;
   j["family"] = {f.family,           f.surface,       f.ellipsoid_fraction,
                  f.hand_length,      f.forearm,       f.proportions,
@@ -220,6 +222,7 @@ int run_train_ranks(const TrainArgs& a, train::Comm& comm) {
   if (a.wrist_cut > 0.f && !a.hand_class) throw train::Error("--wrist-cut needs --hand-class");
   cfg.trim_length = a.trim_length;
   cfg.wrist_cut_mm = a.wrist_cut;
+  cfg.depth_repair = !a.no_depth_repair;
   cfg.work_dir = a.work_dir;
   cfg.resume = a.resume;
   if (a.resume && a.work_dir.empty()) throw train::Error("--resume needs --work-dir");
@@ -373,6 +376,9 @@ Registrar reg_train(
                    "Learned hand localisation: a hand / not-hand pixel forest that picks the "
                    "blob's hand end and refuses blobs without a hand (needs part labels: "
                    "synthetic frames)");
+      sub.add_flag("--no-depth-repair", a->no_depth_repair,
+                   "Train on the frames as given, without the runtime's depth repair (flying "
+                   "pixels; docs/pipeline.md, \"Depth repair\")");
       sub.add_option("--trim-length", a->trim_length,
                      "Forearm trim: mm kept from the fingertip end along the blob's axis "
                      "(default 170; with --wrist-cut only a bound)");

@@ -132,6 +132,10 @@ struct PoseTrainConfig {
   // wrist cut (PoseModelView::wrist_cut_mm; 0: none).
   float trim_length = SegmentParams{}.hand_length;
   float wrist_cut_mm = 0.f;
+  // The runtime's depth repair (PoseModelView::depth_repair, a runtime setting) on every
+  // training frame before segmentation, as PosePipeline and Estimator run it (true), or the
+  // frames as given (false: a model for callers that turn the repair off).
+  bool depth_repair = true;
   int threads = 2;
   std::uint64_t seed = 1;
   std::string work_dir;  // per-stage checkpoints; empty: none
