@@ -9,6 +9,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <random>
 #include <string>
 
@@ -226,4 +227,49 @@ TEST_CASE("mutated MSRA files either read or throw Error", "[datasets][bad]") {
   CHECK(errors > 0);
   std::error_code ec;
   fs::remove_all(dir, ec);
+}
+
+TEST_CASE("MSRA depth and normals read bit for bit; a bad value is named by its pixel",
+          "[datasets][bad]") {
+  // A frame with random depths in its box (-0 among them) and random unit-ish normals, written
+  // by MsraWriter and read back: every value's bits, and zero outside the box.
+  namespace fs = std::filesystem;
+  const fs::path dir =
+      fs::temp_directory_path() / ("palmtree_read_bits_" + std::to_string(getpid()));
+  fs::remove_all(dir);
+  Frame f;
+  f.resize(Intrinsics{});
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> z(200.f, 900.f), n(-1.f, 1.f);
+  for (int v = 60; v < 180; ++v)
+    for (int u = 90; u < 230; ++u) f.depth[static_cast<std::size_t>(v) * f.width() + u] = z(rng);
+  f.depth[100 * f.width() + 100] = -0.f;
+  f.normals.resize(f.depth.size() * 3);
+  for (float& x : f.normals) x = n(rng);
+  f.has_joints = true;
+  {
+    MsraWriter w(dir.string());
+    w.add(f);
+  }
+  MsraFolder folder(dir.string());
+  const Frame g = folder.load(0);
+  REQUIRE(g.depth.size() == f.depth.size());
+  CHECK(std::memcmp(g.depth.data(), f.depth.data(), f.depth.size() * 4) == 0);
+  REQUIRE(g.normals.size() == f.normals.size());
+  CHECK(std::memcmp(g.normals.data(), f.normals.data(), f.normals.size() * 4) == 0);
+  // A negative depth and a NaN normal, each named by its pixel.
+  const std::string depth = (dir / "000000_depth.bin").string(),
+                    normals = (dir / "000000_normals.bin").string();
+  auto poke = [](const std::string& path, long offset, float value) {
+    std::fstream io(path, std::ios::in | std::ios::out | std::ios::binary);
+    io.seekp(offset);
+    io.write(reinterpret_cast<const char*>(&value), 4);  // little-endian hosts (x86-64, ARM)
+  };
+  // The written box is the frame's nonzero pixels: (90, 60) to (230, 180).
+  poke(depth, 24 + 4 * ((150 - 60) * 140 + (200 - 90)), -3.f);
+  expect_error([&] { read_msra_depth(depth); }, {depth, "negative depth at pixel (200,150)"});
+  poke(depth, 24 + 4 * ((150 - 60) * 140 + (200 - 90)), 500.f);
+  poke(normals, 12 * (70 * 320 + 33) + 8, std::numeric_limits<float>::quiet_NaN());
+  expect_error([&] { folder.load(0); }, {normals, "non-finite normal at pixel (33,70)"});
+  fs::remove_all(dir);
 }

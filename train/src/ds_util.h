@@ -5,6 +5,7 @@
 #include <palmtree/train/png_io.h>
 
 #include <array>
+#include <bit>
 #include <cerrno>
 #include <cmath>
 #include <cstdint>
@@ -56,6 +57,34 @@ inline float le_f32(const unsigned char* p) {
   float f;
   std::memcpy(&f, &u, 4);
   return f;
+}
+// Reads n little-endian float32 values into dst: straight into it on a little-endian host (one
+// read, no pass; a frame's normals are 230,400 floats), through a byte buffer otherwise.
+inline void read_le_f32s(std::FILE* f, float* dst, std::size_t n, const std::string& path) {
+  if constexpr (std::endian::native == std::endian::little) {
+    read_exact(f, dst, n * sizeof(float), path);
+  } else {
+    std::vector<unsigned char> raw(n * 4);
+    read_exact(f, raw.data(), raw.size(), path);
+    for (std::size_t i = 0; i < n; ++i) dst[i] = le_f32(raw.data() + 4 * i);
+  }
+}
+// The index of the first value in [v, v + n) that is not finite or (with negative) below zero;
+// n when there is none. A branch-free pass over the bits first (it vectorises), the search only
+// when it found one.
+inline std::size_t first_bad_f32(const float* v, std::size_t n, bool negative) {
+  std::uint32_t any = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    std::uint32_t u;
+    std::memcpy(&u, v + i, 4);
+    // Exponent all ones: infinite or NaN. Sign set and not -0: below zero.
+    const bool bad = (u & 0x7f800000u) == 0x7f800000u || (negative && u > 0x80000000u);
+    any |= bad;
+  }
+  if (!any) return n;
+  for (std::size_t i = 0; i < n; ++i)
+    if (!std::isfinite(v[i]) || (negative && v[i] < 0.f)) return i;
+  return n;
 }
 inline void put_le_u32(unsigned char* p, std::uint32_t u) {
   p[0] = static_cast<unsigned char>(u);

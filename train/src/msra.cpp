@@ -97,15 +97,13 @@ void read_msra_extras(Frame& fr, const std::string& dir, std::size_t number) {
       throw Error(np + ": " + std::to_string(size) + " bytes, expected " + std::to_string(n * 12) +
                   " (float32 " + std::to_string(fr.K.height) + "x" + std::to_string(fr.K.width) +
                   "x3)");
-    std::vector<unsigned char> raw(n * 12);
-    ds::read_exact(f.get(), raw.data(), raw.size(), np);
     fr.normals.resize(n * 3);
-    for (std::size_t i = 0; i < n * 3; ++i) {
-      const float v = ds::le_f32(raw.data() + 4 * i);
-      if (!std::isfinite(v))
-        throw Error(np + ": non-finite normal at pixel (" + std::to_string((i / 3) % fr.K.width) +
-                    "," + std::to_string((i / 3) / fr.K.width) + ")");
-      fr.normals[i] = v;
+    ds::read_le_f32s(f.get(), fr.normals.data(), n * 3, np);
+    const std::size_t i = ds::first_bad_f32(fr.normals.data(), n * 3, false);
+    if (i < n * 3) {
+      fr.normals.clear();
+      throw Error(np + ": non-finite normal at pixel (" + std::to_string((i / 3) % fr.K.width) +
+                  "," + std::to_string((i / 3) / fr.K.width) + ")");
     }
   }
   const std::string lp = msra_frame_path(dir, number, "labels");
@@ -156,19 +154,19 @@ Frame read_msra_depth(const std::string& path, const Intrinsics& K) {
   auto f = ds::open_read(path);
   const MsraHeader h = read_header(f.get(), path, K);
   const std::size_t bw = static_cast<std::size_t>(h.right - h.left);
-  std::vector<unsigned char> raw(h.box() * 4);
-  ds::read_exact(f.get(), raw.data(), raw.size(), path);
   Frame fr;
   fr.resize(K);
   fr.source = path;
+  // The box's rows straight into the frame, each then checked.
   for (int v = h.top; v < h.bottom; ++v) {
-    for (int u = h.left; u < h.right; ++u) {
-      const std::size_t k = static_cast<std::size_t>(v - h.top) * bw + (u - h.left);
-      const float d = ds::le_f32(raw.data() + 4 * k);
-      if (!std::isfinite(d) || d < 0.0f)
-        throw Error(path + ": " + (std::isfinite(d) ? "negative" : "non-finite") +
-                    " depth at pixel (" + std::to_string(u) + "," + std::to_string(v) + ")");
-      fr.depth[static_cast<std::size_t>(v) * K.width + u] = d;
+    float* row = fr.depth.data() + static_cast<std::size_t>(v) * K.width + h.left;
+    ds::read_le_f32s(f.get(), row, bw, path);
+    const std::size_t k = ds::first_bad_f32(row, bw, true);
+    if (k < bw) {
+      const float d = row[k];
+      throw Error(path + ": " + (std::isfinite(d) ? "negative" : "non-finite") +
+                  " depth at pixel (" + std::to_string(h.left + static_cast<int>(k)) + "," +
+                  std::to_string(v) + ")");
     }
   }
   return fr;
