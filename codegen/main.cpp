@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <string>
 
 namespace {
@@ -26,7 +27,68 @@ struct Args {
   int check_frames = 24;
   std::uint64_t check_seed = 2016;
   float bound_mm = 0.f;
+  std::size_t max_bytes = 0;  // 0: no budget
+  std::string ptpm_out;
 };
+
+// The pose stages' forests (the regression forests of joints; not the hand-scale, the hand
+// classifier's or the gesture forest, whose votes are no joint offsets).
+std::vector<Forest*> pose_forests(PoseModel& m) {
+  std::vector<Forest*> out{&m.wrist, &m.mcp};
+  for (auto* a : {&m.pip, &m.dip, &m.tip, &m.finger, &m.tip_refine})
+    for (Forest& f : *a) out.push_back(&f);
+  for (Forest& f : m.refine) out.push_back(&f);
+  return out;
+}
+
+std::size_t merge_pose_leaves(PoseModel& m, float max_mm) {
+  std::size_t merged = 0;
+  for (Forest* f : pose_forests(m))
+    if (f->num_trees() > 0) merged += merge_similar_leaves(*f, max_mm);
+  return merged;
+}
+
+// The model with its pose stages' leaves merged within max_mm, its training record saying so
+// (the record is in the image too, so the budget counts it).
+PoseModel merged_model(const PoseModel& trained, float max_mm, std::size_t budget,
+                       std::size_t* merged) {
+  PoseModel m = trained;
+  *merged = merge_pose_leaves(m, max_mm);
+  nlohmann::json info = nlohmann::json::object();
+  if (!m.info.empty()) info = nlohmann::json::parse(m.info, nullptr, false);
+  if (info.is_object()) {
+    info["merged_leaves"] = {{"max_mm", max_mm}, {"splits", *merged}, {"max_bytes", budget}};
+    m.info = info.dump();
+  }
+  return m;
+}
+
+// --max-bytes: the least leaf-merge distance (train::merge_similar_leaves, on the pose stages'
+// forests) whose model image fits the budget, found by bisection to 1/1024 mm (the image's size
+// does not grow with the distance). Returns the merged model; *mm and *merged say how.
+PoseModel fit_budget(const PoseModel& trained, const FlattenOptions& opts, std::size_t budget,
+                     float* mm, std::size_t* merged) {
+  auto image_bytes = [&](const PoseModel& m) {
+    return write_ptm(m, FlatPoseModel(m, opts), Intrinsics::msra()).size();
+  };
+  *mm = 0.f;
+  *merged = 0;
+  if (image_bytes(trained) <= budget) return trained;
+  constexpr float kMaxMm = 32.f;
+  std::size_t n = 0;
+  const std::size_t most = image_bytes(merged_model(trained, kMaxMm, budget, &n));
+  if (most > budget)
+    throw Error("--max-bytes " + std::to_string(budget) + ": the model does not fit even with " +
+                "its leaves merged within " + std::to_string(static_cast<int>(kMaxMm)) + " mm (" +
+                std::to_string(most) + " bytes)");
+  float lo = 0.f, hi = kMaxMm;  // image_bytes at hi <= budget < at lo
+  while (hi - lo > 1.f / 1024.f) {
+    const float mid = 0.5f * (lo + hi);
+    (image_bytes(merged_model(trained, mid, budget, &n)) <= budget ? hi : lo) = mid;
+  }
+  *mm = hi;
+  return merged_model(trained, hi, budget, merged);
+}
 
 std::string identifier(const std::string& s) {
   std::string out;
@@ -101,7 +163,18 @@ int run(const Args& a) {
   opts.quantise = a.quantise;
   opts.compact = a.compact;
   opts.dense = !a.no_dense;
-  const FlatPoseModel flat(trained.model(), opts);
+  if (!a.ptpm_out.empty() && a.max_bytes == 0) throw Error("--ptpm needs --max-bytes");
+  float merge_mm = 0.f;
+  std::size_t merged = 0;
+  // With a budget, the merged model is the one flattened; the check compares it with the
+  // trained one as given, so the joints' moves include the merges'.
+  PoseModel fitted;
+  if (a.max_bytes > 0) fitted = fit_budget(trained.model(), opts, a.max_bytes, &merge_mm, &merged);
+  const PoseModel& source = a.max_bytes > 0 ? fitted : trained.model();
+  if (a.max_bytes > 0)
+    std::printf("budget %zu bytes: %zu splits merged into leaves (votes within %.4f mm)\n",
+                a.max_bytes, merged, merge_mm);
+  const FlatPoseModel flat(source, opts);
   std::size_t nodes = 0, bytes = 0, on_grid = 0, compact = 0, dense = 0;
   std::printf("%-8s %6s %8s %8s %8s %6s %10s %10s\n", "forest", "trees", "nodes", "leaves", "dedup",
               "depth", "step_mm", "bytes");
@@ -130,7 +203,7 @@ int run(const Args& a) {
                              ? "exact: int16 offsets on the training grid"
                          : on_grid == 0 ? "exact float32 offsets"
                                         : "exact: float32 and training-grid int16 offsets";
-  const AlignedVector<std::uint8_t> img = write_ptm(trained.model(), flat, Intrinsics::msra());
+  const AlignedVector<std::uint8_t> img = write_ptm(source, flat, Intrinsics::msra());
   std::printf("%zu nodes, forests %zu bytes (%.2f bytes per node), model image %zu bytes (%s)\n",
               nodes, bytes, nodes ? static_cast<double>(bytes) / static_cast<double>(nodes) : 0.0,
               img.size(), encoding);
@@ -152,6 +225,10 @@ int run(const Args& a) {
                    c.max_move_mm, a.bound_mm);
       return 1;
     }
+  }
+  if (!a.ptpm_out.empty()) {
+    source.save(a.ptpm_out);
+    std::printf("wrote %s (the merged training model)\n", a.ptpm_out.c_str());
   }
   if (!a.flatbuffer.empty()) {
     write_file(a.flatbuffer, img.data(), img.size());
@@ -189,6 +266,12 @@ int main(int argc, char** argv) {
                  "synthetic frames of the equivalence check (0: skip it)")
       ->capture_default_str();
   app.add_option("--check-seed", a.check_seed, "seed of the check's frames")->capture_default_str();
+  app.add_option("--max-bytes", a.max_bytes,
+                 "fit the model image into this many bytes: sibling leaves of the pose stages "
+                 "whose votes lie within the least distance that fits are merged (the check "
+                 "then measures the joints' moves against the model as trained)");
+  app.add_option("--ptpm", a.ptpm_out,
+                 "with --max-bytes: also write the merged training model (.ptpm) here");
   app.add_option("--bound", a.bound_mm,
                  "largest joint move (mm) allowed between the trained and the flattened model")
       ->capture_default_str();

@@ -781,3 +781,66 @@ TEST_CASE("forest training speed", "[.speed]") {
   }
   SUCCEED();
 }
+
+TEST_CASE("merge_similar_leaves merges sibling leaves within the distance, bottom up",
+          "[fcrf][forest]") {
+  // Tree 0: split 0 -> (split 1 -> leaf A (0, 0, 0) w 0.5, leaf B (1, 0, 0) w 0.3), leaf C (10, 0,
+  // 0) w 1. Tree 1: split -> leaf D, leaf E, two joints each: joint 0 equal, joint 1 30 mm apart.
+  auto split = [](std::uint32_t right) {
+    palmtree::ForestNode n{};
+    n.kind = static_cast<std::uint8_t>(FeatureKind::kNormalDirection);
+    n.delta2[0] = 1.f;
+    n.threshold = 0.5f;
+    n.right = right;
+    return n;
+  };
+  auto leaf = [](std::uint32_t index) {
+    palmtree::ForestNode n{};
+    n.kind = palmtree::kLeafNode;
+    n.right = index;
+    return n;
+  };
+  palmtree::train::Forest f;
+  f.num_joints = 2;
+  f.nodes = {split(4), split(3), leaf(0), leaf(1), leaf(2), split(7), leaf(3), leaf(4)};
+  f.tree_begin = {0, 5, 8};
+  f.leaves = {{{0, 0, 0}, 0.5f}, {{0, 0, 0}, 0.5f}, {{1, 0, 0}, 0.3f}, {{1, 0, 0}, 0.3f},
+              {{10, 0, 0}, 1.f}, {{10, 0, 0}, 1.f}, {{2, 2, 2}, 0.2f}, {{0, 0, 0}, 0.2f},
+              {{2, 2, 2}, 0.6f}, {{0, 30, 0}, 0.6f}};
+  REQUIRE(f.view().validate());
+  SECTION("nothing within the distance") {
+    palmtree::train::Forest g = f;
+    CHECK(palmtree::train::merge_similar_leaves(g, 0.5f, false) == 0);
+    CHECK(g.serialize() == f.serialize());
+  }
+  SECTION("one level") {
+    palmtree::train::Forest g = f;
+    CHECK(palmtree::train::merge_similar_leaves(g, 2.f, false) == 1);
+    REQUIRE(g.view().validate());
+    CHECK(g.nodes.size() == 6);
+    CHECK(g.tree_begin == std::vector<std::uint32_t>{0, 3, 6});
+    REQUIRE(g.num_leaves() == 4);
+    CHECK(g.nodes[1].is_leaf());
+    CHECK(g.nodes[0].right == 2);
+    // (0.5 * 0 + 0.3 * 1) / 0.8 = 0.375; weight (0.5 + 0.3) / 2.
+    const palmtree::LeafVote& m = g.leaves[2 * g.nodes[1].right];
+    CHECK(m.offset[0] == Approx(0.375f));
+    CHECK(m.weight == Approx(0.4f));
+    // Tree 1 keeps its split: joint 1's votes are 30 mm apart.
+    CHECK_FALSE(g.nodes[3].is_leaf());
+  }
+  SECTION("two levels, and the compact grids") {
+    palmtree::train::Forest g = f;
+    CHECK(palmtree::train::merge_similar_leaves(g, 20.f) == 2);
+    REQUIRE(g.view().validate());
+    CHECK(g.tree_begin == std::vector<std::uint32_t>{0, 1, 4});
+    CHECK(g.nodes[0].is_leaf());
+    const palmtree::LeafVote& m = g.leaves[2 * g.nodes[0].right];
+    // (0.4 * 0.375 + 1 * 10) / 1.4 = 7.25 (on the 2^-5 mm grid), weight 0.7 (on k / 32767).
+    CHECK(m.offset[0] == 7.25f);
+    CHECK(m.weight == std::nearbyint(0.7f * palmtree::train::kWeightGridSteps) /
+                          palmtree::train::kWeightGridSteps);
+    CHECK(palmtree::train::merge_similar_leaves(g, 40.f) == 1);  // now tree 1 too
+    CHECK(g.nodes.size() == 2);
+  }
+}

@@ -1309,4 +1309,71 @@ void snap_leaves(Forest& f) {
   }
 }
 
+std::size_t merge_similar_leaves(Forest& f, float max_mm, bool compact) {
+  const std::uint32_t J = f.num_joints;
+  if (f.nodes.empty() || J == 0 || !(max_mm >= 0.f)) return 0;
+  const float lim2 = max_mm * max_mm;
+  Forest out;
+  out.num_joints = J;
+  out.tree_begin.push_back(0);
+  std::size_t merged = 0;
+  std::vector<LeafVote> votes(2 * J);
+  // Writes the subtree at node i into `out` in pre-order; true when it came out as one leaf
+  // (its votes the last J of out.leaves).
+  auto emit = [&](auto&& self, std::uint32_t i) -> bool {
+    const ForestNode& n = f.nodes[i];
+    if (n.is_leaf()) {
+      ForestNode leaf = n;
+      leaf.right = static_cast<std::uint32_t>(out.leaves.size() / J);
+      out.nodes.push_back(leaf);
+      out.leaves.insert(out.leaves.end(),
+                        f.leaves.begin() + static_cast<std::ptrdiff_t>(n.right) * J,
+                        f.leaves.begin() + static_cast<std::ptrdiff_t>(n.right + 1) * J);
+      return true;
+    }
+    const std::size_t at = out.nodes.size();
+    out.nodes.push_back(n);
+    const std::size_t left_leaves = out.leaves.size();
+    const bool left = self(self, i + 1);
+    const std::size_t right_at = out.nodes.size();
+    const bool right = self(self, n.right);
+    out.nodes[at].right = static_cast<std::uint32_t>(right_at);
+    if (!left || !right) return false;
+    // Both children leaves: their votes are the last 2 J.
+    const LeafVote* a = out.leaves.data() + left_leaves;
+    const LeafVote* b = a + J;
+    for (std::uint32_t j = 0; j < J; ++j) {
+      float d2 = 0.f;
+      for (int c = 0; c < 3; ++c)
+        d2 += (a[j].offset[c] - b[j].offset[c]) * (a[j].offset[c] - b[j].offset[c]);
+      if (!(d2 <= lim2)) return false;
+    }
+    for (std::uint32_t j = 0; j < J; ++j) {
+      const float wa = a[j].weight, wb = b[j].weight, w = wa + wb;
+      LeafVote& v = votes[j];
+      for (int c = 0; c < 3; ++c)
+        v.offset[c] = w > 0.f ? (wa * a[j].offset[c] + wb * b[j].offset[c]) / w
+                              : 0.5f * (a[j].offset[c] + b[j].offset[c]);
+      v.weight = 0.5f * w;
+    }
+    // The split becomes the leaf: drop its children, append the merged votes.
+    out.nodes.resize(at + 1);
+    out.leaves.resize(left_leaves);
+    ForestNode leaf{};
+    leaf.kind = kLeafNode;
+    leaf.right = static_cast<std::uint32_t>(left_leaves / J);
+    out.nodes[at] = leaf;
+    out.leaves.insert(out.leaves.end(), votes.begin(), votes.begin() + J);
+    ++merged;
+    return true;
+  };
+  for (std::uint32_t t = 0; t < f.num_trees(); ++t) {
+    emit(emit, f.tree_begin[t]);
+    out.tree_begin.push_back(static_cast<std::uint32_t>(out.nodes.size()));
+  }
+  if (compact) snap_leaves(out);
+  f = std::move(out);
+  return merged;
+}
+
 }  // namespace palmtree::train

@@ -181,6 +181,16 @@ float class_vote_unit(const LeafVote* votes, std::size_t n, std::uint32_t joints
 // The forest's leaf votes on the compact grids (kVoteGridMm, kWeightGridSteps).
 void snap_leaves(Forest& f);
 
+// Merges sibling leaves whose votes lie within max_mm of each other (for every joint: the
+// distance between the two offsets), bottom up, so that a split whose children were merged can
+// be merged in turn: the split and its two leaves become one leaf whose vote per joint is the
+// two offsets' mean weighted by their weights (the plain mean when both weigh 0) and whose
+// weight is the two weights' mean. A leaf merged k levels up lies within k max_mm of each vote
+// it replaces. The votes stay on the compact grids when `compact` (snap_leaves' rule).
+// Returns the number of splits removed (each removes one split and one leaf). For a byte
+// budget on a model file (palmtree-codegen --max-bytes); max_mm 0 merges only equal votes.
+std::size_t merge_similar_leaves(Forest& f, float max_mm, bool compact = true);
+
 Forest train_forest(const ForestTrainSet& set, SplitFeatures features,
                     const ForestTrainParams& params, const ForestProgress& progress = {},
                     ForestTrainStats* stats = nullptr, Comm* comm = nullptr);
