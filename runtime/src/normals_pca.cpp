@@ -410,6 +410,20 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask, int r
   fr_.any_jump = any_jump;
   std::uint8_t* D = dist_.data();  // box-relative, stride bw
   if (any_jump) {
+    // d + 1, saturating at 255 (branch-free).
+    auto inc = [](std::uint8_t m) { return static_cast<std::uint8_t>(m + (m < 255)); };
+    // d[x] = min(d[x], min(n[x - 1], n[x], n[x + 1]) + 1) over a neighbouring row n: the row's
+    // ends apart, so that the interior loop has no branch and vectorises (u8 lanes).
+    auto relax_row = [&](std::uint8_t* d, const std::uint8_t* n) {
+      if (bw == 1) {
+        d[0] = std::min(d[0], inc(n[0]));
+        return;
+      }
+      d[0] = std::min(d[0], inc(std::min(n[0], n[1])));
+      for (int x = 1; x < bw - 1; ++x)
+        d[x] = std::min(d[x], inc(std::min(n[x - 1], std::min(n[x], n[x + 1]))));
+      d[bw - 1] = std::min(d[bw - 1], inc(std::min(n[bw - 2], n[bw - 1])));
+    };
     // Forward pass: d = min(self, the three neighbours above + 1, left + 1). The row above is
     // taken first over the whole row (vectorisable), then the left neighbour in one sweep;
     // the same values as the classic raster order.
@@ -417,32 +431,14 @@ bool PcaNormals::prepare(const DepthView& depth, const std::uint8_t* mask, int r
       const std::uint8_t* frow = F + static_cast<std::size_t>(y + v0) * W + u0;
       std::uint8_t* d = D + static_cast<std::size_t>(y) * bw;
       for (int x = 0; x < bw; ++x) d[x] = (frow[x] & kJump) ? 0 : 255;
-      if (y > 0) {
-        const std::uint8_t* up = d - bw;
-        for (int x = 0; x < bw; ++x) {
-          int m = up[x];
-          if (x > 0) m = std::min<int>(m, up[x - 1]);
-          if (x < bw - 1) m = std::min<int>(m, up[x + 1]);
-          d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(m + 1, 255)));
-        }
-      }
-      for (int x = 1; x < bw; ++x)
-        d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(d[x - 1] + 1, 255)));
+      if (y > 0) relax_row(d, d - bw);
+      for (int x = 1; x < bw; ++x) d[x] = std::min(d[x], inc(d[x - 1]));
     }
     // Backward pass, mirrored: the three neighbours below, then the right neighbour.
     for (int y = bh - 1; y >= 0; --y) {
       std::uint8_t* d = D + static_cast<std::size_t>(y) * bw;
-      if (y < bh - 1) {
-        const std::uint8_t* dn = d + bw;
-        for (int x = 0; x < bw; ++x) {
-          int m = dn[x];
-          if (x > 0) m = std::min<int>(m, dn[x - 1]);
-          if (x < bw - 1) m = std::min<int>(m, dn[x + 1]);
-          d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(m + 1, 255)));
-        }
-      }
-      for (int x = bw - 2; x >= 0; --x)
-        d[x] = static_cast<std::uint8_t>(std::min<int>(d[x], std::min(d[x + 1] + 1, 255)));
+      if (y < bh - 1) relax_row(d, d + bw);
+      for (int x = bw - 2; x >= 0; --x) d[x] = std::min(d[x], inc(d[x + 1]));
     }
   }
 
