@@ -400,14 +400,32 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
   Eigen::Vector3d s1 = Eigen::Vector3d::Zero();
   Eigen::Matrix3d s2 = Eigen::Matrix3d::Zero();
   int cnt = 0;
+  // Each box row's first and last column of the blob, kept in queue_ (free once the components
+  // are filled): the passes after this one visit only those spans, in the same order, so they
+  // see the same pixels in the same order as over the whole box.
+  std::int32_t* span = queue_;
+  for (int v = last_.v0; v <= last_.v1; ++v) {
+    std::int32_t* sv = span + 2 * static_cast<std::ptrdiff_t>(v - last_.v0);
+    sv[0] = last_.u1 + 1;
+    sv[1] = last_.u0 - 1;
+  }
   in_box([&](std::size_t i, int u, int v) {
     if (labels_[i] != keep) return;
+    std::int32_t* sv = span + 2 * static_cast<std::ptrdiff_t>(v - last_.v0);
+    sv[0] = std::min(sv[0], u);
+    sv[1] = u;
     const Eigen::Vector3d p =
         K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]).cast<double>();
     s1 += p;
     s2 += p * p.transpose();
     ++cnt;
   });
+  auto in_spans = [&](auto&& f) {
+    for (int v = last_.v0; v <= last_.v1; ++v) {
+      const std::int32_t* sv = span + 2 * static_cast<std::ptrdiff_t>(v - last_.v0);
+      for (int u = sv[0]; u <= sv[1]; ++u) f(static_cast<std::size_t>(v) * w + u, u, v);
+    }
+  };
   const Eigen::Vector3d c = s1 / cnt;
   const Eigen::Matrix3d cov = s2 / cnt - c * c.transpose();
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
@@ -424,7 +442,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
     constexpr float kBin = 5.0f;
     constexpr float kT0 = -kBin * kAxisBins / 2;
     std::fill(hist_, hist_ + kAxisBins, 0);
-    in_box([&](std::size_t i, int u, int v) {
+    in_spans([&](std::size_t i, int u, int v) {
       if (labels_[i] != keep) return;
       const float t =
           (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
@@ -457,7 +475,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
       int border_lo = 0, border_hi = 0, cut_lo = 0, cut_hi = 0, n_lo = 0, n_hi = 0;
       double z_lo = 0.0, z_hi = 0.0;
       const int m = P.border_margin;
-      in_box([&](std::size_t i, int u, int v) {
+      in_spans([&](std::size_t i, int u, int v) {
         if (labels_[i] != keep) return;
         const float t =
             (K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]) - cf).dot(a);
@@ -515,7 +533,7 @@ SegmentResult Segmenter::finish(const DepthView& view, std::uint8_t* mask_out, b
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   int kept = 0;
   int umin = w, vmin = h, umax = -1, vmax = -1;
-  in_box([&](std::size_t i, int u, int v) {
+  in_spans([&](std::size_t i, int u, int v) {
     if (labels_[i] != keep) return;
     const Eigen::Vector3f p = K.backproject(static_cast<float>(u), static_cast<float>(v), d[i]);
     const float t = (p - cf).dot(a);
