@@ -77,7 +77,6 @@ struct Estimator::Lane {
   Buffer<float> depth;          // submit's copy / 16-bit conversion (max_w x max_h)
   Buffer<float> repair_rows;    // repair_depth's scratch (kRepairScratchRows x max_w)
   bool repair_pending = false;  // load_lane copied the frame for the depth repair
-  float repair_us = 0.f;        // the last repair_lane's time (0 when it had nothing to do)
   DepthView view{};
   // kFree -> (submit) kQueued -> (claim, by a worker or the caller) kRunning -> kDone ->
   // (collect) kFree. seq orders the queued lanes (submission order).
@@ -263,14 +262,13 @@ Status Estimator::load_lane(Lane& lane, const DepthView* fview, const std::uint1
   return Status::kOk;
 }
 
-void Estimator::repair_lane(Lane& lane) {
-  lane.repair_us = 0.f;
-  if (!lane.repair_pending) return;
+float Estimator::repair_lane(Lane& lane) {
+  if (!lane.repair_pending) return 0.f;
   const auto t0 = Clock::now();
   repair_depth(lane.depth.data(), lane.view.K.width, lane.view.K.height, lane.view.K.fx,
                m_->depth_repair, lane.repair_rows.data());
   lane.repair_pending = false;
-  lane.repair_us = micros_since(t0);
+  return micros_since(t0);
 }
 
 void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::uint8_t* component,
@@ -279,10 +277,10 @@ void Estimator::run_lane(Lane& lane, bool parallel, const TrackHint* hint, std::
   r = Estimate{};
   r.tag = lane.tag;
   const auto t_all = Clock::now();
-  repair_lane(lane);  // (timed with the segmentation)
+  const float repair_us = repair_lane(lane);  // (timed with the segmentation)
   const bool ok =
       lane.prep.run(lane.view, nullptr, hint != nullptr ? &hint->roi : nullptr, component, exclude);
-  r.stage_us[kStageSegment] = lane.prep.segment_us() + lane.repair_us;
+  r.stage_us[kStageSegment] = lane.prep.segment_us() + repair_us;
   r.stage_us[kStageNormals] = lane.prep.normals_us();
   r.hand_points = lane.prep.num_points();
   if (!ok) {
@@ -617,8 +615,8 @@ Status Estimator::track_lane(Lane& lane, std::int64_t timestamp_us, StreamEstima
   stream_w_ = w;
   stream_h_ = h;
   const auto t_all = Clock::now();
-  repair_lane(lane);  // once, before a left hand's mirroring (timed with the segmentation)
-  out->stage_us[kStageSegment] += lane.repair_us;
+  // Once, before a left hand's mirroring (timed with the segmentation).
+  out->stage_us[kStageSegment] += repair_lane(lane);
   float dt = 1.f / 30.f;
   if (have_ts_ && timestamp_us > last_ts_)
     dt = static_cast<float>(static_cast<double>(timestamp_us - last_ts_) * 1e-6);

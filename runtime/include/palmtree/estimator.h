@@ -226,8 +226,8 @@ class Estimator {
   Status check_frame(const Intrinsics& K, const void* depth) const;
   Status load_lane(Lane& lane, const DepthView* fview, const std::uint16_t* u16, float mm_per_unit,
                    const Intrinsics& K, bool copy_float);
-  // The depth repair of a loaded lane's frame, once (timed into Lane::repair_us; 0 when done).
-  void repair_lane(Lane& lane);
+  // The depth repair of a loaded lane's frame, once; returns its time in us (0 when done).
+  float repair_lane(Lane& lane);
   void run_lane(Lane& lane, bool parallel, const TrackHint* hint = nullptr,
                 std::uint8_t* component = nullptr, const std::uint8_t* exclude = nullptr);
   // Two hands: 1 on the pixels of `view` in `other`'s region within hand_radius_mm of its last
